@@ -1,0 +1,209 @@
+"""Scripted policies: noisy experts, near-miss failures and random motion.
+
+Experts read ground truth through ``env.expert_state()`` and move through waypoints
+(approach, descend, grasp, lift, carry, lower, release). Per-episode noise (waypoint offsets,
+speed, pauses, action noise) makes every demo different. ``near_miss`` episodes end with the arm
+at the goal pose *without* the task done: the grasp misses the object, or the object is put
+down beside its target. They are the reward hack of the paper's Figure 1 and the negatives GCR
+learns from.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gcr.envs.base import GcrEnv
+from gcr.errors import GcrError
+
+POLICY_KINDS = ("expert", "near_miss", "random")
+
+
+@dataclass(frozen=True)
+class TaskPlan:
+    object_key: str  # expert_state key of the object to grasp
+    grasp_dz: float  # grasp height relative to the object position
+    lift: float  # height above the table-level object position to carry at
+    place: bool  # carry to expert_state["place_pos"] and release
+    place_dz: float = 0.0  # release height above place_pos
+    yaw_period: float = 0.0  # 0: no yaw alignment; else align to object yaw modulo this
+    metres_per_action: float = 0.05
+    close_steps: int = 4
+    quat_key: str = ""
+
+
+PLANS = {
+    "pick_cube": TaskPlan("cube_pos", 0.0, 0.16, False, metres_per_action=0.03, close_steps=8),
+    "lift": TaskPlan("cube_pos", 0.0, 0.12, False, yaw_period=np.pi / 2, quat_key="cube_quat"),
+    "can": TaskPlan("Can_pos", 0.0, 0.16, True, place_dz=0.09),
+    "stack": TaskPlan("cubeA_pos", 0.0, 0.1, True, place_dz=0.05, yaw_period=np.pi / 2, quat_key="cubeA_quat"),
+    "square": TaskPlan("handle_pos", 0.0, 0.12, True, place_dz=0.07, yaw_period=2 * np.pi, quat_key="SquareNut_quat"),
+}
+
+
+def _yaw_from_quat_xyzw(q: np.ndarray) -> float:
+    x, y, z, w = q
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def _wrap(angle: float, period: float) -> float:
+    return float((angle + period / 2) % period - period / 2)
+
+
+class ScriptedPolicy:
+    """Call ``reset(env, rng)`` at the start of each episode, then ``act(env)`` each step."""
+
+    def __init__(self, task: str, kind: str = "expert", action_noise: float = 0.1):
+        if kind not in POLICY_KINDS:
+            raise GcrError(f"unknown policy kind {kind!r}; choose from {POLICY_KINDS}")
+        if kind != "random" and task not in PLANS:
+            raise GcrError(f"no scripted expert for task {task!r}; experts exist for {sorted(PLANS)}")
+        self.task, self.kind, self.action_noise = task, kind, action_noise
+        self.plan = PLANS.get(task)
+
+    # --- episode set-up -------------------------------------------------------------------
+    def reset(self, env: GcrEnv, rng: np.random.Generator) -> None:
+        self.rng = rng
+        self.dim = env.action_space.shape[0]
+        self.rotation = env.task.rotation
+        self.phase = "approach"
+        self.phase_t = 0
+        self.pause = 0
+        self.prev = np.zeros(self.dim)
+        self.speed = rng.uniform(0.55, 1.0)
+        self.hover = rng.uniform(0.05, 0.09)
+        self.grasp_offset = np.array([*rng.normal(0.0, 0.003, 2), rng.uniform(-0.004, 0.004)])
+        self.lift_extra = rng.uniform(0.0, 0.05)
+        self.place_offset = np.array([*rng.normal(0.0, 0.004, 2), 0.0])
+        self.miss = None
+        self.mode = None
+        if self.kind == "near_miss":
+            self.mode = "miss_grasp" if (not self.plan.place or rng.random() < 0.5) else "miss_place"
+            angle = rng.uniform(0, 2 * np.pi)
+            dist = rng.uniform(0.06, 0.09) if self.mode == "miss_grasp" else rng.uniform(0.1, 0.16)
+            self.miss = dist * np.array([np.cos(angle), np.sin(angle), 0.0])
+        self.grasp_pos = None
+        self.attempts = 0
+
+    # --- helpers --------------------------------------------------------------------------
+    def _goto(self, state, target: np.ndarray, gripper: float, yaw_target: float | None = None) -> np.ndarray:
+        a = np.zeros(self.dim)
+        delta = (target - state["eef_pos"]) / self.plan.metres_per_action
+        peak = np.max(np.abs(delta))
+        if peak > self.speed:
+            delta *= self.speed / peak
+        a[:3] = delta
+        if yaw_target is not None and self.rotation in ("yaw", "free"):
+            err = _wrap(yaw_target - float(state["eef_yaw"][0]), self.plan.yaw_period)
+            yaw_a = np.clip(err / 0.5, -0.6, 0.6)
+            a[3 if self.rotation == "yaw" else 5] = yaw_a
+        a[-1] = gripper
+        return a
+
+    def _object_yaw(self, state) -> float | None:
+        if not self.plan.yaw_period or not self.plan.quat_key or "eef_yaw" not in state:
+            return None
+        yaw = _yaw_from_quat_xyzw(state[self.plan.quat_key])
+        if self.task == "square":
+            # The handle sits along the nut's local x axis; fingers close across it.
+            yaw = yaw + np.pi / 2
+            # Choose the equivalent grasp yaw nearest the current hand yaw (fingers are symmetric).
+            cur = float(state["eef_yaw"][0])
+            yaw = cur + _wrap(yaw - cur, np.pi)
+            return yaw
+        return yaw
+
+    def _next(self, phase: str, pause: bool = True) -> None:
+        self.phase, self.phase_t = phase, 0
+        if pause and self.rng.random() < 0.3:
+            self.pause = int(self.rng.integers(1, 4))
+
+    @property
+    def resting(self) -> int:
+        """Steps spent in the final phase (holding the lift or retreated after a release)."""
+        return self.phase_t if self.kind != "random" and self.phase in ("hold", "retreat") else 0
+
+    # --- the policy -----------------------------------------------------------------------
+    def act(self, env: GcrEnv) -> np.ndarray:
+        if self.kind == "random":
+            return self._random()
+        a = self._scripted(env.expert_state())
+        self.phase_t += 1
+        if self.action_noise:
+            a[:-1] += self.rng.normal(0, self.action_noise, self.dim - 1) * (np.abs(a[:-1]) > 0).astype(float)
+        return np.clip(a, -1.0, 1.0)
+
+    def _random(self) -> np.ndarray:
+        # Smoothed noise wanders around the workspace instead of jittering in place.
+        self.prev = 0.8 * self.prev + 0.2 * self.rng.normal(0, 1.5, self.dim)
+        a = np.clip(self.prev, -1, 1)
+        if self.rng.random() < 0.05:
+            self.prev[-1] = -self.prev[-1]
+        return a
+
+    def _scripted(self, s) -> np.ndarray:
+        p = self.plan
+        obj = s[p.object_key]
+        eef = s["eef_pos"]
+        closed, opened = 1.0, -1.0
+        yaw = self._object_yaw(s)
+        hold = self.grasp_pos if self.grasp_pos is not None else eef
+        if self.pause > 0:
+            self.pause -= 1
+            g = closed if self.phase in ("lift", "carry", "lower") else opened
+            return self._goto(s, eef, g)
+        miss = self.miss if self.mode == "miss_grasp" else np.zeros(3)
+        grasp = obj + miss + self.grasp_offset + np.array([0, 0, p.grasp_dz])
+        if self.phase == "approach":
+            target = grasp + np.array([0, 0, self.hover])
+            err = target - eef
+            yaw_ok = yaw is None or abs(_wrap(yaw - float(s["eef_yaw"][0]), p.yaw_period)) < 0.08
+            if np.linalg.norm(err[:2]) < 0.008 and abs(err[2]) < 0.02 and yaw_ok:
+                self._next("descend")
+            return self._goto(s, target, opened, yaw)
+        if self.phase == "descend":
+            if np.linalg.norm(grasp - eef) < 0.008 or self.phase_t > 25:
+                self._next("close", pause=False)
+            return self._goto(s, grasp, opened, yaw)
+        if self.phase == "close":
+            if self.phase_t >= p.close_steps:
+                self.grasp_pos = eef.copy()
+                self._next("lift", pause=False)
+            return self._goto(s, grasp, closed, yaw)
+        if self.phase == "lift":
+            top = np.array([hold[0], hold[1], hold[2] + p.lift + self.lift_extra])
+            dropped = self.mode != "miss_grasp" and np.linalg.norm(obj - eef) > 0.04 and self.phase_t > 3
+            if dropped and self.attempts < 3:  # re-grasp instead of carrying nothing
+                self.attempts += 1
+                self.grasp_pos = None
+                self._next("approach", pause=False)
+                return self._goto(s, eef + np.array([0, 0, 0.03]), opened)
+            if eef[2] > top[2] - 0.015:
+                self._next("carry" if p.place else "hold")
+            return self._goto(s, top, closed)
+        if self.phase == "carry":
+            place = s["place_pos"] + self.place_offset + (self.miss if self.mode == "miss_place" else 0.0)
+            # Carry the object, not the hand: the grasp point sits off the object's centre.
+            shift = eef - obj
+            top = hold[2] + p.lift + self.lift_extra
+            target = np.array([place[0] + shift[0], place[1] + shift[1], top])
+            if np.linalg.norm(target[:2] - eef[:2]) < 0.012 or self.phase_t > 40:
+                self._next("lower")
+            return self._goto(s, target, closed, yaw)
+        if self.phase == "lower":
+            place = s["place_pos"] + self.place_offset + (self.miss if self.mode == "miss_place" else 0.0)
+            shift = eef - obj
+            target = np.array([place[0] + shift[0], place[1] + shift[1], place[2] + p.place_dz + shift[2]])
+            if abs(target[2] - eef[2]) < 0.01 or self.phase_t > 25:
+                self._next("release", pause=False)
+            return self._goto(s, target, closed, yaw)
+        if self.phase == "release":
+            if self.phase_t >= p.close_steps:
+                self.release_pos = eef.copy()
+                self._next("retreat", pause=False)
+            return self._goto(s, eef, opened)
+        if self.phase == "retreat":
+            return self._goto(s, self.release_pos + np.array([0, 0, 0.08]), opened)
+        # hold: keep the object at the top of the lift
+        return self._goto(s, np.array([hold[0], hold[1], hold[2] + p.lift + self.lift_extra]), closed)
