@@ -38,6 +38,11 @@ def make_episode(steps: int = 6, passive: bool = False, success: bool = True, ki
     )
 
 
+@pytest.fixture(name="moving_square")
+def moving_square_fixture():
+    return moving_square
+
+
 @pytest.fixture(name="make_episode")
 def make_episode_fixture():
     return make_episode

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -28,7 +29,7 @@ def test_round_trip(tmp_path, episodes):
         assert len(ds) == 3 and ds.episode_names == ["demo_0", "demo_1", "demo_2"]
         assert ds.env_args == {"env_name": "push", "type": "gcr", "env_kwargs": {"seed": 1}}
         assert ds.masks == {"successful": ["demo_0", "demo_2"], "failed": ["demo_1"]}
-        for view, ep in zip(ds, episodes):
+        for view, ep in zip(ds, episodes, strict=True):
             got = view.load()
             got.validate()
             assert view.cameras == ["front", "wrist"] and not view.success_inferred
@@ -104,7 +105,13 @@ def test_invalid_episode_names_index(tmp_path, episodes, make_episode):
         w.add(episodes[0])
         with pytest.raises(GcrError, match=r"episode 1 \(demo_1\) is invalid: rewards"):
             w.add(bad)
-        assert w.add(episodes[1]) == "demo_1"  # the failed add left nothing behind
+        clash = make_episode(3, seed=4)
+        clash.meta["success"] = 1
+        with pytest.raises(GcrError, match=r"episode 1 \(demo_1\): meta keys \['success'\] clash"):
+            w.add(clash)
+        assert w.add(episodes[1]) == "demo_1"  # the failed adds left nothing behind
+    with Dataset(tmp_path / "d.hdf5") as ds:
+        assert ds.episode_names == ["demo_0", "demo_1"] and list(ds._data) == ["demo_0", "demo_1"]
 
 
 WRITER_SCRIPT = textwrap.dedent("""
@@ -123,7 +130,8 @@ WRITER_SCRIPT = textwrap.dedent("""
 def test_sigint_leaves_readable_file(tmp_path, make_episode):
     path = tmp_path / "interrupted.hdf5"
     synth = Path(__file__).with_name("conftest.py")
-    proc = subprocess.Popen([sys.executable, "-c", WRITER_SCRIPT, str(path), str(synth)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, "-c", WRITER_SCRIPT, str(path), str(synth)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         for _ in range(3):
             assert proc.stdout.readline().startswith("wrote"), proc.stderr.read()
@@ -139,6 +147,24 @@ def test_sigint_leaves_readable_file(tmp_path, make_episode):
         for i, view in enumerate(ds):
             np.testing.assert_array_equal(view.load().actions, make_episode(40, seed=i, h=64, w=64).actions)
         assert not [k for k in ds._data if not k.startswith("demo_")]
+
+
+def test_ctrl_c_during_add_commits_the_episode_then_interrupts(tmp_path, episodes, monkeypatch):
+    real = DatasetWriter._write_group
+
+    def write_then_ctrl_c(group, ep):
+        real(group, ep)
+        os.kill(os.getpid(), signal.SIGINT)  # as if Ctrl-C came while h5py was writing
+
+    path = tmp_path / "d.hdf5"
+    with DatasetWriter(path, "push") as w:
+        w.add(episodes[0])
+        monkeypatch.setattr(DatasetWriter, "_write_group", staticmethod(write_then_ctrl_c))
+        with pytest.raises(KeyboardInterrupt):
+            w.add(episodes[1])
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    with Dataset(path) as ds:
+        assert ds.episode_names == ["demo_0", "demo_1"] and ds[1].num_steps == 4
 
 
 def build_robomimic(path: Path, next_obs: bool = True) -> None:

@@ -10,8 +10,11 @@ from __future__ import annotations
 import json
 import os
 import re
+import signal
+import threading
 from collections import Counter
 from collections.abc import Iterator
+from contextlib import contextmanager
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -46,7 +49,7 @@ def _str(value: Any) -> str:
 def _open_h5(path: Path, mode: str) -> h5py.File:
     """Open an HDF5 file, turning h5py's OSErrors into messages that say what to do."""
     if mode == "r" and not path.exists():
-        raise GcrError(f"{path}: no such file; check the path (`gcr dataset info` takes a .hdf5 file)")
+        raise GcrError(f"{path}: no such file; check the path to the dataset .hdf5")
     if mode != "w" and path.exists() and path.stat().st_size > 0 and not h5py.is_hdf5(path):
         raise GcrError(f"{path}: not an HDF5 file; pass a gcr/robomimic .hdf5 dataset (or a different --out path)")
     try:
@@ -78,6 +81,36 @@ def _meta_attr(value: Any) -> tuple[Any, bool]:
     return json.dumps(value, default=lambda o: o.tolist() if isinstance(o, np.ndarray) else str(o)), True
 
 
+@contextmanager
+def _deferred_sigint() -> Iterator[None]:
+    """Hold Ctrl-C until the block ends; a second Ctrl-C interrupts at once.
+
+    A KeyboardInterrupt raised inside h5py often lands in one of its weakref callbacks, where
+    Python prints "Exception ignored" and drops it, so collection would silently carry on.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+
+    def handler(signum: int, frame: object) -> None:
+        if pending:
+            signal.signal(signal.SIGINT, previous)
+            raise KeyboardInterrupt
+        pending.append(signum)
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if pending:
+        if callable(previous):
+            previous(signal.SIGINT, None)
+        elif previous != signal.SIG_IGN:
+            raise KeyboardInterrupt
+
+
 class DatasetWriter:
     """Appends episodes to a store, one flushed and atomically named episode at a time.
 
@@ -102,7 +135,7 @@ class DatasetWriter:
             self._data = self._file["data"]
             self._drop_incomplete()
             indices = [int(m.group(1)) for k in self._data if (m := _DEMO_RE.fullmatch(k))]
-            self._next = max(indices, default=-1) + 1
+            self._next, self._count = max(indices, default=-1) + 1, len(indices)
             self._total = int(sum(int(self._data[k].attrs.get("num_samples", 0)) for k in self._data
                                   if _DEMO_RE.fullmatch(k)))
             self._load_masks()
@@ -117,7 +150,7 @@ class DatasetWriter:
             self._data = self._file.create_group("data")
             self._data.attrs["env_args"] = json.dumps(self._env_args(task, env_args))
             self._data.attrs["gcr_format"] = GCR_FORMAT
-            self._next, self._total = 0, 0
+            self._next, self._total, self._count = 0, 0, 0
         self._data.attrs["total"] = self._total
         self._file.flush()
 
@@ -141,7 +174,7 @@ class DatasetWriter:
 
     @property
     def num_episodes(self) -> int:
-        return len(self._successful) + len(self._failed)
+        return self._count
 
     def add(self, episode: Episode) -> str:
         """Validate and write one episode; returns its name (``demo_N``)."""
@@ -154,22 +187,31 @@ class DatasetWriter:
         if episode.num_steps == 0:
             raise GcrError(f"{self.path}: episode {self._next} ({name}) is empty (no frames or actions); "
                            "drop empty episodes before writing")
+        if clash := sorted(_RESERVED_ATTRS & set(episode.meta)):
+            raise GcrError(f"{self.path}: episode {self._next} ({name}): meta keys {clash} clash with "
+                           "reserved attributes; rename them")
         tmp = f"{_INCOMPLETE_PREFIX}{self._next}"
-        if tmp in self._data:
-            del self._data[tmp]
-        self._write_group(self._data.create_group(tmp), episode)
-        self._file.flush()
-        self._data.move(tmp, name)
-        self._total += episode.num_steps
-        self._data.attrs["total"] = self._total
-        (self._successful if episode.success else self._failed).append(name)
-        mask = self._file.require_group("mask")
-        for key, names in (("successful", self._successful), ("failed", self._failed)):
-            if key in mask:
-                del mask[key]
-            mask.create_dataset(key, data=np.array(names, dtype="S"))
-        self._file.flush()
-        self._next += 1
+        with _deferred_sigint():
+            if tmp in self._data:
+                del self._data[tmp]
+            try:
+                self._write_group(self._data.create_group(tmp), episode)
+            except BaseException:
+                del self._data[tmp]
+                raise
+            self._file.flush()
+            self._data.move(tmp, name)
+            self._total += episode.num_steps
+            self._data.attrs["total"] = self._total
+            (self._successful if episode.success else self._failed).append(name)
+            mask = self._file.require_group("mask")
+            for key, names in (("successful", self._successful), ("failed", self._failed)):
+                if key in mask:
+                    del mask[key]
+                mask.create_dataset(key, data=np.array(names, dtype="S"))
+            self._file.flush()
+            self._next += 1
+            self._count += 1
         return name
 
     @staticmethod
@@ -195,17 +237,15 @@ class DatasetWriter:
             g.create_dataset("actions", data=np.asarray(ep.actions, np.float32), **LOWDIM_COMPRESSION)
             dones = np.zeros(ep.num_steps, np.uint8)
             dones[-1] = 1
-            g.create_dataset("dones", data=dones)
+            g.create_dataset("dones", data=dones, **LOWDIM_COMPRESSION)
         if ep.rewards is not None:
             g.create_dataset("rewards", data=np.asarray(ep.rewards, np.float32), **LOWDIM_COMPRESSION)
         if ep.step_success is not None:
-            g.create_dataset("step_success", data=np.asarray(ep.step_success, np.uint8))
+            g.create_dataset("step_success", data=np.asarray(ep.step_success, np.uint8), **LOWDIM_COMPRESSION)
         g.attrs.update(num_samples=ep.num_steps, success=bool(ep.success), task=ep.task,
                        embodiment=ep.embodiment, kind=ep.kind, control_hz=float(ep.control_hz))
         json_keys = []
         for key, value in ep.meta.items():
-            if key in _RESERVED_ATTRS:
-                raise GcrError(f"episode meta key {key!r} clashes with a reserved attribute; rename it")
             g.attrs[key], is_json = _meta_attr(value)
             if is_json:
                 json_keys.append(key)
@@ -214,8 +254,9 @@ class DatasetWriter:
 
     def close(self) -> None:
         if self._file.id.valid:
-            self._drop_incomplete()
-            self._file.close()
+            with _deferred_sigint():
+                self._drop_incomplete()
+                self._file.close()
 
     def __enter__(self) -> DatasetWriter:
         return self

@@ -80,7 +80,8 @@ def read_video(path: str | os.PathLike, size: int | tuple[int, int] | None = Non
     try:
         container = av.open(str(path))
     except (av.FFmpegError, OSError) as e:
-        raise GcrError(f"{path}: cannot read as a video (corrupt, truncated or not a video file: {e}); "
+        raise GcrError(f"{path}: cannot read as a video ({getattr(e, 'strerror', None) or e}; corrupt, "
+                       "truncated or not a video file); "
                        "re-export or re-copy it") from e
     with container:
         if not container.streams.video:
@@ -286,8 +287,8 @@ def import_videos(src_dir: str | os.PathLike, out_path: str | os.PathLike, task:
                         frames, video_fps = read_video(p, size=size, fps=fps)
                 except GcrError as e:
                     if not skip_bad:
-                        raise GcrError(f"{e}\nPass --skip-bad (skip_bad=True) to skip unreadable videos "
-                                       "and import the rest") from e
+                        raise GcrError(f"{e}, or pass --skip-bad (skip_bad=True) to skip unreadable "
+                                       "videos and import the rest") from e
                     summary.skipped.append((p.name, str(e)))
                     continue
                 for w in caught:

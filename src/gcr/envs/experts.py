@@ -29,12 +29,12 @@ class TaskPlan:
     place_dz: float = 0.0  # release height above place_pos
     yaw_period: float = 0.0  # 0: no yaw alignment; else align to object yaw modulo this
     metres_per_action: float = 0.05
-    close_steps: int = 4
+    close_steps: int = 3  # minimum steps to close/open the gripper
     quat_key: str = ""
 
 
 PLANS = {
-    "pick_cube": TaskPlan("cube_pos", 0.0, 0.16, False, metres_per_action=0.03, close_steps=8),
+    "pick_cube": TaskPlan("cube_pos", 0.0, 0.16, False, metres_per_action=0.03, close_steps=4),
     "lift": TaskPlan("cube_pos", 0.0, 0.12, False, yaw_period=np.pi / 2, quat_key="cube_quat"),
     "can": TaskPlan("Can_pos", 0.0, 0.16, True, place_dz=0.09),
     "stack": TaskPlan("cubeA_pos", 0.0, 0.1, True, place_dz=0.05, yaw_period=np.pi / 2, quat_key="cubeA_quat"),
@@ -85,6 +85,7 @@ class ScriptedPolicy:
             self.miss = dist * np.array([np.cos(angle), np.sin(angle), 0.0])
         self.grasp_pos = None
         self.attempts = 0
+        self._last_fingers = None
 
     # --- helpers --------------------------------------------------------------------------
     def _goto(self, state, target: np.ndarray, gripper: float, yaw_target: float | None = None) -> np.ndarray:
@@ -114,15 +115,24 @@ class ScriptedPolicy:
             return yaw
         return yaw
 
+    def _gripper_settled(self, s) -> bool:
+        """The fingers stopped moving (closed on the object, or fully open): grasping takes
+        several control steps at 5 Hz, and lifting before contact drops the object."""
+        fingers = np.asarray(s.get("gripper_qpos", s.get("gripper")), dtype=float)
+        moved = np.abs(fingers - self._last_fingers).max() if self._last_fingers is not None else np.inf
+        self._last_fingers = fingers
+        return (self.phase_t >= self.plan.close_steps and moved < 1e-3) or self.phase_t >= 15
+
     def _next(self, phase: str, pause: bool = True) -> None:
+        self._last_fingers = None
         self.phase, self.phase_t = phase, 0
         if pause and self.rng.random() < 0.3:
             self.pause = int(self.rng.integers(1, 4))
 
     @property
     def resting(self) -> int:
-        """Steps spent in the final phase (holding the lift or retreated after a release)."""
-        return self.phase_t if self.kind != "random" and self.phase in ("hold", "retreat") else 0
+        """Steps spent in the final phase (holding the lift, or retreated after a release); -1 before it."""
+        return self.phase_t if self.kind != "random" and self.phase in ("hold", "retreat") else -1
 
     # --- the policy -----------------------------------------------------------------------
     def act(self, env: GcrEnv) -> np.ndarray:
@@ -167,14 +177,14 @@ class ScriptedPolicy:
                 self._next("close", pause=False)
             return self._goto(s, grasp, opened, yaw)
         if self.phase == "close":
-            if self.phase_t >= p.close_steps:
+            if self._gripper_settled(s):
                 self.grasp_pos = eef.copy()
                 self._next("lift", pause=False)
             return self._goto(s, grasp, closed, yaw)
         if self.phase == "lift":
             top = np.array([hold[0], hold[1], hold[2] + p.lift + self.lift_extra])
             dropped = self.mode != "miss_grasp" and np.linalg.norm(obj - eef) > 0.04 and self.phase_t > 3
-            if dropped and self.attempts < 3:  # re-grasp instead of carrying nothing
+            if dropped:  # re-grasp instead of carrying nothing
                 self.attempts += 1
                 self.grasp_pos = None
                 self._next("approach", pause=False)
@@ -199,7 +209,7 @@ class ScriptedPolicy:
                 self._next("release", pause=False)
             return self._goto(s, target, closed, yaw)
         if self.phase == "release":
-            if self.phase_t >= p.close_steps:
+            if self._gripper_settled(s):
                 self.release_pos = eef.copy()
                 self._next("retreat", pause=False)
             return self._goto(s, eef, opened)

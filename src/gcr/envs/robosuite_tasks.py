@@ -125,6 +125,8 @@ class RobosuiteEnv(GcrEnv):
         self._cams = dict(zip(self.config.cameras, cams))
         self._tuned_ctx = None
         self._raw: dict = {}
+        #: robosuite's own sparse reward for the last step (1.0 exactly when its success check holds)
+        self.sim_reward = 0.0
         self._target_ori: np.ndarray | None = None
         self._reset_raw(np.random.default_rng(0))
 
@@ -187,7 +189,7 @@ class RobosuiteEnv(GcrEnv):
                 self._target_ori = _rot_z(float(action[3]) * _ROT_SCALE) @ self._target_ori
             err = _rotvec(self._target_ori @ self._eef_ori_base().T)
             full[3:6] = np.clip(err / _ROT_SCALE, -1.0, 1.0)
-        self._raw, _, _, _ = self.env.step(full)
+        self._raw, self.sim_reward, _, _ = self.env.step(full)
 
     def _sim_render(self, camera: str) -> np.ndarray:
         if camera not in self._cams:

@@ -1,0 +1,62 @@
+"""Success rate of every scripted policy over many seeds (physics only: success needs no pixels).
+
+    python benchmarks/expert_success.py --seeds 20 [--tasks lift,can] [--kinds expert,near_miss]
+
+Writes benchmarks/results/expert_success.{md,csv}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gcr.data.collect import CollectConfig, rollout
+from gcr.envs import EnvConfig, make
+from gcr.envs.experts import PLANS, ScriptedPolicy
+
+OUT = Path(__file__).parent / "results"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--tasks", default=",".join(PLANS))
+    ap.add_argument("--kinds", default="expert,near_miss")
+    ap.add_argument("--embodiment", default="panda")
+    ap.add_argument("--tag", default="")
+    args = ap.parse_args()
+    OUT.mkdir(exist_ok=True)
+    rows = []
+    for task in args.tasks.split(","):
+        env = make(task, EnvConfig(cameras=(), embodiment=args.embodiment))
+        for kind in args.kinds.split(","):
+            policy = ScriptedPolicy(task, kind)
+            t0, ok, lengths = time.time(), 0, []
+            for seed in range(args.seeds):
+                ep = rollout(env, policy, 1000 + seed, CollectConfig(task=task, post_success_steps=0, rest_steps=0))
+                ok += ep.success
+                lengths.append(ep.num_steps)
+            row = {"task": task, "embodiment": args.embodiment, "policy": kind, "seeds": args.seeds,
+                   "success": ok, "rate": ok / args.seeds, "mean_steps": float(np.mean(lengths)),
+                   "seconds": time.time() - t0}
+            print(row, flush=True)
+            rows.append(row)
+        env.close()
+    tag = f"_{args.tag}" if args.tag else ""
+    with open(OUT / f"expert_success{tag}.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    lines = ["| task | robot | policy | success | rate | mean steps to end |", "|---|---|---|---|---|---|"]
+    lines += [f"| {r['task']} | {r['embodiment']} | {r['policy']} | {r['success']}/{r['seeds']} | {r['rate']:.0%} | "
+              f"{r['mean_steps']:.0f} |" for r in rows]
+    (OUT / f"expert_success{tag}.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
