@@ -88,8 +88,9 @@ def env_args(env: GcrEnv) -> dict:
 
 def collect(cfg: CollectConfig, out: str, overwrite: bool = False, append: bool = False, progress: bool = True) -> dict:
     """Collect ``expert``/``near_miss``/``random`` episodes into ``out``; returns a summary."""
-    from gcr.data.hdf5 import DatasetWriter
+    from gcr.data.hdf5 import DatasetWriter, check_output
 
+    check_output(out, overwrite, append)
     env = make(cfg.task, cfg.env)
     plan = [(k, n) for k, n in (("expert", cfg.expert), ("near_miss", cfg.near_miss), ("random", cfg.random)) if n]
     total = sum(n for _, n in plan)
@@ -109,12 +110,13 @@ def collect(cfg: CollectConfig, out: str, overwrite: bool = False, append: bool 
                     policy = ScriptedPolicy(cfg.task, kind, action_noise=cfg.action_noise)
                     for _ in range(n):
                         ep = rollout(env, policy, seed, cfg)
-                        writer.add(ep)
                         seed += 1
+                        # Counted first: a Ctrl-C during add() is held until the episode is saved.
                         st = stats[kind]
                         st["episodes"] += 1
                         st["success"] += int(ep.success)
                         st["steps"] += ep.num_steps
+                        writer.add(ep)
                         if bar is not None:
                             bar.update(1)
                             bar.set_postfix({k: f"{v['success']}/{v['episodes']}" for k, v in stats.items()})

@@ -111,6 +111,14 @@ def _deferred_sigint() -> Iterator[None]:
             raise KeyboardInterrupt
 
 
+def check_output(path: str | os.PathLike, overwrite: bool = False, append: bool = False) -> None:
+    """Refuse to replace an existing file unless asked: call it before any slow work starts."""
+    path = Path(path)
+    if path.exists() and not (overwrite or append):
+        raise GcrError(f"{path} already exists; pass --overwrite (overwrite=True) to replace it, "
+                       "append=True to add to it, or choose another output path")
+
+
 class DatasetWriter:
     """Appends episodes to a store, one flushed and atomically named episode at a time.
 
@@ -121,9 +129,7 @@ class DatasetWriter:
     def __init__(self, path: str | os.PathLike, task: str, env_args: dict | None = None,
                  overwrite: bool = False, append: bool = False) -> None:
         self.path = Path(path)
-        if self.path.exists() and not (overwrite or append):
-            raise GcrError(f"{self.path} already exists; pass --overwrite (overwrite=True) to replace it, "
-                           "append=True to add to it, or choose another output path")
+        check_output(self.path, overwrite, append)
         self._successful: list[str] = []
         self._failed: list[str] = []
         if append and self.path.exists():
