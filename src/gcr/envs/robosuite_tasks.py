@@ -130,10 +130,13 @@ class RobosuiteEnv(GcrEnv):
         self._target_ori: np.ndarray | None = None
         self._reset_raw(np.random.default_rng(0))
 
-    # robosuite's own seeding is global-NumPy based; we seed it from the env's generator.
+    # robosuite draws placements and joint noise from one Generator its samplers share (and a
+    # few paths from global NumPy): re-seed that very object in place from the env's generator.
     def _reset_raw(self, rng: np.random.Generator) -> None:
+        seed = int(rng.integers(2**31 - 1))
+        self.env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
         state = np.random.get_state()
-        np.random.seed(int(rng.integers(2**31 - 1)))
+        np.random.seed(seed)
         try:
             self._raw = self.env.reset()
         finally:
