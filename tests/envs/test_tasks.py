@@ -146,3 +146,22 @@ def test_unknown_task_and_options():
         E.make("pick_cube", cameras=("top",))
     with pytest.raises(GcrError, match="embodiment"):
         E.make("pick_cube", embodiment="iiwa")
+
+
+def test_no_renderer_is_a_clear_error(monkeypatch):
+    monkeypatch.setenv("MUJOCO_GL", "disable")
+    with pytest.raises(GcrError, match="no OpenGL backend.*apt-get install"):
+        E.make("pick_cube")
+    env = E.make("pick_cube", cameras=())  # physics only still works
+    env.reset(seed=0)
+    env.close()
+
+
+def test_gl_probe_reports_missing_backend(monkeypatch):
+    from gcr.envs import gl
+
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.setattr(gl, "_probe", lambda backend, timeout=60.0: False)
+    monkeypatch.setattr(gl, "_mujoco_imported", lambda: False)
+    with pytest.raises(GcrError, match="no OpenGL backend renders"):
+        gl.setup_gl(required=True)

@@ -9,13 +9,14 @@ Episodes have a fixed length; ``end_on_success`` ends them early.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from gcr.envs.gl import INSTALL_HINT, gl_available
 from gcr.errors import GcrError
 
 CAMERAS = ("front", "wrist")
@@ -88,6 +89,9 @@ class GcrEnv(gym.Env, ABC):
 
     def __init__(self, spec: TaskSpec, config: EnvConfig):
         config.validate(spec)
+        if config.cameras and not gl_available():
+            raise GcrError(f"task {spec.name!r} renders cameras {list(config.cameras)} but no OpenGL backend works "
+                           f"here: {INSTALL_HINT}; or pass cameras=() for physics only")
         self.task = spec
         self.config = config
         self.episode_length = config.episode_length or spec.episode_length
@@ -194,5 +198,3 @@ class GcrEnv(gym.Env, ABC):
     def t(self) -> int:
         return self._t
 
-    def with_config(self, **changes) -> EnvConfig:
-        return replace(self.config, **changes)

@@ -31,6 +31,7 @@ class TaskPlan:
     metres_per_action: float = 0.05
     close_steps: int = 3  # minimum steps to close/open the gripper
     quat_key: str = ""
+    carry_key: str = ""  # expert_state key of the point to bring over place_pos (default: object_key)
 
 
 PLANS = {
@@ -38,7 +39,8 @@ PLANS = {
     "lift": TaskPlan("cube_pos", 0.0, 0.12, False, yaw_period=np.pi / 2, quat_key="cube_quat"),
     "can": TaskPlan("Can_pos", 0.0, 0.16, True, place_dz=0.09),
     "stack": TaskPlan("cubeA_pos", 0.0, 0.1, True, place_dz=0.05, yaw_period=np.pi / 2, quat_key="cubeA_quat"),
-    "square": TaskPlan("handle_pos", 0.0, 0.12, True, place_dz=0.07, yaw_period=2 * np.pi, quat_key="SquareNut_quat"),
+    "square": TaskPlan("handle_pos", 0.0, 0.12, True, place_dz=0.03, yaw_period=2 * np.pi, quat_key="SquareNut_quat",
+                         carry_key="SquareNut_pos"),
 }
 
 
@@ -192,6 +194,8 @@ class ScriptedPolicy:
             if eef[2] > top[2] - 0.015:
                 self._next("carry" if p.place else "hold")
             return self._goto(s, top, closed)
+        if p.carry_key:
+            obj = s[p.carry_key]
         if self.phase == "carry":
             place = s["place_pos"] + self.place_offset + (self.miss if self.mode == "miss_place" else 0.0)
             # Carry the object, not the hand: the grasp point sits off the object's centre.

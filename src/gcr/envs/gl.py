@@ -35,6 +35,10 @@ def _probe(backend: str, timeout: float = 60.0) -> bool:
     return res.returncode == 0
 
 
+def _mujoco_imported() -> bool:
+    return "mujoco" in sys.modules
+
+
 def setup_gl(required: bool = False) -> str | None:
     """Set MUJOCO_GL (and PYOPENGL_PLATFORM) to a backend that works here; return it.
 
@@ -46,7 +50,7 @@ def setup_gl(required: bool = False) -> str | None:
         if chosen in ("egl", "osmesa"):
             os.environ.setdefault("PYOPENGL_PLATFORM", chosen)
         return chosen
-    if "mujoco" in sys.modules:  # too late to choose; say so rather than guess
+    if _mujoco_imported():  # too late to choose: leave MuJoCo's own default
         return None
     candidates = ["glfw"] if os.environ.get("DISPLAY") else []
     candidates += ["egl", "osmesa"]
@@ -60,3 +64,8 @@ def setup_gl(required: bool = False) -> str | None:
         raise GcrError(f"no OpenGL backend renders on this machine (tried {', '.join(candidates)}): {INSTALL_HINT}")
     os.environ["MUJOCO_GL"] = "disable"
     return None
+
+
+def gl_available() -> bool:
+    """False when setup_gl found no working backend (or the user disabled rendering)."""
+    return os.environ.get("MUJOCO_GL", "").lower() not in ("disable", "disabled", "off", "false", "0")

@@ -99,10 +99,6 @@ class RobosuiteEnv(GcrEnv):
         robot = _ROBOTS[self.config.embodiment]
         cams = [_CAMERAS[c] for c in self.config.cameras]
         s = self.config.image_size
-        if cams and os.environ.get("MUJOCO_GL", "") in ("disable", "disabled", "off", "false", "0"):
-            from gcr.envs.gl import INSTALL_HINT
-
-            raise GcrError(f"task {self.task.name!r} needs cameras {list(self.config.cameras)} but no renderer works: {INSTALL_HINT}")
         self.env = suite.make(
             self.task.extra["env_name"],
             robots=robot,
@@ -148,8 +144,6 @@ class RobosuiteEnv(GcrEnv):
 
     def _tune_renderer(self) -> None:
         """Apply the fast settings to robosuite's render context (again after a hard reset)."""
-        import mujoco
-
         ctx = getattr(self.env.sim, "_render_context_offscreen", None)
         if ctx is None or ctx is self._tuned_ctx:
             return
@@ -161,7 +155,6 @@ class RobosuiteEnv(GcrEnv):
             apply_fast_scene_flags(ctx.scn)
         if self.config.geometry == "collision":
             set_geom_groups(ctx.vopt, {0: True, 1: False})
-        del mujoco
         self._tuned_ctx = ctx
 
     @property
