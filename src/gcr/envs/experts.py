@@ -194,23 +194,20 @@ class ScriptedPolicy:
             if eef[2] > top[2] - 0.015:
                 self._next("carry" if p.place else "hold")
             return self._goto(s, top, closed)
-        if p.carry_key:
-            obj = s[p.carry_key]
-        if self.phase == "carry":
+        top_z = hold[2] + p.lift + self.lift_extra
+        if self.phase in ("carry", "lower"):
+            # Bring the object (not the hand) over the target: the grasp point is off its centre.
+            carried = s[p.carry_key] if p.carry_key else obj
             place = s["place_pos"] + self.place_offset + (self.miss if self.mode == "miss_place" else 0.0)
-            # Carry the object, not the hand: the grasp point sits off the object's centre.
-            shift = eef - obj
-            top = hold[2] + p.lift + self.lift_extra
-            target = np.array([place[0] + shift[0], place[1] + shift[1], top])
-            if np.linalg.norm(target[:2] - eef[:2]) < 0.012 or self.phase_t > 40:
-                self._next("lower")
-            return self._goto(s, target, closed, yaw)
-        if self.phase == "lower":
-            place = s["place_pos"] + self.place_offset + (self.miss if self.mode == "miss_place" else 0.0)
-            shift = eef - obj
-            target = np.array([place[0] + shift[0], place[1] + shift[1], place[2] + p.place_dz + shift[2]])
-            if abs(target[2] - eef[2]) < 0.01 or self.phase_t > 25:
-                self._next("release", pause=False)
+            target = place + (eef - carried)
+            if self.phase == "carry":
+                target[2] = top_z
+                if np.linalg.norm(target[:2] - eef[:2]) < 0.012 or self.phase_t > 40:
+                    self._next("lower")
+            else:
+                target[2] += p.place_dz
+                if abs(target[2] - eef[2]) < 0.01 or self.phase_t > 25:
+                    self._next("release", pause=False)
             return self._goto(s, target, closed, yaw)
         if self.phase == "release":
             if self._gripper_settled(s):
@@ -220,4 +217,4 @@ class ScriptedPolicy:
         if self.phase == "retreat":
             return self._goto(s, self.release_pos + np.array([0, 0, 0.08]), opened)
         # hold: keep the object at the top of the lift
-        return self._goto(s, np.array([hold[0], hold[1], hold[2] + p.lift + self.lift_extra]), closed)
+        return self._goto(s, np.array([hold[0], hold[1], top_z]), closed)
