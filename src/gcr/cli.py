@@ -118,10 +118,12 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
     out_dir = Path(args.out)
     demos = out_dir / "pick_cube_demos.hdf5"
     n_exp, n_miss, n_rand = args.expert, args.near_miss, args.random
+    # ~40 steps per scripted episode, 100 per random one, ~6 steps/s with two cameras, plus start-up.
+    est_min = max(1, round((20 + (40 * (n_exp + n_miss) + 100 * n_rand) / 6) / 60))
     print(f"gcr quickstart: collecting {n_exp} scripted expert demos, {n_miss} near-miss and {n_rand} random "
           f"failures for pick_cube (84x84 front+wrist cameras) into {demos}, then writing one mp4 per episode "
-          f"and a contact sheet to {out_dir / 'videos'}. Expect about {2 + (n_exp + 3 * n_miss + 5 * n_rand) // 6} "
-          "minutes on a 2-core CPU.", flush=True)
+          f"and a contact sheet to {out_dir / 'videos'}. Expect about {est_min} minute{'s' * (est_min > 1)} "
+          "on a 2-core CPU.", flush=True)
     t0 = time.time()
     cfg = CollectConfig(task="pick_cube", expert=n_exp, near_miss=n_miss, random=n_rand, seed=args.seed,
                         env=EnvConfig(seed=args.seed))
