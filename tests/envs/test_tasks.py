@@ -165,3 +165,41 @@ def test_gl_probe_reports_missing_backend(monkeypatch):
     monkeypatch.setattr(gl, "_mujoco_imported", lambda: False)
     with pytest.raises(GcrError, match="no OpenGL backend renders"):
         gl.setup_gl(required=True)
+
+
+def _front(env, seed=0):
+    obs, _ = env.reset(seed=seed)
+    return obs["images"]["front"]
+
+
+def test_frames_survive_other_envs_closing_and_interleaving():
+    """GL resources of one env must never leak into another's (robosuite binds its context once)."""
+    solo = {}
+    for task in ("lift", "can"):
+        env = E.make(task, cameras=("front",), image_size=32)
+        solo[task] = _front(env)
+        env.close()  # the next env is built after this one is freed
+    assert solo["lift"].std() > 5 and solo["can"].std() > 5, "frames must show a scene, not a blank buffer"
+    lift = E.make("lift", cameras=("front",), image_size=32)
+    can = E.make("can", cameras=("front",), image_size=32)
+    cube = E.make("pick_cube", cameras=("front",), image_size=32)
+    def same(a, b):  # a leaked buffer shows up as a black/noise frame, ~100 levels off
+        return np.mean(a != b) < 0.01 and np.abs(a.astype(int) - b).mean() < 1.0
+
+    for _ in range(2):  # interleaved renders, three live contexts
+        assert same(_front(lift), solo["lift"])
+        assert same(_front(can), solo["can"])
+        _front(cube)
+    for env in (lift, can, cube):
+        env.close()
+
+
+@pytest.mark.parametrize("task", ["can", "square"])
+def test_object_state_is_fresh_after_reset(task):
+    # robosuite's own reset() reports a zero object-state for these tasks.
+    env = E.make(task, cameras=())
+    obs, _ = env.reset(seed=4)
+    np.testing.assert_allclose(obs["privileged"], env.env._get_observations(force_update=True)["object-state"],
+                               rtol=1e-6)
+    assert np.abs(obs["privileged"]).max() > 0.01
+    env.close()

@@ -13,7 +13,7 @@ import os
 import numpy as np
 
 from gcr.envs.base import EnvConfig, GcrEnv, TaskSpec
-from gcr.envs.render import apply_fast_model_settings, apply_fast_scene_flags, set_geom_groups
+from gcr.envs.render import apply_fast_model_settings, apply_fast_scene_flags
 from gcr.errors import GcrError
 
 _CAMERAS = {"front": "agentview", "wrist": "robot0_eye_in_hand"}
@@ -129,6 +129,7 @@ class RobosuiteEnv(GcrEnv):
     # robosuite draws placements and joint noise from one Generator its samplers share (and a
     # few paths from global NumPy): re-seed that very object in place from the env's generator.
     def _reset_raw(self, rng: np.random.Generator) -> None:
+        self._make_current()
         seed = int(rng.integers(2**31 - 1))
         self.env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
         state = np.random.get_state()
@@ -138,23 +139,33 @@ class RobosuiteEnv(GcrEnv):
         finally:
             np.random.set_state(state)
         self._tune_renderer()
-        if self._cams and self._tuned_ctx is not None and self.config.fast_render:
-            self._raw = self.env._get_observations(force_update=True)
+        # Observe again: robosuite's reset() returns some object observables before they are
+        # updated (PickPlaceCan and NutAssembly report a zero object-state), and its frames may
+        # come from a context the line above just re-created.
+        self._raw = self.env._get_observations(force_update=True)
         self._target_ori = self._eef_ori_base()
 
-    def _tune_renderer(self) -> None:
-        """Apply the fast settings to robosuite's render context (again after a hard reset)."""
+    def _make_current(self) -> None:
+        """robosuite binds its GL context once, at creation. Another env's context (or one being
+        freed when a closed env is collected) can be current by now, and robosuite would then
+        draw into it and return black or garbage frames; so bind ours before every render."""
         ctx = getattr(self.env.sim, "_render_context_offscreen", None)
-        if ctx is None or ctx is self._tuned_ctx:
+        if ctx is not None:
+            ctx.gl_ctx.make_current()
+
+    def _tune_renderer(self) -> None:
+        """Apply the fast settings to a new robosuite context (again after a hard reset).
+
+        (Collision geometry needs nothing here: robosuite sets those geom groups from
+        ``render_collision_mesh`` at every reset.)"""
+        ctx = getattr(self.env.sim, "_render_context_offscreen", None)
+        if ctx is None or ctx is self._tuned_ctx or not self.config.fast_render:
             return
-        if self.config.fast_render:
-            s = self.config.image_size
-            apply_fast_model_settings(self.env.sim.model._model, s, s)
-            ctx.con.free()
-            ctx._set_mujoco_context_and_buffers()
-            apply_fast_scene_flags(ctx.scn)
-        if self.config.geometry == "collision":
-            set_geom_groups(ctx.vopt, {0: True, 1: False})
+        s = self.config.image_size
+        apply_fast_model_settings(self.env.sim.model._model, s, s)
+        ctx.con.free()
+        ctx._set_mujoco_context_and_buffers()
+        apply_fast_scene_flags(ctx.scn)
         self._tuned_ctx = ctx
 
     @property
@@ -185,6 +196,7 @@ class RobosuiteEnv(GcrEnv):
                 self._target_ori = _rot_z(float(action[3]) * _ROT_SCALE) @ self._target_ori
             err = _rotvec(self._target_ori @ self._eef_ori_base().T)
             full[3:6] = np.clip(err / _ROT_SCALE, -1.0, 1.0)
+        self._make_current()
         self._raw, self.sim_reward, _, _ = self.env.step(full)
 
     def _sim_render(self, camera: str) -> np.ndarray:
@@ -228,6 +240,13 @@ class RobosuiteEnv(GcrEnv):
         return out
 
     def close(self) -> None:
+        # Free the MuJoCo render context with its own GL context bound. Left to the garbage
+        # collector, it is freed later in whatever context is current then, deleting another
+        # live env's framebuffers (their GL object ids coincide): that env then renders garbage.
+        ctx = getattr(self.env.sim, "_render_context_offscreen", None)
+        if ctx is not None:
+            ctx.gl_ctx.make_current()
+            ctx.con.free()
         self.env.close()
 
 
