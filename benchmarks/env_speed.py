@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 import gcr.envs as E
+from gcr.envs.pick_cube import ACTION_SCALE
 
 OUT = Path(__file__).parent / "results"
 CONFIGS = {
@@ -50,7 +51,7 @@ def raw_step_fn(env):
 
         def step(a):
             full = np.zeros(7)
-            full[:3] = a[:3] * 0.03
+            full[:3] = a[:3] * ACTION_SCALE
             full[6] = a[3]
             env.base.step(full)
             for cam in cams:

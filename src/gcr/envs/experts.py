@@ -86,7 +86,6 @@ class ScriptedPolicy:
             dist = rng.uniform(0.06, 0.09) if self.mode == "miss_grasp" else rng.uniform(0.1, 0.16)
             self.miss = dist * np.array([np.cos(angle), np.sin(angle), 0.0])
         self.grasp_pos = None
-        self.attempts = 0
         self._last_fingers = None
 
     # --- helpers --------------------------------------------------------------------------
@@ -187,7 +186,6 @@ class ScriptedPolicy:
             top = np.array([hold[0], hold[1], hold[2] + p.lift + self.lift_extra])
             dropped = self.mode != "miss_grasp" and np.linalg.norm(obj - eef) > 0.04 and self.phase_t > 3
             if dropped:  # re-grasp instead of carrying nothing
-                self.attempts += 1
                 self.grasp_pos = None
                 self._next("approach", pause=False)
                 return self._goto(s, eef + np.array([0, 0, 0.03]), opened)
