@@ -1,5 +1,9 @@
 """The observation/action contract of every task, success agreement, and bad options."""
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -155,6 +159,15 @@ def test_no_renderer_is_a_clear_error(monkeypatch):
     env = E.make("pick_cube", cameras=())  # physics only still works
     env.reset(seed=0)
     env.close()
+
+
+def test_mujoco_imported_first_is_a_clear_error():
+    code = ("import os; os.environ.pop('MUJOCO_GL', None); os.environ.pop('DISPLAY', None)\n"
+            "import mujoco\nimport gcr.envs as E\nfrom gcr.errors import GcrError\n"
+            "try:\n    E.make('pick_cube')\nexcept GcrError as e:\n    print('GCRERROR', e)\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY")}
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert "GCRERROR" in res.stdout and "import gcr.envs before mujoco" in res.stdout, res.stdout + res.stderr
 
 
 def test_gl_probe_reports_missing_backend(monkeypatch):

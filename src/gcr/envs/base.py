@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from gcr.envs.gl import INSTALL_HINT, gl_available
+from gcr.envs.gl import gl_problem
 from gcr.errors import GcrError
 
 CAMERAS = ("front", "wrist")
@@ -89,9 +89,9 @@ class GcrEnv(gym.Env, ABC):
 
     def __init__(self, spec: TaskSpec, config: EnvConfig):
         config.validate(spec)
-        if config.cameras and not gl_available():
-            raise GcrError(f"task {spec.name!r} renders cameras {list(config.cameras)} but no OpenGL backend works "
-                           f"here: {INSTALL_HINT}; or pass cameras=() for physics only")
+        if config.cameras and (problem := gl_problem()):
+            raise GcrError(f"task {spec.name!r} renders cameras {list(config.cameras)} but {problem}; "
+                           "or pass cameras=() for physics only")
         self.task = spec
         self.config = config
         self.episode_length = config.episode_length or spec.episode_length

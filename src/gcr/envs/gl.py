@@ -35,6 +35,9 @@ def _probe(backend: str, timeout: float = 60.0) -> bool:
     return res.returncode == 0
 
 
+_imported_too_early = False
+
+
 def _mujoco_imported() -> bool:
     return "mujoco" in sys.modules
 
@@ -50,7 +53,9 @@ def setup_gl(required: bool = False) -> str | None:
         if chosen in ("egl", "osmesa"):
             os.environ.setdefault("PYOPENGL_PLATFORM", chosen)
         return chosen
-    if _mujoco_imported():  # too late to choose: leave MuJoCo's own default
+    if _mujoco_imported():  # too late to choose: MuJoCo picked its default (GLFW) at import
+        global _imported_too_early
+        _imported_too_early = not os.environ.get("DISPLAY")
         return None
     candidates = ["glfw"] if os.environ.get("DISPLAY") else []
     candidates += ["egl", "osmesa"]
@@ -66,6 +71,12 @@ def setup_gl(required: bool = False) -> str | None:
     return None
 
 
-def gl_available() -> bool:
-    """False when setup_gl found no working backend (or the user disabled rendering)."""
-    return os.environ.get("MUJOCO_GL", "").lower() not in ("disable", "disabled", "off", "false", "0")
+def gl_problem() -> str | None:
+    """Why cameras cannot render here, or None when they can."""
+    if _imported_too_early:
+        return ("mujoco was imported before gcr.envs with MUJOCO_GL unset, so it chose a windowed backend "
+                "that needs a display; import gcr.envs before mujoco/robosuite, or export MUJOCO_GL=egl "
+                "(or osmesa) before starting Python")
+    if os.environ.get("MUJOCO_GL", "").lower() in ("disable", "disabled", "off", "false", "0"):
+        return f"no OpenGL backend works here: {INSTALL_HINT}"
+    return None
