@@ -69,19 +69,20 @@ def raw_step_fn(env):
     return step
 
 
-def overhead(env, n: int, reps: int) -> tuple[float, float, float]:
+def overhead(env, n: int, reps: int, block: int = 5) -> tuple[float, float, float]:
+    """Raw vs wrapped steps/s; short alternating blocks so that both see the same machine load."""
     raw = raw_step_fn(env)
-    acts = _actions(env, n)
-    t_raw, t_wrap = [], []
-    for _ in range(reps):
+    acts = _actions(env, block)
+    totals = {"raw": 0.0, "wrap": 0.0}
+    for _ in range(max(1, n * reps // block)):
         for kind in ("raw", "wrap"):
             env.reset(seed=0)
             t0 = time.perf_counter()
             for a in acts:
                 (raw(a) if kind == "raw" else env.step(a))
-            (t_raw if kind == "raw" else t_wrap).append(time.perf_counter() - t0)
-    r, w = float(np.median(t_raw)), float(np.median(t_wrap))
-    return n / r, n / w, w / r - 1.0
+            totals[kind] += time.perf_counter() - t0
+    steps = max(1, n * reps // block) * block
+    return steps / totals["raw"], steps / totals["wrap"], totals["wrap"] / totals["raw"] - 1.0
 
 
 def geometry_sheet(size: int) -> None:
@@ -120,6 +121,11 @@ def main() -> None:
             env.close()
             print(task, label, f"{row[label]:.1f} steps/s", flush=True)
         row["fast / stock"] = row["fast, 2 cameras"] / row["stock, 2 cameras"]
+        # Rendering alone: per-camera time over the physics-only step.
+        physics = 1.0 / row["no camera"]
+        row["render ms/camera, fast"] = 1e3 * (1.0 / row["fast, 2 cameras"] - physics) / 2
+        row["render ms/camera, stock"] = 1e3 * (1.0 / row["stock, 2 cameras"] - physics) / 2
+        row["render fast / stock"] = row["render ms/camera, stock"] / max(row["render ms/camera, fast"], 1e-3)
         rows.append(row)
         print(row, flush=True)
     geometry_sheet(args.image_size)
@@ -134,7 +140,7 @@ def main() -> None:
             return v
         if c == "wrapper overhead":
             return f"{100 * v:+.1f}%"
-        if c == "fast / stock":
+        if c in ("fast / stock", "render fast / stock"):
             return f"{v:.1f}x"
         return f"{v:.1f}"
 
