@@ -1,0 +1,1 @@
+"""The GCR reward model: state similarity, its losses (``gcr.reward.losses``) and shaping."""
