@@ -200,6 +200,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_quickstart)
 
     add_dataset_commands(sub)
+    from gcr.reward.cli import add_reward_commands
+
+    add_reward_commands(sub)
     return parser
 
 

@@ -1,0 +1,131 @@
+"""The state-similarity reward model: S(s, g) = cos(φ(s), φ(g)) and Φ = (S + 1) / 2.
+
+A checkpoint is a safetensors file of weights (encoder and goal embedding) plus a JSON file of
+everything needed to rebuild it (encoder name and sizes, preprocessing, goal mode, training
+step), so loading one needs no code from the run that wrote it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from gcr import __version__
+from gcr.errors import GcrError
+
+GOAL_MODES = ("mean", "max", "single")
+
+
+@dataclass(frozen=True)
+class RewardModelConfig:
+    encoder: str = "small_conv"
+    embed_dim: int = 128
+    image_size: int = 84
+    #: How the goal frames become a goal: the normalised mean embedding (default), the max
+    #: similarity over all goal frames, or one goal image.
+    goal_mode: str = "mean"
+    camera: str = "front"
+
+    def __post_init__(self):
+        if self.goal_mode not in GOAL_MODES:
+            raise GcrError(f"unknown goal mode {self.goal_mode!r}; choose from {list(GOAL_MODES)}")
+
+
+class RewardModel(torch.nn.Module):
+    def __init__(self, config: RewardModelConfig = RewardModelConfig(), encoder: torch.nn.Module | None = None):
+        super().__init__()
+        from gcr.reward.encoders import build_encoder
+
+        self.config = config
+        self.encoder = encoder if encoder is not None else build_encoder(
+            config.encoder, embed_dim=config.embed_dim, image_size=config.image_size)
+        self.register_buffer("goals", torch.zeros(0, self.encoder.embed_dim))
+        self.step = 0
+
+    # --- embeddings ------------------------------------------------------------------------
+    def embed(self, frames) -> torch.Tensor:
+        """Unit-norm embeddings (B, D) of uint8 (B, H, W, 3) frames."""
+        shape = tuple(np.shape(frames))
+        size = self.config.image_size
+        if len(shape) != 4 or shape[1:] != (size, size, 3):
+            raise GcrError(f"reward model {self.config.encoder!r} takes uint8 frames of shape (B, {size}, {size}, 3), "
+                           f"got {shape}; resize the frames (e.g. collect with --image-size {size})")
+        return F.normalize(self.encoder.embed(frames).float(), dim=-1)
+
+    @torch.no_grad()
+    def set_goals(self, frames, batch: int = 256) -> None:
+        """Goal frames from successful target-embodiment demos (their last few frames)."""
+        if len(frames) == 0:
+            raise GcrError("no goal frames: the reward needs successful demonstrations of the target robot")
+        was_training = self.training
+        self.eval()
+        emb = torch.cat([self.embed(frames[i : i + batch]) for i in range(0, len(frames), batch)])
+        self.train(was_training)
+        if self.config.goal_mode == "mean":
+            emb = F.normalize(emb.mean(0, keepdim=True), dim=-1)
+        elif self.config.goal_mode == "single":
+            emb = emb[-1:]
+        self.goals = emb
+
+    def similarity_to_goal(self, emb: torch.Tensor) -> torch.Tensor:
+        if self.goals.numel() == 0:
+            raise GcrError("the reward model has no goal yet; call set_goals() with successful demo frames")
+        return (emb @ self.goals.T).max(dim=1).values
+
+    @torch.no_grad()
+    def potential(self, frames, batch: int = 256) -> np.ndarray:
+        """Φ(s) ∈ [0, 1] for uint8 frames, as float32 NumPy (what the predictor sends)."""
+        self.eval()
+        out = [(self.similarity_to_goal(self.embed(frames[i : i + batch])) + 1) / 2 for i in range(0, len(frames), batch)]
+        return torch.cat(out).cpu().numpy().astype(np.float32)
+
+    # --- checkpoints -----------------------------------------------------------------------
+    def save(self, path: str | os.PathLike, extra: dict | None = None) -> Path:
+        """Write ``path`` (.safetensors) and ``path`` with .json; both atomically."""
+        from safetensors.torch import save_file
+
+        path = Path(path).with_suffix(".safetensors")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        pre = getattr(self.encoder, "preprocess", None)
+        meta = {"format": "gcr-reward-1", "gcr_version": __version__, "config": asdict(self.config),
+                "step": self.step, "preprocess": asdict(pre) if pre is not None else None, **(extra or {})}
+        tensors = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}
+        for p, data in ((path, None), (path.with_suffix(".json"), json.dumps(meta, indent=2))):
+            tmp = p.with_name(p.name + ".tmp")
+            if data is None:
+                save_file(tensors, str(tmp))
+            else:
+                tmp.write_text(data)
+            os.replace(tmp, p)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "RewardModel":
+        from safetensors.torch import load_file
+
+        path = Path(path).with_suffix(".safetensors")
+        meta_path = path.with_suffix(".json")
+        for p in (path, meta_path):
+            if not p.exists():
+                raise GcrError(f"{p}: missing; a reward checkpoint is a .safetensors file with a .json beside it")
+        try:
+            meta = json.loads(meta_path.read_text())
+            state = load_file(str(path))
+        except Exception as e:  # corrupt JSON or safetensors
+            raise GcrError(f"{path}: unreadable reward checkpoint ({e}); use another checkpoint") from e
+        if meta.get("format") != "gcr-reward-1":
+            raise GcrError(f"{meta_path}: not a gcr reward checkpoint (format {meta.get('format')!r})")
+        model = cls(RewardModelConfig(**meta["config"]))
+        model.goals = state.pop("goals")
+        missing, unexpected = model.load_state_dict({**state, "goals": model.goals}, strict=False)
+        if missing or unexpected:
+            raise GcrError(f"{path}: weights do not match encoder {meta['config']['encoder']!r}: "
+                           f"missing {missing[:10]}, unexpected {unexpected[:10]}")
+        model.step = int(meta.get("step", 0))
+        return model.eval()

@@ -1,0 +1,227 @@
+"""Pre-train / fine-tune the GCR reward model on passive videos plus failed-episode negatives.
+
+One step: a VIP batch (o_0, g, o_t, o_{t+1}) from successful videos, goal pairs (g, g′) from two
+different successful videos, and negatives from the negative buffer, embedded in one forward
+pass. Periodic checkpoints (model, optimizer, sampler state) let ``resume`` continue exactly
+where a run stopped; a NaN loss stops the run, names the step and keeps the last good checkpoint.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gcr.errors import GcrError
+from gcr.reward.losses import GCRLossConfig, gcr_loss
+from gcr.reward.model import RewardModel, RewardModelConfig
+from gcr.reward.negatives import NegativeBuffer
+from gcr.reward.sampling import Video, VideoSampler
+
+#: The paper's learning rate is for a pretrained backbone; an encoder trained from scratch on a
+#: few demos needs a far larger one to move at all in a CPU-sized budget.
+LR_PRETRAINED = 1e-6
+LR_SCRATCH = 3e-4
+
+
+@dataclass
+class RewardTrainConfig:
+    model: RewardModelConfig = field(default_factory=RewardModelConfig)
+    loss: GCRLossConfig = field(default_factory=GCRLossConfig)
+    steps: int = 2000
+    batch_size: int = 32  # paper
+    weight_decay: float = 1e-3  # paper
+    lr: float | None = None  # None: LR_PRETRAINED with a pretrained backbone, else LR_SCRATCH
+    pretrained: bool = False
+    checkpoint_every: int = 250
+    log_every: int = 10
+    target_embodiment: str = "panda"
+    alpha: float = 0.95  # goals (and negatives) from the last 5% of a video
+    seed: int = 0
+    threads: int = 1
+
+    @property
+    def learning_rate(self) -> float:
+        return self.lr if self.lr is not None else (LR_PRETRAINED if self.pretrained else LR_SCRATCH)
+
+
+def _optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
+    """Adam state as flat tensors + JSON (no pickle in checkpoints)."""
+    sd = opt.state_dict()
+    tensors, scalars = {}, {}
+    for idx, st in sd["state"].items():
+        for k, v in st.items():
+            if torch.is_tensor(v):
+                tensors[f"{idx}.{k}"] = v.contiguous()
+            else:
+                scalars[f"{idx}.{k}"] = v
+    return tensors, {"param_groups": sd["param_groups"], "scalars": scalars}
+
+
+def _load_optimizer(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+    state: dict[int, dict] = {}
+    for key, v in tensors.items():
+        idx, name = key.split(".", 1)
+        state.setdefault(int(idx), {})[name] = v
+    for key, v in meta["scalars"].items():
+        idx, name = key.split(".", 1)
+        state.setdefault(int(idx), {})[name] = v
+    opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+
+
+class RewardTrainer:
+    def __init__(self, cfg: RewardTrainConfig, videos: list[Video], negatives: NegativeBuffer | None,
+                 out_dir: str | os.PathLike, model: RewardModel | None = None):
+        torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        self.cfg, self.out = cfg, Path(out_dir)
+        self.sampler = VideoSampler(videos, cfg.target_embodiment, cfg.alpha, seed=cfg.seed)
+        frame_shape = self.sampler.videos[0].frames.shape[1:]
+        size = cfg.model.image_size
+        if frame_shape != (size, size, 3):
+            raise GcrError(f"videos are {frame_shape[0]}x{frame_shape[1]} but the encoder is set for {size}x{size}; "
+                           f"pass --image-size {frame_shape[0]} or re-import the videos with --size {size}")
+        self.negatives = negatives
+        self.model = model or RewardModel(cfg.model)
+        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
+        self.gen = torch.Generator().manual_seed(cfg.seed)
+        self.neg_rng = np.random.default_rng(cfg.seed + 1)
+        self.history: list[dict] = []
+
+    # --- one step --------------------------------------------------------------------------
+    def step(self) -> dict[str, float]:
+        b = self.cfg.batch_size
+        vip = self.sampler.sample_vip(b)
+        parts = [vip["init"], vip["goal"], vip["t"], vip["t1"]]
+        use_pairs = self.cfg.loss.contrastive != "none" and len(self.sampler.videos) >= 2
+        if use_pairs:
+            parts += list(self.sampler.sample_goal_pairs(b))
+        n_neg = 0
+        if use_pairs and self.negatives is not None and len(self.negatives):
+            parts.append(self.negatives.sample(b, self.neg_rng))
+            n_neg = b
+        self.model.train()
+        emb = self.model.embed(np.concatenate(parts))
+        chunks = list(torch.split(emb, b))
+        e0, eg, et, et1 = chunks[:4]
+        g, g_pos = (chunks[4], chunks[5]) if use_pairs else (None, None)
+        g_neg = chunks[6] if n_neg else None
+        loss, stats = gcr_loss(e0, eg, et, et1, g, g_pos, g_neg, self.cfg.loss, self.gen)
+        if not torch.isfinite(loss):
+            raise FloatingPointError
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        self.model.step += 1
+        return {"step": self.model.step, "loss": float(loss.detach()), **{k: float(v) for k, v in stats.items()}}
+
+    # --- checkpoints -----------------------------------------------------------------------
+    def save(self, name: str = "latest") -> Path:
+        from safetensors.torch import save_file
+
+        ckpt = self.model.save(self.out / f"reward_{name}", extra={"train": _jsonable(asdict(self.cfg))})
+        tensors, meta = _optimizer_tensors(self.opt)
+        meta["sampler_rng"] = self.sampler.rng.bit_generator.state
+        meta["neg_rng"] = self.neg_rng.bit_generator.state
+        meta["torch_gen"] = self.gen.get_state().tolist()
+        opt_path = self.out / f"optim_{name}.safetensors"
+        save_file(tensors or {"_empty": torch.zeros(0)}, str(opt_path) + ".tmp")
+        os.replace(str(opt_path) + ".tmp", opt_path)
+        (self.out / f"optim_{name}.json").write_text(json.dumps(meta))
+        return ckpt
+
+    def resume(self, name: str = "latest") -> None:
+        from safetensors.torch import load_file
+
+        path = self.out / f"reward_{name}.safetensors"
+        if not path.exists():
+            raise GcrError(f"nothing to resume in {self.out}: {path.name} not found; start without --resume")
+        loaded = RewardModel.load(path)
+        self.model.goals, self.model.step = loaded.goals, loaded.step  # goals first: their size varies
+        self.model.load_state_dict(loaded.state_dict())
+        meta = json.loads((self.out / f"optim_{name}.json").read_text())
+        tensors = {k: v for k, v in load_file(str(self.out / f"optim_{name}.safetensors")).items() if k != "_empty"}
+        _load_optimizer(self.opt, tensors, meta)
+        self.sampler.rng.bit_generator.state = meta["sampler_rng"]
+        self.neg_rng.bit_generator.state = meta["neg_rng"]
+        self.gen.set_state(torch.tensor(meta["torch_gen"], dtype=torch.uint8))
+        hist = self.out / "reward_history.csv"
+        if hist.exists():
+            with open(hist) as f:
+                self.history = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)
+                                if float(row["step"]) <= self.model.step]
+
+    # --- the loop --------------------------------------------------------------------------
+    def train(self, progress: bool = True) -> dict:
+        self.out.mkdir(parents=True, exist_ok=True)
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=self.cfg.steps, initial=self.model.step, desc="reward", unit="step")
+        t0, start = time.time(), self.model.step
+        try:
+            while self.model.step < self.cfg.steps:
+                try:
+                    row = self.step()
+                except FloatingPointError:
+                    self._finish()
+                    raise GcrError(
+                        f"the reward loss became NaN/inf at step {self.model.step + 1}; stopped. The last good "
+                        f"checkpoint is {self.out / 'reward_latest.safetensors'}; lower --lr and --resume") from None
+                if row["step"] % self.cfg.log_every == 0 or row["step"] == self.cfg.steps:
+                    self.history.append(row)
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(loss=f"{row['loss']:.3f}")
+                if row["step"] % self.cfg.checkpoint_every == 0:
+                    self._goals_and_save()
+        finally:
+            if bar is not None:
+                bar.close()
+        self._goals_and_save()
+        self._finish()
+        steps = self.model.step - start
+        return {"steps": steps, "seconds": time.time() - t0, "final_loss": self.history[-1]["loss"] if self.history else None,
+                "checkpoint": str(self.out / "reward_latest.safetensors")}
+
+    def _goals_and_save(self) -> None:
+        self.model.set_goals(self.sampler.goal_frames())
+        self.save("latest")
+
+    def _finish(self) -> None:
+        if not self.history:
+            return
+        keys = sorted({k for row in self.history for k in row}, key=lambda k: (k != "step", k))
+        with open(self.out / "reward_history.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=keys)
+            w.writeheader()
+            w.writerows(self.history)
+        plot_history(self.history, self.out / "reward_loss.png")
+
+
+def plot_history(history: list[dict], path: Path) -> None:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7, 3.5), dpi=100)
+    ax = fig.add_subplot(1, 1, 1)
+    steps = [r["step"] for r in history]
+    for key in ("loss", "vip/td", "gcr/sc", "gcr/ic", "gcr/pos_sim", "gcr/neg_sim"):
+        if any(key in r for r in history):
+            ax.plot(steps, [r.get(key, np.nan) for r in history], label=key)
+    ax.set_xlabel("step")
+    ax.set_title("reward model training")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def _jsonable(d):
+    return json.loads(json.dumps(d, default=str))

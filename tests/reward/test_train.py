@@ -1,0 +1,102 @@
+import numpy as np
+import pytest
+import torch
+
+from gcr.errors import GcrError
+from gcr.reward.inspect import evaluate, inspect_checkpoint, roc_auc, spearman
+from gcr.reward.losses import GCRLossConfig
+from gcr.reward.model import RewardModelConfig
+from gcr.reward.negatives import NegativeBuffer
+from gcr.reward.train import RewardTrainConfig, RewardTrainer
+
+
+def _cfg(steps, contrastive="sc", **kw):
+    return RewardTrainConfig(model=RewardModelConfig(image_size=32, embed_dim=16),
+                             loss=GCRLossConfig(contrastive=contrastive), steps=steps, batch_size=16,
+                             checkpoint_every=10, log_every=1, **kw)
+
+
+def _negatives(bad):
+    buf = NegativeBuffer(1000, (32, 32, 3))
+    for v in bad:
+        buf.add_episode(v.frames, v.success)
+    return buf
+
+
+def test_metrics_by_hand():
+    assert roc_auc([0.9, 0.8], [0.1, 0.85]) == pytest.approx(0.75)
+    assert roc_auc([0.5], [0.5]) == pytest.approx(0.5)
+    assert spearman([0.1, 0.2, 0.3, 0.4]) == pytest.approx(1.0)
+    assert spearman([0.4, 0.3, 0.2, 0.1]) == pytest.approx(-1.0)
+
+
+def test_training_lowers_the_loss_and_separates_near_misses(tmp_path, toy_videos):
+    good, bad = toy_videos
+    trainer = RewardTrainer(_cfg(60), good, _negatives(bad), tmp_path)
+    result = trainer.train(progress=False)
+    losses = [r["loss"] for r in trainer.history]
+    assert np.mean(losses[-10:]) < np.mean(losses[:10])
+    assert (tmp_path / "reward_latest.safetensors").exists() and (tmp_path / "reward_loss.png").exists()
+    assert (tmp_path / "reward_history.csv").exists() and result["steps"] == 60
+    episodes = [{"frames": v.frames, "success": v.success, "kind": "expert" if v.success else "near_miss"}
+                for v in good + bad]
+    metrics = evaluate(trainer.model, episodes)
+    assert metrics["auc_success_vs_near_miss"] > 0.9
+    assert metrics["spearman_success"] > 0.5
+
+
+def test_resume_continues_exactly(tmp_path, toy_videos):
+    good, bad = toy_videos
+    straight = RewardTrainer(_cfg(20), good, _negatives(bad), tmp_path / "a")
+    straight.train(progress=False)
+    first = RewardTrainer(_cfg(10), good, _negatives(bad), tmp_path / "b")
+    first.train(progress=False)
+    resumed = RewardTrainer(_cfg(20), good, _negatives(bad), tmp_path / "b")
+    resumed.resume()
+    assert resumed.model.step == 10
+    resumed.train(progress=False)
+    for (k, a), b in zip(straight.model.state_dict().items(), resumed.model.state_dict().values()):
+        torch.testing.assert_close(a, b, msg=k)
+
+
+def test_nan_loss_stops_with_the_step_and_keeps_the_checkpoint(tmp_path, toy_videos, monkeypatch):
+    good, bad = toy_videos
+    trainer = RewardTrainer(_cfg(30), good, _negatives(bad), tmp_path)
+    original = trainer.model.embed
+
+    def poisoned(frames):  # the 13th training step goes bad
+        out = original(frames)
+        return out * float("nan") if trainer.model.training and trainer.model.step >= 12 else out
+
+    monkeypatch.setattr(trainer.model, "embed", poisoned)
+    with pytest.raises(GcrError, match="NaN/inf at step 13.*reward_latest"):
+        trainer.train(progress=False)
+    assert (tmp_path / "reward_latest.safetensors").exists()  # saved at step 10
+
+
+def test_bad_inputs(tmp_path, toy_videos):
+    good, bad = toy_videos
+    with pytest.raises(GcrError, match="no successful video"):
+        RewardTrainer(_cfg(5), bad, None, tmp_path)
+    with pytest.raises(GcrError, match="--image-size 32"):
+        RewardTrainer(RewardTrainConfig(model=RewardModelConfig(image_size=84)), good, None, tmp_path)
+    with pytest.raises(GcrError, match="nothing to resume"):
+        RewardTrainer(_cfg(5), good, None, tmp_path / "empty").resume()
+
+
+def test_inspect_writes_plots_and_summary(tmp_path, toy_videos):
+    from gcr.data.episode import Episode
+    from gcr.data.hdf5 import DatasetWriter
+
+    good, bad = toy_videos
+    trainer = RewardTrainer(_cfg(5), good, _negatives(bad), tmp_path / "run")
+    trainer.train(progress=False)
+    with DatasetWriter(tmp_path / "held.hdf5", task="toy") as w:
+        for v, kind in [(good[0], "expert"), (good[1], "expert"), (bad[0], "near_miss")]:
+            w.add(Episode(images={"front": v.frames}, task="toy", kind="video" if kind == "expert" else kind,
+                          success=v.success))
+    result = inspect_checkpoint(tmp_path / "run" / "reward_latest.safetensors", [tmp_path / "held.hdf5"],
+                                tmp_path / "insp")
+    for name in ("phi_curves.png", "embedding.png", "summary.md"):
+        assert (tmp_path / "insp" / name).exists()
+    assert 0.0 <= result["auc_success_vs_failed"] <= 1.0
