@@ -1,0 +1,120 @@
+"""Does the reward tell success from a near-miss? VIP-only vs GCR (SC) vs GCR (IC).
+
+    python benchmarks/reward_quality.py --tasks pick_cube,lift --seeds 3 --steps 300
+
+For each task: scripted demos (successes) and near-miss failures for training, a held-out set
+with other seeds for evaluation. Same encoder, steps and seeds for every variant; GCR variants
+get the training failures' final frames as negatives. Reports ROC AUC of the final-frame Φ
+(success vs near-miss) and Spearman(Φ, time) on held-out successes. Writes
+benchmarks/results/reward_quality.{md,csv,png}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gcr.data.collect import CollectConfig, collect
+from gcr.envs import EnvConfig
+from gcr.reward.inspect import episodes_from, evaluate
+from gcr.reward.losses import GCRLossConfig
+from gcr.reward.model import RewardModelConfig
+from gcr.reward.negatives import NegativeBuffer
+from gcr.reward.sampling import load_videos
+from gcr.reward.train import RewardTrainConfig, RewardTrainer
+
+OUT = Path(__file__).parent / "results"
+VARIANTS = {"VIP only": "none", "GCR (SC)": "sc", "GCR (IC)": "ic"}
+
+
+def ensure_data(task: str, data_dir: Path) -> tuple[Path, Path]:
+    paths = []
+    for split, seed, n_exp, n_miss in (("train", 0, 16, 8), ("test", 5000, 10, 10)):
+        path = data_dir / f"{task}_{split}.hdf5"
+        if not path.exists():
+            cfg = CollectConfig(task=task, expert=n_exp, near_miss=n_miss, seed=seed, env=EnvConfig(cameras=("front",)))
+            collect(cfg, str(path))
+        paths.append(path)
+    return paths[0], paths[1]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--tasks", default="pick_cube,lift")
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--data-dir", type=Path, default=Path("outputs/reward_quality"))
+    args = ap.parse_args()
+    OUT.mkdir(exist_ok=True)
+    args.data_dir.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for task in args.tasks.split(","):
+        train_path, test_path = ensure_data(task, args.data_dir)
+        videos = load_videos([train_path])
+        held_out = episodes_from([test_path])
+        for label, contrastive in VARIANTS.items():
+            for seed in range(args.seeds):
+                negatives = NegativeBuffer(20_000, videos[0].frames.shape[1:])
+                for v in videos:
+                    negatives.add_episode(v.frames, v.success)
+                cfg = RewardTrainConfig(model=RewardModelConfig(), loss=GCRLossConfig(contrastive=contrastive),
+                                        steps=args.steps, seed=seed, threads=args.threads,
+                                        checkpoint_every=args.steps, log_every=10)
+                run_dir = args.data_dir / "runs" / f"{task}_{contrastive}_{seed}"
+                trainer = RewardTrainer(cfg, videos, negatives, run_dir)
+                t0 = time.time()
+                trainer.train(progress=False)
+                seconds = time.time() - t0
+                m = evaluate(trainer.model, held_out)
+                row = {"task": task, "variant": label, "seed": seed, "steps": args.steps,
+                       "auc_near_miss": m["auc_success_vs_near_miss"], "spearman": m["spearman_success"],
+                       "phi_success": m["final_phi_success"], "phi_near_miss": m["final_phi"].get("near_miss", np.nan),
+                       "train_steps_per_s": args.steps / seconds}
+                print(row, flush=True)
+                rows.append(row)
+    with open(OUT / "reward_quality.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    lines = [f"`python benchmarks/reward_quality.py --tasks {args.tasks} --seeds {args.seeds} --steps {args.steps}` "
+             f"(small_conv encoder, 84x84 front camera, batch 32, lr 3e-4, {args.seeds} seeds; mean ± std).", "",
+             "| task | variant | ROC AUC success vs near-miss | Spearman Φ~time | final Φ success | final Φ near-miss | train steps/s |",
+             "|---|---|---|---|---|---|---|"]
+    summary = {}
+    for task in args.tasks.split(","):
+        for label in VARIANTS:
+            sel = [r for r in rows if r["task"] == task and r["variant"] == label]
+            get = lambda k: np.array([r[k] for r in sel], float)  # noqa: E731
+            summary[(task, label)] = get("auc_near_miss")
+            lines.append(f"| {task} | {label} | {get('auc_near_miss').mean():.3f} ± {get('auc_near_miss').std():.3f} | "
+                         f"{get('spearman').mean():.3f} ± {get('spearman').std():.3f} | {get('phi_success').mean():.3f} | "
+                         f"{get('phi_near_miss').mean():.3f} | {get('train_steps_per_s').mean():.2f} |")
+    (OUT / "reward_quality.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7, 3.5), dpi=100)
+    ax = fig.add_subplot(1, 1, 1)
+    tasks = args.tasks.split(",")
+    width = 0.25
+    for i, label in enumerate(VARIANTS):
+        vals = [summary[(t, label)] for t in tasks]
+        ax.bar(np.arange(len(tasks)) + i * width, [v.mean() for v in vals], width, yerr=[v.std() for v in vals],
+               label=label, capsize=3)
+    ax.set_xticks(np.arange(len(tasks)) + width, tasks)
+    ax.set_ylim(0, 1.05)
+    ax.axhline(0.5, color="gray", lw=0.8, ls="--")
+    ax.set_ylabel("ROC AUC, success vs near-miss")
+    ax.set_title("final-frame Φ on held-out episodes")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(OUT / "reward_quality.png")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,96 @@
+"""Reward-model speed on this machine: training steps/s (batch 32, GCR SC) and single-frame latency.
+
+    python benchmarks/reward_speed.py [--threads 2] [--encoders small_conv,resnet18]
+
+Writes benchmarks/results/reward_speed.md. Inference runs in fp32 (bf16 slows small-conv
+inference on this CPU); training is measured in fp32 and with bf16 autocast + channels_last.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gcr.reward.encoders import bf16_autocast, build_encoder, channels_last
+from gcr.reward.losses import GCRLossConfig, gcr_loss
+
+OUT = Path(__file__).parent / "results"
+SIZES = {"small_conv": 84, "resnet18": 84, "resnet50": 224, "clip_rn50": 224}
+
+
+def latency_ms(enc, size, n=20) -> float:
+    frame = np.random.default_rng(0).integers(0, 255, (1, size, size, 3), dtype=np.uint8)
+    enc.eval()
+    with torch.inference_mode():
+        for _ in range(3):
+            enc.embed(frame)
+        times = []
+        for _ in range(n):
+            t0 = time.perf_counter()
+            enc.embed(frame)
+            times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times))
+
+
+def train_steps_per_s(enc, size, bf16: bool, n=5, batch=32) -> float:
+    enc.train()
+    if bf16:
+        channels_last(enc)
+    opt = torch.optim.AdamW(enc.parameters(), lr=1e-4, weight_decay=1e-3)
+    frames = np.random.default_rng(0).integers(0, 255, (7 * batch, size, size, 3), dtype=np.uint8)
+    cfg = GCRLossConfig()
+
+    def step():
+        with bf16_autocast(bf16):
+            emb = enc.embed(frames)
+        chunks = torch.split(emb.float(), batch)
+        loss, _ = gcr_loss(*chunks[:4], chunks[4], chunks[5], chunks[6], cfg)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    step()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        step()
+    return n / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--encoders", default="small_conv,resnet18")
+    ap.add_argument("--latency-only", default="resnet50,clip_rn50")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    OUT.mkdir(exist_ok=True)
+    lines = [f"`python benchmarks/reward_speed.py --threads {args.threads}` (batch 32 = 224 frames per GCR step: "
+             "o_0, g, o_t, o_t+1, g, g', g_neg).", "",
+             "| encoder | input | params | 1-frame inference (fp32, 1 thread) | train steps/s fp32 | train steps/s bf16+channels_last |",
+             "|---|---|---|---|---|---|"]
+    names = args.encoders.split(",") + [e for e in args.latency_only.split(",") if e]
+    for name in names:
+        size = SIZES[name]
+        enc = build_encoder(name, embed_dim=128, image_size=size)
+        torch.set_num_threads(1)
+        lat = latency_ms(enc, size)
+        torch.set_num_threads(args.threads)
+        if name in args.encoders.split(","):
+            fp32 = train_steps_per_s(build_encoder(name, embed_dim=128, image_size=size), size, bf16=False)
+            bf16 = train_steps_per_s(build_encoder(name, embed_dim=128, image_size=size), size, bf16=True)
+            tr = f"{fp32:.2f} | {bf16:.2f}"
+        else:
+            tr = "– | –"
+        row = f"| {name} | {size}x{size} | {sum(p.numel() for p in enc.parameters()) / 1e6:.1f} M | {lat:.1f} ms | {tr} |"
+        print(row, flush=True)
+        lines.append(row)
+    (OUT / "reward_speed.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
