@@ -86,6 +86,8 @@ class ScriptedPolicy:
             dist = rng.uniform(0.06, 0.09) if self.mode == "miss_grasp" else rng.uniform(0.1, 0.16)
             self.miss = dist * np.array([np.cos(angle), np.sin(angle), 0.0])
         self.grasp_pos = None
+        self.reach_shift = np.zeros(3)
+        self._succeeded = False
         self._last_fingers = None
 
     # --- helpers --------------------------------------------------------------------------
@@ -139,6 +141,7 @@ class ScriptedPolicy:
     def act(self, env: GcrEnv) -> np.ndarray:
         if self.kind == "random":
             return self._random()
+        self._succeeded = env.sim_success()
         a = self._scripted(env.expert_state())
         self.phase_t += 1
         if self.action_noise:
@@ -165,12 +168,17 @@ class ScriptedPolicy:
             g = closed if self.phase in ("lift", "carry", "lower") else opened
             return self._goto(s, eef, g)
         miss = self.miss if self.mode == "miss_grasp" else np.zeros(3)
-        grasp = obj + miss + self.grasp_offset + np.array([0, 0, p.grasp_dz])
+        grasp = obj + miss + self.grasp_offset + self.reach_shift + np.array([0, 0, p.grasp_dz])
         if self.phase == "approach":
             target = grasp + np.array([0, 0, self.hover])
             err = target - eef
             yaw_ok = yaw is None or abs(_wrap(yaw - float(s["eef_yaw"][0]), p.yaw_period)) < 0.08
             if np.linalg.norm(err[:2]) < 0.008 and abs(err[2]) < 0.02 and yaw_ok:
+                self._next("descend")
+            elif self.phase_t > 30 and np.linalg.norm(err[:2]) < 0.03 and yaw_ok:
+                # The arm stalls at the edge of its workspace: grasp where it got to (a long handle
+                # or a cube still fits between the fingers).
+                self.reach_shift = self.reach_shift + np.array([err[0], err[1], 0.0]) * -1.0
                 self._next("descend")
             return self._goto(s, target, opened, yaw)
         if self.phase == "descend":
@@ -213,6 +221,11 @@ class ScriptedPolicy:
                 self._next("retreat", pause=False)
             return self._goto(s, eef, opened)
         if self.phase == "retreat":
+            if self.kind == "expert" and self.phase_t > 8 and not self._succeeded:
+                # The object missed its target (a nut resting on the peg's top, a can on the bin
+                # rim): pick it up again and retry instead of waiting out the episode.
+                self.grasp_pos, self.reach_shift = None, np.zeros(3)
+                self._next("approach", pause=False)
             return self._goto(s, self.release_pos + np.array([0, 0, 0.08]), opened)
         # hold: keep the object at the top of the lift
         return self._goto(s, np.array([hold[0], hold[1], top_z]), closed)
