@@ -32,12 +32,19 @@ class TaskPlan:
     close_steps: int = 3  # minimum steps to close/open the gripper
     quat_key: str = ""
     carry_key: str = ""  # expert_state key of the point to bring over place_pos (default: object_key)
+    miss_place: tuple[float, float] = (0.1, 0.16)  # near-miss: metres beside the target the object goes
+    miss_grasp: tuple[float, float] = (0.06, 0.09)  # near-miss: metres beside the object the fingers close
+    miss_place_angle: float | None = None  # direction of a misplacement (None: any); one the arm can reach
 
 
 PLANS = {
     "pick_cube": TaskPlan("cube_pos", 0.0, 0.16, False, metres_per_action=0.03, close_steps=4),
     "lift": TaskPlan("cube_pos", 0.0, 0.12, False, yaw_period=np.pi / 2, quat_key="cube_quat"),
-    "can": TaskPlan("Can_pos", 0.0, 0.16, True, place_dz=0.09),
+    # Can's success region is a whole quarter of the bin and the can is wide: a near-miss must
+    # land outside the one (towards the bin's other quarters, which the arm can reach) and
+    # close the fingers well clear of the other.
+    "can": TaskPlan("Can_pos", 0.0, 0.16, True, place_dz=0.09, miss_place=(0.2, 0.26), miss_grasp=(0.1, 0.13),
+                    miss_place_angle=-np.pi / 2),
     "stack": TaskPlan("cubeA_pos", 0.0, 0.1, True, place_dz=0.05, yaw_period=np.pi / 2, quat_key="cubeA_quat"),
     "square": TaskPlan("handle_pos", 0.0, 0.12, True, place_dz=0.03, yaw_period=2 * np.pi, quat_key="SquareNut_quat",
                          carry_key="SquareNut_pos"),
@@ -83,7 +90,9 @@ class ScriptedPolicy:
         if self.kind == "near_miss":
             self.mode = "miss_grasp" if (not self.plan.place or rng.random() < 0.5) else "miss_place"
             angle = rng.uniform(0, 2 * np.pi)
-            dist = rng.uniform(0.06, 0.09) if self.mode == "miss_grasp" else rng.uniform(0.1, 0.16)
+            if self.mode == "miss_place" and self.plan.miss_place_angle is not None:
+                angle = self.plan.miss_place_angle + rng.uniform(-0.3, 0.3)
+            dist = rng.uniform(*self.plan.miss_grasp) if self.mode == "miss_grasp" else rng.uniform(*self.plan.miss_place)
             self.miss = dist * np.array([np.cos(angle), np.sin(angle), 0.0])
         self.grasp_pos = None
         self.reach_shift = np.zeros(3)
