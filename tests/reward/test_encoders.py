@@ -1,5 +1,6 @@
 """Encoders: preprocessing that refuses ambiguous input, the public key layouts and sizes, speed."""
 
+import json
 import time
 
 import numpy as np
@@ -219,7 +220,8 @@ def test_clip_small_variant_forward_and_wrong_size():
 
 
 def test_build_encoder_names_and_errors():
-    assert set(ENCODERS) == {"small_conv", "resnet18", "resnet50", "clip_rn50"}
+    assert set(ENCODERS) == {"small_conv", "resnet18", "resnet34", "resnet50", "clip_rn50"}
+    assert build_encoder("resnet34", embed_dim=None).embed_dim == 512
     clip = build_encoder("clip_rn50", embed_dim=16, image_size=64)
     assert clip.embed_dim == 16 and clip.preprocess.crop == 64
     assert build_encoder("resnet50", embed_dim=128).fc.weight.shape == (128, 2048)
@@ -228,3 +230,17 @@ def test_build_encoder_names_and_errors():
     assert "clip_rn50" in str(err.value) and "resnet18" in str(err.value)
     with pytest.raises(GcrError, match="embed_dim"):
         build_encoder("small_conv", embed_dim=None)
+
+
+@pytest.mark.parametrize("enc", [SmallConv(embed_dim=8, image_size=32, channels=(4, 8), strides=(2, 2)),
+                                 ResNet(18, fc_out=8), CLIPResNet50(width=8, output_dim=16, input_resolution=64)])
+def test_spec_rebuilds_the_same_architecture(enc):
+    from gcr.reward.encoders import encoder_from_spec
+
+    back = encoder_from_spec(json.loads(json.dumps(enc.spec())), enc.preprocess)
+    assert back.load_state_dict(enc.state_dict()) is not None and back.preprocess == enc.preprocess
+    x = torch.zeros(1, 3, 64, 64) if isinstance(enc, CLIPResNet50) else torch.zeros(1, 3, 32, 32)
+    with torch.no_grad():
+        assert torch.equal(back.eval()(x), enc.eval()(x))
+    with pytest.raises(GcrError, match="unknown encoder kind"):
+        encoder_from_spec({"kind": "vit"})

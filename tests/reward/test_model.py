@@ -46,3 +46,26 @@ def test_checkpoint_round_trip_needs_no_training_code(tmp_path, toy_videos):
     (tmp_path / "bad.json").write_text("{}")
     with pytest.raises(GcrError, match="bad.safetensors"):
         RewardModel.load(tmp_path / "bad.safetensors")
+
+
+def test_pretrained_backbone_round_trips_without_the_original_file(tmp_path, toy_videos):
+    """A VIP-style ResNet (shapes read from its file) comes back from the reward checkpoint alone."""
+    import torch
+
+    from gcr.reward.checkpoints import load_pretrained
+    from gcr.reward.encoders import IMAGENET, ResNet
+
+    src = ResNet(18, fc_out=24)
+    torch.save({"vip": {f"module.convnet.{k}": v for k, v in src.state_dict().items()}}, tmp_path / "model.pt")
+    m = RewardModel(RewardModelConfig(image_size=32), encoder=load_pretrained(None, tmp_path / "model.pt"))
+    assert m.config.encoder == "resnet18" and m.config.embed_dim == 24
+    good, _ = toy_videos
+    m.set_goals(good[0].frames[-2:])
+    path = m.save(tmp_path / "ckpt")
+    (tmp_path / "model.pt").unlink()
+    back = RewardModel.load(path)
+    assert back.encoder.preprocess == IMAGENET and back.encoder.fc.out_features == 24
+    # The backbone resizes, so any frame size is accepted; Φ matches the saved model.
+    frames = good[1].frames
+    np.testing.assert_allclose(back.potential(frames), m.potential(frames), rtol=1e-5)
+    assert back.potential(np.zeros((2, 48, 40, 3), np.uint8)).shape == (2,)

@@ -100,3 +100,32 @@ def test_inspect_writes_plots_and_summary(tmp_path, toy_videos):
     for name in ("phi_curves.png", "embedding.png", "summary.md"):
         assert (tmp_path / "insp" / name).exists()
     assert 0.0 <= result["auc_success_vs_failed"] <= 1.0
+
+
+def test_random_shift_keeps_shape_and_moves_content():
+    from gcr.reward.train import random_shift
+
+    frames = np.zeros((64, 16, 16, 3), np.uint8)
+    frames[:, 6:10, 6:10] = 255
+    out = random_shift(frames, 4, np.random.default_rng(0))
+    assert out.shape == frames.shape and out.dtype == np.uint8
+    centres = {tuple(np.argwhere(o[..., 0] == 255).mean(0).round().astype(int)) for o in out}
+    assert len(centres) > 10  # shifted by different offsets
+    assert all(abs(c[0] - 7.5) <= 4.5 and abs(c[1] - 7.5) <= 4.5 for c in centres)
+    assert (out[..., 0] == 255).sum(axis=(1, 2)).min() == 16  # nothing cut off at pad 4 here
+
+
+def test_pretrained_backbone_trains_at_the_paper_lr(tmp_path, toy_videos):
+    from gcr.reward.encoders import ResNet
+    from gcr.reward.train import LR_PRETRAINED
+
+    torch.save({"r3m": {f"module.convnet.{k}": v for k, v in ResNet(18).state_dict().items()}}, tmp_path / "r3m.pt")
+    good, bad = toy_videos
+    cfg = _cfg(2, pretrained=str(tmp_path / "r3m.pt"))
+    assert cfg.learning_rate == LR_PRETRAINED
+    trainer = RewardTrainer(cfg, good, _negatives(bad), tmp_path / "run")
+    assert trainer.model.config.encoder == "resnet18" and trainer.model.config.embed_dim == 512
+    trainer.train(progress=False)
+    from gcr.reward.model import RewardModel
+
+    assert RewardModel.load(tmp_path / "run" / "reward_latest.safetensors").step == 2

@@ -37,6 +37,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         loss=GCRLossConfig(omega1=args.omega1, omega2=args.omega2, contrastive=args.loss),
         steps=args.steps, batch_size=args.batch_size, lr=args.lr, checkpoint_every=args.checkpoint_every,
         target_embodiment=args.target_embodiment, alpha=args.alpha, seed=args.seed, threads=args.threads,
+        pretrained=str(args.pretrained) if args.pretrained else None, pretrained_kind=args.pretrained_kind,
     )
     trainer = RewardTrainer(cfg, videos, negatives, args.out)
     if args.resume:
@@ -82,7 +83,13 @@ def add_reward_commands(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, help="default 3e-4 from scratch (the paper's 1e-6 is for pretrained backbones)")
     p.add_argument("--omega1", type=float, default=1.0, help="weight of the positive goal term (paper: 1)")
     p.add_argument("--omega2", type=float, default=1.0, help="weight of the negative goal term (paper: 1)")
-    p.add_argument("--encoder", default="small_conv", help="small_conv (CPU default), resnet18, resnet50, clip_rn50")
+    p.add_argument("--encoder", default="small_conv",
+                   help="small_conv (CPU default), resnet18, resnet34, resnet50, clip_rn50")
+    p.add_argument("--pretrained", type=Path, metavar="FILE",
+                   help="start the encoder from a VIP/LIV/R3M model.pt or a torchvision ResNet state dict you have "
+                        "(architecture read from the file; lr defaults to the paper's 1e-6)")
+    p.add_argument("--pretrained-kind", choices=("vip", "liv", "r3m", "torchvision"),
+                   help="format of --pretrained (default: detected from the file)")
     p.add_argument("--embed-dim", type=int, default=128)
     p.add_argument("--image-size", type=int, default=84)
     p.add_argument("--goal-mode", choices=("mean", "max", "single"), default="mean")

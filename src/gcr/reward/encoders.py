@@ -36,6 +36,7 @@ __all__ = [
     "Preprocess",
     "ResNet",
     "SMALL",
+    "encoder_from_spec",
     "SmallConv",
     "bf16_autocast",
     "build_encoder",
@@ -170,6 +171,14 @@ class Encoder(nn.Module):
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
 
+    def spec(self) -> dict:
+        """JSON-able architecture (``kind`` + constructor arguments); :func:`encoder_from_spec` rebuilds it.
+
+        A reward checkpoint stores this, so a backbone that came from a VIP/LIV file (whose shapes
+        were read from that file) loads again without it.
+        """
+        raise NotImplementedError(f"{type(self).__name__} has no spec()")
+
 
 def channels_last(encoder: Encoder) -> Encoder:
     """Conv training on CPU runs 2–4× faster in channels_last with bf16 autocast."""
@@ -219,7 +228,12 @@ class SmallConv(Encoder):
         self.grid = grid
         self.head = nn.Linear(c_in * grid * grid, embed_dim)
         self.norm = nn.LayerNorm(embed_dim)
+        self._args = {"embed_dim": embed_dim, "image_size": image_size, "channels": list(channels),
+                      "strides": list(strides)}
         _init_convs(self)
+
+    def spec(self) -> dict:
+        return {"kind": "small_conv", **self._args}
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         h = self.convs(x)
@@ -314,7 +328,11 @@ class ResNet(Encoder):
             setattr(self, f"layer{i + 1}", nn.Sequential(*stage))
         self.avgpool = nn.AdaptiveAvgPool2d(1)
         self.fc = nn.Linear(features, fc_out) if fc_out else nn.Identity()
+        self.fc_out = fc_out
         _init_convs(self)
+
+    def spec(self) -> dict:
+        return {"kind": "resnet", "depth": self.depth, "fc_out": self.fc_out, "name": self.name}
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
@@ -429,7 +447,12 @@ class CLIPResNet50(Encoder):
             setattr(self, f"layer{i + 1}", nn.Sequential(*stage))
         embed = width * 32
         self.attnpool = AttentionPool2d(spatial, embed, heads or embed // 64, output_dim)
+        self._args = {"width": width, "layers": list(layers), "output_dim": output_dim,
+                      "heads": heads or embed // 64, "input_resolution": input_resolution}
         _init_convs(self)
+
+    def spec(self) -> dict:
+        return {"kind": "clip_rn50", **self._args}
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.relu1(self.bn1(self.conv1(x)))
@@ -471,6 +494,7 @@ def _clip_rn50(embed_dim: int, image_size: int) -> Encoder:
 ENCODERS: dict[str, Callable[[int, int], Encoder]] = {
     "small_conv": _small_conv,
     "resnet18": _resnet(18),
+    "resnet34": _resnet(34),
     "resnet50": _resnet(50),
     "clip_rn50": _clip_rn50,
 }
@@ -493,3 +517,24 @@ def build_encoder(name: str, embed_dim: int | None = 128, image_size: int = 84) 
         raise GcrError(f"image_size must be at least 8 pixels, got {image_size}")
     return ENCODERS[name](embed_dim, image_size)
 
+
+
+def encoder_from_spec(spec: dict, preprocess: Preprocess | dict | None = None) -> Encoder:
+    """The architecture :meth:`Encoder.spec` describes, freshly initialised, with ``preprocess``."""
+    spec = dict(spec)
+    kind = spec.pop("kind", None)
+    if isinstance(preprocess, dict):
+        preprocess = Preprocess(**preprocess)
+    if kind == "small_conv":
+        enc = SmallConv(spec["embed_dim"], spec["image_size"], tuple(spec["channels"]), tuple(spec["strides"]))
+    elif kind == "resnet":
+        enc = ResNet(spec["depth"], fc_out=spec.get("fc_out"), name=spec.get("name"))
+    elif kind == "clip_rn50":
+        enc = CLIPResNet50(spec["width"], tuple(spec["layers"]), spec["output_dim"], spec.get("heads"),
+                           spec["input_resolution"])
+    else:
+        raise GcrError(f"unknown encoder kind {kind!r} in a checkpoint spec; expected small_conv, resnet or clip_rn50 "
+                       "(the checkpoint was written by a newer gcr?)")
+    if preprocess is not None:
+        enc.preprocess = preprocess
+    return enc

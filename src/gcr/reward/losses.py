@@ -48,6 +48,7 @@ class GCRLossConfig:
     omega1: float = 1.0  # weight of the positive (goal-goal) term
     omega2: float = 1.0  # weight of the negative (goal-failure) term
     contrastive: str = "sc"  # "sc" (simple contrastive), "ic" (InfoNCE) or "none" (VIP only)
+    value_scale: float | None = None  # V = value_scale·S; None: LIV's 1/(1 − γ)
 
     def __post_init__(self):
         if not 0.0 < self.gamma < 1.0:
@@ -76,9 +77,13 @@ def log_mean_exp(x: torch.Tensor, dim: int | None = None) -> torch.Tensor:
     return torch.logsumexp(x, dim=dim) - math.log(x.shape[dim])
 
 
-def _td_exponent(e_t, e_next, e_goal, gamma: float) -> torch.Tensor:
-    """−(r + γ·V(o_{t+1}; g) − V(o_t; g)) with r = −1."""
-    scale = 1.0 / (1.0 - gamma)
+def _value_scale(gamma: float, value_scale: float | None) -> float:
+    return 1.0 / (1.0 - gamma) if value_scale is None else float(value_scale)
+
+
+def _td_exponent(e_t, e_next, e_goal, gamma: float, value_scale: float | None = None) -> torch.Tensor:
+    """−(r + γ·V(o_{t+1}; g) − V(o_t; g)) with r = −1 and V = value_scale·S."""
+    scale = _value_scale(gamma, value_scale)
     v_t = scale * cosine(e_t, e_goal)
     v_next = scale * cosine(e_next, e_goal)
     return -(-1.0 + gamma * v_next - v_t)
@@ -92,6 +97,7 @@ def vip_loss(
     gamma: float = 0.98,
     num_negatives: int = 3,
     generator: torch.Generator | None = None,
+    value_scale: float | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """L_T: VIP's temporal loss in LIV's cosine form; all inputs are (B, D) embeddings.
 
@@ -103,12 +109,13 @@ def vip_loss(
         raise ValueError(
             f"vip_loss takes four (B, D) tensors of one shape, got {[tuple(x.shape) for x in (e_init, e_goal, e_t, e_next)]}"
         )
-    init_term = -cosine(e_init, e_goal).mean()  # (1 − γ)·E[−V(o_0; g)] = −E[S(o_0, g)]
-    td_term = log_mean_exp(_td_exponent(e_t, e_next, e_goal, gamma))
+    k = _value_scale(gamma, value_scale)
+    init_term = -(1.0 - gamma) * k * cosine(e_init, e_goal).mean()  # (1 − γ)·E[−V(o_0; g)]
+    td_term = log_mean_exp(_td_exponent(e_t, e_next, e_goal, gamma, k))
     neg_terms = []
     for _ in range(num_negatives):
         perm = torch.randperm(e_t.shape[0], generator=generator, device=e_t.device)
-        neg_terms.append(log_mean_exp(_td_exponent(e_t[perm], e_next[perm], e_goal, gamma)))
+        neg_terms.append(log_mean_exp(_td_exponent(e_t[perm], e_next[perm], e_goal, gamma, k)))
     neg_term = torch.stack(neg_terms).sum() if neg_terms else torch.zeros((), device=e_t.device)
     loss = init_term + td_term + neg_term
     return loss, {"vip/init": init_term.detach(), "vip/td": td_term.detach(), "vip/negatives": neg_term.detach()}
@@ -151,7 +158,8 @@ def gcr_loss(
     Without negatives (an empty negative buffer at the start of a run) the contrastive term
     keeps only its positive part, −ω1·S(g, g′).
     """
-    loss, stats = vip_loss(e_init, e_goal, e_t, e_next, config.gamma, config.num_negatives, generator)
+    loss, stats = vip_loss(e_init, e_goal, e_t, e_next, config.gamma, config.num_negatives, generator,
+                           config.value_scale)
     if config.contrastive == "none" or g is None or g_pos is None:
         return loss, stats
     if g_neg is None or g_neg.numel() == 0:

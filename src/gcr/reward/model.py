@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +42,8 @@ class RewardModel(torch.nn.Module):
         super().__init__()
         from gcr.reward.encoders import build_encoder
 
+        if encoder is not None:  # e.g. a VIP/LIV backbone: the config follows what was loaded
+            config = replace(config, encoder=encoder.name, embed_dim=encoder.embed_dim)
         self.config = config
         self.encoder = encoder if encoder is not None else build_encoder(
             config.encoder, embed_dim=config.embed_dim, image_size=config.image_size)
@@ -49,11 +51,19 @@ class RewardModel(torch.nn.Module):
         self.step = 0
 
     # --- embeddings ------------------------------------------------------------------------
+    def accepts(self, frame_shape: tuple[int, ...]) -> bool:
+        """Encoders that resize (pretrained backbones) take any size; the others their trained size."""
+        if len(frame_shape) != 3 or frame_shape[-1] != 3:
+            return False
+        if getattr(self.encoder.preprocess, "resize", None) is not None:
+            return True
+        return tuple(frame_shape[:2]) == (self.config.image_size,) * 2
+
     def embed(self, frames) -> torch.Tensor:
         """Unit-norm embeddings (B, D) of uint8 (B, H, W, 3) frames."""
         shape = tuple(np.shape(frames))
         size = self.config.image_size
-        if len(shape) != 4 or shape[1:] != (size, size, 3):
+        if len(shape) != 4 or not self.accepts(shape[1:]):
             raise GcrError(f"reward model {self.config.encoder!r} takes uint8 frames of shape (B, {size}, {size}, 3), "
                            f"got {shape}; resize the frames (e.g. collect with --image-size {size})")
         return F.normalize(self.encoder.embed(frames).float(), dim=-1)
@@ -94,7 +104,8 @@ class RewardModel(torch.nn.Module):
         path.parent.mkdir(parents=True, exist_ok=True)
         pre = getattr(self.encoder, "preprocess", None)
         meta = {"format": "gcr-reward-1", "gcr_version": __version__, "config": asdict(self.config),
-                "step": self.step, "preprocess": asdict(pre) if pre is not None else None, **(extra or {})}
+                "step": self.step, "preprocess": asdict(pre) if pre is not None else None,
+                "encoder_spec": self.encoder.spec(), **(extra or {})}
         tensors = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}
         for p, data in ((path, None), (path.with_suffix(".json"), json.dumps(meta, indent=2))):
             tmp = p.with_name(p.name + ".tmp")
@@ -121,7 +132,13 @@ class RewardModel(torch.nn.Module):
             raise GcrError(f"{path}: unreadable reward checkpoint ({e}); use another checkpoint") from e
         if meta.get("format") != "gcr-reward-1":
             raise GcrError(f"{meta_path}: not a gcr reward checkpoint (format {meta.get('format')!r})")
-        model = cls(RewardModelConfig(**meta["config"]))
+        from gcr.reward.encoders import encoder_from_spec
+
+        config = RewardModelConfig(**meta["config"])
+        encoder = None
+        if meta.get("encoder_spec"):
+            encoder = encoder_from_spec(meta["encoder_spec"], meta.get("preprocess"))
+        model = cls(config, encoder=encoder)
         model.goals = state.pop("goals")
         missing, unexpected = model.load_state_dict({**state, "goals": model.goals}, strict=False)
         if missing or unexpected:

@@ -38,11 +38,18 @@ class RewardTrainConfig:
     batch_size: int = 32  # paper
     weight_decay: float = 1e-3  # paper
     lr: float | None = None  # None: LR_PRETRAINED with a pretrained backbone, else LR_SCRATCH
-    pretrained: bool = False
+    #: A VIP / LIV / R3M / torchvision file to start the encoder from (``model.encoder`` None or
+    #: the architecture it holds); sets the paper's fine-tuning lr unless ``lr`` is given.
+    pretrained: str | None = None
+    pretrained_kind: str | None = None  # vip / liv / r3m / torchvision; None detects it
     checkpoint_every: int = 250
     log_every: int = 10
     target_embodiment: str = "panda"
     alpha: float = 0.95  # goals (and negatives) from the last 5% of a video
+    #: Random-shift augmentation (DrQ's: pad by this many edge pixels, crop back) on every frame
+    #: of a step; 0 turns it off. From scratch on a few demos, it is what stops the contrastive
+    #: term from memorising where each training cube sits.
+    augment_shift: int = 4
     seed: int = 0
     threads: int = 1
 
@@ -82,16 +89,22 @@ class RewardTrainer:
         torch.manual_seed(cfg.seed)
         self.cfg, self.out = cfg, Path(out_dir)
         self.sampler = VideoSampler(videos, cfg.target_embodiment, cfg.alpha, seed=cfg.seed)
+        if model is None and cfg.pretrained:
+            from gcr.reward.checkpoints import load_pretrained
+
+            name = cfg.model.encoder if cfg.model.encoder != "small_conv" else None
+            model = RewardModel(cfg.model, encoder=load_pretrained(name, cfg.pretrained, cfg.pretrained_kind))
+        self.model = model or RewardModel(cfg.model)
         frame_shape = self.sampler.videos[0].frames.shape[1:]
         size = cfg.model.image_size
-        if frame_shape != (size, size, 3):
+        if not self.model.accepts(frame_shape):
             raise GcrError(f"videos are {frame_shape[0]}x{frame_shape[1]} but the encoder is set for {size}x{size}; "
                            f"pass --image-size {frame_shape[0]} or re-import the videos with --size {size}")
         self.negatives = negatives
-        self.model = model or RewardModel(cfg.model)
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
         self.gen = torch.Generator().manual_seed(cfg.seed)
         self.neg_rng = np.random.default_rng(cfg.seed + 1)
+        self.aug_rng = np.random.default_rng(cfg.seed + 2)
         self.history: list[dict] = []
 
     # --- one step --------------------------------------------------------------------------
@@ -107,7 +120,10 @@ class RewardTrainer:
             parts.append(self.negatives.sample(b, self.neg_rng))
             n_neg = b
         self.model.train()
-        emb = self.model.embed(np.concatenate(parts))
+        frames = np.concatenate(parts)
+        if self.cfg.augment_shift:
+            frames = random_shift(frames, self.cfg.augment_shift, self.aug_rng)
+        emb = self.model.embed(frames)
         chunks = list(torch.split(emb, b))
         e0, eg, et, et1 = chunks[:4]
         g, g_pos = (chunks[4], chunks[5]) if use_pairs else (None, None)
@@ -129,6 +145,7 @@ class RewardTrainer:
         tensors, meta = _optimizer_tensors(self.opt)
         meta["sampler_rng"] = self.sampler.rng.bit_generator.state
         meta["neg_rng"] = self.neg_rng.bit_generator.state
+        meta["aug_rng"] = self.aug_rng.bit_generator.state
         meta["torch_gen"] = self.gen.get_state().tolist()
         opt_path = self.out / f"optim_{name}.safetensors"
         save_file(tensors or {"_empty": torch.zeros(0)}, str(opt_path) + ".tmp")
@@ -150,6 +167,8 @@ class RewardTrainer:
         _load_optimizer(self.opt, tensors, meta)
         self.sampler.rng.bit_generator.state = meta["sampler_rng"]
         self.neg_rng.bit_generator.state = meta["neg_rng"]
+        if "aug_rng" in meta:
+            self.aug_rng.bit_generator.state = meta["aug_rng"]
         self.gen.set_state(torch.tensor(meta["torch_gen"], dtype=torch.uint8))
         hist = self.out / "reward_history.csv"
         if hist.exists():
@@ -204,6 +223,16 @@ class RewardTrainer:
             w.writeheader()
             w.writerows(self.history)
         plot_history(self.history, self.out / "reward_loss.png")
+
+
+def random_shift(frames: np.ndarray, pad: int, rng: np.random.Generator) -> np.ndarray:
+    """Each (H, W, 3) frame padded by ``pad`` edge pixels and cropped back at a random offset."""
+    n, h, w, _ = frames.shape
+    padded = np.pad(frames, ((0, 0), (pad, pad), (pad, pad), (0, 0)), mode="edge")
+    oy, ox = rng.integers(0, 2 * pad + 1, size=(2, n))
+    rows = (oy[:, None] + np.arange(h))[:, :, None]
+    cols = (ox[:, None] + np.arange(w))[:, None, :]
+    return padded[np.arange(n)[:, None, None], rows, cols]
 
 
 def plot_history(history: list[dict], path: Path) -> None:
