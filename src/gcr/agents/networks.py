@@ -1,0 +1,251 @@
+"""Networks of the SAC family: a batched critic ensemble, a tanh-Gaussian actor, observation encoders.
+
+The critic ensemble holds every member's weights in one (E, in, out) tensor and runs all of
+them with one batched matmul per layer: ten small MLPs as ten Python calls spend most of
+their time in dispatch, not arithmetic (see ``benchmarks/agents.py`` for the measured gap).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from gcr.agents.config import ObsSpec, SACConfig
+from gcr.errors import GcrError
+
+LOG2 = math.log(2.0)
+
+
+# --- plain MLP (actor) -------------------------------------------------------------------------
+
+
+def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int | None = None) -> nn.Sequential:
+    """Dense → LayerNorm → tanh per hidden layer (SERL's choice; LayerNorm keeps high-UTD critics stable)."""
+    layers: list[nn.Module] = []
+    for h in hidden:
+        layers += [nn.Linear(in_dim, h), nn.LayerNorm(h), nn.Tanh()]
+        in_dim = h
+    if out_dim is not None:
+        layers.append(nn.Linear(in_dim, out_dim))
+    return nn.Sequential(*layers)
+
+
+# --- the batched ensemble ----------------------------------------------------------------------
+
+
+class EnsembleLinear(nn.Module):
+    """E independent Linear layers as one (E, in, out) weight; each member initialised like nn.Linear."""
+
+    def __init__(self, members: int, in_features: int, out_features: int):
+        super().__init__()
+        self.members, self.in_features, self.out_features = members, in_features, out_features
+        bound = 1.0 / math.sqrt(in_features)  # nn.Linear's default (kaiming_uniform, a=√5)
+        self.weight = nn.Parameter(torch.empty(members, in_features, out_features).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(members, 1, out_features).uniform_(-bound, bound))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, in) shared by all members, or (E, B, in) per member → (E, B, out)."""
+        if x.dim() == 2:
+            return torch.matmul(x, self.weight) + self.bias
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class EnsembleLayerNorm(nn.Module):
+    def __init__(self, members: int, features: int):
+        super().__init__()
+        self.features = features
+        self.weight = nn.Parameter(torch.ones(members, 1, features))
+        self.bias = nn.Parameter(torch.zeros(members, 1, features))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.layer_norm(x, (self.features,)) * self.weight + self.bias
+
+
+class EnsembleCritic(nn.Module):
+    """E Q-functions Q_i(s, a) → (E, B); each member is Dense → LayerNorm → tanh, …, Dense(1)."""
+
+    def __init__(self, members: int, in_dim: int, hidden: tuple[int, ...]):
+        super().__init__()
+        self.members = members
+        layers: list[nn.Module] = []
+        for h in hidden:
+            layers += [EnsembleLinear(members, in_dim, h), EnsembleLayerNorm(members, h), nn.Tanh()]
+            in_dim = h
+        layers.append(EnsembleLinear(members, in_dim, 1))
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([features, action], dim=-1)).squeeze(-1)
+
+
+class LoopCritic(nn.Module):
+    """The same ensemble as E separate nn.Modules called in a Python loop.
+
+    Only for ``benchmarks/agents.py`` and the equivalence test: it is what the batched
+    ensemble replaces.
+    """
+
+    def __init__(self, members: int, in_dim: int, hidden: tuple[int, ...]):
+        super().__init__()
+        self.members = members
+        self.nets = nn.ModuleList(mlp(in_dim, hidden, 1) for _ in range(members))
+
+    def forward(self, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([features, action], dim=-1)
+        return torch.stack([net(x).squeeze(-1) for net in self.nets])
+
+    @classmethod
+    def from_ensemble(cls, ens: EnsembleCritic) -> "LoopCritic":
+        """A loop critic holding exactly the ensemble's weights (member i ↔ nets[i])."""
+        lins = [m for m in ens.net if isinstance(m, EnsembleLinear)]
+        norms = [m for m in ens.net if isinstance(m, EnsembleLayerNorm)]
+        hidden = tuple(lin.out_features for lin in lins[:-1])
+        out = cls(ens.members, lins[0].in_features, hidden)
+        with torch.no_grad():
+            for i, net in enumerate(out.nets):
+                dense = [m for m in net if isinstance(m, nn.Linear)]
+                lns = [m for m in net if isinstance(m, nn.LayerNorm)]
+                for d, lin in zip(dense, lins):
+                    d.weight.copy_(lin.weight[i].T)
+                    d.bias.copy_(lin.bias[i, 0])
+                for ln, en in zip(lns, norms):
+                    ln.weight.copy_(en.weight[i, 0])
+                    ln.bias.copy_(en.bias[i, 0])
+        return out
+
+
+# --- actor -------------------------------------------------------------------------------------
+
+
+class TanhGaussianActor(nn.Module):
+    """π(a|s) = tanh(N(μ(s), σ(s))): bounded actions in [-1, 1] with an exact log-density."""
+
+    def __init__(self, in_dim: int, action_dim: int, hidden: tuple[int, ...], log_std_min: float, log_std_max: float):
+        super().__init__()
+        self.trunk = mlp(in_dim, hidden)
+        self.head = nn.Linear(hidden[-1] if hidden else in_dim, 2 * action_dim)
+        self.log_std_min, self.log_std_max = log_std_min, log_std_max
+
+    def dist_params(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, log_std = self.head(self.trunk(features)).chunk(2, dim=-1)
+        return mean, log_std.clamp(self.log_std_min, self.log_std_max)
+
+    def forward(self, features: torch.Tensor, generator: torch.Generator | None = None,
+                deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """(action, log π(action|s)); the sample is reparameterised, so gradients flow through it."""
+        mean, log_std = self.dist_params(features)
+        if deterministic:
+            u = mean
+        else:
+            noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+            u = mean + noise * log_std.exp()
+        normal_lp = (-0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        # log(1 − tanh(u)²) = 2·(log 2 − u − softplus(−2u)), stable for large |u|.
+        squash = (2.0 * (LOG2 - u - F.softplus(-2.0 * u))).sum(-1)
+        return torch.tanh(u), normal_lp - squash
+
+
+# --- observation encoders ----------------------------------------------------------------------
+
+
+def random_shift(images: torch.Tensor, pad: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """DrQ's augmentation on uint8 (B, H, W, C): replicate-pad by ``pad`` and crop a random H×W window.
+
+    Done as one gather with clamped indices (clamping an index *is* replicate padding), so no
+    padded copy is made and no Python loop runs per image.
+    """
+    if pad <= 0:
+        return images
+    b, h, w = images.shape[:3]
+    dev = images.device
+    shift = torch.randint(0, 2 * pad + 1, (b, 2), generator=generator, device=dev if generator is None else generator.device)
+    shift = shift.to(dev)
+    rows = (torch.arange(h, device=dev)[None] + shift[:, :1] - pad).clamp_(0, h - 1)  # (B, H)
+    cols = (torch.arange(w, device=dev)[None] + shift[:, 1:] - pad).clamp_(0, w - 1)  # (B, W)
+    bidx = torch.arange(b, device=dev)[:, None, None]
+    return images[bidx, rows[:, :, None], cols[:, None, :]]
+
+
+class StateEncoder(nn.Module):
+    """proprio ⊕ privileged object state, unchanged: the MLPs' first LayerNorm does the scaling."""
+
+    def __init__(self, spec: ObsSpec):
+        super().__init__()
+        self.spec = spec
+        self.out_dim = spec.proprio_dim + spec.privileged_dim
+        if self.out_dim == 0:
+            raise GcrError("a state agent needs proprio and/or privileged dims > 0 in its ObsSpec")
+
+    def forward(self, obs: dict, augment: bool = False, generator: torch.Generator | None = None) -> torch.Tensor:
+        parts = [obs[k] for k in ("proprio", "privileged") if getattr(self.spec, f"{k}_dim")]
+        return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
+
+
+class PixelEncoder(nn.Module):
+    """One conv encoder per camera → bottleneck (Linear → LayerNorm → tanh), joined by proprio.
+
+    The small conv trains from scratch (through the critic only; the actor sees detached
+    features). With ``pretrained_encoder`` a loaded backbone is frozen and runs under no_grad,
+    and only its bottleneck trains.
+    """
+
+    def __init__(self, spec: ObsSpec, config: SACConfig):
+        super().__init__()
+        from gcr.reward.encoders import build_encoder, channels_last
+
+        if not spec.cameras:
+            raise GcrError("a pixel (DrQ) agent needs cameras in its ObsSpec, e.g. cameras=('front', 'wrist')")
+        self.spec, self.pad, self.bf16 = spec, config.augment_pad, config.bf16
+        self.frozen = config.pretrained_encoder is not None
+        backbones, necks = {}, {}
+        for cam in spec.cameras:
+            if self.frozen:
+                from gcr.reward.checkpoints import load_pretrained
+
+                enc = load_pretrained(None, config.pretrained_encoder)
+                for p in enc.parameters():
+                    p.requires_grad_(False)
+            else:
+                enc = build_encoder(config.encoder, embed_dim=config.image_features * 2, image_size=spec.image_size)
+            if self.bf16:
+                channels_last(enc)
+            backbones[cam] = enc
+            necks[cam] = nn.Sequential(nn.Linear(enc.embed_dim, config.image_features),
+                                       nn.LayerNorm(config.image_features), nn.Tanh())
+        self.backbones, self.necks = nn.ModuleDict(backbones), nn.ModuleDict(necks)
+        self.out_dim = config.image_features * len(spec.cameras) + spec.proprio_dim
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        if self.frozen:  # BatchNorm statistics of a frozen backbone must not drift
+            for b in self.backbones.values():
+                b.eval()
+        return self
+
+    def forward(self, obs: dict, augment: bool = False, generator: torch.Generator | None = None) -> torch.Tensor:
+        from gcr.reward.encoders import bf16_autocast
+
+        feats = []
+        for cam in self.spec.cameras:
+            frames = obs["images"][cam]
+            if augment:
+                frames = random_shift(frames, self.pad, generator)
+            enc = self.backbones[cam]
+            x = enc.preprocess(frames)
+            if self.bf16:
+                x = x.contiguous(memory_format=torch.channels_last)
+            ctx = torch.no_grad() if self.frozen else contextlib.nullcontext()
+            with ctx, bf16_autocast(self.bf16 and torch.is_grad_enabled(), x.device.type):
+                h = enc(x)
+            feats.append(self.necks[cam](h.float()))
+        if self.spec.proprio_dim:
+            feats.append(obs["proprio"])
+        return torch.cat(feats, dim=-1)
+
+
+def build_obs_encoder(spec: ObsSpec, config: SACConfig) -> nn.Module:
+    return PixelEncoder(spec, config) if config.observation == "pixels" else StateEncoder(spec)

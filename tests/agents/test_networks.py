@@ -1,0 +1,70 @@
+import math
+
+import numpy as np
+import torch
+
+from gcr.agents.networks import EnsembleCritic, LoopCritic, TanhGaussianActor, random_shift
+
+
+def test_batched_ensemble_equals_a_loop_of_modules_forward_and_backward():
+    torch.manual_seed(0)
+    ens = EnsembleCritic(5, 7 + 2, (16, 16))
+    loop = LoopCritic.from_ensemble(ens)
+    x, a = torch.randn(8, 7), torch.randn(8, 2)
+    q_ens, q_loop = ens(x, a), loop(x, a)
+    assert q_ens.shape == (5, 8)
+    torch.testing.assert_close(q_ens, q_loop, rtol=1e-5, atol=1e-5)
+    # Members are independent: each member's output has its own gradient.
+    q_ens[2].sum().backward()
+    lin0 = ens.net[0]
+    assert lin0.weight.grad[2].abs().sum() > 0 and lin0.weight.grad[[0, 1, 3, 4]].abs().sum() == 0
+    q_loop[2].sum().backward()
+    torch.testing.assert_close(lin0.weight.grad[2].T, loop.nets[2][0].weight.grad, rtol=1e-4, atol=1e-6)
+
+
+def test_members_start_different():
+    ens = EnsembleCritic(4, 6, (8,))
+    w = ens.net[0].weight
+    assert not torch.allclose(w[0], w[1])
+
+
+def test_tanh_gaussian_log_prob_matches_torch_distributions():
+    torch.manual_seed(0)
+    actor = TanhGaussianActor(6, 3, (32, 32), -10.0, 2.0)
+    feats = torch.randn(64, 6)
+    g = torch.Generator().manual_seed(3)
+    a, logp = actor(feats, g)
+    assert a.shape == (64, 3) and logp.shape == (64,) and a.abs().max() <= 1.0
+    mean, log_std = actor.dist_params(feats)
+    base = torch.distributions.Normal(mean, log_std.exp())
+    u = torch.atanh(a.clamp(-1 + 1e-6, 1 - 1e-6))
+    ref = (base.log_prob(u) - torch.log1p(-torch.tanh(u) ** 2 + 1e-12)).sum(-1)
+    ok = a.abs().max(-1).values < 0.999  # atanh loses precision at the edges
+    torch.testing.assert_close(logp[ok], ref[ok], rtol=1e-3, atol=1e-3)
+    det, _ = actor(feats, deterministic=True)
+    torch.testing.assert_close(det, torch.tanh(mean))
+    assert math.isfinite(float(logp.detach().sum()))
+
+
+def test_random_shift_keeps_shape_and_translates_content():
+    img = torch.zeros(6, 12, 12, 3, dtype=torch.uint8)
+    img[:, 5, 5] = 255  # one bright pixel in the middle
+    g = torch.Generator().manual_seed(0)
+    out = random_shift(img, 4, g)
+    assert out.shape == img.shape and out.dtype == torch.uint8
+    for i in range(6):
+        ys, xs = torch.nonzero(out[i, :, :, 0], as_tuple=True)
+        assert len(ys) == 1 and abs(int(ys[0]) - 5) <= 4 and abs(int(xs[0]) - 5) <= 4
+    moved = [tuple(torch.nonzero(out[i, :, :, 0])[0].tolist()) for i in range(6)]
+    assert len(set(moved)) > 1  # each image gets its own shift
+    assert torch.equal(random_shift(img, 0, g), img)
+
+
+def test_random_shift_replicates_edges():
+    img = torch.arange(10, dtype=torch.uint8).view(1, 1, 10, 1).expand(200, 10, 10, 3).contiguous()
+    out = random_shift(img, 4, torch.Generator().manual_seed(1)).numpy()
+    # Every row is the original row shifted by s in [-4, 4] with its end values repeated.
+    for row in out[:, 0, :, 0]:
+        s = int(row[5]) - 5
+        np.testing.assert_array_equal(row, np.clip(np.arange(10) + s, 0, 9))
+    assert len({int(r[5]) for r in out[:, 0, :, 0]}) == 9
