@@ -1,0 +1,85 @@
+"""Entry point of a supervised role: ``python -m gcr.runtime.launch NAME`` (spec in $GCR_ROLE_SPEC).
+
+Sets the thread budget before the role imports torch, turns SIGTERM into ``ctx.stop_event``,
+and stops the role if the supervisor disappears (a new session shields roles from the
+terminal's Ctrl-C, so an orphan would otherwise run on forever).
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import json
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+
+from gcr.errors import GcrError
+from gcr.runtime.supervisor import SPEC_ENV, RoleContext, thread_env
+
+ORPHAN_GRACE_S = 10.0
+
+
+def resolve(target: str) -> Callable:
+    """The function named by ``"package.module:fn"`` or ``"path/to/file.py:fn"``."""
+    module_name, _, fn_name = target.rpartition(":")
+    if module_name.endswith(".py") or os.sep in module_name:
+        path = os.path.abspath(module_name)
+        spec = importlib.util.spec_from_file_location(f"gcr_role_{abs(hash(path)):x}", path)
+        if spec is None or spec.loader is None:
+            raise GcrError(f"cannot load role file {path}")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = module
+        spec.loader.exec_module(module)
+    else:
+        module = importlib.import_module(module_name)
+    try:
+        return getattr(module, fn_name)
+    except AttributeError:
+        raise GcrError(f"role target {target!r}: {module_name} has no function {fn_name!r}") from None
+
+
+def _watch_parent(parent: int, ctx: RoleContext) -> None:
+    while os.getppid() == parent:
+        time.sleep(1.0)
+    logging.getLogger(__name__).error("role %r: supervisor (pid %d) is gone; stopping", ctx.name, parent)
+    ctx.stop_event.set()
+    time.sleep(ORPHAN_GRACE_S)
+    os._exit(1)
+
+
+def main(argv: list[str] | None = None) -> int:
+    raw = os.environ.get(SPEC_ENV)
+    if not raw:
+        print(f"gcr.runtime.launch: ${SPEC_ENV} is not set; roles are started by gcr.runtime.Supervisor",
+              file=sys.stderr)
+        return 2
+    spec = json.loads(raw)
+    threads = int(spec["threads"])
+    for var, value in thread_env(threads).items():
+        os.environ.setdefault(var, value)
+    ctx = RoleContext(spec["name"], int(spec["incarnation"]), threads)
+    logging.basicConfig(level=os.environ.get("GCR_LOG_LEVEL", "INFO"),
+                        format=f"%(asctime)s {ctx.name}[%(process)d] %(levelname)s %(name)s: %(message)s")
+    signal.signal(signal.SIGTERM, lambda *_: ctx.stop_event.set())
+    parent = int(spec.get("supervisor_pid") or 0)
+    if parent and os.getppid() == parent:
+        threading.Thread(target=_watch_parent, args=(parent, ctx), daemon=True, name="gcr-parent-watch").start()
+    fn = resolve(spec["target"])
+    if "torch" in sys.modules:  # only pay torch's import if the role uses it
+        torch = sys.modules["torch"]
+        torch.set_num_threads(int(os.environ.get("GCR_TORCH_THREADS", threads)))
+        try:
+            torch.set_num_interop_threads(1)
+        except RuntimeError:
+            pass  # already fixed by earlier parallel work
+    result = fn(ctx, **spec.get("kwargs", {}))
+    return result if isinstance(result, int) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

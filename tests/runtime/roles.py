@@ -1,0 +1,73 @@
+"""Role functions the runtime tests start as subprocesses (by file path: tests are not a package)."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+from gcr.runtime import HeartbeatSender, ReliableReceiver
+
+
+def record_env(ctx, out: str, crash_first: bool = True, use_torch: bool = False) -> int:
+    """Write the thread budget this process got; crash (exit 3) on the first incarnation."""
+    info = {var: os.environ.get(var) for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "GCR_TORCH_THREADS")}
+    info["incarnation"] = ctx.incarnation
+    if use_torch and ctx.incarnation > 0:
+        import torch
+
+        info["torch_threads"] = torch.get_num_threads()
+    with open(out, "a") as f:
+        f.write(json.dumps(info) + "\n")
+    if crash_first and ctx.incarnation == 0:
+        sys.exit(3)
+    while not ctx.wait(0.05):
+        pass
+    return 0
+
+
+def beat(ctx, address: str, interval: float = 0.1) -> int:
+    with HeartbeatSender(address, "beater", interval=interval, status=lambda: {"incarnation": ctx.incarnation}):
+        while not ctx.wait(0.05):
+            pass
+    return 0
+
+
+def _stored(out: Path) -> dict[str, tuple[str, int]]:
+    """What earlier incarnations stored: the receiver's resume state. Drops a torn last line."""
+    if not out.exists():
+        return {}
+    text = out.read_text()
+    if text and not text.endswith("\n"):
+        text = text[: text.rfind("\n") + 1]
+        out.write_text(text)
+    resume: dict[str, tuple[str, int]] = {}
+    for line in text.splitlines():
+        sender, epoch, seq = line.split()
+        if sender not in resume or resume[sender][0] != epoch or int(seq) > resume[sender][1]:
+            resume[sender] = (epoch, int(seq))
+    return resume
+
+
+def receive(ctx, address: str, address_file: str, out: str, delay: float = 0.0) -> int:
+    """Store every item's (sender, epoch, seq) in ``out`` before acknowledging it, like a replay buffer."""
+    out_path, addr_path = Path(out), Path(address_file)
+    if addr_path.exists():
+        address = addr_path.read_text()  # a restart binds the port its predecessor had
+    rx = ReliableReceiver(address, auto_ack=False, resume=_stored(out_path), ack_interval=0.2)
+    if not addr_path.exists():
+        tmp = addr_path.with_suffix(".tmp")
+        tmp.write_text(rx.address)
+        tmp.rename(addr_path)
+    with rx, open(out_path, "a") as f:
+        while not ctx.should_stop():
+            items = rx.recv_many(50, timeout=0.05)
+            if not items:
+                continue
+            f.write("".join(f"{d.sender} {d.epoch} {d.seq}\n" for d in items))
+            f.flush()
+            rx.ack(items)
+            if delay:
+                ctx.wait(delay)
+    return 0

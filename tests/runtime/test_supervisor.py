@@ -1,0 +1,65 @@
+"""Supervisor: roles start with a thread budget, a crash is detected by exit code, rejoin restarts it."""
+
+import json
+import time
+from pathlib import Path
+
+import pytest
+
+from gcr.errors import GcrError
+from gcr.runtime import RoleSpec, Supervisor, thread_env
+
+ROLES = Path(__file__).with_name("roles.py")
+
+
+def _records(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+
+
+def test_crashed_role_is_reported_and_restarted(tmp_path):
+    out = tmp_path / "env.jsonl"
+    exits = []
+    spec = RoleSpec("reward_learner", f"{ROLES}:record_env", {"out": str(out), "use_torch": True}, threads=2)
+    with Supervisor([spec], log_dir=tmp_path / "logs", on_exit=exits.append, grace_s=5) as sup:
+        sup.start()
+        ex = sup.wait("reward_learner", timeout=20)  # the first incarnation exits with code 3
+        assert ex.returncode == 3 and not ex.expected and "exited with code 3" in ex.describe()
+        assert not sup.running("reward_learner") and sup.status()["reward_learner"]["returncode"] == 3
+
+        sup.rejoin("reward_learner")
+        deadline = time.monotonic() + 30
+        while len(_records(out)) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert sup.running("reward_learner") and sup.status()["reward_learner"]["incarnation"] == 1
+        assert sup.poll() == []  # nothing new died
+        codes = sup.stop("reward_learner")  # SIGTERM → the role's stop_event → clean exit
+        assert codes == {"reward_learner": 0}
+        assert [e.expected for e in sup.poll()] == []  # stop() reports through its return value
+    first, second = _records(out)
+    assert first["incarnation"] == 0 and second["incarnation"] == 1
+    for rec in (first, second):
+        assert rec["OMP_NUM_THREADS"] == "2" and rec["MKL_NUM_THREADS"] == "2" and rec["GCR_TORCH_THREADS"] == "2"
+    assert second["torch_threads"] == 2
+    assert exits == []  # on_exit is called by poll(), and wait() reported the crash itself
+
+
+def test_poll_reports_an_unexpected_death_once(tmp_path):
+    exits = []
+    spec = RoleSpec("actor", f"{ROLES}:record_env", {"out": str(tmp_path / "env.jsonl"), "crash_first": False})
+    with Supervisor([spec], on_exit=exits.append, grace_s=2) as sup:
+        sup.start()
+        sup.kill("actor")
+        assert [e.returncode for e in sup.poll()] == [-9] and sup.poll() == []
+        assert len(exits) == 1 and "SIGKILL" in exits[0].describe()
+        pid = sup.rejoin("actor")
+        assert sup.running("actor") and sup.pid("actor") == pid
+
+
+def test_specs_are_validated():
+    with pytest.raises(GcrError, match="must be 'package.module:function'"):
+        RoleSpec("x", "no_colon")
+    with pytest.raises(GcrError, match="JSON"):
+        RoleSpec("x", "m:f", {"model": object()})
+    with pytest.raises(GcrError, match="unknown role"):
+        Supervisor().rejoin("ghost")
+    assert thread_env(1)["OMP_NUM_THREADS"] == "1"
