@@ -47,11 +47,16 @@ class EnsembleLinear(nn.Module):
         self.weight = nn.Parameter(torch.empty(members, in_features, out_features).uniform_(-bound, bound))
         self.bias = nn.Parameter(torch.empty(members, 1, out_features).uniform_(-bound, bound))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, in) shared by all members, or (E, B, in) per member → (E, B, out)."""
+    def forward(self, x: torch.Tensor, members: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, in) shared by all members, or (E', B, in) per member → (E', B, out).
+
+        ``members`` runs only those members (their weight slices are gathered, nothing else is
+        computed): the target needs 2 of 10 critics.
+        """
+        w, b = (self.weight, self.bias) if members is None else (self.weight[members], self.bias[members])
         if x.dim() == 2:
-            return torch.matmul(x, self.weight) + self.bias
-        return torch.baddbmm(self.bias, x, self.weight)
+            return torch.baddbmm(b, x.expand(w.shape[0], *x.shape), w)
+        return torch.baddbmm(b, x, w)
 
 
 class EnsembleLayerNorm(nn.Module):
@@ -61,8 +66,9 @@ class EnsembleLayerNorm(nn.Module):
         self.weight = nn.Parameter(torch.ones(members, 1, features))
         self.bias = nn.Parameter(torch.zeros(members, 1, features))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.layer_norm(x, (self.features,)) * self.weight + self.bias
+    def forward(self, x: torch.Tensor, members: torch.Tensor | None = None) -> torch.Tensor:
+        w, b = (self.weight, self.bias) if members is None else (self.weight[members], self.bias[members])
+        return torch.addcmul(b, F.layer_norm(x, (self.features,)), w)  # one pass for the affine
 
 
 class EnsembleCritic(nn.Module):
@@ -78,8 +84,12 @@ class EnsembleCritic(nn.Module):
         layers.append(EnsembleLinear(members, in_dim, 1))
         self.net = nn.Sequential(*layers)
 
-    def forward(self, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return self.net(torch.cat([features, action], dim=-1)).squeeze(-1)
+    def forward(self, features: torch.Tensor, action: torch.Tensor, members: torch.Tensor | None = None) -> torch.Tensor:
+        """(E, B) Q-values, or (len(members), B) for the chosen members only."""
+        x = torch.cat([features, action], dim=-1)
+        for layer in self.net:
+            x = layer(x) if isinstance(layer, nn.Tanh) else layer(x, members)
+        return x.squeeze(-1)
 
 
 class LoopCritic(nn.Module):
@@ -94,9 +104,10 @@ class LoopCritic(nn.Module):
         self.members = members
         self.nets = nn.ModuleList(mlp(in_dim, hidden, 1) for _ in range(members))
 
-    def forward(self, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def forward(self, features: torch.Tensor, action: torch.Tensor, members: torch.Tensor | None = None) -> torch.Tensor:
         x = torch.cat([features, action], dim=-1)
-        return torch.stack([net(x).squeeze(-1) for net in self.nets])
+        nets = self.nets if members is None else [self.nets[int(i)] for i in members]
+        return torch.stack([net(x).squeeze(-1) for net in nets])
 
     @classmethod
     def from_ensemble(cls, ens: EnsembleCritic) -> "LoopCritic":

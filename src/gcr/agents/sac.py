@@ -172,19 +172,23 @@ class SACAgent:
         return {k: (SACAgent._slice(v, sl) if isinstance(v, dict) else v[sl]) for k, v in b.items()}
 
     # --- the learning steps ----------------------------------------------------------------------
-    def _subsample_min(self, q: torch.Tensor) -> torch.Tensor:
-        """Min over ``critic_subsample`` distinct critics, drawn without replacement: (E, B) → (B,)."""
+    def _target_members(self) -> torch.Tensor:
+        """``critic_subsample`` distinct critic ids, drawn without replacement."""
         members = torch.randperm(self.config.num_critics, generator=self.generator, device=self.device)
         members = members[: self.config.critic_subsample]
         self.last_target_members = members.tolist()
-        return q.index_select(0, members).min(0).values
+        return members
 
     @torch.no_grad()
     def target_q(self, b: dict, next_obs_aug: dict | None = None) -> torch.Tensor:
-        """r + γ(1 − terminated)·min_{subsample} Q_target(s′, a′), a′ ~ π(·|s′)."""
+        """r + γ(1 − terminated)·min_{subsample} Q_target(s′, a′), a′ ~ π(·|s′).
+
+        Only the drawn target critics are evaluated (2 of 10 by default), not all of them.
+        """
         nxt = next_obs_aug if next_obs_aug is not None else b["next_obs"]
         next_a, next_logp = self.actor(self.encoder(nxt), self.generator)
-        q = self._subsample_min(self.target_critic(self.target_encoder(nxt), next_a))
+        members = self._target_members()
+        q = self.target_critic(self.target_encoder(nxt), next_a, members).min(0).values
         if self.config.backup_entropy:
             q = q - self.log_alpha.exp() * next_logp
         return b["reward"] + b["discount"] * q
