@@ -15,6 +15,9 @@ def test_defaults_are_the_papers_table():
 
 def test_presets_and_round_trip():
     assert SACConfig.preset("drq").observation == "pixels"
+    import torch
+
+    assert SACConfig.preset("auto").observation == ("pixels" if torch.cuda.is_available() else "state")
     assert SACConfig.preset("rlpd").demo_fraction == 0.5 and SACConfig.preset("rlpd").observation == "state"
     c = SACConfig.preset("rlpd_drq", num_critics=2, reward="shaped")
     assert SACConfig.from_dict(c.to_dict()) == c

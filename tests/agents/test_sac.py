@@ -223,3 +223,22 @@ def test_device_argument(state_spec):
     if not torch.cuda.is_available():
         with pytest.raises(GcrError, match="CUDA"):
             SACAgent(state_spec, SACConfig(**SMALL), device="cuda")
+
+
+def test_drq_with_a_frozen_pretrained_resnet(tmp_path, obs_factory, batch_factory):
+    from gcr.agents import ObsSpec
+    from gcr.reward.encoders import ResNet
+
+    path = tmp_path / "resnet18.pt"
+    torch.save(ResNet(18).state_dict(), path)  # a torchvision-layout file, as a user would have
+    spec = ObsSpec(action_dim=2, proprio_dim=3, cameras=("front",), image_size=16)
+    cfg = SACConfig.preset("drq", hidden_dims=(16,), batch_size=2, utd=1, image_features=8, pretrained_encoder=str(path))
+    agent = SACAgent(spec, cfg, seed=0)
+    backbone, neck = agent.encoder.backbones["front"], agent.encoder.necks["front"]
+    assert not any(p.requires_grad for p in backbone.parameters())
+    assert not backbone.training  # BatchNorm statistics stay frozen too
+    b0, n0 = params(backbone), params(neck)
+    assert agent.update(batch_factory(spec, 2))["skipped"] == 0.0
+    assert torch.equal(b0, params(backbone)) and not torch.equal(n0, params(neck))
+    with pytest.raises(GcrError, match="no such file|missing|not"):
+        SACAgent(spec, cfg.replace(pretrained_encoder=str(tmp_path / "none.pt")))

@@ -16,7 +16,7 @@ from gcr.reward.shaping import ShapingConfig
 
 OBSERVATIONS = ("state", "pixels")
 REWARDS = ("sparse", "shaped")
-PRESETS = ("state", "drq", "rlpd", "rlpd_drq")
+PRESETS = ("auto", "state", "drq", "rlpd", "rlpd_drq")
 
 
 @dataclass(frozen=True)
@@ -195,7 +195,10 @@ class SACConfig:
     @classmethod
     def preset(cls, name: str, **changes) -> "SACConfig":
         """``state`` (SAC on proprio + object state), ``drq`` (pixels), ``rlpd`` / ``rlpd_drq``
-        (the same with half of every batch from demonstrations)."""
+        (the same with half of every batch from demonstrations); ``auto`` is ``drq`` where CUDA
+        is available and ``state`` on a CPU-only machine."""
+        if name == "auto":
+            name = "drq" if default_observation() == "pixels" else "state"
         base = {"state": {}, "drq": {"observation": "pixels"}, "rlpd": {"demo_fraction": 0.5},
                 "rlpd_drq": {"observation": "pixels", "demo_fraction": 0.5}}
         if name not in base:
