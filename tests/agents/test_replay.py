@@ -164,8 +164,9 @@ def test_nonfinite_transitions_are_counted_and_never_sampled(state_spec, obs_fac
     assert np.isfinite(b["action"]).all() and np.isfinite(b["next_obs"]["proprio"]).all()
 
 
-def test_inserts_from_a_thread_while_another_samples(state_spec, obs_factory):
-    buf = ReplayBuffer(state_spec, capacity=500, seed=0)
+@pytest.mark.parametrize("capacity", [500, 40])  # 40: the writer keeps overwriting the rows being sampled
+def test_inserts_from_a_thread_while_another_samples(pixel_spec, obs_factory, capacity):
+    buf = ReplayBuffer(pixel_spec, capacity=capacity, seed=0)
     run_episode(buf, obs_factory, 0, 5)
     errors, stop = [], threading.Event()
 
@@ -186,6 +187,7 @@ def test_inserts_from_a_thread_while_another_samples(state_spec, obs_factory):
         samples += 1
     th.join()
     assert not errors and buf.total_added == 605 and samples >= 5
+    assert_consistent(buf.sample(64))
 
 
 def test_bytes_per_transition_for_two_84px_cameras():

@@ -14,9 +14,11 @@ batch, so refreshing Φ after a reward-model update is :meth:`ReplayBuffer.set_p
 never a rewrite of stored rewards.
 
 Threads. Every public method takes one lock, so an actor thread may insert while a learner
-thread samples; inserts copy one step's frames and take microseconds, a sample of 1024
-transitions of two 84×84 cameras holds the lock for a few milliseconds (the gather), and
-:meth:`save` holds it for the whole write.
+thread samples. Inserts copy one step's frames and take microseconds. A sample picks rows and
+copies the small fields under the lock, then gathers the images (tens of MB for 1024
+transitions of two 84×84 cameras) outside it; a writer marks a slot's id invalid before it
+touches the slot, so rows overwritten during the gather are detected and redrawn. :meth:`save`
+holds the lock for the whole write.
 """
 
 from __future__ import annotations
@@ -110,6 +112,8 @@ class ReplayBuffer:
                            "raise the capacity or add shorter episodes")
         ids = self._written + np.arange(n, dtype=np.int64)
         slots = ids % self.capacity
+        # Invalidate first: a sampler copying these images outside the lock sees the id change.
+        self._frame_id[slots] = -1
         lost = self._valid[slots]
         self._num_valid -= int(lost.sum())
         self._valid[slots] = False
@@ -279,6 +283,24 @@ class ReplayBuffer:
         shaped-reward learner needs. Keys: obs, next_obs (dicts of images/proprio/privileged),
         action, reward (sparse R), phi, phi_next, terminated, truncated, success, ids.
         """
+        batch = self._sample_locked(n, require_phi)
+        if not self._images:
+            return batch
+        # The image gather (most of a pixel batch's bytes) runs outside the lock so that inserts
+        # are not held up; rows whose frames were overwritten meanwhile are redrawn under it.
+        slots, nslots = batch.pop("_slots")
+        for key, sl in (("obs", slots), ("next_obs", nslots)):
+            batch[key]["images"] = {c: a[sl] for c, a in self._images.items()}
+        with self._lock:
+            torn = (self._frame_id[slots] != batch["ids"]) | (self._frame_id[nslots] != batch["_next_ids"])
+            if torn.any():
+                redo = self._sample_locked(int(torn.sum()), require_phi, images=True)
+                redo.pop("_slots")
+                _assign_rows(batch, redo, np.flatnonzero(torn))
+        batch.pop("_next_ids")
+        return batch
+
+    def _sample_locked(self, n: int, require_phi: bool, images: bool = False) -> dict:
         with self._lock:
             mask = self._valid
             if require_phi:
@@ -291,9 +313,9 @@ class ReplayBuffer:
                                f"({self._num_valid} stored); add steps (or label Φ with set_phi) before sampling")
             slots = valid[self._rng.integers(0, len(valid), n)]
             nslots = self._next_id[slots] % self.capacity
-            return {
-                "obs": self._gather_obs(slots),
-                "next_obs": self._gather_obs(nslots),
+            batch = {
+                "obs": self._gather_obs(slots, images),
+                "next_obs": self._gather_obs(nslots, images),
                 "action": self._action[slots],
                 "reward": self._reward[slots],
                 "phi": self._phi[slots],
@@ -303,9 +325,13 @@ class ReplayBuffer:
                 "success": self._success[slots],
                 "ids": self._frame_id[slots],
             }
+            if self._images:
+                batch["_slots"] = (slots, nslots)
+                batch["_next_ids"] = self._frame_id[nslots]
+            return batch
 
-    def _gather_obs(self, slots: np.ndarray) -> dict:
-        out: dict = {"images": {c: a[slots] for c, a in self._images.items()}}
+    def _gather_obs(self, slots: np.ndarray, images: bool = True) -> dict:
+        out: dict = {"images": {c: a[slots] for c, a in self._images.items()} if images else {}}
         if self.spec.proprio_dim:
             out["proprio"] = self._proprio[slots]
         if self.spec.privileged_dim:
@@ -385,6 +411,14 @@ class ReplayBuffer:
         buf._open = {k: int(v) for k, v in meta["open"]}
         buf._rng.bit_generator.state = meta["rng"]
         return buf
+
+
+def _assign_rows(batch: dict, redo: dict, rows: np.ndarray) -> None:
+    for k, v in redo.items():
+        if isinstance(v, dict):
+            _assign_rows(batch[k], v, rows)
+        else:
+            batch[k][rows] = v
 
 
 def _batch1(obs: dict) -> dict:
