@@ -1,10 +1,12 @@
 """Does the reward tell success from a near-miss? VIP-only vs GCR (SC) vs GCR (IC).
 
-    python benchmarks/reward_quality.py --tasks pick_cube,lift --seeds 3 --steps 300
+    python benchmarks/reward_quality.py --tasks lift,pick_cube --seeds 3 --steps 200
 
 For each task: scripted demos (successes) and near-miss failures for training, a held-out set
 with other seeds for evaluation. Same encoder, steps and seeds for every variant; GCR variants
-get the training failures' final frames as negatives. Reports ROC AUC of the final-frame Φ
+get the training failures' final frames as negatives. Goals and negatives are the frames after
+``--alpha`` 0.8 of an episode: the scripted episodes stop ~10 steps after success (~35 frames),
+so this gives about as many goal frames per video as the paper's 5% of a 100–400-step one. Reports ROC AUC of the final-frame Φ
 (success vs near-miss) and Spearman(Φ, time) on held-out successes. Writes
 benchmarks/results/reward_quality.{md,csv,png}.
 """
@@ -31,10 +33,18 @@ OUT = Path(__file__).parent / "results"
 VARIANTS = {"VIP only": "none", "GCR (SC)": "sc", "GCR (IC)": "ic"}
 
 
+#: (experts, near-misses) per split. Pick cube's cube is a few pixels wide, so its encoder needs
+#: more episodes than Lift's to stop keying on the arm's pose.
+SPLITS = {"lift": {"train": (16, 8), "test": (20, 20)}, "pick_cube": {"train": (40, 40), "test": (20, 20)}}
+SEEDS = {"train": 200, "test": 5000}
+
+
 def ensure_data(task: str, data_dir: Path) -> tuple[Path, Path]:
     paths = []
-    for split, seed, n_exp, n_miss in (("train", 0, 16, 8), ("test", 5000, 10, 10)):
-        path = data_dir / f"{task}_{split}.hdf5"
+    for split in ("train", "test"):
+        n_exp, n_miss = SPLITS.get(task, SPLITS["pick_cube"])[split]
+        seed = SEEDS[split]
+        path = data_dir / f"{task}_{split}_{n_exp}_{n_miss}.hdf5"
         if not path.exists():
             cfg = CollectConfig(task=task, expert=n_exp, near_miss=n_miss, seed=seed, env=EnvConfig(cameras=("front",)))
             collect(cfg, str(path))
@@ -44,11 +54,13 @@ def ensure_data(task: str, data_dir: Path) -> tuple[Path, Path]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--tasks", default="pick_cube,lift")
+    ap.add_argument("--tasks", default="lift,pick_cube")
     ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--alpha", type=float, default=0.8)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--data-dir", type=Path, default=Path("outputs/reward_quality"))
+    ap.add_argument("--tag", default="", help="suffix for the result files (reward_quality<tag>.md)")
     args = ap.parse_args()
     OUT.mkdir(exist_ok=True)
     args.data_dir.mkdir(parents=True, exist_ok=True)
@@ -59,11 +71,11 @@ def main() -> None:
         held_out = episodes_from([test_path])
         for label, contrastive in VARIANTS.items():
             for seed in range(args.seeds):
-                negatives = NegativeBuffer(20_000, videos[0].frames.shape[1:])
+                negatives = NegativeBuffer(20_000, videos[0].frames.shape[1:], alpha=args.alpha)
                 for v in videos:
                     negatives.add_episode(v.frames, v.success)
                 cfg = RewardTrainConfig(model=RewardModelConfig(), loss=GCRLossConfig(contrastive=contrastive),
-                                        steps=args.steps, seed=seed, threads=args.threads,
+                                        steps=args.steps, seed=seed, threads=args.threads, alpha=args.alpha,
                                         checkpoint_every=args.steps, log_every=10)
                 run_dir = args.data_dir / "runs" / f"{task}_{contrastive}_{seed}"
                 trainer = RewardTrainer(cfg, videos, negatives, run_dir)
@@ -77,12 +89,16 @@ def main() -> None:
                        "train_steps_per_s": args.steps / seconds}
                 print(row, flush=True)
                 rows.append(row)
-    with open(OUT / "reward_quality.csv", "w", newline="") as f:
+    with open(OUT / f"reward_quality{args.tag}.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    lines = [f"`python benchmarks/reward_quality.py --tasks {args.tasks} --seeds {args.seeds} --steps {args.steps}` "
-             f"(small_conv encoder, 84x84 front camera, batch 32, lr 3e-4, {args.seeds} seeds; mean ± std).", "",
+    sizes = ", ".join(f"{t}: train {SPLITS[t]['train'][0]} experts + {SPLITS[t]['train'][1]} near-misses, held-out "
+                      f"{SPLITS[t]['test'][0]} + {SPLITS[t]['test'][1]}" for t in args.tasks.split(",") if t in SPLITS)
+    tag = f" --tag {args.tag}" if args.tag else ""
+    lines = [f"`python benchmarks/reward_quality.py --tasks {args.tasks} --seeds {args.seeds} --steps {args.steps}{tag}` "
+             f"(small_conv encoder from scratch, 84x84 front camera, batch 32, lr 3e-4, alpha {args.alpha}, "
+             f"{args.seeds} seeds; mean ± std; {sizes}).", "",
              "| task | variant | ROC AUC success vs near-miss | Spearman Φ~time | final Φ success | final Φ near-miss | train steps/s |",
              "|---|---|---|---|---|---|---|"]
     summary = {}
@@ -94,7 +110,7 @@ def main() -> None:
             lines.append(f"| {task} | {label} | {get('auc_near_miss').mean():.3f} ± {get('auc_near_miss').std():.3f} | "
                          f"{get('spearman').mean():.3f} ± {get('spearman').std():.3f} | {get('phi_success').mean():.3f} | "
                          f"{get('phi_near_miss').mean():.3f} | {get('train_steps_per_s').mean():.2f} |")
-    (OUT / "reward_quality.md").write_text("\n".join(lines) + "\n")
+    (OUT / f"reward_quality{args.tag}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     from matplotlib.figure import Figure
 
@@ -113,7 +129,7 @@ def main() -> None:
     ax.set_title("final-frame Φ on held-out episodes")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(OUT / "reward_quality.png")
+    fig.savefig(OUT / f"reward_quality{args.tag}.png")
 
 
 if __name__ == "__main__":

@@ -109,9 +109,13 @@ def test_gcr_loss_composes_and_handles_an_empty_negative_buffer():
     e = _vip_case()
     g, g_pos, g_neg = torch.tensor([[1.0, 0.0]]), torch.tensor([[0.0, 1.0]]), torch.tensor([[1.0, 1.0]])
     vip, _ = vip_loss(*e, num_negatives=0)
+    # One k for every term: LIV's 50 by default, so the SC term is 50·(−0 + 1/√2).
     total, stats = gcr_loss(*e, g, g_pos, g_neg, GCRLossConfig(num_negatives=0, contrastive="sc"))
-    assert total.item() == pytest.approx(vip.item() + SQ, rel=1e-6)
+    assert total.item() == pytest.approx(vip.item() + 50 * SQ, rel=1e-6)
     assert stats["gcr/neg_sim"].item() == pytest.approx(SQ, rel=1e-6)
+    vip1, _ = vip_loss(*e, num_negatives=0, scale=1.0)
+    total1, _ = gcr_loss(*e, g, g_pos, g_neg, GCRLossConfig(num_negatives=0, contrastive="sc", value_scale=1.0))
+    assert total1.item() == pytest.approx(vip1.item() + SQ, rel=1e-6)
     empty, _ = gcr_loss(*e, g, g_pos, torch.empty(0, 2), GCRLossConfig(num_negatives=0, contrastive="ic"))
     assert empty.item() == pytest.approx(vip.item(), rel=1e-6)  # S(g, g') = 0: positive term is 0
     only_vip, _ = gcr_loss(*e, g, g_pos, g_neg, GCRLossConfig(num_negatives=0, contrastive="none"))
@@ -143,3 +147,25 @@ def test_vip_training_orders_frames_by_time():
     ranks = torch.argsort(torch.argsort(phi)).float()
     spearman = torch.corrcoef(torch.stack([ranks, torch.arange(T).float()]))[0, 1]
     assert spearman > 0.8 and 0.0 <= phi.min() and phi.max() <= 1.0
+
+
+def test_paper_eq1_without_livs_scale_does_not_order_frames():
+    """Why the default k is LIV's: V = S (Eq. (1) as printed) leaves frames out of time order."""
+    torch.manual_seed(0)
+    T = 20
+    result = {}
+    for k in (None, 1.0):
+        emb = torch.nn.Parameter(torch.randn(T, 8, generator=torch.Generator().manual_seed(0)))
+        opt = torch.optim.Adam([emb], lr=0.05)
+        gen = torch.Generator().manual_seed(0)
+        for _ in range(600):
+            s = torch.randint(0, T - 2, (64,), generator=gen)
+            e = torch.full_like(s, T - 1)
+            t = (s + (torch.rand(64, generator=gen) * (e - s)).long()).clamp(max=T - 2)
+            loss, _ = vip_loss(emb[s], emb[e], emb[t], emb[torch.minimum(t + 1, e)], num_negatives=0, scale=k)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        ranks = torch.argsort(torch.argsort(cosine(emb.detach(), emb.detach()[-1]))).float()
+        result[k] = torch.corrcoef(torch.stack([ranks, torch.arange(T).float()]))[0, 1].item()
+    assert result[None] > 0.95 and result[1.0] < 0.9

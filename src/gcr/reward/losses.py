@@ -1,14 +1,21 @@
 """The losses of Goal-Contrastive Rewards, as the paper writes them (Sections IV and V-A).
 
 Notation. ``S(a, b)`` is the cosine similarity of two embeddings φ(a), φ(b). The value of an
-observation o for goal g is LIV's ``V(o; g) = S(o, g) / (1 − γ)``: dividing by (1 − γ) turns the
-cosine, which lives in [−1, 1], into the scale of a discounted return with reward −1 per step.
+observation o for goal g is LIV's ``V(o; g) = k·S(o, g)`` with k = 1 / (1 − γ): the scaling turns
+the cosine, which lives in [−1, 1], into the scale of a discounted return with reward −1 per step.
+
+The paper writes S_φ in both L_VIP and the goal-contrastive terms, so we read its S_φ as one
+similarity, LIV's scaled one, and apply the same k to the contrastive terms (``value_scale``).
+Two literal alternatives fail, measured: with k = 1 everywhere (Eq. (1) as printed) L_T stops
+ordering frames (free-embedding toy: Spearman 1.00 → 0.78 at 300 steps, 0.52 at 1000); with k
+on L_T only, its gradient outweighs the contrastive term's fifty to one and in our pick_cube
+pilots GCR could not separate even its *training* near-misses (AUC ≈ 0.5).
 
     L_VIP      = (1 − γ) · E[−V(o_0; g)]
                  + log E[exp(V(o_t; g) − r − γ·V(o_{t+1}; g))],  r = −1 (δ(o) = 0 away from g)
                  + one more log-mean-exp term per random-goal negative round
-    L_GCR(SC)  = L_VIP + E[−ω1·S(g, g′) + ω2·S(g, g_neg)]
-    L_GCR(IC)  = L_VIP + E[−log( exp(ω1·S(g, g′)) / E_gneg[exp(ω2·S(g, g_neg))] )]
+    L_GCR(SC)  = L_VIP + E[−ω1·k·S(g, g′) + ω2·k·S(g, g_neg)]
+    L_GCR(IC)  = L_VIP + E[−log( exp(ω1·k·S(g, g′)) / E_gneg[exp(ω2·k·S(g, g_neg))] )]
 
 g and g′ are goal frames of two *different* successful videos; g_neg are final frames of the
 agent's failed episodes. Everything is computed in float32 with log-sum-exp: with the ×50 value
@@ -35,6 +42,7 @@ __all__ = [
     "goal_contrastive_sc",
     "log_mean_exp",
     "potential",
+    "value_scale",
     "vip_loss",
 ]
 
@@ -48,7 +56,8 @@ class GCRLossConfig:
     omega1: float = 1.0  # weight of the positive (goal-goal) term
     omega2: float = 1.0  # weight of the negative (goal-failure) term
     contrastive: str = "sc"  # "sc" (simple contrastive), "ic" (InfoNCE) or "none" (VIP only)
-    value_scale: float | None = None  # V = value_scale·S; None: LIV's 1/(1 − γ)
+    #: k in V = k·S, for every term; None is LIV's 1 / (1 − γ) (50 at γ = 0.98).
+    value_scale: float | None = None
 
     def __post_init__(self):
         if not 0.0 < self.gamma < 1.0:
@@ -77,13 +86,14 @@ def log_mean_exp(x: torch.Tensor, dim: int | None = None) -> torch.Tensor:
     return torch.logsumexp(x, dim=dim) - math.log(x.shape[dim])
 
 
-def _value_scale(gamma: float, value_scale: float | None) -> float:
-    return 1.0 / (1.0 - gamma) if value_scale is None else float(value_scale)
+def value_scale(gamma: float, scale: float | None = None) -> float:
+    """k in V = k·S: ``scale`` itself, or LIV's 1 / (1 − γ) for None."""
+    return 1.0 / (1.0 - gamma) if scale is None else float(scale)
 
 
-def _td_exponent(e_t, e_next, e_goal, gamma: float, value_scale: float | None = None) -> torch.Tensor:
-    """−(r + γ·V(o_{t+1}; g) − V(o_t; g)) with r = −1 and V = value_scale·S."""
-    scale = _value_scale(gamma, value_scale)
+def _td_exponent(e_t, e_next, e_goal, gamma: float, k: float | None = None) -> torch.Tensor:
+    """−(r + γ·V(o_{t+1}; g) − V(o_t; g)) with r = −1 and V = k·S."""
+    scale = value_scale(gamma, k)
     v_t = scale * cosine(e_t, e_goal)
     v_next = scale * cosine(e_next, e_goal)
     return -(-1.0 + gamma * v_next - v_t)
@@ -97,7 +107,7 @@ def vip_loss(
     gamma: float = 0.98,
     num_negatives: int = 3,
     generator: torch.Generator | None = None,
-    value_scale: float | None = None,
+    scale: float | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """L_T: VIP's temporal loss in LIV's cosine form; all inputs are (B, D) embeddings.
 
@@ -109,8 +119,8 @@ def vip_loss(
         raise ValueError(
             f"vip_loss takes four (B, D) tensors of one shape, got {[tuple(x.shape) for x in (e_init, e_goal, e_t, e_next)]}"
         )
-    k = _value_scale(gamma, value_scale)
-    init_term = -(1.0 - gamma) * k * cosine(e_init, e_goal).mean()  # (1 − γ)·E[−V(o_0; g)]
+    k = value_scale(gamma, scale)
+    init_term = -(1.0 - gamma) * k * cosine(e_init, e_goal).mean()  # (1 − γ)·E[−V(o_0; g)]; −E[S] at LIV's k
     td_term = log_mean_exp(_td_exponent(e_t, e_next, e_goal, gamma, k))
     neg_terms = []
     for _ in range(num_negatives):
@@ -132,14 +142,14 @@ def _negatives(g: torch.Tensor, g_neg: torch.Tensor) -> torch.Tensor:
     raise ValueError(f"negatives must be (B, D), (B, K, D) or (K, D) for goals {tuple(g.shape)}, got {tuple(g_neg.shape)}")
 
 
-def goal_contrastive_sc(g, g_pos, g_neg, omega1: float = 1.0, omega2: float = 1.0) -> torch.Tensor:
-    """E[−ω1·S(g, g′) + ω2·S(g, g_neg)] (averaged over negatives when there are several)."""
-    return (-omega1 * cosine(g, g_pos) + omega2 * _negatives(g, g_neg).mean(dim=1)).mean()
+def goal_contrastive_sc(g, g_pos, g_neg, omega1: float = 1.0, omega2: float = 1.0, scale: float = 1.0) -> torch.Tensor:
+    """E[−ω1·k·S(g, g′) + ω2·k·S(g, g_neg)] (averaged over negatives when there are several)."""
+    return scale * (-omega1 * cosine(g, g_pos) + omega2 * _negatives(g, g_neg).mean(dim=1)).mean()
 
 
-def goal_contrastive_ic(g, g_pos, g_neg, omega1: float = 1.0, omega2: float = 1.0) -> torch.Tensor:
-    """E[−ω1·S(g, g′) + log E_gneg exp(ω2·S(g, g_neg))], the InfoNCE-like form."""
-    return (-omega1 * cosine(g, g_pos) + log_mean_exp(omega2 * _negatives(g, g_neg), dim=1)).mean()
+def goal_contrastive_ic(g, g_pos, g_neg, omega1: float = 1.0, omega2: float = 1.0, scale: float = 1.0) -> torch.Tensor:
+    """E[−ω1·k·S(g, g′) + log E_gneg exp(ω2·k·S(g, g_neg))], the InfoNCE-like form."""
+    return (-omega1 * scale * cosine(g, g_pos) + log_mean_exp(omega2 * scale * _negatives(g, g_neg), dim=1)).mean()
 
 
 def gcr_loss(
@@ -156,18 +166,18 @@ def gcr_loss(
     """L = L_VIP + the goal-contrastive term chosen by ``config.contrastive``.
 
     Without negatives (an empty negative buffer at the start of a run) the contrastive term
-    keeps only its positive part, −ω1·S(g, g′).
+    keeps only its positive part, −ω1·k·S(g, g′).
     """
-    loss, stats = vip_loss(e_init, e_goal, e_t, e_next, config.gamma, config.num_negatives, generator,
-                           config.value_scale)
+    k = value_scale(config.gamma, config.value_scale)
+    loss, stats = vip_loss(e_init, e_goal, e_t, e_next, config.gamma, config.num_negatives, generator, k)
     if config.contrastive == "none" or g is None or g_pos is None:
         return loss, stats
     if g_neg is None or g_neg.numel() == 0:
-        term = -config.omega1 * cosine(g, g_pos).mean()
+        term = -config.omega1 * k * cosine(g, g_pos).mean()
     elif config.contrastive == "sc":
-        term = goal_contrastive_sc(g, g_pos, g_neg, config.omega1, config.omega2)
+        term = goal_contrastive_sc(g, g_pos, g_neg, config.omega1, config.omega2, k)
     else:
-        term = goal_contrastive_ic(g, g_pos, g_neg, config.omega1, config.omega2)
+        term = goal_contrastive_ic(g, g_pos, g_neg, config.omega1, config.omega2, k)
     stats = {**stats, f"gcr/{config.contrastive}": term.detach(), "gcr/pos_sim": cosine(g, g_pos).mean().detach()}
     if g_neg is not None and g_neg.numel():
         stats["gcr/neg_sim"] = _negatives(g, g_neg).mean().detach()
