@@ -64,10 +64,16 @@ def _write(name: str, rows: list[dict], summary: list[str], ykey: str, ylabel: s
     plt.close(fig)
 
 
+def _fmt(v) -> str:
+    if isinstance(v, float) and not float(v).is_integer():
+        return f"{v:.4g}" if abs(v) < 1 else f"{v:.1f}"
+    return str(int(v)) if isinstance(v, float) else str(v)
+
+
 def _table(rows: list[dict], keys: list[str]) -> list[str]:
     lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
     for r in rows:
-        lines.append("| " + " | ".join(f"{r[k]:.3g}" if isinstance(r[k], float) else str(r[k]) for k in keys) + " |")
+        lines.append("| " + " | ".join(_fmt(r[k]) for k in keys) + " |")
     return lines
 
 
@@ -125,7 +131,7 @@ def pendulum(args) -> int:
                 solved_at = rows[-1]
                 if not args.keep_going:
                     break
-    cmd = "python benchmarks/agent_learning.py pendulum " + " ".join(sys.argv[2:])
+    cmd = ("python benchmarks/agent_learning.py pendulum " + " ".join(sys.argv[2:])).strip()
     verdict = (f"**Solved** (mean return {solved_at['eval_return_mean']} > -300 over 10 episodes) after "
                f"{solved_at['env_steps']} env steps, {solved_at['updates']} UTD-{cfg.utd} updates, {solved_at['cpu_s']} s CPU ({solved_at['wall_s']} s wall)."
                if solved_at else f"**Not solved** within {args.steps} env steps.")
@@ -204,7 +210,7 @@ def pick_cube(args) -> int:
                     break
         if over:
             break
-    cmd = "python benchmarks/agent_learning.py pick_cube " + " ".join(sys.argv[2:])
+    cmd = ("python benchmarks/agent_learning.py pick_cube " + " ".join(sys.argv[2:])).strip()
     verdict = (f"**Reached** {reached['eval_success']:.0%} success ({args.eval_episodes} deterministic episodes) after "
                f"{reached['env_steps']} env steps, {reached['updates']} UTD-{cfg.utd} updates, {reached['cpu_s']} s CPU ({reached['wall_s']} s wall)."
                if reached else f"**Not reached**: best {max(r['eval_success'] for r in rows):.0%} within "
