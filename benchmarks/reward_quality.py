@@ -39,12 +39,22 @@ SPLITS = {"lift": {"train": (16, 8), "test": (20, 20)}, "pick_cube": {"train": (
 SEEDS = {"train": 200, "test": 5000}
 
 
+def _num_episodes(path: Path) -> int:
+    from gcr.data.hdf5 import Dataset
+
+    with Dataset(path) as ds:
+        return len(ds)
+
+
 def ensure_data(task: str, data_dir: Path) -> tuple[Path, Path]:
     paths = []
     for split in ("train", "test"):
         n_exp, n_miss = SPLITS.get(task, SPLITS["pick_cube"])[split]
         seed = SEEDS[split]
         path = data_dir / f"{task}_{split}_{n_exp}_{n_miss}.hdf5"
+        if path.exists() and _num_episodes(path) != n_exp + n_miss:  # an interrupted earlier run
+            print(f"{path}: has {_num_episodes(path)} of {n_exp + n_miss} episodes; collecting it again", flush=True)
+            path.unlink()
         if not path.exists():
             cfg = CollectConfig(task=task, expert=n_exp, near_miss=n_miss, seed=seed, env=EnvConfig(cameras=("front",)))
             collect(cfg, str(path))

@@ -1,9 +1,11 @@
 """Reward-model speed on this machine: training steps/s (batch 32, GCR SC) and single-frame latency.
 
-    python benchmarks/reward_speed.py [--threads 2] [--encoders small_conv,resnet18]
+    python benchmarks/reward_speed.py [--threads 2] [--encoders small_conv,resnet18,...]
 
-Writes benchmarks/results/reward_speed.md. Inference runs in fp32 (bf16 slows small-conv
+Writes benchmarks/results/reward_speed.{md,csv}. Inference runs in fp32 (bf16 slows small-conv
 inference on this CPU); training is measured in fp32 and with bf16 autocast + channels_last.
+Each encoder at the input size it is used at: 84×84 from scratch, 224×224 for the pretrained
+VIP / R3M / LIV backbones (their preprocessing resizes to 224).
 """
 
 from __future__ import annotations
@@ -19,7 +21,9 @@ from gcr.reward.encoders import bf16_autocast, build_encoder, channels_last
 from gcr.reward.losses import GCRLossConfig, gcr_loss
 
 OUT = Path(__file__).parent / "results"
-SIZES = {"small_conv": 84, "resnet18": 84, "resnet50": 224, "clip_rn50": 224}
+SIZES = {"small_conv": 84, "resnet18": 84, "resnet34": 224, "resnet50": 224, "clip_rn50": 224}
+#: Timed training steps per encoder (after one warm-up step): the 224-px backbones take ~10 s+ a step.
+STEPS = {"small_conv": 5, "resnet18": 3}
 
 
 def latency_ms(enc, size, n=20) -> float:
@@ -63,8 +67,8 @@ def train_steps_per_s(enc, size, bf16: bool, n=5, batch=32) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--encoders", default="small_conv,resnet18")
-    ap.add_argument("--latency-only", default="resnet50,clip_rn50")
+    ap.add_argument("--encoders", default="small_conv,resnet18,resnet34,resnet50,clip_rn50")
+    ap.add_argument("--latency-only", default="", help="encoders to time for inference only")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     OUT.mkdir(exist_ok=True)
@@ -73,6 +77,7 @@ def main() -> None:
              "| encoder | input | params | 1-frame inference (fp32, 1 thread) | train steps/s fp32 | train steps/s bf16+channels_last |",
              "|---|---|---|---|---|---|"]
     names = args.encoders.split(",") + [e for e in args.latency_only.split(",") if e]
+    rows = []
     for name in names:
         size = SIZES[name]
         enc = build_encoder(name, embed_dim=128, image_size=size)
@@ -80,15 +85,27 @@ def main() -> None:
         lat = latency_ms(enc, size)
         torch.set_num_threads(args.threads)
         if name in args.encoders.split(","):
-            fp32 = train_steps_per_s(build_encoder(name, embed_dim=128, image_size=size), size, bf16=False)
-            bf16 = train_steps_per_s(build_encoder(name, embed_dim=128, image_size=size), size, bf16=True)
+            n = STEPS.get(name, 1)
+            fp32 = train_steps_per_s(build_encoder(name, embed_dim=128, image_size=size), size, bf16=False, n=n)
+            bf16 = train_steps_per_s(build_encoder(name, embed_dim=128, image_size=size), size, bf16=True, n=n)
             tr = f"{fp32:.2f} | {bf16:.2f}"
         else:
             tr = "– | –"
         row = f"| {name} | {size}x{size} | {sum(p.numel() for p in enc.parameters()) / 1e6:.1f} M | {lat:.1f} ms | {tr} |"
         print(row, flush=True)
         lines.append(row)
+        rows.append({"encoder": name, "input": size, "params_m": sum(p.numel() for p in enc.parameters()) / 1e6,
+                     "latency_ms_1thread": lat, "train_steps_per_s_fp32": tr.split(" | ")[0],
+                     "train_steps_per_s_bf16": tr.split(" | ")[1]})
+    lines += ["", "Target: small encoder inference ≤ 5 ms/frame. Load while measured: `uptime` "
+              f"{' '.join(open('/proc/loadavg').read().split()[:3])}."]
     (OUT / "reward_speed.md").write_text("\n".join(lines) + "\n")
+    import csv
+
+    with open(OUT / "reward_speed.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
     print("\n".join(lines))
 
 

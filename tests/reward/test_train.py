@@ -115,6 +115,14 @@ def test_random_shift_keeps_shape_and_moves_content():
     assert (out[..., 0] == 255).sum(axis=(1, 2)).min() == 16  # nothing cut off at pad 4 here
 
 
+def test_augmented_training_changes_the_batches_not_the_api(tmp_path, toy_videos):
+    good, bad = toy_videos
+    plain = RewardTrainer(_cfg(1), good, _negatives(bad), tmp_path / "a")
+    shifted = RewardTrainer(_cfg(1, augment_shift=3), good, _negatives(bad), tmp_path / "b")
+    a, b = plain.step(), shifted.step()
+    assert np.isfinite(b["loss"]) and a["loss"] != b["loss"]  # same samples, shifted frames
+
+
 def test_pretrained_backbone_trains_at_the_paper_lr(tmp_path, toy_videos):
     from gcr.reward.encoders import ResNet
     from gcr.reward.train import LR_PRETRAINED

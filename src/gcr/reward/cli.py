@@ -38,6 +38,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         steps=args.steps, batch_size=args.batch_size, lr=args.lr, checkpoint_every=args.checkpoint_every,
         target_embodiment=args.target_embodiment, alpha=args.alpha, seed=args.seed, threads=args.threads,
         pretrained=str(args.pretrained) if args.pretrained else None, pretrained_kind=args.pretrained_kind,
+        augment_shift=args.augment_shift,
     )
     trainer = RewardTrainer(cfg, videos, negatives, args.out)
     if args.resume:
@@ -97,6 +98,8 @@ def add_reward_commands(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--target-embodiment", default="panda", help="robot whose goals define the reward")
     p.add_argument("--alpha", type=float, default=0.95, help="goals/negatives are frames after this fraction")
     p.add_argument("--negative-capacity", type=int, default=20_000, help="negative buffer size (paper: 20000)")
+    p.add_argument("--augment-shift", type=int, default=0, metavar="PX",
+                   help="random-shift augmentation of every frame by up to PX pixels (default 0: off)")
     p.add_argument("--checkpoint-every", type=int, default=250)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch threads (one per process when sharing cores)")

@@ -47,9 +47,9 @@ class RewardTrainConfig:
     target_embodiment: str = "panda"
     alpha: float = 0.95  # goals (and negatives) from the last 5% of a video
     #: Random-shift augmentation (DrQ's: pad by this many edge pixels, crop back) on every frame
-    #: of a step; 0 turns it off. From scratch on a few demos, it is what stops the contrastive
-    #: term from memorising where each training cube sits.
-    augment_shift: int = 4
+    #: of a step; 0 (default) turns it off. In our pick_cube pilots a 2–4 px shift made a small
+    #: conv trained from scratch collapse to one embedding, so it is opt-in.
+    augment_shift: int = 0
     seed: int = 0
     threads: int = 1
 
