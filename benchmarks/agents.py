@@ -111,6 +111,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     OUT.mkdir(exist_ok=True)
     rows = []
+    load_before = os.getloadavg()[0]
 
     def row(name, secs, note=""):
         med = float(np.median(secs))
@@ -152,7 +153,8 @@ def main() -> None:
     lines = [f"`python benchmarks/agents.py --threads {args.threads} --reps {args.reps} --drq-reps {args.drq_reps}"
              f"{' --skip-drq' if args.skip_drq else ''}` "
              f"(torch {torch.__version__}, {args.threads} thread(s), {os.cpu_count()}-core {cpu} CPU shared with other jobs; "
-             "medians).", "",
+             f"medians). Load average (1 min) {load_before:.1f} at the start, {os.getloadavg()[0]:.1f} at the end: "
+             "other processes were running, so absolute times are pessimistic; ratios come from the same run.", "",
              "One update = the paper's UTD-4 step (4 critic steps on slices of 256 + 1 actor/temperature step), so "
              "updates/s is also the env steps/s a synchronous UTD-4 learner sustains.", "",
              "| setting | ms / update | updates/s | critic steps/s | n |", "|---|---|---|---|---|"]
