@@ -13,7 +13,7 @@ pick_cube with the sparse reward only (R' = 10·R), physics only (cameras=()), 1
 at 10 Hz ending on success. Stops at --budget-min minutes of process CPU time or --steps env steps, and
 reports the success rate of 20 deterministic evaluation episodes every --eval-every steps.
 
-Writes benchmarks/results/agent_learning_<check>.{csv,md,png}. One torch thread (the CPU is shared).
+Writes benchmarks/results/agent_learning_<check><tag>.{csv,md,png}. One torch thread (the CPU is shared).
 """
 
 from __future__ import annotations
@@ -139,8 +139,8 @@ def pendulum(args) -> int:
                f"Settings: {cfg.num_critics} critics (subsample {cfg.critic_subsample}), UTD {cfg.utd}, batch {cfg.batch_size}, "
                f"{cfg.random_steps} random steps, discount {cfg.discount}, lr 3e-4, tau {cfg.tau}, initial temperature "
                f"{cfg.init_temperature}, target entropy -|A|/2; torch threads 1, shared 2-core CPU, seed {args.seed}.", "",
-               verdict, "", *_table(rows, list(rows[0])), "", "Curve: `agent_learning_pendulum.png`."]
-    _write("pendulum", rows, summary, "eval_return_mean", "mean eval return (10 episodes)", -300)
+               verdict, "", *_table(rows, list(rows[0])), "", f"Curve: `agent_learning_pendulum{args.tag}.png`."]
+    _write("pendulum" + args.tag, rows, summary, "eval_return_mean", "mean eval return (10 episodes)", -300)
     return 0 if solved_at else 1
 
 
@@ -220,8 +220,8 @@ def pick_cube(args) -> int:
                f"them; {cfg.num_critics} critics (subsample {cfg.critic_subsample}), UTD {cfg.utd}, batch {cfg.batch_size}, "
                f"{cfg.random_steps} random steps, discount {cfg.discount}, R' = 10·R (sparse only); env cameras=(), 100 steps at "
                f"10 Hz, end_on_success; torch threads 1, shared 2-core CPU, budget {args.budget_min} CPU min, seed {args.seed}.", "",
-               verdict, "", *_table(rows, list(rows[0])), "", "Curve: `agent_learning_pick_cube.png`."]
-    _write("pick_cube", rows, summary, "eval_success", f"success rate ({args.eval_episodes} eval episodes)", 0.5)
+               verdict, "", *_table(rows, list(rows[0])), "", f"Curve: `agent_learning_pick_cube{args.tag}.png`."]
+    _write("pick_cube" + args.tag, rows, summary, "eval_success", f"success rate ({args.eval_episodes} eval episodes)", 0.5)
     return 0 if reached else 1
 
 
@@ -234,6 +234,7 @@ def main() -> int:
     p.add_argument("--discount", type=float, default=0.99)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--keep-going", action="store_true", help="train to --steps even after the target is met")
+    p.add_argument("--tag", default="", help="suffix for the result files")
     q = sub.add_parser("pick_cube")
     q.add_argument("--steps", type=int, default=30_000)
     q.add_argument("--budget-min", type=float, default=30.0)
@@ -244,6 +245,7 @@ def main() -> int:
     q.add_argument("--discount", type=float, default=0.96)
     q.add_argument("--seed", type=int, default=0)
     q.add_argument("--keep-going", action="store_true")
+    q.add_argument("--tag", default="", help="suffix for the result files")
     args = ap.parse_args()
     torch.set_num_threads(1)
     return pendulum(args) if args.check == "pendulum" else pick_cube(args)

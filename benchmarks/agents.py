@@ -51,8 +51,9 @@ def with_loop_critic(agent: SACAgent) -> SACAgent:
         p.requires_grad_(False)
     enc = [p for p in agent.encoder.parameters() if p.requires_grad]
     agent.critic_opt = torch.optim.Adam([*agent.critic.parameters(), *enc], lr=agent.config.critic_lr)
-    agent._online = [*agent.critic.parameters(), *agent.encoder.parameters()]
-    agent._target = [*agent.target_critic.parameters(), *agent.target_encoder.parameters()]
+    pairs = [*zip(agent.critic.parameters(), agent.target_critic.parameters()),
+             *((p, t) for p, t in zip(agent.encoder.parameters(), agent.target_encoder.parameters()) if p.requires_grad)]
+    agent._online, agent._target = [p for p, _ in pairs], [t for _, t in pairs]
     return agent
 
 

@@ -242,3 +242,11 @@ def test_drq_with_a_frozen_pretrained_resnet(tmp_path, obs_factory, batch_factor
     assert torch.equal(b0, params(backbone)) and not torch.equal(n0, params(neck))
     with pytest.raises(GcrError, match="no such file|missing|not"):
         SACAgent(spec, cfg.replace(pretrained_encoder=str(tmp_path / "none.pt")))
+
+
+def test_soft_target_update_after_each_critic_step(state_spec, batch_factory):
+    agent = SACAgent(state_spec, SACConfig(**SMALL, tau=0.1), seed=0)
+    old_target = params(agent.target_critic)
+    agent.update_critic(batch_factory(state_spec, 16))
+    torch.testing.assert_close(params(agent.target_critic), 0.9 * old_target + 0.1 * params(agent.critic))
+    assert not torch.equal(params(agent.target_critic), old_target)

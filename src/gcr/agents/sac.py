@@ -83,8 +83,10 @@ class SACAgent:
         self.critic_opt = torch.optim.Adam([*self.critic.parameters(), *enc_params], lr=config.critic_lr)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr)
         self.temperature_opt = torch.optim.Adam([self.log_alpha], lr=config.temperature_lr)
-        self._online = [*self.critic.parameters(), *[p for p in self.encoder.parameters()]]
-        self._target = [*self.target_critic.parameters(), *[p for p in self.target_encoder.parameters()]]
+        # Soft-updated pairs; a frozen pretrained backbone is equal in both and is skipped.
+        pairs = [*zip(self.critic.parameters(), self.target_critic.parameters()),
+                 *((p, t) for p, t in zip(self.encoder.parameters(), self.target_encoder.parameters()) if p.requires_grad)]
+        self._online, self._target = [p for p, _ in pairs], [t for _, t in pairs]
         self.generator = torch.Generator(device=self.device).manual_seed(self.seed + 1)
         self.np_rng = np.random.default_rng(self.seed + 2)
         self.critic_updates = 0
