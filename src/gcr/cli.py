@@ -110,6 +110,7 @@ def _print_collect(summary: dict) -> None:
 
 
 def cmd_quickstart(args: argparse.Namespace) -> int:
+    """Demos → GCR pre-training → online GCR + RLPD with all five processes → report and eval."""
     from gcr.data.collect import CollectConfig, collect
     from gcr.data.hdf5 import dataset_info, info_markdown
     from gcr.data.video import export_videos
@@ -117,25 +118,91 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
 
     out_dir = Path(args.out)
     demos = out_dir / "pick_cube_demos.hdf5"
-    n_exp, n_miss, n_rand = args.expert, args.near_miss, args.random
-    # ~40 steps per scripted episode, 100 per random one, ~6 steps/s with two cameras, plus start-up.
-    est_min = max(1, round((20 + (40 * (n_exp + n_miss) + 100 * n_rand) / 6) / 60))
-    print(f"gcr quickstart: collecting {n_exp} scripted expert demos, {n_miss} near-miss and {n_rand} random "
-          f"failures for pick_cube (84x84 front+wrist cameras) into {demos}, then writing one mp4 per episode "
-          f"and a contact sheet to {out_dir / 'videos'}. Expect about {est_min} minute{'s' * (est_min > 1)} "
-          "on a 2-core CPU.", flush=True)
+    reward_dir = out_dir / "reward"
+    run_dir = out_dir / "run"
+    n_exp, n_miss, n_rand, size = args.expert, args.near_miss, args.random, args.image_size
+    if not args.overwrite:
+        for p in (demos, run_dir / "config.json"):
+            if p.exists():
+                raise GcrError(f"{p} exists from an earlier quickstart; pass --overwrite to start over, or continue "
+                               f"that run with `gcr train --resume {run_dir}`")
+    # Rough costs on a busy 2-core CPU: ~8 env steps/s with one camera, ~0.4 s per reward step,
+    # ~6 env steps/s in the full five-process run.
+    collect_s = 20 + (45 * (n_exp + n_miss) + 100 * n_rand) / 8
+    pretrain_s = 10 + 0.4 * args.pretrain_steps
+    train_s = min(args.env_steps / 6 + 40, 60 * args.minutes + 40)
+    eval_s = 10 + args.eval_episodes * 100 / 8
+    total = (collect_s + pretrain_s + train_s + eval_s) / 60
+    print(f"gcr quickstart: (1) collect {n_exp} scripted expert demos, {n_miss} near-miss and {n_rand} random failures "
+          f"of pick_cube ({size}x{size} front camera) into {demos}, with mp4s; (2) pre-train the GCR reward model for "
+          f"{args.pretrain_steps} steps on them (near-misses as negatives); (3) train state-based RLPD with {args.demos} "
+          f"demos and the GCR reward online: actor, learner, reward learner, reward predictor and goal classifier "
+          f"as five processes, for {args.env_steps:,} env steps (at most {args.minutes:g} min); (4) write learning "
+          f"curves, a summary and {args.eval_episodes} evaluation episodes to {run_dir}. Expect about "
+          f"{total:.0f} minutes on a 2-core CPU (the short budget shows the system working; learning pick_cube "
+          "takes far more steps).", flush=True)
     t0 = time.time()
+    print("[1/4] collecting demonstrations", flush=True)
     cfg = CollectConfig(task="pick_cube", expert=n_exp, near_miss=n_miss, random=n_rand, seed=args.seed,
-                        env=EnvConfig(seed=args.seed))
+                        env=EnvConfig(seed=args.seed, image_size=size, cameras=("front",)))
     summary = collect(cfg, str(demos), overwrite=args.overwrite)
     _print_collect(summary)
     if summary["interrupted"]:
         return 130
-    export_videos(demos, out_dir / "videos", camera="front", overwrite=args.overwrite)
+    export_videos(demos, out_dir / "videos", camera="front", overwrite=True)
     info = dataset_info(demos)
     (out_dir / "dataset.md").write_text(info_markdown(info) + "\n")
-    print(info_markdown(info))
-    print(f"done in {time.time() - t0:.0f} s: {demos}, {out_dir / 'videos'}, {out_dir / 'dataset.md'}")
+
+    print(f"[2/4] pre-training the GCR reward model ({args.pretrain_steps} steps)", flush=True)
+    from gcr.reward.losses import GCRLossConfig
+    from gcr.reward.model import RewardModelConfig
+    from gcr.reward.negatives import NegativeBuffer
+    from gcr.reward.sampling import load_videos
+    from gcr.reward.train import RewardTrainConfig, RewardTrainer
+
+    videos = load_videos([str(demos)], camera="front")
+    negatives = NegativeBuffer(20_000, (size, size, 3))
+    for v in videos:
+        negatives.add_episode(v.frames, v.success)
+    rcfg = RewardTrainConfig(model=RewardModelConfig(image_size=size), loss=GCRLossConfig(contrastive="sc"),
+                             steps=args.pretrain_steps, checkpoint_every=max(50, args.pretrain_steps), seed=args.seed)
+    if reward_dir.exists() and args.overwrite:
+        import shutil
+
+        shutil.rmtree(reward_dir)
+    result = RewardTrainer(rcfg, videos, negatives, reward_dir).train(progress=True)
+    print(f"reward model: {result['steps']} steps in {result['seconds']:.0f} s, final loss {result['final_loss']:.3f}",
+          flush=True)
+
+    print(f"[3/4] online RL with GCR ({args.env_steps:,} env steps, at most {args.minutes:g} min)", flush=True)
+    from gcr.experiments.train import TrainConfig
+    from gcr.runtime.run import TrainingRun, create_run
+
+    tcfg = TrainConfig.preset("pick_cube", cpu=True, reward="gcr", agent="rlpd", seed=args.seed, demos=str(demos),
+                              videos=(str(demos),), env={"image_size": size},
+                              budget={"env_steps": args.env_steps, "minutes": args.minutes},
+                              reward_model={"init": str(reward_dir / "reward_latest.safetensors")},
+                              learner={"num_demos": args.demos, "checkpoint_every_s": 60.0},
+                              runtime={"log_every_s": 15.0})
+    if run_dir.exists() and args.overwrite:
+        import shutil
+
+        shutil.rmtree(run_dir)
+    create_run(run_dir, tcfg)
+    why = TrainingRun(run_dir).run()
+    print(f"training: {why}", flush=True)
+
+    print(f"[4/4] evaluating the policy ({args.eval_episodes} episodes)", flush=True)
+    from gcr.experiments.evaluate import evaluate
+
+    ev = evaluate(run_dir, episodes=args.eval_episodes, videos=min(2, args.eval_episodes), progress=False)
+    print((run_dir / "report" / "summary.md").read_text())
+    print(f"evaluation: success rate {100 * ev['success_rate']:.0f}% over {ev['episodes']} episodes "
+          f"(deterministic policy at {ev['env_steps']} env steps)")
+    print(f"done in {(time.time() - t0) / 60:.1f} min. Look at: {run_dir / 'report' / 'curves.png'}, "
+          f"{run_dir / 'report' / 'summary.md'}, {run_dir / 'eval'}, {out_dir / 'videos'}; "
+          f"TensorBoard: tensorboard --logdir {run_dir / 'events'}; continue training with "
+          f"`gcr train --resume {run_dir} --set budget.env_steps=20000`.")
     return 0
 
 
@@ -148,7 +215,8 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=_FMT,
         description="Goal-Contrastive Rewards: turn a few passive videos of a task into a dense, "
                     "self-correcting reward for robot RL.",
-        epilog="start here:\n  gcr quickstart            collect demos for pick_cube and write their videos\n"
+        epilog="start here:\n  gcr quickstart            demos, GCR pre-training, online RL with GCR, report (~15 min)\n"
+               "  gcr train --help          the five-process training run\n"
                "  gcr tasks                 list the simulated tasks\n"
                "  gcr COMMAND --help        details of one command",
     )
@@ -187,14 +255,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_collect)
 
     p = sub.add_parser(
-        "quickstart", help="the main job on an embedded default: pick_cube demos and their videos",
+        "quickstart", help="the main job end to end: demos, GCR pre-training, online RL with GCR, report",
         formatter_class=_FMT,
-        description="Collect a small pick_cube dataset with the scripted expert (plus near-miss and random "
-                    "failures), export one mp4 per episode with a contact sheet, and summarise the dataset.")
+        description="On pick_cube: collect scripted demos (plus near-miss and random failures) with mp4s, pre-train "
+                    "the GCR reward model on them, train state-based RLPD with the GCR reward for a short budget with "
+                    "all five runtime processes, then write learning curves, a summary and evaluation videos. "
+                    "About 15 minutes on a 2-core CPU; it prints its plan and estimate first.")
     p.add_argument("--out", default="outputs/quickstart", help="output folder (default outputs/quickstart)")
-    p.add_argument("--expert", type=int, default=8)
-    p.add_argument("--near-miss", type=int, default=3)
+    p.add_argument("--expert", type=int, default=8, help="scripted expert demos to collect (default 8)")
+    p.add_argument("--near-miss", type=int, default=4, help="near-miss failures (reward negatives; default 4)")
     p.add_argument("--random", type=int, default=1)
+    p.add_argument("--demos", type=int, default=5, help="demos RLPD uses (default 5)")
+    p.add_argument("--image-size", type=int, default=48)
+    p.add_argument("--pretrain-steps", type=int, default=300, help="GCR pre-training steps (default 300)")
+    p.add_argument("--env-steps", type=int, default=2000, help="online budget in env steps (default 2000)")
+    p.add_argument("--minutes", type=float, default=6.0, help="online budget cap in minutes (default 6)")
+    p.add_argument("--eval-episodes", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--overwrite", action="store_true", help="replace outputs of an earlier run")
     p.set_defaults(func=cmd_quickstart)
@@ -203,6 +279,9 @@ def build_parser() -> argparse.ArgumentParser:
     from gcr.reward.cli import add_reward_commands
 
     add_reward_commands(sub)
+    from gcr.runtime.cli import add_runtime_commands
+
+    add_runtime_commands(sub)
     return parser
 
 

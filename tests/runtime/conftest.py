@@ -56,3 +56,69 @@ def lan_ip():
     if ip is None:
         pytest.skip("this machine has no bindable non-loopback IPv4 address (hostname -I found none)")
     return ip
+
+
+def write_synthetic_demos(path: Path, *, episodes: int = 4, failures: int = 1, steps: int = 20, size: int = 32,
+                          seed: int = 0) -> Path:
+    """A tiny pick_cube-shaped dataset without a simulator: front frames brighten towards the goal.
+
+    Right dims for pick_cube (4-d actions, 18-d proprio, 10-d object state), so the RL learner
+    (RLPD demos) and the reward learner (videos) accept it; written in a fraction of a second.
+    """
+    import numpy as np
+
+    from gcr.data.episode import Episode
+    from gcr.data.hdf5 import DatasetWriter
+
+    rng = np.random.default_rng(seed)
+    with DatasetWriter(path, task="pick_cube", overwrite=True) as w:
+        for i in range(episodes + failures):
+            success = i < episodes
+            ramp = np.linspace(0, 1, steps + 1)[:, None, None, None]
+            base = rng.integers(0, 60, (1, size, size, 3))
+            goal = 200 if success else 120
+            frames = np.clip(base + ramp * goal + rng.integers(0, 20, (steps + 1, size, size, 3)), 0, 255)
+            step_success = np.zeros(steps, bool)
+            if success:
+                step_success[-3:] = True
+            w.add(Episode(images={"front": frames.astype(np.uint8)}, task="pick_cube", kind="expert" if success else
+                          "near_miss", success=success,
+                          proprio=rng.normal(size=(steps + 1, 18)).astype(np.float32),
+                          privileged=rng.normal(size=(steps + 1, 10)).astype(np.float32),
+                          actions=rng.uniform(-1, 1, (steps, 4)).astype(np.float32),
+                          rewards=step_success.astype(np.float32), step_success=step_success, control_hz=10.0))
+    return path
+
+
+def tiny_train_config(demos: Path, **changes):
+    """Every part of a real run, sized for a test: 32x32 frames, 20-step episodes, tiny networks."""
+    from gcr.experiments.train import TrainConfig
+
+    sections = {
+        "env": {"image_size": 32, "episode_length": 20},
+        "budget": {"env_steps": 100_000},
+        "sac": {"num_critics": 2, "hidden_dims": [32, 32], "batch_size": 16, "random_steps": 20,
+                "buffer_capacity": 4000},
+        "reward_model": {"pretrain_steps": 4, "publish_every": 4, "batch_size": 4, "embed_dim": 16,
+                         "max_steps_per_s": 4.0, "negatives_snapshot_s": 6.0, "augment_shift": 0},
+        "learner": {"start_after": 16, "checkpoint_every_s": 5.0, "weights_every": 5, "phi_batch": 64,
+                    "wal_fsync_s": 0.5},
+        "runtime": {"log_every_s": 1.0, "heartbeat_s": 0.5, "missed_beats": 8, "auto_restart": 0},
+    }
+    for key, value in changes.items():
+        if isinstance(value, dict) and key in sections:
+            sections[key] = {**sections[key], **value}
+        else:
+            sections[key] = value
+    return TrainConfig.preset("pick_cube", cpu=True, reward="gcr", agent="rlpd", demos=str(demos),
+                              videos=(str(demos),), **sections)
+
+
+@pytest.fixture(scope="session")
+def synthetic_demos(tmp_path_factory):
+    return write_synthetic_demos(tmp_path_factory.mktemp("data") / "demos.hdf5")
+
+
+@pytest.fixture(scope="session")
+def tiny_config():
+    return tiny_train_config

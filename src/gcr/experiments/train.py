@@ -1,0 +1,408 @@
+"""``TrainConfig``: every knob of a ``gcr train`` run, with per-task presets and a CPU preset.
+
+A run's ``config.json`` is this dataclass as JSON; every role process reads it, so the five
+processes agree on one configuration and a run can be resumed (or one role restarted) from
+its folder alone. Sections:
+
+* top level: task, reward (``sparse``, ``vip-frozen``, ``vip-online``, ``gcr``, ``gcr-abs``,
+  ``gcr-ic``), agent (``sac`` state, ``drq`` pixels, ``rlpd`` state + demos), data files, seed;
+* :class:`EnvSection`: image size, reward camera, real-time pacing;
+* :class:`BudgetSection`: env steps and/or wall minutes;
+* ``sac``: overrides of :class:`gcr.agents.SACConfig` fields (the paper's DrQ/RLPD table is the
+  default; the CPU preset shrinks the ensemble);
+* :class:`RewardSection`: the reward model, its pre-training and online fine-tuning;
+* :class:`LearnerSection`, :class:`ActorSection`, :class:`GoalSection`, :class:`RuntimeSection`.
+
+Presets: :meth:`TrainConfig.preset` (task settings from the paper: episode length and image
+size) and ``cpu=True`` (two cores: small images, 2 critics, a smaller buffer, one torch thread
+per role, background roles niced so the actor keeps the env's rate).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from gcr.errors import GcrError
+
+REWARDS = ("sparse", "vip-frozen", "vip-online", "gcr", "gcr-abs", "gcr-ic")
+AGENTS = ("sac", "drq", "rlpd")
+ROLES = ("goal_classifier", "reward_learner", "reward_predictor", "learner", "actor")
+
+#: reward choice → (contrastive term, shaping variant, trained online?, negatives used?)
+REWARD_SETTINGS: dict[str, tuple[str, str, bool, bool]] = {
+    "vip-frozen": ("none", "delta", False, False),
+    "vip-online": ("none", "delta", True, False),
+    "gcr": ("sc", "delta", True, True),
+    "gcr-abs": ("sc", "absolute", True, True),
+    "gcr-ic": ("ic", "delta", True, True),
+}
+#: agent choice → SACConfig preset
+AGENT_PRESETS = {"sac": "state", "drq": "drq", "rlpd": "rlpd"}
+
+
+@dataclass
+class EnvSection:
+    image_size: int = 84
+    #: The camera the reward model sees (the paper: the shoulder camera only).
+    reward_camera: str = "front"
+    #: Cameras a pixel (DrQ) agent sees; state agents use proprio + object state.
+    agent_cameras: tuple[str, ...] = ("front", "wrist")
+    #: Pace the actor at the task's control rate (a real robot's pace); False: as fast as the sim.
+    realtime: bool = False
+    #: Override the task's fixed episode length (None: the paper's, e.g. 100 for pick_cube).
+    episode_length: int | None = None
+
+
+@dataclass
+class BudgetSection:
+    #: Stop after this many env steps stored by the learner (None: no limit).
+    env_steps: int | None = 100_000
+    #: Stop after this many wall-clock minutes of training (summed over resumes; None: no limit).
+    minutes: float | None = None
+
+
+@dataclass
+class RewardSection:
+    encoder: str = "small_conv"
+    embed_dim: int = 128
+    #: A reward checkpoint to start from (``gcr reward train`` output); None: pre-train first.
+    init: str | None = None
+    #: Pre-training steps on the passive videos when no ``init`` is given (failed episodes in
+    #: the video files seed the negative buffer).
+    pretrain_steps: int = 2000
+    batch_size: int = 32  # paper
+    #: None: 3e-4 from scratch, 1e-6 (paper) with a pretrained backbone.
+    lr: float | None = None
+    weight_decay: float = 1e-3  # paper
+    negative_capacity: int = 20_000  # paper
+    alpha: float = 0.95  # paper: negatives and goals are the frames after the first 95%
+    omega1: float = 1.0
+    omega2: float = 1.0
+    augment_shift: int = 4
+    target_embodiment: str = "panda"
+    #: Publish (and checkpoint) the reward model every this many online training steps.
+    publish_every: int = 100
+    #: Cap on online reward-model steps per second (None: as fast as the CPU allows).
+    max_steps_per_s: float | None = None
+    #: Snapshot the negative buffer this often (a write-ahead log covers what comes between).
+    negatives_snapshot_s: float = 300.0
+    #: vip-online: successful agent episodes join the passive videos (at most this many kept).
+    online_videos: int = 50
+
+
+@dataclass
+class LearnerSection:
+    #: Online transitions stored before the first update.
+    start_after: int = 256
+    #: Publish actor weights every this many updates (and at least every weights_every_s).
+    weights_every: int = 10
+    weights_every_s: float = 2.0
+    checkpoint_every_s: float = 300.0
+    #: Frames per Φ request to the reward predictor, and at most this many frames in flight.
+    phi_batch: int = 256
+    phi_inflight: int = 2048
+    #: A Φ label more than this many reward checkpoints behind the newest one the predictor
+    #: used is discarded (the transition is not sampled until relabelled): staleness bound.
+    phi_max_lag: int = 3
+    #: Ask again for frames whose Φ did not come back within this many seconds.
+    phi_request_timeout_s: float = 30.0
+    #: Flush the transition write-ahead log to disk (fsync) at most this often.
+    wal_fsync_s: float = 2.0
+    #: Use at most this many demos (RLPD); None: all successful demos in the file.
+    num_demos: int | None = None
+    #: torch device of the learner ("auto": CUDA when available).
+    device: str = "auto"
+
+
+@dataclass
+class ActorSection:
+    #: Simulation lock-step (opt-in): the actor waits while it is more than this many env steps
+    #: per learner update ahead (after the random/start-up steps). None: never waits, as on a
+    #: robot. Useful for CPU benchmarks whose learner rate depends on machine load.
+    max_steps_per_update: float | None = None
+    #: Unacknowledged transitions kept for re-sending (a learner restart is survived while they fit).
+    outbox_size: int = 20_000
+    #: Goal-classifier queries: deadline per call, and how many steps may wait for a label.
+    goal_timeout_s: float = 2.0
+    goal_pending_max: int = 2000
+    #: Seconds to wait for the first policy weights before acting randomly (never blocks after).
+    first_weights_wait_s: float = 0.0
+
+
+@dataclass
+class GoalSection:
+    #: ``sim`` (the simulator's success check) or a plug-in ``package.module:Class`` /
+    #: ``path/to/file.py:Class`` (see gcr.runtime.roles.goal_classifier).
+    classifier: str = "sim"
+    options: dict = field(default_factory=dict)
+
+
+@dataclass
+class RuntimeSection:
+    #: First of 8 consecutive ports (one per channel); None picks a free range on loopback.
+    base_port: int | None = None
+    #: Host peers connect to; non-loopback needs ``keys_dir`` (CURVE).
+    host: str = "127.0.0.1"
+    #: Interface to bind (e.g. 0.0.0.0 for a robot PC + GPU server); None: ``host``.
+    bind_host: str | None = None
+    keys_dir: str | None = None
+    #: torch / BLAS threads per role (one per role keeps five processes within two cores).
+    threads: dict = field(default_factory=lambda: {r: 1 for r in ROLES})
+    #: Niceness added per role: background roles yield the CPU to the actor.
+    nice: dict = field(default_factory=lambda: {"actor": 0, "goal_classifier": 0, "learner": 5,
+                                                "reward_predictor": 5, "reward_learner": 10})
+    heartbeat_s: float = 1.0
+    missed_beats: int = 5
+    #: Restart a role that dies (in the one-machine orchestrator), at most this many times.
+    auto_restart: int = 3
+    #: Seconds between metrics rows (CSV, TensorBoard) and progress lines.
+    log_every_s: float = 10.0
+    #: Do not start the actor locally; wait for one started with ``gcr serve actor`` elsewhere.
+    remote_actor: bool = False
+
+
+@dataclass
+class TrainConfig:
+    task: str = "pick_cube"
+    reward: str = "gcr"
+    agent: str = "rlpd"
+    seed: int = 0
+    #: HDF5 demos with actions (RLPD); also passive videos for the reward unless ``videos`` is given.
+    demos: str | None = None
+    #: HDF5 datasets of passive videos (actions not needed) for the reward model.
+    videos: tuple[str, ...] = ()
+    env: EnvSection = field(default_factory=EnvSection)
+    budget: BudgetSection = field(default_factory=BudgetSection)
+    #: Overrides of gcr.agents.SACConfig fields, e.g. {"num_critics": 2}.
+    sac: dict = field(default_factory=dict)
+    reward_model: RewardSection = field(default_factory=RewardSection)
+    learner: LearnerSection = field(default_factory=LearnerSection)
+    actor: ActorSection = field(default_factory=ActorSection)
+    goal: GoalSection = field(default_factory=GoalSection)
+    runtime: RuntimeSection = field(default_factory=RuntimeSection)
+    #: The preset this config started from (for the record).
+    preset_name: str = ""
+
+    # --- derived ---------------------------------------------------------------------------------
+    @property
+    def uses_reward_model(self) -> bool:
+        return self.reward != "sparse"
+
+    @property
+    def reward_settings(self) -> tuple[str, str, bool, bool]:
+        return REWARD_SETTINGS.get(self.reward, ("none", "delta", False, False))
+
+    @property
+    def trains_reward_online(self) -> bool:
+        return self.uses_reward_model and self.reward_settings[2]
+
+    @property
+    def sends_negatives(self) -> bool:
+        return self.uses_reward_model and self.reward_settings[3]
+
+    @property
+    def sends_videos(self) -> bool:
+        return self.reward == "vip-online"
+
+    @property
+    def roles(self) -> tuple[str, ...]:
+        """The roles this run starts: the reward roles only when a reward model is used."""
+        if self.uses_reward_model:
+            return ROLES
+        return tuple(r for r in ROLES if not r.startswith("reward_"))
+
+    def sac_config(self):
+        from gcr.agents import SACConfig
+        from gcr.reward.shaping import ShapingConfig
+
+        shaping = ShapingConfig(variant=self.reward_settings[1])
+        changes = {"reward": "shaped" if self.uses_reward_model else "sparse", "shaping": shaping, **self.sac}
+        if isinstance(changes.get("shaping"), dict):
+            changes["shaping"] = ShapingConfig(**changes["shaping"])
+        return SACConfig.preset(AGENT_PRESETS[self.agent], **changes)
+
+    def env_cameras(self) -> tuple[str, ...]:
+        """What the actor renders: the agent's cameras (pixels) plus the reward camera."""
+        cams = list(self.env.agent_cameras) if self.agent == "drq" else []
+        if self.uses_reward_model and self.env.reward_camera not in cams:
+            cams.append(self.env.reward_camera)
+        return tuple(cams)
+
+    def obs_spec(self):
+        """The agent's ObsSpec, built from the task (no env needed)."""
+        from gcr.agents import ObsSpec
+
+        dims = task_dims(self.task)
+        pixels = self.agent == "drq"
+        return ObsSpec(action_dim=dims["action"], proprio_dim=dims["proprio"],
+                       privileged_dim=0 if pixels else dims["privileged"],
+                       cameras=tuple(self.env.agent_cameras) if pixels else (), image_size=self.env.image_size)
+
+    def reward_videos(self) -> tuple[str, ...]:
+        return tuple(self.videos) or ((self.demos,) if self.demos else ())
+
+    def reward_train_config(self):
+        from gcr.reward.losses import GCRLossConfig
+        from gcr.reward.model import RewardModelConfig
+        from gcr.reward.train import RewardTrainConfig
+
+        r = self.reward_model
+        return RewardTrainConfig(
+            model=RewardModelConfig(encoder=r.encoder, embed_dim=r.embed_dim, image_size=self.env.image_size,
+                                    camera=self.env.reward_camera),
+            loss=GCRLossConfig(omega1=r.omega1, omega2=r.omega2, contrastive=self.reward_settings[0]),
+            steps=r.pretrain_steps, batch_size=r.batch_size, lr=r.lr, weight_decay=r.weight_decay,
+            checkpoint_every=max(1, r.publish_every), target_embodiment=r.target_embodiment, alpha=r.alpha,
+            augment_shift=r.augment_shift, seed=self.seed, threads=int(self.runtime.threads.get("reward_learner", 1)))
+
+    # --- validation ------------------------------------------------------------------------------
+    def validate(self, check_files: bool = True) -> TrainConfig:
+        from gcr.envs import CAMERAS, get_spec
+
+        get_spec(self.task)
+        problems = []
+        if self.reward not in REWARDS:
+            problems.append(f"reward {self.reward!r} is not one of {', '.join(REWARDS)}")
+        if self.agent not in AGENTS:
+            problems.append(f"agent {self.agent!r} is not one of {', '.join(AGENTS)}")
+        if self.agent == "rlpd" and not self.demos:
+            problems.append("agent rlpd needs demonstrations with actions: pass --demos FILE "
+                            "(e.g. from `gcr collect --task TASK --expert 5 --cameras front`)")
+        if self.uses_reward_model and not self.reward_videos() and not self.reward_model.init:
+            problems.append(f"reward {self.reward} needs passive videos (--videos FILE ...) or demos to learn from")
+        if self.env.reward_camera not in CAMERAS:
+            problems.append(f"reward camera {self.env.reward_camera!r} is not one of {CAMERAS}")
+        if self.budget.env_steps is None and self.budget.minutes is None:
+            problems.append("the budget has neither env_steps nor minutes; give at least one")
+        if self.budget.env_steps is not None and self.budget.env_steps < 1:
+            problems.append(f"budget.env_steps must be >= 1, got {self.budget.env_steps}")
+        unknown = set(self.runtime.threads) - set(ROLES)
+        if unknown:
+            problems.append(f"runtime.threads names unknown roles {sorted(unknown)}")
+        if check_files:
+            for path in [self.demos, *self.videos, self.reward_model.init]:
+                if path and not Path(path).exists():
+                    problems.append(f"{path} does not exist")
+        if problems:
+            raise GcrError("invalid training config: " + "; ".join(problems))
+        try:
+            self.sac_config()
+        except (TypeError, ValueError) as e:
+            raise GcrError(f"invalid sac overrides {self.sac}: {e}") from None
+        return self
+
+    # --- JSON ------------------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TrainConfig:
+        return _from_dict(cls, d)
+
+    def save(self, path: str | os.PathLike) -> Path:
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+        os.replace(tmp, path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> TrainConfig:
+        path = Path(path)
+        if path.is_dir():
+            path = path / "config.json"
+        if not path.exists():
+            raise GcrError(f"{path}: no such run config; a run folder holds the config.json that `gcr train` wrote")
+        try:
+            return cls.from_dict(json.loads(path.read_text()))
+        except (ValueError, TypeError) as e:
+            raise GcrError(f"{path}: not a valid run config ({e})") from None
+
+    # --- presets ---------------------------------------------------------------------------------
+    @classmethod
+    def preset(cls, task: str = "pick_cube", *, cpu: bool = False, **changes) -> TrainConfig:
+        """The paper's settings for ``task`` (``cpu=True``: the two-core CPU variant), then ``changes``.
+
+        ``changes`` are top-level fields or ``section={...}`` dicts that update a section.
+        """
+        from gcr.envs import get_spec
+
+        spec = get_spec(task)
+        cfg = cls(task=task, preset_name=f"{task}{'+cpu' if cpu else ''}")
+        # Paper: 84x84 cameras, 20k negatives; budgets ~ a few hours of robot time at 5-10 Hz.
+        cfg.budget.env_steps = {"pick_cube": 50_000, "lift": 100_000, "can": 200_000,
+                                "square": 300_000, "stack": 400_000}.get(task, 100_000)
+        if cpu:
+            cfg.env.image_size = 48
+            cfg.budget.env_steps = 20 * spec.episode_length * 10  # 200 episodes
+            cfg.sac = {"num_critics": 2, "critic_subsample": 2, "batch_size": 128, "buffer_capacity": 30_000,
+                       "random_steps": 500}
+            cfg.reward_model.pretrain_steps = 300
+            cfg.reward_model.publish_every = 50
+            cfg.reward_model.negative_capacity = 5_000
+            cfg.reward_model.max_steps_per_s = 2.0
+            cfg.learner.checkpoint_every_s = 120.0
+            cfg.learner.phi_max_lag = 3
+        return cfg.update(**changes)
+
+    def update(self, **changes) -> TrainConfig:
+        """Set top-level fields, or update sections with dicts (``budget={"env_steps": 500}``)."""
+        for key, value in changes.items():
+            if key not in {f.name for f in dataclasses.fields(self)}:
+                raise GcrError(f"unknown TrainConfig field {key!r}")
+            current = getattr(self, key)
+            if dataclasses.is_dataclass(current) and isinstance(value, dict):
+                known = {f.name for f in dataclasses.fields(current)}
+                bad = set(value) - known
+                if bad:
+                    raise GcrError(f"unknown {key} setting(s) {sorted(bad)}; known: {', '.join(sorted(known))}")
+                for k, v in value.items():
+                    setattr(current, k, tuple(v) if isinstance(getattr(current, k), tuple) else v)
+            elif key == "sac" and isinstance(value, dict):
+                self.sac = {**self.sac, **value}
+            else:
+                setattr(self, key, tuple(value) if isinstance(current, tuple) else value)
+        return self
+
+
+def _from_dict(cls, d: dict):
+    if not isinstance(d, dict):
+        raise TypeError(f"{cls.__name__} needs a JSON object, got {type(d).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = set(d) - set(fields)
+    if unknown:
+        raise TypeError(f"unknown {cls.__name__} field(s) {sorted(unknown)}")
+    kwargs: dict[str, Any] = {}
+    defaults = cls()
+    for name, value in d.items():
+        current = getattr(defaults, name)
+        if dataclasses.is_dataclass(current):
+            kwargs[name] = _from_dict(type(current), value)
+        elif isinstance(current, tuple):
+            kwargs[name] = tuple(value)
+        else:
+            kwargs[name] = value
+    return cls(**kwargs)
+
+
+_DIMS: dict[str, dict[str, int]] = {}
+
+
+def task_dims(task: str) -> dict[str, int]:
+    """Action / proprio / privileged sizes of a task (from a physics-only env, cached)."""
+    if task not in _DIMS:
+        from gcr.envs import make
+
+        env = make(task, cameras=())
+        try:
+            space = env.observation_space
+            _DIMS[task] = {"action": int(env.action_space.shape[0]), "proprio": int(space["proprio"].shape[0]),
+                           "privileged": int(space["privileged"].shape[0])}
+        finally:
+            env.close()
+    return _DIMS[task]

@@ -1,0 +1,357 @@
+"""The actor: steps the environment with the latest policy and never waits for the other roles.
+
+Per step it picks an action (uniform random for the first ``random_steps`` env steps of the
+run, or while no weights have arrived; then a sample of the newest policy), steps the env,
+queues the step for the goal classifier and goes on. A step becomes a transition once its
+reward is known and is handed to a :class:`~gcr.runtime.ReliableSender` (never blocks; an
+outbox of ``actor.outbox_size`` unacknowledged transitions rides out a learner restart). When
+an episode ends in failure its final frames (the last 1 − alpha) go to the reward learner's
+negative buffer. Episodes have the task's fixed length (the paper's setting).
+
+The only opt-in wait is simulation lock-step (``actor.max_steps_per_update``), for benchmarks
+whose learner speed depends on machine load; a robot never uses it.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import threading
+import time
+
+import numpy as np
+
+from gcr.runtime.errors import PeerTimeout, RemoteError
+from gcr.runtime.pubsub import Subscriber
+from gcr.runtime.queues import Counters, RateLimitedLog
+from gcr.runtime.reliable import ReliableSender
+from gcr.runtime.reqrep import RequestClient
+from gcr.runtime.roles.common import RateMeter, RoleBase
+
+
+class GoalClient:
+    """Asks the goal classifier about steps from a thread of its own; the actor only queues and collects.
+
+    ``submit`` never blocks. Past ``max_pending`` unanswered steps, the oldest is labelled
+    with the simulator's flag when there is one (counted as ``fallbacks``), else as failure
+    (counted as ``unlabelled``): never silently.
+    """
+
+    def __init__(self, address: str, transport, *, timeout: float, max_pending: int, log):
+        self.client = RequestClient(address, peer="goal classifier", timeout=timeout, transport=transport)
+        self.max_pending, self.log = max_pending, log
+        self.counters = Counters(("queries", "labels", "timeouts", "errors", "fallbacks", "unlabelled"))
+        self.info: dict | None = None
+        self._pending: collections.OrderedDict[int, dict] = collections.OrderedDict()
+        self._done: collections.deque[tuple[int, bool]] = collections.deque()
+        self._cond = threading.Condition()
+        self._stop = threading.Event()
+        self._warn = RateLimitedLog(log)
+        self._thread = threading.Thread(target=self._loop, name="gcr-goal-client", daemon=True)
+        self._thread.start()
+
+    def submit(self, key: int, query: dict) -> None:
+        evicted = []
+        with self._cond:
+            self._pending[key] = query
+            while len(self._pending) > self.max_pending:
+                evicted.append(self._pending.popitem(last=False))
+            self._cond.notify_all()
+        for k, q in evicted:
+            flag = q.get("sim_success")
+            if flag is not None:
+                self.counters.inc("fallbacks")
+                self._done.append((k, bool(flag)))
+            else:
+                self.counters.inc("unlabelled")
+                self._done.append((k, False))
+            self._warn("goal classifier is %d steps behind: labelled step %d without it (%s); fallbacks %d, "
+                       "unlabelled %d", self.max_pending, k, "simulator flag" if flag is not None else "as failure",
+                       self.counters["fallbacks"], self.counters["unlabelled"])
+
+    def results(self) -> list[tuple[int, bool]]:
+        out = []
+        while self._done:
+            out.append(self._done.popleft())
+        return out
+
+    @property
+    def pending(self) -> int:
+        with self._cond:
+            return len(self._pending)
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            with self._cond:
+                self._cond.wait_for(lambda: self._pending or self._stop.is_set(), 0.5)
+                if self._stop.is_set():
+                    return
+                batch = list(self._pending.items())[:64]
+            if not batch:
+                continue
+            try:
+                if self.info is None:
+                    self.info = self.client.request("describe").body
+                    self.log.info("goal classifier: %s", self.info)
+                cams = self.info.get("cameras", [])
+                steps = [{"images": {c: q["obs"]["images"][c] for c in cams if c in q["obs"]["images"]},
+                          "proprio": q["obs"]["proprio"], "sim_success": q.get("sim_success"),
+                          "episode": q["episode"], "t": q["t"]} for _, q in batch]
+                self.counters.inc("queries")
+                labels = self.client.request("classify", {"steps": steps}).body["success"]
+            except PeerTimeout as e:
+                self.counters.inc("timeouts")
+                self._warn("goal classifier: %s (retrying; %d steps wait)", e, len(self._pending))
+                self._stop.wait(0.2)
+                continue
+            except (RemoteError, KeyError, TypeError) as e:
+                self.counters.inc("errors")
+                self._warn("goal classifier failed: %s (retrying)", e)
+                self._stop.wait(0.5)
+                continue
+            with self._cond:
+                for (key, _), label in zip(batch, labels):
+                    if self._pending.pop(key, None) is not None:
+                        self._done.append((key, bool(label)))
+            self.counters.inc("labels", len(batch))
+
+    def close(self) -> None:
+        self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+        self._thread.join(2.0)
+        self.client.close()
+
+
+def _obs_msg(obs: dict, cameras: tuple[str, ...]) -> dict:
+    return {"proprio": obs["proprio"], "privileged": obs["privileged"],
+            "images": {c: obs["images"][c] for c in cameras}}
+
+
+class Actor(RoleBase):
+    def __init__(self, ctx, run_dir, addresses=None):
+        super().__init__(ctx, "actor", run_dir, addresses)
+        import torch  # noqa: F401 - thread budget set by RoleBase
+
+        from gcr.agents import SACAgent
+        from gcr.envs import make
+
+        cfg = self.cfg
+        self.cameras = cfg.env_cameras()
+        self.seed_base = cfg.seed * 1_000_003 + ctx.incarnation * 100_003
+        self.env = make(cfg.task, image_size=cfg.env.image_size, cameras=self.cameras, seed=self.seed_base,
+                        episode_length=cfg.env.episode_length)
+        self.spec, self.sac = cfg.obs_spec(), cfg.sac_config()
+        self.agent = SACAgent(self.spec, self.sac, device="cpu", seed=cfg.seed + 7919 * (ctx.incarnation + 1))
+        self.tx = ReliableSender(self.address("transitions"), sender_id="actor", transport=self.transport,
+                                 outbox_size=cfg.actor.outbox_size, peer="RL learner")
+        self.neg_tx = None
+        if cfg.sends_negatives or cfg.sends_videos:
+            self.neg_tx = ReliableSender(self.address("negatives"), sender_id="actor", transport=self.transport,
+                                         outbox_size=5000, peer="reward learner")
+        self.weights = Subscriber(self.address("actor_weights"), "actor_weights", transport=self.transport,
+                                  peer="RL learner")
+        self.goal = GoalClient(self.address("goal_classifier"), self.transport, timeout=cfg.actor.goal_timeout_s,
+                               max_pending=cfg.actor.goal_pending_max, log=self.log)
+        self.counters = Counters(("steps", "episodes", "successes", "transitions", "random_steps", "negatives_sent",
+                                  "negative_frames_sent", "videos_sent", "weights_loaded"))
+        self.policy_version = 0
+        self.learner_steps = 0  # env steps the learner had stored when it sent the last weights
+        self.learner_updates = 0
+        self.steps_at_weights = 0
+        self.weights_at = None
+        self.wait_s = 0.0
+        self.act_s = 0.0
+        self.env_s = 0.0
+        self.meter = RateMeter()
+
+    # --- weights ----------------------------------------------------------------------------
+    def poll_weights(self) -> None:
+        upd = self.weights.poll_latest()
+        if upd is None:
+            return
+        import torch
+
+        state = {k: torch.tensor(np.asarray(v)) for k, v in upd.body["state"].items()}
+        self.agent.load_policy_state_dict(state)
+        self.policy_version = upd.version
+        self.learner_steps = int(upd.body.get("env_steps", 0))
+        self.learner_updates = int(upd.body.get("updates", 0))
+        self.steps_at_weights = self.counters["steps"]
+        self.weights_at = time.monotonic()
+        self.counters.inc("weights_loaded")
+
+    @property
+    def env_step_estimate(self) -> int:
+        """Env steps of the whole run (all actor incarnations): the learner's count plus ours since."""
+        return max(self.learner_steps + self.counters["steps"] - self.steps_at_weights, self.counters["steps"])
+
+    def lockstep_wait(self) -> bool:
+        ratio = self.cfg.actor.max_steps_per_update
+        if ratio is None:
+            return False
+        warmup = max(self.sac.random_steps, self.cfg.learner.start_after)
+        return self.env_step_estimate - warmup > ratio * self.learner_updates
+
+    # --- the loop ---------------------------------------------------------------------------
+    def run(self) -> int:
+        cfg = self.cfg
+        rc = cfg.env.reward_camera
+        if cfg.actor.first_weights_wait_s > 0:
+            deadline = time.monotonic() + cfg.actor.first_weights_wait_s
+            while self.policy_version == 0 and time.monotonic() < deadline and not self.ctx.should_stop():
+                self.poll_weights()
+                self.ctx.wait(0.05)
+        episode = 0
+        obs, info = self.env.reset(seed=self.seed_base + episode)
+        ep_frames = [obs["images"][rc]] if rc in obs["images"] else []
+        pending: collections.deque[dict] = collections.deque()  # steps waiting for their reward
+        finished: collections.deque[dict] = collections.deque()  # episodes waiting for their last labels
+        labels: dict[int, bool] = {}
+        key = 0
+        dt = 1.0 / self.env.control_hz
+        next_tick = time.monotonic()
+        self.set_status(phase="acting")
+        t_start = time.monotonic()
+        try:
+            while not self.ctx.should_stop():
+                self.poll_weights()
+                for k, v in self.goal.results():
+                    labels[k] = v
+                self._send_ready(pending, labels, finished)
+                if self.lockstep_wait():
+                    t0 = time.monotonic()
+                    self.ctx.wait(0.005)
+                    self.wait_s += time.monotonic() - t0
+                    self._update_status(t_start)
+                    continue
+                t0 = time.perf_counter()
+                random_action = self.policy_version == 0 or self.env_step_estimate < self.sac.random_steps
+                if random_action:
+                    action = self.agent.np_rng.uniform(-1.0, 1.0, self.spec.action_dim).astype(np.float32)
+                    self.counters.inc("random_steps")
+                else:
+                    action = self.agent.act(obs)
+                t1 = time.perf_counter()
+                next_obs, _, terminated, truncated, info = self.env.step(action)
+                t2 = time.perf_counter()
+                self.act_s += t1 - t0
+                self.env_s += t2 - t1
+                self.counters.inc("steps")
+                step = {"key": key, "obs": obs, "next_obs": next_obs, "action": action, "episode": episode,
+                        "t": info["t"] - 1, "terminated": bool(terminated), "truncated": bool(truncated),
+                        "policy_version": self.policy_version, "random": random_action}
+                pending.append(step)
+                self.goal.submit(key, {"obs": next_obs, "sim_success": bool(info["success"]),
+                                       "episode": episode, "t": info["t"]})
+                key += 1
+                if rc in next_obs["images"]:
+                    ep_frames.append(next_obs["images"][rc])
+                obs = next_obs
+                if terminated or truncated:
+                    finished.append({"episode": episode, "last_key": key - 1, "frames": ep_frames,
+                                     "first_key": key - info["t"]})
+                    episode += 1
+                    obs, info = self.env.reset(seed=self.seed_base + episode)
+                    ep_frames = [obs["images"][rc]] if rc in obs["images"] else []
+                if cfg.env.realtime:
+                    next_tick += dt
+                    delay = next_tick - time.monotonic()
+                    if delay > 0:
+                        self.ctx.wait(delay)
+                    else:
+                        next_tick = time.monotonic()
+                self._update_status(t_start)
+        finally:
+            self._shutdown(pending, labels, finished, t_start)
+        return 0
+
+    def _send_ready(self, pending, labels, finished) -> None:
+        while pending and pending[0]["key"] in labels:
+            s = pending.popleft()
+            success = labels[s["key"]]
+            s["success"] = success
+            body = {"obs": _obs_msg(s["obs"], self.cameras), "next_obs": _obs_msg(s["next_obs"], self.cameras),
+                    "action": s["action"], "reward": 1.0 if success else 0.0, "success": success,
+                    "terminated": s["terminated"], "truncated": s["truncated"], "episode": s["episode"],
+                    "t": s["t"], "policy_version": s["policy_version"], "random": s["random"]}
+            self.tx.send(body, copy=False)
+            self.counters.inc("transitions")
+            while finished and finished[0]["last_key"] <= s["key"]:
+                self._finish_episode(finished.popleft(), labels)
+        # forget labels of sent steps
+        margin = 2 * self.env.episode_length + 10
+        if pending and len(labels) > 2 * margin:
+            first = pending[0]["key"]
+            for k in [k for k in labels if k < first - margin]:
+                labels.pop(k, None)
+
+    def _finish_episode(self, ep: dict, labels: dict) -> None:
+        from gcr.reward.negatives import tail_indices
+
+        success = any(labels.get(k, False) for k in range(ep["first_key"], ep["last_key"] + 1))
+        self.counters.inc("episodes")
+        if success:
+            self.counters.inc("successes")
+        frames = ep["frames"]
+        if self.neg_tx is None or not frames:
+            return
+        if not success and self.cfg.sends_negatives:
+            tail = np.stack([frames[i] for i in tail_indices(len(frames), self.cfg.reward_model.alpha)])
+            self.neg_tx.send({"frames": tail, "episode": ep["episode"]}, kind="negatives", copy=False)
+            self.counters.inc("negatives_sent")
+            self.counters.inc("negative_frames_sent", len(tail))
+        elif success and self.cfg.sends_videos:
+            self.neg_tx.send({"frames": np.stack(frames), "episode": ep["episode"]}, kind="video", copy=False)
+            self.counters.inc("videos_sent")
+
+    def _update_status(self, t_start: float) -> None:
+        c = self.counters.snapshot()
+        now = time.monotonic()
+        n = max(1, c["steps"])
+        tx = self.tx.stats()
+        self.set_status(
+            phase="acting", steps=c["steps"], episodes=c["episodes"], successes=c["successes"],
+            transitions=c["transitions"], random_steps=c["random_steps"], steps_per_s=self.meter.rate(c["steps"], now),
+            steps_per_s_total=c["steps"] / max(1e-9, now - t_start - self.wait_s), lockstep_wait_s=self.wait_s,
+            ms_act=1000 * self.act_s / n, ms_env=1000 * self.env_s / n, policy_version=self.policy_version,
+            weights_age_s=(now - self.weights_at) if self.weights_at else -1.0, epoch=self.tx.epoch,
+            unacked=tx["unacked"], dropped=tx["dropped"], resent=tx["resent"], connected=tx["connected"],
+            goal_pending=self.goal.pending, goal_timeouts=self.goal.counters["timeouts"],
+            goal_fallbacks=self.goal.counters["fallbacks"], goal_unlabelled=self.goal.counters["unlabelled"],
+            negatives_sent=c["negatives_sent"], negative_frames_sent=c["negative_frames_sent"],
+            negatives_unacked=self.neg_tx.unacked if self.neg_tx else 0,
+            negatives_dropped=self.neg_tx.counters["dropped"] if self.neg_tx else 0)
+
+    def _shutdown(self, pending, labels, finished, t_start: float) -> None:
+        # Label what is still pending (briefly), then let the learner acknowledge everything.
+        deadline = time.monotonic() + 3.0
+        while pending and time.monotonic() < deadline:
+            for k, v in self.goal.results():
+                labels[k] = v
+            self._send_ready(pending, labels, finished)
+            time.sleep(0.02)
+        for sender in (self.tx, self.neg_tx):
+            if sender is None:
+                continue
+            try:
+                sender.flush(timeout=10.0)
+            except PeerTimeout as e:
+                self.log.warning("at exit: %s", e)
+        self._update_status(t_start)
+        stats = {"epoch": self.tx.epoch, "negatives_epoch": self.neg_tx.epoch if self.neg_tx else None,
+                 "incarnation": self.ctx.incarnation, **self.counters.snapshot(),
+                 "unsent_pending": len(pending), "tx": self.tx.stats(),
+                 "neg_tx": self.neg_tx.stats() if self.neg_tx else None}
+        try:
+            with open(self.state_dir / "stats.jsonl", "a") as f:
+                f.write(json.dumps(stats, default=str) + "\n")
+        except OSError:
+            pass
+        self.goal.close()
+        self.env.close()
+        self.close(self.weights, self.tx, self.neg_tx)
+
+
+def run(ctx, run_dir: str, addresses: dict | None = None, rejoin: bool = False) -> int:
+    return Actor(ctx, run_dir, addresses).run()

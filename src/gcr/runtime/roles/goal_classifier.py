@@ -1,0 +1,134 @@
+"""The goal classifier (extrinsic reward): did this step reach the goal? A plug-in interface.
+
+In simulation the answer is the simulator's own success check, which the actor forwards with
+each query (:class:`SimSuccess`). On a real robot there is no such flag: a detector
+(Grounding DINO + SAM and a mask rule) or a vision-language model looks at the cameras. Such a
+classifier is a class with this interface, named in the run config as
+``goal.classifier = "package.module:Class"`` or ``"path/to/file.py:Class"`` (``gcr train
+--goal-classifier``) with keyword options ``goal.options`` (``--goal-option key=value``)::
+
+    class DrawerOpen(GoalClassifier):
+        cameras = ("side",)                  # images the actor sends with each query
+        def setup(self, task, threshold=0.2):  # once, with goal.options as keywords
+            self.model, self.threshold = load_my_detector(), threshold
+        def classify(self, steps):             # a batch of queries → one bool per query
+            return [self.model.open_fraction(s["images"]["side"]) > self.threshold for s in steps]
+
+Each query ``s`` has ``images`` (the cameras asked for), ``proprio``, ``sim_success`` (None
+off simulation), ``episode`` and ``t``. Queries arrive in batches, in step order; a slow model
+(seconds per call) does not slow the robot: the actor keeps stepping and sends transitions
+once their reward is known, at most ``actor.goal_pending_max`` steps behind.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+from gcr.errors import GcrError
+from gcr.runtime.reqrep import ReplyServer
+from gcr.runtime.roles.common import RoleBase
+
+__all__ = ["GoalClassifier", "SimSuccess", "load_classifier", "run"]
+
+
+class GoalClassifier:
+    """Base class of goal classifiers; see the module docstring."""
+
+    #: Cameras whose frames each query must carry (none for the simulator's flag).
+    cameras: tuple[str, ...] = ()
+    #: Whether queries must carry the simulator's success flag.
+    needs_sim_success: bool = False
+
+    def setup(self, task: str, **options: Any) -> None:
+        """Called once before the first query with the run's task and ``goal.options``."""
+
+    def classify(self, steps: Sequence[dict]) -> list[bool]:
+        raise NotImplementedError
+
+    def describe(self) -> dict:
+        return {"name": type(self).__name__, "cameras": list(self.cameras),
+                "needs_sim_success": bool(self.needs_sim_success)}
+
+
+class SimSuccess(GoalClassifier):
+    """The simulator's success check (robosuite ``_check_success``, gym-hil ``succeed``)."""
+
+    needs_sim_success = True
+
+    def classify(self, steps: Sequence[dict]) -> list[bool]:
+        out = []
+        for s in steps:
+            flag = s.get("sim_success")
+            if flag is None:
+                raise GcrError("the 'sim' goal classifier needs the simulator's success flag, but the actor sent "
+                               "none (a real robot?): configure a detector or VLM plug-in as goal.classifier")
+            out.append(bool(flag))
+        return out
+
+
+def load_classifier(spec: str, task: str, options: dict | None = None) -> GoalClassifier:
+    """``"sim"`` or a ``module:Class`` / ``file.py:Class`` plug-in, set up for ``task``."""
+    if spec == "sim":
+        clf: GoalClassifier = SimSuccess()
+    else:
+        from gcr.runtime.launch import resolve
+
+        cls = resolve(spec)
+        clf = cls()
+        if not hasattr(clf, "classify"):
+            raise GcrError(f"goal classifier {spec!r} has no classify(steps) method; subclass "
+                           "gcr.runtime.roles.goal_classifier.GoalClassifier")
+    clf.setup(task, **(options or {}))
+    return clf
+
+
+def describe(clf: GoalClassifier) -> dict:
+    if hasattr(clf, "describe"):
+        return clf.describe()
+    return {"name": type(clf).__name__, "cameras": list(getattr(clf, "cameras", ())),
+            "needs_sim_success": bool(getattr(clf, "needs_sim_success", False))}
+
+
+class GoalClassifierRole(RoleBase):
+    def __init__(self, ctx, run_dir, addresses=None):
+        super().__init__(ctx, "goal_classifier", run_dir, addresses)
+        self.clf = load_classifier(self.cfg.goal.classifier, self.cfg.task, self.cfg.goal.options)
+        self.queries = self.positives = 0
+        self.busy_s = 0.0
+        self.server = ReplyServer(self.address("goal_classifier", bind=True), self.handle, name="goal-classifier",
+                                  transport=self.transport)
+
+    def handle(self, msg):
+        if msg.kind == "describe":
+            return describe(self.clf)
+        if msg.kind != "classify":
+            raise GcrError(f"unknown request {msg.kind!r} (expected describe or classify)")
+        steps = msg.body.get("steps") if isinstance(msg.body, dict) else None
+        if not isinstance(steps, list):
+            raise GcrError("a classify request carries {'steps': [query, ...]}")
+        t0 = time.perf_counter()
+        labels = [bool(x) for x in self.clf.classify(steps)]
+        self.busy_s += time.perf_counter() - t0
+        if len(labels) != len(steps):
+            raise GcrError(f"the goal classifier returned {len(labels)} labels for {len(steps)} queries")
+        self.queries += len(steps)
+        self.positives += sum(labels)
+        return {"success": labels}
+
+    def run(self) -> int:
+        self.set_status(phase="serving", classifier=describe(self.clf)["name"])
+        try:
+            while not self.ctx.wait(0.5):
+                self.set_status(queries=self.queries, positives=self.positives,
+                                ms_per_query=1000 * self.busy_s / max(1, self.queries),
+                                rejected=self.server.counters["rejected"],
+                                handler_errors=self.server.counters["handler_errors"])
+        finally:
+            self.close(self.server)
+        return 0
+
+
+def run(ctx, run_dir: str, addresses: dict | None = None, rejoin: bool = False) -> int:
+    return GoalClassifierRole(ctx, run_dir, addresses).run()

@@ -1,0 +1,292 @@
+"""The reward learner: GCR fine-tuning on passive videos plus the agent's failures; publishes checkpoints.
+
+Start-up: resume its own state when the run folder has it; else start from ``reward_model.init``
+(a ``gcr reward train`` checkpoint) or pre-train ``reward_model.pretrain_steps`` steps on the
+videos (failed episodes in the video files seed the negative buffer). Then, while the run goes:
+
+* failed episodes' final frames arrive from the actor (reliable stream) and are appended to a
+  write-ahead log before they are acknowledged and added to the negative buffer;
+* one GCR step at a time (``reward.train.RewardTrainer``), at most
+  ``reward_model.max_steps_per_s``; every ``reward_model.publish_every`` steps the goal
+  embedding is refreshed, the model is checkpointed, then published (version = training step),
+  so a restarted learner never publishes a version number twice;
+* every ``reward_model.negatives_snapshot_s`` the negative buffer is saved with the stream
+  progress and the log restarts: kill -9 loses no negative.
+
+``vip-frozen`` publishes once and trains no further; ``vip-online`` trains the VIP loss only,
+on the passive videos plus the agent's successful episodes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+
+import numpy as np
+
+from gcr.errors import GcrError
+from gcr.runtime.pubsub import Publisher
+from gcr.runtime.reliable import ReliableReceiver
+from gcr.runtime.roles.common import RateMeter, RoleBase, read_json, write_json
+from gcr.runtime.wal import WriteAheadLog
+
+
+def model_message(model) -> dict:
+    """A checkpoint as raw arrays + the JSON that ``RewardModel.save`` writes beside them."""
+    pre = getattr(model.encoder, "preprocess", None)
+    meta = {"format": "gcr-reward-1", "config": dataclasses.asdict(model.config), "step": model.step,
+            "preprocess": dataclasses.asdict(pre) if pre is not None else None, "encoder_spec": model.encoder.spec()}
+    tensors = {k: v.detach().cpu().contiguous().numpy() for k, v in model.state_dict().items()}
+    return {"tensors": tensors, "meta": json.dumps(meta)}
+
+
+def _resize_videos(videos, size: int):
+    from gcr.runtime.roles.learner import _resized
+
+    for v in videos:
+        v.frames = _resized(v.frames, size)
+    return videos
+
+
+class RewardLearner(RoleBase):
+    def __init__(self, ctx, run_dir, addresses=None):
+        super().__init__(ctx, "reward_learner", run_dir, addresses)
+        from gcr.reward.model import RewardModel
+        from gcr.reward.negatives import NegativeBuffer
+        from gcr.reward.sampling import load_videos
+        from gcr.reward.train import RewardTrainer
+
+        cfg = self.cfg
+        r = cfg.reward_model
+        size = cfg.env.image_size
+        self.rcfg = cfg.reward_train_config()
+        self.set_status(phase="loading videos")
+        self.videos = _resize_videos(load_videos(cfg.reward_videos(), camera=cfg.env.reward_camera), size) \
+            if cfg.reward_videos() else []
+        self.online_videos: list = []
+        self.negatives = NegativeBuffer(r.negative_capacity, (size, size, 3), r.alpha)
+        self.wal = WriteAheadLog(self.state_dir / "wal")
+        self.state_path = self.state_dir / "state.json"
+        state = read_json(self.state_path)
+        self.progress: dict = {}
+        self.nan_restarts = 0
+        self.history: list[dict] = []
+        self.negatives_in = 0
+        wal_from = 0
+        self.ckpt_index = 0
+        latest = self._latest_checkpoint()
+        resumed = state is not None and latest is not None
+        if resumed:
+            if (self.state_dir / "negatives.safetensors").exists() and state.get("negatives_saved"):
+                self.negatives = NegativeBuffer.load(self.state_dir / "negatives.safetensors")
+            self._load_online_videos()
+            self.trainer = RewardTrainer(self.rcfg, self.videos + self.online_videos, self.negatives, latest)
+            self.trainer.resume("latest")
+            self.ckpt_index = int(latest.name.split("-")[1])
+            self.progress = {k: (v[0], int(v[1])) for k, v in state["progress"].items()}
+            self.negatives_in = state.get("negatives_in", 0)
+            wal_from = state["wal_from"]
+            for msg in self.wal.replay(wal_from):
+                for (sender, epoch, seq), body, kind in zip(msg.meta["items"], msg.body, msg.meta["kinds"]):
+                    done = self.progress.get(sender)
+                    if done is None or done[0] != epoch or seq > done[1]:
+                        self._add(kind, body)
+                        self.progress[sender] = (epoch, int(seq))
+            self.log.info("resumed at reward step %d with %d negatives", self.trainer.model.step, len(self.negatives))
+        else:
+            model = RewardModel.load(r.init) if r.init else None
+            if not self.videos:
+                raise GcrError("the reward learner needs passive videos (--videos) to fine-tune on")
+            self.trainer = RewardTrainer(self.rcfg, self.videos, self.negatives, self.state_dir / "staging",
+                                         model=model)
+            if cfg.sends_negatives or cfg.reward_settings[0] != "none":
+                for v in self.videos:
+                    if not v.success:
+                        self.negatives.add_episode(v.frames, False)
+        self.model = self.trainer.model
+        self.pub = Publisher(self.address("reward_checkpoints", bind=True), "reward_checkpoints",
+                             transport=self.transport)
+        self.rx = ReliableReceiver(self.address("negatives", bind=True), transport=self.transport, name="negatives",
+                                   maxsize=256, auto_ack=False, resume=self.progress)
+        self.meter = RateMeter()
+        self.ema: dict[str, float] = {}
+        self.publishes = 0
+        self.resumed = resumed
+
+    # --- negatives / videos ------------------------------------------------------------------
+    def _add(self, kind: str, body: dict) -> None:
+        frames = np.asarray(body["frames"])
+        if kind == "negatives":
+            self.negatives.add_frames(frames)
+            self.negatives_in += len(frames)
+        elif kind == "video":
+            from gcr.reward.sampling import Video, VideoSampler
+
+            self.online_videos.append(Video(np.array(frames), True, self.cfg.reward_model.target_embodiment,
+                                            f"online:{body.get('episode')}"))
+            del self.online_videos[:-max(1, self.cfg.reward_model.online_videos)]
+            old = self.trainer.sampler
+            new = VideoSampler(self.videos + self.online_videos, old.target, old.alpha)
+            new.rng = old.rng
+            self.trainer.sampler = new
+
+    def ingest(self, timeout: float = 0.0) -> int:
+        items = self.rx.recv_many(64, timeout=timeout)
+        if not items:
+            return 0
+        self.wal.append("negatives", [d.body for d in items],
+                        {"items": [[d.sender, d.epoch, d.seq] for d in items], "kinds": [d.kind for d in items]})
+        for d in items:
+            self._add(d.kind, d.body)
+            self.progress[d.sender] = (d.epoch, d.seq)
+        self.rx.ack(items)
+        return len(items)
+
+    def _load_online_videos(self) -> None:
+        from gcr.reward.sampling import Video
+
+        path = self.state_dir / "online_videos.npz"
+        if path.exists():
+            with np.load(path) as z:
+                for k in sorted(z.files, key=lambda s: int(s.split("_")[1])):
+                    self.online_videos.append(Video(z[k], True, self.cfg.reward_model.target_embodiment, k))
+
+    def snapshot_negatives(self) -> None:
+        wal_from = self.wal.rotate()
+        self.negatives.save(self.state_dir / "negatives.safetensors")
+        if self.online_videos:
+            tmp = self.state_dir / "online_videos.tmp.npz"
+            np.savez(tmp, **{f"video_{i}": v.frames for i, v in enumerate(self.online_videos)})
+            tmp.replace(self.state_dir / "online_videos.npz")
+        self._write_state(wal_from, negatives_saved=True)
+        self.wal.prune(wal_from)
+
+    def _write_state(self, wal_from: int, negatives_saved: bool) -> None:
+        old = read_json(self.state_path, {})
+        write_json(self.state_path, {"progress": self.progress, "wal_from": wal_from, "step": self.model.step,
+                                     "negatives_saved": negatives_saved or old.get("negatives_saved", False),
+                                     "negatives_in": self.negatives_in, "time": time.time()})
+
+    # --- training --------------------------------------------------------------------------------
+    def train_step(self) -> bool:
+        try:
+            row = self.trainer.step()
+        except FloatingPointError:
+            self.nan_restarts += 1
+            self.log.error("reward loss became NaN/inf at step %d; back to the last checkpoint (%d so far)",
+                           self.model.step + 1, self.nan_restarts)
+            latest = self._latest_checkpoint()
+            if latest is not None:
+                self.trainer.out = latest
+                self.trainer.resume("latest")
+            return False
+        for k, v in row.items():
+            if k != "step":
+                self.ema[k] = v if k not in self.ema else 0.9 * self.ema[k] + 0.1 * v
+        if row["step"] % 10 == 0:
+            self.history.append(row)
+        return True
+
+    def publish(self) -> None:
+        """Refresh the goal, checkpoint, then broadcast (version = training step)."""
+        self.model.set_goals(self.trainer.sampler.goal_frames())
+        self.save_checkpoint()
+        version = max(1, self.model.step)
+        if version > self.pub.version:
+            self.pub.publish(model_message(self.model), version=version, copy=False)
+            self.publishes += 1
+
+    def _latest_checkpoint(self):
+        pointer = self.state_dir / "LATEST"
+        if not pointer.exists():
+            return None
+        path = self.state_dir / pointer.read_text().strip()
+        return path if (path / "reward_latest.safetensors").exists() and (path / "optim_latest.json").exists() else None
+
+    def save_checkpoint(self) -> None:
+        """Model + optimizer + sampler state into a fresh folder, renamed into place: a kill mid-write
+        leaves the previous checkpoint whole."""
+        import os
+        import shutil
+
+        self.ckpt_index += 1
+        name = f"ckpt-{self.ckpt_index:06d}"
+        tmp = self.state_dir / (name + ".tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        self.trainer.out = tmp
+        self.trainer.save("latest")
+        final = self.state_dir / name
+        os.replace(tmp, final)
+        self.trainer.out = final
+        pointer = self.state_dir / "LATEST.tmp"
+        pointer.write_text(name)
+        os.replace(pointer, self.state_dir / "LATEST")
+        for old in self.state_dir.glob("ckpt-*"):
+            if old.name != name:
+                shutil.rmtree(old, ignore_errors=True)
+
+    def pretrain(self) -> None:
+        steps = self.cfg.reward_model.pretrain_steps
+        t0 = time.monotonic()
+        while self.model.step < steps and not self.ctx.should_stop():
+            self.train_step()
+            self.ingest()
+            if self.model.step % 10 == 0:
+                self.set_status(phase="pretraining", step=self.model.step, pretrain_steps=steps,
+                                pretrain_s=time.monotonic() - t0, **self._losses())
+
+    def _losses(self) -> dict:
+        return {f"loss_{k.replace('/', '_')}": v for k, v in self.ema.items()}
+
+    def run(self) -> int:
+        r = self.cfg.reward_model
+        online = self.cfg.trains_reward_online
+        try:
+            if not self.resumed and not r.init:
+                self.pretrain()
+            self.publish()
+            if not self.resumed:
+                self.snapshot_negatives()  # the seeded negatives and the stream position, before any step
+            last_snap = last_status = time.monotonic()
+            next_step_at = time.monotonic()
+            while not self.ctx.should_stop():
+                now = time.monotonic()
+                trained = False
+                if online and now >= next_step_at:
+                    trained = self.train_step()
+                    if r.max_steps_per_s:
+                        next_step_at = max(next_step_at + 1.0 / r.max_steps_per_s, now)
+                    if trained and self.model.step % max(1, r.publish_every) == 0:
+                        self.publish()
+                self.ingest(timeout=0.0 if trained else min(0.05, max(0.0, next_step_at - now)) if online else 0.2)
+                if now - last_snap > r.negatives_snapshot_s:
+                    self.snapshot_negatives()
+                    last_snap = now
+                if now - last_status > 0.5:
+                    self._update_status(now)
+                    last_status = now
+            while self.ingest(timeout=0.2):
+                pass
+            if online:
+                self.publish()
+            self.snapshot_negatives()
+            self._update_status(time.monotonic())
+        finally:
+            self.wal.close()
+            self.close(self.pub, self.rx)
+        return 0
+
+    def _update_status(self, now: float) -> None:
+        rx = self.rx.stats()
+        self.set_status(phase="training" if self.cfg.trains_reward_online else "frozen", step=self.model.step,
+                        version=self.pub.version, publishes=self.publishes, steps_per_s=self.meter.rate(self.model.step, now),
+                        negatives=len(self.negatives), negatives_in=self.negatives_in,
+                        negatives_total=self.negatives.total_added, online_videos=len(self.online_videos),
+                        rx_delivered=rx["delivered"], rx_duplicates=rx["duplicates"], nan_restarts=self.nan_restarts,
+                        **self._losses())
+
+
+def run(ctx, run_dir: str, addresses: dict | None = None, rejoin: bool = False) -> int:
+    return RewardLearner(ctx, run_dir, addresses).run()

@@ -1,0 +1,117 @@
+"""The reward predictor: Φ(frame) with the newest reward checkpoint, for the learner's frames.
+
+It subscribes to the reward learner's checkpoints (latest value: a late or restarted predictor
+gets the current model at once), takes frame requests from the learner, and answers with Φ
+and the checkpoint version used. It holds no state worth saving: a restarted predictor picks
+up the newest checkpoint and the learner re-asks for whatever was not answered. Status: frames
+labelled, milliseconds per frame, the checkpoint in use and its age.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from gcr.runtime.pubsub import Subscriber
+from gcr.runtime.reliable import ReliableReceiver, ReliableSender
+from gcr.runtime.roles.common import RoleBase
+
+
+def model_from_message(body: dict):
+    """Rebuild a RewardModel from a published checkpoint: tensors (raw arrays) + its JSON metadata."""
+    import json
+
+    import torch
+
+    from gcr.reward.encoders import encoder_from_spec
+    from gcr.reward.model import RewardModel, RewardModelConfig
+
+    meta = json.loads(body["meta"])
+    state = {k: torch.tensor(np.asarray(v)) for k, v in body["tensors"].items()}
+    encoder = encoder_from_spec(meta["encoder_spec"], meta.get("preprocess")) if meta.get("encoder_spec") else None
+    model = RewardModel(RewardModelConfig(**meta["config"]), encoder=encoder)
+    model.goals = state.pop("goals")
+    model.load_state_dict({**state, "goals": model.goals})
+    model.step = int(meta.get("step", 0))
+    return model.eval()
+
+
+class RewardPredictor(RoleBase):
+    def __init__(self, ctx, run_dir, addresses=None):
+        super().__init__(ctx, "reward_predictor", run_dir, addresses)
+        self.sub = Subscriber(self.address("reward_checkpoints"), "reward_checkpoints", transport=self.transport,
+                              peer="reward learner")
+        self.rx = ReliableReceiver(self.address("reward_frames", bind=True), transport=self.transport,
+                                   name="reward-frames", maxsize=16)
+        self.tx = ReliableSender(self.address("reward_values"), sender_id="predictor", transport=self.transport,
+                                 outbox_size=1024, peer="RL learner")
+        self.model = None
+        self.version = -1
+        self.update = None
+        self.frames = 0
+        self.compute_s = 0.0
+        self.loads = 0
+        self.ages: list[float] = []
+
+    def poll_checkpoint(self) -> None:
+        upd = self.sub.poll_latest()
+        if upd is None:
+            return
+        t0 = time.perf_counter()
+        self.model = model_from_message(upd.body)
+        self.version, self.update = upd.version, upd
+        self.loads += 1
+        self.log.info("reward checkpoint %d loaded in %.2f s", upd.version, time.perf_counter() - t0)
+
+    def run(self) -> int:
+        import torch
+
+        self.set_status(phase="waiting for a reward checkpoint")
+        last_status = 0.0
+        try:
+            while not self.ctx.should_stop():
+                self.poll_checkpoint()
+                now = time.monotonic()
+                if now - last_status > 0.5:
+                    self._update_status()
+                    last_status = now
+                if self.model is None:
+                    self.ctx.wait(0.05)
+                    continue
+                items = self.rx.recv_many(4, timeout=0.05)
+                for d in items:
+                    frames = np.array(d.body["frames"])  # writable: torch warns on read-only frames
+                    t0 = time.perf_counter()
+                    with torch.inference_mode():
+                        phi = self.model.potential(frames, batch=128)
+                    self.compute_s += time.perf_counter() - t0
+                    self.frames += len(frames)
+                    age = time.monotonic() - self.update.received_at
+                    self.ages.append(age)
+                    del self.ages[:-200]
+                    self.tx.send({"buf": d.body["buf"], "ids": d.body["ids"], "phi": phi, "version": self.version,
+                                  "sent_at": d.body.get("sent_at", time.time()), "ckpt_age_s": age}, kind="phi")
+        finally:
+            self._update_status()
+            try:
+                self.tx.flush(timeout=3.0)
+            except Exception:  # noqa: BLE001 - the learner re-asks
+                pass
+            self.close(self.sub, self.rx, self.tx)
+        return 0
+
+    def _update_status(self) -> None:
+        upd = self.update
+        self.set_status(
+            phase="labelling" if self.model is not None else "waiting for a reward checkpoint",
+            version=self.version, checkpoints_loaded=self.loads, frames=self.frames,
+            ms_per_frame=1000 * self.compute_s / self.frames if self.frames else None,
+            checkpoint_age_s=(time.monotonic() - upd.received_at) if upd else None,
+            checkpoint_age_at_label_s=float(np.mean(self.ages)) if self.ages else None,
+            checkpoints_skipped=self.sub.counters["skipped"], queue=self.rx.stats()["queue"]["depth"],
+            unacked=self.tx.unacked)
+
+
+def run(ctx, run_dir: str, addresses: dict | None = None, rejoin: bool = False) -> int:
+    return RewardPredictor(ctx, run_dir, addresses).run()

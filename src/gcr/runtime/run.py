@@ -1,0 +1,445 @@
+"""The one-machine orchestrator of ``gcr train``: run folder, roles, heartbeats, metrics, progress.
+
+:class:`TrainingRun` creates (or resumes) a run folder, starts the roles of the run as
+supervised subprocesses (one torch thread each, background roles niced), listens to their
+heartbeats, and every ``runtime.log_every_s`` writes a metrics row (``metrics.csv`` and
+TensorBoard events under ``events/``) and a progress line. A role that exits unexpectedly
+or stops beating is reported with its log file; it is restarted (``runtime.auto_restart``
+times) and picks up its state from the run folder, or you restart it yourself with ``gcr
+serve ROLE --run RUN --rejoin`` (also on another host). The run ends when the budget is spent
+(env steps stored by the learner, or wall minutes summed over resumes), on Ctrl-C or SIGTERM:
+the actor stops first and flushes, then the learner and the reward learner checkpoint. Then
+``report/`` gets PNG learning curves and ``summary.md``.
+
+Run folder::
+
+    config.json         the TrainConfig every role reads
+    run_state.json      orchestrator state: elapsed time, restarts, role pids, status
+    metrics.csv         one row per log interval (see METRICS)
+    episodes.csv        one row per episode, written by the learner (exactly once per episode)
+    events/             TensorBoard scalars (tensorboard --logdir RUN/events)
+    logs/<role>.log     each role's output
+    learner/            checkpoint (agent, replay buffer, Φ labels, counters) + write-ahead log
+    reward_learner/     reward checkpoint, optimizer, negative buffer + write-ahead log
+    report/             curves.png, summary.md (gcr report RUN)
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import os
+import signal
+import socket
+import sys
+import time
+from pathlib import Path
+
+from gcr.errors import GcrError
+from gcr.experiments.train import TrainConfig
+from gcr.runtime.heartbeat import HeartbeatMonitor, PeerEvent
+from gcr.runtime.roles.common import ROLE_TARGETS, addresses_for, read_json, write_json
+from gcr.runtime.supervisor import RoleExit, RoleSpec, Supervisor
+from gcr.runtime.tblog import EventWriter
+from gcr.runtime.transport import Transport
+
+log = logging.getLogger(__name__)
+
+#: metrics.csv columns: (column, role, status key)
+METRICS: tuple[tuple[str, str | None, str | None], ...] = (
+    ("time_s", None, None), ("env_steps", "learner", "env_steps"), ("episodes", "learner", "episodes"),
+    ("return_mean", "learner", "recent_return"), ("success_rate", "learner", "recent_success"),
+    ("actor_steps_per_s", "actor", "steps_per_s"), ("actor_steps", "actor", "steps"),
+    ("learner_env_steps_per_s", "learner", "env_steps_per_s"), ("updates", "learner", "updates"),
+    ("updates_per_s", "learner", "updates_per_s"), ("steps_per_update", None, None),
+    ("critic_loss", "learner", "agent_critic_loss"), ("actor_loss", "learner", "agent_actor_loss"),
+    ("temperature", "learner", "agent_temperature"), ("q_mean", "learner", "agent_q_mean"),
+    ("phi_mean", "learner", "phi_mean"), ("phi_std", "learner", "phi_std"),
+    ("phi_labelled_frac", "learner", "phi_labelled_frac"), ("phi_version", "learner", "phi_version"),
+    ("phi_lag_mean", "learner", "phi_lag_mean"), ("phi_lag_max", "learner", "phi_lag_max"),
+    ("phi_stale_frac", "learner", "phi_stale_frac"), ("phi_used_lag_mean", "learner", "phi_used_lag_mean"),
+    ("phi_latency_ms", "learner", "phi_latency_ms"), ("phi_discarded", "learner", "phi_discarded"),
+    ("phi_waits", "learner", "phi_waits"),
+    ("reward_step", "reward_learner", "step"), ("reward_version", "reward_learner", "version"),
+    ("reward_loss", "reward_learner", "loss_loss"), ("reward_vip_td", "reward_learner", "loss_vip_td"),
+    ("reward_gcr_sc", "reward_learner", "loss_gcr_sc"), ("reward_gcr_ic", "reward_learner", "loss_gcr_ic"),
+    ("reward_pos_sim", "reward_learner", "loss_gcr_pos_sim"), ("reward_neg_sim", "reward_learner", "loss_gcr_neg_sim"),
+    ("reward_steps_per_s", "reward_learner", "steps_per_s"), ("negatives", "reward_learner", "negatives"),
+    ("predictor_version", "reward_predictor", "version"), ("predictor_ms_per_frame", "reward_predictor", "ms_per_frame"),
+    ("reward_ckpt_age_s", "reward_predictor", "checkpoint_age_at_label_s"),
+    ("actor_unacked", "actor", "unacked"), ("actor_dropped", "actor", "dropped"),
+    ("goal_pending", "actor", "goal_pending"), ("goal_fallbacks", "actor", "goal_fallbacks"),
+    ("rx_duplicates", "learner", "rx_duplicates"), ("rx_lost_by_sender", "learner", "rx_lost_by_sender"),
+    ("restarts", None, None), ("roles_alive", None, None),
+)
+METRIC_COLUMNS = tuple(m[0] for m in METRICS)
+
+
+def _port_free(host: str, port: int) -> bool:
+    try:
+        with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind((host, port))
+        return True
+    except OSError:
+        return False
+
+
+def pick_base_port(host: str = "127.0.0.1", preferred: int = 5555, n: int = 8) -> int:
+    """A base port whose ``n`` consecutive ports are free on ``host`` (the preferred one if it is)."""
+    import random
+
+    rng = random.Random(os.getpid() ^ int(time.time()))
+    candidates = [preferred] + [rng.randrange(20000, 60000) for _ in range(50)]
+    for base in candidates:
+        if all(_port_free(host, base + i) for i in range(n)):
+            return base
+    raise GcrError(f"no {n} consecutive free ports found on {host}; pass --base-port")
+
+
+def create_run(run_dir: str | os.PathLike, cfg: TrainConfig, *, overwrite: bool = False) -> Path:
+    """Validate ``cfg`` and write a new run folder's config.json; returns the folder."""
+    run_dir = Path(run_dir)
+    if (run_dir / "config.json").exists() and not overwrite:
+        raise GcrError(f"{run_dir} already holds a run; continue it with `gcr train --resume {run_dir}` or choose "
+                       "another --run folder")
+    cfg.validate()
+    for attr in ("demos",):
+        if getattr(cfg, attr):
+            setattr(cfg, attr, str(Path(getattr(cfg, attr)).resolve()))
+    cfg.videos = tuple(str(Path(v).resolve()) for v in cfg.videos)
+    if cfg.reward_model.init:
+        cfg.reward_model.init = str(Path(cfg.reward_model.init).resolve())
+    if cfg.runtime.keys_dir:
+        cfg.runtime.keys_dir = str(Path(cfg.runtime.keys_dir).resolve())
+    if cfg.runtime.base_port is None:
+        cfg.runtime.base_port = pick_base_port(cfg.runtime.bind_host or cfg.runtime.host)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    cfg.save(run_dir / "config.json")
+    return run_dir
+
+
+def _fmt_num(v, digits: int = 2) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}"
+    return f"{v:,}" if isinstance(v, int) else str(v)
+
+
+class TrainingRun:
+    """Start, watch and stop the roles of one run folder (see the module docstring)."""
+
+    def __init__(self, run_dir: str | os.PathLike, *, progress: bool = True, stream=None):
+        self.run_dir = Path(run_dir).resolve()
+        self.cfg = TrainConfig.load(self.run_dir)
+        self.progress = progress
+        self.stream = stream or sys.stderr
+        self.state_path = self.run_dir / "run_state.json"
+        self.state = read_json(self.state_path, {"elapsed_s": 0.0, "restarts": {}, "segments": 0, "status": "new"})
+        self.addresses = addresses_for(self.cfg)
+        self.monitor: HeartbeatMonitor | None = None
+        self.supervisor: Supervisor | None = None
+        self.writer: EventWriter | None = None
+        self.transport: Transport | None = None
+        self.events: list[str] = []
+        self.exits: list[RoleExit] = []
+        self.started_at = 0.0
+        self.stop_reason: str | None = None
+        self._last_row = 0.0
+        self._last_line = 0.0
+        self._restarts: dict[str, int] = dict(self.state.get("restarts", {}))
+        self._dead: set[str] = set()
+
+    # --- lifecycle ------------------------------------------------------------------------------
+    @property
+    def local_roles(self) -> tuple[str, ...]:
+        roles = self.cfg.roles
+        return tuple(r for r in roles if not (r == "actor" and self.cfg.runtime.remote_actor))
+
+    def _wait_for_old_roles(self, timeout: float = 20.0) -> None:
+        pids = [int(p) for p in self.state.get("pids", {}).values() if p]
+        deadline = time.monotonic() + timeout
+        alive = pids
+        while alive and time.monotonic() < deadline:
+            alive = [p for p in alive if _pid_alive(p)]
+            if alive:
+                time.sleep(0.2)
+        if alive:
+            raise GcrError(f"role processes {alive} of an earlier start of {self.run_dir} still run; stop them "
+                           f"(kill {' '.join(map(str, alive))}) and resume again")
+
+    def start(self) -> None:
+        self._wait_for_old_roles()
+        rt = self.cfg.runtime
+        host = rt.bind_host or rt.host
+        if not all(_port_free(host, self.cfg.runtime.base_port + i) for i in range(8)):
+            if rt.remote_actor:
+                raise GcrError(f"ports {rt.base_port}..{rt.base_port + 7} on {host} are busy; free them (the remote "
+                               "actor connects there)")
+            self.cfg.runtime.base_port = pick_base_port(host)
+            self.cfg.save(self.run_dir / "config.json")
+            self.addresses = addresses_for(self.cfg)
+            log.info("ports were busy; this start uses %d..%d", rt.base_port, rt.base_port + 7)
+        keys = self.addresses.keys_dir
+        self.transport = Transport(Path(keys) if keys else None)
+        self.monitor = HeartbeatMonitor(self.addresses.bind_address("heartbeats"), missed=rt.missed_beats,
+                                        transport=self.transport, on_event=self._on_peer_event)
+        specs = []
+        for role in self.local_roles:
+            specs.append(RoleSpec(role, ROLE_TARGETS[role],
+                                  {"run_dir": str(self.run_dir), "addresses": self.addresses.to_dict(), "rejoin": True},
+                                  threads=int(rt.threads.get(role, 1))))
+        self.supervisor = Supervisor(specs, log_dir=self.run_dir / "logs", grace_s=20.0, on_exit=self._on_exit)
+        self.writer = EventWriter(self.run_dir / "events")
+        self.state["segments"] = int(self.state.get("segments", 0)) + 1
+        self.state["status"] = "running"
+        self.started_at = time.monotonic()
+        self.supervisor.start()
+        self.state["pids"] = {r: self.supervisor.pid(r) for r in self.local_roles}
+        self._save_state()
+        what = ", ".join(self.local_roles)
+        self._say(f"gcr train: {self.run_dir.name}: started {what}"
+                  + (" (waiting for the remote actor)" if rt.remote_actor else "")
+                  + f"; logs in {self.run_dir / 'logs'}")
+
+    def _on_peer_event(self, ev: PeerEvent) -> None:
+        if self.stop_reason is not None:
+            return  # roles stopping on request go silent; that is no news
+        if ev.event == "dead":
+            self._dead.add(ev.name)
+            self.events.append(f"{time.strftime('%H:%M:%S')} role {ev.name} stopped beating (pid {ev.peer.pid})")
+        elif ev.event in ("rejoined", "restarted"):
+            self._dead.discard(ev.name)
+            self.events.append(f"{time.strftime('%H:%M:%S')} role {ev.name} {ev.event} (pid {ev.peer.pid})")
+        elif ev.event == "joined":
+            self._dead.discard(ev.name)
+
+    def _on_exit(self, ex: RoleExit) -> None:
+        self.exits.append(ex)
+        msg = ex.describe()
+        self.events.append(f"{time.strftime('%H:%M:%S')} {msg}")
+        self._say(f"gcr train: {msg}")
+        n = self._restarts.get(ex.name, 0)
+        if self.stop_reason is None and n < self.cfg.runtime.auto_restart:
+            self._restarts[ex.name] = n + 1
+            pid = self.supervisor.rejoin(ex.name)
+            self.state.setdefault("pids", {})[ex.name] = pid
+            self._say(f"gcr train: restarted {ex.name} (pid {pid}, restart {n + 1} of {self.cfg.runtime.auto_restart}); "
+                      "it resumes from its state in the run folder")
+        elif self.stop_reason is None:
+            self._say(f"gcr train: {ex.name} died {n + 1} times; not restarting it. Fix the cause (see its log) and "
+                      f"run `gcr serve {ex.name} --run {self.run_dir} --rejoin`, or stop with Ctrl-C")
+        self.state["restarts"] = self._restarts
+        self._save_state()
+
+    def rejoin(self, role: str) -> int:
+        """Restart ``role`` now (it loads its state from the run folder)."""
+        pid = self.supervisor.rejoin(role)
+        self.state.setdefault("pids", {})[role] = pid
+        self._restarts[role] = self._restarts.get(role, 0) + 1
+        self.state["restarts"] = self._restarts
+        self._save_state()
+        return pid
+
+    # --- watching ---------------------------------------------------------------------------------
+    def statuses(self) -> dict[str, dict]:
+        peers = self.monitor.peers() if self.monitor else {}
+        return {name: (p.status or {}) for name, p in peers.items()}
+
+    def elapsed_s(self) -> float:
+        return float(self.state.get("elapsed_s", 0.0)) + (time.monotonic() - self.started_at if self.started_at else 0.0)
+
+    def env_steps(self) -> int:
+        return int(self.statuses().get("learner", {}).get("env_steps") or 0)
+
+    def budget_spent(self) -> str | None:
+        b = self.cfg.budget
+        if b.env_steps is not None and self.env_steps() >= b.env_steps:
+            return f"budget of {b.env_steps:,} env steps reached"
+        if b.minutes is not None and self.elapsed_s() >= 60 * b.minutes:
+            return f"budget of {b.minutes:g} minutes reached"
+        return None
+
+    def metrics_row(self) -> dict:
+        st = self.statuses()
+        row: dict = {}
+        for col, role, key in METRICS:
+            if role is not None:
+                v = st.get(role, {}).get(key)
+                row[col] = v if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+        row["time_s"] = round(self.elapsed_s(), 1)
+        ups, eps = row.get("updates_per_s"), row.get("actor_steps_per_s")
+        row["steps_per_update"] = (eps / ups) if ups and eps else None
+        row["restarts"] = sum(self._restarts.values())
+        alive = sum(1 for r in self.cfg.roles if self.monitor and self.monitor.is_alive(r))
+        row["roles_alive"] = alive
+        return row
+
+    def write_row(self) -> dict:
+        row = self.metrics_row()
+        path = self.run_dir / "metrics.csv"
+        new = not path.exists() or path.stat().st_size == 0
+        with open(path, "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=METRIC_COLUMNS)
+            if new:
+                w.writeheader()
+            w.writerow({k: ("" if v is None else (round(v, 6) if isinstance(v, float) else v)) for k, v in row.items()})
+        if self.writer is not None:
+            self.writer.add_scalars(int(row.get("env_steps") or 0),
+                                    {f"{_group(k)}/{k}": v for k, v in row.items() if v is not None and k != "time_s"})
+        return row
+
+    def progress_line(self, row: dict) -> str:
+        b = self.cfg.budget
+        t = int(row["time_s"])
+        budget = f"/{b.env_steps:,}" if b.env_steps else ""
+        parts = [f"[{t // 3600:d}:{t // 60 % 60:02d}:{t % 60:02d}]",
+                 f"env {_fmt_num(row.get('env_steps') or 0)}{budget} ({_fmt_num(row.get('actor_steps_per_s'), 1)}/s)",
+                 f"ep {_fmt_num(row.get('episodes') or 0)} succ "
+                 + (f"{100 * row['success_rate']:.0f}%" if row.get("success_rate") is not None else "-")
+                 + f" ret {_fmt_num(row.get('return_mean'), 1)}",
+                 f"upd {_fmt_num(row.get('updates') or 0)} ({_fmt_num(row.get('updates_per_s'), 1)}/s)"]
+        if self.cfg.uses_reward_model:
+            parts.append(f"Φ v{_fmt_num(row.get('phi_version'))} lbl {_fmt_num(row.get('phi_labelled_frac'))} "
+                         f"lag {_fmt_num(row.get('phi_lag_mean'), 1)}")
+            parts.append(f"rwd step {_fmt_num(row.get('reward_step'))} loss {_fmt_num(row.get('reward_loss'))} "
+                         f"neg {_fmt_num(row.get('negatives'))}")
+        parts.append(f"roles {row['roles_alive']}/{len(self.cfg.roles)}")
+        if row.get("actor_dropped"):
+            parts.append(f"DROPPED {row['actor_dropped']}")
+        return " | ".join(parts)
+
+    def _say(self, text: str) -> None:
+        print(text, file=self.stream, flush=True)
+
+    def tick(self) -> None:
+        """One watch step: exits, events, metrics row and progress line when due."""
+        self.supervisor.poll()
+        now = time.monotonic()
+        tty = self.progress and hasattr(self.stream, "isatty") and self.stream.isatty()
+        if now - self._last_row >= self.cfg.runtime.log_every_s:
+            row = self.write_row()
+            self._last_row = now
+            if self.progress and not tty:
+                self._say(self.progress_line(row))
+            self.state["elapsed_s_live"] = round(self.elapsed_s(), 1)
+        if tty and now - self._last_line >= 1.0:
+            self.stream.write("\r\033[K" + self.progress_line(self.metrics_row()))
+            self.stream.flush()
+            self._last_line = now
+        while self.events:
+            ev = self.events.pop(0)
+            if tty:
+                self.stream.write("\r\033[K")
+            self._say(f"gcr train: {ev}" if not ev.startswith("gcr") else ev)
+
+    def run(self, *, max_wall_s: float | None = None) -> str:
+        """Start, watch until the budget is spent (or Ctrl-C / SIGTERM), stop, report; returns why it stopped."""
+        stop = {"why": None}
+
+        def on_term(signum, frame):
+            stop["why"] = f"stopped by signal {signal.Signals(signum).name}"
+
+        old = signal.signal(signal.SIGTERM, on_term) if _main_thread() else None
+        if self.supervisor is None:
+            self.start()
+        t0 = time.monotonic()
+        try:
+            while stop["why"] is None:
+                self.tick()
+                why = self.budget_spent()
+                if why:
+                    stop["why"] = why
+                elif max_wall_s is not None and time.monotonic() - t0 > max_wall_s:
+                    stop["why"] = f"stopped after {max_wall_s:g} s (max_wall_s)"
+                else:
+                    time.sleep(0.25)
+        except KeyboardInterrupt:
+            stop["why"] = "interrupted (Ctrl-C)"
+        finally:
+            if old is not None:
+                signal.signal(signal.SIGTERM, old)
+        self.stop(stop["why"])
+        return stop["why"]
+
+    def stop(self, why: str | None = "stopped") -> None:
+        """Actor first (it flushes its outbox), then the learners checkpoint; then the report."""
+        self.stop_reason = why or "stopped"
+        if self.supervisor is not None:
+            if "actor" in self.local_roles:
+                self.supervisor.stop("actor", grace_s=25.0)
+            self.supervisor.stop("learner", grace_s=90.0)
+            rest = [r for r in self.local_roles if r not in ("actor", "learner")]
+            if rest:
+                self.supervisor.stop(*rest, grace_s=60.0)
+            self.supervisor.poll()
+        if self.monitor is not None:
+            try:
+                self.write_row()
+            except Exception:  # noqa: BLE001 - the row is a nicety; the report reads the CSVs
+                log.debug("final metrics row failed", exc_info=True)
+        self.state["elapsed_s"] = round(self.elapsed_s(), 1)
+        self.started_at = 0.0
+        self.state["status"] = "finished" if why and "budget" in why else "stopped"
+        self.state["stop_reason"] = self.stop_reason
+        self.state["pids"] = {}
+        self._save_state()
+        for c in (self.monitor, self.writer):
+            if c is not None:
+                c.close()
+        if self.transport is not None:
+            self.transport.close(timeout=2.0)
+        self.monitor = self.writer = self.transport = None
+        if self.progress:
+            self._say(f"\ngcr train: {self.stop_reason}; {self.env_steps_from_files():,} env steps stored")
+        try:
+            from gcr.experiments.report import write_report
+
+            out = write_report(self.run_dir)
+            if self.progress:
+                self._say(f"gcr train: report in {out}")
+        except Exception as e:  # noqa: BLE001 - a broken plot must not hide a finished run
+            log.warning("report failed: %s", e)
+
+    def env_steps_from_files(self) -> int:
+        state = self.run_dir / "learner" / "LATEST"
+        if state.exists():
+            s = read_json(self.run_dir / "learner" / state.read_text().strip() / "state.json", {})
+            return int(s.get("env_steps", 0))
+        return 0
+
+    def _save_state(self) -> None:
+        write_json(self.state_path, self.state)
+
+
+def _group(col: str) -> str:
+    for prefix, group in (("phi", "phi"), ("reward", "reward"), ("predictor", "reward"), ("negatives", "reward"),
+                          ("actor", "runtime"), ("goal", "runtime"), ("rx", "runtime"), ("restarts", "runtime"),
+                          ("roles", "runtime"), ("updates", "learner"), ("critic", "learner"),
+                          ("q_mean", "learner"), ("temperature", "learner"), ("learner", "learner"),
+                          ("steps_per", "runtime")):
+        if col.startswith(prefix):
+            return group
+    return "train"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:  # a zombie (exited, not yet reaped by its dead parent) counts as gone
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return True
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()

@@ -1,0 +1,56 @@
+"""TrainConfig: presets, validation, JSON round trip, derived settings per reward and agent."""
+
+import pytest
+
+from gcr.errors import GcrError
+from gcr.experiments.train import REWARDS, ROLES, TrainConfig
+
+
+def test_paper_and_cpu_presets():
+    paper = TrainConfig.preset("pick_cube")
+    assert paper.env.image_size == 84 and paper.sac_config().num_critics == 10 and paper.sac_config().utd == 4
+    assert paper.sac_config().discount == 0.96 and paper.reward_model.negative_capacity == 20_000
+    cpu = TrainConfig.preset("pick_cube", cpu=True)
+    assert cpu.env.image_size == 48 and cpu.sac_config().num_critics == 2
+    assert all(n == 1 for n in cpu.runtime.threads.values()) and set(cpu.runtime.threads) == set(ROLES)
+    assert cpu.runtime.nice["actor"] == 0 and min(cpu.runtime.nice[r] for r in ROLES if r.startswith("reward")) > 0
+
+
+@pytest.mark.parametrize("reward, contrastive, variant, online, negatives", [
+    ("gcr", "sc", "delta", True, True), ("gcr-abs", "sc", "absolute", True, True), ("gcr-ic", "ic", "delta", True, True),
+    ("vip-frozen", "none", "delta", False, False), ("vip-online", "none", "delta", True, False),
+])
+def test_reward_choices(reward, contrastive, variant, online, negatives):
+    cfg = TrainConfig.preset("pick_cube", reward=reward)
+    assert cfg.reward_train_config().loss.contrastive == contrastive
+    assert cfg.sac_config().shaping.variant == variant and cfg.sac_config().reward == "shaped"
+    assert cfg.trains_reward_online is online and cfg.sends_negatives is negatives
+    assert cfg.roles == ROLES and "front" in cfg.env_cameras()
+
+
+def test_sparse_runs_three_roles_and_drq_sees_pixels():
+    cfg = TrainConfig.preset("pick_cube", reward="sparse", agent="drq")
+    assert cfg.roles == ("goal_classifier", "learner", "actor") and cfg.sac_config().reward == "sparse"
+    assert cfg.sac_config().observation == "pixels" and cfg.obs_spec().cameras == ("front", "wrist")
+    assert set(REWARDS) >= {"sparse", "gcr"}
+
+
+def test_json_round_trip_and_update(tmp_path):
+    cfg = TrainConfig.preset("pick_cube", cpu=True, seed=3, videos=("a.hdf5",), sac={"utd": 2},
+                             learner={"phi_max_lag": 1})
+    cfg.save(tmp_path / "config.json")
+    back = TrainConfig.load(tmp_path)
+    assert back == cfg and back.videos == ("a.hdf5",) and back.sac_config().utd == 2
+    with pytest.raises(GcrError, match="unknown learner setting"):
+        cfg.update(learner={"nope": 1})
+
+
+def test_validation_names_the_fix(tmp_path):
+    with pytest.raises(GcrError, match="rlpd needs demonstrations"):
+        TrainConfig.preset("pick_cube", agent="rlpd").validate()
+    with pytest.raises(GcrError, match="does not exist"):
+        TrainConfig.preset("pick_cube", agent="sac", videos=(str(tmp_path / "missing.hdf5"),)).validate()
+    with pytest.raises(GcrError, match="unknown task"):
+        TrainConfig.preset("pick_cub")
+    with pytest.raises(GcrError, match="neither env_steps nor minutes"):
+        TrainConfig.preset("pick_cube", agent="sac", reward="sparse", budget={"env_steps": None}).validate()

@@ -1,0 +1,37 @@
+"""Goal classifiers: the simulator's flag, and plug-ins loaded by path for real robots."""
+
+import numpy as np
+import pytest
+
+from gcr.errors import GcrError
+from gcr.runtime.roles.goal_classifier import GoalClassifier, SimSuccess, describe, load_classifier
+
+PLUGIN = '''
+from gcr.runtime.roles.goal_classifier import GoalClassifier
+
+class BrightFront(GoalClassifier):
+    cameras = ("front",)
+    def setup(self, task, threshold=100):
+        self.task, self.threshold = task, threshold
+    def classify(self, steps):
+        return [float(s["images"]["front"].mean()) > self.threshold for s in steps]
+'''
+
+
+def test_sim_classifier_needs_the_flag():
+    clf = load_classifier("sim", "pick_cube")
+    assert isinstance(clf, SimSuccess) and describe(clf)["needs_sim_success"] is True
+    assert clf.classify([{"sim_success": True}, {"sim_success": False}]) == [True, False]
+    with pytest.raises(GcrError, match="real robot"):
+        clf.classify([{"sim_success": None}])
+
+
+def test_plugin_by_path_with_options(tmp_path):
+    path = tmp_path / "detector.py"
+    path.write_text(PLUGIN)
+    clf = load_classifier(f"{path}:BrightFront", "lift", {"threshold": 50})
+    assert isinstance(clf, GoalClassifier) and clf.task == "lift" and describe(clf)["cameras"] == ["front"]
+    steps = [{"images": {"front": np.full((8, 8, 3), v, np.uint8)}} for v in (10, 200)]
+    assert clf.classify(steps) == [False, True]
+    with pytest.raises(GcrError, match="no function|has no"):
+        load_classifier(f"{path}:Missing", "lift")

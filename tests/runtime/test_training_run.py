@@ -1,0 +1,129 @@
+"""All five roles as processes on loopback: data flows, and killed roles rejoin with nothing lost."""
+
+import csv
+import json
+import threading
+import time
+
+import pytest
+
+from gcr.runtime.run import TrainingRun, create_run
+
+
+def _wait(pred, timeout, what, run=None):
+    deadline = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > deadline:
+            st = run.statuses() if run is not None else {}
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}; statuses: "
+                                 + json.dumps({k: {kk: vv for kk, vv in v.items() if kk != 'streams'}
+                                               for k, v in st.items()}, default=str)[:3000])
+        time.sleep(0.2)
+
+
+class Driver:
+    """Calls run.tick() in the background, as TrainingRun.run() would."""
+
+    def __init__(self, run):
+        self.run, self._stop = run, threading.Event()
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+        self.thread.start()
+
+    def _loop(self):
+        while not self._stop.is_set():
+            self.run.tick()
+            self._stop.wait(0.2)
+
+    def stop(self):
+        self._stop.set()
+        self.thread.join(5)
+
+
+@pytest.fixture(scope="module")
+def live_run(tmp_path_factory, synthetic_demos, tiny_config):
+    run_dir = create_run(tmp_path_factory.mktemp("runs") / "run", tiny_config(synthetic_demos))
+    run = TrainingRun(run_dir, progress=False)
+    run.start()
+    driver = Driver(run)
+    yield run
+    driver.stop()
+    if run.supervisor is not None and run.stop_reason is None:
+        run.stop("test teardown")
+
+
+def _st(run, role, key, default=0):
+    v = run.statuses().get(role, {}).get(key)
+    return default if v is None else v
+
+
+@pytest.mark.slow
+def test_all_five_roles_exchange_transitions_weights_negatives_and_checkpoints(live_run):
+    run = live_run
+    _wait(lambda: _st(run, "learner", "env_steps") >= 80 and _st(run, "reward_learner", "negatives_in") > 0
+          and _st(run, "reward_predictor", "checkpoints_loaded") >= 2 and _st(run, "learner", "updates") > 0,
+          150, "80 stored transitions, negatives, two reward checkpoints and learner updates", run)
+    st = run.statuses()
+    assert set(st) == {"actor", "learner", "reward_learner", "reward_predictor", "goal_classifier"}
+    actor, learner, rl, rp = st["actor"], st["learner"], st["reward_learner"], st["reward_predictor"]
+    assert actor["transitions"] >= 70 and actor["dropped"] == 0               # transitions flowed ...
+    assert actor["policy_version"] > 1 and actor["weights_age_s"] >= 0         # ... and weights came back
+    assert actor["negatives_sent"] >= 1 and rl["negatives_in"] > 0            # failed episodes' final frames
+    assert rl["publishes"] >= 2 and rp["version"] == rl["version"] or rp["version"] >= rl["version"] - 8
+    assert learner["phi_version"] > 0 and learner["phi_labelled_frac"] > 0.5  # Φ from the predictor
+    assert learner["phi_lag_max"] <= run.cfg.learner.phi_max_lag              # bounded staleness
+    assert st["goal_classifier"]["queries"] >= actor["transitions"] - 30  # rewards from the classifier (beats lag)
+    assert learner["rx_lost_by_sender"] == 0 and learner["rx_rejected"] == 0
+    rows = list(csv.DictReader(open(run.run_dir / "metrics.csv")))
+    assert rows and any(r["phi_mean"] for r in rows) and any(r["reward_loss"] for r in rows)
+
+
+@pytest.mark.slow
+def test_killed_reward_learner_and_learner_rejoin_and_no_transition_is_lost(live_run):
+    run = live_run
+    _wait(lambda: _st(run, "learner", "checkpoints") >= 1 and _st(run, "learner", "env_steps") >= 60, 120,
+          "a first learner checkpoint", run)
+    # 1. The reward learner dies (SIGKILL) mid-run; the others go on; restarted, it resumes.
+    step_before = _st(run, "reward_learner", "step")
+    negs_before = _st(run, "actor", "negatives_sent")
+    run.supervisor.kill("reward_learner")
+    _wait(lambda: any(e.name == "reward_learner" and e.returncode == -9 for e in run.exits), 10,
+          "the reward learner's death to be reported", run)
+    run.rejoin("reward_learner")
+    _wait(lambda: _st(run, "reward_learner", "incarnation") == 1 and _st(run, "reward_learner", "step") > step_before
+          and _st(run, "actor", "negatives_sent") > negs_before, 90, "the reward learner to train again", run)
+
+    # 2. The learner dies (SIGKILL) while the actor keeps sending; restarted, it replays its log.
+    stored_before = _st(run, "learner", "env_steps")
+    run.supervisor.kill("learner")
+    _wait(lambda: any(e.name == "learner" and e.returncode == -9 for e in run.exits), 10,
+          "the learner's death to be reported", run)
+    time.sleep(1.0)  # the actor queues transitions while nobody acknowledges them
+    run.rejoin("learner")
+    _wait(lambda: _st(run, "learner", "incarnation") == 1 and _st(run, "learner", "env_steps") > stored_before + 25
+          and _st(run, "learner", "updates") > 0, 90, "the learner to store and learn again", run)
+    assert any("exited" in e or "killed" in e or "beating" in e for e in run.events) or run.exits
+    run.stop("test done")
+
+    # Every transition the actor made is stored exactly once.
+    stats = [json.loads(line) for line in (run.run_dir / "actor" / "stats.jsonl").read_text().splitlines()]
+    assert len(stats) == 1
+    actor = stats[0]
+    assert actor["tx"]["unacked"] == 0 and actor["tx"]["dropped"] == 0
+    state = json.loads((run.run_dir / "learner" / (run.run_dir / "learner" / "LATEST").read_text() / "state.json")
+                       .read_text())
+    assert state["stream_counts"] == {f"actor/{actor['epoch']}": actor["transitions"]}
+    assert state["progress"]["actor"] == [actor["epoch"], actor["transitions"]]
+    assert state["env_steps"] == actor["transitions"]
+    log = (run.run_dir / "logs" / "learner.log").read_text()
+    assert "restored checkpoint" in log and "incarnation 1" in log
+    # Every finished episode is recorded once, with all its steps.
+    with open(run.run_dir / "episodes.csv") as f:
+        eps = list(csv.DictReader(f))
+    keys = [(e["actor_epoch"], e["episode"]) for e in eps]
+    assert len(keys) == len(set(keys)) == actor["episodes"]
+    assert all(int(e["length"]) == 20 for e in eps)
+    # Every negative the actor sent reached the negative buffer once.
+    rl_state = json.loads((run.run_dir / "reward_learner" / "state.json").read_text())
+    assert rl_state["progress"]["actor"] == [actor["negatives_epoch"], actor["negatives_sent"]], (rl_state, actor)
+    assert rl_state["negatives_in"] == actor["negative_frames_sent"]
+    assert (run.run_dir / "report" / "summary.md").exists()
