@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import time
 from pathlib import Path
 
@@ -24,7 +25,7 @@ from gcr.data.collect import CollectConfig, collect
 from gcr.envs import EnvConfig
 from gcr.reward.inspect import episodes_from, evaluate
 from gcr.reward.losses import GCRLossConfig
-from gcr.reward.model import RewardModelConfig
+from gcr.reward.model import RewardModel, RewardModelConfig
 from gcr.reward.negatives import NegativeBuffer
 from gcr.reward.sampling import load_videos
 from gcr.reward.train import RewardTrainConfig, RewardTrainer
@@ -37,6 +38,18 @@ VARIANTS = {"VIP only": "none", "GCR (SC)": "sc", "GCR (IC)": "ic"}
 #: more episodes than Lift's to stop keying on the arm's pose.
 SPLITS = {"lift": {"train": (16, 8), "test": (20, 20)}, "pick_cube": {"train": (40, 40), "test": (20, 20)}}
 SEEDS = {"train": 200, "test": 5000}
+
+
+def near_miss_share(curves: list[np.ndarray], episodes: list[dict]) -> float:
+    """Shaped return a near-miss collects, as a fraction of a success's: mean(Φ_T − Φ_0) over each.
+
+    Delta shaping telescopes, so Φ_T − Φ_0 is exactly the intrinsic return of an episode: a
+    reward that is fooled by the near-miss pays it nearly as much as a success (share → 1).
+    """
+    gain = np.array([c[-1] - c[0] for c in curves])
+    ok = np.array([bool(e["success"]) for e in episodes])
+    near = np.array([e.get("kind") == "near_miss" for e in episodes])
+    return float(gain[near].mean() / gain[ok].mean())
 
 
 def _num_episodes(path: Path) -> int:
@@ -88,14 +101,21 @@ def main() -> None:
                                         steps=args.steps, seed=seed, threads=args.threads, alpha=args.alpha,
                                         checkpoint_every=args.steps, log_every=10)
                 run_dir = args.data_dir / "runs" / f"{task}_{contrastive}_{seed}"
-                trainer = RewardTrainer(cfg, videos, negatives, run_dir)
-                t0 = time.time()
-                trainer.train(progress=False)
-                seconds = time.time() - t0
-                m = evaluate(trainer.model, held_out)
+                ckpt, timing = run_dir / "reward_latest.safetensors", run_dir / "timing.json"
+                if ckpt.exists() and timing.exists() and json.loads(timing.read_text())["steps"] == args.steps:
+                    seconds = json.loads(timing.read_text())["seconds"]  # reuse a finished run
+                else:
+                    trainer = RewardTrainer(cfg, videos, negatives, run_dir)
+                    t0 = time.time()
+                    trainer.train(progress=False)
+                    seconds = time.time() - t0
+                    timing.write_text(json.dumps({"steps": args.steps, "seconds": seconds}))
+                model = RewardModel.load(ckpt)
+                m = evaluate(model, held_out)
                 row = {"task": task, "variant": label, "seed": seed, "steps": args.steps,
                        "auc_near_miss": m["auc_success_vs_near_miss"], "spearman": m["spearman_success"],
                        "phi_success": m["final_phi_success"], "phi_near_miss": m["final_phi"].get("near_miss", np.nan),
+                       "near_miss_share": near_miss_share(m["curves"], held_out),
                        "train_steps_per_s": args.steps / seconds}
                 print(row, flush=True)
                 rows.append(row)
@@ -109,8 +129,9 @@ def main() -> None:
     lines = [f"`python benchmarks/reward_quality.py --tasks {args.tasks} --seeds {args.seeds} --steps {args.steps}{tag}` "
              f"(small_conv encoder from scratch, 84x84 front camera, batch 32, lr 3e-4, alpha {args.alpha}, "
              f"{args.seeds} seeds; mean ± std; {sizes}).", "",
-             "| task | variant | ROC AUC success vs near-miss | Spearman Φ~time | final Φ success | final Φ near-miss | train steps/s |",
-             "|---|---|---|---|---|---|---|"]
+             "| task | variant | ROC AUC success vs near-miss | Spearman Φ~time | final Φ success | final Φ near-miss "
+             "| near-miss share of shaped return | train steps/s |",
+             "|---|---|---|---|---|---|---|---|"]
     summary = {}
     for task in args.tasks.split(","):
         for label in VARIANTS:
@@ -119,7 +140,8 @@ def main() -> None:
             summary[(task, label)] = get("auc_near_miss")
             lines.append(f"| {task} | {label} | {get('auc_near_miss').mean():.3f} ± {get('auc_near_miss').std():.3f} | "
                          f"{get('spearman').mean():.3f} ± {get('spearman').std():.3f} | {get('phi_success').mean():.3f} | "
-                         f"{get('phi_near_miss').mean():.3f} | {get('train_steps_per_s').mean():.2f} |")
+                         f"{get('phi_near_miss').mean():.3f} | {get('near_miss_share').mean():.2f} ± "
+                         f"{get('near_miss_share').std():.2f} | {get('train_steps_per_s').mean():.2f} |")
     (OUT / f"reward_quality{args.tag}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     from matplotlib.figure import Figure

@@ -137,3 +137,15 @@ def test_pretrained_backbone_trains_at_the_paper_lr(tmp_path, toy_videos):
     from gcr.reward.model import RewardModel
 
     assert RewardModel.load(tmp_path / "run" / "reward_latest.safetensors").step == 2
+
+
+def test_ic_and_sc_differ_because_each_goal_sees_all_negatives(tmp_path, toy_videos):
+    """With one negative per goal InfoNCE would equal SC exactly; the trainer gives each goal B."""
+    good, bad = toy_videos
+    negatives = _negatives(bad)  # the toy near-misses are all alike: add frames that differ
+    negatives.add_frames(np.random.default_rng(0).integers(0, 255, (8, 32, 32, 3), dtype=np.uint8))
+    sc = RewardTrainer(_cfg(1, "sc"), good, negatives, tmp_path / "sc")
+    ic = RewardTrainer(_cfg(1, "ic"), good, negatives, tmp_path / "ic")
+    a, b = sc.step(), ic.step()
+    assert b["gcr/ic"] > a["gcr/sc"] + 1e-3  # Jensen: IC >= SC, strictly when negatives differ
+    assert a["gcr/neg_sim"] == pytest.approx(b["gcr/neg_sim"], rel=1e-5)  # same samples, same weights

@@ -127,7 +127,10 @@ class RewardTrainer:
         chunks = list(torch.split(emb, b))
         e0, eg, et, et1 = chunks[:4]
         g, g_pos = (chunks[4], chunks[5]) if use_pairs else (None, None)
-        g_neg = chunks[6] if n_neg else None
+        # Every goal against all B negatives of the step, (B, K, D): InfoNCE needs several negatives
+        # per goal (with one, its log-mean-exp is the SC term exactly), and SC's mean over them is
+        # the same expectation with less variance.
+        g_neg = chunks[6].unsqueeze(0).expand(b, -1, -1) if n_neg else None
         loss, stats = gcr_loss(e0, eg, et, et1, g, g_pos, g_neg, self.cfg.loss, self.gen)
         if not torch.isfinite(loss):
             raise FloatingPointError
