@@ -37,13 +37,18 @@ from gcr.reward.shaping import ShapingConfig
 OUT = Path(__file__).parent / "results"
 
 
-def _write(name: str, rows: list[dict], summary: list[str], ykey: str, ylabel: str, target: float | None) -> None:
+def _write(name: str, rows: list[dict], summary: list[str], ykey: str, ylabel: str, target: float | None,
+           train_key: str | None = None) -> None:
     OUT.mkdir(exist_ok=True)
     with open(OUT / f"agent_learning_{name}.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
     (OUT / f"agent_learning_{name}.md").write_text("\n".join(summary) + "\n")
+    plot(name, rows, ykey, ylabel, target, train_key)
+
+
+def plot(name: str, rows: list[dict], ykey: str, ylabel: str, target: float | None, train_key: str | None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -51,7 +56,9 @@ def _write(name: str, rows: list[dict], summary: list[str], ykey: str, ylabel: s
 
     fig, ax = plt.subplots(figsize=(6, 3.6))
     x = [r["env_steps"] for r in rows]
-    ax.plot(x, [r[ykey] for r in rows], marker="o", ms=3, label="evaluation")
+    ax.plot(x, [r[ykey] for r in rows], marker="o", ms=3, label="evaluation (deterministic)")
+    if train_key:
+        ax.plot(x, [r[train_key] for r in rows], marker=".", ms=3, alpha=0.6, label=f"training ({train_key})")
     if target is not None:
         ax.axhline(target, color="k", ls="--", lw=1, label=f"target {target:g}")
     ax.set_xlabel("env steps")
@@ -140,7 +147,8 @@ def pendulum(args) -> int:
                f"{cfg.random_steps} random steps, discount {cfg.discount}, lr 3e-4, tau {cfg.tau}, initial temperature "
                f"{cfg.init_temperature}, target entropy -|A|/2; torch threads 1, shared 2-core CPU, seed {args.seed}.", "",
                verdict, "", *_table(rows, list(rows[0])), "", f"Curve: `agent_learning_pendulum{args.tag}.png`."]
-    _write("pendulum" + args.tag, rows, summary, "eval_return_mean", "mean eval return (10 episodes)", -300)
+    _write("pendulum" + args.tag, rows, summary, "eval_return_mean", "mean eval return (10 episodes)", -300,
+           "train_return")
     return 0 if solved_at else 1
 
 
@@ -161,7 +169,7 @@ def pick_cube(args) -> int:
     env = E.make("pick_cube", cameras=(), end_on_success=True, seed=args.seed)
     eval_env = E.make("pick_cube", cameras=(), end_on_success=True)
     spec = ObsSpec.from_env(env, "state")
-    cfg = SACConfig.preset("rlpd", discount=args.discount)
+    cfg = SACConfig.preset("rlpd", discount=args.discount, num_critics=args.num_critics, utd=args.utd)
     demos = load_demonstrations(demo_path, spec, end_on_success=True, max_episodes=args.demos, seed=args.seed)
     online = ReplayBuffer(spec, capacity=cfg.buffer_capacity, seed=args.seed + 1)
     sampler = MixedSampler(online, demos, cfg.demo_fraction)
@@ -221,7 +229,8 @@ def pick_cube(args) -> int:
                f"{cfg.random_steps} random steps, discount {cfg.discount}, R' = 10·R (sparse only); env cameras=(), 100 steps at "
                f"10 Hz, end_on_success; torch threads 1, shared 2-core CPU, budget {args.budget_min} CPU min, seed {args.seed}.", "",
                verdict, "", *_table(rows, list(rows[0])), "", f"Curve: `agent_learning_pick_cube{args.tag}.png`."]
-    _write("pick_cube" + args.tag, rows, summary, "eval_success", f"success rate ({args.eval_episodes} eval episodes)", 0.5)
+    _write("pick_cube" + args.tag, rows, summary, "eval_success", f"success rate ({args.eval_episodes} eval episodes)", 0.5,
+           "train_success_last20")
     return 0 if reached else 1
 
 
@@ -243,6 +252,8 @@ def main() -> int:
     q.add_argument("--demos", type=int, default=20)
     q.add_argument("--demo-file", default="/tmp/gcr_pick_cube_demos.hdf5")
     q.add_argument("--discount", type=float, default=0.96)
+    q.add_argument("--num-critics", type=int, default=10)
+    q.add_argument("--utd", type=int, default=4)
     q.add_argument("--seed", type=int, default=0)
     q.add_argument("--keep-going", action="store_true")
     q.add_argument("--tag", default="", help="suffix for the result files")
