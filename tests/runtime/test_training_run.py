@@ -68,7 +68,7 @@ def test_all_five_roles_exchange_transitions_weights_negatives_and_checkpoints(l
     assert actor["transitions"] >= 70 and actor["dropped"] == 0               # transitions flowed ...
     assert actor["policy_version"] > 1 and actor["weights_age_s"] >= 0         # ... and weights came back
     assert actor["negatives_sent"] >= 1 and rl["negatives_in"] > 0            # failed episodes' final frames
-    assert rl["publishes"] >= 2 and rp["version"] == rl["version"] or rp["version"] >= rl["version"] - 8
+    assert rl["publishes"] >= 2 and rp["version"] > 0 and rp["version"] >= rl["version"] - 8  # checkpoints
     assert learner["phi_version"] > 0 and learner["phi_labelled_frac"] > 0.5  # Φ from the predictor
     assert learner["phi_lag_max"] <= run.cfg.learner.phi_max_lag              # bounded staleness
     assert st["goal_classifier"]["queries"] >= actor["transitions"] - 30  # rewards from the classifier (beats lag)

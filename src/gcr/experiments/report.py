@@ -64,9 +64,12 @@ def summarize(run_dir: str | os.PathLike) -> dict:
     metrics = read_csv(run_dir / "metrics.csv")
     cfg = json.loads((run_dir / "config.json").read_text()) if (run_dir / "config.json").exists() else {}
     state = json.loads((run_dir / "run_state.json").read_text()) if (run_dir / "run_state.json").exists() else {}
-    succ = _col(episodes, "success")
-    ret = _col(episodes, "return")
-    steps = _col(episodes, "env_steps")
+    is_eval = _col(episodes, "eval") > 0 if episodes and "eval" in episodes[0] else np.zeros(len(episodes), bool)
+    ev_succ = _col(episodes, "success")[is_eval]
+    train = [e for e, flag in zip(episodes, is_eval) if not flag]
+    succ = _col(train, "success")
+    ret = _col(train, "return")
+    steps = _col(train, "env_steps")
     window = 10
     out = {
         "task": cfg.get("task"), "reward": cfg.get("reward"), "agent": cfg.get("agent"), "seed": cfg.get("seed"),
@@ -78,7 +81,11 @@ def summarize(run_dir: str | os.PathLike) -> dict:
         "best_success_rate": float(np.nanmax(moving(succ, window))) if len(succ) else None,
         "return_mean_last10": float(np.nanmean(ret[-window:])) if len(ret) else None,
         "first_success_env_step": int(steps[np.argmax(succ > 0)]) if len(succ) and (succ > 0).any() else None,
+        "eval_episodes": int(is_eval.sum()),
+        "eval_success_rate_last5": float(np.mean(ev_succ[-5:])) if len(ev_succ) else None,
+        "eval_success_rate_all": float(np.mean(ev_succ)) if len(ev_succ) else None,
     }
+    out["episodes"] = len(train)
     for key in ("updates", "updates_per_s", "actor_steps_per_s", "phi_lag_mean", "phi_lag_max", "phi_used_lag_mean",
                 "phi_labelled_frac", "reward_step", "reward_loss", "negatives", "predictor_ms_per_frame",
                 "reward_ckpt_age_s", "actor_dropped", "rx_lost_by_sender", "rx_duplicates", "phi_discarded"):
@@ -114,9 +121,15 @@ def plot_curves(run_dir: Path, out: Path) -> list[Path]:
     paths = []
     fig = Figure(figsize=(11, 7), dpi=100)
     axes = fig.subplots(2, 2)
+    is_eval = _col(episodes, "eval") > 0 if episodes and "eval" in episodes[0] else np.zeros(len(episodes), bool)
+    evals = [e for e, f in zip(episodes, is_eval) if f]
+    episodes = [e for e, f in zip(episodes, is_eval) if not f]
     steps = _col(episodes, "env_steps")
+    if evals:
+        axes[0, 0].plot(_col(evals, "env_steps"), moving(_col(evals, "success"), 5), "o-",
+                        label="deterministic policy (last 5 eval episodes)")
     if len(steps):
-        axes[0, 0].plot(steps, moving(_col(episodes, "success"), 10), label="success (last 10 episodes)")
+        axes[0, 0].plot(steps, moving(_col(episodes, "success"), 10), label="training episodes (last 10)")
         axes[0, 0].set_ylim(-0.05, 1.05)
         axes[0, 1].plot(steps, moving(_col(episodes, "return"), 10), label="sparse return (last 10)")
     axes[0, 0].set_title("success rate")
@@ -195,6 +208,8 @@ def write_report(run_dir: str | os.PathLike) -> Path:
         "success_rate_all": "success rate, all episodes", "success_rate_last10": "success rate, last 10 episodes",
         "best_success_rate": "best success rate over 10 episodes", "return_mean_last10": "return, last 10 episodes",
         "first_success_env_step": "env steps to the first success", "updates": "learner updates",
+        "eval_episodes": "deterministic (eval) episodes", "eval_success_rate_all": "eval success rate, all",
+        "eval_success_rate_last5": "eval success rate, last 5",
         "actor_steps_per_s_median": "actor env steps/s (median)", "updates_per_s_median": "learner updates/s (median)",
         "phi_labelled_frac": "stored frames with a Φ label", "phi_lag_mean_median": "Φ label lag, mean (checkpoints)",
         "phi_lag_max_overall": "Φ label lag, max (checkpoints)", "phi_used_lag_mean": "Φ lag of labels used in updates",

@@ -132,6 +132,9 @@ class ActorSection:
     goal_pending_max: int = 2000
     #: Seconds to wait for the first policy weights before acting randomly (never blocks after).
     first_weights_wait_s: float = 0.0
+    #: Every this many episodes, one with the deterministic (mean) policy, flagged ``eval`` in
+    #: episodes.csv (its transitions are stored like any other); 0: never.
+    eval_every: int = 0
 
 
 @dataclass
@@ -154,8 +157,8 @@ class RuntimeSection:
     #: torch / BLAS threads per role (one per role keeps five processes within two cores).
     threads: dict = field(default_factory=lambda: {r: 1 for r in ROLES})
     #: Niceness added per role: background roles yield the CPU to the actor.
-    nice: dict = field(default_factory=lambda: {"actor": 0, "goal_classifier": 0, "learner": 5,
-                                                "reward_predictor": 5, "reward_learner": 10})
+    nice: dict = field(default_factory=lambda: {"actor": 0, "goal_classifier": 0, "learner": 10,
+                                                "reward_predictor": 10, "reward_learner": 15})
     heartbeat_s: float = 1.0
     missed_beats: int = 5
     #: Restart a role that dies (in the one-machine orchestrator), at most this many times.

@@ -50,6 +50,7 @@ log = logging.getLogger(__name__)
 METRICS: tuple[tuple[str, str | None, str | None], ...] = (
     ("time_s", None, None), ("env_steps", "learner", "env_steps"), ("episodes", "learner", "episodes"),
     ("return_mean", "learner", "recent_return"), ("success_rate", "learner", "recent_success"),
+    ("eval_success_rate", "learner", "recent_eval_success"),
     ("actor_steps_per_s", "actor", "steps_per_s"), ("actor_steps", "actor", "steps"),
     ("learner_env_steps_per_s", "learner", "env_steps_per_s"), ("updates", "learner", "updates"),
     ("updates_per_s", "learner", "updates_per_s"), ("steps_per_update", None, None),
@@ -138,6 +139,10 @@ class TrainingRun:
         self.stream = stream or sys.stderr
         self.state_path = self.run_dir / "run_state.json"
         self.state = read_json(self.state_path, {"elapsed_s": 0.0, "restarts": {}, "segments": 0, "status": "new"})
+        if self.state.get("status") == "running":  # the last start ended without stop(): kill -9, power loss
+            self.state["elapsed_s"] = max(float(self.state.get("elapsed_s", 0.0)),
+                                          float(self.state.get("elapsed_s_live", 0.0)))
+            self.state["unclean_stops"] = int(self.state.get("unclean_stops", 0)) + 1
         self.addresses = addresses_for(self.cfg)
         self.monitor: HeartbeatMonitor | None = None
         self.supervisor: Supervisor | None = None
@@ -325,6 +330,7 @@ class TrainingRun:
             if self.progress and not tty:
                 self._say(self.progress_line(row))
             self.state["elapsed_s_live"] = round(self.elapsed_s(), 1)
+            self._save_state()
         if tty and now - self._last_line >= 1.0:
             self.stream.write("\r\033[K" + self.progress_line(self.metrics_row()))
             self.stream.flush()
@@ -367,6 +373,7 @@ class TrainingRun:
     def stop(self, why: str | None = "stopped") -> None:
         """Actor first (it flushes its outbox), then the learners checkpoint; then the report."""
         self.stop_reason = why or "stopped"
+        logging.getLogger("gcr.runtime.heartbeat").setLevel(logging.ERROR)  # roles going silent now is expected
         if self.supervisor is not None:
             if "actor" in self.local_roles:
                 self.supervisor.stop("actor", grace_s=25.0)

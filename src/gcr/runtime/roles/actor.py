@@ -226,8 +226,12 @@ class Actor(RoleBase):
                     self._update_status(t_start)
                     continue
                 t0 = time.perf_counter()
-                random_action = self.policy_version == 0 or self.env_step_estimate < self.sac.random_steps
-                if random_action:
+                evaluating = bool(cfg.actor.eval_every) and episode % cfg.actor.eval_every == cfg.actor.eval_every - 1
+                random_action = not evaluating and (self.policy_version == 0
+                                                    or self.env_step_estimate < self.sac.random_steps)
+                if evaluating:
+                    action = self.agent.act(obs, deterministic=True)
+                elif random_action:
                     action = self.agent.np_rng.uniform(-1.0, 1.0, self.spec.action_dim).astype(np.float32)
                     self.counters.inc("random_steps")
                 else:
@@ -240,7 +244,7 @@ class Actor(RoleBase):
                 self.counters.inc("steps")
                 step = {"key": key, "obs": obs, "next_obs": next_obs, "action": action, "episode": episode,
                         "t": info["t"] - 1, "terminated": bool(terminated), "truncated": bool(truncated),
-                        "policy_version": self.policy_version, "random": random_action}
+                        "policy_version": self.policy_version, "random": random_action, "eval": evaluating}
                 pending.append(step)
                 self.goal.submit(key, {"obs": next_obs, "sim_success": bool(info["success"]),
                                        "episode": episode, "t": info["t"]})
@@ -274,7 +278,7 @@ class Actor(RoleBase):
             body = {"obs": _obs_msg(s["obs"], self.cameras), "next_obs": _obs_msg(s["next_obs"], self.cameras),
                     "action": s["action"], "reward": 1.0 if success else 0.0, "success": success,
                     "terminated": s["terminated"], "truncated": s["truncated"], "episode": s["episode"],
-                    "t": s["t"], "policy_version": s["policy_version"], "random": s["random"]}
+                    "t": s["t"], "policy_version": s["policy_version"], "random": s["random"], "eval": s["eval"]}
             self.tx.send(body, copy=False)
             self.counters.inc("transitions")
             while finished and finished[0]["last_key"] <= s["key"]:

@@ -34,7 +34,7 @@ from gcr.runtime.roles.common import RateMeter, RoleBase, read_json, write_json
 from gcr.runtime.wal import WriteAheadLog
 
 EPISODE_FIELDS = ("env_steps", "episode", "actor_epoch", "return", "success", "length", "policy_version",
-                  "random_frac", "time_s")
+                  "random_frac", "eval", "time_s")
 
 
 class LabelTable:
@@ -230,6 +230,7 @@ class Learner(RoleBase):
                                       "success": int(tr["success"]), "length": tr["length"],
                                       "policy_version": int(body.get("policy_version", 0)),
                                       "random_frac": round(tr["random"] / max(1, tr["length"]), 3),
+                                      "eval": int(bool(body.get("eval", False))),
                                       "time_s": round(self.train_time_s + time.monotonic() - self.started, 1)})
             del self.trackers[stream]
 
@@ -247,7 +248,7 @@ class Learner(RoleBase):
                 w.writeheader()
             w.writerow(row)
         self.recent_episodes.append(row)
-        del self.recent_episodes[:-20]
+        del self.recent_episodes[:-30]
 
     def ingest(self, timeout: float) -> int:
         items = self.rx.recv_many(1024, timeout=timeout)
@@ -492,7 +493,8 @@ class Learner(RoleBase):
 
     def _update_status(self, now: float) -> None:
         rx = self.rx.stats()
-        rec = self.recent_episodes
+        rec = [r for r in self.recent_episodes if not r.get("eval")]
+        ev = [r for r in self.recent_episodes if r.get("eval")]
         info = {k: v for k, v in self.last_info.items() if isinstance(v, float) and math.isfinite(v)}
         self.set_status(
             phase="learning" if self.ready() else "warming up", env_steps=self.buffer.total_added,
@@ -500,6 +502,7 @@ class Learner(RoleBase):
             env_steps_per_s=self.store_meter.rate(self.buffer.total_added, now), publishes=self.publishes,
             episodes=len(self.episode_keys), recent_return=float(np.mean([r["return"] for r in rec])) if rec else None,
             recent_success=float(np.mean([r["success"] for r in rec])) if rec else None,
+            recent_eval_success=float(np.mean([r["success"] for r in ev])) if ev else None,
             demos=self.demos.num_frames if self.demos is not None else 0, streams=dict(self.stream_counts),
             rx_delivered=rx["delivered"], rx_duplicates=rx["duplicates"], rx_lost_by_sender=rx["lost_by_sender"],
             rx_rejected=rx["rejected"], rx_queue=rx["queue"]["depth"], wal_records=self.wal.records_written,

@@ -1,0 +1,65 @@
+"""`gcr train` end to end from the command line; kill -9 of the whole run, then `--resume` finishes it."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+
+def _gcr(*args):
+    return [sys.executable, "-m", "gcr.cli", *map(str, args)]
+
+
+@pytest.mark.slow
+def test_train_is_killed_with_sigkill_and_resume_finishes_the_run(tmp_path, synthetic_demos):
+    run = tmp_path / "run"
+    sets = ["env.episode_length=20", "sac.hidden_dims=[32,32]", "sac.batch_size=16", "sac.random_steps=20",
+            "sac.buffer_capacity=4000", "reward_model.pretrain_steps=4", "reward_model.publish_every=4",
+            "reward_model.batch_size=4", "reward_model.embed_dim=16", "reward_model.max_steps_per_s=4",
+            "learner.start_after=16", "learner.checkpoint_every_s=4", "runtime.log_every_s=1",
+            "runtime.heartbeat_s=0.5"]
+    cmd = _gcr("train", "--task", "pick_cube", "--reward", "gcr", "--agent", "rlpd", "--demos", synthetic_demos,
+               "--videos", synthetic_demos, "--run", run, "--cpu", "--image-size", 32, "--env-steps", 100,
+               *[a for s in sets for a in ("--set", s)])
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            rows = (run / "episodes.csv").read_text().count("\n") - 1 if (run / "episodes.csv").exists() else 0
+            if (run / "learner" / "LATEST").exists() and rows >= 2:
+                break
+            assert proc.poll() is None, proc.stdout.read().decode()[-3000:]
+            time.sleep(0.3)
+        else:
+            raise AssertionError("no checkpoint and two episodes within 120 s")
+        os.kill(proc.pid, signal.SIGKILL)  # the orchestrator only: its roles notice and stop on their own
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    state = json.loads((run / "run_state.json").read_text())
+    assert state["status"] == "running" and state["segments"] == 1
+
+    res = subprocess.run(_gcr("train", "--resume", run, "--quiet"), capture_output=True, text=True, timeout=180)
+    assert res.returncode == 0, res.stderr[-3000:]
+    state = json.loads((run / "run_state.json").read_text())
+    assert state["status"] == "finished" and state["segments"] == 2 and state["unclean_stops"] == 1
+    learner = json.loads((run / "learner" / (run / "learner" / "LATEST").read_text() / "state.json").read_text())
+    assert learner["env_steps"] >= 100 and sum(learner["stream_counts"].values()) == learner["env_steps"]
+    assert len(learner["stream_counts"]) == 2  # one actor epoch per start
+    with open(run / "episodes.csv") as f:
+        keys = [(r["actor_epoch"], r["episode"]) for r in csv.DictReader(f)]
+    assert len(keys) == len(set(keys)) >= 4
+    assert len(list((run / "events").glob("events.out.tfevents.*"))) == 2
+    assert "success rate" in (run / "report" / "summary.md").read_text()
+
+    res = subprocess.run(_gcr("eval", run, "--episodes", 1, "--videos", 1, "--quiet"), capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    ev = json.loads((run / "eval" / "eval.json").read_text())
+    assert ev["episodes"] == 1 and (run / "eval" / "episode_00.mp4").stat().st_size > 0
