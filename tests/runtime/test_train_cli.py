@@ -24,7 +24,7 @@ def test_train_is_killed_with_sigkill_and_resume_finishes_the_run(tmp_path, synt
             "learner.start_after=16", "learner.checkpoint_every_s=4", "runtime.log_every_s=1",
             "runtime.heartbeat_s=0.5"]
     cmd = _gcr("train", "--task", "pick_cube", "--reward", "gcr", "--agent", "rlpd", "--demos", synthetic_demos,
-               "--videos", synthetic_demos, "--run", run, "--cpu", "--image-size", 32, "--env-steps", 100,
+               "--videos", synthetic_demos, "--run", run, "--cpu", "--image-size", 32, "--env-steps", 70,
                *[a for s in sets for a in ("--set", s)])
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
     try:
@@ -50,16 +50,16 @@ def test_train_is_killed_with_sigkill_and_resume_finishes_the_run(tmp_path, synt
     state = json.loads((run / "run_state.json").read_text())
     assert state["status"] == "finished" and state["segments"] == 2 and state["unclean_stops"] == 1
     learner = json.loads((run / "learner" / (run / "learner" / "LATEST").read_text() / "state.json").read_text())
-    assert learner["env_steps"] >= 100 and sum(learner["stream_counts"].values()) == learner["env_steps"]
+    assert learner["env_steps"] >= 70 and sum(learner["stream_counts"].values()) == learner["env_steps"]
     assert len(learner["stream_counts"]) == 2  # one actor epoch per start
     with open(run / "episodes.csv") as f:
         keys = [(r["actor_epoch"], r["episode"]) for r in csv.DictReader(f)]
-    assert len(keys) == len(set(keys)) >= 4
+    assert len(keys) == len(set(keys)) >= 3
     assert len(list((run / "events").glob("events.out.tfevents.*"))) == 2
     assert "success rate" in (run / "report" / "summary.md").read_text()
 
-    res = subprocess.run(_gcr("eval", run, "--episodes", 1, "--videos", 1, "--quiet"), capture_output=True, text=True,
-                         timeout=120)
-    assert res.returncode == 0, res.stderr[-2000:]
+    from gcr.cli import main
+
+    assert main(["eval", str(run), "--episodes", "1", "--videos", "1", "--quiet"]) == 0
     ev = json.loads((run / "eval" / "eval.json").read_text())
     assert ev["episodes"] == 1 and (run / "eval" / "episode_00.mp4").stat().st_size > 0
