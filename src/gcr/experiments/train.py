@@ -190,6 +190,9 @@ class TrainConfig:
     runtime: RuntimeSection = field(default_factory=RuntimeSection)
     #: The preset this config started from (for the record).
     preset_name: str = ""
+    #: Action / proprio / privileged sizes of the task, filled in when a run is created (so roles
+    #: need not build an env to learn them).
+    dims: dict = field(default_factory=dict)
 
     # --- derived ---------------------------------------------------------------------------------
     @property
@@ -240,7 +243,7 @@ class TrainConfig:
         """The agent's ObsSpec, built from the task (no env needed)."""
         from gcr.agents import ObsSpec
 
-        dims = task_dims(self.task)
+        dims = self.dims or task_dims(self.task)
         pixels = self.agent == "drq"
         return ObsSpec(action_dim=dims["action"], proprio_dim=dims["proprio"],
                        privileged_dim=0 if pixels else dims["privileged"],

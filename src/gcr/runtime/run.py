@@ -106,6 +106,10 @@ def create_run(run_dir: str | os.PathLike, cfg: TrainConfig, *, overwrite: bool 
         raise GcrError(f"{run_dir} already holds a run; continue it with `gcr train --resume {run_dir}` or choose "
                        "another --run folder")
     cfg.validate()
+    if not cfg.dims:
+        from gcr.experiments.train import task_dims
+
+        cfg.dims = task_dims(cfg.task)
     for attr in ("demos",):
         if getattr(cfg, attr):
             setattr(cfg, attr, str(Path(getattr(cfg, attr)).resolve()))
