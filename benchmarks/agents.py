@@ -6,7 +6,7 @@ the batched critic ensemble against a Python loop over 10 modules, and the repla
 One *update* is the paper's UTD-4 step: 4 critic steps (each with its target) on 4 slices of
 256 and 1 actor + temperature step, i.e. what one env step costs the learner at UTD 4. The
 batched-vs-loop rows run in the same process, alternating short blocks so that load from
-other processes hits both alike; medians are reported. Writes benchmarks/results/agents.{md,csv}.
+other processes hits both alike; medians are reported. Writes benchmarks/results/<out-name>.{md,csv} (agents by default).
 """
 
 from __future__ import annotations
@@ -106,6 +106,7 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=10)
     ap.add_argument("--drq-reps", type=int, default=3)
     ap.add_argument("--skip-drq", action="store_true")
+    ap.add_argument("--out-name", default="agents", help="results file stem under benchmarks/results/")
     ap.add_argument("--compare-threads", type=lambda v: [int(x) for x in v.split(",")], default=[1, 2],
                     help="thread counts for the batched-vs-loop comparison")
     args = ap.parse_args()
@@ -146,13 +147,13 @@ def main() -> None:
         row("DrQ 84×84, 2 cameras, 10 critics, fp32", t["fp32"])
         row("DrQ 84×84, 2 cameras, 10 critics, bf16 autocast + channels_last", t["bf16"])
     replay = replay_numbers()
-    with open(OUT / "agents.csv", "w", newline="") as f:
+    with open(OUT / f"{args.out_name}.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
     cpu = platform.processor() or platform.machine()
     lines = [f"`python benchmarks/agents.py --threads {args.threads} --reps {args.reps} --drq-reps {args.drq_reps}"
-             f"{' --skip-drq' if args.skip_drq else ''}` "
+             f"{' --skip-drq' if args.skip_drq else ''}{'' if args.out_name == 'agents' else ' --out-name ' + args.out_name}` "
              f"(torch {torch.__version__}, {args.threads} thread(s), {os.cpu_count()}-core {cpu} CPU shared with other jobs; "
              f"medians). Load average (1 min) {load_before:.1f} at the start, {os.getloadavg()[0]:.1f} at the end: "
              "other processes were running, so absolute times are pessimistic; ratios come from the same run.", "",
@@ -164,7 +165,7 @@ def main() -> None:
     lines += ["", "Batched ensemble vs a loop over 10 modules (full UTD-4 update), same run: "
               + ", ".join(f"**{v:.2f}×** at {k} thread(s)" for k, v in speedups.items()) + " (target ≥ 1.5×).", "",
               "## Replay buffer", "", "| | |", "|---|---|"] + [f"| {k} | {v} |" for k, v in replay]
-    (OUT / "agents.md").write_text("\n".join(lines) + "\n")
+    (OUT / f"{args.out_name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 
