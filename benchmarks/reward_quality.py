@@ -40,16 +40,16 @@ SPLITS = {"lift": {"train": (16, 8), "test": (20, 20)}, "pick_cube": {"train": (
 SEEDS = {"train": 200, "test": 5000}
 
 
-def near_miss_share(curves: list[np.ndarray], episodes: list[dict]) -> float:
-    """Shaped return a near-miss collects, as a fraction of a success's: mean(Φ_T − Φ_0) over each.
+def intrinsic_returns(curves: list[np.ndarray], episodes: list[dict], scale: float = 10.0) -> tuple[float, float]:
+    """Mean intrinsic return 10·(Φ_T − Φ_0) of held-out successes and of near-misses.
 
-    Delta shaping telescopes, so Φ_T − Φ_0 is exactly the intrinsic return of an episode: a
-    reward that is fooled by the near-miss pays it nearly as much as a success (share → 1).
+    Delta shaping telescopes, so this is exactly what each kind of episode earns from the reward
+    model: a reward fooled by the near-miss pays it about as much as a success.
     """
-    gain = np.array([c[-1] - c[0] for c in curves])
+    gain = scale * np.array([c[-1] - c[0] for c in curves])
     ok = np.array([bool(e["success"]) for e in episodes])
     near = np.array([e.get("kind") == "near_miss" for e in episodes])
-    return float(gain[near].mean() / gain[ok].mean())
+    return float(gain[ok].mean()), float(gain[near].mean())
 
 
 def _num_episodes(path: Path) -> int:
@@ -115,7 +115,7 @@ def main() -> None:
                 row = {"task": task, "variant": label, "seed": seed, "steps": args.steps,
                        "auc_near_miss": m["auc_success_vs_near_miss"], "spearman": m["spearman_success"],
                        "phi_success": m["final_phi_success"], "phi_near_miss": m["final_phi"].get("near_miss", np.nan),
-                       "near_miss_share": near_miss_share(m["curves"], held_out),
+                       **dict(zip(("return_success", "return_near_miss"), intrinsic_returns(m["curves"], held_out))),
                        "train_steps_per_s": args.steps / seconds}
                 print(row, flush=True)
                 rows.append(row)
@@ -130,7 +130,7 @@ def main() -> None:
              f"(small_conv encoder from scratch, 84x84 front camera, batch 32, lr 3e-4, alpha {args.alpha}, "
              f"{args.seeds} seeds; mean ± std; {sizes}).", "",
              "| task | variant | ROC AUC success vs near-miss | Spearman Φ~time | final Φ success | final Φ near-miss "
-             "| near-miss share of shaped return | train steps/s |",
+             "| intrinsic return 10·(Φ_T − Φ_0) success / near-miss | train steps/s |",
              "|---|---|---|---|---|---|---|---|"]
     summary = {}
     for task in args.tasks.split(","):
@@ -140,8 +140,8 @@ def main() -> None:
             summary[(task, label)] = get("auc_near_miss")
             lines.append(f"| {task} | {label} | {get('auc_near_miss').mean():.3f} ± {get('auc_near_miss').std():.3f} | "
                          f"{get('spearman').mean():.3f} ± {get('spearman').std():.3f} | {get('phi_success').mean():.3f} | "
-                         f"{get('phi_near_miss').mean():.3f} | {get('near_miss_share').mean():.2f} ± "
-                         f"{get('near_miss_share').std():.2f} | {get('train_steps_per_s').mean():.2f} |")
+                         f"{get('phi_near_miss').mean():.3f} | {get('return_success').mean():.2f} / "
+                         f"{get('return_near_miss').mean():.2f} | {get('train_steps_per_s').mean():.2f} |")
     (OUT / f"reward_quality{args.tag}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     from matplotlib.figure import Figure
