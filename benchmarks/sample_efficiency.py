@@ -83,6 +83,20 @@ def run_one(work: Path, reward: str, seed: int, data: Path, init: Path, args) ->
     return run_dir
 
 
+def extend_one(run_dir: Path, env_steps: int, minutes: float) -> Path:
+    """Continue a finished run to a larger budget (``gcr train --resume`` with a new budget)."""
+    from gcr.experiments.train import TrainConfig
+    from gcr.runtime.run import TrainingRun
+
+    cfg = TrainConfig.load(run_dir)
+    cfg.update(budget={"env_steps": env_steps, "minutes": (cfg.budget.minutes or 0) + minutes})
+    cfg.save(run_dir / "config.json")
+    t0 = time.time()
+    why = TrainingRun(run_dir, progress=False).run()
+    print(f"  {run_dir.name}: {why} in {(time.time() - t0) / 60:.1f} min (resumed)", flush=True)
+    return run_dir
+
+
 def episodes(run_dir: Path, evaluation: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(env steps, success, return) of the training episodes, or of the deterministic eval episodes."""
     with open(run_dir / "episodes.csv") as f:
@@ -114,21 +128,29 @@ def main(argv=None) -> int:
     ap.add_argument("--bin", type=int, default=500, help="env steps per curve bin")
     ap.add_argument("--eval-every", type=int, default=2,
                     help="every Nth episode uses the deterministic policy (an eval point; default 2)")
+    ap.add_argument("--extend", action="store_true",
+                    help="resume the runs already in --work to the new --env-steps instead of starting over")
     ap.add_argument("--work", type=Path, default=Path("/tmp/gcr_bench_sample_efficiency"))
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     data = args.work / "pick_cube_5demos.hdf5"
-    print(f"collecting {args.demos} expert demos + {args.near_misses} near-misses ...", flush=True)
-    collect_data(data, args.image_size, args.demos, args.near_misses)
-    print(f"pre-training GCR ({args.pretrain_steps} steps) ...", flush=True)
-    init = pretrain(data, args.work / "reward_pretrained", args.image_size, args.pretrain_steps)
     runs: dict[str, list[Path]] = {r: [] for r in args.rewards}
-    for seed in args.seeds:
-        for reward in args.rewards:
-            print(f"run {reward} seed {seed} ...", flush=True)
-            runs[reward].append(run_one(args.work, reward, seed, data, init, args))
+    if args.extend:
+        for seed in args.seeds:
+            for reward in args.rewards:
+                print(f"extend {reward} seed {seed} to {args.env_steps} env steps ...", flush=True)
+                runs[reward].append(extend_one(args.work / f"{reward}-s{seed}", args.env_steps, args.minutes_per_run))
+    else:
+        print(f"collecting {args.demos} expert demos + {args.near_misses} near-misses ...", flush=True)
+        collect_data(data, args.image_size, args.demos, args.near_misses)
+        print(f"pre-training GCR ({args.pretrain_steps} steps) ...", flush=True)
+        init = pretrain(data, args.work / "reward_pretrained", args.image_size, args.pretrain_steps)
+        for seed in args.seeds:
+            for reward in args.rewards:
+                print(f"run {reward} seed {seed} ...", flush=True)
+                runs[reward].append(run_one(args.work, reward, seed, data, init, args))
     total_min = (time.time() - t0) / 60
 
     edges = np.arange(0, args.env_steps + args.bin, args.bin)
@@ -189,7 +211,9 @@ def main(argv=None) -> int:
           f"{args.near_misses} near-misses seeding GCR's negatives, GCR pre-trained {args.pretrain_steps} steps once "
           f"and fine-tuned online; episodes of {args.episode_length or 100} steps; budget {args.env_steps:,} env steps "
           f"per run (cap {args.minutes_per_run:g} min); lock-step at most {args.lockstep:g} env step per learner "
-          f"update; seeds {args.seeds}. 2 shared CPU cores; {total_min:.0f} min in total.", "",
+          f"update; seeds {args.seeds}. 2 shared CPU cores; {total_min:.0f} min in total"
+          + (" for this extension (the runs were resumed from their checkpoints to the new budget)" if args.extend
+             else "") + ".", "",
           f"Success rate, mean ± std over seeds, per bin of env steps: of the deterministic (mean-action) episodes "
           f"the actor runs every {args.eval_every}nd episode (eval), and of the other, stochastic training episodes:",
           "", "| env steps | " + " | ".join(f"{r} + RLPD eval | {r} + RLPD training" for r in table) + " |",
@@ -198,7 +222,7 @@ def main(argv=None) -> int:
         md.append(f"| {int(c - args.bin)}–{int(c)} | " + " | ".join(
             f"{t['eval_mean'][i]:.2f} ± {t['eval_std'][i]:.2f} | {t['success_mean'][i]:.2f} ± {t['success_std'][i]:.2f}"
             for t in table.values()) + " |")
-    md += ["", "| run | env steps | updates | minutes | first training success (env step) | training success, last 5 | "
+    md += ["", "| run | env steps (last training episode) | updates | minutes | first training success (env step) | training success, last 5 | "
            "eval success, last 3 |", "|---|---|---|---|---|---|---|"]
     for reward, t in table.items():
         for j, seed in enumerate(args.seeds):
