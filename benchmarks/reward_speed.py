@@ -69,10 +69,14 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--encoders", default="small_conv,resnet18,resnet34,resnet50,clip_rn50")
     ap.add_argument("--latency-only", default="", help="encoders to time for inference only")
+    ap.add_argument("--bf16-encoders", default="small_conv",
+                    help="encoders whose training is also timed with bf16 autocast (slow without bf16 hardware)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     OUT.mkdir(exist_ok=True)
-    lines = [f"`python benchmarks/reward_speed.py --threads {args.threads}` (batch 32 = 224 frames per GCR step: "
+    cmd = f"--threads {args.threads} --encoders {args.encoders}"
+    cmd += f" --latency-only {args.latency_only}" if args.latency_only else ""
+    lines = [f"`python benchmarks/reward_speed.py {cmd}` (batch 32 = 224 frames per GCR step: "
              "o_0, g, o_t, o_t+1, g, g', g_neg).", "",
              "| encoder | input | params | 1-frame inference (fp32, 1 thread) | train steps/s fp32 | train steps/s bf16+channels_last |",
              "|---|---|---|---|---|---|"]
@@ -87,8 +91,11 @@ def main() -> None:
         if name in args.encoders.split(","):
             n = STEPS.get(name, 1)
             fp32 = train_steps_per_s(build_encoder(name, embed_dim=128, image_size=size), size, bf16=False, n=n)
-            bf16 = train_steps_per_s(build_encoder(name, embed_dim=128, image_size=size), size, bf16=True, n=n)
-            tr = f"{fp32:.2f} | {bf16:.2f}"
+            if name in args.bf16_encoders.split(","):
+                bf16 = train_steps_per_s(build_encoder(name, embed_dim=128, image_size=size), size, bf16=True, n=n)
+                tr = f"{fp32:.2f} | {bf16:.2f}"
+            else:
+                tr = f"{fp32:.2f} | –"
         else:
             tr = "– | –"
         row = f"| {name} | {size}x{size} | {sum(p.numel() for p in enc.parameters()) / 1e6:.1f} M | {lat:.1f} ms | {tr} |"
