@@ -244,3 +244,13 @@ def test_spec_rebuilds_the_same_architecture(enc):
         assert torch.equal(back.eval()(x), enc.eval()(x))
     with pytest.raises(GcrError, match="unknown encoder kind"):
         encoder_from_spec({"kind": "vit"})
+
+
+def test_an_encoder_without_spec_cannot_be_checkpointed():
+    from gcr.reward.encoders import Encoder
+
+    class Custom(Encoder):
+        pass
+
+    with pytest.raises(GcrError, match="no spec"):
+        Custom("custom", 8, SMALL).spec()

@@ -35,3 +35,11 @@ def test_plugin_by_path_with_options(tmp_path):
     assert clf.classify(steps) == [False, True]
     with pytest.raises(GcrError, match="no function|has no"):
         load_classifier(f"{path}:Missing", "lift")
+
+
+def test_a_plugin_without_classify_gets_a_clear_error():
+    class Empty(GoalClassifier):
+        pass
+
+    with pytest.raises(GcrError, match="does not define classify"):
+        Empty().classify([{}])

@@ -177,7 +177,8 @@ class Encoder(nn.Module):
         A reward checkpoint stores this, so a backbone that came from a VIP/LIV file (whose shapes
         were read from that file) loads again without it.
         """
-        raise NotImplementedError(f"{type(self).__name__} has no spec()")
+        raise GcrError(f"encoder {type(self).__name__} cannot be saved in a reward checkpoint: it has no spec(); "
+                       "give it a spec() returning its constructor arguments and a case in encoder_from_spec")
 
 
 def channels_last(encoder: Encoder) -> Encoder:

@@ -45,7 +45,9 @@ class GoalClassifier:
         """Called once before the first query with the run's task and ``goal.options``."""
 
     def classify(self, steps: Sequence[dict]) -> list[bool]:
-        raise NotImplementedError
+        """One success flag per step (see the module docstring); every plug-in must define it."""
+        raise GcrError(f"goal classifier {type(self).__name__} does not define classify(steps) -> list[bool]; "
+                       "add it to the plug-in class")
 
     def describe(self) -> dict:
         return {"name": type(self).__name__, "cameras": list(self.cameras),
