@@ -47,6 +47,26 @@ class IOComponent:
             self._poller.register(sock, zmq.POLLIN)
         self._sockets.append(closer or sock.close)
 
+    def _bind(self, sock: zmq.Socket, address: str) -> str:
+        """Bind ``sock`` through ``self.transport`` and adopt it as ``self._sock``; closed if binding fails."""
+        try:
+            endpoint = self.transport.bind(sock, address)
+        except BaseException:
+            sock.close()
+            raise
+        self._sock = sock
+        return endpoint
+
+    def _connect(self, sock: zmq.Socket, address: str, watch: bool = False):
+        """Connect ``sock`` (returning the transport's watch, if asked) and adopt it; closed on failure."""
+        try:
+            result = self.transport.connect(sock, address, watch=watch)
+        except BaseException:
+            sock.close()
+            raise
+        self._sock = sock
+        return result
+
     def _start(self) -> None:
         # Thread.start is a memory barrier: sockets made here are safe to hand to the new thread.
         self._thread = threading.Thread(target=self._run, name=f"gcr-{self.name}", daemon=True)

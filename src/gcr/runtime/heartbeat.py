@@ -54,12 +54,7 @@ class HeartbeatSender(IOComponent):
         sock = self.transport.socket(zmq.PUSH)
         sock.sndhwm = 1
         sock.immediate = True
-        try:
-            self.transport.connect(sock, address)
-        except BaseException:
-            sock.close()
-            raise
-        self._sock = sock
+        self._connect(sock, address)
         self._register(sock, None)
         self._start()
 
@@ -141,12 +136,7 @@ class HeartbeatMonitor(IOComponent):
         self._events: collections.deque[PeerEvent] = collections.deque(maxlen=keep_events)
         self._reject_log = RateLimitedLog(log)
         sock = self.transport.socket(zmq.PULL)
-        try:
-            self.address = self.transport.bind(sock, address)
-        except BaseException:
-            sock.close()
-            raise
-        self._sock = sock
+        self.address = self._bind(sock, address)
         self._register(sock, self._on_beat)
         self._start()
 

@@ -72,12 +72,7 @@ class Publisher(IOComponent):
         sock = self.transport.socket(zmq.XPUB)
         sock.sndhwm = hwm
         sock.xpub_verbose = True  # every new subscriber's subscription reaches us, not only the first
-        try:
-            self.address = self.transport.bind(sock, address)
-        except BaseException:
-            sock.close()
-            raise
-        self._sock = sock
+        self.address = self._bind(sock, address)
         self._register(sock, self._on_subscription)
         self._start()
 
@@ -145,12 +140,7 @@ class Subscriber(IOComponent):
         sock = self.transport.socket(zmq.SUB)
         sock.rcvhwm = hwm
         sock.setsockopt(zmq.SUBSCRIBE, topic.encode())
-        try:
-            self._watch = self.transport.connect(sock, address, watch=True)
-        except BaseException:
-            sock.close()
-            raise
-        self._sock = sock
+        self._watch = self._connect(sock, address, watch=True)
         self._register(sock, self._on_update)
         self._register(self._watch.monitor, self._watch.poll, closer=self._watch.close)
         self._sockets.reverse()  # close the monitor before its socket

@@ -101,12 +101,7 @@ class ReliableSender(IOComponent):
         sock = self.transport.socket(zmq.DEALER)
         sock.sndhwm = hwm
         sock.immediate = True  # queue only on a live connection: a dead one's queue would be lost anyway
-        try:
-            self._watch = self.transport.connect(sock, address, watch=True)
-        except BaseException:
-            sock.close()
-            raise
-        self._sock = sock
+        self._watch = self._connect(sock, address, watch=True)
         self._register(sock, self._on_readable)
         self._register(self._watch.monitor, self._on_monitor, closer=self._watch.close)
         self._sockets.reverse()
@@ -308,12 +303,7 @@ class ReliableReceiver(IOComponent):
         sock = self.transport.socket(zmq.ROUTER)
         sock.rcvhwm = hwm
         sock.router_mandatory = True  # an ack to a vanished sender raises instead of vanishing silently
-        try:
-            self.address = self.transport.bind(sock, address)
-        except BaseException:
-            sock.close()
-            raise
-        self._sock = sock
+        self.address = self._bind(sock, address)
         self._register(sock, self._on_readable)
         self._start()
 

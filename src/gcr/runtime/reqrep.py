@@ -145,12 +145,7 @@ class ReplyServer(IOComponent):
         self.counters = Counters(("requests", "replies", "rejected", "handler_errors", "errors"))
         self._reject_log = RateLimitedLog(log)
         sock = self.transport.socket(zmq.ROUTER)
-        try:
-            self.address = self.transport.bind(sock, address)
-        except BaseException:
-            sock.close()
-            raise
-        self._sock = sock
+        self.address = self._bind(sock, address)
         self._register(sock, self._on_request)
         self._start()
 
