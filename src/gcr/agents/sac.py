@@ -29,6 +29,7 @@ from gcr import __version__
 from gcr.agents.config import ObsSpec, SACConfig
 from gcr.agents.networks import EnsembleCritic, TanhGaussianActor, build_obs_encoder, random_shift
 from gcr.agents.obs import check_action, check_obs
+from gcr.checkpoint_io import write_safetensors_and_json
 from gcr.errors import GcrError
 from gcr.reward.shaping import shaped_reward
 
@@ -337,10 +338,6 @@ class SACAgent:
     def save(self, path: str | os.PathLike, extra: dict | None = None) -> Path:
         """``path``.safetensors (weights, targets, Adam moments, temperature, RNG) + ``path``.json
         (config, spec, counters); both written atomically. Returns the .safetensors path."""
-        from safetensors.torch import save_file
-
-        path = Path(path).with_suffix(".safetensors")
-        path.parent.mkdir(parents=True, exist_ok=True)
         tensors: dict[str, torch.Tensor] = {}
         for name, module in self._modules().items():
             tensors.update({f"{name}.{k}": v for k, v in module.state_dict().items()})
@@ -358,14 +355,7 @@ class SACAgent:
                 "spec": self.spec.to_dict(), "seed": self.seed, "critic_updates": self.critic_updates,
                 "actor_updates": self.actor_updates, "skipped_batches": self.skipped_batches,
                 "param_groups": groups, "rng_numpy": self.np_rng.bit_generator.state, **(extra or {})}
-        for p, data in ((path, None), (path.with_suffix(".json"), json.dumps(meta, indent=2, default=int))):
-            tmp = p.with_name(p.name + ".tmp")
-            if data is None:
-                save_file(tensors, str(tmp))
-            else:
-                tmp.write_text(data)
-            os.replace(tmp, p)
-        return path
+        return write_safetensors_and_json(path, tensors, meta, default=int)
 
     @classmethod
     def load(cls, path: str | os.PathLike, device: str | torch.device | None = None) -> "SACAgent":

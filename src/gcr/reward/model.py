@@ -98,23 +98,14 @@ class RewardModel(torch.nn.Module):
     # --- checkpoints -----------------------------------------------------------------------
     def save(self, path: str | os.PathLike, extra: dict | None = None) -> Path:
         """Write ``path`` (.safetensors) and ``path`` with .json; both atomically."""
-        from safetensors.torch import save_file
+        from gcr.checkpoint_io import write_safetensors_and_json
 
-        path = Path(path).with_suffix(".safetensors")
-        path.parent.mkdir(parents=True, exist_ok=True)
         pre = getattr(self.encoder, "preprocess", None)
         meta = {"format": "gcr-reward-1", "gcr_version": __version__, "config": asdict(self.config),
                 "step": self.step, "preprocess": asdict(pre) if pre is not None else None,
                 "encoder_spec": self.encoder.spec(), **(extra or {})}
         tensors = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}
-        for p, data in ((path, None), (path.with_suffix(".json"), json.dumps(meta, indent=2))):
-            tmp = p.with_name(p.name + ".tmp")
-            if data is None:
-                save_file(tensors, str(tmp))
-            else:
-                tmp.write_text(data)
-            os.replace(tmp, p)
-        return path
+        return write_safetensors_and_json(path, tensors, meta)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "RewardModel":
