@@ -1,5 +1,8 @@
 """Success rate of every scripted policy over many seeds (physics only: success needs no pixels).
 
+"held" counts episodes still successful at their last step, 10 steps after the first success
+(how demos are recorded): a demo that drops its object there has failure frames for goals.
+
     python benchmarks/expert_success.py --seeds 20 [--tasks lift,can] [--kinds expert,near_miss]
 
 Writes benchmarks/results/expert_success.{md,csv}.
@@ -35,13 +38,15 @@ def main() -> None:
         env = make(task, EnvConfig(cameras=(), embodiment=args.embodiment))
         for kind in args.kinds.split(","):
             policy = ScriptedPolicy(task, kind)
-            t0, ok, lengths = time.time(), 0, []
+            t0, ok, held, lengths = time.time(), 0, 0, []
             for seed in range(args.seeds):
-                ep = rollout(env, policy, 1000 + seed, CollectConfig(task=task, post_success_steps=0, rest_steps=0))
+                ep = rollout(env, policy, 1000 + seed, CollectConfig(task=task, post_success_steps=10, rest_steps=0))
                 ok += ep.success
-                lengths.append(ep.num_steps)
+                held += ep.meta["final_success"]
+                first = ep.meta["first_success_step"]
+                lengths.append(first + 1 if first >= 0 else ep.num_steps)
             row = {"task": task, "embodiment": args.embodiment, "policy": kind, "seeds": args.seeds,
-                   "success": ok, "rate": ok / args.seeds, "mean_steps": float(np.mean(lengths)),
+                   "success": ok, "rate": ok / args.seeds, "held": held, "mean_steps": float(np.mean(lengths)),
                    "seconds": time.time() - t0}
             print(row, flush=True)
             rows.append(row)
@@ -51,9 +56,10 @@ def main() -> None:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    lines = ["| task | robot | policy | success | rate | mean steps to end |", "|---|---|---|---|---|---|"]
+    lines = ["| task | robot | policy | success | rate | still successful 10 steps later | mean steps to success "
+             "(or end) |", "|---|---|---|---|---|---|---|"]
     lines += [f"| {r['task']} | {r['embodiment']} | {r['policy']} | {r['success']}/{r['seeds']} | {r['rate']:.0%} | "
-              f"{r['mean_steps']:.0f} |" for r in rows]
+              f"{r['held']}/{r['success']} | {r['mean_steps']:.0f} |" for r in rows]
     (OUT / f"expert_success{tag}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

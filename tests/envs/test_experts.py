@@ -23,6 +23,30 @@ def test_expert_succeeds(task, seeds):
 
 
 @pytest.mark.slow
+def test_pick_cube_expert_still_holds_the_cube_when_the_episode_ends():
+    # Seeds 202 and 206 pause at the top of the lift; the expert used to open the hand there and
+    # drop the cube ten steps after success, so the demo's last frames showed a failure.
+    env = E.make("pick_cube", cameras=())
+    policy = ScriptedPolicy("pick_cube", "expert")
+    eps = [rollout(env, policy, seed, CollectConfig(task="pick_cube", post_success_steps=10)) for seed in (202, 206)]
+    env.close()
+    for ep in eps:
+        assert ep.success and ep.step_success[-1] and ep.meta["final_success"]
+        assert ep.privileged[-1][2] > 0.1  # cube still up
+
+
+def test_expert_keeps_the_hand_closed_through_a_pause_while_holding():
+    env = E.make("pick_cube", cameras=())
+    policy = ScriptedPolicy("pick_cube", "expert", action_noise=0.0)
+    env.reset(seed=0)
+    policy.reset(env, np.random.default_rng(0))
+    for phase, gripper in (("hold", 1.0), ("lift", 1.0), ("approach", -1.0), ("retreat", -1.0)):
+        policy.phase, policy.pause, policy.release_pos = phase, 2, env.expert_state()["eef_pos"]
+        assert policy.act(env)[-1] == gripper, phase
+    env.close()
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["near_miss", "random"])
 def test_failures_fail(kind):
     env = E.make("pick_cube", cameras=())

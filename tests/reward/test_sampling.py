@@ -70,3 +70,19 @@ def test_load_videos_from_a_dataset(tmp_path):
     assert [v.success for v in videos] == [True, False] and videos[0].frames.shape == (10, 4, 4, 3)
     with pytest.raises(GcrError, match="no camera 'wrist'"):
         load_videos([tmp_path / "d.hdf5"], camera="wrist")
+
+
+def test_load_videos_warns_about_a_success_that_is_undone_at_the_end(tmp_path, caplog):
+    from gcr.data.episode import Episode
+    from gcr.data.hdf5 import DatasetWriter
+
+    steps = {"kept": [0] * 6 + [1] * 3, "dropped": [0] * 6 + [1, 0, 0]}
+    with DatasetWriter(tmp_path / "d.hdf5", task="lift") as w:
+        for i, flags in enumerate(steps.values()):
+            w.add(Episode(images={"front": _video(i, 10).frames}, task="lift", kind="expert", success=True,
+                          actions=np.zeros((9, 4), np.float32), step_success=np.array(flags, bool)))
+    with caplog.at_level("WARNING", logger="gcr.reward.sampling"):
+        videos = load_videos([tmp_path / "d.hdf5"])
+    assert len(videos) == 2
+    assert "1 successful video(s) no longer succeed" in caplog.text and "demo_1" in caplog.text
+    assert "demo_0" not in caplog.text

@@ -24,8 +24,9 @@ class CollectConfig:
     near_miss: int = 0
     random: int = 0
     seed: int = 0
-    #: End a successful episode this many steps after the first success (robomimic-style demos);
-    #: None keeps the full fixed-length episode.
+    #: End a successful episode once success has held this many more steps (robomimic-style
+    #: demos; a success lost on the way, such as a dropped object, restarts the count); None keeps
+    #: the full fixed-length episode.
     post_success_steps: int | None = 10
     #: End a scripted failure once the arm has rested this long at its final pose.
     rest_steps: int = 10
@@ -40,7 +41,7 @@ def rollout(env: GcrEnv, policy: ScriptedPolicy, seed: int, cfg: CollectConfig) 
     frames = {c: [obs["images"][c]] for c in env.config.cameras}
     proprio, privileged = [obs["proprio"]], [obs["privileged"]]
     actions, rewards, step_success = [], [], []
-    first_success = None
+    first_success, held = None, 0
     for t in range(env.episode_length):
         action = policy.act(env).astype(np.float32)
         obs, reward, terminated, truncated, info = env.step(action)
@@ -53,14 +54,17 @@ def rollout(env: GcrEnv, policy: ScriptedPolicy, seed: int, cfg: CollectConfig) 
         step_success.append(info["success"])
         if info["success"] and first_success is None:
             first_success = t
+        held = held + 1 if info["success"] else 0
         if terminated or truncated:
             break
-        if first_success is not None and cfg.post_success_steps is not None:
-            if t - first_success >= cfg.post_success_steps:
-                break
+        if cfg.post_success_steps is not None and held > cfg.post_success_steps:
+            break
         if first_success is None and policy.kind == "near_miss" and policy.resting >= cfg.rest_steps:
             break
-    meta = {"seed": seed, "policy": policy.kind, "first_success_step": -1 if first_success is None else first_success}
+    # Success at the last step too: an episode that succeeded and then lost it (a dropped cube)
+    # still counts as a success, but its last frames are no goal images.
+    meta = {"seed": seed, "policy": policy.kind, "first_success_step": -1 if first_success is None else first_success,
+            "final_success": bool(step_success and step_success[-1])}
     if policy.mode:
         meta["near_miss_mode"] = policy.mode
     return Episode(

@@ -18,6 +18,8 @@ from gcr.envs.base import GcrEnv
 from gcr.errors import GcrError
 
 POLICY_KINDS = ("expert", "near_miss", "random")
+#: Phases in which the fingers hold the object (or close on where it should be).
+HOLDING_PHASES = ("close", "lift", "carry", "lower", "hold")
 
 
 @dataclass(frozen=True)
@@ -174,7 +176,10 @@ class ScriptedPolicy:
         hold = self.grasp_pos if self.grasp_pos is not None else eef
         if self.pause > 0:
             self.pause -= 1
-            g = closed if self.phase in ("lift", "carry", "lower") else opened
+            # Keep holding whatever is grasped: opening the hand in a pause at the top of the lift
+            # dropped the cube right after success (a third of the pick_cube "demos" ended with
+            # the cube back on the table, their goal frames looking like near-misses).
+            g = closed if self.phase in HOLDING_PHASES else opened
             return self._goto(s, eef, g)
         miss = self.miss if self.mode == "miss_grasp" else np.zeros(3)
         grasp = obj + miss + self.grasp_offset + self.reach_shift + np.array([0, 0, p.grasp_dz])
@@ -201,7 +206,10 @@ class ScriptedPolicy:
             return self._goto(s, grasp, closed, yaw)
         if self.phase == "lift":
             top = np.array([hold[0], hold[1], hold[2] + p.lift + self.lift_extra])
-            dropped = self.mode != "miss_grasp" and np.linalg.norm(obj - eef) > 0.04 and self.phase_t > 3
+            # Dropped: the object is beside the hand or fell below it. One gripped above the
+            # fingertips (a grasp high on the cube) is still held.
+            away = max(np.linalg.norm(obj[:2] - eef[:2]), eef[2] - obj[2])
+            dropped = self.mode != "miss_grasp" and away > 0.04 and self.phase_t > 3
             if dropped:  # re-grasp instead of carrying nothing
                 self.grasp_pos = None
                 self._next("approach", pause=False)

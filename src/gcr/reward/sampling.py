@@ -9,6 +9,7 @@ others together; the goals the reward uses at run time come from the target embo
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -16,6 +17,8 @@ import numpy as np
 
 from gcr.errors import GcrError
 from gcr.reward.negatives import tail_indices
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -30,14 +33,22 @@ def load_videos(paths: Iterable[str], camera: str = "front") -> list[Video]:
     """All episodes of gcr/robomimic datasets as in-memory videos (reward datasets are small)."""
     from gcr.data.hdf5 import Dataset
 
-    videos = []
+    videos, lost = [], []
     for path in paths:
         with Dataset(path) as ds:
             for ep in ds:
                 if camera not in ep.cameras:
                     raise GcrError(f"{path}: episode {ep.name} has no camera {camera!r} (it has {ep.cameras}); "
                                    "pass --camera with one it has")
+                steps = ep.step_success
+                if ep.success and steps is not None and len(steps) and not steps[-1]:
+                    lost.append(f"{path}:{ep.name}")
                 videos.append(Video(ep.frames(camera), bool(ep.success), ep.embodiment, f"{path}:{ep.name}"))
+    if lost:
+        # Goals come from a video's last frames: these show the task undone (a dropped object).
+        log.warning("%d successful video(s) no longer succeed at their last step, so their goal frames show a "
+                    "failure: %s%s. Re-collect or trim them after their last successful step.", len(lost),
+                    ", ".join(lost[:5]), " …" if len(lost) > 5 else "")
     return videos
 
 
