@@ -60,6 +60,9 @@ def main() -> None:
              "(or end) |", "|---|---|---|---|---|---|---|"]
     lines += [f"| {r['task']} | {r['embodiment']} | {r['policy']} | {r['success']}/{r['seeds']} | {r['rate']:.0%} | "
               f"{r['held']}/{r['success']} | {r['mean_steps']:.0f} |" for r in rows]
+    cmd = f"python benchmarks/expert_success.py --seeds {args.seeds}" + (f" --tasks {args.tasks}" if args.tasks != ",".join(PLANS) else "")
+    lines += ["", f"`{cmd}` (seeds 1000+, physics only). A demo counts as held when the task is still done at its "
+              "last step, 10 steps after its first success."]
     (OUT / f"expert_success{tag}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

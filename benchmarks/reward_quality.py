@@ -1,6 +1,11 @@
 """Does the reward tell success from a near-miss? VIP-only vs GCR (SC) vs GCR (IC).
 
-    python benchmarks/reward_quality.py --tasks lift,pick_cube --seeds 3 --steps 200
+    python benchmarks/reward_quality.py --tasks lift,pick_cube --seeds 3 --steps 600 --lr 1e-4
+
+    # the same on both cores: two processes on disjoint variants, then one that gathers them
+    python benchmarks/reward_quality.py --tasks pick_cube ... --variants ic,none --tag _a &
+    python benchmarks/reward_quality.py --tasks pick_cube ... --variants sc --tag _b; wait
+    python benchmarks/reward_quality.py --tasks pick_cube ... --tag _pick_cube
 
 For each task: scripted demos (successes) and near-miss failures for training, a held-out set
 with other seeds for evaluation. Same encoder, steps and seeds for every variant; GCR variants
@@ -28,7 +33,7 @@ from gcr.reward.losses import GCRLossConfig
 from gcr.reward.model import RewardModel, RewardModelConfig
 from gcr.reward.negatives import NegativeBuffer
 from gcr.reward.sampling import load_videos
-from gcr.reward.train import RewardTrainConfig, RewardTrainer
+from gcr.reward.train import LR_SCRATCH, RewardTrainConfig, RewardTrainer
 
 OUT = Path(__file__).parent / "results"
 VARIANTS = {"VIP only": "none", "GCR (SC)": "sc", "GCR (IC)": "ic"}
@@ -81,6 +86,10 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--alpha", type=float, default=0.8)
+    ap.add_argument("--lr", type=float, default=LR_SCRATCH, help="learning rate of the from-scratch encoder")
+    ap.add_argument("--variants", default=",".join(VARIANTS.values()),
+                    help="which of none,sc,ic to train; two processes on disjoint variants share the two cores, "
+                         "and a last run with all of them reuses their results and writes the table")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--data-dir", type=Path, default=Path("outputs/reward_quality"))
     ap.add_argument("--tag", default="", help="suffix for the result files (reward_quality<tag>.md)")
@@ -93,23 +102,27 @@ def main() -> None:
         videos = load_videos([train_path])
         held_out = episodes_from([test_path])
         for label, contrastive in VARIANTS.items():
+            if contrastive not in args.variants.split(","):
+                continue
             for seed in range(args.seeds):
                 negatives = NegativeBuffer(20_000, videos[0].frames.shape[1:], alpha=args.alpha)
                 for v in videos:
                     negatives.add_episode(v.frames, v.success)
                 cfg = RewardTrainConfig(model=RewardModelConfig(), loss=GCRLossConfig(contrastive=contrastive),
-                                        steps=args.steps, seed=seed, threads=args.threads, alpha=args.alpha,
+                                        steps=args.steps, seed=seed, threads=args.threads, alpha=args.alpha, lr=args.lr,
                                         checkpoint_every=args.steps, log_every=10)
                 run_dir = args.data_dir / "runs" / f"{task}_{contrastive}_{seed}"
                 ckpt, timing = run_dir / "reward_latest.safetensors", run_dir / "timing.json"
-                if ckpt.exists() and timing.exists() and json.loads(timing.read_text())["steps"] == args.steps:
-                    seconds = json.loads(timing.read_text())["seconds"]  # reuse a finished run
+                setting = {"steps": args.steps, "lr": args.lr, "alpha": args.alpha}
+                done = json.loads(timing.read_text()) if timing.exists() else {}
+                if ckpt.exists() and all(done.get(k) == v for k, v in setting.items()):
+                    seconds = done["seconds"]  # reuse a finished run with the same setting
                 else:
                     trainer = RewardTrainer(cfg, videos, negatives, run_dir)
                     t0 = time.time()
                     trainer.train(progress=False)
                     seconds = time.time() - t0
-                    timing.write_text(json.dumps({"steps": args.steps, "seconds": seconds}))
+                    timing.write_text(json.dumps({**setting, "seconds": seconds}))
                 model = RewardModel.load(ckpt)
                 m = evaluate(model, held_out)
                 row = {"task": task, "variant": label, "seed": seed, "steps": args.steps,
@@ -126,15 +139,17 @@ def main() -> None:
     sizes = ", ".join(f"{t}: train {SPLITS[t]['train'][0]} experts + {SPLITS[t]['train'][1]} near-misses, held-out "
                       f"{SPLITS[t]['test'][0]} + {SPLITS[t]['test'][1]}" for t in args.tasks.split(",") if t in SPLITS)
     tag = f" --tag {args.tag}" if args.tag else ""
-    lines = [f"`python benchmarks/reward_quality.py --tasks {args.tasks} --seeds {args.seeds} --steps {args.steps}{tag}` "
-             f"(small_conv encoder from scratch, 84x84 front camera, batch 32, lr 3e-4, alpha {args.alpha}, "
+    lr = f" --lr {args.lr:g}" if args.lr != LR_SCRATCH else ""
+    lines = [f"`python benchmarks/reward_quality.py --tasks {args.tasks} --seeds {args.seeds} --steps {args.steps}{lr}{tag}` "
+             f"(small_conv encoder from scratch, 84x84 front camera, batch 32, lr {args.lr:g}, alpha {args.alpha}, "
              f"{args.seeds} seeds; mean ± std; {sizes}).", "",
              "| task | variant | ROC AUC success vs near-miss | Spearman Φ~time | final Φ success | final Φ near-miss "
              "| intrinsic return 10·(Φ_T − Φ_0) success / near-miss | train steps/s |",
              "|---|---|---|---|---|---|---|---|"]
     summary = {}
+    labels = [label for label, c in VARIANTS.items() if c in args.variants.split(",")]
     for task in args.tasks.split(","):
-        for label in VARIANTS:
+        for label in labels:
             sel = [r for r in rows if r["task"] == task and r["variant"] == label]
             get = lambda k: np.array([r[k] for r in sel], float)  # noqa: E731
             summary[(task, label)] = get("auc_near_miss")
@@ -150,7 +165,7 @@ def main() -> None:
     ax = fig.add_subplot(1, 1, 1)
     tasks = args.tasks.split(",")
     width = 0.25
-    for i, label in enumerate(VARIANTS):
+    for i, label in enumerate(labels):
         vals = [summary[(t, label)] for t in tasks]
         ax.bar(np.arange(len(tasks)) + i * width, [v.mean() for v in vals], width, yerr=[v.std() for v in vals],
                label=label, capsize=3)

@@ -103,7 +103,8 @@ def cmd_collect(args: argparse.Namespace) -> int:
 
 
 def _print_collect(summary: dict) -> None:
-    parts = [f"{k}: {v['success']}/{v['episodes']} succeeded" for k, v in summary["per_kind"].items()]
+    parts = [f"{k}: {v['success']}/{v['episodes']} succeeded" + (f" ({v['lost']} no longer at the end: their last "
+             "frames show a failure)" if v.get("lost") else "") for k, v in summary["per_kind"].items()]
     state = "interrupted; kept" if summary["interrupted"] else "wrote"
     print(f"{state} {summary['episodes']} episodes ({summary['steps']} steps, "
           f"{summary['steps_per_s']:.1f} steps/s) to {summary['out']} — " + "; ".join(parts))

@@ -98,7 +98,7 @@ def collect(cfg: CollectConfig, out: str, overwrite: bool = False, append: bool 
     env = make(cfg.task, cfg.env)
     plan = [(k, n) for k, n in (("expert", cfg.expert), ("near_miss", cfg.near_miss), ("random", cfg.random)) if n]
     total = sum(n for _, n in plan)
-    stats = {k: {"episodes": 0, "success": 0, "steps": 0} for k, _ in plan}
+    stats = {k: {"episodes": 0, "success": 0, "lost": 0, "steps": 0} for k, _ in plan}
     interrupted = False
     t0 = time.time()
     bar = None
@@ -119,6 +119,7 @@ def collect(cfg: CollectConfig, out: str, overwrite: bool = False, append: bool 
                         st = stats[kind]
                         st["episodes"] += 1
                         st["success"] += int(ep.success)
+                        st["lost"] += int(ep.success and not ep.meta["final_success"])
                         st["steps"] += ep.num_steps
                         writer.add(ep)
                         if bar is not None:

@@ -76,7 +76,7 @@ class RewardSection:
     #: the video files seed the negative buffer).
     pretrain_steps: int = 2000
     batch_size: int = 32  # paper
-    #: None: 3e-4 from scratch, 1e-6 (paper) with a pretrained backbone.
+    #: None: 1e-4 from scratch, 1e-6 (paper) with a pretrained backbone.
     lr: float | None = None
     weight_decay: float = 1e-3  # paper
     negative_capacity: int = 20_000  # paper

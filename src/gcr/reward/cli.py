@@ -81,7 +81,7 @@ def add_reward_commands(subparsers) -> argparse.ArgumentParser:
                    help="goal-contrastive term: sc (default), ic (InfoNCE) or none (VIP only)")
     p.add_argument("--steps", type=int, default=2000)
     p.add_argument("--batch-size", type=int, default=32, help="paper: 32")
-    p.add_argument("--lr", type=float, help="default 3e-4 from scratch (the paper's 1e-6 is for pretrained backbones)")
+    p.add_argument("--lr", type=float, help="default 1e-4 from scratch (the paper's 1e-6 is for pretrained backbones)")
     p.add_argument("--omega1", type=float, default=1.0, help="weight of the positive goal term (paper: 1)")
     p.add_argument("--omega2", type=float, default=1.0, help="weight of the negative goal term (paper: 1)")
     p.add_argument("--encoder", default="small_conv",

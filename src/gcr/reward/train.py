@@ -25,9 +25,11 @@ from gcr.reward.negatives import NegativeBuffer
 from gcr.reward.sampling import Video, VideoSampler
 
 #: The paper's learning rate is for a pretrained backbone; an encoder trained from scratch on a
-#: few demos needs a far larger one to move at all in a CPU-sized budget.
+#: few demos needs a far larger one to move at all in a CPU-sized budget. 3e-4 made GCR (SC)
+#: oscillate on pick_cube (held-out AUC 0.62 at 150 and 0.60 at 300 steps); at 1e-4 it reaches
+#: 0.98 at 600 steps (benchmarks/results/reward_quality_pick_cube.md).
 LR_PRETRAINED = 1e-6
-LR_SCRATCH = 3e-4
+LR_SCRATCH = 1e-4
 
 
 @dataclass
