@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from gcr.checkpoint_io import write_safetensors_and_json
 from gcr.errors import GcrError
 from gcr.reward.losses import GCRLossConfig, gcr_loss
 from gcr.reward.model import RewardModel, RewardModelConfig
@@ -144,18 +145,13 @@ class RewardTrainer:
 
     # --- checkpoints -----------------------------------------------------------------------
     def save(self, name: str = "latest") -> Path:
-        from safetensors.torch import save_file
-
         ckpt = self.model.save(self.out / f"reward_{name}", extra={"train": _jsonable(asdict(self.cfg))})
         tensors, meta = _optimizer_tensors(self.opt)
         meta["sampler_rng"] = self.sampler.rng.bit_generator.state
         meta["neg_rng"] = self.neg_rng.bit_generator.state
         meta["aug_rng"] = self.aug_rng.bit_generator.state
         meta["torch_gen"] = self.gen.get_state().tolist()
-        opt_path = self.out / f"optim_{name}.safetensors"
-        save_file(tensors or {"_empty": torch.zeros(0)}, str(opt_path) + ".tmp")
-        os.replace(str(opt_path) + ".tmp", opt_path)
-        (self.out / f"optim_{name}.json").write_text(json.dumps(meta))
+        write_safetensors_and_json(self.out / f"optim_{name}", tensors or {"_empty": torch.zeros(0)}, meta)
         return ckpt
 
     def resume(self, name: str = "latest") -> None:
