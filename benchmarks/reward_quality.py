@@ -70,8 +70,9 @@ def ensure_data(task: str, data_dir: Path) -> tuple[Path, Path]:
         n_exp, n_miss = SPLITS.get(task, SPLITS["pick_cube"])[split]
         seed = SEEDS[split]
         path = data_dir / f"{task}_{split}_{n_exp}_{n_miss}.hdf5"
-        if path.exists() and _num_episodes(path) != n_exp + n_miss:  # an interrupted earlier run
-            print(f"{path}: has {_num_episodes(path)} of {n_exp + n_miss} episodes; collecting it again", flush=True)
+        have = _num_episodes(path) if path.exists() else None
+        if have is not None and have != n_exp + n_miss:  # an interrupted earlier run
+            print(f"{path}: has {have} of {n_exp + n_miss} episodes; collecting it again", flush=True)
             path.unlink()
         if not path.exists():
             cfg = CollectConfig(task=task, expert=n_exp, near_miss=n_miss, seed=seed, env=EnvConfig(cameras=("front",)))
@@ -94,6 +95,7 @@ def main() -> None:
     ap.add_argument("--data-dir", type=Path, default=Path("outputs/reward_quality"))
     ap.add_argument("--tag", default="", help="suffix for the result files (reward_quality<tag>.md)")
     args = ap.parse_args()
+    chosen = args.variants.split(",")
     OUT.mkdir(exist_ok=True)
     args.data_dir.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -102,7 +104,7 @@ def main() -> None:
         videos = load_videos([train_path])
         held_out = episodes_from([test_path])
         for label, contrastive in VARIANTS.items():
-            if contrastive not in args.variants.split(","):
+            if contrastive not in chosen:
                 continue
             for seed in range(args.seeds):
                 negatives = NegativeBuffer(20_000, videos[0].frames.shape[1:], alpha=args.alpha)
@@ -147,7 +149,7 @@ def main() -> None:
              "| intrinsic return 10·(Φ_T − Φ_0) success / near-miss | train steps/s |",
              "|---|---|---|---|---|---|---|---|"]
     summary = {}
-    labels = [label for label, c in VARIANTS.items() if c in args.variants.split(",")]
+    labels = [label for label, c in VARIANTS.items() if c in chosen]
     for task in args.tasks.split(","):
         for label in labels:
             sel = [r for r in rows if r["task"] == task and r["variant"] == label]

@@ -58,15 +58,20 @@ def _last(rows: list[dict], key: str):
     return None
 
 
+def _split_eval(episodes: list[dict]) -> tuple[list[dict], list[dict]]:
+    """(training episodes, deterministic eval episodes); files from before the ``eval`` column have none."""
+    flags = _col(episodes, "eval") > 0  # NaN (no column) is not > 0
+    return [e for e, f in zip(episodes, flags) if not f], [e for e, f in zip(episodes, flags) if f]
+
+
 def summarize(run_dir: str | os.PathLike) -> dict:
     run_dir = Path(run_dir)
     episodes = read_csv(run_dir / "episodes.csv")
     metrics = read_csv(run_dir / "metrics.csv")
     cfg = json.loads((run_dir / "config.json").read_text()) if (run_dir / "config.json").exists() else {}
     state = json.loads((run_dir / "run_state.json").read_text()) if (run_dir / "run_state.json").exists() else {}
-    is_eval = _col(episodes, "eval") > 0 if episodes and "eval" in episodes[0] else np.zeros(len(episodes), bool)
-    ev_succ = _col(episodes, "success")[is_eval]
-    train = [e for e, flag in zip(episodes, is_eval) if not flag]
+    train, evals = _split_eval(episodes)
+    ev_succ = _col(evals, "success")
     succ = _col(train, "success")
     ret = _col(train, "return")
     steps = _col(train, "env_steps")
@@ -81,7 +86,7 @@ def summarize(run_dir: str | os.PathLike) -> dict:
         "best_success_rate": float(np.nanmax(moving(succ, window))) if len(succ) else None,
         "return_mean_last10": float(np.nanmean(ret[-window:])) if len(ret) else None,
         "first_success_env_step": int(steps[np.argmax(succ > 0)]) if len(succ) and (succ > 0).any() else None,
-        "eval_episodes": int(is_eval.sum()),
+        "eval_episodes": len(evals),
         "eval_success_rate_last5": float(np.mean(ev_succ[-5:])) if len(ev_succ) else None,
         "eval_success_rate_all": float(np.mean(ev_succ)) if len(ev_succ) else None,
     }
@@ -121,9 +126,7 @@ def plot_curves(run_dir: Path, out: Path) -> list[Path]:
     paths = []
     fig = Figure(figsize=(11, 7), dpi=100)
     axes = fig.subplots(2, 2)
-    is_eval = _col(episodes, "eval") > 0 if episodes and "eval" in episodes[0] else np.zeros(len(episodes), bool)
-    evals = [e for e, f in zip(episodes, is_eval) if f]
-    episodes = [e for e, f in zip(episodes, is_eval) if not f]
+    episodes, evals = _split_eval(episodes)
     steps = _col(episodes, "env_steps")
     if evals:
         axes[0, 0].plot(_col(evals, "env_steps"), moving(_col(evals, "success"), 5), "o-",
