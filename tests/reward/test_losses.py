@@ -38,12 +38,48 @@ def test_vip_matches_hand_computation():
     assert loss.item() == pytest.approx(-0.5 + td, rel=1e-6)
 
 
-def test_vip_negative_rounds_add_one_term_each():
-    # Both goals are the same image, so any permutation gives the same exponents as above.
+def test_vip_negative_rounds_share_one_log_mean_exp():
+    # Both goals are the same image, so any permutation gives the same exponents as above: the
+    # rounds' B·rounds exponents under one log-mean-exp give the positive term once, not 3 times.
     td = math.log((math.exp(-48) + math.exp(2)) / 2)
     loss, stats = vip_loss(*_vip_case(), gamma=0.98, num_negatives=3, generator=torch.Generator().manual_seed(0))
-    assert stats["vip/negatives"].item() == pytest.approx(3 * td, rel=1e-6)
-    assert loss.item() == pytest.approx(-0.5 + 4 * td, rel=1e-6)
+    assert stats["vip/negatives"].item() == pytest.approx(td, rel=1e-6)
+    assert loss.item() == pytest.approx(-0.5 + 2 * td, rel=1e-6)
+
+
+def test_vip_negatives_match_a_hand_computation_with_fixed_permutations():
+    """Three rounds with known permutations, every exponent written out with Python floats."""
+    e_init, e_goal, e_t, e_next = _vip_case()
+    e_goal = torch.tensor([[1.0, 0.0], [0.0, 1.0]])  # now the goals differ
+    ref = torch.Generator().manual_seed(3)
+    perms = [torch.randperm(2, generator=ref).tolist() for _ in range(3)]
+    _, stats = vip_loss(e_init, e_goal, e_t, e_next, num_negatives=3, generator=torch.Generator().manual_seed(3))
+
+    def cos(a, b):
+        a, b = a.tolist(), b.tolist()
+        return sum(x * y for x, y in zip(a, b)) / math.sqrt(sum(x * x for x in a) * sum(y * y for y in b))
+
+    exps = [50 * cos(e_t[p[i]], e_goal[i]) - 0.98 * 50 * cos(e_next[p[i]], e_goal[i]) + 1
+            for p in perms for i in range(2)]
+    expected = math.log(sum(math.exp(x) for x in exps) / len(exps))
+    assert stats["vip/negatives"].item() == pytest.approx(expected, rel=1e-6)
+
+
+def test_vip_negatives_one_term_not_three_on_a_random_case():
+    # The issue's case (B = 16, D = 32, gamma 0.98): one log-mean-exp over all 48 exponents, well
+    # below the old sum of three per-round terms.
+    torch.manual_seed(0)
+    x = [torch.randn(16, 32) for _ in range(4)]
+    _, stats = vip_loss(*x, gamma=0.98, num_negatives=3, generator=torch.Generator().manual_seed(1))
+    ref = torch.Generator().manual_seed(1)
+    rounds = []
+    for _ in range(3):
+        p = torch.randperm(16, generator=ref)
+        rounds.append(50 * cosine(x[2][p], x[1]) - 49 * cosine(x[3][p], x[1]) + 1)
+    one = log_mean_exp(torch.cat(rounds)).item()
+    per_round_sum = sum(log_mean_exp(r).item() for r in rounds)
+    assert stats["vip/negatives"].item() == pytest.approx(one, rel=1e-6)
+    assert per_round_sum > 2 * one > 0
 
 
 def test_vip_negatives_score_other_videos_against_this_goal():

@@ -13,7 +13,7 @@ pilots GCR could not separate even its *training* near-misses (AUC ≈ 0.5).
 
     L_VIP      = (1 − γ) · E[−V(o_0; g)]
                  + log E[exp(V(o_t; g) − r − γ·V(o_{t+1}; g))],  r = −1 (δ(o) = 0 away from g)
-                 + one more log-mean-exp term per random-goal negative round
+                 + log E_neg[exp(V(o′_t; g) − r − γ·V(o′_{t+1}; g))]  over all rounds' negatives
     L_GCR(SC)  = L_VIP + E[−ω1·k·S(g, g′) + ω2·k·S(g, g_neg)]
     L_GCR(IC)  = L_VIP + E[−log( exp(ω1·k·S(g, g′)) / E_gneg[exp(ω2·k·S(g, g_neg))] )]
 
@@ -113,7 +113,8 @@ def vip_loss(
 
     Row i holds one sample of one video: its initial frame o_0, a goal g from the video's end,
     and a transition (o_t, o_{t+1}) between them. Each negative round scores the transitions of
-    a random permutation of the batch (other videos, mostly) against row i's goal.
+    a random permutation of the batch (other videos, mostly) against row i's goal; the rounds'
+    exponents share one log-mean-exp, as in the public VIP and LIV trainers.
     """
     if not (e_init.shape == e_goal.shape == e_t.shape == e_next.shape) or e_init.ndim != 2:
         raise ValueError(
@@ -122,11 +123,13 @@ def vip_loss(
     k = value_scale(gamma, scale)
     init_term = -(1.0 - gamma) * k * cosine(e_init, e_goal).mean()  # (1 − γ)·E[−V(o_0; g)]; −E[S] at LIV's k
     td_term = log_mean_exp(_td_exponent(e_t, e_next, e_goal, gamma, k))
-    neg_terms = []
+    # VIP's and LIV's trainers concatenate the rounds and take ONE log-mean-exp over all B·rounds
+    # exponents; a term per round would weigh the negatives ``num_negatives`` times as much.
+    exps = []
     for _ in range(num_negatives):
         perm = torch.randperm(e_t.shape[0], generator=generator, device=e_t.device)
-        neg_terms.append(log_mean_exp(_td_exponent(e_t[perm], e_next[perm], e_goal, gamma, k)))
-    neg_term = torch.stack(neg_terms).sum() if neg_terms else torch.zeros((), device=e_t.device)
+        exps.append(_td_exponent(e_t[perm], e_next[perm], e_goal, gamma, k))
+    neg_term = log_mean_exp(torch.cat(exps)) if exps else torch.zeros((), device=e_t.device)
     loss = init_term + td_term + neg_term
     return loss, {"vip/init": init_term.detach(), "vip/td": td_term.detach(), "vip/negatives": neg_term.detach()}
 
