@@ -1,4 +1,4 @@
-"""Does the reward tell success from a near-miss? VIP-only vs GCR (SC) vs GCR (IC).
+"""Does the reward tell success from a near-miss? VIP-only, GCR (SC), GCR (IC) and the baselines.
 
     python benchmarks/reward_quality.py --tasks lift,pick_cube --seeds 3 --steps 600 --lr 1e-4
 
@@ -9,10 +9,13 @@
 
 For each task: scripted demos (successes) and near-miss failures for training, a held-out set
 with other seeds for evaluation. Same encoder, steps and seeds for every variant; GCR variants
-get the training failures' final frames as negatives. Goals and negatives are the frames after
+get the training failures' final frames as negatives, and the baselines (R2R, GAIL, VICE, AIRL)
+get every frame of those same failed episodes as their "agent frames" (offline there is no
+agent; online they see all of its episodes). Goals and negatives are the frames after
 ``--alpha`` 0.8 of an episode: the scripted episodes stop ~10 steps after success (~35 frames),
 so this gives about as many goal frames per video as the paper's 5% of a 100–400-step one. Reports ROC AUC of the final-frame Φ
-(success vs near-miss) and Spearman(Φ, time) on held-out successes. Writes
+(success vs near-miss) and Spearman(Φ, time) on held-out successes (for a baseline, its reward
+r(s_t), or AIRL's f per transition, in place of Φ). Writes
 benchmarks/results/reward_quality.{md,csv,png}.
 """
 
@@ -28,30 +31,42 @@ import numpy as np
 
 from gcr.data.collect import CollectConfig, collect
 from gcr.envs import EnvConfig
+from gcr.reward.agent_frames import AgentFrameBuffer
 from gcr.reward.inspect import episodes_from, evaluate
 from gcr.reward.losses import GCRLossConfig
-from gcr.reward.model import RewardModel, RewardModelConfig
+from gcr.reward.model import RewardModelConfig, load_reward_model
 from gcr.reward.negatives import NegativeBuffer
 from gcr.reward.sampling import load_videos
-from gcr.reward.train import LR_SCRATCH, RewardTrainConfig, RewardTrainer
+from gcr.reward.train import LR_SCRATCH, RewardTrainConfig, make_trainer
 
 OUT = Path(__file__).parent / "results"
-VARIANTS = {"VIP only": "none", "GCR (SC)": "sc", "GCR (IC)": "ic"}
+VARIANTS = {"VIP only": "none", "GCR (SC)": "sc", "GCR (IC)": "ic", "R2R": "r2r", "GAIL": "gail", "VICE": "vice",
+            "AIRL": "airl"}
+BASELINES = ("r2r", "gail", "vice", "airl")
 
 
 #: (experts, near-misses) per split. Pick cube's cube is a few pixels wide, so its encoder needs
 #: more episodes than Lift's to stop keying on the arm's pose.
 SPLITS = {"lift": {"train": (16, 8), "test": (20, 20)}, "pick_cube": {"train": (40, 40), "test": (20, 20)}}
 SEEDS = {"train": 200, "test": 5000}
+#: Bumped when a loss changes, so that finished runs of the old loss are not reused (2: the VIP
+#: negative rounds share one log-mean-exp).
+LOSS_VERSION = 2
 
 
-def intrinsic_returns(curves: list[np.ndarray], episodes: list[dict], scale: float = 10.0) -> tuple[float, float]:
-    """Mean intrinsic return 10·(Φ_T − Φ_0) of held-out successes and of near-misses.
+def intrinsic_returns(curves: list[np.ndarray], episodes: list[dict], scale: float = 10.0,
+                      absolute: bool = False) -> tuple[float, float]:
+    """Mean intrinsic return of held-out successes and of near-misses: what each earns from the reward.
 
-    Delta shaping telescopes, so this is exactly what each kind of episode earns from the reward
-    model: a reward fooled by the near-miss pays it about as much as a success.
+    GCR / VIP (delta shaping, which telescopes): 10·(Φ_T − Φ_0). A baseline (absolute form, scale
+    1): the sum of its per-step rewards, Σ_t r(s_{t+1}) (AIRL: Σ_t f(s_t, s_{t+1}), one per
+    transition already). A reward fooled by the near-miss pays it about as much as a success.
     """
-    gain = scale * np.array([c[-1] - c[0] for c in curves])
+    if absolute:
+        gain = scale * np.array([c.sum() if len(c) < len(e["frames"]) else c[1:].sum()
+                                 for c, e in zip(curves, episodes)])
+    else:
+        gain = scale * np.array([c[-1] - c[0] for c in curves])
     ok = np.array([bool(e["success"]) for e in episodes])
     near = np.array([e.get("kind") == "near_miss" for e in episodes])
     return float(gain[ok].mean()), float(gain[near].mean())
@@ -106,31 +121,38 @@ def main() -> None:
         for label, contrastive in VARIANTS.items():
             if contrastive not in chosen:
                 continue
+            baseline = contrastive in BASELINES
             for seed in range(args.seeds):
                 negatives = NegativeBuffer(20_000, videos[0].frames.shape[1:], alpha=args.alpha)
+                agent = AgentFrameBuffer(20_000, videos[0].frames.shape[1:], alpha=args.alpha)
                 for v in videos:
                     negatives.add_episode(v.frames, v.success)
-                cfg = RewardTrainConfig(model=RewardModelConfig(), loss=GCRLossConfig(contrastive=contrastive),
+                    if not v.success:
+                        agent.add_episode(v.frames)
+                cfg = RewardTrainConfig(model=RewardModelConfig(),
+                                        loss=GCRLossConfig(contrastive="none" if baseline else contrastive),
+                                        method=contrastive if baseline else "gcr",
                                         steps=args.steps, seed=seed, threads=args.threads, alpha=args.alpha, lr=args.lr,
                                         checkpoint_every=args.steps, log_every=10)
                 run_dir = args.data_dir / "runs" / f"{task}_{contrastive}_{seed}"
                 ckpt, timing = run_dir / "reward_latest.safetensors", run_dir / "timing.json"
-                setting = {"steps": args.steps, "lr": args.lr, "alpha": args.alpha}
+                setting = {"steps": args.steps, "lr": args.lr, "alpha": args.alpha, "loss_version": LOSS_VERSION}
                 done = json.loads(timing.read_text()) if timing.exists() else {}
                 if ckpt.exists() and all(done.get(k) == v for k, v in setting.items()):
                     seconds = done["seconds"]  # reuse a finished run with the same setting
                 else:
-                    trainer = RewardTrainer(cfg, videos, negatives, run_dir)
+                    trainer = make_trainer(cfg, videos, run_dir, negatives=negatives, agent_frames=agent)
                     t0 = time.time()
                     trainer.train(progress=False)
                     seconds = time.time() - t0
                     timing.write_text(json.dumps({**setting, "seconds": seconds}))
-                model = RewardModel.load(ckpt)
+                model = load_reward_model(ckpt)
                 m = evaluate(model, held_out)
                 row = {"task": task, "variant": label, "seed": seed, "steps": args.steps,
                        "auc_near_miss": m["auc_success_vs_near_miss"], "spearman": m["spearman_success"],
                        "phi_success": m["final_phi_success"], "phi_near_miss": m["final_phi"].get("near_miss", np.nan),
-                       **dict(zip(("return_success", "return_near_miss"), intrinsic_returns(m["curves"], held_out))),
+                       **dict(zip(("return_success", "return_near_miss"),
+                                  intrinsic_returns(m["curves"], held_out, 1.0 if baseline else 10.0, baseline))),
                        "train_steps_per_s": args.steps / seconds}
                 print(row, flush=True)
                 rows.append(row)
@@ -144,9 +166,13 @@ def main() -> None:
     lr = f" --lr {args.lr:g}" if args.lr != LR_SCRATCH else ""
     lines = [f"`python benchmarks/reward_quality.py --tasks {args.tasks} --seeds {args.seeds} --steps {args.steps}{lr}{tag}` "
              f"(small_conv encoder from scratch, 84x84 front camera, batch 32, lr {args.lr:g}, alpha {args.alpha}, "
-             f"{args.seeds} seeds; mean ± std; {sizes}).", "",
+             f"{args.seeds} seeds; mean ± std; {sizes}). GCR's negatives are the final frames of the training "
+             "near-misses; the baselines' offline \"agent frames\" are every frame of those same near-miss "
+             "episodes. For a baseline, Φ below reads as its reward per frame (r(s), or AIRL's f per "
+             "transition) and its intrinsic return is Σ_t r(s_{t+1}) (the absolute form, scale 1), so returns "
+             "compare within a row, not across rows.", "",
              "| task | variant | ROC AUC success vs near-miss | Spearman Φ~time | final Φ success | final Φ near-miss "
-             "| intrinsic return 10·(Φ_T − Φ_0) success / near-miss | train steps/s |",
+             "| intrinsic return success / near-miss (GCR, VIP: 10·(Φ_T − Φ_0)) | train steps/s |",
              "|---|---|---|---|---|---|---|---|"]
     summary = {}
     labels = [label for label, c in VARIANTS.items() if c in chosen]
@@ -166,12 +192,12 @@ def main() -> None:
     fig = Figure(figsize=(7, 3.5), dpi=100)
     ax = fig.add_subplot(1, 1, 1)
     tasks = args.tasks.split(",")
-    width = 0.25
+    width = 0.8 / max(1, len(labels))
     for i, label in enumerate(labels):
         vals = [summary[(t, label)] for t in tasks]
         ax.bar(np.arange(len(tasks)) + i * width, [v.mean() for v in vals], width, yerr=[v.std() for v in vals],
                label=label, capsize=3)
-    ax.set_xticks(np.arange(len(tasks)) + width, tasks)
+    ax.set_xticks(np.arange(len(tasks)) + width * (len(labels) - 1) / 2, tasks)
     ax.set_ylim(0, 1.05)
     ax.axhline(0.5, color="gray", lw=0.8, ls="--")
     ax.set_ylabel("ROC AUC, success vs near-miss")

@@ -103,6 +103,23 @@ def test_add_episode_and_phi_labels(state_spec, obs_factory):
     assert len(buf.unlabelled_ids(limit=5)) == 5
 
 
+def test_two_label_channels_per_frame(tmp_path, state_spec, obs_factory):
+    """AIRL labels each frame with (g, h): both must be known before a transition is sampled."""
+    buf = ReplayBuffer(state_spec, capacity=30, seed=0, phi_dim=2)
+    ids = buf.add_episode(obs_factory(state_spec, 0, batch=5), np.zeros((4, 4)), np.zeros(4))
+    assert buf.set_phi(ids[:3], np.arange(6).reshape(3, 2)) == 3
+    buf.set_phi(ids[3:4], [[np.nan, 1.0]])  # half a label is no label
+    b = buf.sample(100, require_phi=True)
+    assert b["phi"].shape == (100, 2) and set(b["ids"].tolist()) == {0, 1}
+    np.testing.assert_array_equal(b["phi_next"][b["ids"] == 0], [[2, 3]] * int((b["ids"] == 0).sum()))
+    assert buf.unlabelled_ids().tolist() == [4, 3]
+    with pytest.raises(GcrError, match="one value"):
+        buf.set_phi(ids[:3], np.zeros(3))
+    buf.save(tmp_path / "r.h5")
+    again = ReplayBuffer.load(tmp_path / "r.h5")
+    assert again.phi_dim == 2 and again.sample(10, require_phi=True)["phi"].shape == (10, 2)
+
+
 def test_save_and_restore_round_trip(tmp_path, pixel_spec, obs_factory):
     buf = ReplayBuffer(pixel_spec, capacity=25, seed=3)
     for e in range(3):

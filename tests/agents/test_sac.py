@@ -109,6 +109,17 @@ def test_the_learner_composes_the_shaped_reward(state_spec, batch_factory):
         assert shaped.update(batch)["skipped"] == 1.0
 
 
+def test_airl_labels_two_channels_per_frame_compose_f(state_spec, batch_factory):
+    batch = batch_factory(state_spec, 6)
+    rng = np.random.default_rng(1)
+    batch["phi"], batch["phi_next"] = rng.normal(size=(6, 2)).astype(np.float32), rng.normal(size=(6, 2)).astype(np.float32)
+    shaping = ShapingConfig("airl", intrinsic_scale=1.0, gamma=0.96)
+    agent = SACAgent(state_spec, SACConfig(**SMALL, reward="shaped", shaping=shaping), seed=0)
+    g, h, h1 = batch["phi"][:, 0], batch["phi"][:, 1], batch["phi_next"][:, 1]
+    np.testing.assert_allclose(agent.prepare_batch(batch)["reward"].numpy(), 10 * batch["reward"] + g + 0.96 * h1 - h,
+                               rtol=1e-5)
+
+
 def test_nonfinite_batches_are_skipped_counted_and_change_nothing(state_spec, batch_factory):
     agent = SACAgent(state_spec, SACConfig(**SMALL), seed=0)
     before = params(agent.actor, agent.critic, agent.target_critic)

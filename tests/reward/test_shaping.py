@@ -27,3 +27,16 @@ def test_torch_and_numpy_agree_and_bad_shapes_fail():
         shaped_reward(np.zeros(3), np.zeros(2), np.zeros(3))
     with pytest.raises(ValueError, match="variant"):
         ShapingConfig("log")
+
+
+def test_airl_composes_f_from_two_labels_per_frame():
+    # labels (g, h): f(s, s') = g(s) + gamma*h(s') - h(s); R' = 10 R + c f
+    r = np.array([0.0, 1.0])
+    lab = np.array([[1.0, 2.0], [0.5, -1.0]])
+    nxt = np.array([[9.0, 5.0], [9.0, 3.0]])
+    cfg = ShapingConfig("airl", intrinsic_scale=1.0, gamma=0.9)
+    np.testing.assert_allclose(shaped_reward(r, lab, nxt, cfg), [1 + 4.5 - 2, 10 + 0.5 + 2.7 + 1], rtol=1e-6)
+    out = shaped_reward(torch.tensor(r, dtype=torch.float32), torch.tensor(lab), torch.tensor(nxt), cfg)
+    np.testing.assert_allclose(out.numpy(), [3.5, 14.2], rtol=1e-6)
+    with pytest.raises(ValueError, match=r"shape \(2, 2\)"):
+        shaped_reward(r, lab[:, 0], nxt[:, 0], cfg)  # one label per frame is not enough for AIRL

@@ -1,6 +1,9 @@
 import ipaddress
+import json
 import socket
 import subprocess
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -110,8 +113,9 @@ def tiny_train_config(demos: Path, **changes):
             sections[key] = {**sections[key], **value}
         else:
             sections[key] = value
-    return TrainConfig.preset("pick_cube", cpu=True, reward="gcr", agent="rlpd", demos=str(demos),
-                              videos=(str(demos),), **sections)
+    top = {"reward": "gcr", "agent": "rlpd", "demos": str(demos), "videos": (str(demos),)}
+    top.update({k: sections.pop(k) for k in list(sections) if k in top})
+    return TrainConfig.preset("pick_cube", cpu=True, **top, **sections)
 
 
 @pytest.fixture(scope="session")
@@ -122,3 +126,48 @@ def synthetic_demos(tmp_path_factory):
 @pytest.fixture(scope="session")
 def tiny_config():
     return tiny_train_config
+
+
+# --- driving a live run from a test ------------------------------------------------------------
+
+
+def wait_for(pred, timeout, what, run=None):
+    deadline = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > deadline:
+            st = run.statuses() if run is not None else {}
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}; statuses: "
+                                 + json.dumps({k: {kk: vv for kk, vv in v.items() if kk != 'streams'}
+                                               for k, v in st.items()}, default=str)[:3000])
+        time.sleep(0.2)
+
+
+class Driver:
+    """Calls run.tick() in the background, as TrainingRun.run() would."""
+
+    def __init__(self, run):
+        self.run, self._stop = run, threading.Event()
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+        self.thread.start()
+
+    def _loop(self):
+        while not self._stop.is_set():
+            self.run.tick()
+            self._stop.wait(0.2)
+
+    def stop(self):
+        self._stop.set()
+        self.thread.join(5)
+
+
+def role_status(run, role, key, default=0):
+    v = run.statuses().get(role, {}).get(key)
+    return default if v is None else v
+
+
+@pytest.fixture(scope="session")
+def rt():
+    """Helpers for tests of a live TrainingRun: ``wait``, ``st`` (a role's status value), ``Driver``."""
+    import types
+
+    return types.SimpleNamespace(wait=wait_for, st=role_status, Driver=Driver)

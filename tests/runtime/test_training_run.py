@@ -2,7 +2,6 @@
 
 import csv
 import json
-import threading
 import time
 
 import pytest
@@ -10,57 +9,23 @@ import pytest
 from gcr.runtime.run import TrainingRun, create_run
 
 
-def _wait(pred, timeout, what, run=None):
-    deadline = time.monotonic() + timeout
-    while not pred():
-        if time.monotonic() > deadline:
-            st = run.statuses() if run is not None else {}
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}; statuses: "
-                                 + json.dumps({k: {kk: vv for kk, vv in v.items() if kk != 'streams'}
-                                               for k, v in st.items()}, default=str)[:3000])
-        time.sleep(0.2)
-
-
-class Driver:
-    """Calls run.tick() in the background, as TrainingRun.run() would."""
-
-    def __init__(self, run):
-        self.run, self._stop = run, threading.Event()
-        self.thread = threading.Thread(target=self._loop, daemon=True)
-        self.thread.start()
-
-    def _loop(self):
-        while not self._stop.is_set():
-            self.run.tick()
-            self._stop.wait(0.2)
-
-    def stop(self):
-        self._stop.set()
-        self.thread.join(5)
-
-
 @pytest.fixture(scope="module")
-def live_run(tmp_path_factory, synthetic_demos, tiny_config):
+def live_run(tmp_path_factory, synthetic_demos, tiny_config, rt):
     run_dir = create_run(tmp_path_factory.mktemp("runs") / "run", tiny_config(synthetic_demos))
     run = TrainingRun(run_dir, progress=False)
     run.start()
-    driver = Driver(run)
+    driver = rt.Driver(run)
     yield run
     driver.stop()
     if run.supervisor is not None and run.stop_reason is None:
         run.stop("test teardown")
 
 
-def _st(run, role, key, default=0):
-    v = run.statuses().get(role, {}).get(key)
-    return default if v is None else v
-
-
 @pytest.mark.slow
-def test_all_five_roles_exchange_transitions_weights_negatives_and_checkpoints(live_run):
+def test_all_five_roles_exchange_transitions_weights_negatives_and_checkpoints(live_run, rt):
     run = live_run
-    _wait(lambda: _st(run, "learner", "env_steps") >= 80 and _st(run, "reward_learner", "negatives_in") > 0
-          and _st(run, "reward_predictor", "checkpoints_loaded") >= 2 and _st(run, "learner", "updates") > 0,
+    rt.wait(lambda: rt.st(run, "learner", "env_steps") >= 80 and rt.st(run, "reward_learner", "negatives_in") > 0
+          and rt.st(run, "reward_predictor", "checkpoints_loaded") >= 2 and rt.st(run, "learner", "updates") > 0,
           150, "80 stored transitions, negatives, two reward checkpoints and learner updates", run)
     st = run.statuses()
     assert set(st) == {"actor", "learner", "reward_learner", "reward_predictor", "goal_classifier"}
@@ -78,29 +43,29 @@ def test_all_five_roles_exchange_transitions_weights_negatives_and_checkpoints(l
 
 
 @pytest.mark.slow
-def test_killed_reward_learner_and_learner_rejoin_and_no_transition_is_lost(live_run):
+def test_killed_reward_learner_and_learner_rejoin_and_no_transition_is_lost(live_run, rt):
     run = live_run
-    _wait(lambda: _st(run, "learner", "checkpoints") >= 1 and _st(run, "learner", "env_steps") >= 60, 120,
+    rt.wait(lambda: rt.st(run, "learner", "checkpoints") >= 1 and rt.st(run, "learner", "env_steps") >= 60, 120,
           "a first learner checkpoint", run)
     # 1. The reward learner dies (SIGKILL) mid-run; the others go on; restarted, it resumes.
-    step_before = _st(run, "reward_learner", "step")
-    negs_before = _st(run, "actor", "negatives_sent")
+    step_before = rt.st(run, "reward_learner", "step")
+    negs_before = rt.st(run, "actor", "negatives_sent")
     run.supervisor.kill("reward_learner")
-    _wait(lambda: any(e.name == "reward_learner" and e.returncode == -9 for e in run.exits), 10,
+    rt.wait(lambda: any(e.name == "reward_learner" and e.returncode == -9 for e in run.exits), 10,
           "the reward learner's death to be reported", run)
     run.rejoin("reward_learner")
-    _wait(lambda: _st(run, "reward_learner", "incarnation") == 1 and _st(run, "reward_learner", "step") > step_before
-          and _st(run, "actor", "negatives_sent") > negs_before, 90, "the reward learner to train again", run)
+    rt.wait(lambda: rt.st(run, "reward_learner", "incarnation") == 1 and rt.st(run, "reward_learner", "step") > step_before
+          and rt.st(run, "actor", "negatives_sent") > negs_before, 90, "the reward learner to train again", run)
 
     # 2. The learner dies (SIGKILL) while the actor keeps sending; restarted, it replays its log.
-    stored_before = _st(run, "learner", "env_steps")
+    stored_before = rt.st(run, "learner", "env_steps")
     run.supervisor.kill("learner")
-    _wait(lambda: any(e.name == "learner" and e.returncode == -9 for e in run.exits), 10,
+    rt.wait(lambda: any(e.name == "learner" and e.returncode == -9 for e in run.exits), 10,
           "the learner's death to be reported", run)
     time.sleep(1.0)  # the actor queues transitions while nobody acknowledges them
     run.rejoin("learner")
-    _wait(lambda: _st(run, "learner", "incarnation") == 1 and _st(run, "learner", "env_steps") > stored_before + 25
-          and _st(run, "learner", "updates") > 0, 90, "the learner to store and learn again", run)
+    rt.wait(lambda: rt.st(run, "learner", "incarnation") == 1 and rt.st(run, "learner", "env_steps") > stored_before + 25
+          and rt.st(run, "learner", "updates") > 0, 90, "the learner to store and learn again", run)
     assert any("exited" in e or "killed" in e or "beating" in e for e in run.events) or run.exits
     run.stop("test done")
 

@@ -51,15 +51,19 @@ class ReplayBuffer:
     transitions. Arrays are allocated zeroed, so the OS commits memory only as it fills.
     """
 
-    def __init__(self, spec: ObsSpec, capacity: int = 200_000, seed: int | None = None):
+    def __init__(self, spec: ObsSpec, capacity: int = 200_000, seed: int | None = None, phi_dim: int = 1):
         if capacity < 2:
             raise GcrError(f"replay capacity must be >= 2 frames, got {capacity}")
+        if phi_dim < 1:
+            raise GcrError(f"phi_dim must be >= 1 label channel per frame, got {phi_dim}")
         self.spec, self.capacity = spec, int(capacity)
+        #: Label channels per frame: 1 (Φ, or a baseline's reward) or 2 (AIRL's g and h).
+        self.phi_dim = int(phi_dim)
         n = self.capacity
         self._images = {cam: np.zeros((n, *spec.image_shape), np.uint8) for cam in spec.cameras}
         self._proprio = np.zeros((n, spec.proprio_dim), np.float32)
         self._privileged = np.zeros((n, spec.privileged_dim), np.float32)
-        self._phi = np.full(n, np.nan, np.float32)
+        self._phi = np.full((n,) if phi_dim == 1 else (n, phi_dim), np.nan, np.float32)
         self._frame_id = np.full(n, -1, np.int64)
         self._episode = np.full(n, -1, np.int64)
         self._action = np.zeros((n, spec.action_dim), np.float32)
@@ -124,11 +128,24 @@ class ReplayBuffer:
             self._proprio[slots] = obs["proprio"]
         if self.spec.privileged_dim:
             self._privileged[slots] = obs["privileged"]
-        self._phi[slots] = np.nan if phi is None else phi
+        self._phi[slots] = np.nan if phi is None else self._phi_rows(phi, n)
         self._frame_id[slots] = ids
         self._episode[slots] = episode
         self._written += n
         return ids
+
+    def _phi_rows(self, values, n: int, what: str = "phi") -> np.ndarray:
+        """``values`` as n label rows: (n,) for one channel, (n, phi_dim) for several."""
+        values = np.asarray(values, np.float32)
+        shape = (n,) if self.phi_dim == 1 else (n, self.phi_dim)
+        if values.size != int(np.prod(shape)):
+            raise GcrError(f"{what} has {values.size} values for {n} frames with {self.phi_dim} label channel(s); "
+                           f"pass an array of shape {shape}")
+        return values.reshape(shape)
+
+    def _unlabelled(self, slots) -> np.ndarray:
+        nan = np.isnan(self._phi[slots])
+        return nan if self.phi_dim == 1 else nan.any(axis=-1)
 
     def _alive(self, ids: np.ndarray) -> np.ndarray:
         ids = np.asarray(ids, np.int64)
@@ -164,13 +181,14 @@ class ReplayBuffer:
                           NonFiniteTransitionWarning, stacklevel=3)
 
     def add(self, obs, action, reward: float, next_obs, terminated: bool, truncated: bool, success: bool = False,
-            phi: float = np.nan, phi_next: float = np.nan, stream: Hashable = 0) -> tuple[int, int]:
+            phi=np.nan, phi_next=np.nan, stream: Hashable = 0) -> tuple[int, int]:
         """Insert one env step (gym order); returns (obs frame id, next_obs frame id).
 
         Consecutive calls on one ``stream`` reuse the previous next_obs frame as this step's obs,
         so each frame is stored once; a step whose obs is not that frame (a reset without a
         done flag) starts a new episode. ``phi``/``phi_next``: Φ of the frames if known, else
-        NaN (label later with :meth:`set_phi`). One stream per actor thread.
+        NaN (label later with :meth:`set_phi`); ``phi_dim`` values each when it is > 1. One stream
+        per actor thread.
         """
         o, _ = check_obs(self.spec, obs, batched=False, what="obs")
         nx, _ = check_obs(self.spec, next_obs, batched=False, what="next_obs")
@@ -182,10 +200,11 @@ class ReplayBuffer:
                     or not self._same_frame(oid, o)):
                 oid = int(self._write_frames(_batch1(o), 1, self._episodes, None)[0])
                 self._episodes += 1
-            if not np.isnan(phi):
-                self._phi[oid % self.capacity] = phi
+            if not np.isnan(np.asarray(phi, np.float32)).any():
+                self._phi[oid % self.capacity] = self._phi_rows(phi, 1)[0]
             episode = int(self._episode[oid % self.capacity])
-            nid = int(self._write_frames(_batch1(nx), 1, episode, np.array([phi_next], np.float32))[0])
+            nid = int(self._write_frames(_batch1(nx), 1, episode, self._phi_rows(np.broadcast_to(
+                np.asarray(phi_next, np.float32), (self.phi_dim,)), 1, "phi_next"))[0])
             self._set_transitions(np.array([oid]), np.array([nid]), a[None], np.float32(reward),
                                   bool(terminated), bool(truncated), bool(success))
             if terminated or truncated:
@@ -229,9 +248,7 @@ class ReplayBuffer:
         trunc = steps(truncated, not term[-1], "truncated")
         succ = np.zeros(t, bool) if success is None else steps(success, False, "success")
         if phi is not None:
-            phi = np.asarray(phi, np.float32).reshape(-1)
-            if len(phi) != t + 1:
-                raise GcrError(f"phi has {len(phi)} entries for {t + 1} frames")
+            phi = self._phi_rows(phi, t + 1)
         with self._lock:
             ids = self._write_frames(o, t + 1, self._episodes, phi)
             self._episodes += 1
@@ -242,10 +259,15 @@ class ReplayBuffer:
     def set_phi(self, ids, values) -> int:
         """Set Φ of frames by id (an array, or an int start of a contiguous range); returns how
         many were still stored (labels of overwritten frames are dropped)."""
-        values = np.asarray(values, np.float32).reshape(-1)
-        ids = (int(ids) + np.arange(len(values))) if np.ndim(ids) == 0 else np.asarray(ids, np.int64).reshape(-1)
-        if len(ids) != len(values):
-            raise GcrError(f"set_phi got {len(ids)} ids and {len(values)} values; pass one value per frame id")
+        values = np.asarray(values, np.float32)
+        n = values.size // self.phi_dim
+        ids = (int(ids) + np.arange(n)) if np.ndim(ids) == 0 else np.asarray(ids, np.int64).reshape(-1)
+        values = values.reshape(-1) if self.phi_dim == 1 else values
+        if values.size != len(ids) * self.phi_dim or (self.phi_dim > 1 and values.shape[-1:] != (self.phi_dim,)):
+            raise GcrError(f"set_phi got {len(ids)} ids and {len(values)} values; pass one value "
+                           f"({self.phi_dim} channel(s)) per frame id")
+        if self.phi_dim > 1:
+            values = values.reshape(len(ids), self.phi_dim)
         with self._lock:
             alive = self._alive(ids)
             self._phi[ids[alive] % self.capacity] = values[alive]
@@ -255,7 +277,7 @@ class ReplayBuffer:
         """Ids of stored frames whose Φ is NaN, newest first (what the reward predictor labels next)."""
         with self._lock:
             n = self.num_frames
-            slots = np.flatnonzero(np.isnan(self._phi[:n]))
+            slots = np.flatnonzero(self._unlabelled(slice(0, n)))
             ids = np.sort(self._frame_id[slots])[::-1]
         return ids if limit is None else ids[:limit]
 
@@ -305,7 +327,7 @@ class ReplayBuffer:
             mask = self._valid
             if require_phi:
                 nxt = np.where(mask, self._next_id, 0) % self.capacity
-                mask = mask & ~np.isnan(self._phi) & ~np.isnan(self._phi[nxt])
+                mask = mask & ~self._unlabelled(slice(None)) & ~self._unlabelled(nxt)
             valid = np.flatnonzero(mask)
             if len(valid) == 0:
                 what = "with Φ labelled for both frames " if require_phi else ""
@@ -370,6 +392,7 @@ class ReplayBuffer:
                     meta = {"format": FORMAT, "spec": self.spec.to_dict(), "capacity": self.capacity,
                             "written": self._written, "added": self._added, "episodes": self._episodes,
                             "rejected": self._rejected, "open": [[_key_json(k), v] for k, v in self._open.items()],
+                            "phi_dim": self.phi_dim,
                             "rng": self._rng.bit_generator.state}
                     f.attrs["gcr_replay"] = json.dumps(meta, default=int)
                 os.replace(tmp, path)
@@ -399,7 +422,7 @@ class ReplayBuffer:
             if meta.get("format") != FORMAT:
                 raise GcrError(f"{path}: replay format {meta.get('format')!r} is not {FORMAT!r}; "
                                "it was written by another gcr version")
-            buf = cls(ObsSpec.from_dict(meta["spec"]), meta["capacity"])
+            buf = cls(ObsSpec.from_dict(meta["spec"]), meta["capacity"], phi_dim=int(meta.get("phi_dim", 1)))
             n = min(meta["written"], buf.capacity)
             for key, arr in buf._arrays().items():
                 if key not in f:

@@ -18,13 +18,14 @@ from gcr.errors import GcrError
 
 def load_demonstrations(path: str | os.PathLike, spec: ObsSpec, *, successful_only: bool = True,
                         end_on_success: bool = False, max_episodes: int | None = None,
-                        capacity: int | None = None, seed: int | None = None) -> ReplayBuffer:
+                        capacity: int | None = None, seed: int | None = None, phi_dim: int = 1) -> ReplayBuffer:
     """A :class:`ReplayBuffer` holding the episodes of a gcr (or robomimic) HDF5 dataset.
 
     ``end_on_success`` must match the online env: True cuts each demo at its first success
     and marks that step terminal (the env ends episodes there); False keeps whole episodes,
     ending on a time limit (truncation, bootstrapped). Actions are clipped to [-1, 1] as the
     env clips them. Rewards are the file's sparse ``rewards`` (else its ``step_success``).
+    ``phi_dim``: reward-label channels per frame (2 for AIRL), as in the online buffer.
     """
     from gcr.data.hdf5 import Dataset
 
@@ -43,7 +44,7 @@ def load_demonstrations(path: str | os.PathLike, spec: ObsSpec, *, successful_on
                                "e.g. `gcr collect --task TASK --expert N --out demos.hdf5`")
             loaded.append(_episode_arrays(ds.path, ev, spec, end_on_success))
     frames = sum(len(e[1]) + 1 for e in loaded)
-    buf = ReplayBuffer(spec, capacity=capacity or max(frames, 2), seed=seed)
+    buf = ReplayBuffer(spec, capacity=capacity or max(frames, 2), seed=seed, phi_dim=phi_dim)
     if frames > buf.capacity:
         raise GcrError(f"{frames} demonstration frames do not fit capacity {buf.capacity}; raise it or pass max_episodes")
     for obs, actions, rewards, term, success in loaded:

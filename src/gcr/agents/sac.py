@@ -141,8 +141,8 @@ class SACAgent:
         if self.config.reward == "shaped":
             if "phi" not in batch or "phi_next" not in batch:
                 self.compose_reward(reward)  # raises the explanatory error
-            phi = np.asarray(batch["phi"], np.float32).reshape(-1)
-            phi_next = np.asarray(batch["phi_next"], np.float32).reshape(-1)
+            # (B,) labels, or (B, 2) for AIRL's (g, h): keep the channels, the shaping variant checks them
+            phi, phi_next = (_labels(batch[k]) for k in ("phi", "phi_next"))
         sizes = {len(x) for x in (action, reward, term, *(p for p in (phi, phi_next) if p is not None))} | {b, b2}
         if len(sizes) != 1:
             raise GcrError(f"batch fields have different lengths {sorted(sizes)}; every field needs one row per transition")
@@ -398,3 +398,11 @@ class SACAgent:
         agent.critic_updates, agent.actor_updates = meta["critic_updates"], meta["actor_updates"]
         agent.skipped_batches = meta["skipped_batches"]
         return agent
+
+
+def _labels(x) -> np.ndarray:
+    """Reward labels as (B,) float32, or (B, C) when a frame has several channels (AIRL: C = 2)."""
+    x = np.asarray(x, np.float32)
+    if x.ndim == 2 and x.shape[1] == 1:
+        return x[:, 0]
+    return x.reshape(-1) if x.ndim <= 1 else x

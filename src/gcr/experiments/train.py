@@ -5,7 +5,8 @@ processes agree on one configuration and a run can be resumed (or one role resta
 its folder alone. Sections:
 
 * top level: task, reward (``sparse``, ``vip-frozen``, ``vip-online``, ``gcr``, ``gcr-abs``,
-  ``gcr-ic``), agent (``sac`` state, ``drq`` pixels, ``rlpd`` state + demos), data files, seed;
+  ``gcr-ic``, and the baselines ``r2r``, ``gail``, ``vice``, ``airl``), agent (``sac`` state,
+  ``drq`` pixels, ``rlpd`` state + demos), data files, seed;
 * :class:`EnvSection`: image size, reward camera, real-time pacing;
 * :class:`BudgetSection`: env steps and/or wall minutes;
 * ``sac``: overrides of :class:`gcr.agents.SACConfig` fields (the paper's DrQ/RLPD table is the
@@ -29,17 +30,24 @@ from typing import Any
 
 from gcr.errors import GcrError
 
-REWARDS = ("sparse", "vip-frozen", "vip-online", "gcr", "gcr-abs", "gcr-ic")
+BASELINE_REWARDS = ("r2r", "gail", "vice", "airl")
+REWARDS = ("sparse", "vip-frozen", "vip-online", "gcr", "gcr-abs", "gcr-ic", *BASELINE_REWARDS)
 AGENTS = ("sac", "drq", "rlpd")
 ROLES = ("goal_classifier", "reward_learner", "reward_predictor", "learner", "actor")
 
-#: reward choice → (contrastive term, shaping variant, trained online?, negatives used?)
+#: reward choice → (contrastive term, shaping variant, trained online?, negatives used?). The
+#: baselines (gcr.reward.baselines) label frames with their own reward and are composed in the
+#: absolute form, R' = 10·R + c·r(s′) (AIRL: c·f(s, s′)); they learn from all agent frames.
 REWARD_SETTINGS: dict[str, tuple[str, str, bool, bool]] = {
     "vip-frozen": ("none", "delta", False, False),
     "vip-online": ("none", "delta", True, False),
     "gcr": ("sc", "delta", True, True),
     "gcr-abs": ("sc", "absolute", True, True),
     "gcr-ic": ("ic", "delta", True, True),
+    "r2r": ("none", "absolute", True, False),
+    "gail": ("none", "absolute", True, False),
+    "vice": ("none", "absolute", True, False),
+    "airl": ("none", "airl", True, False),
 }
 #: agent choice → SACConfig preset
 AGENT_PRESETS = {"sac": "state", "drq": "drq", "rlpd": "rlpd"}
@@ -93,6 +101,22 @@ class RewardSection:
     negatives_snapshot_s: float = 300.0
     #: vip-online: successful agent episodes join the passive videos (at most this many kept).
     online_videos: int = 50
+    #: A VIP / LIV / R3M / torchvision file (one you have) to start the encoder from.
+    pretrained: str | None = None
+    pretrained_kind: str | None = None
+    # --- the baselines (r2r, gail, vice, airl; gcr.reward.baselines) ---
+    #: c in R' = 10·R + c·r(s′): the baselines' rewards are log-odds, used as they are (no clipping).
+    irl_reward_scale: float = 1.0
+    #: Rank2Reward's λ (weight of the discriminator's log-odds).
+    irl_lambda: float = 1.0
+    mixup: bool = True  # paper
+    state_noise: float = 0.01  # paper: on
+    #: Train the heads only on a frozen ``pretrained`` encoder (the paper's "frozen" R3M / LIV rows).
+    freeze_encoder: bool = False
+    #: None: the paper's batch by backbone (256 R3M frozen, 128 LIV frozen, 32 / 16 fine-tuned).
+    irl_batch_size: int | None = None
+    #: Frames of the agent's episodes (all of them) kept for the discriminators.
+    agent_frames_capacity: int = 20_000
 
 
 @dataclass
@@ -216,17 +240,40 @@ class TrainConfig:
         return self.reward == "vip-online"
 
     @property
+    def is_baseline(self) -> bool:
+        return self.reward in BASELINE_REWARDS
+
+    @property
+    def sends_agent_frames(self) -> bool:
+        """The baselines' discriminators learn from every frame of the agent's episodes."""
+        return self.is_baseline
+
+    @property
+    def label_dim(self) -> int:
+        """Reward-label channels per frame: 2 for AIRL's (g, h), else 1 (Φ or a baseline's r)."""
+        return 2 if self.reward == "airl" else 1
+
+    @property
     def roles(self) -> tuple[str, ...]:
         """The roles this run starts: the reward roles only when a reward model is used."""
         if self.uses_reward_model:
             return ROLES
         return tuple(r for r in ROLES if not r.startswith("reward_"))
 
+    @property
+    def discount(self) -> float:
+        """The RL discount (AIRL's shaping uses the same γ)."""
+        from gcr.agents import SACConfig
+
+        return float(self.sac.get("discount", SACConfig.preset(AGENT_PRESETS.get(self.agent, "state")).discount))
+
     def sac_config(self):
         from gcr.agents import SACConfig
         from gcr.reward.shaping import ShapingConfig
 
-        shaping = ShapingConfig(variant=self.reward_settings[1])
+        shaping = ShapingConfig(variant=self.reward_settings[1],
+                                intrinsic_scale=self.reward_model.irl_reward_scale if self.is_baseline else 10.0,
+                                gamma=self.discount)
         changes = {"reward": "shaped" if self.uses_reward_model else "sparse", "shaping": shaping, **self.sac}
         if isinstance(changes.get("shaping"), dict):
             changes["shaping"] = ShapingConfig(**changes["shaping"])
@@ -253,18 +300,24 @@ class TrainConfig:
         return tuple(self.videos) or ((self.demos,) if self.demos else ())
 
     def reward_train_config(self):
+        from gcr.reward.baselines import BaselineConfig
         from gcr.reward.losses import GCRLossConfig
         from gcr.reward.model import RewardModelConfig
         from gcr.reward.train import RewardTrainConfig
 
         r = self.reward_model
+        baseline = BaselineConfig(method=self.reward if self.is_baseline else "gail", lam=r.irl_lambda, mixup=r.mixup,
+                                  state_noise=r.state_noise, gamma=self.discount,
+                                  freeze_encoder=r.freeze_encoder, batch_size=r.irl_batch_size)
         return RewardTrainConfig(
             model=RewardModelConfig(encoder=r.encoder, embed_dim=r.embed_dim, image_size=self.env.image_size,
                                     camera=self.env.reward_camera),
             loss=GCRLossConfig(omega1=r.omega1, omega2=r.omega2, contrastive=self.reward_settings[0]),
             steps=r.pretrain_steps, batch_size=r.batch_size, lr=r.lr, weight_decay=r.weight_decay,
             checkpoint_every=max(1, r.publish_every), target_embodiment=r.target_embodiment, alpha=r.alpha,
-            augment_shift=r.augment_shift, seed=self.seed, threads=int(self.runtime.threads.get("reward_learner", 1)))
+            augment_shift=r.augment_shift, seed=self.seed, threads=int(self.runtime.threads.get("reward_learner", 1)),
+            pretrained=r.pretrained, pretrained_kind=r.pretrained_kind,
+            method=self.reward if self.is_baseline else "gcr", baseline=baseline)
 
     # --- validation ------------------------------------------------------------------------------
     def validate(self, check_files: bool = True) -> TrainConfig:
@@ -290,8 +343,11 @@ class TrainConfig:
         unknown = set(self.runtime.threads) - set(ROLES)
         if unknown:
             problems.append(f"runtime.threads names unknown roles {sorted(unknown)}")
+        if self.reward_model.freeze_encoder and not self.reward_model.pretrained:
+            problems.append("reward_model.freeze_encoder needs reward_model.pretrained (a VIP/LIV/R3M file): a frozen "
+                            "random encoder gives the discriminator random features")
         if check_files:
-            for path in [self.demos, *self.videos, self.reward_model.init]:
+            for path in [self.demos, *self.videos, self.reward_model.init, self.reward_model.pretrained]:
                 if path and not Path(path).exists():
                     problems.append(f"{path} does not exist")
         if problems:

@@ -10,16 +10,28 @@ _FMT = argparse.RawDescriptionHelpFormatter
 
 def cmd_train(args: argparse.Namespace) -> int:
     from gcr.errors import GcrError
+    from gcr.reward.agent_frames import AgentFrameBuffer
+    from gcr.reward.baselines import BaselineConfig
     from gcr.reward.losses import GCRLossConfig
     from gcr.reward.model import RewardModelConfig
     from gcr.reward.negatives import NegativeBuffer
     from gcr.reward.sampling import load_videos
-    from gcr.reward.train import RewardTrainConfig, RewardTrainer
+    from gcr.reward.train import RewardTrainConfig, make_trainer
 
     videos = load_videos(args.data, camera=args.camera)
-    negatives = None
-    if args.negatives:
-        size = args.image_size
+    negatives = agent_frames = None
+    size = args.image_size
+    if args.method != "gcr" and args.negatives:
+        # The baselines' "agent frames" offline: every frame of the failed episodes in --negatives.
+        agent_frames = AgentFrameBuffer(args.negative_capacity, (size, size, 3), args.alpha)
+        for path in args.negatives:
+            if str(path).endswith(".safetensors"):
+                raise GcrError(f"{path}: the baselines take HDF5 datasets as agent frames (whole episodes, in order); "
+                               "a saved negative buffer holds only episode tails")
+            for v in load_videos([path], camera=args.camera):
+                if not v.success:
+                    agent_frames.add_episode(v.frames)
+    elif args.negatives:
         negatives = NegativeBuffer(args.negative_capacity, (size, size, 3), args.alpha)
         for path in args.negatives:
             if str(path).endswith(".safetensors"):
@@ -35,12 +47,16 @@ def cmd_train(args: argparse.Namespace) -> int:
         model=RewardModelConfig(encoder=args.encoder, embed_dim=args.embed_dim, image_size=args.image_size,
                                 goal_mode=args.goal_mode, camera=args.camera),
         loss=GCRLossConfig(omega1=args.omega1, omega2=args.omega2, contrastive=args.loss),
-        steps=args.steps, batch_size=args.batch_size, lr=args.lr, checkpoint_every=args.checkpoint_every,
+        method=args.method,
+        baseline=BaselineConfig(method=args.method if args.method != "gcr" else "gail", mixup=not args.no_mixup,
+                                state_noise=args.state_noise, freeze_encoder=args.freeze_encoder,
+                                batch_size=args.batch_size if args.method != "gcr" else None),
+        steps=args.steps, batch_size=args.batch_size or 32, lr=args.lr, checkpoint_every=args.checkpoint_every,
         target_embodiment=args.target_embodiment, alpha=args.alpha, seed=args.seed, threads=args.threads,
         pretrained=str(args.pretrained) if args.pretrained else None, pretrained_kind=args.pretrained_kind,
         augment_shift=args.augment_shift,
     )
-    trainer = RewardTrainer(cfg, videos, negatives, args.out)
+    trainer = make_trainer(cfg, videos, args.out, negatives=negatives, agent_frames=agent_frames)
     if args.resume:
         trainer.resume()
     result = trainer.train(progress=not args.quiet)
@@ -77,10 +93,15 @@ def add_reward_commands(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--negatives", nargs="*", type=Path, default=[],
                    help="datasets whose failed episodes give negatives, or saved negative buffers (.safetensors)")
     p.add_argument("--out", type=Path, required=True, help="run folder for checkpoints and plots")
+    p.add_argument("--method", choices=("gcr", "r2r", "gail", "vice", "airl"), default="gcr",
+                   help="gcr (default; --loss picks the variant) or a baseline: r2r (Rank2Reward), gail, vice, airl, "
+                        "whose discriminator takes every frame of the failed episodes in --negatives as agent frames")
     p.add_argument("--loss", choices=("sc", "ic", "none"), default="sc",
                    help="goal-contrastive term: sc (default), ic (InfoNCE) or none (VIP only)")
     p.add_argument("--steps", type=int, default=2000)
-    p.add_argument("--batch-size", type=int, default=32, help="paper: 32")
+    p.add_argument("--batch-size", type=int, default=None,
+                   help="paper: 32 for GCR; the baselines' by backbone (256 R3M frozen, 128 LIV frozen, 32 / 16 "
+                        "fine-tuned)")
     p.add_argument("--lr", type=float, help="default 1e-4 from scratch (the paper's 1e-6 is for pretrained backbones)")
     p.add_argument("--omega1", type=float, default=1.0, help="weight of the positive goal term (paper: 1)")
     p.add_argument("--omega2", type=float, default=1.0, help="weight of the negative goal term (paper: 1)")
@@ -100,6 +121,11 @@ def add_reward_commands(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--negative-capacity", type=int, default=20_000, help="negative buffer size (paper: 20000)")
     p.add_argument("--augment-shift", type=int, default=0, metavar="PX",
                    help="random-shift augmentation of every frame by up to PX pixels (default 0: off)")
+    p.add_argument("--freeze-encoder", action="store_true",
+                   help="baselines: train the heads only, on the frozen --pretrained encoder")
+    p.add_argument("--no-mixup", action="store_true", help="baselines: no mixup (paper: mixup on)")
+    p.add_argument("--state-noise", type=float, default=0.01,
+                   help="baselines: std of the Gaussian noise on the heads' features (paper: on, 0.01)")
     p.add_argument("--checkpoint-every", type=int, default=250)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch threads (one per process when sharing cores)")

@@ -38,9 +38,10 @@ def spearman(x: np.ndarray) -> float:
 def evaluate(model, episodes: list[dict], tail: int = 1) -> dict:
     """``episodes``: dicts with ``frames`` (T,H,W,3), ``success``, ``kind``, ``embodiment``.
 
-    Final-frame score is the mean Φ of the last ``tail`` frames.
+    Final-frame score is the mean Φ of the last ``tail`` frames; for a baseline's model the
+    "Φ" curve is its reward along the episode (``score_curve``: r(s_t), or AIRL's f per transition).
     """
-    curves = [model.potential(ep["frames"]) for ep in episodes]
+    curves = [model.score_curve(ep["frames"]) for ep in episodes]
     final = np.array([c[-tail:].mean() for c in curves])
     ok = np.array([bool(ep["success"]) for ep in episodes])
     kinds = np.array([ep.get("kind", "unknown") for ep in episodes])
@@ -59,7 +60,7 @@ def evaluate(model, episodes: list[dict], tail: int = 1) -> dict:
     }
 
 
-def plot_curves(result: dict, episodes: list[dict], path: Path) -> None:
+def plot_curves(result: dict, episodes: list[dict], path: Path, model_kind=None) -> None:
     from matplotlib.figure import Figure
 
     colors = {"expert": "tab:green", "near_miss": "tab:red", "random": "tab:gray", "video": "tab:blue"}
@@ -73,9 +74,12 @@ def plot_curves(result: dict, episodes: list[dict], path: Path) -> None:
                 label=None if label in seen else label)
         seen.add(label)
     ax.set_xlabel("episode progress (fraction of its length)")
-    ax.set_ylabel("Φ (potential)")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_title(f"Φ along episodes — AUC success vs failed {result['auc_success_vs_failed']:.3f}")
+    potential = getattr(model_kind, "baseline", None) is None
+    ax.set_ylabel("Φ (potential)" if potential else f"{model_kind.baseline.method} reward per step")
+    if potential:
+        ax.set_ylim(-0.02, 1.02)
+    ax.set_title(f"{'Φ' if potential else 'reward'} along episodes — AUC success vs failed "
+                 f"{result['auc_success_vs_failed']:.3f}")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -90,7 +94,11 @@ def plot_embedding(model, episodes: list[dict], path: Path, max_frames: int = 40
     embs, times, embodiments = [], [], []
     with torch.no_grad():
         for ep in episodes:
-            e = model.embed(ep["frames"]).cpu().numpy()
+            if hasattr(model, "embed"):
+                e = model.embed(ep["frames"]).cpu().numpy()
+            else:  # a baseline: its (discriminator's) encoder features
+                model.eval()
+                e = model.features(model.preprocess(ep["frames"])).cpu().numpy()
             embs.append(e)
             times.append(np.linspace(0, 1, len(e)))
             embodiments += [ep.get("embodiment", "unknown")] * len(e)
@@ -144,14 +152,14 @@ def episodes_from(paths, camera: str = "front") -> list[dict]:
 
 def inspect_checkpoint(checkpoint, data, out_dir, camera: str = "front") -> dict:
     """Write phi_curves.png, embedding.png and summary.md to ``out_dir``; returns the metrics."""
-    from gcr.reward.model import RewardModel
+    from gcr.reward.model import load_reward_model
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    model = RewardModel.load(checkpoint)
+    model = load_reward_model(checkpoint)
     episodes = episodes_from(data, camera)
     result = evaluate(model, episodes)
-    plot_curves(result, episodes, out / "phi_curves.png")
+    plot_curves(result, episodes, out / "phi_curves.png", model)
     plot_embedding(model, episodes, out / "embedding.png")
     (out / "summary.md").write_text(summary_markdown(result, str(checkpoint)))
     return result

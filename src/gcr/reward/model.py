@@ -37,6 +37,15 @@ class RewardModelConfig:
             raise GcrError(f"unknown goal mode {self.goal_mode!r}; choose from {list(GOAL_MODES)}")
 
 
+def frames_fit(encoder, image_size: int, frame_shape: tuple[int, ...]) -> bool:
+    """Encoders that resize (pretrained backbones) take any size; the others their trained size."""
+    if len(frame_shape) != 3 or frame_shape[-1] != 3:
+        return False
+    if getattr(encoder.preprocess, "resize", None) is not None:
+        return True
+    return tuple(frame_shape[:2]) == (image_size,) * 2
+
+
 class RewardModel(torch.nn.Module):
     def __init__(self, config: RewardModelConfig = RewardModelConfig(), encoder: torch.nn.Module | None = None):
         super().__init__()
@@ -52,12 +61,7 @@ class RewardModel(torch.nn.Module):
 
     # --- embeddings ------------------------------------------------------------------------
     def accepts(self, frame_shape: tuple[int, ...]) -> bool:
-        """Encoders that resize (pretrained backbones) take any size; the others their trained size."""
-        if len(frame_shape) != 3 or frame_shape[-1] != 3:
-            return False
-        if getattr(self.encoder.preprocess, "resize", None) is not None:
-            return True
-        return tuple(frame_shape[:2]) == (self.config.image_size,) * 2
+        return frames_fit(self.encoder, self.config.image_size, frame_shape)
 
     def embed(self, frames) -> torch.Tensor:
         """Unit-norm embeddings (B, D) of uint8 (B, H, W, 3) frames."""
@@ -95,34 +99,34 @@ class RewardModel(torch.nn.Module):
         out = [(self.similarity_to_goal(self.embed(frames[i : i + batch])) + 1) / 2 for i in range(0, len(frames), batch)]
         return torch.cat(out).cpu().numpy().astype(np.float32)
 
+    # --- what the predictor sends -------------------------------------------------------------
+    #: Label channels per frame: Φ alone (the baselines' AIRL labels two).
+    label_dim = 1
+
+    def labels(self, frames, batch: int = 256) -> np.ndarray:
+        """The per-frame label the learner composes rewards from: Φ(s)."""
+        return self.potential(frames, batch)
+
+    def score_curve(self, frames) -> np.ndarray:
+        """Φ along an episode (what ``gcr reward inspect`` plots and ranks final frames by)."""
+        return self.potential(frames)
+
     # --- checkpoints -----------------------------------------------------------------------
+    def meta(self) -> dict:
+        """The JSON beside the weights: everything needed to rebuild the model."""
+        pre = getattr(self.encoder, "preprocess", None)
+        return {"format": FORMAT, "gcr_version": __version__, "config": asdict(self.config), "step": self.step,
+                "preprocess": asdict(pre) if pre is not None else None, "encoder_spec": self.encoder.spec()}
+
     def save(self, path: str | os.PathLike, extra: dict | None = None) -> Path:
         """Write ``path`` (.safetensors) and ``path`` with .json; both atomically."""
         from gcr.checkpoint_io import write_safetensors_and_json
 
-        pre = getattr(self.encoder, "preprocess", None)
-        meta = {"format": "gcr-reward-1", "gcr_version": __version__, "config": asdict(self.config),
-                "step": self.step, "preprocess": asdict(pre) if pre is not None else None,
-                "encoder_spec": self.encoder.spec(), **(extra or {})}
         tensors = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}
-        return write_safetensors_and_json(path, tensors, meta)
+        return write_safetensors_and_json(path, tensors, {**self.meta(), **(extra or {})})
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "RewardModel":
-        from safetensors.torch import load_file
-
-        path = Path(path).with_suffix(".safetensors")
-        meta_path = path.with_suffix(".json")
-        for p in (path, meta_path):
-            if not p.exists():
-                raise GcrError(f"{p}: missing; a reward checkpoint is a .safetensors file with a .json beside it")
-        try:
-            meta = json.loads(meta_path.read_text())
-            state = load_file(str(path))
-        except Exception as e:  # corrupt JSON or safetensors
-            raise GcrError(f"{path}: unreadable reward checkpoint ({e}); use another checkpoint") from e
-        if meta.get("format") != "gcr-reward-1":
-            raise GcrError(f"{meta_path}: not a gcr reward checkpoint (format {meta.get('format')!r})")
+    def from_parts(cls, meta: dict, state: dict[str, torch.Tensor], where: str = "checkpoint") -> "RewardModel":
         from gcr.reward.encoders import encoder_from_spec
 
         config = RewardModelConfig(**meta["config"])
@@ -130,10 +134,56 @@ class RewardModel(torch.nn.Module):
         if meta.get("encoder_spec"):
             encoder = encoder_from_spec(meta["encoder_spec"], meta.get("preprocess"))
         model = cls(config, encoder=encoder)
+        state = dict(state)
         model.goals = state.pop("goals")
         missing, unexpected = model.load_state_dict({**state, "goals": model.goals}, strict=False)
         if missing or unexpected:
-            raise GcrError(f"{path}: weights do not match encoder {meta['config']['encoder']!r}: "
+            raise GcrError(f"{where}: weights do not match encoder {meta['config']['encoder']!r}: "
                            f"missing {missing[:10]}, unexpected {unexpected[:10]}")
         model.step = int(meta.get("step", 0))
         return model.eval()
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "RewardModel":
+        meta, state, path = read_checkpoint_files(path)
+        if meta.get("format") != FORMAT:
+            raise GcrError(f"{path.with_suffix('.json')}: not a gcr reward checkpoint (format {meta.get('format')!r})")
+        return cls.from_parts(meta, state, str(path))
+
+
+FORMAT = "gcr-reward-1"
+
+
+def read_checkpoint_files(path: str | os.PathLike) -> tuple[dict, dict[str, torch.Tensor], Path]:
+    """(JSON metadata, tensors, path) of a reward checkpoint: a .safetensors file with a .json beside it."""
+    from safetensors.torch import load_file
+
+    path = Path(path).with_suffix(".safetensors")
+    meta_path = path.with_suffix(".json")
+    for p in (path, meta_path):
+        if not p.exists():
+            raise GcrError(f"{p}: missing; a reward checkpoint is a .safetensors file with a .json beside it")
+    try:
+        meta = json.loads(meta_path.read_text())
+        state = load_file(str(path))
+    except Exception as e:  # corrupt JSON or safetensors
+        raise GcrError(f"{path}: unreadable reward checkpoint ({e}); use another checkpoint") from e
+    return meta, state, path
+
+
+def reward_model_from_parts(meta: dict, state: dict, where: str = "checkpoint"):
+    """A GCR/VIP :class:`RewardModel` or a baseline's model, whichever the metadata's format names."""
+    from gcr.reward.baselines import FORMAT as BASELINE_FORMAT, BaselineRewardModel
+
+    fmt = meta.get("format")
+    if fmt == FORMAT:
+        return RewardModel.from_parts(meta, state, where)
+    if fmt == BASELINE_FORMAT:
+        return BaselineRewardModel.from_parts(meta, state, where)
+    raise GcrError(f"{where}: not a gcr reward checkpoint (format {fmt!r}; expected {FORMAT} or {BASELINE_FORMAT})")
+
+
+def load_reward_model(path: str | os.PathLike):
+    """Load any reward checkpoint gcr writes (GCR, VIP, or a baseline's: Rank2Reward, GAIL, VICE, AIRL)."""
+    meta, state, path = read_checkpoint_files(path)
+    return reward_model_from_parts(meta, state, str(path))

@@ -28,6 +28,9 @@ def tail_indices(length: int, alpha: float = 0.95) -> np.ndarray:
 class NegativeBuffer:
     """Fixed-capacity ring of uint8 frames; every method may be called from several threads."""
 
+    what = "negative"
+    empty_hint = "no failed episode has been added yet"
+
     def __init__(self, capacity: int = 20_000, frame_shape: tuple[int, int, int] = (84, 84, 3), alpha: float = 0.95):
         if capacity < 1:
             raise ValueError(f"capacity must be >= 1, got {capacity}")
@@ -35,6 +38,8 @@ class NegativeBuffer:
             raise ValueError(f"alpha must be in [0, 1), got {alpha}")
         self.capacity, self.frame_shape, self.alpha = capacity, tuple(frame_shape), alpha
         self._frames = np.zeros((capacity, *frame_shape), dtype=np.uint8)
+        #: slot i's successor (slot i + 1) holds the next frame of the same episode (for pairs)
+        self._linked = np.zeros(capacity, dtype=bool)
         self._next = 0  # slot the next frame goes to
         self._size = 0
         self._added = 0  # frames ever added (for logging how fast negatives arrive)
@@ -53,11 +58,12 @@ class NegativeBuffer:
             return 0
         return self.add_frames(np.asarray(frames)[tail_indices(len(frames), self.alpha)])
 
-    def add_frames(self, frames: np.ndarray) -> int:
+    def add_frames(self, frames: np.ndarray, consecutive: bool = False) -> int:
+        """Append frames, oldest first; ``consecutive``: they are one episode's frames in order."""
         frames = np.asarray(frames)
-        if frames.dtype != np.uint8 or frames.shape[1:] != self.frame_shape:
+        if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[1:] != self.frame_shape:
             raise GcrError(
-                f"negative frames must be uint8 {('N', *self.frame_shape)}, got {frames.dtype} {frames.shape}; "
+                f"{self.what} frames must be uint8 {('N', *self.frame_shape)}, got {frames.dtype} {frames.shape}; "
                 "resize them to the reward camera's image size"
             )
         n = offered = len(frames)
@@ -66,6 +72,9 @@ class NegativeBuffer:
         with self._lock:
             idx = (self._next + np.arange(n)) % self.capacity
             self._frames[idx] = frames
+            self._linked[idx] = consecutive
+            if n:
+                self._linked[idx[-1]] = False  # the ring writes in order: the last frame's successor is older
             self._next = int((self._next + n) % self.capacity)
             self._size = min(self.capacity, self._size + n)
             self._added += offered
@@ -75,7 +84,7 @@ class NegativeBuffer:
         """n frames drawn uniformly with replacement (copies, safe to use while others add)."""
         with self._lock:
             if self._size == 0:
-                raise GcrError("the negative buffer is empty: no failed episode has been added yet")
+                raise GcrError(f"the {self.what} buffer is empty: {self.empty_hint}")
             return self._frames[rng.integers(0, self._size, n)].copy()
 
     def ordered(self) -> np.ndarray:
@@ -93,7 +102,11 @@ class NegativeBuffer:
         meta = {"capacity": self.capacity, "frame_shape": list(self.frame_shape), "alpha": self.alpha,
                 "total_added": self._added, "format": "gcr-negatives-1"}
         tmp = path.with_name(path.name + ".tmp")
-        save_file({"frames": np.ascontiguousarray(self.ordered())}, str(tmp), metadata={"gcr": json.dumps(meta)})
+        with self._lock:
+            order = (self._next + np.arange(self._size)) % self.capacity if self._size == self.capacity \
+                else np.arange(self._size)
+            tensors = {"frames": np.ascontiguousarray(self._frames[order]), "linked": self._linked[order].copy()}
+        save_file(tensors, str(tmp), metadata={"gcr": json.dumps(meta)})
         os.replace(tmp, path)
 
     @classmethod
@@ -107,9 +120,11 @@ class NegativeBuffer:
             with safe_open(str(path), framework="numpy") as f:
                 meta = json.loads((f.metadata() or {})["gcr"])
                 frames = f.get_tensor("frames")
+                linked = f.get_tensor("linked") if "linked" in f.keys() else np.zeros(len(frames), bool)
         except Exception as e:  # safetensors raises several types for a bad file
             raise GcrError(f"{path}: not a gcr negative-buffer file ({e}); pass a file written by NegativeBuffer.save") from e
         buf = cls(meta["capacity"], tuple(meta["frame_shape"]), meta["alpha"])
         buf.add_frames(frames)
+        buf._linked[: len(linked)] = linked  # loaded oldest first into slots 0..n-1
         buf._added = int(meta["total_added"])
         return buf

@@ -106,6 +106,35 @@ class VideoSampler:
             g_pos.append(self.videos[other].frames[self._goal_index(other)])
         return np.stack(g), np.stack(g_pos)
 
+    # --- the baselines' batches (gcr.reward.baselines) -------------------------------------------
+    def sample_frames(self, batch: int) -> np.ndarray:
+        """Frames drawn uniformly from the successful videos (GAIL's and Rank2Reward's positives)."""
+        vids = self._videos(batch)
+        return np.stack([self.videos[v].frames[int(self.rng.integers(0, self.lengths[v]))] for v in vids])
+
+    def sample_goals(self, batch: int) -> np.ndarray:
+        """Goal frames (the last 1 − alpha of each video): VICE's positives."""
+        return np.stack([self.videos[v].frames[self._goal_index(v)] for v in self._videos(batch)])
+
+    def sample_rank_pairs(self, batch: int) -> tuple[np.ndarray, np.ndarray]:
+        """(earlier, later): two different frames of one video, for Rank2Reward's ranking loss."""
+        early, late = [], []
+        for v in self._videos(batch):
+            i, j = self.rng.choice(int(self.lengths[v]), size=2, replace=False)
+            i, j = min(i, j), max(i, j)
+            early.append(self.videos[v].frames[i])
+            late.append(self.videos[v].frames[j])
+        return np.stack(early), np.stack(late)
+
+    def sample_transitions(self, batch: int) -> tuple[np.ndarray, np.ndarray]:
+        """(s_t, s_{t+1}) of the successful videos: AIRL's positive transitions."""
+        s, s1 = [], []
+        for v in self._videos(batch):
+            t = int(self.rng.integers(0, self.lengths[v] - 1))
+            s.append(self.videos[v].frames[t])
+            s1.append(self.videos[v].frames[t + 1])
+        return np.stack(s), np.stack(s1)
+
     def goal_frames(self, embodiment: str | None = None) -> np.ndarray:
         """Every goal frame (last 1 − alpha) of the successful videos of one embodiment (default: target)."""
         emb = embodiment or self.target

@@ -12,8 +12,9 @@ import csv
 import json
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -25,12 +26,22 @@ from gcr.reward.model import RewardModel, RewardModelConfig
 from gcr.reward.negatives import NegativeBuffer
 from gcr.reward.sampling import Video, VideoSampler
 
+if TYPE_CHECKING:
+    from gcr.reward.baselines import BaselineConfig
+
 #: The paper's learning rate is for a pretrained backbone; an encoder trained from scratch on a
 #: few demos needs a far larger one to move at all in a CPU-sized budget. 3e-4 made GCR (SC)
 #: oscillate on pick_cube (held-out AUC 0.62 at 150 and 0.60 at 300 steps); at 1e-4 it reaches
 #: 0.98 at 600 steps (benchmarks/results/reward_quality_pick_cube.md).
 LR_PRETRAINED = 1e-6
 LR_SCRATCH = 1e-4
+METHODS = ("gcr", "r2r", "gail", "vice", "airl")
+
+
+def _baseline_config():
+    from gcr.reward.baselines import BaselineConfig
+
+    return BaselineConfig()
 
 
 @dataclass
@@ -55,10 +66,26 @@ class RewardTrainConfig:
     augment_shift: int = 0
     seed: int = 0
     threads: int = 1
+    #: "gcr": the GCR / VIP losses of ``loss``; or a baseline (r2r, gail, vice, airl) whose settings
+    #: are ``baseline`` (:mod:`gcr.reward.baselines`).
+    method: str = "gcr"
+    baseline: BaselineConfig = field(default_factory=_baseline_config)
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise GcrError(f"unknown reward method {self.method!r}; choose from {', '.join(METHODS)}")
+        if self.method != "gcr" and self.baseline.method != self.method:
+            self.baseline = replace(self.baseline, method=self.method)
 
     @property
     def learning_rate(self) -> float:
-        return self.lr if self.lr is not None else (LR_PRETRAINED if self.pretrained else LR_SCRATCH)
+        if self.lr is not None:
+            return self.lr
+        if self.method != "gcr":
+            from gcr.reward.baselines import LR_BASELINE
+
+            return LR_BASELINE  # the paper's 1e-4 for the baselines, pretrained backbone or not
+        return LR_PRETRAINED if self.pretrained else LR_SCRATCH
 
 
 def _optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
@@ -86,29 +113,44 @@ def _load_optimizer(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor]
 
 
 class RewardTrainer:
+    """GCR / VIP training; :class:`gcr.reward.baselines.BaselineTrainer` reuses its loop and checkpoints."""
+
     def __init__(self, cfg: RewardTrainConfig, videos: list[Video], negatives: NegativeBuffer | None,
                  out_dir: str | os.PathLike, model: RewardModel | None = None):
         torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
         self.cfg, self.out = cfg, Path(out_dir)
         self.sampler = VideoSampler(videos, cfg.target_embodiment, cfg.alpha, seed=cfg.seed)
-        if model is None and cfg.pretrained:
-            from gcr.reward.checkpoints import load_pretrained
-
-            name = cfg.model.encoder if cfg.model.encoder != "small_conv" else None
-            model = RewardModel(cfg.model, encoder=load_pretrained(name, cfg.pretrained, cfg.pretrained_kind))
-        self.model = model or RewardModel(cfg.model)
+        self.model = model or self.build_model()
         frame_shape = self.sampler.videos[0].frames.shape[1:]
         size = cfg.model.image_size
         if not self.model.accepts(frame_shape):
             raise GcrError(f"videos are {frame_shape[0]}x{frame_shape[1]} but the encoder is set for {size}x{size}; "
                            f"pass --image-size {frame_shape[0]} or re-import the videos with --size {size}")
         self.negatives = negatives
-        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
+        trainable = [p for p in self.model.parameters() if p.requires_grad]
+        self.opt = torch.optim.AdamW(trainable, lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
         self.gen = torch.Generator().manual_seed(cfg.seed)
         self.neg_rng = np.random.default_rng(cfg.seed + 1)
         self.aug_rng = np.random.default_rng(cfg.seed + 2)
         self.history: list[dict] = []
+
+    def build_model(self) -> RewardModel:
+        cfg = self.cfg
+        if cfg.pretrained:
+            from gcr.reward.checkpoints import load_pretrained
+
+            name = cfg.model.encoder if cfg.model.encoder != "small_conv" else None
+            return RewardModel(cfg.model, encoder=load_pretrained(name, cfg.pretrained, cfg.pretrained_kind))
+        return RewardModel(cfg.model)
+
+    def refresh(self) -> None:
+        """Before a checkpoint: the goal embedding from the current encoder."""
+        self.model.set_goals(self.sampler.goal_frames())
+
+    def missing_data(self) -> str | None:
+        """Why :meth:`train` cannot take a step (None: it can)."""
+        return None
 
     # --- one step --------------------------------------------------------------------------
     def step(self) -> dict[str, float]:
@@ -144,12 +186,15 @@ class RewardTrainer:
         return {"step": self.model.step, "loss": float(loss.detach()), **{k: float(v) for k, v in stats.items()}}
 
     # --- checkpoints -----------------------------------------------------------------------
+    def _rngs(self) -> dict[str, np.random.Generator]:
+        """The NumPy generators a checkpoint restores, so a resumed run draws what it would have."""
+        return {"sampler_rng": self.sampler.rng, "neg_rng": self.neg_rng, "aug_rng": self.aug_rng}
+
     def save(self, name: str = "latest") -> Path:
         ckpt = self.model.save(self.out / f"reward_{name}", extra={"train": _jsonable(asdict(self.cfg))})
         tensors, meta = _optimizer_tensors(self.opt)
-        meta["sampler_rng"] = self.sampler.rng.bit_generator.state
-        meta["neg_rng"] = self.neg_rng.bit_generator.state
-        meta["aug_rng"] = self.aug_rng.bit_generator.state
+        for key, rng in self._rngs().items():
+            meta[key] = rng.bit_generator.state
         meta["torch_gen"] = self.gen.get_state().tolist()
         write_safetensors_and_json(self.out / f"optim_{name}", tensors or {"_empty": torch.zeros(0)}, meta)
         return ckpt
@@ -160,16 +205,19 @@ class RewardTrainer:
         path = self.out / f"reward_{name}.safetensors"
         if not path.exists():
             raise GcrError(f"nothing to resume in {self.out}: {path.name} not found; start without --resume")
-        loaded = RewardModel.load(path)
-        self.model.goals, self.model.step = loaded.goals, loaded.step  # goals first: their size varies
+        loaded = type(self.model).load(path)
+        if hasattr(loaded, "goals"):
+            self.model.goals = loaded.goals  # goals first: their size varies
         self.model.load_state_dict(loaded.state_dict())
+        self.model.step = loaded.step
+        if hasattr(loaded, "disc_steps"):
+            self.model.disc_steps = loaded.disc_steps
         meta = json.loads((self.out / f"optim_{name}.json").read_text())
         tensors = {k: v for k, v in load_file(str(self.out / f"optim_{name}.safetensors")).items() if k != "_empty"}
         _load_optimizer(self.opt, tensors, meta)
-        self.sampler.rng.bit_generator.state = meta["sampler_rng"]
-        self.neg_rng.bit_generator.state = meta["neg_rng"]
-        if "aug_rng" in meta:
-            self.aug_rng.bit_generator.state = meta["aug_rng"]
+        for key, rng in self._rngs().items():
+            if key in meta:
+                rng.bit_generator.state = meta[key]
         self.gen.set_state(torch.tensor(meta["torch_gen"], dtype=torch.uint8))
         hist = self.out / "reward_history.csv"
         if hist.exists():
@@ -186,6 +234,9 @@ class RewardTrainer:
 
             bar = tqdm(total=self.cfg.steps, initial=self.model.step, desc="reward", unit="step")
         t0, start = time.time(), self.model.step
+        problem = self.missing_data()
+        if problem:
+            raise GcrError(problem)
         try:
             while self.model.step < self.cfg.steps:
                 try:
@@ -212,7 +263,7 @@ class RewardTrainer:
                 "checkpoint": str(self.out / "reward_latest.safetensors")}
 
     def _goals_and_save(self) -> None:
-        self.model.set_goals(self.sampler.goal_frames())
+        self.refresh()
         self.save("latest")
 
     def _finish(self) -> None:
@@ -242,7 +293,7 @@ def plot_history(history: list[dict], path: Path) -> None:
     fig = Figure(figsize=(7, 3.5), dpi=100)
     ax = fig.add_subplot(1, 1, 1)
     steps = [r["step"] for r in history]
-    for key in ("loss", "vip/td", "gcr/sc", "gcr/ic", "gcr/pos_sim", "gcr/neg_sim"):
+    for key in ("loss", "vip/td", "gcr/sc", "gcr/ic", "gcr/pos_sim", "gcr/neg_sim", "r2r/rank", "disc/loss"):
         if any(key in r for r in history):
             ax.plot(steps, [r.get(key, np.nan) for r in history], label=key)
     ax.set_xlabel("step")
@@ -255,3 +306,13 @@ def plot_history(history: list[dict], path: Path) -> None:
 
 def _jsonable(d):
     return json.loads(json.dumps(d, default=str))
+
+
+def make_trainer(cfg: RewardTrainConfig, videos: list[Video], out_dir, negatives: NegativeBuffer | None = None,
+                 agent_frames=None, model=None) -> RewardTrainer:
+    """The trainer of ``cfg.method``: GCR / VIP on negatives, or a baseline on agent frames."""
+    if cfg.method == "gcr":
+        return RewardTrainer(cfg, videos, negatives, out_dir, model)
+    from gcr.reward.baselines import BaselineTrainer
+
+    return BaselineTrainer(cfg, videos, agent_frames, out_dir, model)

@@ -243,7 +243,9 @@ def add_runtime_commands(sub) -> None:
                "  gcr train ... --bind-host 0.0.0.0 --host 10.0.0.5 --keys keys/ --remote-actor   (GPU server)\n"
                "  gcr serve actor --run RUN --host 10.0.0.5 --keys keys/                             (robot PC)\n"
                "rewards: sparse (the task's 0/1), vip-frozen, vip-online, gcr (SC), gcr-abs (absolute "
-               "shaping), gcr-ic (InfoNCE)\nagents: sac (state), drq (pixels), rlpd (state + demos)")
+               "shaping), gcr-ic (InfoNCE);\n  baselines from the same videos, trained online on the agent's "
+               "frames: r2r (Rank2Reward), gail, vice, airl\n  (R' = 10·R + r(s'), set the scale with --set "
+               "reward_model.irl_reward_scale=C)\nagents: sac (state), drq (pixels), rlpd (state + demos)")
     p.add_argument("--task", default="pick_cube", help="task (see `gcr tasks`; default pick_cube)")
     p.add_argument("--reward", choices=REWARDS, default="gcr")
     p.add_argument("--agent", choices=AGENTS, default="rlpd")

@@ -73,6 +73,9 @@ METRICS: tuple[tuple[str, str | None, str | None], ...] = (
     ("goal_pending", "actor", "goal_pending"), ("goal_fallbacks", "actor", "goal_fallbacks"),
     ("rx_duplicates", "learner", "rx_duplicates"), ("rx_lost_by_sender", "learner", "rx_lost_by_sender"),
     ("restarts", None, None), ("roles_alive", None, None),
+    # the baselines (r2r, gail, vice, airl): discriminator / ranking losses and the agent frames they see
+    ("reward_disc_loss", "reward_learner", "loss_disc_loss"), ("reward_rank_loss", "reward_learner", "loss_r2r_rank"),
+    ("agent_frames", "reward_learner", "agent_frames"),
 )
 METRIC_COLUMNS = tuple(m[0] for m in METRICS)
 

@@ -6,7 +6,9 @@ queues the step for the goal classifier and goes on. A step becomes a transition
 reward is known and is handed to a :class:`~gcr.runtime.ReliableSender` (never blocks; an
 outbox of ``actor.outbox_size`` unacknowledged transitions rides out a learner restart). When
 an episode ends in failure its final frames (the last 1 − alpha) go to the reward learner's
-negative buffer. Episodes have the task's fixed length (the paper's setting).
+negative buffer; with a baseline reward (r2r, gail, vice, airl) every episode's frames go to its
+discriminator the same way (kind ``agent_frames``). Episodes have the task's fixed length (the
+paper's setting).
 
 The only opt-in wait is simulation lock-step (``actor.max_steps_per_update``), for benchmarks
 whose learner speed depends on machine load; a robot never uses it.
@@ -146,15 +148,16 @@ class Actor(RoleBase):
         self.tx = ReliableSender(self.address("transitions"), sender_id="actor", transport=self.transport,
                                  outbox_size=cfg.actor.outbox_size, peer="RL learner")
         self.neg_tx = None
-        if cfg.sends_negatives or cfg.sends_videos:
+        if cfg.sends_negatives or cfg.sends_videos or cfg.sends_agent_frames:
+            # Whole episodes of frames are large (lift at 84 px: 8.5 MB): bound the outbox by bytes too.
             self.neg_tx = ReliableSender(self.address("negatives"), sender_id="actor", transport=self.transport,
-                                         outbox_size=5000, peer="reward learner")
+                                         outbox_size=5000, outbox_bytes=512 << 20, peer="reward learner")
         self.weights = Subscriber(self.address("actor_weights"), "actor_weights", transport=self.transport,
                                   peer="RL learner")
         self.goal = GoalClient(self.address("goal_classifier"), self.transport, timeout=cfg.actor.goal_timeout_s,
                                max_pending=cfg.actor.goal_pending_max, log=self.log)
         self.counters = Counters(("steps", "episodes", "successes", "transitions", "random_steps", "negatives_sent",
-                                  "negative_frames_sent", "videos_sent", "weights_loaded"))
+                                  "negative_frames_sent", "videos_sent", "agent_frames_sent", "weights_loaded"))
         self.policy_version = 0
         self.learner_steps = 0  # env steps the learner had stored when it sent the last weights
         self.learner_updates = 0
@@ -300,6 +303,10 @@ class Actor(RoleBase):
         frames = ep["frames"]
         if self.neg_tx is None or not frames:
             return
+        if self.cfg.sends_agent_frames:  # a discriminator baseline: the agent's state distribution, all of it
+            self.neg_tx.send({"frames": np.stack(frames), "episode": ep["episode"], "success": success},
+                             kind="agent_frames", copy=False)
+            self.counters.inc("agent_frames_sent", len(frames))
         if not success and self.cfg.sends_negatives:
             tail = np.stack([frames[i] for i in tail_indices(len(frames), self.cfg.reward_model.alpha)])
             self.neg_tx.send({"frames": tail, "episode": ep["episode"]}, kind="negatives", copy=False)
@@ -324,6 +331,7 @@ class Actor(RoleBase):
             goal_pending=self.goal.pending, goal_timeouts=self.goal.counters["timeouts"],
             goal_fallbacks=self.goal.counters["fallbacks"], goal_unlabelled=self.goal.counters["unlabelled"],
             negatives_sent=c["negatives_sent"], negative_frames_sent=c["negative_frames_sent"],
+            agent_frames_sent=c["agent_frames_sent"],
             negatives_unacked=self.neg_tx.unacked if self.neg_tx else 0,
             negatives_dropped=self.neg_tx.counters["dropped"] if self.neg_tx else 0)
 

@@ -98,7 +98,8 @@ class RoleBase:
 
 
 def write_json(path: Path, data: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
+    """Atomically (tmp + rename); the tmp name is per thread, so two writers never share one."""
+    tmp = path.with_name(f"{path.name}.{os.getpid()}-{threading.get_ident()}.tmp")
     tmp.write_text(json.dumps(data, indent=1, default=_default))
     os.replace(tmp, path)
 

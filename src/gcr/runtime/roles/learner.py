@@ -40,10 +40,11 @@ EPISODE_FIELDS = ("env_steps", "episode", "actor_epoch", "return", "success", "l
 class LabelTable:
     """Per-slot bookkeeping of one buffer's reward-camera frames: id, Φ, label version, request time."""
 
-    def __init__(self, capacity: int, frame_shape: tuple[int, int, int] | None):
+    def __init__(self, capacity: int, frame_shape: tuple[int, int, int] | None, dim: int = 1):
         self.capacity = capacity
         self.slot_id = np.full(capacity, -1, np.int64)
-        self.phi = np.full(capacity, np.nan, np.float32)
+        #: (capacity,) labels, or (capacity, dim) for several channels per frame (AIRL's g, h)
+        self.phi = np.full((capacity,) if dim == 1 else (capacity, dim), np.nan, np.float32)
         self.version = np.full(capacity, -1, np.int64)  # -1: never labelled or discarded
         self.inflight = np.zeros(capacity, np.float64)  # monotonic time of the open request, 0: none
         self.frames = np.zeros((capacity, *frame_shape), np.uint8) if frame_shape else None
@@ -114,8 +115,9 @@ class Learner(RoleBase):
                           self.updates)
         else:
             self.agent = SACAgent(self.spec, self.sac, device=self.lcfg.device, seed=cfg.seed)
-            self.buffer = ReplayBuffer(self.spec, capacity=self.sac.buffer_capacity, seed=cfg.seed + 1)
-            self.labels = LabelTable(self.buffer.capacity, self.frame_shape if self.own_frames else None)
+            self.buffer = ReplayBuffer(self.spec, capacity=self.sac.buffer_capacity, seed=cfg.seed + 1,
+                                       phi_dim=cfg.label_dim)
+            self.labels = LabelTable(self.buffer.capacity, self.frame_shape if self.own_frames else None, cfg.label_dim)
         self.sampler = None
         if self.demos is not None:
             from gcr.agents import MixedSampler
@@ -149,7 +151,7 @@ class Learner(RoleBase):
         self.last_info: dict = {}
         self.used_lag: list[float] = []
         self.phi_waits = 0
-        self.phi_requests = self.phi_answers = self.phi_discarded = 0
+        self.phi_requests = self.phi_answers = self.phi_discarded = self.phi_rejected = 0
         self.phi_latency_ms: list[float] = []
         self.last_ckpt_s = 0.0
 
@@ -160,7 +162,7 @@ class Learner(RoleBase):
 
         cfg = self.cfg
         self.demos = load_demonstrations(cfg.demos, self.spec, successful_only=True, end_on_success=False,
-                                         max_episodes=self.lcfg.num_demos, seed=cfg.seed + 2)
+                                         max_episodes=self.lcfg.num_demos, seed=cfg.seed + 2, phi_dim=cfg.label_dim)
         if not self.shaped:
             return
         with Dataset(cfg.demos) as ds:
@@ -175,13 +177,13 @@ class Learner(RoleBase):
         n = self.demos.num_frames
         if len(frames) != n:
             raise GcrError(f"{cfg.demos}: {len(frames)} {self.rc} frames for {n} demo frames; the file is inconsistent")
-        self.demo_labels = LabelTable(self.demos.capacity, self.frame_shape)
+        self.demo_labels = LabelTable(self.demos.capacity, self.frame_shape, cfg.label_dim)
         for i in range(n):
             self.demo_labels.new_frame(i, frames[i])
 
     def _restore_demo_labels(self, path: Path) -> None:
         with np.load(path) as z:
-            if len(z["phi"]) == len(self.demo_labels.phi):
+            if z["phi"].shape == self.demo_labels.phi.shape:
                 self.demo_labels.phi[:] = z["phi"]
                 self.demo_labels.version[:] = z["version"]
                 ok = self.demo_labels.version >= 0
@@ -192,7 +194,7 @@ class Learner(RoleBase):
     def _load_labels(path: Path, capacity: int) -> LabelTable:
         with np.load(path) as z:
             shape = tuple(z["frames"].shape[1:]) if "frames" in z else None
-            table = LabelTable(capacity, shape)
+            table = LabelTable(capacity, shape, 1 if z["phi"].ndim == 1 else z["phi"].shape[1])
             table.slot_id[:] = z["slot_id"]
             table.phi[:] = z["phi"]
             table.version[:] = z["version"]
@@ -282,6 +284,12 @@ class Learner(RoleBase):
             ids = np.asarray(b["ids"], np.int64)
             phi = np.asarray(b["phi"], np.float32)
             version = int(b["version"])
+            if phi.shape != (len(ids), *table.phi.shape[1:]):
+                self.phi_rejected += 1
+                self.log.error("reward predictor sent labels of shape %s for %d frames; this run's reward needs %s "
+                               "per frame (rejected %d answers): is the predictor running another run's model?",
+                               phi.shape, len(ids), table.phi.shape[1:] or "one value", self.phi_rejected)
+                continue
             slots = ids % table.capacity
             ok = table.alive(ids) & (table.version[slots] <= version)
             table.inflight[slots[table.alive(ids)]] = 0.0
@@ -305,7 +313,7 @@ class Learner(RoleBase):
             stale = (table.version >= 0) & (table.version < cut)
             if stale.any():
                 ids = table.slot_id[stale]
-                buf.set_phi(ids, np.full(len(ids), np.nan, np.float32))
+                buf.set_phi(ids, np.full(table.phi[stale].shape, np.nan, np.float32))
                 table.phi[stale] = np.nan
                 table.version[stale] = -1
                 self.phi_discarded += int(stale.sum())

@@ -15,11 +15,19 @@ videos (failed episodes in the video files seed the negative buffer). Then, whil
 
 ``vip-frozen`` publishes once and trains no further; ``vip-online`` trains the VIP loss only,
 on the passive videos plus the agent's successful episodes.
+
+The baselines (``r2r``, ``gail``, ``vice``, ``airl``; :mod:`gcr.reward.baselines`) train their
+discriminator on the videos against *every* frame of the agent's episodes, which the actor
+streams on the same reliable, write-ahead-logged channel (kind ``agent_frames``) into an
+:class:`~gcr.reward.agent_frames.AgentFrameBuffer` snapshotted with the negatives. Streaming
+rather than reading the learner's replay keeps the learner's loop free of a second consumer and
+gives kill -9 of either learner the same guarantee. Failed episodes in the video files seed the
+buffer; while it is empty the discriminator waits (counted), and Rank2Reward pre-trains its
+ranking alone, which then stays fixed during RL as in its public code.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import time
 
@@ -33,12 +41,9 @@ from gcr.runtime.wal import WriteAheadLog
 
 
 def model_message(model) -> dict:
-    """A checkpoint as raw arrays + the JSON that ``RewardModel.save`` writes beside them."""
-    pre = getattr(model.encoder, "preprocess", None)
-    meta = {"format": "gcr-reward-1", "config": dataclasses.asdict(model.config), "step": model.step,
-            "preprocess": dataclasses.asdict(pre) if pre is not None else None, "encoder_spec": model.encoder.spec()}
+    """A checkpoint as raw arrays + the JSON that the model's ``save`` writes beside them."""
     tensors = {k: v.detach().cpu().contiguous().numpy() for k, v in model.state_dict().items()}
-    return {"tensors": tensors, "meta": json.dumps(meta)}
+    return {"tensors": tensors, "meta": json.dumps(model.meta())}
 
 
 def _resize_videos(videos, size: int):
@@ -52,10 +57,11 @@ def _resize_videos(videos, size: int):
 class RewardLearner(RoleBase):
     def __init__(self, ctx, run_dir, addresses=None):
         super().__init__(ctx, "reward_learner", run_dir, addresses)
-        from gcr.reward.model import RewardModel
+        from gcr.reward.agent_frames import AgentFrameBuffer
+        from gcr.reward.model import load_reward_model
         from gcr.reward.negatives import NegativeBuffer
         from gcr.reward.sampling import load_videos
-        from gcr.reward.train import RewardTrainer
+        from gcr.reward.train import make_trainer
 
         cfg = self.cfg
         r = cfg.reward_model
@@ -66,6 +72,10 @@ class RewardLearner(RoleBase):
             if cfg.reward_videos() else []
         self.online_videos: list = []
         self.negatives = NegativeBuffer(r.negative_capacity, (size, size, 3), r.alpha)
+        self.agent_frames = AgentFrameBuffer(r.agent_frames_capacity, (size, size, 3), r.alpha) \
+            if cfg.sends_agent_frames else None
+        self.agent_frames_in = 0
+        self.rejected = 0  # stream items refused (wrong frame shape ...), logged
         self.wal = WriteAheadLog(self.state_dir / "wal")
         self.state_path = self.state_dir / "state.json"
         state = read_json(self.state_path)
@@ -80,12 +90,17 @@ class RewardLearner(RoleBase):
         if resumed:
             if (self.state_dir / "negatives.safetensors").exists() and state.get("negatives_saved"):
                 self.negatives = NegativeBuffer.load(self.state_dir / "negatives.safetensors")
+            if self.agent_frames is not None and (self.state_dir / "agent_frames.safetensors").exists() \
+                    and state.get("negatives_saved"):
+                self.agent_frames = AgentFrameBuffer.load(self.state_dir / "agent_frames.safetensors")
             self._load_online_videos()
-            self.trainer = RewardTrainer(self.rcfg, self.videos + self.online_videos, self.negatives, latest)
+            self.trainer = make_trainer(self.rcfg, self.videos + self.online_videos, latest, negatives=self.negatives,
+                                        agent_frames=self.agent_frames)
             self.trainer.resume("latest")
             self.ckpt_index = int(latest.name.split("-")[1])
             self.progress = {k: (v[0], int(v[1])) for k, v in state["progress"].items()}
             self.negatives_in = state.get("negatives_in", 0)
+            self.agent_frames_in = state.get("agent_frames_in", 0)
             wal_from = state["wal_from"]
             for msg in self.wal.replay(wal_from):
                 for (sender, epoch, seq), body, kind in zip(msg.meta["items"], msg.body, msg.meta["kinds"]):
@@ -95,15 +110,21 @@ class RewardLearner(RoleBase):
                         self.progress[sender] = (epoch, int(seq))
             self.log.info("resumed at reward step %d with %d negatives", self.trainer.model.step, len(self.negatives))
         else:
-            model = RewardModel.load(r.init) if r.init else None
+            model = load_reward_model(r.init) if r.init else None
+            if model is not None and (getattr(model, "baseline", None) is None) == cfg.is_baseline:
+                raise GcrError(f"reward_model.init {r.init} is a {type(model).__name__} checkpoint, which reward "
+                               f"{cfg.reward!r} cannot fine-tune; pass a checkpoint trained for {cfg.reward}")
             if not self.videos:
                 raise GcrError("the reward learner needs passive videos (--videos) to fine-tune on")
-            self.trainer = RewardTrainer(self.rcfg, self.videos, self.negatives, self.state_dir / "staging",
-                                         model=model)
-            if cfg.sends_negatives or cfg.reward_settings[0] != "none":
-                for v in self.videos:
-                    if not v.success:
-                        self.negatives.add_episode(v.frames, False)
+            self.trainer = make_trainer(self.rcfg, self.videos, self.state_dir / "staging", negatives=self.negatives,
+                                        agent_frames=self.agent_frames, model=model)
+            for v in self.videos:  # failed episodes in the video files: the first negatives / agent frames
+                if v.success:
+                    continue
+                if cfg.sends_negatives or cfg.reward_settings[0] != "none":
+                    self.negatives.add_episode(v.frames, False)
+                if self.agent_frames is not None:
+                    self.agent_frames.add_episode(v.frames)
         self.model = self.trainer.model
         self.pub = Publisher(self.address("reward_checkpoints", bind=True), "reward_checkpoints",
                              transport=self.transport)
@@ -116,10 +137,22 @@ class RewardLearner(RoleBase):
 
     # --- negatives / videos ------------------------------------------------------------------
     def _add(self, kind: str, body: dict) -> None:
+        try:
+            self._add_unchecked(kind, body)
+        except GcrError as e:  # e.g. frames of another size: refuse this item, keep the run
+            self.rejected += 1
+            self.log.error("refused a %s item from the actor (%d so far): %s", kind, self.rejected, e)
+
+    def _add_unchecked(self, kind: str, body: dict) -> None:
         frames = np.asarray(body["frames"])
         if kind == "negatives":
             self.negatives.add_frames(frames)
             self.negatives_in += len(frames)
+        elif kind == "agent_frames":
+            if self.agent_frames is None:
+                return  # a run without a baseline reward has no use for them
+            self.agent_frames.add_episode(frames)
+            self.agent_frames_in += len(frames)
         elif kind == "video":
             from gcr.reward.sampling import Video, VideoSampler
 
@@ -155,6 +188,8 @@ class RewardLearner(RoleBase):
     def snapshot_negatives(self) -> None:
         wal_from = self.wal.rotate()
         self.negatives.save(self.state_dir / "negatives.safetensors")
+        if self.agent_frames is not None:
+            self.agent_frames.save(self.state_dir / "agent_frames.safetensors")
         if self.online_videos:
             tmp = self.state_dir / "online_videos.tmp.npz"
             np.savez(tmp, **{f"video_{i}": v.frames for i, v in enumerate(self.online_videos)})
@@ -166,7 +201,8 @@ class RewardLearner(RoleBase):
         old = read_json(self.state_path, {})
         write_json(self.state_path, {"progress": self.progress, "wal_from": wal_from, "step": self.model.step,
                                      "negatives_saved": negatives_saved or old.get("negatives_saved", False),
-                                     "negatives_in": self.negatives_in, "time": time.time()})
+                                     "negatives_in": self.negatives_in, "agent_frames_in": self.agent_frames_in,
+                                     "time": time.time()})
 
     # --- training --------------------------------------------------------------------------------
     def train_step(self) -> bool:
@@ -181,6 +217,8 @@ class RewardLearner(RoleBase):
                 self.trainer.out = latest
                 self.trainer.resume("latest")
             return False
+        if row.get("skipped"):  # a baseline without agent frames yet: nothing to learn from
+            return False
         for k, v in row.items():
             if k != "step":
                 self.ema[k] = v if k not in self.ema else 0.9 * self.ema[k] + 0.1 * v
@@ -190,7 +228,7 @@ class RewardLearner(RoleBase):
 
     def publish(self) -> None:
         """Refresh the goal, checkpoint, then broadcast (version = training step)."""
-        self.model.set_goals(self.trainer.sampler.goal_frames())
+        self.trainer.refresh()
         self.save_checkpoint()
         version = max(1, self.model.step)
         if version > self.pub.version:
@@ -229,9 +267,14 @@ class RewardLearner(RoleBase):
 
     def pretrain(self) -> None:
         steps = self.cfg.reward_model.pretrain_steps
+        problem = self.trainer.missing_data()
+        if problem:
+            self.log.warning("no pre-training: %s; the discriminator starts with the first agent episode", problem)
+            return
         t0 = time.monotonic()
         while self.model.step < steps and not self.ctx.should_stop():
-            self.train_step()
+            if not self.train_step():
+                self.ingest(timeout=0.05)
             self.ingest()
             if self.model.step % 10 == 0:
                 self.set_status(phase="pretraining", step=self.model.step, pretrain_steps=steps,
@@ -246,6 +289,7 @@ class RewardLearner(RoleBase):
         try:
             if not self.resumed and not r.init:
                 self.pretrain()
+            self.trainer.online = True  # RL starts: Rank2Reward's ranking stays as pre-trained
             self.publish()
             if not self.resumed:
                 self.snapshot_negatives()  # the seeded negatives and the stream position, before any step
@@ -260,7 +304,10 @@ class RewardLearner(RoleBase):
                         next_step_at = max(next_step_at + 1.0 / r.max_steps_per_s, now)
                     if trained and self.model.step % max(1, r.publish_every) == 0:
                         self.publish()
-                self.ingest(timeout=0.0 if trained else min(0.05, max(0.0, next_step_at - now)) if online else 0.2)
+                wait = min(0.05, max(0.0, next_step_at - now)) if online else 0.2
+                if online and not trained and now >= next_step_at:
+                    wait = 0.05  # nothing to learn from yet (or a NaN restart): do not spin
+                self.ingest(timeout=0.0 if trained else wait)
                 if now - last_snap > r.negatives_snapshot_s:
                     self.snapshot_negatives()
                     last_snap = now
@@ -284,6 +331,9 @@ class RewardLearner(RoleBase):
                         version=self.pub.version, publishes=self.publishes, steps_per_s=self.meter.rate(self.model.step, now),
                         negatives=len(self.negatives), negatives_in=self.negatives_in,
                         negatives_total=self.negatives.total_added, online_videos=len(self.online_videos),
+                        agent_frames=len(self.agent_frames) if self.agent_frames is not None else None,
+                        agent_frames_in=self.agent_frames_in, rejected=self.rejected,
+                        disc_skipped_empty=getattr(self.trainer, "skipped_empty", 0),
                         rx_delivered=rx["delivered"], rx_duplicates=rx["duplicates"], nan_restarts=self.nan_restarts,
                         **self._losses())
 

@@ -1,5 +1,7 @@
 """The reward predictor: Φ(frame) with the newest reward checkpoint, for the learner's frames.
 
+With a baseline reward the label is the baseline's per-frame reward (AIRL: its g and h).
+
 It subscribes to the reward learner's checkpoints (latest value: a late or restarted predictor
 gets the current model at once), takes frame requests from the learner, and answers with Φ
 and the checkpoint version used. It holds no state worth saving: a restarted predictor picks
@@ -24,17 +26,11 @@ def model_from_message(body: dict):
 
     import torch
 
-    from gcr.reward.encoders import encoder_from_spec
-    from gcr.reward.model import RewardModel, RewardModelConfig
+    from gcr.reward.model import reward_model_from_parts
 
     meta = json.loads(body["meta"])
     state = {k: torch.tensor(np.asarray(v)) for k, v in body["tensors"].items()}
-    encoder = encoder_from_spec(meta["encoder_spec"], meta.get("preprocess")) if meta.get("encoder_spec") else None
-    model = RewardModel(RewardModelConfig(**meta["config"]), encoder=encoder)
-    model.goals = state.pop("goals")
-    model.load_state_dict({**state, "goals": model.goals})
-    model.step = int(meta.get("step", 0))
-    return model.eval()
+    return reward_model_from_parts(meta, state, "published reward checkpoint")
 
 
 class RewardPredictor(RoleBase):
@@ -84,7 +80,7 @@ class RewardPredictor(RoleBase):
                     frames = np.array(d.body["frames"])  # writable: torch warns on read-only frames
                     t0 = time.perf_counter()
                     with torch.inference_mode():
-                        phi = self.model.potential(frames, batch=128)
+                        phi = self.model.labels(frames, batch=128)
                     self.compute_s += time.perf_counter() - t0
                     self.frames += len(frames)
                     age = time.monotonic() - self.update.received_at

@@ -1,0 +1,48 @@
+"""Each reward baseline (r2r, gail, vice, airl) in a real five-role run at toy size, surviving kill -9."""
+
+import json
+
+import numpy as np
+import pytest
+
+from gcr.runtime.run import TrainingRun, create_run
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("reward", ["r2r", "gail", "vice", "airl"])
+def test_a_baseline_trains_online_on_agent_frames_and_loses_none_to_kill_9(reward, tmp_path, synthetic_demos,
+                                                                             tiny_config, rt):
+    cfg = tiny_config(synthetic_demos, reward=reward, reward_model={"negatives_snapshot_s": 3.0})
+    run = TrainingRun(create_run(tmp_path / "run", cfg), progress=False)
+    run.start()
+    driver = rt.Driver(run)
+    try:
+        # Agent frames reach the discriminator, which trains online; the learner's labels come from it.
+        rt.wait(lambda: rt.st(run, "reward_learner", "agent_frames_in") >= 40 and rt.st(run, "reward_learner", "step") > 6
+              and rt.st(run, "learner", "updates") > 0 and rt.st(run, "learner", "phi_labelled_frac") > 0.5, 150,
+              "agent frames, online discriminator steps and labelled learner updates", run)
+        assert rt.st(run, "reward_learner", "rejected") == 0
+        # kill -9 of the reward learner: what it had acknowledged comes back from its snapshot + log.
+        run.supervisor.kill("reward_learner")
+        rt.wait(lambda: any(e.name == "reward_learner" and e.returncode == -9 for e in run.exits), 10,
+              "the reward learner's death", run)
+        sent = rt.st(run, "actor", "agent_frames_sent")
+        run.rejoin("reward_learner")
+        rt.wait(lambda: rt.st(run, "reward_learner", "incarnation") == 1
+              and rt.st(run, "reward_learner", "agent_frames_in") > sent, 90, "the reward learner to take frames again", run)
+    finally:
+        driver.stop()
+        run.stop("test done")
+    actor = [json.loads(x) for x in (run.run_dir / "actor" / "stats.jsonl").read_text().splitlines()][-1]
+    rl = json.loads((run.run_dir / "reward_learner" / "state.json").read_text())
+    assert rl["agent_frames_in"] == actor["agent_frames_sent"] > 0  # every frame the actor sent, exactly once
+    assert actor["neg_tx"]["dropped"] == 0
+    latest = run.run_dir / "learner" / (run.run_dir / "learner" / "LATEST").read_text()
+    with np.load(latest / "labels_online.npz") as z:
+        phi, labelled = z["phi"], z["version"] >= 0
+    assert phi.shape[1:] == ((2,) if reward == "airl" else ())  # AIRL labels each frame with (g, h)
+    assert labelled.any() and np.isfinite(phi[labelled]).all()
+    log = (run.run_dir / "logs" / "reward_learner.log").read_text()
+    assert "resumed at reward step" in log
+    assert (run.run_dir / "report" / "summary.md").exists()
+
