@@ -128,9 +128,16 @@ class SACConfig:
     image_features: int = 50
     #: Random-shift augmentation: replicate-pad by this many pixels and crop back; 0 disables.
     augment_pad: int = 4
-    #: bf16 autocast + channels_last for the conv encoder's training passes (fast on CPUs with
-    #: AMX/AVX-512-bf16 and on GPUs; slower on plain AVX2).
-    bf16: bool = False
+    # --- speed (gcr.agents.speed) ----------------------------------------------------------
+    #: bf16 autocast on the training passes' matmuls and convs (+ channels_last convs); the
+    #: last layers, LayerNorm statistics, losses, parameters and Adam state stay fp32. None:
+    #: on where the hardware has bf16 units (AMX / AVX-512-BF16 CPUs, CUDA), off elsewhere.
+    bf16: bool | None = None
+    #: torch.compile the critic and actor losses (forward + backward). None: on unless the
+    #: environment sets GCR_COMPILE=0. A compile failure falls back to eager fp32 with a warning.
+    compile: bool | None = None
+    #: Adam as one fused kernel where torch has one for the device (else foreach).
+    fused_optim: bool = True
     # --- RLPD ----------------------------------------------------------------------------
     #: Fraction of every batch drawn from the demonstration buffer (RLPD: 0.5; 0 = plain SAC).
     demo_fraction: float = 0.0

@@ -23,11 +23,22 @@ LOG2 = math.log(2.0)
 # --- plain MLP (actor) -------------------------------------------------------------------------
 
 
+class Tanh(nn.Tanh):
+    """tanh; inside torch.compile written as 2·σ(2x) − 1, the same function, because inductor's CPU
+    tanh kernel is ~6× slower than ATen's while its sigmoid is fast (benchmarks/agents.py)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if torch.compiler.is_compiling():
+            return 2.0 * torch.sigmoid(2.0 * x) - 1.0
+        return torch.tanh(x)
+
+
+
 def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int | None = None) -> nn.Sequential:
     """Dense → LayerNorm → tanh per hidden layer (SERL's choice; LayerNorm keeps high-UTD critics stable)."""
     layers: list[nn.Module] = []
     for h in hidden:
-        layers += [nn.Linear(in_dim, h), nn.LayerNorm(h), nn.Tanh()]
+        layers += [nn.Linear(in_dim, h), nn.LayerNorm(h), Tanh()]
         in_dim = h
     if out_dim is not None:
         layers.append(nn.Linear(in_dim, out_dim))
@@ -79,17 +90,22 @@ class EnsembleCritic(nn.Module):
         self.members = members
         layers: list[nn.Module] = []
         for h in hidden:
-            layers += [EnsembleLinear(members, in_dim, h), EnsembleLayerNorm(members, h), nn.Tanh()]
+            layers += [EnsembleLinear(members, in_dim, h), EnsembleLayerNorm(members, h), Tanh()]
             in_dim = h
         layers.append(EnsembleLinear(members, in_dim, 1))
         self.net = nn.Sequential(*layers)
 
     def forward(self, features: torch.Tensor, action: torch.Tensor, members: torch.Tensor | None = None) -> torch.Tensor:
-        """(E, B) Q-values, or (len(members), B) for the chosen members only."""
+        """(E, B) Q-values, or (len(members), B) for the chosen members only.
+
+        Under bf16 autocast the hidden matmuls run in bf16; the last layer (256 → 1, cheap)
+        runs in fp32 so that Q-values, and so the TD targets, keep fp32 precision.
+        """
         x = torch.cat([features, action], dim=-1)
-        for layer in self.net:
+        for layer in self.net[:-1]:
             x = layer(x) if isinstance(layer, nn.Tanh) else layer(x, members)
-        return x.squeeze(-1)
+        with torch.autocast(x.device.type, enabled=False):
+            return self.net[-1](x.float(), members).squeeze(-1)
 
 
 class LoopCritic(nn.Module):
@@ -142,17 +158,23 @@ class TanhGaussianActor(nn.Module):
         self.log_std_min, self.log_std_max = log_std_min, log_std_max
 
     def dist_params(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        mean, log_std = self.head(self.trunk(features)).chunk(2, dim=-1)
+        h = self.trunk(features)
+        with torch.autocast(h.device.type, enabled=False):  # the head (and so log π) in fp32
+            mean, log_std = self.head(h.float()).chunk(2, dim=-1)
         return mean, log_std.clamp(self.log_std_min, self.log_std_max)
 
     def forward(self, features: torch.Tensor, generator: torch.Generator | None = None,
-                deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
-        """(action, log π(action|s)); the sample is reparameterised, so gradients flow through it."""
+                deterministic: bool = False, noise: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(action, log π(action|s)); the sample is reparameterised, so gradients flow through it.
+
+        ``noise``: the standard-normal draw to use (B, A), so a compiled caller can draw it outside.
+        """
         mean, log_std = self.dist_params(features)
         if deterministic:
             u = mean
         else:
-            noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+            if noise is None:
+                noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
             u = mean + noise * log_std.exp()
         normal_lp = (-0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
         # log(1 − tanh(u)²) = 2·(log 2 − u − softplus(−2u)), stable for large |u|.
@@ -163,18 +185,27 @@ class TanhGaussianActor(nn.Module):
 # --- observation encoders ----------------------------------------------------------------------
 
 
-def random_shift(images: torch.Tensor, pad: int, generator: torch.Generator | None = None) -> torch.Tensor:
+def draw_shifts(batch: int, pad: int, generator: torch.Generator | None, device) -> torch.Tensor:
+    """Random-shift offsets (B, 2) in [0, 2·pad], for :func:`random_shift`."""
+    dev = device if generator is None else generator.device
+    return torch.randint(0, 2 * pad + 1, (batch, 2), generator=generator, device=dev).to(device)
+
+
+def random_shift(images: torch.Tensor, pad: int, generator: torch.Generator | None = None,
+                 shift: torch.Tensor | None = None) -> torch.Tensor:
     """DrQ's augmentation on uint8 (B, H, W, C): replicate-pad by ``pad`` and crop a random H×W window.
 
     Done as one gather with clamped indices (clamping an index *is* replicate padding), so no
-    padded copy is made and no Python loop runs per image.
+    padded copy is made and no Python loop runs per image. ``shift`` (B, 2): offsets drawn
+    beforehand (:func:`draw_shifts`), so that compiled code can fuse the gather into the
+    encoder's preprocessing.
     """
     if pad <= 0:
         return images
     b, h, w = images.shape[:3]
     dev = images.device
-    shift = torch.randint(0, 2 * pad + 1, (b, 2), generator=generator, device=dev if generator is None else generator.device)
-    shift = shift.to(dev)
+    if shift is None:
+        shift = draw_shifts(b, pad, generator, dev)
     rows = (torch.arange(h, device=dev)[None] + shift[:, :1] - pad).clamp_(0, h - 1)  # (B, H)
     cols = (torch.arange(w, device=dev)[None] + shift[:, 1:] - pad).clamp_(0, w - 1)  # (B, W)
     bidx = torch.arange(b, device=dev)[:, None, None]
@@ -191,7 +222,8 @@ class StateEncoder(nn.Module):
         if self.out_dim == 0:
             raise GcrError("a state agent needs proprio and/or privileged dims > 0 in its ObsSpec")
 
-    def forward(self, obs: dict, augment: bool = False, generator: torch.Generator | None = None) -> torch.Tensor:
+    def forward(self, obs: dict, augment: bool = False, generator: torch.Generator | None = None,
+                shifts: dict | None = None) -> torch.Tensor:
         parts = [obs[k] for k in ("proprio", "privileged") if getattr(self.spec, f"{k}_dim")]
         return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
 
@@ -204,13 +236,13 @@ class PixelEncoder(nn.Module):
     and only its bottleneck trains.
     """
 
-    def __init__(self, spec: ObsSpec, config: SACConfig):
+    def __init__(self, spec: ObsSpec, config: SACConfig, bf16: bool = False):
         super().__init__()
         from gcr.reward.encoders import build_encoder, channels_last
 
         if not spec.cameras:
             raise GcrError("a pixel (DrQ) agent needs cameras in its ObsSpec, e.g. cameras=('front', 'wrist')")
-        self.spec, self.pad, self.bf16 = spec, config.augment_pad, config.bf16
+        self.spec, self.pad, self.bf16 = spec, config.augment_pad, bf16
         self.frozen = config.pretrained_encoder is not None
         backbones, necks = {}, {}
         for cam in spec.cameras:
@@ -237,13 +269,17 @@ class PixelEncoder(nn.Module):
                 b.eval()
         return self
 
-    def forward(self, obs: dict, augment: bool = False, generator: torch.Generator | None = None) -> torch.Tensor:
+    def forward(self, obs: dict, augment: bool = False, generator: torch.Generator | None = None,
+                shifts: dict | None = None) -> torch.Tensor:
+        """Features of ``obs``; ``shifts`` (camera → (B, 2) offsets) applies DrQ's random shift."""
         from gcr.reward.encoders import bf16_autocast
 
         feats = []
         for cam in self.spec.cameras:
             frames = obs["images"][cam]
-            if augment:
+            if shifts is not None:
+                frames = random_shift(frames, self.pad, shift=shifts[cam])
+            elif augment:
                 frames = random_shift(frames, self.pad, generator)
             enc = self.backbones[cam]
             x = enc.preprocess(frames)
@@ -258,5 +294,6 @@ class PixelEncoder(nn.Module):
         return torch.cat(feats, dim=-1)
 
 
-def build_obs_encoder(spec: ObsSpec, config: SACConfig) -> nn.Module:
-    return PixelEncoder(spec, config) if config.observation == "pixels" else StateEncoder(spec)
+def build_obs_encoder(spec: ObsSpec, config: SACConfig, bf16: bool = False) -> nn.Module:
+    """``bf16``: the resolved setting (gcr.agents.speed.resolve_bf16), used by the conv encoder."""
+    return PixelEncoder(spec, config, bf16) if config.observation == "pixels" else StateEncoder(spec)

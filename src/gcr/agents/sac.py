@@ -9,6 +9,12 @@ One :meth:`SACAgent.update` is SERL's high-UTD step: a batch of utd × batch_siz
 split into ``utd`` slices, the critic takes one step on each (with a soft target update after
 each), then the actor and the temperature take one step on the last slice.
 
+Speed (:mod:`gcr.agents.speed`): where the hardware has bf16 units the training passes run their
+matmuls in bf16 (``SACConfig.bf16``), the critic and actor losses are compiled with
+torch.compile (``SACConfig.compile``; a failure falls back to eager fp32 with one warning), and
+Adam is fused. Random draws (action noise, target critics) are made outside the compiled code,
+so every path draws the same numbers from the agent's generator.
+
 Not thread-safe: give the acting thread its own agent and copy weights into it with
 :meth:`policy_state_dict` / :meth:`load_policy_state_dict`.
 """
@@ -26,8 +32,9 @@ import torch
 import torch.nn.functional as F
 
 from gcr import __version__
+from gcr.agents import speed
 from gcr.agents.config import ObsSpec, SACConfig
-from gcr.agents.networks import EnsembleCritic, TanhGaussianActor, build_obs_encoder, random_shift
+from gcr.agents.networks import EnsembleCritic, TanhGaussianActor, build_obs_encoder, draw_shifts, random_shift
 from gcr.agents.obs import check_action, check_obs
 from gcr.checkpoint_io import write_safetensors_and_json
 from gcr.errors import GcrError
@@ -66,9 +73,11 @@ class SACAgent:
         self.device = resolve_device(device)
         if config.observation == "state" and spec.proprio_dim + spec.privileged_dim == 0:
             raise GcrError("a state agent needs proprio_dim and/or privileged_dim > 0 in its ObsSpec")
+        #: The resolved speed settings: bf16 matmuls in training passes, compiled losses.
+        self.bf16 = speed.resolve_bf16(config.bf16, self.device)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.seed)
-            self.encoder = build_obs_encoder(spec, config).to(self.device)
+            self.encoder = build_obs_encoder(spec, config, self.bf16).to(self.device)
             feat = self.encoder.out_dim
             self.actor = TanhGaussianActor(feat, spec.action_dim, config.hidden_dims,
                                            config.log_std_min, config.log_std_max).to(self.device)
@@ -81,9 +90,17 @@ class SACAgent:
         self.target_entropy = config.target_entropy_for(spec.action_dim)
         enc_params = [p for p in self.encoder.parameters() if p.requires_grad]
         # The encoder trains only through the critic (DrQ): it is in the critic's optimizer.
-        self.critic_opt = torch.optim.Adam([*self.critic.parameters(), *enc_params], lr=config.critic_lr)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr)
-        self.temperature_opt = torch.optim.Adam([self.log_alpha], lr=config.temperature_lr)
+        adam = lambda params, lr: speed.adam(params, lr, self.device, config.fused_optim)  # noqa: E731
+        self.critic_opt = adam([*self.critic.parameters(), *enc_params], config.critic_lr)
+        self.actor_opt = adam(self.actor.parameters(), config.actor_lr)
+        self.temperature_opt = adam([self.log_alpha], config.temperature_lr)
+        if self.device.type == "cpu":
+            speed.keep_freed_memory()
+        compiled = speed.compile_wanted(config.compile)
+        self._critic_fn = speed.MaybeCompiled(self._critic_loss_fast, self._critic_loss_fp32, "critic loss", compiled,
+                                              self._fast_path_failed)
+        self._actor_fn = speed.MaybeCompiled(self._actor_loss_fast, self._actor_loss_fp32, "actor loss", compiled,
+                                             self._fast_path_failed)
         # Soft-updated pairs; a frozen pretrained backbone is equal in both and is skipped.
         pairs = [*zip(self.critic.parameters(), self.target_critic.parameters()),
                  *((p, t) for p, t in zip(self.encoder.parameters(), self.target_encoder.parameters()) if p.requires_grad)]
@@ -164,10 +181,19 @@ class SACAgent:
                       "changed - check the env, the reward labels and the learning rate", NonFiniteBatchWarning,
                       stacklevel=3)
 
-    def _augment(self, obs: dict) -> dict:
+    def _shifts(self, obs: dict) -> dict | None:
+        """DrQ's random-shift offsets per camera (drawn here, applied inside the encoder), or None."""
         if self.config.observation != "pixels" or self.config.augment_pad <= 0:
+            return None
+        return {c: draw_shifts(len(a), self.config.augment_pad, self.generator, self.device)
+                for c, a in obs["images"].items()}
+
+    def _augment(self, obs: dict) -> dict:
+        """``obs`` with DrQ's random shift applied to its images (what the encoder sees in training)."""
+        shifts = self._shifts(obs)
+        if shifts is None:
             return obs
-        return {**obs, "images": {c: random_shift(a, self.config.augment_pad, self.generator)
+        return {**obs, "images": {c: random_shift(a, self.config.augment_pad, shift=shifts[c])
                                   for c, a in obs["images"].items()}}
 
     @staticmethod
@@ -182,6 +208,19 @@ class SACAgent:
         self.last_target_members = members.tolist()
         return members
 
+    def _noise(self, n: int) -> torch.Tensor:
+        """The actor's standard-normal draw for n samples, from the agent's generator."""
+        return torch.randn((n, self.spec.action_dim), generator=self.generator, device=self.device)
+
+    def _autocast(self, bf16: bool):
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bf16)
+
+    def _fast_path_failed(self, why: str) -> None:
+        """A compile failed: both losses run eagerly in fp32 from now on (warned once by MaybeCompiled)."""
+        for fn in (self._critic_fn, self._actor_fn):
+            fn.failed = fn.failed or f"the other loss failed to compile ({why})"
+        self.bf16 = False
+
     @torch.no_grad()
     def target_q(self, b: dict, next_obs_aug: dict | None = None) -> torch.Tensor:
         """r + γ(1 − terminated)·min_{subsample} Q_target(s′, a′), a′ ~ π(·|s′).
@@ -189,12 +228,45 @@ class SACAgent:
         Only the drawn target critics are evaluated (2 of 10 by default), not all of them.
         """
         nxt = next_obs_aug if next_obs_aug is not None else b["next_obs"]
-        next_a, next_logp = self.actor(self.encoder(nxt), self.generator)
-        members = self._target_members()
-        q = self.target_critic(self.target_encoder(nxt), next_a, members).min(0).values
-        if self.config.backup_entropy:
-            q = q - self.log_alpha.exp() * next_logp
-        return b["reward"] + b["discount"] * q
+        noise = self._noise(len(b["reward"]))
+        return self._td_target(nxt, None, b["reward"], b["discount"], noise, self._target_members(), self.bf16)
+
+    def _td_target(self, nxt, nxt_shift, reward, discount, noise, members, bf16: bool) -> torch.Tensor:
+        with torch.no_grad(), self._autocast(bf16):
+            next_a, next_logp = self.actor(self.encoder(nxt, shifts=nxt_shift), noise=noise)
+            q = self.target_critic(self.target_encoder(nxt, shifts=nxt_shift), next_a, members).min(0).values
+            if self.config.backup_entropy:
+                q = q - self.log_alpha.exp() * next_logp.float()
+            return reward + discount * q
+
+    def _critic_loss(self, bf16: bool, obs, obs_shift, action, reward, discount, nxt, nxt_shift, noise, members):
+        """(loss, mean Q, mean target, features): the TD loss of every critic against one target."""
+        target = self._td_target(nxt, nxt_shift, reward, discount, noise, members, bf16)
+        with self._autocast(bf16):
+            features = self.encoder(obs, shifts=obs_shift)
+            q = self.critic(features, action)
+        loss = F.mse_loss(q, target.unsqueeze(0).expand_as(q))
+        return loss, q.detach().mean(), target.mean(), features.detach().float()
+
+    def _critic_loss_fast(self, *args):
+        return self._critic_loss(self.bf16, *args)
+
+    def _critic_loss_fp32(self, *args):
+        return self._critic_loss(False, *args)
+
+    def _actor_loss(self, bf16: bool, features, noise):
+        """(actor loss, log π): α·log π(a|s) − mean_i Q_i(s, a), a ~ π(·|s) reparameterised."""
+        with self._autocast(bf16):
+            action, logp = self.actor(features, noise=noise)
+            q = self.critic(features, action).mean(0)
+        alpha = self.log_alpha.detach().exp()
+        return (alpha * logp - q).mean(), logp.detach()
+
+    def _actor_loss_fast(self, features, noise):
+        return self._actor_loss(self.bf16, features, noise)
+
+    def _actor_loss_fp32(self, features, noise):
+        return self._actor_loss(False, features, noise)
 
     def _clip(self, params) -> float:
         if self.config.grad_clip is None:
@@ -202,11 +274,10 @@ class SACAgent:
         return float(torch.nn.utils.clip_grad_norm_(params, self.config.grad_clip))
 
     def _critic_step(self, b: dict) -> tuple[dict, torch.Tensor] | None:
-        obs, nxt = self._augment(b["obs"]), self._augment(b["next_obs"])
-        target = self.target_q(b, nxt)
-        features = self.encoder(obs)
-        q = self.critic(features, b["action"])
-        loss = F.mse_loss(q, target.unsqueeze(0).expand_as(q))
+        obs_shift, nxt_shift = self._shifts(b["obs"]), self._shifts(b["next_obs"])
+        noise, members = self._noise(len(b["reward"])), self._target_members()
+        loss, q_mean, target_mean, features = self._critic_fn(b["obs"], obs_shift, b["action"], b["reward"],
+                                                              b["discount"], b["next_obs"], nxt_shift, noise, members)
         if not torch.isfinite(loss):
             self._skip("the critic loss is NaN/inf")
             return None
@@ -217,20 +288,18 @@ class SACAgent:
         with torch.no_grad():
             torch._foreach_lerp_(self._target, self._online, self.config.tau)
         self.critic_updates += 1
-        return {"critic_loss": loss.detach(), "q_mean": q.detach().mean(), "target_mean": target.mean()}, features.detach()
+        return {"critic_loss": loss.detach(), "q_mean": q_mean, "target_mean": target_mean}, features
 
     def _actor_step(self, features: torch.Tensor) -> dict | None:
+        noise = self._noise(len(features))
         for p in self.critic.parameters():
             p.requires_grad_(False)
         try:
-            action, logp = self.actor(features, self.generator)
-            q = self.critic(features, action).mean(0)
-            alpha = self.log_alpha.detach().exp()
-            actor_loss = (alpha * logp - q).mean()
+            actor_loss, logp = self._actor_fn(features, noise)
         finally:
             for p in self.critic.parameters():
                 p.requires_grad_(True)
-        entropy = -logp.detach().mean()
+        entropy = -logp.float().mean()
         # A Lagrange multiplier: α grows while entropy is below its target, shrinks above it.
         temp_loss = self.log_alpha.exp() * (entropy - self.target_entropy)
         if not (torch.isfinite(actor_loss) and torch.isfinite(temp_loss)):
