@@ -33,8 +33,10 @@ import torch
 
 from gcr.agents import MixedSampler, ObsSpec, ReplayBuffer, SACAgent, SACConfig, load_demonstrations
 from gcr.reward.shaping import ShapingConfig
+from machine import LoadGuard
 
 OUT = Path(__file__).parent / "results"
+GUARD: LoadGuard | None = None
 
 
 def _write(name: str, rows: list[dict], summary: list[str], ykey: str, ylabel: str, target: float | None,
@@ -44,7 +46,7 @@ def _write(name: str, rows: list[dict], summary: list[str], ykey: str, ylabel: s
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    (OUT / f"agent_learning_{name}.md").write_text("\n".join(summary) + "\n")
+    (OUT / f"agent_learning_{name}.md").write_text("\n".join(GUARD.header() + summary) + "\n")
     plot(name, rows, ykey, ylabel, target, train_key)
 
 
@@ -259,6 +261,8 @@ def main() -> int:
     q.add_argument("--tag", default="", help="suffix for the result files")
     args = ap.parse_args()
     torch.set_num_threads(1)
+    global GUARD
+    GUARD = LoadGuard(f"agent_learning {args.check}", threads=1, enforce=False)  # learning, not speed: recorded
     return pendulum(args) if args.check == "pendulum" else pick_cube(args)
 
 

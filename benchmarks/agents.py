@@ -1,12 +1,16 @@
-"""Agent speed on this machine: SAC updates/s (state, ensemble 10 and 2; DrQ 84×84 × 2 cameras),
-the batched critic ensemble against a Python loop over 10 modules, and the replay buffer.
+"""Agent speed on this machine: SAC updates/s at the paper's settings, each fast path against the
+fp32 eager reference, the batched critic ensemble against a Python loop, DrQ, and the replay buffer.
 
-    python benchmarks/agents.py [--threads 1] [--reps 10] [--drq-reps 3]
+    python benchmarks/agents.py [--threads 1] [--reps 16] [--drq-reps 3] [--device cpu|cuda] [--force]
 
 One *update* is the paper's UTD-4 step: 4 critic steps (each with its target) on 4 slices of
-256 and 1 actor + temperature step, i.e. what one env step costs the learner at UTD 4. The
-batched-vs-loop rows run in the same process, alternating short blocks so that load from
-other processes hits both alike; medians are reported. Writes benchmarks/results/<out-name>.{md,csv} (agents by default).
+256 and 1 actor + temperature step, i.e. what one env step costs the learner at UTD 4. All the
+state rows run in one process, alternating short blocks so that any load hits them alike;
+medians are reported. Each fast path also reports how far its losses and weights drift from the
+fp32 eager reference over the same updates. The FLOPs of an update (torch's FlopCounterMode) and
+this CPU's measured GEMM rate at the critic's shapes give the floor a path could reach.
+Writes benchmarks/results/<out-name>.{md,csv} (agents by default); refuses when the machine is
+busy (see benchmarks/machine.py).
 """
 
 from __future__ import annotations
@@ -14,7 +18,6 @@ from __future__ import annotations
 import argparse
 import csv
 import os
-import platform
 import time
 from pathlib import Path
 
@@ -24,6 +27,7 @@ import numpy as np
 import torch
 
 from gcr.agents import LoopCritic, ObsSpec, ReplayBuffer, SACAgent, SACConfig
+from machine import LoadGuard, add_force_arg
 
 OUT = Path(__file__).parent / "results"
 STATE = ObsSpec(action_dim=4, proprio_dim=18, privileged_dim=10)  # pick_cube's state
@@ -100,20 +104,65 @@ def replay_numbers(reps: int = 20) -> list[tuple[str, str]]:
             ("insert one step (add, 2 cameras)", f"{np.median(add_us):.0f} µs")]
 
 
+#: the state rows: name → SACConfig changes (paper settings otherwise)
+STATE_VARIANTS = {
+    "fp32 eager, plain Adam (the reference: the old path)": dict(bf16=False, compile=False, fused_optim=False),
+    "fp32 eager, fused Adam": dict(bf16=False, compile=False),
+    "bf16 eager": dict(bf16=True, compile=False),
+    "fp32 compiled": dict(bf16=False, compile=True),
+    "bf16 compiled (the default where bf16 units exist)": dict(bf16=True, compile=True),
+}
+
+
+def drift(ref: list[dict], got: list[dict], p_ref: torch.Tensor, p: torch.Tensor) -> str:
+    """Largest relative difference of the critic / actor losses over the run, and of the weights."""
+    worst = max(abs(g[k] - r[k]) / max(1e-3, abs(r[k])) for r, g in zip(ref, got) for k in ("critic_loss", "actor_loss"))
+    return f"losses ≤ {worst:.1e}, weights {float((p - p_ref).norm() / p_ref.norm()):.1e}"
+
+
+def weights(agent: SACAgent) -> torch.Tensor:
+    return torch.cat([q.detach().flatten().float().cpu() for m in (agent.critic, agent.actor) for q in m.parameters()])
+
+
+def update_flops(agent: SACAgent, batch: dict) -> float:
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        agent.update(batch)
+    return float(counter.get_total_flops())
+
+
+def gemm_rate(device: str, dtype: torch.dtype, reps: int = 30) -> float:
+    """GFLOP/s of the critic's hidden layer, (10, 256, 256) @ (10, 256, 256), on this device."""
+    x = torch.randn(10, 256, 256, device=device, dtype=dtype)
+    w = torch.randn(10, 256, 256, device=device, dtype=dtype)
+    for _ in range(5):
+        torch.bmm(x, w)
+    ts = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        torch.bmm(x, w)
+        if device == "cuda":
+            torch.cuda.synchronize()
+        ts.append(time.perf_counter() - t0)
+    return 2 * 10 * 256**3 / np.median(ts) / 1e9
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--reps", type=int, default=10)
+    ap.add_argument("--reps", type=int, default=16)
     ap.add_argument("--drq-reps", type=int, default=3)
     ap.add_argument("--skip-drq", action="store_true")
+    ap.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     ap.add_argument("--out-name", default="agents", help="results file stem under benchmarks/results/")
-    ap.add_argument("--compare-threads", type=lambda v: [int(x) for x in v.split(",")], default=[1, 2],
-                    help="thread counts for the batched-vs-loop comparison")
+    add_force_arg(ap)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    guard = LoadGuard(args.out_name, threads=args.threads, force=args.force)
     OUT.mkdir(exist_ok=True)
+    dev = args.device
     rows = []
-    load_before = os.getloadavg()[0]
 
     def row(name, secs, note=""):
         med = float(np.median(secs))
@@ -122,48 +171,69 @@ def main() -> None:
         print(rows[-1], flush=True)
 
     state_buf = filled_buffer(STATE, 20_200)
-    agents = {"batched": SACAgent(STATE, SACConfig(), seed=0),
-              "loop": with_loop_critic(SACAgent(STATE, SACConfig(), seed=0)),
-              "batched2": SACAgent(STATE, SACConfig(num_critics=2), seed=0)}
+    agents = {k: SACAgent(STATE, SACConfig(**v), device=dev, seed=0) for k, v in STATE_VARIANTS.items()}
+    agents["fp32 eager, Python loop over 10 critic modules"] = with_loop_critic(
+        SACAgent(STATE, SACConfig(bf16=False, compile=False), device=dev, seed=0))
+    agents["CPU preset: 2 critics, batch 128, default path"] = SACAgent(
+        STATE, SACConfig(num_critics=2, batch_size=128), device=dev, seed=0)
+    # Numerics: the same 8 updates from the same weights, each path against the reference.
+    check = [state_buf.sample(1024) for _ in range(8)]
+    ref_name = next(iter(STATE_VARIANTS))
+    runs = {}
+    for name in STATE_VARIANTS:
+        a = SACAgent(STATE, SACConfig(**STATE_VARIANTS[name]), device=dev, seed=1)
+        t0 = time.time()
+        infos = [a.update(b) for b in check]
+        runs[name] = (infos, weights(a), time.time() - t0)
+    notes = {name: drift(runs[ref_name][0], infos, runs[ref_name][1], w) + (
+        f"; first update {secs:.0f} s (compiling)" if STATE_VARIANTS[name].get("compile") else "")
+        for name, (infos, w, secs) in runs.items() if name != ref_name}
     t = time_updates(agents, state_buf, args.reps)
-    row(f"state, 10 critics (batched ensemble), {args.threads} thread(s)", t["batched"])
-    row(f"state, 10 critics (Python loop over 10 modules), {args.threads} thread(s)", t["loop"], "same weights, same run")
-    row(f"state, 2 critics (batched ensemble), {args.threads} thread(s)", t["batched2"])
-    speedups = {args.threads: np.median(t["loop"]) / np.median(t["batched"])}
-    for threads in args.compare_threads:
-        if threads == args.threads:
-            continue
-        torch.set_num_threads(threads)
-        t = time_updates({k: agents[k] for k in ("batched", "loop")}, state_buf, args.reps)
-        row(f"state, 10 critics (batched ensemble), {threads} thread(s)", t["batched"])
-        row(f"state, 10 critics (Python loop over 10 modules), {threads} thread(s)", t["loop"], "same weights, same run")
-        speedups[threads] = np.median(t["loop"]) / np.median(t["batched"])
-        torch.set_num_threads(args.threads)
+    for name, secs in t.items():
+        row(f"state, 10 critics: {name}" if "preset" not in name else f"state, {name}", secs, notes.get(name, ""))
+    flops = update_flops(agents[ref_name], state_buf.sample(1024))
+    rate32, rate16 = gemm_rate(dev, torch.float32), gemm_rate(dev, torch.bfloat16)
+    drq_rows = []
     if not args.skip_drq:
         pix_buf = filled_buffer(PIXELS, 3030)
-        drq = {"fp32": SACAgent(PIXELS, SACConfig.preset("drq"), seed=0),
-               "bf16": SACAgent(PIXELS, SACConfig.preset("drq", bf16=True), seed=0)}
+        drq = {"fp32 eager": SACAgent(PIXELS, SACConfig.preset("drq", bf16=False, compile=False), device=dev, seed=0),
+               "bf16 eager + channels_last": SACAgent(PIXELS, SACConfig.preset("drq", bf16=True, compile=False),
+                                                      device=dev, seed=0),
+               "bf16 compiled (the default where bf16 units exist)": SACAgent(
+                   PIXELS, SACConfig.preset("drq", bf16=True, compile=True), device=dev, seed=0)}
         t = time_updates(drq, pix_buf, args.drq_reps, block=1)
-        row("DrQ 84×84, 2 cameras, 10 critics, fp32", t["fp32"])
-        row("DrQ 84×84, 2 cameras, 10 critics, bf16 autocast + channels_last", t["bf16"])
+        for name, secs in t.items():
+            row(f"DrQ 84×84, 2 cameras, 10 critics: {name}", secs)
+            drq_rows.append(rows[-1])
     replay = replay_numbers()
     with open(OUT / f"{args.out_name}.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    cpu = platform.processor() or platform.machine()
-    lines = [f"`python benchmarks/agents.py --threads {args.threads} --reps {args.reps} --drq-reps {args.drq_reps}"
-             f"{' --skip-drq' if args.skip_drq else ''}{'' if args.out_name == 'agents' else ' --out-name ' + args.out_name}` "
-             f"(torch {torch.__version__}, {args.threads} thread(s), {os.cpu_count()}-core {cpu} CPU shared with other jobs; "
-             f"medians). Load average (1 min) {load_before:.1f} at the start, {os.getloadavg()[0]:.1f} at the end: "
-             "other processes were running, so absolute times are pessimistic; ratios come from the same run.", "",
-             "One update = the paper's UTD-4 step (4 critic steps on slices of 256 + 1 actor/temperature step), so "
-             "updates/s is also the env steps/s a synchronous UTD-4 learner sustains.", "",
-             "| setting | ms / update | updates/s | critic steps/s | n |", "|---|---|---|---|---|"]
-    lines += [f"| {r['setting']} | {r['ms_per_update']} | {r['updates_per_s']} | {r['critic_steps_per_s']} | {r['n']} |"
+    by = {r["setting"]: r for r in rows}
+    ref_ms = by[f"state, 10 critics: {ref_name}"]["ms_per_update"]
+    best = min((r for r in rows if r["setting"].startswith("state, 10")), key=lambda r: r["ms_per_update"])
+    lines = guard.header() + [
+        f"`python benchmarks/agents.py --threads {args.threads} --reps {args.reps} --drq-reps {args.drq_reps}"
+        f"{' --skip-drq' if args.skip_drq else ''}{' --device ' + dev if dev != 'cpu' else ''}"
+        f"{'' if args.out_name == 'agents' else ' --out-name ' + args.out_name}` "
+        f"({args.threads} thread(s), device {dev}; medians of alternating blocks).", "",
+        "One update = the paper's UTD-4 step (4 critic steps on slices of 256 + 1 actor/temperature step) with "
+        "10 critics (target min over 2), 256×256 LayerNorm-tanh MLPs: updates/s is also the env steps/s a "
+        "synchronous UTD-4 learner sustains. \"drift\" is the largest relative difference from the fp32 eager "
+        "reference over the same 8 updates from the same weights.", "",
+        "| setting | ms / update | updates/s | critic steps/s | n | vs reference | drift from fp32 |",
+        "|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['setting']} | {r['ms_per_update']} | {r['updates_per_s']} | {r['critic_steps_per_s']} | {r['n']} | "
+              f"{ref_ms / r['ms_per_update']:.2f}× | {r['note']} |" if r["setting"].startswith("state") else
+              f"| {r['setting']} | {r['ms_per_update']} | {r['updates_per_s']} | {r['critic_steps_per_s']} | {r['n']} | | |"
               for r in rows]
-    lines += ["", "Batched ensemble vs a loop over 10 modules (full UTD-4 update), same run: "
-              + ", ".join(f"**{v:.2f}×** at {k} thread(s)" for k, v in speedups.items()) + " (target ≥ 1.5×).", "",
+    lines += ["", f"**The floor.** One update is {flops / 1e9:.2f} GFLOP (FlopCounterMode, forward + backward). This "
+              f"{dev.upper()} runs the critic's (10, 256, 256) batched GEMM at {rate32:.0f} GFLOP/s in fp32 and "
+              f"{rate16:.0f} in bf16 on {args.threads} thread(s), so the GEMMs alone need ≥ {flops / rate32 / 1e6:.0f} ms "
+              f"in fp32 and ≥ {flops / rate16 / 1e6:.0f} ms in bf16. The fastest path ({best['setting'].split(': ')[-1]}) "
+              f"takes {best['ms_per_update']} ms: the rest is elementwise work (LayerNorm, tanh, Adam, the soft target "
+              "update) over activations larger than the L2 cache.", "",
               "## Replay buffer", "", "| | |", "|---|---|"] + [f"| {k} | {v} |" for k, v in replay]
     (OUT / f"{args.out_name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -18,6 +18,7 @@ import numpy as np
 
 import gcr.envs as E
 from gcr.envs.pick_cube import ACTION_SCALE
+from machine import LoadGuard, add_force_arg
 
 OUT = Path(__file__).parent / "results"
 CONFIGS = {
@@ -106,7 +107,9 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--image-size", type=int, default=84)
+    add_force_arg(ap)
     args = ap.parse_args()
+    guard = LoadGuard("env_speed", threads=1, force=args.force)
     OUT.mkdir(exist_ok=True)
     rows = []
     for task in args.tasks.split(","):
@@ -144,7 +147,7 @@ def main() -> None:
             return f"{v:.1f}x"
         return f"{v:.1f}"
 
-    lines = [f"Steps/s at {args.image_size}x{args.image_size}, 2 CPU cores, `python benchmarks/env_speed.py`.", "",
+    lines = guard.header() + [f"Steps/s at {args.image_size}x{args.image_size}, `python benchmarks/env_speed.py`.", "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     lines += ["| " + " | ".join(fmt(c, r[c]) for c in cols) + " |" for r in rows]
     (OUT / "env_speed.md").write_text("\n".join(lines) + "\n")

@@ -20,6 +20,7 @@ import numpy as np
 from gcr.data.collect import CollectConfig, rollout
 from gcr.envs import EnvConfig, make
 from gcr.envs.experts import PLANS, ScriptedPolicy
+from machine import LoadGuard
 
 OUT = Path(__file__).parent / "results"
 
@@ -32,6 +33,7 @@ def main() -> None:
     ap.add_argument("--embodiment", default="panda")
     ap.add_argument("--tag", default="")
     args = ap.parse_args()
+    guard = LoadGuard("expert_success", threads=1, enforce=False)  # success rates do not depend on load
     OUT.mkdir(exist_ok=True)
     rows = []
     for task in args.tasks.split(","):
@@ -63,7 +65,7 @@ def main() -> None:
     cmd = f"python benchmarks/expert_success.py --seeds {args.seeds}" + (f" --tasks {args.tasks}" if args.tasks != ",".join(PLANS) else "")
     lines += ["", f"`{cmd}` (seeds 1000+, physics only). A demo counts as held when the task is still done at its "
               "last step, 10 steps after its first success."]
-    (OUT / f"expert_success{tag}.md").write_text("\n".join(lines) + "\n")
+    (OUT / f"expert_success{tag}.md").write_text("\n".join(guard.header() + lines) + "\n")
     print("\n".join(lines))
 
 

@@ -38,6 +38,7 @@ from gcr.reward.model import RewardModelConfig, load_reward_model
 from gcr.reward.negatives import NegativeBuffer
 from gcr.reward.sampling import load_videos
 from gcr.reward.train import LR_SCRATCH, RewardTrainConfig, make_trainer
+from machine import LoadGuard
 
 OUT = Path(__file__).parent / "results"
 VARIANTS = {"VIP only": "none", "GCR (SC)": "sc", "GCR (IC)": "ic", "R2R": "r2r", "GAIL": "gail", "VICE": "vice",
@@ -110,6 +111,8 @@ def main() -> None:
     ap.add_argument("--data-dir", type=Path, default=Path("outputs/reward_quality"))
     ap.add_argument("--tag", default="", help="suffix for the result files (reward_quality<tag>.md)")
     args = ap.parse_args()
+    # Quality, not speed: the load is recorded (train steps/s moves with it), never refused.
+    guard = LoadGuard("reward_quality", threads=args.threads, enforce=False)
     chosen = args.variants.split(",")
     OUT.mkdir(exist_ok=True)
     args.data_dir.mkdir(parents=True, exist_ok=True)
@@ -185,7 +188,7 @@ def main() -> None:
                          f"{get('spearman').mean():.3f} ± {get('spearman').std():.3f} | {get('phi_success').mean():.3f} | "
                          f"{get('phi_near_miss').mean():.3f} | {get('return_success').mean():.2f} / "
                          f"{get('return_near_miss').mean():.2f} | {get('train_steps_per_s').mean():.2f} |")
-    (OUT / f"reward_quality{args.tag}.md").write_text("\n".join(lines) + "\n")
+    (OUT / f"reward_quality{args.tag}.md").write_text("\n".join(guard.header() + lines) + "\n")
     print("\n".join(lines))
     from matplotlib.figure import Figure
 

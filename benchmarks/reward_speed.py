@@ -19,6 +19,7 @@ import torch
 
 from gcr.reward.encoders import bf16_autocast, build_encoder, channels_last
 from gcr.reward.losses import GCRLossConfig, gcr_loss
+from machine import LoadGuard, add_force_arg
 
 OUT = Path(__file__).parent / "results"
 SIZES = {"small_conv": 84, "resnet18": 84, "resnet34": 224, "resnet50": 224, "clip_rn50": 224}
@@ -71,7 +72,9 @@ def main() -> None:
     ap.add_argument("--latency-only", default="", help="encoders to time for inference only")
     ap.add_argument("--bf16-encoders", default="small_conv",
                     help="encoders whose training is also timed with bf16 autocast (slow without bf16 hardware)")
+    add_force_arg(ap)
     args = ap.parse_args()
+    guard = LoadGuard("reward_speed", threads=args.threads, force=args.force)
     torch.set_num_threads(args.threads)
     OUT.mkdir(exist_ok=True)
     cmd = f"--threads {args.threads} --encoders {args.encoders}"
@@ -104,9 +107,8 @@ def main() -> None:
         rows.append({"encoder": name, "input": size, "params_m": sum(p.numel() for p in enc.parameters()) / 1e6,
                      "latency_ms_1thread": lat, "train_steps_per_s_fp32": tr.split(" | ")[0],
                      "train_steps_per_s_bf16": tr.split(" | ")[1]})
-    lines += ["", "Target: small encoder inference ≤ 5 ms/frame. Load while measured: `uptime` "
-              f"{' '.join(open('/proc/loadavg').read().split()[:3])}."]
-    (OUT / "reward_speed.md").write_text("\n".join(lines) + "\n")
+    lines += ["", "Target: small encoder inference ≤ 5 ms/frame."]
+    (OUT / "reward_speed.md").write_text("\n".join(guard.header() + lines) + "\n")
     import csv
 
     with open(OUT / "reward_speed.csv", "w", newline="") as f:

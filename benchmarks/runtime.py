@@ -23,7 +23,6 @@ import csv
 import json
 import math
 import os
-import platform
 import shutil
 import statistics
 import sys
@@ -31,6 +30,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from machine import LoadGuard, add_force_arg
 
 ROOT = Path(__file__).resolve().parent
 RESULTS = ROOT / "results"
@@ -85,12 +86,19 @@ def main(argv=None) -> int:
     ap.add_argument("--warmup-s", type=float, default=60.0, help="full-run rows before this are not counted")
     ap.add_argument("--work", type=Path, default=Path("/tmp/gcr_bench_runtime"))
     ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--out-name", default="runtime", help="results file stem (default runtime)")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=JSON",
+                    help="config overrides, e.g. sac.num_critics=10 sac.batch_size=256 (the paper's agent)")
+    ap.add_argument("--paper", action="store_true", help="the paper's preset (GPU: DrQ-size settings) instead of the CPU one")
+    add_force_arg(ap)
     args = ap.parse_args(argv)
+    # The whole run uses every core: it needs a quiet machine.
+    guard = LoadGuard(args.out_name, threads=os.cpu_count() or 2, force=args.force)
 
     from gcr.experiments.train import TrainConfig
     from gcr.runtime.run import TrainingRun, create_run
 
-    size = 48
+    size = 84 if args.paper else 48  # the paper's cameras; the CPU preset's
     args.work.mkdir(parents=True, exist_ok=True)
     demos = args.demos or collect_demos(args.work / "demos.hdf5", size)
     print(f"raw env rate ({args.raw_seconds:g} s) ...", flush=True)
@@ -99,10 +107,14 @@ def main(argv=None) -> int:
 
     run_dir = args.work / "run"
     shutil.rmtree(run_dir, ignore_errors=True)
-    cfg = TrainConfig.preset("pick_cube", cpu=True, reward="gcr", agent="rlpd", demos=str(demos), videos=(str(demos),),
-                             budget={"env_steps": None, "minutes": args.minutes},
+    cfg = TrainConfig.preset("pick_cube", cpu=not args.paper, reward="gcr", agent="rlpd", demos=str(demos),
+                             videos=(str(demos),), budget={"env_steps": None, "minutes": args.minutes},
                              reward_model={"pretrain_steps": 50}, learner={"num_demos": 5},
                              runtime={"log_every_s": 5.0})
+    cfg.env.image_size = size
+    from gcr.runtime.cli import _overrides
+
+    cfg.update(**_overrides(args.set))
     create_run(run_dir, cfg)
     print(f"full run ({args.minutes:g} min, five processes) in {run_dir} ...", flush=True)
     TrainingRun(run_dir, progress=False).run()
@@ -137,23 +149,27 @@ def main(argv=None) -> int:
         "phi_labelled_frac": med("phi_labelled_frac"), "rows": len(rows), "minutes": args.minutes,
     }
     args.out.mkdir(parents=True, exist_ok=True)
-    with open(args.out / "runtime.csv", "w", newline="") as f:
+    with open(args.out / f"{args.out_name}.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["metric", "value"])
         for k, v in result.items():
             w.writerow([k, f"{v:.4g}" if isinstance(v, float) else v])
-    load = os.getloadavg()
     ok = "meets" if result["ratio"] >= 0.7 else "misses"
+    sac = cfg.sac_config()
     md = [
         "# Runtime: actor rate in the full five-process run vs the raw environment",
         "",
         f"`python benchmarks/runtime.py {' '.join(argv if argv is not None else sys.argv[1:])}`".replace(" `", "`"),
         "",
-        f"Machine: {os.cpu_count()} CPU cores ({platform.machine()}), shared with other jobs (load average at the end "
-        f"{load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}); torch threads 1 per role; background roles niced "
-        f"({', '.join(f'{k} +{v}' for k, v in cfg.runtime.nice.items() if v)}).",
-        f"Run: pick_cube, GCR + state RLPD, CPU preset (front camera 48x48, 2 critics, batch 128, UTD 4), "
+        *guard.header(),
+        f"Torch threads 1 per role; background roles niced ({', '.join(f'{k} +{v}' for k, v in cfg.runtime.nice.items() if v)}).",
+        f"Run: pick_cube, GCR + state RLPD, {'paper' if args.paper else 'CPU'} preset (front camera {size}x{size}, "
+        f"{sac.num_critics} critics, batch {sac.batch_size}, UTD {sac.utd}, bf16 {sac.bf16}, compile {sac.compile}"
+        f"{', overrides ' + ' '.join(args.set) if args.set else ''}), "
         f"{args.minutes:g} min; rows after the first {args.warmup_s:g} s (start-up, pre-training) counted.",
+        f"The learner keeps up when env steps per update stays near 1 at UTD 4: here "
+        f"{actor / result['learner_updates_per_s'] if result['learner_updates_per_s'] else float('nan'):.2f} "
+        "(actor steps/s ÷ learner updates/s).",
         "",
         "| measurement | value |",
         "|---|---|",
@@ -178,7 +194,7 @@ def main(argv=None) -> int:
         "engineers' jobs, so absolute numbers move with the machine's load; the ratio is what the benchmark checks.",
         "",
     ]
-    (args.out / "runtime.md").write_text("\n".join(md))
+    (args.out / f"{args.out_name}.md").write_text("\n".join(md))
     print("\n".join(md))
     return 0
 

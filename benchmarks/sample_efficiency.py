@@ -24,13 +24,14 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import os
 import shutil
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+from machine import LoadGuard
 
 ROOT = Path(__file__).resolve().parent
 RESULTS = ROOT / "results"
@@ -133,6 +134,7 @@ def main(argv=None) -> int:
     ap.add_argument("--work", type=Path, default=Path("/tmp/gcr_bench_sample_efficiency"))
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args(argv)
+    guard = LoadGuard("sample_efficiency", threads=2, enforce=False)  # lock-step: results do not depend on load
     args.work.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     data = args.work / "pick_cube_5demos.hdf5"
@@ -231,7 +233,7 @@ def main(argv=None) -> int:
                       f"{t['final_success'][j]:.2f} | {t['final_eval'][j]:.2f} |")
     md += ["", "Curves: `sample_efficiency.png`; per-bin numbers: `sample_efficiency.csv`; run folders (config, "
            f"metrics, episodes, reports) under `{args.work}`.", ""]
-    (args.out / "sample_efficiency.md").write_text("\n".join(md))
+    (args.out / "sample_efficiency.md").write_text("\n".join(md[:1] + [""] + guard.header() + md[1:]))
     print("\n".join(md))
     return 0
 

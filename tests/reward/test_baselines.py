@@ -88,6 +88,14 @@ def test_labels_per_method_follow_their_formulas():
     assert np.allclose(curve, f, atol=1e-5)
 
 
+def _agent_frames(videos) -> AgentFrameBuffer:
+    """The failed toy videos as the agent's frames (offline, as the reward-quality benchmark does)."""
+    agent = AgentFrameBuffer(2000, (32, 32, 3))
+    for v in videos:
+        agent.add_episode(v.frames)
+    return agent
+
+
 def _trainer(method, videos, agent, tmp_path, steps=80, **baseline):
     cfg = RewardTrainConfig(model=SMALL, method=method, steps=steps, log_every=20, checkpoint_every=10_000)
     cfg.baseline = dataclasses.replace(cfg.baseline, batch_size=8, **baseline)
@@ -97,9 +105,7 @@ def _trainer(method, videos, agent, tmp_path, steps=80, **baseline):
 @pytest.mark.parametrize("method", ["r2r", "gail", "vice", "airl"])
 def test_each_baseline_learns_to_tell_toy_successes_from_near_misses(method, tmp_path, toy_videos):
     good, bad = toy_videos
-    agent = AgentFrameBuffer(2000, (32, 32, 3))
-    for v in bad:
-        agent.add_episode(v.frames)
+    agent = _agent_frames(bad)
     t = _trainer(method, good + bad, agent, tmp_path)
     t.train(progress=False)
     ok = [t.model.score_curve(v.frames)[-1] for v in good]
@@ -116,9 +122,7 @@ def test_each_baseline_learns_to_tell_toy_successes_from_near_misses(method, tmp
 
 def test_resume_continues_exactly(tmp_path, toy_videos):
     good, bad = toy_videos
-    agent = AgentFrameBuffer(2000, (32, 32, 3))
-    for v in bad:
-        agent.add_episode(v.frames)
+    agent = _agent_frames(bad)
     a = _trainer("r2r", good + bad, agent, tmp_path, steps=6)
     for _ in range(3):
         a.step()
@@ -150,9 +154,7 @@ def test_a_frozen_encoder_trains_the_heads_only(tmp_path, toy_videos):
     from gcr.reward.encoders import build_encoder
 
     good, bad = toy_videos
-    agent = AgentFrameBuffer(2000, (32, 32, 3))
-    for v in bad:
-        agent.add_episode(v.frames)
+    agent = _agent_frames(bad)
     torch.manual_seed(0)
     enc = build_encoder("small_conv", 16, 32)
     cfg = RewardTrainConfig(model=SMALL, method="gail", steps=5)
@@ -198,9 +200,7 @@ def test_bad_input_gets_clear_errors(tmp_path, toy_videos):
 
 def test_a_nan_loss_stops_offline_training_and_keeps_the_last_checkpoint(tmp_path, toy_videos):
     good, bad = toy_videos
-    agent = AgentFrameBuffer(2000, (32, 32, 3))
-    for v in bad:
-        agent.add_episode(v.frames)
+    agent = _agent_frames(bad)
     t = _trainer("gail", good + bad, agent, tmp_path, steps=4)
     t.cfg.checkpoint_every = 2
     calls = {"n": 0}
