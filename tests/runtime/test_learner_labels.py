@@ -44,6 +44,7 @@ def _learner(capacity=8, **section):
     lr.labels = LabelTable(capacity, (4, 4, 3))
     lr.demo_labels, lr.buffer, lr.frames_tx = None, FakeBuffer(), FakeSender()
     lr.versions, lr.phi_discarded, lr.phi_requests, lr.phi_answers, lr.phi_latency_ms = [], 0, 0, 0, []
+    lr.phi_rejected = 0
     lr.used_lag, lr.phi_waits = [], 0
     for fid in range(capacity + 2):  # ids 0, 1 were overwritten by 8, 9
         lr.labels.new_frame(fid, np.full((4, 4, 3), fid, np.uint8))
@@ -58,6 +59,12 @@ def _answer(lr, ids, version, phi=0.5):
 
 def test_new_frames_first_newest_first_then_oldest_labels():
     lr = _learner()
+    lr.request_phi()
+    lr.request_phi()
+    # Before the predictor's first answer (it waits for a reward checkpoint) one request at a time,
+    # not hundreds piling up in the outbox.
+    assert [b["ids"].tolist() for b in lr.frames_tx.sent] == [[7, 8, 9]]
+    _answer(lr, [7, 8, 9], version=10)
     lr.request_phi()
     asked = [b["ids"].tolist() for b in lr.frames_tx.sent]
     assert asked == [[7, 8, 9], [4, 5, 6], [2, 3]]  # live frames only, newest first, in id order per request

@@ -93,7 +93,8 @@ def summarize(run_dir: str | os.PathLike) -> dict:
     out["episodes"] = len(train)
     for key in ("updates", "updates_per_s", "actor_steps_per_s", "phi_lag_mean", "phi_lag_max", "phi_used_lag_mean",
                 "phi_labelled_frac", "reward_step", "reward_loss", "negatives", "predictor_ms_per_frame",
-                "reward_ckpt_age_s", "actor_dropped", "rx_lost_by_sender", "rx_duplicates", "phi_discarded"):
+                "reward_ckpt_age_s", "actor_dropped", "rx_lost_by_sender", "rx_duplicates", "phi_discarded",
+                "reward_disc_loss", "reward_rank_loss", "agent_frames"):
         out[key] = _last(metrics, key)
     if metrics:
         for key in ("actor_steps_per_s", "updates_per_s", "phi_lag_mean", "reward_ckpt_age_s"):
@@ -218,6 +219,8 @@ def write_report(run_dir: str | os.PathLike) -> Path:
         "phi_lag_max_overall": "Φ label lag, max (checkpoints)", "phi_used_lag_mean": "Φ lag of labels used in updates",
         "phi_discarded": "Φ labels discarded as too stale", "reward_step": "reward-model steps",
         "reward_loss": "reward loss (EMA)", "negatives": "negative-buffer frames",
+        "reward_disc_loss": "baseline discriminator loss (EMA)", "reward_rank_loss": "Rank2Reward ranking loss (EMA)",
+        "agent_frames": "agent frames held for the discriminator",
         "predictor_ms_per_frame": "reward predictor ms/frame", "reward_ckpt_age_s_median": "reward checkpoint age at labelling, s",
         "actor_dropped": "transitions dropped by the actor's outbox", "rx_lost_by_sender": "transitions reported lost",
         "rx_duplicates": "duplicate deliveries dropped", "restarts": "role restarts",

@@ -70,7 +70,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
     out = args.out or Path(args.checkpoint).parent / "inspect"
     result = inspect_checkpoint(args.checkpoint, args.data, out, camera=args.camera)
-    print(summary_markdown(result, str(args.checkpoint)))
+    print(summary_markdown(result, str(args.checkpoint), result.get("score_name", "Φ")))
     print(f"plots: {Path(out) / 'phi_curves.png'}, {Path(out) / 'embedding.png'}")
     return 0
 

@@ -125,13 +125,14 @@ def plot_embedding(model, episodes: list[dict], path: Path, max_frames: int = 40
     fig.savefig(path)
 
 
-def summary_markdown(result: dict, checkpoint: str) -> str:
+def summary_markdown(result: dict, checkpoint: str, what: str = "Φ") -> str:
+    """``what``: the score's name, Φ for GCR / VIP, "reward" for a baseline's per-step reward."""
     rows = [
         ("checkpoint", checkpoint),
-        ("ROC AUC, final Φ: success vs failed", f"{result['auc_success_vs_failed']:.3f}"),
-        ("ROC AUC, final Φ: success vs near-miss", f"{result['auc_success_vs_near_miss']:.3f}"),
-        ("Spearman(Φ, time) on successes", f"{result['spearman_success']:.3f}"),
-    ] + [(f"mean final Φ, {k}", f"{v:.3f}") for k, v in result["final_phi"].items()]
+        (f"ROC AUC, final {what}: success vs failed", f"{result['auc_success_vs_failed']:.3f}"),
+        (f"ROC AUC, final {what}: success vs near-miss", f"{result['auc_success_vs_near_miss']:.3f}"),
+        (f"Spearman({what}, time) on successes", f"{result['spearman_success']:.3f}"),
+    ] + [(f"mean final {what}, {k}", f"{v:.3f}") for k, v in result["final_phi"].items()]
     return "\n".join(["| metric | value |", "|---|---|"] + [f"| {a} | {b} |" for a, b in rows]) + "\n"
 
 
@@ -161,5 +162,7 @@ def inspect_checkpoint(checkpoint, data, out_dir, camera: str = "front") -> dict
     result = evaluate(model, episodes)
     plot_curves(result, episodes, out / "phi_curves.png", model)
     plot_embedding(model, episodes, out / "embedding.png")
-    (out / "summary.md").write_text(summary_markdown(result, str(checkpoint)))
+    what = "Φ" if getattr(model, "baseline", None) is None else f"{model.baseline.method} reward"
+    (out / "summary.md").write_text(summary_markdown(result, str(checkpoint), what))
+    result["score_name"] = what
     return result

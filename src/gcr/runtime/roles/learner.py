@@ -327,6 +327,8 @@ class Learner(RoleBase):
             expired = (table.inflight > 0) & (now - table.inflight > self.lcfg.phi_request_timeout_s)
             table.inflight[expired] = 0.0
             room -= int((table.inflight > 0).sum())
+        if not self.versions and room < self.lcfg.phi_inflight:
+            return  # no answer yet (the predictor waits for its first checkpoint): one request at a time
         latest = self.versions[-1] if self.versions else None
         batch = self.lcfg.phi_batch
         while room >= min(batch, 16):
@@ -357,6 +359,8 @@ class Learner(RoleBase):
             table.inflight[ids % table.capacity] = now
             room -= len(ids)
             self.phi_requests += 1
+            if not self.versions:
+                return
 
     def phi_stats(self) -> dict:
         t = self.labels
@@ -364,7 +368,8 @@ class Learner(RoleBase):
         labelled = alive & (t.version >= 0)
         out = {"phi_frames": int(alive.sum()), "phi_labelled_frac": float(labelled.sum() / max(1, alive.sum())),
                "phi_version": self.versions[-1] if self.versions else -1, "phi_discarded": self.phi_discarded,
-               "phi_requests": self.phi_requests, "phi_answers": self.phi_answers, "phi_waits": self.phi_waits}
+               "phi_requests": self.phi_requests, "phi_answers": self.phi_answers, "phi_waits": self.phi_waits,
+               "phi_rejected": getattr(self, "phi_rejected", 0)}
         if labelled.any():
             phis = t.phi[labelled]
             lag = self._lag(t.version[labelled])
