@@ -127,12 +127,13 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
             if p.exists():
                 raise GcrError(f"{p} exists from an earlier quickstart; pass --overwrite to start over, or continue "
                                f"that run with `gcr train --resume {run_dir}`")
-    # Rough costs on a busy 2-core CPU: ~8 env steps/s with one camera, ~0.4 s per reward step,
-    # ~6 env steps/s in the full five-process run.
-    collect_s = 20 + (45 * (n_exp + n_miss) + 100 * n_rand) / 8
-    pretrain_s = 10 + 0.4 * args.pretrain_steps
-    train_s = min(args.env_steps / 6 + 40, 60 * args.minutes + 40)
-    eval_s = 10 + args.eval_episodes * 100 / 8
+    # Rough costs on a shared 2-core CPU (measured 3.9 min in all at load 3.5): ~10 env steps/s with
+    # one camera, ~0.25 s per reward step, ~15 env steps/s in the full five-process run after ~60 s
+    # of start-up (the learner compiles its losses on its first update).
+    collect_s = 20 + (45 * (n_exp + n_miss) + 100 * n_rand) / 10
+    pretrain_s = 10 + 0.25 * args.pretrain_steps
+    train_s = min(args.env_steps / 15 + 60, 60 * args.minutes + 60)
+    eval_s = 10 + args.eval_episodes * 100 / 10
     total = (collect_s + pretrain_s + train_s + eval_s) / 60
     print(f"gcr quickstart: (1) collect {n_exp} scripted expert demos, {n_miss} near-miss and {n_rand} random failures "
           f"of pick_cube ({size}x{size} front camera) into {demos}, with mp4s; (2) pre-train the GCR reward model for "
