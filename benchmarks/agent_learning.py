@@ -147,7 +147,8 @@ def pendulum(args) -> int:
     summary = [f"# Pendulum-v1, state SAC", "", f"`{cmd}`", "",
                f"Settings: {cfg.num_critics} critics (subsample {cfg.critic_subsample}), UTD {cfg.utd}, batch {cfg.batch_size}, "
                f"{cfg.random_steps} random steps, discount {cfg.discount}, lr 3e-4, tau {cfg.tau}, initial temperature "
-               f"{cfg.init_temperature}, target entropy -|A|/2; torch threads 1, shared 2-core CPU, seed {args.seed}.", "",
+               f"{cfg.init_temperature}, target entropy -|A|/2; torch threads 1, shared 2-core CPU, seed {args.seed}; "
+               f"learner path: bf16 matmuls {agent.bf16}, compiled losses {agent._critic_fn.enabled}.", "",
                verdict, "", *_table(rows, list(rows[0])), "", f"Curve: `agent_learning_pendulum{args.tag}.png`."]
     _write("pendulum" + args.tag, rows, summary, "eval_return_mean", "mean eval return (10 episodes)", -300,
            "train_return")

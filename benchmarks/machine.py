@@ -103,9 +103,13 @@ class LoadGuard:
                      "Run it alone, or pass --force to write them marked as loaded.")
         s = self.start
         lines = []
-        if self.loaded:
+        if self.loaded and self.enforce:
             lines.append(f"**Measured under load (forced with --force): other jobs reached a load of "
                          f"{self.max_other:.2f} with {self.free} core(s) free; timings are pessimistic.**")
+            lines.append("")
+        elif self.loaded:
+            lines.append(f"Other jobs ran alongside (load up to {self.max_other:.2f} with {self.free} core(s) free): "
+                         "the results do not depend on speed, but wall-clock and rate columns are pessimistic.")
             lines.append("")
         gpu = f", GPU {s['cuda']}" if s["cuda"] else ""
         lines.append(f"Machine: {s['cores']} cores, {s['cpu']} (bf16 units: {s['bf16_units']}){gpu}; torch {s['torch']}, "

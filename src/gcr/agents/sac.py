@@ -278,6 +278,8 @@ class SACAgent:
         noise, members = self._noise(len(b["reward"])), self._target_members()
         loss, q_mean, target_mean, features = self._critic_fn(b["obs"], obs_shift, b["action"], b["reward"],
                                                               b["discount"], b["next_obs"], nxt_shift, noise, members)
+        if self.device.type == "cuda":  # CUDA-graph outputs are reused by the next replay: keep copies
+            q_mean, target_mean, features = q_mean.clone(), target_mean.clone(), features.clone()
         if not torch.isfinite(loss):
             self._skip("the critic loss is NaN/inf")
             return None
