@@ -206,6 +206,7 @@ def main() -> None:
             row(f"DrQ 84×84, 2 cameras, 10 critics: {name}", secs)
             drq_rows.append(rows[-1])
     replay = replay_numbers()
+    header = guard.header()  # exits here, before any file is written, if other jobs loaded the machine
     with open(OUT / f"{args.out_name}.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
@@ -213,7 +214,7 @@ def main() -> None:
     by = {r["setting"]: r for r in rows}
     ref_ms = by[f"state, 10 critics: {ref_name}"]["ms_per_update"]
     best = min((r for r in rows if r["setting"].startswith("state, 10")), key=lambda r: r["ms_per_update"])
-    lines = guard.header() + [
+    lines = header + [
         f"`python benchmarks/agents.py --threads {args.threads} --reps {args.reps} --drq-reps {args.drq_reps}"
         f"{' --skip-drq' if args.skip_drq else ''}{' --device ' + dev if dev != 'cpu' else ''}"
         f"{'' if args.out_name == 'agents' else ' --out-name ' + args.out_name}` "

@@ -131,6 +131,7 @@ def main() -> None:
         row["render fast / stock"] = row["render ms/camera, stock"] / max(row["render ms/camera, fast"], 1e-3)
         rows.append(row)
         print(row, flush=True)
+    header = guard.header()  # exits here, before any file is written, if other jobs loaded the machine
     geometry_sheet(args.image_size)
     cols = list(rows[0])
     with open(OUT / "env_speed.csv", "w", newline="") as f:
@@ -147,7 +148,7 @@ def main() -> None:
             return f"{v:.1f}x"
         return f"{v:.1f}"
 
-    lines = guard.header() + [f"Steps/s at {args.image_size}x{args.image_size}, `python benchmarks/env_speed.py`.", "",
+    lines = header + [f"Steps/s at {args.image_size}x{args.image_size}, `python benchmarks/env_speed.py`.", "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     lines += ["| " + " | ".join(fmt(c, r[c]) for c in cols) + " |" for r in rows]
     (OUT / "env_speed.md").write_text("\n".join(lines) + "\n")

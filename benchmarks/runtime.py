@@ -22,7 +22,6 @@ import argparse
 import csv
 import json
 import math
-import os
 import shutil
 import statistics
 import sys
@@ -92,8 +91,9 @@ def main(argv=None) -> int:
     ap.add_argument("--paper", action="store_true", help="the paper's preset (GPU: DrQ-size settings) instead of the CPU one")
     add_force_arg(ap)
     args = ap.parse_args(argv)
-    # The whole run uses every core: it needs a quiet machine.
-    guard = LoadGuard(args.out_name, threads=os.cpu_count() or 2, force=args.force)
+    # The whole run uses every core: it needs a quiet machine. Its own load is up to the five roles
+    # plus this process (the raw env measurement), all runnable at once at times.
+    guard = LoadGuard(args.out_name, threads=6, force=args.force)
 
     from gcr.experiments.train import TrainConfig
     from gcr.runtime.run import TrainingRun, create_run
@@ -149,6 +149,7 @@ def main(argv=None) -> int:
         "phi_labelled_frac": med("phi_labelled_frac"), "rows": len(rows), "minutes": args.minutes,
     }
     args.out.mkdir(parents=True, exist_ok=True)
+    header = guard.header()  # exits here, before any file is written, if other jobs loaded the machine
     with open(args.out / f"{args.out_name}.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["metric", "value"])
@@ -161,7 +162,7 @@ def main(argv=None) -> int:
         "",
         f"`python benchmarks/runtime.py {' '.join(argv if argv is not None else sys.argv[1:])}`".replace(" `", "`"),
         "",
-        *guard.header(),
+        *header,
         f"Torch threads 1 per role; background roles niced ({', '.join(f'{k} +{v}' for k, v in cfg.runtime.nice.items() if v)}).",
         f"Run: pick_cube, GCR + state RLPD, {'paper' if args.paper else 'CPU'} preset (front camera {size}x{size}, "
         f"{sac.num_critics} critics, batch {sac.batch_size}, UTD {sac.utd}, bf16 {sac.bf16}, compile {sac.compile}"

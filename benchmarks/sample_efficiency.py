@@ -208,7 +208,7 @@ def main(argv=None) -> int:
                             f"{t['return_mean'][i]:.2f}", len(args.seeds)])
     cmd = "python benchmarks/sample_efficiency.py " + " ".join(argv if argv is not None else sys.argv[1:])
     md = [f"# Sample efficiency on pick_cube: GCR + RLPD vs sparse + RLPD", "", f"`{cmd.strip()}`", "",
-          f"Setting: state-based RLPD (CPU preset: 2 critics, batch 128, UTD 4, 500 random steps), {args.demos} "
+          f"Setting: state-based RLPD (the CPU preset at the time of the run: see each run's config.json), {args.demos} "
           f"scripted expert demos ({args.image_size}x{args.image_size} front camera; also GCR's passive videos), "
           f"{args.near_misses} near-misses seeding GCR's negatives, GCR pre-trained {args.pretrain_steps} steps once "
           f"and fine-tuned online; episodes of {args.episode_length or 100} steps; budget {args.env_steps:,} env steps "

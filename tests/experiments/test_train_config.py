@@ -11,7 +11,7 @@ def test_paper_and_cpu_presets():
     assert paper.env.image_size == 84 and paper.sac_config().num_critics == 10 and paper.sac_config().utd == 4
     assert paper.sac_config().discount == 0.96 and paper.reward_model.negative_capacity == 20_000
     cpu = TrainConfig.preset("pick_cube", cpu=True)
-    assert cpu.env.image_size == 48 and cpu.sac_config().num_critics == 2
+    assert cpu.env.image_size == 48 and cpu.sac_config().num_critics == 10 and cpu.sac_config().batch_size == 128
     assert all(n == 1 for n in cpu.runtime.threads.values()) and set(cpu.runtime.threads) == set(ROLES)
     assert cpu.runtime.nice["actor"] == 0 and min(cpu.runtime.nice[r] for r in ROLES if r.startswith("reward")) > 0
 

@@ -15,7 +15,7 @@ its folder alone. Sections:
 * :class:`LearnerSection`, :class:`ActorSection`, :class:`GoalSection`, :class:`RuntimeSection`.
 
 Presets: :meth:`TrainConfig.preset` (task settings from the paper: episode length and image
-size) and ``cpu=True`` (two cores: small images, 2 critics, a smaller buffer, one torch thread
+size) and ``cpu=True`` (two cores: small images, the paper's 10 critics at half its batch, a smaller buffer, one torch thread
 per role, background roles niced so the actor keeps the env's rate).
 """
 
@@ -402,7 +402,10 @@ class TrainConfig:
         if cpu:
             cfg.env.image_size = 48
             cfg.budget.env_steps = 20 * spec.episode_length * 10  # 200 episodes
-            cfg.sac = {"num_critics": 2, "critic_subsample": 2, "batch_size": 128, "buffer_capacity": 30_000,
+            # Measured in the full five-process run on two cores (benchmarks/results/runtime*.md): with
+            # the fast learner path, 10 critics at batch 128 keep up with the actor (1.08 env steps per
+            # UTD-4 update); the paper's batch 256 does not (1.59), and 2 critics left it half idle (0.47).
+            cfg.sac = {"num_critics": 10, "critic_subsample": 2, "batch_size": 128, "buffer_capacity": 30_000,
                        "random_steps": 500}
             cfg.reward_model.pretrain_steps = 300
             cfg.reward_model.publish_every = 50

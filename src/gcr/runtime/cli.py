@@ -256,7 +256,7 @@ def add_runtime_commands(sub) -> None:
     p.add_argument("--seed", type=int, default=0)
     g = p.add_mutually_exclusive_group()
     g.add_argument("--cpu", dest="cpu", action="store_true", default=None,
-                   help="the two-core CPU preset (default when there is no CUDA): 48x48 images, 2 critics, ...")
+                   help="the two-core CPU preset (default when there is no CUDA): 48x48 images, 10 critics at batch 128, ...")
     g.add_argument("--paper", dest="cpu", action="store_false", help="the paper's settings (GPU)")
     p.add_argument("--env-steps", type=int, help="budget in env steps (default: the preset's)")
     p.add_argument("--minutes", type=float, help="budget in wall minutes (with --env-steps: whichever comes first)")
