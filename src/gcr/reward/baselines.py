@@ -148,9 +148,10 @@ class BaselineRewardModel(nn.Module):
         else:
             self.disc_head = _head(dim, hidden)
         if baseline.method == "r2r":
-            self.rank_encoder = rank_encoder if rank_encoder is not None else copy.deepcopy(self.encoder)
-            if encoder is None:  # from scratch: its own initialisation, not a copy of the discriminator's
-                self.rank_encoder = build_encoder(config.encoder, config.embed_dim, config.image_size)
+            if rank_encoder is None:  # a loaded backbone is copied; from scratch, its own initialisation
+                rank_encoder = copy.deepcopy(encoder) if encoder is not None else build_encoder(
+                    config.encoder, config.embed_dim, config.image_size)
+            self.rank_encoder = rank_encoder
             self.rank_head = _head(dim, hidden)
         if baseline.freeze_encoder:
             for enc in self._encoders():

@@ -40,11 +40,6 @@ class ShapingConfig:
         return VARIANTS[self.variant]
 
 
-def label_dim(config: ShapingConfig) -> int:
-    """Label channels per frame the variant composes: 2 (g, h) for ``airl``, else 1."""
-    return 2 if config.variant == "airl" else 1
-
-
 def shaped_reward(reward, phi, phi_next, config: ShapingConfig = ShapingConfig()):
     """Batched R' for NumPy arrays or torch tensors (Φ ∈ [0, 1] for GCR; any real for the baselines).
 
