@@ -251,7 +251,7 @@ class TrainConfig:
     @property
     def label_dim(self) -> int:
         """Reward-label channels per frame: 2 for AIRL's (g, h), else 1 (Φ or a baseline's r)."""
-        return 2 if self.reward == "airl" else 1
+        return 2 if self.reward_settings[1] == "airl" else 1
 
     @property
     def roles(self) -> tuple[str, ...]:

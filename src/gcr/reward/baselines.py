@@ -41,7 +41,7 @@ from torch import nn
 
 from gcr import __version__
 from gcr.errors import GcrError
-from gcr.reward.model import RewardModelConfig, frames_fit
+from gcr.reward.model import CheckpointFiles, RewardModelConfig, frames_fit
 
 __all__ = ["BASELINES", "FORMAT", "BaselineConfig", "BaselineRewardModel", "BaselineTrainer", "airl_f",
            "bce_with_mixup", "paper_batch_size"]
@@ -124,13 +124,16 @@ def _head(dim: int, hidden: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, 1))
 
 
-class BaselineRewardModel(nn.Module):
+class BaselineRewardModel(CheckpointFiles, nn.Module):
     """Encoder(s) + heads of one baseline; :meth:`labels` gives the per-frame labels the learner composes.
 
     Rank2Reward has a ranking network and a discriminator, each with its own encoder (as in its
     public code): the discriminator's online updates leave the ranking untouched. The others
     have one encoder and one head (AIRL two: g and h).
     """
+
+    FORMAT = FORMAT
+    KIND = "gcr baseline reward"
 
     def __init__(self, config: RewardModelConfig = RewardModelConfig(), baseline: BaselineConfig = BaselineConfig(),
                  encoder: nn.Module | None = None, rank_encoder: nn.Module | None = None):
@@ -246,12 +249,6 @@ class BaselineRewardModel(nn.Module):
                 "baseline": asdict(self.baseline), "step": self.step, "disc_steps": self.disc_steps,
                 "preprocess": asdict(pre) if pre is not None else None, "encoder_spec": self.encoder.spec()}
 
-    def save(self, path, extra: dict | None = None):
-        from gcr.checkpoint_io import write_safetensors_and_json
-
-        tensors = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}
-        return write_safetensors_and_json(path, tensors, {**self.meta(), **(extra or {})})
-
     @classmethod
     def from_parts(cls, meta: dict, state: dict[str, torch.Tensor], where: str = "checkpoint") -> "BaselineRewardModel":
         from gcr.reward.encoders import encoder_from_spec
@@ -268,16 +265,6 @@ class BaselineRewardModel(nn.Module):
                            f"missing {missing[:10]}, unexpected {unexpected[:10]}")
         model.step, model.disc_steps = int(meta.get("step", 0)), int(meta.get("disc_steps", 0))
         return model.eval()
-
-    @classmethod
-    def load(cls, path) -> "BaselineRewardModel":
-        from gcr.reward.model import read_checkpoint_files
-
-        meta, state, path = read_checkpoint_files(path)
-        if meta.get("format") != FORMAT:
-            raise GcrError(f"{path.with_suffix('.json')}: not a gcr baseline reward checkpoint "
-                           f"(format {meta.get('format')!r})")
-        return cls.from_parts(meta, state, str(path))
 
 
 # --- training ----------------------------------------------------------------------------------

@@ -46,7 +46,33 @@ def frames_fit(encoder, image_size: int, frame_shape: tuple[int, ...]) -> bool:
     return tuple(frame_shape[:2]) == (image_size,) * 2
 
 
-class RewardModel(torch.nn.Module):
+class CheckpointFiles:
+    """``save`` / ``load`` shared by the reward models: weights as safetensors, ``meta()`` as JSON beside them.
+
+    A subclass names its ``FORMAT`` and ``KIND`` (for messages) and gives ``meta`` and ``from_parts``.
+    """
+
+    FORMAT = ""
+    KIND = "gcr reward"
+
+    def save(self, path: str | os.PathLike, extra: dict | None = None) -> Path:
+        """Write ``path`` (.safetensors) and ``path`` with .json; both atomically."""
+        from gcr.checkpoint_io import write_safetensors_and_json
+
+        tensors = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}
+        return write_safetensors_and_json(path, tensors, {**self.meta(), **(extra or {})})
+
+    @classmethod
+    def load(cls, path: str | os.PathLike):
+        meta, state, path = read_checkpoint_files(path)
+        if meta.get("format") != cls.FORMAT:
+            raise GcrError(f"{path.with_suffix('.json')}: not a {cls.KIND} checkpoint (format {meta.get('format')!r})")
+        return cls.from_parts(meta, state, str(path))
+
+
+class RewardModel(CheckpointFiles, torch.nn.Module):
+    FORMAT = "gcr-reward-1"
+
     def __init__(self, config: RewardModelConfig = RewardModelConfig(), encoder: torch.nn.Module | None = None):
         super().__init__()
         from gcr.reward.encoders import build_encoder
@@ -118,13 +144,6 @@ class RewardModel(torch.nn.Module):
         return {"format": FORMAT, "gcr_version": __version__, "config": asdict(self.config), "step": self.step,
                 "preprocess": asdict(pre) if pre is not None else None, "encoder_spec": self.encoder.spec()}
 
-    def save(self, path: str | os.PathLike, extra: dict | None = None) -> Path:
-        """Write ``path`` (.safetensors) and ``path`` with .json; both atomically."""
-        from gcr.checkpoint_io import write_safetensors_and_json
-
-        tensors = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}
-        return write_safetensors_and_json(path, tensors, {**self.meta(), **(extra or {})})
-
     @classmethod
     def from_parts(cls, meta: dict, state: dict[str, torch.Tensor], where: str = "checkpoint") -> "RewardModel":
         from gcr.reward.encoders import encoder_from_spec
@@ -143,15 +162,8 @@ class RewardModel(torch.nn.Module):
         model.step = int(meta.get("step", 0))
         return model.eval()
 
-    @classmethod
-    def load(cls, path: str | os.PathLike) -> "RewardModel":
-        meta, state, path = read_checkpoint_files(path)
-        if meta.get("format") != FORMAT:
-            raise GcrError(f"{path.with_suffix('.json')}: not a gcr reward checkpoint (format {meta.get('format')!r})")
-        return cls.from_parts(meta, state, str(path))
 
-
-FORMAT = "gcr-reward-1"
+FORMAT = RewardModel.FORMAT
 
 
 def read_checkpoint_files(path: str | os.PathLike) -> tuple[dict, dict[str, torch.Tensor], Path]:
