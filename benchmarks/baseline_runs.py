@@ -34,7 +34,8 @@ def main(argv=None) -> int:
     ap.add_argument("--rewards", default=",".join(BASELINES))
     ap.add_argument("--work", type=Path, default=Path("outputs/baseline_runs"))
     args = ap.parse_args(argv)
-    guard = LoadGuard("baseline_runs", threads=2, enforce=False)  # end-to-end checks, not timings
+    # End-to-end checks, not timings; its own runs keep up to five roles + this process busy.
+    guard = LoadGuard("baseline_runs", threads=6, enforce=False)
     args.work.mkdir(parents=True, exist_ok=True)
     data = args.work.parent / "pc48.hdf5"
     if not data.exists():
