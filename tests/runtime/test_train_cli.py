@@ -15,6 +15,11 @@ def _gcr(*args):
     return [sys.executable, "-m", "gcr.cli", *map(str, args)]
 
 
+#: Large enough that the killed segment cannot finish it: lock-step keeps the actor within
+#: 2 env steps per learner update, so the resumed segment always has actor work left.
+STEPS = 200
+
+
 @pytest.mark.slow
 def test_train_is_killed_with_sigkill_and_resume_finishes_the_run(tmp_path, synthetic_demos):
     run = tmp_path / "run"
@@ -22,9 +27,9 @@ def test_train_is_killed_with_sigkill_and_resume_finishes_the_run(tmp_path, synt
             "sac.buffer_capacity=4000", "reward_model.pretrain_steps=4", "reward_model.publish_every=4",
             "reward_model.batch_size=4", "reward_model.embed_dim=16", "reward_model.max_steps_per_s=4",
             "learner.start_after=16", "learner.checkpoint_every_s=4", "runtime.log_every_s=1",
-            "runtime.heartbeat_s=0.5"]
+            "runtime.heartbeat_s=0.5", "actor.max_steps_per_update=2"]
     cmd = _gcr("train", "--task", "pick_cube", "--reward", "gcr", "--agent", "rlpd", "--demos", synthetic_demos,
-               "--videos", synthetic_demos, "--run", run, "--cpu", "--image-size", 32, "--env-steps", 70,
+               "--videos", synthetic_demos, "--run", run, "--cpu", "--image-size", 32, "--env-steps", STEPS,
                *[a for s in sets for a in ("--set", s)])
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
     try:
@@ -50,8 +55,8 @@ def test_train_is_killed_with_sigkill_and_resume_finishes_the_run(tmp_path, synt
     state = json.loads((run / "run_state.json").read_text())
     assert state["status"] == "finished" and state["segments"] == 2 and state["unclean_stops"] == 1
     learner = json.loads((run / "learner" / (run / "learner" / "LATEST").read_text() / "state.json").read_text())
-    assert learner["env_steps"] >= 70 and sum(learner["stream_counts"].values()) == learner["env_steps"]
-    assert len(learner["stream_counts"]) == 2  # one actor epoch per start
+    assert learner["env_steps"] >= STEPS and sum(learner["stream_counts"].values()) == learner["env_steps"]
+    assert len(learner["stream_counts"]) == 2, learner["stream_counts"]  # one actor epoch per start
     with open(run / "episodes.csv") as f:
         keys = [(r["actor_epoch"], r["episode"]) for r in csv.DictReader(f)]
     assert len(keys) == len(set(keys)) >= 3
