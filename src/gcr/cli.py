@@ -219,6 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "self-correcting reward for robot RL.",
         epilog="start here:\n  gcr quickstart            demos, GCR pre-training, online RL with GCR, report (~15 min)\n"
                "  gcr train --help          the five-process training run\n"
+               "  gcr experiment --help     the paper's comparisons as one resumable command\n"
                "  gcr tasks                 list the simulated tasks\n"
                "  gcr COMMAND --help        details of one command",
     )
@@ -284,6 +285,9 @@ def build_parser() -> argparse.ArgumentParser:
     from gcr.runtime.cli import add_runtime_commands
 
     add_runtime_commands(sub)
+    from gcr.experiments.cli import add_experiment_commands
+
+    add_experiment_commands(sub)
     return parser
 
 

@@ -159,6 +159,9 @@ class ActorSection:
     #: Every this many episodes, one with the deterministic (mean) policy, flagged ``eval`` in
     #: episodes.csv (its transitions are stored like any other); 0: never.
     eval_every: int = 0
+    #: Keep the reward camera's frames of the last this many failed episodes (``actor/failed/``;
+    #: reward-model runs only) for the reward-hacking check of ``gcr experiment report``.
+    keep_failed_episodes: int = 4
 
 
 @dataclass
@@ -191,6 +194,9 @@ class RuntimeSection:
     log_every_s: float = 10.0
     #: Do not start the actor locally; wait for one started with ``gcr serve actor`` elsewhere.
     remote_actor: bool = False
+    #: Stop the run (exit code 1) once a role has died more than ``auto_restart`` times, instead of
+    #: waiting for you to fix and rejoin it: unattended runs (``gcr experiment``) count it a crash.
+    stop_on_failed_role: bool = False
 
 
 @dataclass

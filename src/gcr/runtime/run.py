@@ -163,6 +163,7 @@ class TrainingRun:
         self._last_line = 0.0
         self._restarts: dict[str, int] = dict(self.state.get("restarts", {}))
         self._dead: set[str] = set()
+        self._gave_up: str | None = None
 
     # --- lifecycle ------------------------------------------------------------------------------
     @property
@@ -240,6 +241,10 @@ class TrainingRun:
             self.state.setdefault("pids", {})[ex.name] = pid
             self._say(f"gcr train: restarted {ex.name} (pid {pid}, restart {n + 1} of {self.cfg.runtime.auto_restart}); "
                       "it resumes from its state in the run folder")
+        elif self.stop_reason is None and self.cfg.runtime.stop_on_failed_role:
+            self._gave_up = (f"{ex.name} died {n + 1} times (see {self.run_dir / 'logs' / (ex.name + '.log')}); "
+                             "stopping the run (runtime.stop_on_failed_role)")
+            self._say(f"gcr train: {self._gave_up}")
         elif self.stop_reason is None:
             self._say(f"gcr train: {ex.name} died {n + 1} times; not restarting it. Fix the cause (see its log) and "
                       f"run `gcr serve {ex.name} --run {self.run_dir} --rejoin`, or stop with Ctrl-C")
@@ -362,7 +367,7 @@ class TrainingRun:
         try:
             while stop["why"] is None:
                 self.tick()
-                why = self.budget_spent()
+                why = self.budget_spent() or self._gave_up
                 if why:
                     stop["why"] = why
                 elif max_wall_s is not None and time.monotonic() - t0 > max_wall_s:
@@ -371,10 +376,11 @@ class TrainingRun:
                     time.sleep(0.25)
         except KeyboardInterrupt:
             stop["why"] = "interrupted (Ctrl-C)"
+        try:
+            self.stop(stop["why"])  # still under the handler: a second SIGTERM must not cut the checkpoints short
         finally:
             if old is not None:
                 signal.signal(signal.SIGTERM, old)
-        self.stop(stop["why"])
         return stop["why"]
 
     def stop(self, why: str | None = "stopped") -> None:

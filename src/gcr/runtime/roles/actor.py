@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import collections
 import json
+import os
 import threading
 import time
 
@@ -301,6 +302,8 @@ class Actor(RoleBase):
         if success:
             self.counters.inc("successes")
         frames = ep["frames"]
+        if frames and not success and self.cfg.actor.keep_failed_episodes > 0:
+            self._keep_failed(np.stack(frames), ep["episode"])
         if self.neg_tx is None or not frames:
             return
         if self.cfg.sends_agent_frames:  # a discriminator baseline: the agent's state distribution, all of it
@@ -315,6 +318,19 @@ class Actor(RoleBase):
         elif success and self.cfg.sends_videos:
             self.neg_tx.send({"frames": np.stack(frames), "episode": ep["episode"]}, kind="video", copy=False)
             self.counters.inc("videos_sent")
+
+    def _keep_failed(self, frames: np.ndarray, episode: int) -> None:
+        """The reward camera's frames of the last few failed episodes, for ``gcr experiment report``'s
+        check whether the agent found frames the reward takes for the goal (a reward hack)."""
+        folder = self.state_dir / "failed"
+        folder.mkdir(exist_ok=True)
+        name = f"{time.time_ns()}-{self.tx.epoch}-episode{episode:06d}.npz"  # names sort by time
+        tmp = folder / f".{name}.tmp.npz"
+        np.savez_compressed(tmp, frames=frames, episode=episode, env_steps=self.counters.snapshot()["steps"])
+        os.replace(tmp, folder / name)
+        kept = sorted(folder.glob("[0-9]*.npz"))
+        for old in kept[: max(0, len(kept) - self.cfg.actor.keep_failed_episodes)]:
+            old.unlink(missing_ok=True)
 
     def _update_status(self, t_start: float) -> None:
         c = self.counters.snapshot()

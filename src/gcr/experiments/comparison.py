@@ -1,0 +1,331 @@
+"""``gcr experiment report``: the paper's comparisons from an experiment's compact results.
+
+Per grid: (a) Fig. 5-style bars of cumulative return normalised by the best run of the task,
+mean ± std over seeds; (b) learning curves of success rate and return vs env steps, mean ± std
+bands, one panel per task (and demo count); (c) a Table I-style Markdown table of mean return
+± std, bold where within one std of the best (the paper's rule: best − mean ≤ std of the best);
+(d) CSVs of every number; (e) the reward-hacking check of the learned rewards (Φ of the last
+failed episodes vs the successful videos, from ``inspection.json``). Only the runs' numbers are
+stated; with two or three seeds a difference counts as clear only when the ranges (mean ± std)
+do not overlap.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import warnings
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from gcr.errors import GcrError
+
+#: The paper's Table I (mean return ± std over 4 seeds; sparse + RLPD, GCR + RLPD), by (task, demos).
+PAPER_TABLE1 = {("pick_cube", 1): ((0.0, 0.0), (28.3, 7.3)), ("pick_cube", 5): ((54.6, 6.2), (53.4, 2.1)),
+                ("lift", 1): ((28.2, 42.0), (306.8, 11.1)), ("lift", 5): ((271.7, 16.1), (287.1, 21.7)),
+                ("can", 20): ((0.0, 0.0), (89.3, 28.9)), ("can", 100): ((0.0, 0.0), (91.2, 22.9)),
+                ("square", 110): ((0.0, 0.0), (22.6, 27.0)), ("stack", 20): ((0.0, 0.0), (107.6, 21.7)),
+                ("stack", 100): ((0.0, 0.0), (100.1, 28.9))}
+
+
+def _read_episodes(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def cell_metrics(rdir: Path, rec: dict) -> dict:
+    """Numbers of one finished cell from its episodes.csv (training episodes: the stochastic policy)."""
+    target = int(rec.get("env_steps_target") or rec["cell"]["env_steps"])
+    rows = _read_episodes(rdir / "episodes.csv")
+    train = [r for r in rows if r.get("eval") != "1" and float(r["env_steps"]) <= target]
+    evals = [r for r in rows if r.get("eval") == "1" and float(r["env_steps"]) <= target]
+    steps = np.array([float(r["env_steps"]) for r in train])
+    ret = np.array([float(r["return"]) for r in train])
+    succ = np.array([float(r["success"]) for r in train])
+    tail = max(1, len(train) // 5)
+    first = next((int(s) for s, ok in zip(steps, succ) if ok), None)
+    return {"episodes": len(train), "env_steps": int(steps.max()) if len(steps) else 0,
+            "cumulative_return": float(ret.sum()), "mean_return": float(ret.mean()) if len(ret) else math.nan,
+            "final_return": float(ret[-tail:].mean()) if len(ret) else math.nan,
+            "success_rate": float(succ.mean()) if len(succ) else math.nan,
+            "final_success_rate": float(succ[-tail:].mean()) if len(succ) else math.nan,
+            "eval_success_last3": float(np.mean([float(r["success"]) for r in evals[-3:]])) if evals else math.nan,
+            "first_success_env_step": first, "_steps": steps, "_return": ret, "_success": succ}
+
+
+def load_results(results: Path) -> tuple[list[dict], list[dict]]:
+    """(finished cells with metrics, cells not finished) from a results folder."""
+    if not results.exists():
+        raise GcrError(f"{results}: no such results folder; run `gcr experiment run SPEC` first")
+    done, other = [], []
+    for f in sorted(results.glob("**/cell.json")):
+        rec = json.loads(f.read_text())
+        if rec.get("status") == "finished":
+            m = cell_metrics(f.parent, rec)
+            insp = f.parent / "inspection.json"
+            m["inspection"] = json.loads(insp.read_text()) if insp.exists() else None
+            done.append({**rec["cell"], "name": rec["name"], **m})
+        else:
+            other.append(rec)
+    if not done and not other:
+        raise GcrError(f"{results}: no cells (no cell.json files); run `gcr experiment run SPEC` first")
+    return done, other
+
+
+def _label(c: dict) -> str:
+    return c["reward"] + (f" ({c['variant']})" if c.get("variant") else "")
+
+
+def _group(cells: list[dict]):
+    """{grid: {(task, demos): {label: [cells]}}}"""
+    out: dict = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    for c in cells:
+        out[c["grid"]][(c["task"], c["demos"])][_label(c)].append(c)
+    return out
+
+
+def _ms(values) -> tuple[float, float]:
+    v = np.array([x for x in values if x is not None and not (isinstance(x, float) and math.isnan(x))], float)
+    return (float(v.mean()), float(v.std())) if len(v) else (math.nan, math.nan)
+
+
+def _binned(cells: list[dict], key: str, edges: np.ndarray) -> np.ndarray:
+    out = []
+    for c in cells:
+        s, v = c["_steps"], c[key]
+        out.append([v[(s > lo) & (s <= hi)].mean() if ((s > lo) & (s <= hi)).any() else np.nan
+                    for lo, hi in zip(edges[:-1], edges[1:])])
+    return np.array(out, float)
+
+
+def _row_name(task: str, demos: int) -> str:
+    return f"{task}, {demos} demo{'s' if demos != 1 else ''}" if demos else f"{task}, no demos"
+
+
+def write_report(results: str | Path, out: str | Path | None = None) -> Path:
+    from matplotlib.figure import Figure
+
+    results = Path(results)
+    if (results / "results").is_dir() and not list(results.glob("*/*/cell.json")):
+        results = results / "results"  # an experiment folder was given
+    out = Path(out) if out else results / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    done, other = load_results(results)
+    groups = _group(done)
+    md = [f"# Experiment report: {results}", "",
+          "Values from the training episodes (the stochastic policy) of each finished cell, mean ± std over "
+          "seeds (population std; n = seeds). *Return* is the sparse return of an episode (1 per step while the "
+          "goal holds). *Mean return* averages all training episodes of a run (Table I); *cumulative return* "
+          "sums them and is normalised by the best run of the task in the grid (Fig. 5). Bold: within one std "
+          "of the best (best − mean ≤ std of the best). A difference is called clear only where the ranges "
+          "mean ± std do not overlap.", ""]
+    csv_rows, curve_rows = [], []
+    for grid, rows in sorted(groups.items()):
+        md += [f"## {grid}", ""]
+        labels = sorted({lab for r in rows.values() for lab in r}, key=lambda s: (s.split(" ")[0] != "gcr", s))
+        # (c) Table I
+        md += ["| task | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
+        verdicts = []
+        for (task, demos), by in sorted(rows.items()):
+            stats = {lab: _ms([c["mean_return"] for c in by.get(lab, [])]) for lab in labels}
+            best = max((s for s in stats.values() if not math.isnan(s[0])), key=lambda s: s[0], default=None)
+            cells_txt = []
+            for lab in labels:
+                m, s = stats[lab]
+                n = len(by.get(lab, []))
+                if not n:
+                    cells_txt.append("–")
+                    continue
+                txt = f"{m:.1f} ± {s:.1f} (n={n})"
+                cells_txt.append(f"**{txt}**" if best and best[0] - m <= best[1] + 1e-9 else txt)
+            md.append(f"| {_row_name(task, demos)} | " + " | ".join(cells_txt) + " |")
+            verdicts += _verdicts(task, demos, stats, by)
+        md += [""] + verdicts + [""]
+        paper = [(k, v) for k, v in PAPER_TABLE1.items() if k in rows]
+        if paper and {"gcr", "sparse"} <= set(labels):
+            md += ["Next to the paper's Table I (DrQ-based RLPD on two 84×84 cameras, 4 seeds, far longer budgets; "
+                   "ours: state RLPD at CPU scale):", "", "| task | ours sparse | ours GCR | paper sparse | paper GCR |",
+                   "|---|---|---|---|---|"]
+            for (task, demos), ((ps, pss), (pg, pgs)) in paper:
+                by = rows[(task, demos)]
+                o_s, o_g = _ms([c["mean_return"] for c in by.get("sparse", [])]), _ms(
+                    [c["mean_return"] for c in by.get("gcr", [])])
+                md.append(f"| {_row_name(task, demos)} | {o_s[0]:.1f} ± {o_s[1]:.1f} | {o_g[0]:.1f} ± {o_g[1]:.1f} | "
+                          f"{ps} ± {pss} | {pg} ± {pgs} |")
+            md.append("")
+        # (a) bars and (b) curves
+        keys = sorted(rows)
+        fig = Figure(figsize=(max(5, 1.1 * len(labels) + 2) * len(keys), 4), dpi=100)
+        axes = np.atleast_1d(fig.subplots(1, len(keys)))
+        for ax, key in zip(axes, keys):
+            by = rows[key]
+            best = max((c["cumulative_return"] for cs in by.values() for c in cs), default=0.0) or 1.0
+            xs = [lab for lab in labels if by.get(lab)]
+            ms = [_ms([c["cumulative_return"] / best for c in by[lab]]) for lab in xs]
+            ax.bar(range(len(xs)), [m for m, _ in ms], yerr=[s for _, s in ms], capsize=4,
+                   color=["tab:blue" if x.startswith("gcr") else "tab:gray" for x in xs])
+            for i, lab in enumerate(xs):
+                ax.scatter([i] * len(by[lab]), [c["cumulative_return"] / best for c in by[lab]], color="k", s=10,
+                           zorder=3)
+            ax.set_xticks(range(len(xs)), xs, rotation=35, ha="right")
+            ax.set_ylim(0, 1.1)
+            ax.set_title(_row_name(*key))
+            ax.set_ylabel("cumulative return / best run")
+            ax.grid(axis="y", alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(out / f"{grid}_bars.png")
+        fig = Figure(figsize=(5.5 * len(keys), 7), dpi=100)
+        axes = np.array(fig.subplots(2, len(keys), squeeze=False))
+        for j, key in enumerate(keys):
+            by = rows[key]
+            top = max(c["env_steps"] for cs in by.values() for c in cs)
+            edges = np.linspace(0, max(top, 1), 21)
+            for lab in labels:
+                if not by.get(lab):
+                    continue
+                for i, (field, name) in enumerate((("_success", "success rate"), ("_return", "return"))):
+                    b = _binned(by[lab], field, edges)
+                    with np.errstate(all="ignore"), warnings.catch_warnings():
+                        warnings.simplefilter("ignore", RuntimeWarning)  # bins no run reached: NaN, not a number
+                        m, s = np.nanmean(b, 0), np.nanstd(b, 0)
+                    axes[i, j].plot(edges[1:], m, label=f"{lab} (n={len(by[lab])})")
+                    axes[i, j].fill_between(edges[1:], m - s, m + s, alpha=0.2)
+                    axes[i, j].set_ylabel(f"{name} of training episodes")
+                    for e, mm, ss in zip(edges[1:], m, s):
+                        curve_rows.append({"grid": grid, "task": key[0], "demos": key[1], "label": lab, "metric": name,
+                                           "env_steps_bin_end": int(e), "mean": _r(mm), "std": _r(ss),
+                                           "seeds": len(by[lab])})
+            axes[0, j].set_title(_row_name(*key))
+            for i in range(2):
+                axes[i, j].set_xlabel("env steps")
+                axes[i, j].grid(alpha=0.3)
+            axes[0, j].legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out / f"{grid}_curves.png")
+        md += [f"![bars]({grid}_bars.png)", "", f"![curves]({grid}_curves.png)", ""]
+        # (e) inspection
+        md += _inspection(grid, rows, labels, out)
+        for key, by in rows.items():
+            for lab, cs in by.items():
+                for c in cs:
+                    best = max(x["cumulative_return"] for xs in by.values() for x in xs) or 1.0
+                    csv_rows.append({k: (_r(v) if isinstance(v, float) else v) for k, v in c.items()
+                                     if not k.startswith("_") and k != "inspection"} |
+                                    {"label": lab, "normalised_cumulative_return": _r(c["cumulative_return"] / best),
+                                     **_insp_cols(c.get("inspection"))})
+    if other:
+        md += ["## Cells not finished", "", "| cell | status | crashes | error |", "|---|---|---|---|"]
+        for rec in other:
+            err = (rec.get("error") or "").replace("\n", " ").replace("|", "/")
+            md.append(f"| {rec.get('name')} | {rec.get('status')} | {rec.get('crashes', 0)} | {err[-300:]} |")
+        md.append("")
+    _write_csv(out / "cells.csv", csv_rows)
+    _write_csv(out / "curves.csv", curve_rows)
+    md += ["Every number: `cells.csv` (one row per run) and `curves.csv` (the binned curves).", ""]
+    path = out / "report.md"
+    path.write_text("\n".join(md))
+    return path
+
+
+def _r(v):
+    return None if v is None or (isinstance(v, float) and math.isnan(v)) else round(float(v), 4)
+
+
+def _insp_cols(insp: dict | None) -> dict:
+    if not insp or "error" in insp:
+        return {"inspected_failed": None, "hacked": None, "final_phi_failed": None, "final_phi_success": None}
+    return {"inspected_failed": insp["failed_episodes"], "hacked": insp["hacked"],
+            "final_phi_failed": _r(insp["final_failed_mean"]), "final_phi_success": _r(insp["final_success_mean"])}
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    keys: list[str] = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _verdicts(task: str, demos: int, stats: dict, by: dict) -> list[str]:
+    out = []
+    if "gcr" in stats and "sparse" in stats and by.get("gcr") and by.get("sparse"):
+        (g, gs), (s, ss) = stats["gcr"], stats["sparse"]
+        if min(len(by["gcr"]), len(by["sparse"])) < 2:
+            how = "one seed on a side: no claim either way yet"
+        elif g - gs > s + ss:
+            how = "GCR above sparse, clearly (ranges do not overlap)"
+        elif s - ss > g + gs:
+            how = "sparse above GCR, clearly (ranges do not overlap)"
+        else:
+            how = "no clear difference between GCR and sparse (ranges overlap)"
+        seeds = "seeds " + ", ".join(f"{c['seed']}: {c['mean_return']:.1f}" for c in sorted(by["gcr"], key=lambda c: c["seed"]))
+        sseeds = ", ".join(f"{c['seed']}: {c['mean_return']:.1f}" for c in sorted(by["sparse"], key=lambda c: c["seed"]))
+        out.append(f"- {_row_name(task, demos)}: {how}; GCR {g:.1f} ± {gs:.1f} ({seeds}), sparse {s:.1f} ± {ss:.1f} "
+                   f"(seeds {sseeds}).")
+    others = [lab for lab in stats if lab not in ("gcr", "sparse") and by.get(lab)]
+    if others and len(by.get("gcr", [])) >= 2:
+        g, gs = stats["gcr"]
+        others = [lab for lab in others if len(by[lab]) >= 2]
+        above = [lab for lab in others if g - gs > stats[lab][0] + stats[lab][1]]
+        below = [lab for lab in others if stats[lab][0] - stats[lab][1] > g + gs]
+        out.append(f"- {_row_name(task, demos)}: GCR clearly above {', '.join(above) or 'none'}; clearly below "
+                   f"{', '.join(below) or 'none'}; the rest overlap.")
+    return out
+
+
+def _inspection(grid: str, rows: dict, labels: list[str], out: Path) -> list[str]:
+    from matplotlib.figure import Figure
+
+    items = [(key, lab, c) for key, by in sorted(rows.items()) for lab in labels for c in by.get(lab, [])
+             if c.get("inspection") and "error" not in c["inspection"]]
+    errors = [(c["name"], c["inspection"]["error"]) for by in rows.values() for cs in by.values() for c in cs
+              if c.get("inspection") and "error" in c["inspection"]]
+    if not items and not errors:
+        return []
+    md = ["### Did the agent hack the learned reward?", "",
+          "The last failed training episodes of each run (kept by the actor), scored with the run's final reward "
+          "checkpoint next to the successful videos it learned from. *Goal-like* failures end at or above the "
+          "score a successful video has where the task first holds (the lowest over the videos): the reward "
+          "takes them for the goal. The videos' final frames are the goals themselves, so their final score is a "
+          "ceiling.", "",
+          "| task | reward | runs | failed episodes | goal-like failures | final score, failed | final score, "
+          "successful videos | AUC success vs failed |", "|---|---|---|---|---|---|---|---|"]
+    by_label: dict = defaultdict(list)
+    for key, lab, c in items:
+        by_label[(key, lab)].append(c["inspection"])
+    for (key, lab), ins in by_label.items():
+        nf = sum(i["failed_episodes"] for i in ins)
+        md.append(f"| {_row_name(*key)} | {lab} | {len(ins)} | {nf} | {sum(i['hacked'] for i in ins)} | "
+                  f"{np.mean([i['final_failed_mean'] for i in ins]):.3f} | "
+                  f"{np.mean([i['final_success_mean'] for i in ins]):.3f} | "
+                  f"{np.nanmean([i['auc_success_vs_failed'] for i in ins]):.2f} |")
+    for name, err in errors:
+        md.append(f"\nInspection of {name} failed: {err}")
+    if by_label:
+        n = len(by_label)
+        fig = Figure(figsize=(4 * n, 3.4), dpi=100)
+        axes = np.atleast_1d(fig.subplots(1, n))
+        for ax, ((key, lab), ins) in zip(axes, by_label.items()):
+            for i in ins:
+                for cv in i["curves_success"]:
+                    ax.plot(np.linspace(0, 1, len(cv)), cv, color="tab:green", alpha=0.5, lw=1)
+                for cv in i["curves_failed"]:
+                    ax.plot(np.linspace(0, 1, len(cv)), cv, color="tab:red", alpha=0.6, lw=1)
+            ax.set_title(f"{lab}: {_row_name(*key)}", fontsize=9)
+            ax.set_xlabel("episode time (fraction)")
+            ax.set_ylabel(ins[0].get("score", "Φ"))
+            ax.grid(alpha=0.3)
+        axes[0].plot([], [], color="tab:green", label="successful videos")
+        axes[0].plot([], [], color="tab:red", label="agent's last failed episodes")
+        axes[0].legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / f"{grid}_inspection.png")
+        md += ["", f"![inspection]({grid}_inspection.png)"]
+    return md + [""]

@@ -1,0 +1,555 @@
+"""``gcr experiment run``: the cells of a spec as ``gcr train`` runs, resumable, locally or on Ray.
+
+Experiment folder::
+
+    data/<name>.hdf5          datasets the spec collects (once; a partial file is redone)
+    cells/<grid>/<cell>/      each cell's ordinary ``gcr train`` run folder (big: checkpoints)
+    logs/<grid>/<cell>.log    the ``gcr train`` output of every attempt
+    results/<grid>/<cell>/    compact, committable: cell.json (settings, hash, status, crashes),
+                              episodes.csv, metrics.csv, summary.json, inspection.json
+
+A finished cell is skipped, also when only its results are left (a fresh machine that has the
+committed results but no run folders); an interrupted one resumes from its run folder; raising a
+grid's ``env_steps`` extends finished runs. Each attempt is a child ``gcr train`` process that
+gets SIGTERM when the runner dies, so Ctrl-C or kill -9 of the runner stops it cleanly at its
+next checkpoint and loses no finished cell. A cell that crashes three times is marked failed and
+the others go on.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import csv
+import ctypes
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from gcr.errors import GcrError
+from gcr.experiments.spec import Cell, ExperimentSpec, diff, settings, settings_hash, train_config
+
+MAX_CRASHES = 3
+#: Files of a run folder copied into the results (all small).
+RESULT_FILES = ("episodes.csv", "metrics.csv", "report/summary.json", "report/summary.md", "config.json")
+
+
+def _write_json(path: Path, obj: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1) + "\n")
+    os.replace(tmp, path)
+
+
+def _read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+def _fmt_s(s: float) -> str:
+    s = max(0.0, s)
+    return f"{s / 3600:.1f} h" if s >= 5400 else f"{s / 60:.0f} min"
+
+
+# --- one cell ------------------------------------------------------------------------------------
+def execute_cell(config: dict, run_dir: str, log_path: str, env_steps: int, minutes: float | None) -> dict:
+    """Run (or resume / extend) one cell's ``gcr train`` to its budget in a child process.
+
+    Returns the outcome and, when it finished, the compact result files as bytes (so that a Ray
+    worker can hand them back to the driver). Runs in a thread or a Ray task.
+    """
+    from gcr.experiments.train import TrainConfig
+    from gcr.runtime.run import create_run
+
+    run = Path(run_dir)
+    if not (run / "config.json").exists():
+        create_run(run, TrainConfig.from_dict(config), overwrite=True)
+    else:
+        cfg = TrainConfig.load(run)
+        cfg.update(budget={"env_steps": env_steps, "minutes": minutes})
+        cfg.save(run / "config.json")
+    Path(log_path).parent.mkdir(parents=True, exist_ok=True)
+    cmd = [sys.executable, "-m", "gcr.cli", "train", "--resume", str(run), "--quiet"]
+    t0 = time.time()
+    with open(log_path, "ab") as log:
+        log.write(f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(cmd)}\n".encode())
+        log.flush()
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, preexec_fn=_die_with_parent)
+        try:
+            rc = proc.wait()
+        except BaseException:  # Ctrl-C / the runner stopping: let the run checkpoint, then pass it on
+            proc.send_signal(signal.SIGTERM)  # SIGINT may be ignored (a background start)
+            try:
+                proc.wait(120)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+            raise
+    state = _read_json(run / "run_state.json") or {}
+    out = {"rc": rc, "status": state.get("status", "unknown"), "wall_s": time.time() - t0,
+           "elapsed_s": float(state.get("elapsed_s", 0.0)), "env_steps": env_steps_of(run), "files": {}}
+    if out["status"] != "finished":
+        out["log_tail"] = _role_errors(run) + _tail(Path(log_path))
+        return out
+    for name in RESULT_FILES:
+        if (run / name).exists():
+            out["files"][name.split("/")[-1]] = (run / name).read_bytes()
+    try:
+        from gcr.experiments.inspection import inspect_failures
+
+        insp = inspect_failures(run)
+    except Exception as e:  # the run's results stand without it; say why
+        insp = {"error": f"{type(e).__name__}: {e}"}
+    if insp is not None:
+        out["files"]["inspection.json"] = json.dumps(insp, indent=1).encode()
+    return out
+
+
+def env_steps_of(run: Path) -> int:
+    """Env steps stored by the learner (its last metrics row; 0 before the first)."""
+    path = run / "metrics.csv"
+    if not path.exists():
+        return 0
+    last = None
+    with open(path) as f:
+        for row in csv.DictReader(f):
+            last = row
+    try:
+        return int(float(last["env_steps"])) if last and last.get("env_steps") not in (None, "") else 0
+    except ValueError:
+        return 0
+
+
+def _role_errors(run: Path) -> str:
+    """The last error line of each role log (what a crash report should lead with)."""
+    out = []
+    for log in sorted((run / "logs").glob("*.log")):
+        lines = [ln for ln in log.read_text(errors="replace").splitlines()
+                 if "Error" in ln or "Exception" in ln or "error:" in ln]
+        if lines:
+            out.append(f"{log.stem}: {lines[-1].strip()[:400]}")
+    return "\n".join(out) + ("\n" if out else "")
+
+
+def _tail(path: Path, lines: int = 15) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+    except OSError:
+        return ""
+
+
+# --- the plan ------------------------------------------------------------------------------------
+@dataclass
+class CellPlan:
+    cell: Cell
+    settings: dict = field(default_factory=dict)
+    hash: str = ""
+    #: skip (finished) | run | resume | extend | failed | conflict
+    action: str = "run"
+    why: str = ""
+    record: dict = field(default_factory=dict)
+
+
+class Experiment:
+    """An experiment folder for a spec (see the module docstring)."""
+
+    def __init__(self, spec: ExperimentSpec, root: str | os.PathLike, results: str | os.PathLike | None = None):
+        self.spec = spec
+        self.root = Path(root).resolve()
+        self.results = Path(results).resolve() if results else spec.results or self.root / "results"
+        self.data_dir = self.root / "data"
+        self._lock = threading.Lock()
+
+    def run_dir(self, cell: Cell) -> Path:
+        return self.root / "cells" / cell.name
+
+    def log_path(self, cell: Cell) -> Path:
+        return self.root / "logs" / f"{cell.name}.log"
+
+    def result_dir(self, cell: Cell) -> Path:
+        return self.results / cell.name
+
+    def record(self, cell: Cell) -> dict | None:
+        return _read_json(self.result_dir(cell) / "cell.json")
+
+    def _save_record(self, cell: Cell, rec: dict) -> None:
+        rec["updated"] = time.strftime("%Y-%m-%d %H:%M:%S")
+        with self._lock:
+            _write_json(self.result_dir(cell) / "cell.json", rec)
+
+    def plan(self, grids: list[str] | None = None) -> list[CellPlan]:
+        plans = []
+        for cell in self.spec.cells(grids):
+            p = CellPlan(cell)
+            rec = self.record(cell) or {}
+            p.record = rec
+            if cell.invalid:
+                p.action, p.why = "failed", cell.invalid
+                plans.append(p)
+                continue
+            try:
+                train_config(self.spec, cell, self.data_dir).validate(check_files=False)
+                p.settings = settings(self.spec, cell, self.data_dir)
+            except GcrError as e:
+                p.action, p.why = "failed", str(e)
+                plans.append(p)
+                continue
+            p.hash = settings_hash(p.settings)
+            if rec and rec.get("hash") != p.hash:
+                changed = diff(rec.get("settings", {}), p.settings)
+                p.action = "conflict"
+                p.why = (f"its settings changed since it ran ({'; '.join(changed[:4]) or 'hash differs'}); results "
+                         f"of two settings would mix in {self.result_dir(cell)}. Give the change a variant name, or "
+                         f"delete that folder and {self.run_dir(cell)} to redo the cell")
+            elif rec.get("status") == "failed" and rec.get("crashes", 0) >= MAX_CRASHES:
+                p.action, p.why = "failed", rec.get("error", "crashed")
+            elif rec.get("status") == "finished":
+                more = cell.env_steps > int(rec.get("env_steps_target", 0)) or (
+                    (cell.minutes or 0) > (rec.get("minutes_target") or 0) and rec.get("stopped_by") == "minutes")
+                p.action = "extend" if more else "skip"
+                if more and not (self.run_dir(cell) / "config.json").exists():
+                    p.why = "its run folder is gone: the extension starts it over"
+            elif (self.run_dir(cell) / "config.json").exists():
+                p.action = "resume"
+            plans.append(p)
+        return plans
+
+    # --- data ------------------------------------------------------------------------------
+    def ensure_data(self, plans: list[CellPlan], say) -> None:
+        """Collect the spec's datasets the runnable cells need; a missing file of yours fails its cells."""
+        from gcr.data.collect import CollectConfig, collect
+        from gcr.envs import EnvConfig
+
+        needed: dict[str, list[CellPlan]] = {}
+        for p in plans:
+            if p.action in ("run", "resume", "extend"):
+                for d in ([p.cell.demo_data] if p.cell.demo_data else []) + list(p.cell.video_data):
+                    needed.setdefault(d, []).append(p)
+        for name, users in needed.items():
+            ds = self.spec.data_spec(name)
+            path = ds.file(self.data_dir)
+            if path.exists():
+                continue
+            if not ds.collected:
+                for p in users:
+                    p.action, p.why = "failed", (f"data file {path} ({name}) is missing; put it there or fix its "
+                                                 "path in the spec")
+                continue
+            self.data_dir.mkdir(parents=True, exist_ok=True)
+            partial = path.with_name(path.stem + ".partial.hdf5")
+            say(f"collecting {name}: {ds.expert} expert, {ds.near_miss} near-miss, {ds.random} random episodes of "
+                f"{ds.task} ({ds.embodiment}, {ds.image_size}px {','.join(ds.cameras)}) -> {path}")
+            cfg = CollectConfig(task=ds.task, expert=ds.expert, near_miss=ds.near_miss, random=ds.random, seed=ds.seed,
+                                action_noise=ds.action_noise, post_success_steps=ds.post_success_steps,
+                                env=EnvConfig(image_size=ds.image_size, cameras=tuple(ds.cameras),
+                                              embodiment=ds.embodiment, seed=ds.seed))
+            summary = collect(cfg, str(partial), overwrite=True, progress=False)
+            if summary["interrupted"]:
+                raise KeyboardInterrupt
+            os.replace(partial, path)
+
+    # --- running ---------------------------------------------------------------------------
+    def run(self, grids: list[str] | None = None, jobs: int | None = None, ray_address: str | None = None,
+            progress_every_s: float = 60.0, stream=None) -> dict:
+        stream = stream or sys.stderr
+
+        def say(text: str) -> None:
+            print(f"[{self.spec.name}] {text}", file=stream, flush=True)
+
+        plans = self.plan(grids)
+        conflicts = [p for p in plans if p.action == "conflict"]
+        if conflicts:
+            raise GcrError("refusing to run: " + " | ".join(f"cell {p.cell.name}: {p.why}" for p in conflicts[:5])
+                           + (f" (and {len(conflicts) - 5} more)" if len(conflicts) > 5 else ""))
+        jobs = jobs or default_jobs()
+        self.print_plan(plans, jobs, say)
+        self.ensure_data(plans, say)
+        for p in plans:
+            if p.action == "failed":
+                self._mark_failed(p)
+        todo = [p for p in plans if p.action in ("run", "resume", "extend")]
+        tracker = Progress(self, plans, jobs, say)
+        if not todo:
+            say(tracker.line())
+            return tracker.counts()
+        stop = threading.Event()
+        ticker = threading.Thread(target=tracker.tick_forever, args=(stop, progress_every_s), daemon=True)
+        ticker.start()
+        try:
+            if ray_address:
+                self._run_ray(todo, ray_address, tracker)
+            else:
+                self._run_local(todo, jobs, tracker)
+        finally:
+            stop.set()
+        say(tracker.line(final=True))
+        return tracker.counts()
+
+    def _start_record(self, p: CellPlan) -> dict:
+        rec = dict(p.record)
+        if p.action == "extend" and not (self.run_dir(p.cell) / "config.json").exists():
+            shutil.rmtree(self.run_dir(p.cell), ignore_errors=True)
+        rec.update(name=p.cell.name, cell=p.cell.describe(), hash=p.hash, settings=p.settings, status="running",
+                   crashes=int(rec.get("crashes", 0)) if rec.get("status") != "finished" else 0,
+                   env_steps_target=p.cell.env_steps, minutes_target=p.cell.minutes)
+        self._save_record(p.cell, rec)
+        return rec
+
+    def _args(self, p: CellPlan) -> tuple:
+        cfg = train_config(self.spec, p.cell, self.data_dir)
+        return (cfg.to_dict(), str(self.run_dir(p.cell)), str(self.log_path(p.cell)), p.cell.env_steps,
+                p.cell.minutes)
+
+    def _finish(self, p: CellPlan, rec: dict, out: dict, tracker: Progress) -> None:
+        rec["env_steps_done"] = out.get("env_steps", 0)
+        rec["last_exit"] = {"rc": out.get("rc"), "run_status": out.get("status")}
+        rec["wall_s"] = round(float(rec.get("wall_s", 0.0)) + out.get("wall_s", 0.0), 1)
+        rec["elapsed_s"] = out.get("elapsed_s")
+        if out["status"] == "finished":
+            rdir = self.result_dir(p.cell)
+            for name, data in out["files"].items():
+                (rdir / name).write_bytes(data)
+            rec["status"] = "finished"
+            rec["stopped_by"] = "env_steps" if rec["env_steps_done"] >= p.cell.env_steps else "minutes"
+            rec.pop("error", None)
+            tracker.done(p, out)
+        elif out["status"] in ("stopped", "running") and out["rc"] in (0, 130, -2, -15):
+            rec["status"] = "stopped"  # interrupted: resumes next time, not a crash
+            tracker.stopped(p)
+        else:
+            rec["crashes"] = int(rec.get("crashes", 0)) + 1
+            tail = out.get("log_tail", "")
+            rec["error"] = f"gcr train exited {out['rc']} (run status {out['status']}): " + (
+                tail if len(tail) < 2500 else tail[:1200] + " … " + tail[-1200:])
+            rec["status"] = "failed" if rec["crashes"] >= MAX_CRASHES else "crashed"
+            tracker.crashed(p, rec)
+        self._save_record(p.cell, rec)
+
+    def _mark_failed(self, p: CellPlan) -> None:
+        rec = dict(p.record)
+        rec.update(name=p.cell.name, cell=p.cell.describe(), status="failed", error=p.why,
+                   crashes=max(MAX_CRASHES, int(rec.get("crashes", 0))) if "crash" in p.why else rec.get("crashes", 0))
+        if p.hash:
+            rec.update(hash=p.hash, settings=p.settings)
+        self._save_record(p.cell, rec)
+
+    def twin(self, p: CellPlan) -> Path | None:
+        """A finished cell of another grid with the same settings and at least this budget: its results
+        are this cell's too (e.g. the cross-embodiment grid's panda-only row is Table I's GCR row)."""
+        for f in self.results.glob("**/cell.json"):
+            rec = _read_json(f) or {}
+            if (rec.get("hash") == p.hash and rec.get("name") != p.cell.name and rec.get("status") == "finished"
+                    and int(rec.get("env_steps_target", 0)) == p.cell.env_steps and not rec.get("copied_from")):
+                return f.parent
+        return None
+
+    def _copy_twin(self, p: CellPlan, src: Path, tracker: Progress) -> None:
+        dst = self.result_dir(p.cell)
+        dst.mkdir(parents=True, exist_ok=True)
+        for f in src.iterdir():
+            if f.is_file() and f.name != "cell.json":
+                shutil.copy2(f, dst / f.name)
+        rec = dict(_read_json(src / "cell.json") or {})
+        rec.update(name=p.cell.name, cell=p.cell.describe(), copied_from=str(src.relative_to(self.results)))
+        self._save_record(p.cell, rec)
+        tracker.started(p)
+        tracker.done(p, {"env_steps": rec.get("env_steps_done", 0), "wall_s": 0.0}, copied=str(src.name))
+
+    def _attempts(self, p: CellPlan, tracker: Progress, call) -> None:
+        """Run a cell until it finishes, is interrupted, or has crashed MAX_CRASHES times."""
+        src = self.twin(p) if p.action == "run" else None
+        if src is not None:
+            return self._copy_twin(p, src, tracker)
+        rec = self._start_record(p)
+        while True:
+            tracker.started(p)
+            out = call(*self._args(p))
+            self._finish(p, rec, out, tracker)
+            if rec["status"] != "crashed":
+                return
+
+    def _run_local(self, todo: list[CellPlan], jobs: int, tracker: Progress) -> None:
+        if jobs <= 1:
+            for p in todo:
+                self._attempts(p, tracker, execute_cell)
+            return
+        with cf.ThreadPoolExecutor(jobs) as pool:
+            futures = [pool.submit(self._attempts, p, tracker, execute_cell) for p in todo]
+            try:
+                for f in cf.as_completed(futures):
+                    f.result()
+            except BaseException:
+                for f in futures:
+                    f.cancel()
+                raise
+
+    def _run_ray(self, todo: list[CellPlan], address: str, tracker: Progress) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise GcrError("--ray needs Ray: pip install 'gcr[ray]' (or pip install ray)") from None
+        started_here = not ray.is_initialized()
+        if started_here:
+            ray.init(address=None if address in ("local", "") else address, include_dashboard=False,
+                     log_to_driver=False, ignore_reinit_error=True)
+        try:
+            remote = ray.remote(max_retries=0)(execute_cell)
+            pending: dict = {}
+            queue = list(todo)
+            recs: dict[str, dict] = {}
+
+            def submit(p: CellPlan) -> None:
+                if p.cell.name not in recs:
+                    recs[p.cell.name] = self._start_record(p)
+                tracker.started(p)
+                ref = remote.options(num_cpus=p.cell.cpus, num_gpus=p.cell.gpus).remote(*self._args(p))
+                pending[ref] = p
+
+            for p in queue:
+                src = self.twin(p) if p.action == "run" else None
+                if src is not None:
+                    self._copy_twin(p, src, tracker)
+                else:
+                    submit(p)
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                p = pending.pop(ready[0])
+                try:
+                    out = ray.get(ready[0])
+                except Exception as e:  # the task itself failed (worker died, ...): a crash
+                    out = {"rc": -1, "status": "crashed", "files": {}, "log_tail": f"{type(e).__name__}: {e}"}
+                rec = recs[p.cell.name]
+                self._finish(p, rec, out, tracker)
+                if rec["status"] == "crashed":
+                    submit(p)
+        finally:
+            if started_here:
+                ray.shutdown()
+
+    def print_plan(self, plans: list[CellPlan], jobs: int, say) -> None:
+        est = {p.cell.name: self.spec.estimate_s(p.cell) for p in plans}
+        todo = [p for p in plans if p.action in ("run", "resume", "extend")]
+        left = sum(est[p.cell.name] * _left_frac(p, self) for p in todo)
+        say(f"{len(plans)} cells: {sum(p.action == 'skip' for p in plans)} finished, "
+            f"{sum(p.action == 'resume' for p in plans)} to resume, {sum(p.action == 'extend' for p in plans)} to "
+            f"extend, {sum(p.action == 'run' for p in plans)} to start, {sum(p.action == 'failed' for p in plans)} "
+            f"failed; expected wall time {_fmt_s(left / max(1, jobs))} with {jobs} job(s)")
+        for p in plans:
+            if p.action == "skip":
+                continue
+            extra = f" ({p.why})" if p.why else ""
+            say(f"  {p.action:<7} {p.cell.name}: {p.cell.env_steps:,} env steps, about "
+                f"{_fmt_s(est[p.cell.name] * _left_frac(p, self))}{extra}")
+        say(f"run folders under {self.root / 'cells'}; compact results under {self.results}")
+
+
+def _left_frac(p: CellPlan, exp: Experiment) -> float:
+    done = env_steps_of(exp.run_dir(p.cell)) if p.action in ("resume", "extend") else 0
+    return max(0.05, 1 - done / max(1, p.cell.env_steps))
+
+
+def default_jobs() -> int:
+    """One cell per two cores (each run's five roles keep about two cores busy)."""
+    return max(1, (os.cpu_count() or 2) // 2)
+
+
+class Progress:
+    """Cells done / running / left / failed, and an ETA from the spec's estimates scaled by what
+    the finished cells of this invocation actually took."""
+
+    def __init__(self, exp: Experiment, plans: list[CellPlan], jobs: int, say):
+        self.exp, self.say, self.jobs = exp, say, jobs
+        self.t0 = time.monotonic()
+        self.total = len(plans)
+        self.finished = {p.cell.name for p in plans if p.action == "skip"}
+        self.failed = {p.cell.name: p.why for p in plans if p.action == "failed"}
+        self.left = {p.cell.name: p for p in plans if p.action in ("run", "resume", "extend")}
+        self.running: dict[str, tuple[CellPlan, float]] = {}
+        self.stopped_cells: set[str] = set()
+        self.ratio: list[float] = []
+        self._lock = threading.Lock()
+
+    def counts(self) -> dict:
+        return {"cells": self.total, "finished": len(self.finished), "failed": dict(self.failed),
+                "stopped": sorted(self.stopped_cells), "left": len(self.left) + len(self.running)}
+
+    def started(self, p: CellPlan) -> None:
+        with self._lock:
+            self.left.pop(p.cell.name, None)
+            self.running[p.cell.name] = (p, time.monotonic())
+        self.say(f"start {p.cell.name} ({p.action}; {p.cell.env_steps:,} env steps)")
+
+    def _end(self, p: CellPlan) -> tuple[CellPlan, float] | None:
+        with self._lock:
+            return self.running.pop(p.cell.name, None)
+
+    def done(self, p: CellPlan, out: dict, copied: str | None = None) -> None:
+        got = self._end(p)
+        self.finished.add(p.cell.name)
+        if copied:
+            self.say(f"finished {p.cell.name}: the same settings as the finished {copied}; results copied. "
+                     + self.line())
+            return
+        est = self.exp.spec.estimate_s(p.cell) * _left_frac(p, self.exp) if p.action != "run" else \
+            self.exp.spec.estimate_s(p.cell)
+        if got and out.get("wall_s"):
+            self.ratio.append(out["wall_s"] / max(1.0, est))
+        self.say(f"finished {p.cell.name}: {out.get('env_steps', 0):,} env steps in {_fmt_s(out.get('wall_s', 0))}. "
+                 + self.line())
+
+    def stopped(self, p: CellPlan) -> None:
+        self._end(p)
+        self.stopped_cells.add(p.cell.name)
+        self.say(f"stopped {p.cell.name} (it resumes on the next `gcr experiment run`)")
+
+    def crashed(self, p: CellPlan, rec: dict) -> None:
+        self._end(p)
+        if rec["status"] == "failed":
+            self.failed[p.cell.name] = rec["error"]
+            self.say(f"FAILED {p.cell.name} after {rec['crashes']} crashes; the others go on. Last error: "
+                     f"{rec['error'][:600]}")
+        else:
+            self.say(f"crash {rec['crashes']}/{MAX_CRASHES} of {p.cell.name}; retrying from its checkpoint. "
+                     f"{rec['error'][:400]}")
+
+    def eta_s(self) -> float:
+        scale = sum(self.ratio) / len(self.ratio) if self.ratio else 1.0
+        rest = sum(self.exp.spec.estimate_s(p.cell) * _left_frac(p, self.exp) for p in self.left.values())
+        for p, _ in list(self.running.values()):
+            rest += self.exp.spec.estimate_s(p.cell) * max(0.0, 1 - env_steps_of(self.exp.run_dir(p.cell))
+                                                           / max(1, p.cell.env_steps))
+        return scale * rest / max(1, self.jobs)
+
+    def line(self, final: bool = False) -> str:
+        with self._lock:
+            running = list(self.running.values())
+        parts = [f"{len(self.finished)}/{self.total} finished", f"{len(running)} running", f"{len(self.left)} left"]
+        if self.failed:
+            parts.append(f"{len(self.failed)} failed ({', '.join(sorted(self.failed)[:3])})")
+        if self.stopped_cells:
+            parts.append(f"{len(self.stopped_cells)} stopped")
+        text = ", ".join(parts)
+        for p, t in running:
+            text += (f"; {p.cell.name} at {env_steps_of(self.exp.run_dir(p.cell)):,}/{p.cell.env_steps:,} env steps "
+                     f"({_fmt_s(time.monotonic() - t)})")
+        if not final and (running or self.left):
+            text += f"; ETA {_fmt_s(self.eta_s())}"
+        return text
+
+    def tick_forever(self, stop: threading.Event, every: float) -> None:
+        while not stop.wait(every):
+            self.say(self.line())

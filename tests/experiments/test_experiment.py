@@ -1,0 +1,339 @@
+"""`gcr experiment`: specs expand into cells, cells run as `gcr train` runs and resume, the report."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from gcr.errors import GcrError
+from gcr.experiments.spec import ExperimentSpec, settings, settings_hash
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "runtime"))
+from conftest import write_synthetic_demos  # noqa: E402  (tests/runtime/conftest.py)
+
+#: Every part of a real run, sized for a test (as tests/runtime's tiny_train_config).
+TINY = ["env.episode_length=20", "sac.hidden_dims=[32,32]", "sac.batch_size=16", "sac.random_steps=20",
+        "sac.buffer_capacity=4000", "sac.num_critics=2", "reward_model.pretrain_steps=4",
+        "reward_model.publish_every=4", "reward_model.batch_size=4", "reward_model.embed_dim=16",
+        "learner.start_after=16", "runtime.log_every_s=1", "runtime.heartbeat_s=0.5"]
+
+
+def toy_spec(path: Path, demos: Path, *, grids: str, env_steps: int = 60, extra: str = "") -> Path:
+    sets = ", ".join(json.dumps(s) for s in TINY)
+    path.write_text(f"""
+name = "toy"
+cpu = true
+image_size = 32
+lockstep = 4.0
+set = [{sets}]
+startup_s = 20
+{extra}
+[estimate]
+pick_cube = 20.0
+[data.demos]
+path = "{demos}"
+{grids.replace("ENV_STEPS", str(env_steps))}
+""")
+    return path
+
+
+GRID = """
+[[grid]]
+name = "t1"
+tasks = ["pick_cube"]
+rewards = ["gcr", "sparse"]
+agents = ["rlpd"]
+demos = [2]
+seeds = [0]
+env_steps = ENV_STEPS
+demo_data = "demos"
+video_data = ["demos"]
+"""
+BROKEN = """
+[[grid]]
+name = "broken"
+tasks = ["pick_cube", "no_such_task"]
+rewards = ["sparse"]
+agents = ["rlpd"]
+seeds = [0]
+env_steps = ENV_STEPS
+demo_data = "demos"
+set = ["goal.classifier=no_such_module:Classifier"]
+[[grid]]
+name = "nodata"
+tasks = ["pick_cube"]
+rewards = ["sparse"]
+agents = ["rlpd"]
+seeds = [0]
+env_steps = ENV_STEPS
+demo_data = "/nonexistent/demos.hdf5"
+"""
+
+
+def _gcr(*args):
+    return [sys.executable, "-m", "gcr.cli", *map(str, args)]
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    return write_synthetic_demos(tmp_path_factory.mktemp("expdata") / "demos.hdf5")
+
+
+# --- specs ---------------------------------------------------------------------------------------
+def test_spec_expands_a_grid_into_named_cells_with_variants(tmp_path, demos):
+    spec = ExperimentSpec.load(toy_spec(tmp_path / "s.toml", demos, grids=GRID.replace('seeds = [0]', 'seeds = [0, 1]')
+                                        + '[grid.variants]\nbase = {}\nw0 = { set = ["reward_model.omega1=0"] }\n'))
+    cells = spec.cells()
+    names = [c.name for c in cells]
+    assert len(cells) == 2 * 2 * 2 and len(set(names)) == 8
+    # rewards interleave within a seed: a grid run in parts has every reward's first seeds first
+    assert names[:2] == ["t1/pick_cube-gcr-rlpd-d2-base-s0", "t1/pick_cube-sparse-rlpd-d2-base-s0"]
+    sparse = next(c for c in cells if c.reward == "sparse")
+    assert sparse.video_data == () and sparse.demo_data == "demos"  # sparse learns no reward
+    w0 = next(c for c in cells if c.variant == "w0" and c.reward == "gcr")
+    assert "reward_model.omega1=0" in w0.sets and w0.sets[: len(TINY)] == tuple(TINY)
+
+
+def test_settings_hash_ignores_the_budget_but_not_a_setting(tmp_path, demos):
+    spec = ExperimentSpec.load(toy_spec(tmp_path / "s.toml", demos, grids=GRID))
+    cell = spec.cells()[0]
+    h = settings_hash(settings(spec, cell, tmp_path))
+    cell.env_steps *= 10
+    assert settings_hash(settings(spec, cell, tmp_path)) == h
+    cell.sets = cell.sets + ("reward_model.omega2=0.5",)
+    assert settings_hash(settings(spec, cell, tmp_path)) != h
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("[[grid]]\nname='a'\ntasks=['pick_cube']\nrewards=['gcr']\nseeds=[0]\nenv_steps=10\nbogus=1\n", "bogus"),
+    ("[[grid]]\nname='a'\ntasks=['pick_cube']\nrewards=['gcr']\nseeds=[0]\n", "env_steps"),
+    ("name='x'\n", "no [[grid]]"),
+    ("[[grid]\n", "not valid TOML"),
+])
+def test_bad_specs_name_the_problem(tmp_path, text, needle):
+    (tmp_path / "bad.toml").write_text(text)
+    with pytest.raises(GcrError, match=needle.replace("[", r"\[")):
+        ExperimentSpec.load(tmp_path / "bad.toml")
+
+
+def test_unknown_names_mark_the_cell_not_the_spec(tmp_path, demos):
+    spec = ExperimentSpec.load(toy_spec(tmp_path / "s.toml", demos, grids=GRID.replace('"sparse"]', '"no_reward"]')))
+    bad = [c for c in spec.cells() if c.invalid]
+    assert len(bad) == 1 and "unknown reward 'no_reward'" in bad[0].invalid
+
+
+def test_shipped_specs_load_and_name_every_cell():
+    root = Path(__file__).resolve().parents[2] / "experiments"
+    for name, at_least in (("paper_cpu.toml", 40), ("paper_gpu.toml", 200)):
+        spec = ExperimentSpec.load(root / name)
+        cells = spec.cells()
+        assert len(cells) >= at_least and not [c.invalid for c in cells if c.invalid]
+        for c in cells:  # every data name a cell uses is a [data] table of the spec
+            assert all(d in spec.data for d in [c.demo_data, *c.video_data] if d), c.name
+
+
+# --- running ---------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def ran(tmp_path_factory, demos):
+    """One toy experiment: GCR + sparse cells that finish, plus cells that cannot run."""
+    root = tmp_path_factory.mktemp("exp")
+    spec = toy_spec(root / "toy.toml", demos, grids=GRID + BROKEN)
+    res = subprocess.run(_gcr("experiment", "run", spec, "--dir", root / "exp", "--progress-every", "2"),
+                         capture_output=True, text=True, timeout=400)
+    return root, spec, res
+
+
+@pytest.mark.slow
+def test_run_finishes_cells_and_marks_the_broken_ones_failed(ran):
+    root, spec, res = ran
+    assert res.returncode == 1, res.stderr[-3000:]  # some cells failed; the others ran
+    results = root / "exp" / "results"
+    for reward in ("gcr", "sparse"):
+        rec = json.loads((results / f"t1/pick_cube-{reward}-rlpd-d2-s0/cell.json").read_text())
+        assert rec["status"] == "finished" and rec["env_steps_done"] >= 60, rec
+        for f in ("episodes.csv", "metrics.csv", "summary.json", "config.json"):
+            assert (results / f"t1/pick_cube-{reward}-rlpd-d2-s0" / f).stat().st_size > 0
+    insp = json.loads((results / "t1/pick_cube-gcr-rlpd-d2-s0/inspection.json").read_text())
+    assert 1 <= insp["failed_episodes"] <= 4 and insp["videos"] == 4 and len(insp["curves_failed"][0]) > 5
+    crashed = json.loads((results / "broken/pick_cube-sparse-rlpd-s0/cell.json").read_text())
+    assert crashed["status"] == "failed" and crashed["crashes"] == 3 and "no_such_module" in crashed["error"]
+    unknown = json.loads((results / "broken/no_such_task-sparse-rlpd-s0/cell.json").read_text())
+    assert unknown["status"] == "failed" and "unknown task 'no_such_task'" in unknown["error"]
+    missing = json.loads((results / "nodata/pick_cube-sparse-rlpd-s0/cell.json").read_text())
+    assert missing["status"] == "failed" and "/nonexistent/demos.hdf5" in missing["error"]
+    err = res.stderr
+    assert "expected wall time" in err and "FAILED broken/pick_cube-sparse-rlpd-s0 after 3 crashes" in err
+    assert "ETA" in err and "finished t1/pick_cube-gcr-rlpd-d2-s0" in err
+
+
+@pytest.mark.slow
+def test_a_second_run_skips_finished_cells_and_a_raised_budget_extends_them(ran, tmp_path):
+    root, spec, _ = ran
+    res = subprocess.run(_gcr("experiment", "run", spec, "--dir", root / "exp", "--grid", "t1"), capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 0 and "2 finished" in res.stderr and "start " not in res.stderr, res.stderr[-2000:]
+    toy_spec(spec, Path(json.loads((root / "exp/results/t1/pick_cube-sparse-rlpd-d2-s0/config.json").read_text())
+                                   ["demos"]), grids=GRID, env_steps=120)
+    res = subprocess.run(_gcr("experiment", "run", spec, "--dir", root / "exp", "--grid", "t1"), capture_output=True,
+                         text=True, timeout=300)
+    assert res.returncode == 0 and "extend" in res.stderr, res.stderr[-3000:]
+    for reward in ("gcr", "sparse"):
+        rec = json.loads((root / f"exp/results/t1/pick_cube-{reward}-rlpd-d2-s0/cell.json").read_text())
+        assert rec["status"] == "finished" and rec["env_steps_done"] >= 120 and rec["env_steps_target"] == 120
+        state = json.loads((root / f"exp/cells/t1/pick_cube-{reward}-rlpd-d2-s0/run_state.json").read_text())
+        assert state["segments"] == 2  # resumed from the run folder, not started over
+
+
+@pytest.mark.slow
+def test_a_changed_setting_is_refused(ran):
+    root, spec, _ = ran
+    text = spec.read_text()
+    spec.write_text(text.replace('"reward_model.embed_dim=16"', '"reward_model.embed_dim=8"'))
+    try:
+        res = subprocess.run(_gcr("experiment", "run", spec, "--dir", root / "exp", "--grid", "t1"),
+                             capture_output=True, text=True, timeout=120)
+    finally:
+        spec.write_text(text)
+    assert res.returncode == 2 and "refusing to run" in res.stderr and "reward_model.embed_dim: 16 -> 8" in res.stderr
+
+
+@pytest.mark.slow
+def test_report_makes_bars_curves_table_csv_and_inspection(ran):
+    root, _, _ = ran
+    from gcr.experiments.comparison import write_report
+
+    path = write_report(root / "exp")
+    md = path.read_text()
+    assert "| pick_cube, 2 demos |" in md and "Did the agent hack the learned reward?" in md
+    assert "Cells not finished" in md and "broken/pick_cube-sparse-rlpd-s0" in md
+    for f in ("t1_bars.png", "t1_curves.png", "t1_inspection.png", "cells.csv", "curves.csv"):
+        assert (path.parent / f).stat().st_size > 0
+    with open(path.parent / "cells.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert {r["reward"] for r in rows} == {"gcr", "sparse"}
+    with open(root / "exp/results/t1/pick_cube-gcr-rlpd-d2-s0/episodes.csv") as f:
+        eps = [r for r in csv.DictReader(f) if r.get("eval") != "1"]
+    gcr = next(r for r in rows if r["reward"] == "gcr")
+    target = json.loads((root / "exp/results/t1/pick_cube-gcr-rlpd-d2-s0/cell.json").read_text())["env_steps_target"]
+    total = sum(float(e["return"]) for e in eps if float(e["env_steps"]) <= target)
+    assert float(gcr["cumulative_return"]) == pytest.approx(total, abs=1e-3)
+
+
+@pytest.mark.slow
+def test_kill_9_of_the_runner_stops_its_cell_cleanly_and_a_rerun_finishes_it(tmp_path, demos):
+    grid = GRID.replace('"gcr", "sparse"', '"sparse"').replace('demo_data =', 'set = ["learner.checkpoint_every_s=2"]\ndemo_data =')
+    spec = toy_spec(tmp_path / "toy.toml", demos, grids=grid, env_steps=3000)
+    exp = tmp_path / "exp"
+    proc = subprocess.Popen(_gcr("experiment", "run", spec, "--dir", exp), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    run = exp / "cells/t1/pick_cube-sparse-rlpd-d2-s0"
+    try:
+        deadline = time.monotonic() + 120
+        while not ((run / "learner/LATEST").exists() and (run / "metrics.csv").exists()
+                   and (run / "metrics.csv").read_text().count("\n") >= 3):
+            assert time.monotonic() < deadline and proc.poll() is None, "the cell did not start"
+            time.sleep(0.3)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    deadline = time.monotonic() + 120  # the orchestrator got SIGTERM from the kernel: it stops and checkpoints
+    while json.loads((run / "run_state.json").read_text())["status"] == "running":
+        assert time.monotonic() < deadline, "the orphaned run did not stop"
+        time.sleep(0.3)
+    assert json.loads((run / "run_state.json").read_text())["status"] == "stopped"
+    res = subprocess.run(_gcr("experiment", "run", spec, "--dir", exp), capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0 and "resume" in res.stderr, res.stderr[-3000:]
+    rec = json.loads((exp / "results/t1/pick_cube-sparse-rlpd-d2-s0/cell.json").read_text())
+    assert rec["status"] == "finished" and rec["crashes"] == 0 and rec["env_steps_done"] >= 3000
+
+
+@pytest.mark.slow
+def test_ray_runs_cells_as_tasks_and_writes_results_back(tmp_path, demos):
+    ray = pytest.importorskip("ray")
+    from gcr.experiments.runner import Experiment
+
+    spec = ExperimentSpec.load(toy_spec(tmp_path / "toy.toml", demos,
+                                        grids=GRID.replace('"gcr", "sparse"', '"sparse"').replace("[0]", "[0, 1]"),
+                                        extra="cpus = 1"))
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        counts = Experiment(spec, tmp_path / "exp").run(ray_address="local", progress_every_s=5)
+    finally:
+        ray.shutdown()
+    assert counts["finished"] == 2 and not counts["failed"]
+    for seed in (0, 1):
+        rdir = tmp_path / f"exp/results/t1/pick_cube-sparse-rlpd-d2-s{seed}"
+        assert json.loads((rdir / "cell.json").read_text())["status"] == "finished"
+        assert (rdir / "episodes.csv").read_text().count("\n") >= 3
+
+
+def test_a_twin_cell_copies_results_instead_of_running(tmp_path, demos):
+    from gcr.experiments.runner import CellPlan, Experiment, Progress
+
+    two = GRID.replace('"gcr", "sparse"', '"sparse"') + GRID.replace('"t1"', '"t2"').replace('"gcr", "sparse"',
+                                                                                           '"sparse"')
+    spec = ExperimentSpec.load(toy_spec(tmp_path / "toy.toml", demos, grids=two))
+    exp = Experiment(spec, tmp_path / "exp")
+    p1, p2 = exp.plan()
+    assert p1.hash == p2.hash
+    rdir = exp.result_dir(p1.cell)
+    rdir.mkdir(parents=True)
+    (rdir / "episodes.csv").write_text("episode,env_steps,return,success\n0,20,0,0\n")
+    (rdir / "cell.json").write_text(json.dumps({"name": p1.cell.name, "hash": p1.hash, "status": "finished",
+                                                "env_steps_target": p1.cell.env_steps, "cell": p1.cell.describe()}))
+    calls = []
+    exp._attempts(p2, Progress(exp, [p2], 1, lambda t: None), lambda *a: calls.append(a))
+    rec = json.loads((exp.result_dir(p2.cell) / "cell.json").read_text())
+    assert not calls and rec["copied_from"] == p1.cell.name and rec["cell"]["grid"] == "t2"
+    assert (exp.result_dir(p2.cell) / "episodes.csv").read_text() == (rdir / "episodes.csv").read_text()
+    assert isinstance(p1, CellPlan)
+
+
+def _fake_cell(results: Path, reward: str, seed: int, returns: list[float], grid: str = "g") -> None:
+    rdir = results / grid / f"pick_cube-{reward}-rlpd-d1-s{seed}"
+    rdir.mkdir(parents=True)
+    rows = ["episode,env_steps,return,success,eval"] + [f"{i},{100 * (i + 1)},{r},{int(r > 0)},0"
+                                                         for i, r in enumerate(returns)]
+    (rdir / "episodes.csv").write_text("\n".join(rows) + "\n")
+    cell = {"grid": grid, "task": "pick_cube", "reward": reward, "agent": "rlpd", "demos": 1, "variant": "",
+            "seed": seed, "env_steps": 100 * len(returns)}
+    (rdir / "cell.json").write_text(json.dumps({"name": f"{grid}/{rdir.name}", "status": "finished", "cell": cell,
+                                                "env_steps_target": cell["env_steps"]}))
+
+
+def test_report_numbers_equal_a_hand_computation(tmp_path):
+    from gcr.experiments.comparison import write_report
+
+    res = tmp_path / "results"
+    _fake_cell(res, "gcr", 0, [0, 10, 30, 40])   # mean 20, cumulative 80
+    _fake_cell(res, "gcr", 1, [0, 20, 30, 30])   # mean 20, cumulative 80
+    _fake_cell(res, "sparse", 0, [0, 0, 0, 8])   # mean 2, cumulative 8
+    _fake_cell(res, "sparse", 1, [0, 0, 0, 0])   # mean 0
+    md = write_report(res).read_text()
+    # gcr 20 ± 0 is the best; sparse 1 ± 1 is not within the best's std (0): not bold
+    assert "| pick_cube, 1 demo | **20.0 ± 0.0 (n=2)** | 1.0 ± 1.0 (n=2) |" in md
+    assert "GCR above sparse, clearly" in md
+    assert "| pick_cube, 1 demo | 1.0 ± 1.0 | 20.0 ± 0.0 | 0.0 ± 0.0 | 28.3 ± 7.3 |" in md  # next to the paper
+    with open(res / "report" / "cells.csv") as f:
+        rows = {(r["reward"], r["seed"]): r for r in csv.DictReader(f)}
+    assert float(rows[("sparse", "0")]["normalised_cumulative_return"]) == pytest.approx(8 / 80)
+    assert float(rows[("gcr", "1")]["final_return"]) == pytest.approx(30.0)  # the last 20% (one episode)
+    assert rows[("gcr", "0")]["first_success_env_step"] == "200"
+
+
+def test_report_makes_no_claim_from_one_seed(tmp_path):
+    from gcr.experiments.comparison import write_report
+
+    res = tmp_path / "results"
+    _fake_cell(res, "gcr", 0, [0, 10])
+    _fake_cell(res, "sparse", 0, [0, 0])
+    md = write_report(res).read_text()
+    assert "no claim either way yet" in md and "clearly" not in md.split("## g")[1].split("Next to")[0]
