@@ -337,3 +337,17 @@ def test_report_makes_no_claim_from_one_seed(tmp_path):
     _fake_cell(res, "sparse", 0, [0, 0])
     md = write_report(res).read_text()
     assert "no claim either way yet" in md and "clearly" not in md.split("## g")[1].split("Next to")[0]
+
+
+def test_a_cell_failed_by_crashes_waits_for_retry_failed(tmp_path, demos):
+    from gcr.experiments.runner import Experiment
+
+    spec = ExperimentSpec.load(toy_spec(tmp_path / "toy.toml", demos, grids=GRID.replace('"gcr", "sparse"', '"sparse"')))
+    exp = Experiment(spec, tmp_path / "exp")
+    (p,) = exp.plan()
+    exp._save_record(p.cell, {"name": p.cell.name, "hash": p.hash, "settings": p.settings, "status": "failed",
+                              "crashes": 3, "error": "gcr train exited 1: learner: ValueError: boom"})
+    (again,) = exp.plan()
+    assert again.action == "failed" and "boom" in again.why and "--retry-failed" in again.why
+    (retry,) = exp.plan(retry_failed=True)
+    assert retry.action == "run" and retry.record["crashes"] == 0

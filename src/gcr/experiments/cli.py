@@ -19,7 +19,8 @@ def _experiment(args):
 
 def cmd_run(args: argparse.Namespace) -> int:
     exp = _experiment(args)
-    counts = exp.run(grids=args.grid, jobs=args.jobs, ray_address=args.ray, progress_every_s=args.progress_every)
+    counts = exp.run(grids=args.grid, jobs=args.jobs, ray_address=args.ray, progress_every_s=args.progress_every,
+                     retry_failed=args.retry_failed)
     if counts["stopped"]:
         return 130
     return 1 if counts["failed"] else 0
@@ -82,6 +83,8 @@ def add_experiment_commands(subparsers) -> None:
                         "workers must see the experiment folder (shared file system or one machine); results "
                         "come back to this folder")
     p.add_argument("--progress-every", type=float, default=60.0, help="seconds between progress lines (default 60)")
+    p.add_argument("--retry-failed", action="store_true",
+                   help="run cells again that crashed 3 times (after you fixed the cause)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("plan", help="what `run` would do, with expected wall times; runs nothing",

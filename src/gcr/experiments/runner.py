@@ -191,7 +191,7 @@ class Experiment:
         with self._lock:
             _write_json(self.result_dir(cell) / "cell.json", rec)
 
-    def plan(self, grids: list[str] | None = None) -> list[CellPlan]:
+    def plan(self, grids: list[str] | None = None, retry_failed: bool = False) -> list[CellPlan]:
         plans = []
         for cell in self.spec.cells(grids):
             p = CellPlan(cell)
@@ -215,8 +215,8 @@ class Experiment:
                 p.why = (f"its settings changed since it ran ({'; '.join(changed[:4]) or 'hash differs'}); results "
                          f"of two settings would mix in {self.result_dir(cell)}. Give the change a variant name, or "
                          f"delete that folder and {self.run_dir(cell)} to redo the cell")
-            elif rec.get("status") == "failed" and rec.get("crashes", 0) >= MAX_CRASHES:
-                p.action, p.why = "failed", rec.get("error", "crashed")
+            elif rec.get("status") == "failed" and rec.get("crashes", 0) >= MAX_CRASHES and not retry_failed:
+                p.action, p.why = "failed", rec.get("error", "crashed") + " (--retry-failed tries it again)"
             elif rec.get("status") == "finished":
                 more = cell.env_steps > int(rec.get("env_steps_target", 0)) or (
                     (cell.minutes or 0) > (rec.get("minutes_target") or 0) and rec.get("stopped_by") == "minutes")
@@ -225,6 +225,8 @@ class Experiment:
                     p.why = "its run folder is gone: the extension starts it over"
             elif (self.run_dir(cell) / "config.json").exists():
                 p.action = "resume"
+            if retry_failed and rec.get("status") == "failed":
+                p.record = {**rec, "crashes": 0}
             plans.append(p)
         return plans
 
@@ -264,13 +266,13 @@ class Experiment:
 
     # --- running ---------------------------------------------------------------------------
     def run(self, grids: list[str] | None = None, jobs: int | None = None, ray_address: str | None = None,
-            progress_every_s: float = 60.0, stream=None) -> dict:
+            progress_every_s: float = 60.0, stream=None, retry_failed: bool = False) -> dict:
         stream = stream or sys.stderr
 
         def say(text: str) -> None:
             print(f"[{self.spec.name}] {text}", file=stream, flush=True)
 
-        plans = self.plan(grids)
+        plans = self.plan(grids, retry_failed=retry_failed)
         conflicts = [p for p in plans if p.action == "conflict"]
         if conflicts:
             raise GcrError("refusing to run: " + " | ".join(f"cell {p.cell.name}: {p.why}" for p in conflicts[:5])
@@ -342,7 +344,7 @@ class Experiment:
     def _mark_failed(self, p: CellPlan) -> None:
         rec = dict(p.record)
         rec.update(name=p.cell.name, cell=p.cell.describe(), status="failed", error=p.why,
-                   crashes=max(MAX_CRASHES, int(rec.get("crashes", 0))) if "crash" in p.why else rec.get("crashes", 0))
+                   crashes=int(rec.get("crashes", 0)))
         if p.hash:
             rec.update(hash=p.hash, settings=p.settings)
         self._save_record(p.cell, rec)
