@@ -351,3 +351,22 @@ def test_a_cell_failed_by_crashes_waits_for_retry_failed(tmp_path, demos):
     assert again.action == "failed" and "boom" in again.why and "--retry-failed" in again.why
     (retry,) = exp.plan(retry_failed=True)
     assert retry.action == "run" and retry.record["crashes"] == 0
+
+
+def test_a_cell_that_cannot_start_counts_as_a_crash_and_the_runner_goes_on(tmp_path, demos):
+    from gcr.experiments.runner import MAX_CRASHES, Experiment, Progress
+
+    spec = ExperimentSpec.load(toy_spec(tmp_path / "toy.toml", demos, grids=GRID.replace('"gcr", "sparse"', '"sparse"')))
+    exp = Experiment(spec, tmp_path / "exp")
+    (p,) = exp.plan()
+    calls = []
+
+    def broken(*args):
+        calls.append(args)
+        raise GcrError(f"{demos}: not an HDF5 file")
+
+    lines = []
+    exp._attempts(p, Progress(exp, [p], 1, lines.append), broken)
+    rec = exp.record(p.cell)
+    assert len(calls) == MAX_CRASHES and rec["status"] == "failed" and "not an HDF5 file" in rec["error"]
+    assert any(line.startswith("FAILED t1/pick_cube-sparse-rlpd-d2-s0 after 3 crashes") for line in lines)

@@ -259,7 +259,12 @@ class Experiment:
                                 action_noise=ds.action_noise, post_success_steps=ds.post_success_steps,
                                 env=EnvConfig(image_size=ds.image_size, cameras=tuple(ds.cameras),
                                               embodiment=ds.embodiment, seed=ds.seed))
-            summary = collect(cfg, str(partial), overwrite=True, progress=False)
+            try:
+                summary = collect(cfg, str(partial), overwrite=True, progress=False)
+            except GcrError as e:
+                for p in users:
+                    p.action, p.why = "failed", f"collecting data {name} failed: {e}"
+                continue
             if summary["interrupted"]:
                 raise KeyboardInterrupt
             os.replace(partial, path)
@@ -379,7 +384,12 @@ class Experiment:
         rec = self._start_record(p)
         while True:
             tracker.started(p)
-            out = call(*self._args(p))
+            try:
+                out = call(*self._args(p))
+            except (KeyboardInterrupt, SystemExit):
+                raise
+            except Exception as e:  # the cell could not even start (a corrupt data file, ...): a crash
+                out = {"rc": -1, "status": "not started", "files": {}, "log_tail": f"{type(e).__name__}: {e}"}
             self._finish(p, rec, out, tracker)
             if rec["status"] != "crashed":
                 return
