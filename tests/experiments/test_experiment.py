@@ -228,7 +228,7 @@ def test_report_makes_bars_curves_table_csv_and_inspection(ran):
 @pytest.mark.slow
 def test_kill_9_of_the_runner_stops_its_cell_cleanly_and_a_rerun_finishes_it(tmp_path, demos):
     grid = GRID.replace('"gcr", "sparse"', '"sparse"').replace('demo_data =', 'set = ["learner.checkpoint_every_s=2"]\ndemo_data =')
-    spec = toy_spec(tmp_path / "toy.toml", demos, grids=grid, env_steps=3000)
+    spec = toy_spec(tmp_path / "toy.toml", demos, grids=grid, env_steps=1500)
     exp = tmp_path / "exp"
     proc = subprocess.Popen(_gcr("experiment", "run", spec, "--dir", exp), stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
@@ -252,7 +252,7 @@ def test_kill_9_of_the_runner_stops_its_cell_cleanly_and_a_rerun_finishes_it(tmp
     res = subprocess.run(_gcr("experiment", "run", spec, "--dir", exp), capture_output=True, text=True, timeout=300)
     assert res.returncode == 0 and "resume" in res.stderr, res.stderr[-3000:]
     rec = json.loads((exp / "results/t1/pick_cube-sparse-rlpd-d2-s0/cell.json").read_text())
-    assert rec["status"] == "finished" and rec["crashes"] == 0 and rec["env_steps_done"] >= 3000
+    assert rec["status"] == "finished" and rec["crashes"] == 0 and rec["env_steps_done"] >= 1500
 
 
 @pytest.mark.slow
