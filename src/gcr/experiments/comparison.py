@@ -184,7 +184,7 @@ def write_report(results: str | Path, out: str | Path | None = None) -> Path:
         for j, key in enumerate(keys):
             by = rows[key]
             top = max(c["env_steps"] for cs in by.values() for c in cs)
-            edges = np.linspace(0, max(top, 1), 21)
+            edges = np.linspace(0, max(top, 1), 11)  # 10 bins: about 10 episodes each at CPU budgets
             for lab in labels:
                 if not by.get(lab):
                     continue
@@ -236,11 +236,18 @@ def _r(v):
     return None if v is None or (isinstance(v, float) and math.isnan(v)) else round(float(v), 4)
 
 
+def _rise(ins: list[dict]) -> float:
+    rises = [c[-1] - c[0] for i in ins for c in i.get("curves_success", []) if len(c) > 1]
+    return float(np.mean(rises)) if rises else math.nan
+
+
 def _insp_cols(insp: dict | None) -> dict:
     if not insp or "error" in insp:
-        return {"inspected_failed": None, "hacked": None, "final_phi_failed": None, "final_phi_success": None}
+        return {"inspected_failed": None, "hacked": None, "final_phi_failed": None, "final_phi_success": None,
+                "phi_rise_success": None}
     return {"inspected_failed": insp["failed_episodes"], "hacked": insp["hacked"],
-            "final_phi_failed": _r(insp["final_failed_mean"]), "final_phi_success": _r(insp["final_success_mean"])}
+            "final_phi_failed": _r(insp["final_failed_mean"]), "final_phi_success": _r(insp["final_success_mean"]),
+            "phi_rise_success": _r(_rise([insp]))}
 
 
 def _write_csv(path: Path, rows: list[dict]) -> None:
@@ -295,8 +302,12 @@ def _inspection(grid: str, rows: dict, labels: list[str], out: Path) -> list[str
           "score a successful video has where the task first holds (the lowest over the videos): the reward "
           "takes them for the goal. The videos' final frames are the goals themselves, so their final score is a "
           "ceiling.", "",
+          "*Rise* is the score's last minus first value along the successful videos: the most the shaping "
+          "term 10·(Φ(s′) − Φ(s)) can add up to over a successful episode is 10 × rise, against 10 per step of "
+          "sparse success.", "",
           "| task | reward | runs | failed episodes | goal-like failures | final score, failed | final score, "
-          "successful videos | AUC success vs failed |", "|---|---|---|---|---|---|---|---|"]
+          "successful videos | rise along successful videos | AUC success vs failed |",
+          "|---|---|---|---|---|---|---|---|---|"]
     by_label: dict = defaultdict(list)
     for key, lab, c in items:
         by_label[(key, lab)].append(c["inspection"])
@@ -304,7 +315,7 @@ def _inspection(grid: str, rows: dict, labels: list[str], out: Path) -> list[str
         nf = sum(i["failed_episodes"] for i in ins)
         md.append(f"| {_row_name(*key)} | {lab} | {len(ins)} | {nf} | {sum(i['hacked'] for i in ins)} | "
                   f"{np.mean([i['final_failed_mean'] for i in ins]):.3f} | "
-                  f"{np.mean([i['final_success_mean'] for i in ins]):.3f} | "
+                  f"{np.mean([i['final_success_mean'] for i in ins]):.3f} | {_rise(ins):.3f} | "
                   f"{np.nanmean([i['auc_success_vs_failed'] for i in ins]):.2f} |")
     for name, err in errors:
         md.append(f"\nInspection of {name} failed: {err}")
