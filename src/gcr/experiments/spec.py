@@ -5,8 +5,9 @@ A spec (see ``experiments/paper_cpu.toml``)::
     name = "paper_cpu"
     cpu = true                      # defaults for every grid (any grid key may appear here)
     lockstep = 1.0                  # actor.max_steps_per_update: results independent of load
-    [estimate]                      # env steps per second per task, for the printed plan / ETA
+    [estimate]                      # env steps/s for the printed plan / ETA: TASK[.AGENT][.REWARD]
     pick_cube = 12.0
+    "pick_cube.sparse" = 20.0
     [data.pick_cube_1]              # a dataset the experiment collects once (gcr collect options)
     task = "pick_cube"
     expert = 1
@@ -270,7 +271,9 @@ class ExperimentSpec:
 
     def estimate_s(self, cell: Cell) -> float:
         """Expected wall seconds of a cell (start-up plus env steps at the spec's rate for its task)."""
-        rate = self.estimate.get(f"{cell.task}.{cell.agent}", self.estimate.get(cell.task, 10.0))
+        keys = (f"{cell.task}.{cell.agent}.{cell.reward}", f"{cell.task}.{cell.reward}", f"{cell.task}.{cell.agent}",
+                cell.task)
+        rate = next((self.estimate[k] for k in keys if k in self.estimate), 10.0)
         return self.startup_s + cell.env_steps / max(rate, 1e-6)
 
 
