@@ -370,3 +370,28 @@ def test_a_cell_that_cannot_start_counts_as_a_crash_and_the_runner_goes_on(tmp_p
     rec = exp.record(p.cell)
     assert len(calls) == MAX_CRASHES and rec["status"] == "failed" and "not an HDF5 file" in rec["error"]
     assert any(line.startswith("FAILED t1/pick_cube-sparse-rlpd-d2-s0 after 3 crashes") for line in lines)
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_the_running_cell_at_a_checkpoint_and_marks_it_stopped(tmp_path, demos):
+    grid = GRID.replace('"gcr", "sparse"', '"sparse"').replace('demo_data =', 'set = ["learner.checkpoint_every_s=2"]\ndemo_data =')
+    spec = toy_spec(tmp_path / "toy.toml", demos, grids=grid, env_steps=100_000)
+    exp = tmp_path / "exp"
+    proc = subprocess.Popen(_gcr("experiment", "run", spec, "--dir", exp), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    run = exp / "cells/t1/pick_cube-sparse-rlpd-d2-s0"
+    try:
+        deadline = time.monotonic() + 120
+        while not (run / "learner/LATEST").exists():
+            assert time.monotonic() < deadline and proc.poll() is None, "the cell did not start"
+            time.sleep(0.3)
+        os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole foreground group
+        _, err = proc.communicate(timeout=150)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err[-2000:]
+    assert json.loads((run / "run_state.json").read_text())["status"] == "stopped"
+    rec = json.loads((exp / "results/t1/pick_cube-sparse-rlpd-d2-s0/cell.json").read_text())
+    assert rec["status"] == "stopped" and rec["crashes"] == 0
+    assert "stopped t1/pick_cube-sparse-rlpd-d2-s0" in err

@@ -386,7 +386,10 @@ class Experiment:
             tracker.started(p)
             try:
                 out = call(*self._args(p))
-            except (KeyboardInterrupt, SystemExit):
+            except (KeyboardInterrupt, SystemExit):  # the child has checkpointed and stopped: it resumes next time
+                rec["status"] = "stopped"
+                self._save_record(p.cell, rec)
+                tracker.stopped(p)
                 raise
             except Exception as e:  # the cell could not even start (a corrupt data file, ...): a crash
                 out = {"rc": -1, "status": "not started", "files": {}, "log_tail": f"{type(e).__name__}: {e}"}
