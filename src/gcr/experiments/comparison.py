@@ -73,7 +73,8 @@ def load_results(results: Path) -> tuple[list[dict], list[dict]]:
         else:
             other.append(rec)
     if not done and not other:
-        raise GcrError(f"{results}: no cells (no cell.json files); run `gcr experiment run SPEC` first")
+        raise GcrError(f"{results}: no cells (no cell.json files). Pass the results folder: the spec's `results` "
+                       "(e.g. benchmarks/results/paper_cpu) or EXPERIMENT_DIR/results, after `gcr experiment run SPEC`")
     return done, other
 
 
