@@ -55,6 +55,9 @@ env_steps = ENV_STEPS
 demo_data = "demos"
 video_data = ["demos"]
 """
+SPARSE = GRID.replace('"gcr", "sparse"', '"sparse"')
+#: A sparse cell that checkpoints every 2 s, for the tests that stop a runner mid-cell.
+SPARSE_CHECKPOINTED = SPARSE.replace('demo_data =', 'set = ["learner.checkpoint_every_s=2"]\ndemo_data =')
 BROKEN = """
 [[grid]]
 name = "broken"
@@ -225,14 +228,18 @@ def test_report_makes_bars_curves_table_csv_and_inspection(ran):
     assert float(gcr["cumulative_return"]) == pytest.approx(total, abs=1e-3)
 
 
-@pytest.mark.slow
-def test_kill_9_of_the_runner_stops_its_cell_cleanly_and_a_rerun_finishes_it(tmp_path, demos):
-    grid = GRID.replace('"gcr", "sparse"', '"sparse"').replace('demo_data =', 'set = ["learner.checkpoint_every_s=2"]\ndemo_data =')
-    spec = toy_spec(tmp_path / "toy.toml", demos, grids=grid, env_steps=1500)
+def _start_runner(tmp_path: Path, demos: Path, env_steps: int):
+    """`gcr experiment run` on one sparse cell in its own session (so a test can signal it as a terminal would)."""
+    spec = toy_spec(tmp_path / "toy.toml", demos, grids=SPARSE_CHECKPOINTED, env_steps=env_steps)
     exp = tmp_path / "exp"
     proc = subprocess.Popen(_gcr("experiment", "run", spec, "--dir", exp), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
-    run = exp / "cells/t1/pick_cube-sparse-rlpd-d2-s0"
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    return spec, exp, proc, exp / "cells/t1/pick_cube-sparse-rlpd-d2-s0"
+
+
+@pytest.mark.slow
+def test_kill_9_of_the_runner_stops_its_cell_cleanly_and_a_rerun_finishes_it(tmp_path, demos):
+    spec, exp, proc, run = _start_runner(tmp_path, demos, 1500)
     try:
         deadline = time.monotonic() + 120
         while not ((run / "learner/LATEST").exists() and (run / "metrics.csv").exists()
@@ -261,7 +268,7 @@ def test_ray_runs_cells_as_tasks_and_writes_results_back(tmp_path, demos):
     from gcr.experiments.runner import Experiment
 
     spec = ExperimentSpec.load(toy_spec(tmp_path / "toy.toml", demos,
-                                        grids=GRID.replace('"gcr", "sparse"', '"sparse"').replace("[0]", "[0, 1]"),
+                                        grids=SPARSE.replace("[0]", "[0, 1]"),
                                         extra="cpus = 1"))
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
@@ -278,8 +285,7 @@ def test_ray_runs_cells_as_tasks_and_writes_results_back(tmp_path, demos):
 def test_a_twin_cell_copies_results_instead_of_running(tmp_path, demos):
     from gcr.experiments.runner import CellPlan, Experiment, Progress
 
-    two = GRID.replace('"gcr", "sparse"', '"sparse"') + GRID.replace('"t1"', '"t2"').replace('"gcr", "sparse"',
-                                                                                           '"sparse"')
+    two = SPARSE + SPARSE.replace('"t1"', '"t2"')
     spec = ExperimentSpec.load(toy_spec(tmp_path / "toy.toml", demos, grids=two))
     exp = Experiment(spec, tmp_path / "exp")
     p1, p2 = exp.plan()
@@ -342,7 +348,7 @@ def test_report_makes_no_claim_from_one_seed(tmp_path):
 def test_a_cell_failed_by_crashes_waits_for_retry_failed(tmp_path, demos):
     from gcr.experiments.runner import Experiment
 
-    spec = ExperimentSpec.load(toy_spec(tmp_path / "toy.toml", demos, grids=GRID.replace('"gcr", "sparse"', '"sparse"')))
+    spec = ExperimentSpec.load(toy_spec(tmp_path / "toy.toml", demos, grids=SPARSE))
     exp = Experiment(spec, tmp_path / "exp")
     (p,) = exp.plan()
     exp._save_record(p.cell, {"name": p.cell.name, "hash": p.hash, "settings": p.settings, "status": "failed",
@@ -356,7 +362,7 @@ def test_a_cell_failed_by_crashes_waits_for_retry_failed(tmp_path, demos):
 def test_a_cell_that_cannot_start_counts_as_a_crash_and_the_runner_goes_on(tmp_path, demos):
     from gcr.experiments.runner import MAX_CRASHES, Experiment, Progress
 
-    spec = ExperimentSpec.load(toy_spec(tmp_path / "toy.toml", demos, grids=GRID.replace('"gcr", "sparse"', '"sparse"')))
+    spec = ExperimentSpec.load(toy_spec(tmp_path / "toy.toml", demos, grids=SPARSE))
     exp = Experiment(spec, tmp_path / "exp")
     (p,) = exp.plan()
     calls = []
@@ -374,12 +380,7 @@ def test_a_cell_that_cannot_start_counts_as_a_crash_and_the_runner_goes_on(tmp_p
 
 @pytest.mark.slow
 def test_ctrl_c_stops_the_running_cell_at_a_checkpoint_and_marks_it_stopped(tmp_path, demos):
-    grid = GRID.replace('"gcr", "sparse"', '"sparse"').replace('demo_data =', 'set = ["learner.checkpoint_every_s=2"]\ndemo_data =')
-    spec = toy_spec(tmp_path / "toy.toml", demos, grids=grid, env_steps=100_000)
-    exp = tmp_path / "exp"
-    proc = subprocess.Popen(_gcr("experiment", "run", spec, "--dir", exp), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
-    run = exp / "cells/t1/pick_cube-sparse-rlpd-d2-s0"
+    spec, exp, proc, run = _start_runner(tmp_path, demos, 100_000)
     try:
         deadline = time.monotonic() + 120
         while not (run / "learner/LATEST").exists():
