@@ -165,7 +165,7 @@ def write_report(results: str | Path, out: str | Path | None = None) -> Path:
         axes = np.atleast_1d(fig.subplots(1, len(keys)))
         for ax, key in zip(axes, keys):
             by = rows[key]
-            best = max((c["cumulative_return"] for cs in by.values() for c in cs), default=0.0) or 1.0
+            best = _best_cumulative(by)
             xs = [lab for lab in labels if by.get(lab)]
             ms = [_ms([c["cumulative_return"] / best for c in by[lab]]) for lab in xs]
             ax.bar(range(len(xs)), [m for m, _ in ms], yerr=[s for _, s in ms], capsize=4,
@@ -212,9 +212,9 @@ def write_report(results: str | Path, out: str | Path | None = None) -> Path:
         # (e) inspection
         md += _inspection(grid, rows, labels, out)
         for key, by in rows.items():
+            best = _best_cumulative(by)
             for lab, cs in by.items():
                 for c in cs:
-                    best = max(x["cumulative_return"] for xs in by.values() for x in xs) or 1.0
                     csv_rows.append({k: (_r(v) if isinstance(v, float) else v) for k, v in c.items()
                                      if not k.startswith("_") and k != "inspection"} |
                                     {"label": lab, "normalised_cumulative_return": _r(c["cumulative_return"] / best),
@@ -231,6 +231,11 @@ def write_report(results: str | Path, out: str | Path | None = None) -> Path:
     path = out / "report.md"
     path.write_text("\n".join(md))
     return path
+
+
+def _best_cumulative(by: dict) -> float:
+    """The best run's cumulative return in a panel (what Fig. 5 normalises by); 1 when all are 0."""
+    return max((c["cumulative_return"] for cs in by.values() for c in cs), default=0.0) or 1.0
 
 
 def _r(v):

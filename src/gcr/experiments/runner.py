@@ -19,6 +19,7 @@ the others go on.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import csv
 import ctypes
 import json
@@ -55,10 +56,9 @@ def _read_json(path: Path) -> dict | None:
 
 
 def _die_with_parent() -> None:  # runs in the child between fork and exec
-    try:
+    # Without glibc (not Linux) there is no PR_SET_PDEATHSIG: the child then outlives a killed runner.
+    with contextlib.suppress(OSError):
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
 
 
 def _fmt_s(s: float) -> str:
@@ -488,12 +488,12 @@ class Progress:
 
     def __init__(self, exp: Experiment, plans: list[CellPlan], jobs: int, say):
         self.exp, self.say, self.jobs = exp, say, jobs
-        self.t0 = time.monotonic()
         self.total = len(plans)
         self.finished = {p.cell.name for p in plans if p.action == "skip"}
         self.failed = {p.cell.name: p.why for p in plans if p.action == "failed"}
         self.left = {p.cell.name: p for p in plans if p.action in ("run", "resume", "extend")}
-        self.running: dict[str, tuple[CellPlan, float]] = {}
+        #: name -> (plan, start time, its estimate then: the part of the budget left when it started)
+        self.running: dict[str, tuple[CellPlan, float, float]] = {}
         self.stopped_cells: set[str] = set()
         self.ratio: list[float] = []
         self._lock = threading.Lock()
@@ -505,10 +505,10 @@ class Progress:
     def started(self, p: CellPlan) -> None:
         with self._lock:
             self.left.pop(p.cell.name, None)
-            self.running[p.cell.name] = (p, time.monotonic())
+            self.running[p.cell.name] = (p, time.monotonic(), self.exp.spec.estimate_s(p.cell) * _left_frac(p, self.exp))
         self.say(f"start {p.cell.name} ({p.action}; {p.cell.env_steps:,} env steps)")
 
-    def _end(self, p: CellPlan) -> tuple[CellPlan, float] | None:
+    def _end(self, p: CellPlan) -> tuple[CellPlan, float, float] | None:
         with self._lock:
             return self.running.pop(p.cell.name, None)
 
@@ -519,10 +519,8 @@ class Progress:
             self.say(f"finished {p.cell.name}: the same settings as the finished {copied}; results copied. "
                      + self.line())
             return
-        est = self.exp.spec.estimate_s(p.cell) * _left_frac(p, self.exp) if p.action != "run" else \
-            self.exp.spec.estimate_s(p.cell)
-        if got and out.get("wall_s"):
-            self.ratio.append(out["wall_s"] / max(1.0, est))
+        if got and out.get("wall_s"):  # measured against the estimate made at its start, not after it ran
+            self.ratio.append(out["wall_s"] / max(1.0, got[2]))
         self.say(f"finished {p.cell.name}: {out.get('env_steps', 0):,} env steps in {_fmt_s(out.get('wall_s', 0))}. "
                  + self.line())
 
@@ -544,7 +542,7 @@ class Progress:
     def eta_s(self) -> float:
         scale = sum(self.ratio) / len(self.ratio) if self.ratio else 1.0
         rest = sum(self.exp.spec.estimate_s(p.cell) * _left_frac(p, self.exp) for p in self.left.values())
-        for p, _ in list(self.running.values()):
+        for p, _, _ in list(self.running.values()):
             rest += self.exp.spec.estimate_s(p.cell) * max(0.0, 1 - env_steps_of(self.exp.run_dir(p.cell))
                                                            / max(1, p.cell.env_steps))
         return scale * rest / max(1, self.jobs)
@@ -558,7 +556,7 @@ class Progress:
         if self.stopped_cells:
             parts.append(f"{len(self.stopped_cells)} stopped")
         text = ", ".join(parts)
-        for p, t in running:
+        for p, t, _ in running:
             text += (f"; {p.cell.name} at {env_steps_of(self.exp.run_dir(p.cell)):,}/{p.cell.env_steps:,} env steps "
                      f"({_fmt_s(time.monotonic() - t)})")
         if not final and (running or self.left):
