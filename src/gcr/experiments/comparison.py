@@ -109,15 +109,12 @@ def _row_name(task: str, demos: int) -> str:
 
 
 def write_report(results: str | Path, out: str | Path | None = None) -> Path:
-    from matplotlib.figure import Figure
-
     results = Path(results)
     if (results / "results").is_dir() and not list(results.glob("*/*/cell.json")):
         results = results / "results"  # an experiment folder was given
     out = Path(out) if out else results / "report"
     out.mkdir(parents=True, exist_ok=True)
     done, other = load_results(results)
-    groups = _group(done)
     md = [f"# Experiment report: {results}", "",
           "Values from the training episodes (the stochastic policy) of each finished cell, mean ± std over "
           "seeds (population std; n = seeds). *Return* is the sparse return of an episode (1 per step while the "
@@ -126,99 +123,14 @@ def write_report(results: str | Path, out: str | Path | None = None) -> Path:
           "of the best (best − mean ≤ std of the best). A difference is called clear only where the ranges "
           "mean ± std do not overlap.", ""]
     csv_rows, curve_rows = [], []
-    for grid, rows in sorted(groups.items()):
-        md += [f"## {grid}", ""]
+    for grid, rows in sorted(_group(done).items()):
         labels = sorted({lab for r in rows.values() for lab in r}, key=lambda s: (s.split(" ")[0] != "gcr", s))
-        # (c) Table I
-        md += ["| task | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
-        verdicts = []
-        for (task, demos), by in sorted(rows.items()):
-            stats = {lab: _ms([c["mean_return"] for c in by.get(lab, [])]) for lab in labels}
-            best = max((s for s in stats.values() if not math.isnan(s[0])), key=lambda s: s[0], default=None)
-            cells_txt = []
-            for lab in labels:
-                m, s = stats[lab]
-                n = len(by.get(lab, []))
-                if not n:
-                    cells_txt.append("–")
-                    continue
-                txt = f"{m:.1f} ± {s:.1f} (n={n})"
-                cells_txt.append(f"**{txt}**" if best and best[0] - m <= best[1] + 1e-9 else txt)
-            md.append(f"| {_row_name(task, demos)} | " + " | ".join(cells_txt) + " |")
-            verdicts += _verdicts(task, demos, stats, by)
-        md += [""] + verdicts + [""]
-        paper = [(k, v) for k, v in PAPER_TABLE1.items() if k in rows]
-        if paper and {"gcr", "sparse"} <= set(labels):
-            md += ["Next to the paper's Table I (DrQ-based RLPD on two 84×84 cameras, 4 seeds, far longer budgets; "
-                   "ours: state RLPD at CPU scale):", "", "| task | ours sparse | ours GCR | paper sparse | paper GCR |",
-                   "|---|---|---|---|---|"]
-            for (task, demos), ((ps, pss), (pg, pgs)) in paper:
-                by = rows[(task, demos)]
-                o_s, o_g = _ms([c["mean_return"] for c in by.get("sparse", [])]), _ms(
-                    [c["mean_return"] for c in by.get("gcr", [])])
-                md.append(f"| {_row_name(task, demos)} | {o_s[0]:.1f} ± {o_s[1]:.1f} | {o_g[0]:.1f} ± {o_g[1]:.1f} | "
-                          f"{ps} ± {pss} | {pg} ± {pgs} |")
-            md.append("")
-        # (a) bars and (b) curves
-        keys = sorted(rows)
-        fig = Figure(figsize=(max(5, 1.1 * len(labels) + 2) * len(keys), 4), dpi=100)
-        axes = np.atleast_1d(fig.subplots(1, len(keys)))
-        for ax, key in zip(axes, keys):
-            by = rows[key]
-            best = _best_cumulative(by)
-            xs = [lab for lab in labels if by.get(lab)]
-            ms = [_ms([c["cumulative_return"] / best for c in by[lab]]) for lab in xs]
-            ax.bar(range(len(xs)), [m for m, _ in ms], yerr=[s for _, s in ms], capsize=4,
-                   color=["tab:blue" if x.startswith("gcr") else "tab:gray" for x in xs])
-            for i, lab in enumerate(xs):
-                ax.scatter([i] * len(by[lab]), [c["cumulative_return"] / best for c in by[lab]], color="k", s=10,
-                           zorder=3)
-            ax.set_xticks(range(len(xs)), xs, rotation=35, ha="right")
-            ax.set_ylim(0, 1.1)
-            ax.set_title(_row_name(*key))
-            ax.set_ylabel("cumulative return / best run")
-            ax.grid(axis="y", alpha=0.3)
-        fig.tight_layout()
-        fig.savefig(out / f"{grid}_bars.png")
-        fig = Figure(figsize=(5.5 * len(keys), 7), dpi=100)
-        axes = np.array(fig.subplots(2, len(keys), squeeze=False))
-        for j, key in enumerate(keys):
-            by = rows[key]
-            top = max(c["env_steps"] for cs in by.values() for c in cs)
-            edges = np.linspace(0, max(top, 1), 11)  # 10 bins: about 10 episodes each at CPU budgets
-            for lab in labels:
-                if not by.get(lab):
-                    continue
-                for i, (field, name) in enumerate((("_success", "success rate"), ("_return", "return"))):
-                    b = _binned(by[lab], field, edges)
-                    with np.errstate(all="ignore"), warnings.catch_warnings():
-                        warnings.simplefilter("ignore", RuntimeWarning)  # bins no run reached: NaN, not a number
-                        m, s = np.nanmean(b, 0), np.nanstd(b, 0)
-                    axes[i, j].plot(edges[1:], m, label=f"{lab} (n={len(by[lab])})")
-                    axes[i, j].fill_between(edges[1:], m - s, m + s, alpha=0.2)
-                    axes[i, j].set_ylabel(f"{name} of training episodes")
-                    for e, mm, ss in zip(edges[1:], m, s):
-                        curve_rows.append({"grid": grid, "task": key[0], "demos": key[1], "label": lab, "metric": name,
-                                           "env_steps_bin_end": int(e), "mean": _r(mm), "std": _r(ss),
-                                           "seeds": len(by[lab])})
-            axes[0, j].set_title(_row_name(*key))
-            for i in range(2):
-                axes[i, j].set_xlabel("env steps")
-                axes[i, j].grid(alpha=0.3)
-            axes[0, j].legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out / f"{grid}_curves.png")
+        md += [f"## {grid}", ""] + _table(rows, labels)  # (c)
+        _bars(rows, labels, out / f"{grid}_bars.png")  # (a)
+        curve_rows += _curves(grid, rows, labels, out / f"{grid}_curves.png")  # (b)
         md += [f"![bars]({grid}_bars.png)", "", f"![curves]({grid}_curves.png)", ""]
-        # (e) inspection
-        md += _inspection(grid, rows, labels, out)
-        for key, by in rows.items():
-            best = _best_cumulative(by)
-            for lab, cs in by.items():
-                for c in cs:
-                    csv_rows.append({k: (_r(v) if isinstance(v, float) else v) for k, v in c.items()
-                                     if not k.startswith("_") and k != "inspection"} |
-                                    {"label": lab, "normalised_cumulative_return": _r(c["cumulative_return"] / best),
-                                     **_insp_cols(c.get("inspection"))})
+        md += _inspection(grid, rows, labels, out)  # (e)
+        csv_rows += _cell_rows(rows)  # (d)
     if other:
         md += ["## Cells not finished", "", "| cell | status | crashes | error |", "|---|---|---|---|"]
         for rec in other:
@@ -231,6 +143,116 @@ def write_report(results: str | Path, out: str | Path | None = None) -> Path:
     path = out / "report.md"
     path.write_text("\n".join(md))
     return path
+
+
+def _table(rows: dict, labels: list[str]) -> list[str]:
+    """Table I: mean return ± std per (task, demos) row, the verdicts, and the paper's numbers beside."""
+    md = ["| task | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
+    verdicts = []
+    for (task, demos), by in sorted(rows.items()):
+        stats = {lab: _ms([c["mean_return"] for c in by.get(lab, [])]) for lab in labels}
+        best = max((s for s in stats.values() if not math.isnan(s[0])), key=lambda s: s[0], default=None)
+        cells_txt = []
+        for lab in labels:
+            m, s = stats[lab]
+            n = len(by.get(lab, []))
+            if not n:
+                cells_txt.append("–")
+                continue
+            txt = f"{m:.1f} ± {s:.1f} (n={n})"
+            cells_txt.append(f"**{txt}**" if best and best[0] - m <= best[1] + 1e-9 else txt)
+        md.append(f"| {_row_name(task, demos)} | " + " | ".join(cells_txt) + " |")
+        verdicts += _verdicts(task, demos, stats, by)
+    md += [""] + verdicts + [""]
+    paper = [(k, v) for k, v in PAPER_TABLE1.items() if k in rows]
+    if paper and {"gcr", "sparse"} <= set(labels):
+        md += ["Next to the paper's Table I (DrQ-based RLPD on two 84×84 cameras, 4 seeds, far longer budgets; "
+               "ours: state RLPD at CPU scale):", "", "| task | ours sparse | ours GCR | paper sparse | paper GCR |",
+               "|---|---|---|---|---|"]
+        for (task, demos), ((ps, pss), (pg, pgs)) in paper:
+            by = rows[(task, demos)]
+            o_s, o_g = (_ms([c["mean_return"] for c in by.get(lab, [])]) for lab in ("sparse", "gcr"))
+            md.append(f"| {_row_name(task, demos)} | {o_s[0]:.1f} ± {o_s[1]:.1f} | {o_g[0]:.1f} ± {o_g[1]:.1f} | "
+                      f"{ps} ± {pss} | {pg} ± {pgs} |")
+        md.append("")
+    return md
+
+
+def _bars(rows: dict, labels: list[str], path: Path) -> None:
+    """Fig. 5: cumulative return / best run of the panel, mean ± std, seeds as dots."""
+    from matplotlib.figure import Figure
+
+    keys = sorted(rows)
+    fig = Figure(figsize=(max(5, 1.1 * len(labels) + 2) * len(keys), 4), dpi=100)
+    axes = np.atleast_1d(fig.subplots(1, len(keys)))
+    for ax, key in zip(axes, keys):
+        by = rows[key]
+        best = _best_cumulative(by)
+        xs = [lab for lab in labels if by.get(lab)]
+        ms = [_ms([c["cumulative_return"] / best for c in by[lab]]) for lab in xs]
+        ax.bar(range(len(xs)), [m for m, _ in ms], yerr=[s for _, s in ms], capsize=4,
+               color=["tab:blue" if x.startswith("gcr") else "tab:gray" for x in xs])
+        for i, lab in enumerate(xs):
+            ax.scatter([i] * len(by[lab]), [c["cumulative_return"] / best for c in by[lab]], color="k", s=10,
+                       zorder=3)
+        ax.set_xticks(range(len(xs)), xs, rotation=35, ha="right")
+        ax.set_ylim(0, 1.1)
+        ax.set_title(_row_name(*key))
+        ax.set_ylabel("cumulative return / best run")
+        ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def _curves(grid: str, rows: dict, labels: list[str], path: Path) -> list[dict]:
+    """Success rate and return vs env steps, mean ± std bands; returns the binned numbers."""
+    from matplotlib.figure import Figure
+
+    keys = sorted(rows)
+    curve_rows = []
+    fig = Figure(figsize=(5.5 * len(keys), 7), dpi=100)
+    axes = np.array(fig.subplots(2, len(keys), squeeze=False))
+    for j, key in enumerate(keys):
+        by = rows[key]
+        top = max(c["env_steps"] for cs in by.values() for c in cs)
+        edges = np.linspace(0, max(top, 1), 11)  # 10 bins: about 10 episodes each at CPU budgets
+        for lab in labels:
+            if not by.get(lab):
+                continue
+            for i, (field, name) in enumerate((("_success", "success rate"), ("_return", "return"))):
+                b = _binned(by[lab], field, edges)
+                with np.errstate(all="ignore"), warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)  # bins no run reached: NaN, not a number
+                    m, s = np.nanmean(b, 0), np.nanstd(b, 0)
+                axes[i, j].plot(edges[1:], m, label=f"{lab} (n={len(by[lab])})")
+                axes[i, j].fill_between(edges[1:], m - s, m + s, alpha=0.2)
+                axes[i, j].set_ylabel(f"{name} of training episodes")
+                for e, mm, ss in zip(edges[1:], m, s):
+                    curve_rows.append({"grid": grid, "task": key[0], "demos": key[1], "label": lab, "metric": name,
+                                       "env_steps_bin_end": int(e), "mean": _r(mm), "std": _r(ss),
+                                       "seeds": len(by[lab])})
+        axes[0, j].set_title(_row_name(*key))
+        for i in range(2):
+            axes[i, j].set_xlabel("env steps")
+            axes[i, j].grid(alpha=0.3)
+        axes[0, j].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    return curve_rows
+
+
+def _cell_rows(rows: dict) -> list[dict]:
+    """One CSV row per run: its numbers, the normalised cumulative return and the inspection."""
+    out = []
+    for by in rows.values():
+        best = _best_cumulative(by)
+        for lab, cs in by.items():
+            for c in cs:
+                out.append({k: (_r(v) if isinstance(v, float) else v) for k, v in c.items()
+                            if not k.startswith("_") and k != "inspection"} |
+                           {"label": lab, "normalised_cumulative_return": _r(c["cumulative_return"] / best),
+                            **_insp_cols(c.get("inspection"))})
+    return out
 
 
 def _best_cumulative(by: dict) -> float:

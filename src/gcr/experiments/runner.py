@@ -35,20 +35,15 @@ from pathlib import Path
 
 from gcr.errors import GcrError
 from gcr.experiments.spec import Cell, ExperimentSpec, diff, settings, settings_hash, train_config
+from gcr.runtime.roles.common import write_json
 
 MAX_CRASHES = 3
 #: Files of a run folder copied into the results (all small).
 RESULT_FILES = ("episodes.csv", "metrics.csv", "report/summary.json", "report/summary.md", "config.json")
 
 
-def _write_json(path: Path, obj: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1) + "\n")
-    os.replace(tmp, path)
-
-
 def _read_json(path: Path) -> dict | None:
+    """Unlike roles.common.read_json, a corrupt file reads as absent: the cell is then planned anew."""
     try:
         return json.loads(path.read_text())
     except (OSError, ValueError):
@@ -77,7 +72,8 @@ def execute_cell(config: dict, run_dir: str, log_path: str, env_steps: int, minu
     from gcr.runtime.run import create_run
 
     run = Path(run_dir)
-    if not (run / "config.json").exists():
+    if not (run / "config.json").exists():  # nothing resumable: start clean (leftovers of a failed start)
+        shutil.rmtree(run, ignore_errors=True)
         create_run(run, TrainConfig.from_dict(config), overwrite=True)
     else:
         cfg = TrainConfig.load(run)
@@ -162,6 +158,8 @@ class CellPlan:
     action: str = "run"
     why: str = ""
     record: dict = field(default_factory=dict)
+    #: The cell's TrainConfig as a dict (built once, when planning).
+    config: dict = field(default_factory=dict)
 
 
 class Experiment:
@@ -188,8 +186,10 @@ class Experiment:
 
     def _save_record(self, cell: Cell, rec: dict) -> None:
         rec["updated"] = time.strftime("%Y-%m-%d %H:%M:%S")
+        path = self.result_dir(cell) / "cell.json"
         with self._lock:
-            _write_json(self.result_dir(cell) / "cell.json", rec)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_json(path, rec)
 
     def plan(self, grids: list[str] | None = None, retry_failed: bool = False) -> list[CellPlan]:
         plans = []
@@ -202,8 +202,9 @@ class Experiment:
                 plans.append(p)
                 continue
             try:
-                train_config(self.spec, cell, self.data_dir).validate(check_files=False)
-                p.settings = settings(self.spec, cell, self.data_dir)
+                cfg = train_config(self.spec, cell, self.data_dir)
+                cfg.validate(check_files=False)
+                p.settings, p.config = settings(self.spec, cell, self.data_dir, cfg), cfg.to_dict()
             except GcrError as e:
                 p.action, p.why = "failed", str(e)
                 plans.append(p)
@@ -308,8 +309,6 @@ class Experiment:
 
     def _start_record(self, p: CellPlan) -> dict:
         rec = dict(p.record)
-        if p.action == "extend" and not (self.run_dir(p.cell) / "config.json").exists():
-            shutil.rmtree(self.run_dir(p.cell), ignore_errors=True)
         rec.update(name=p.cell.name, cell=p.cell.describe(), hash=p.hash, settings=p.settings, status="running",
                    crashes=int(rec.get("crashes", 0)) if rec.get("status") != "finished" else 0,
                    env_steps_target=p.cell.env_steps, minutes_target=p.cell.minutes)
@@ -317,8 +316,7 @@ class Experiment:
         return rec
 
     def _args(self, p: CellPlan) -> tuple:
-        cfg = train_config(self.spec, p.cell, self.data_dir)
-        return (cfg.to_dict(), str(self.run_dir(p.cell)), str(self.log_path(p.cell)), p.cell.env_steps,
+        return (p.config, str(self.run_dir(p.cell)), str(self.log_path(p.cell)), p.cell.env_steps,
                 p.cell.minutes)
 
     def _finish(self, p: CellPlan, rec: dict, out: dict, tracker: Progress) -> None:
@@ -376,11 +374,17 @@ class Experiment:
         tracker.started(p)
         tracker.done(p, {"env_steps": rec.get("env_steps_done", 0), "wall_s": 0.0}, copied=str(src.name))
 
-    def _attempts(self, p: CellPlan, tracker: Progress, call) -> None:
-        """Run a cell until it finishes, is interrupted, or has crashed MAX_CRASHES times."""
+    def _copied_from_twin(self, p: CellPlan, tracker: Progress) -> bool:
+        """A cell about to run for the first time takes a finished twin's results instead, if one exists."""
         src = self.twin(p) if p.action == "run" else None
         if src is not None:
-            return self._copy_twin(p, src, tracker)
+            self._copy_twin(p, src, tracker)
+        return src is not None
+
+    def _attempts(self, p: CellPlan, tracker: Progress, call) -> None:
+        """Run a cell until it finishes, is interrupted, or has crashed MAX_CRASHES times."""
+        if self._copied_from_twin(p, tracker):
+            return
         rec = self._start_record(p)
         while True:
             tracker.started(p)
@@ -435,10 +439,7 @@ class Experiment:
                 pending[ref] = p
 
             for p in queue:
-                src = self.twin(p) if p.action == "run" else None
-                if src is not None:
-                    self._copy_twin(p, src, tracker)
-                else:
+                if not self._copied_from_twin(p, tracker):
                     submit(p)
             while pending:
                 ready, _ = ray.wait(list(pending), num_returns=1)

@@ -300,9 +300,10 @@ def train_config(spec: ExperimentSpec, cell: Cell, data_dir: Path):
     return cfg
 
 
-def settings(spec: ExperimentSpec, cell: Cell, data_dir: Path) -> dict:
-    """What the cell computes: its TrainConfig less the budget and machine choices, data by recipe."""
-    d = train_config(spec, cell, data_dir).to_dict()
+def settings(spec: ExperimentSpec, cell: Cell, data_dir: Path, cfg=None) -> dict:
+    """What the cell computes: its TrainConfig (``cfg``, built when not given) less the budget and
+    machine choices, data by recipe."""
+    d = (cfg or train_config(spec, cell, data_dir)).to_dict()
     for path in _VOLATILE:
         node = d
         for k in path[:-1]:
