@@ -283,6 +283,9 @@ def build_parser() -> argparse.ArgumentParser:
     from gcr.reward.cli import add_reward_commands
 
     add_reward_commands(sub)
+    from gcr.robots.cli import add_robot_commands
+
+    add_robot_commands(sub)
     from gcr.runtime.cli import add_runtime_commands
 
     add_runtime_commands(sub)

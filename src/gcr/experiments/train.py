@@ -64,6 +64,9 @@ class EnvSection:
     realtime: bool = False
     #: Override the task's fixed episode length (None: the paper's, e.g. 100 for pick_cube).
     episode_length: int | None = None
+    #: A robot server's address (`gcr robot serve`, e.g. tcp://127.0.0.1:5710) the actor drives;
+    #: None: the in-process simulator.
+    robot: str | None = None
 
 
 @dataclass

@@ -137,13 +137,15 @@ class Actor(RoleBase):
         import torch  # noqa: F401 - thread budget set by RoleBase
 
         from gcr.agents import SACAgent
-        from gcr.envs import make
+        from gcr.robots import make_env
 
         cfg = self.cfg
         self.cameras = cfg.env_cameras()
         self.seed_base = cfg.seed * 1_000_003 + ctx.incarnation * 100_003
-        self.env = make(cfg.task, image_size=cfg.env.image_size, cameras=self.cameras, seed=self.seed_base,
-                        episode_length=cfg.env.episode_length)
+        # env.robot set: the arm is behind a robot server (gcr.robots), else the simulator runs here.
+        self.env = make_env(cfg.task, robot=cfg.env.robot, image_size=cfg.env.image_size, cameras=self.cameras,
+                            seed=self.seed_base, episode_length=cfg.env.episode_length, transport=self.transport,
+                            should_stop=ctx.should_stop)
         self.spec, self.sac = cfg.obs_spec(), cfg.sac_config()
         self.agent = SACAgent(self.spec, self.sac, device="cpu", seed=cfg.seed + 7919 * (ctx.incarnation + 1))
         self.tx = ReliableSender(self.address("transitions"), sender_id="actor", transport=self.transport,
@@ -250,7 +252,8 @@ class Actor(RoleBase):
                         "t": info["t"] - 1, "terminated": bool(terminated), "truncated": bool(truncated),
                         "policy_version": self.policy_version, "random": random_action, "eval": evaluating}
                 pending.append(step)
-                self.goal.submit(key, {"obs": next_obs, "sim_success": bool(info["success"]),
+                sim_success = info.get("sim_success", bool(info["success"]))  # a real robot's: None
+                self.goal.submit(key, {"obs": next_obs, "sim_success": sim_success,
                                        "episode": episode, "t": info["t"]})
                 key += 1
                 if rc in next_obs["images"]:

@@ -1,0 +1,17 @@
+"""Robots behind a network protocol: the actor drives a real arm (or a simulator) it does not host.
+
+``gcr robot serve`` runs a :class:`RobotServer` in front of a :class:`RobotBackend` (a real arm,
+see ``real_arm_template.py``, or :class:`SimBackend` for any gcr task); :class:`RobotEnv` is the
+gymnasium env on the other end, with the spaces and ``info`` of ``gcr.envs.make``. Setting
+``env.robot`` in a train config makes the actor use it (:func:`make_env`).
+"""
+
+from gcr.robots.backend import RobotBackend, SimBackend
+from gcr.robots.client import RobotClient, RobotClientConfig, RobotEnv, make_env
+from gcr.robots.protocol import (DEFAULT_ADDRESS, EStopped, RobotError, RobotSpec, RobotUnreachable, SafetyFilter,
+                                 SafetyLimits)
+from gcr.robots.server import RobotServer, ServerConfig
+
+__all__ = ["DEFAULT_ADDRESS", "EStopped", "RobotBackend", "RobotClient", "RobotClientConfig", "RobotEnv",
+           "RobotError", "RobotServer", "RobotSpec", "RobotUnreachable", "SafetyFilter", "SafetyLimits",
+           "ServerConfig", "SimBackend", "make_env"]

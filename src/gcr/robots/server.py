@@ -1,0 +1,199 @@
+"""``RobotServer``: one :class:`~gcr.robots.backend.RobotBackend` behind ZeroMQ request/reply.
+
+The server, not the client, is the last line of defence: it clips every action to its own
+:class:`~gcr.robots.protocol.SafetyLimits`, halts the arm on ``estop`` (and refuses to move it
+until ``resume``), and a watchdog thread halts it when ``act`` commands stop arriving for
+``watchdog_s`` (a crashed or frozen client must not leave the arm tracking its last command).
+
+Requests are answered one at a time on the reply server's I/O thread, so an ``estop`` waits at
+most for the ``act`` in progress (one control period). Backend calls longer than that (an
+operator reset) delay it: keep the hardware e-stop button within reach.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gcr.errors import GcrError
+from gcr.robots.backend import RobotBackend
+from gcr.robots.protocol import DEFAULT_ADDRESS, RESET_MODES, RobotSpec, SafetyFilter, SafetyLimits
+from gcr.runtime.messages import Message
+from gcr.runtime.queues import Counters, RateLimitedLog
+from gcr.runtime.reqrep import ReplyServer
+from gcr.runtime.transport import Transport
+
+__all__ = ["RobotServer", "ServerConfig"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class ServerConfig:
+    bind: str = DEFAULT_ADDRESS
+    #: Halt the arm when no ``act`` arrived for this long while it was moving (0: no watchdog).
+    watchdog_s: float = 1.0
+    safety: SafetyLimits = field(default_factory=SafetyLimits)
+
+
+class RobotServer:
+    """Serves ``backend`` on ``config.bind``; :attr:`address` is the bound endpoint (port 0 picks one)."""
+
+    def __init__(self, backend: RobotBackend, config: ServerConfig | None = None, *,
+                 transport: Transport | None = None):
+        self.backend = backend
+        self.config = config or ServerConfig()
+        self.spec: RobotSpec = backend.describe()
+        self.spec = dataclasses.replace(self.spec, safety=self.config.safety.to_dict())
+        self.safety = SafetyFilter(self.config.safety, self.spec.action_names, self.spec.action_scale_m)
+        self.counters = Counters(("acts", "observes", "resets", "stops", "estops", "resumes", "watchdog_stops",
+                                  "late", "refused_estopped", "backend_errors"))
+        self._late_log = RateLimitedLog(log)
+        self._lock = threading.RLock()  # one backend call at a time (handler thread vs watchdog)
+        self.estopped = False
+        self._moving = False  # an act was applied since the last stop/reset: the watchdog is armed
+        self._last_act = time.monotonic()
+        self._closed = threading.Event()
+        self._reply = ReplyServer(self.config.bind, self._handle, name="robot-server", transport=transport)
+        self.address = self._reply.address
+        self._watchdog = None
+        if self.config.watchdog_s > 0:
+            self._watchdog = threading.Thread(target=self._watch, name="gcr-robot-watchdog", daemon=True)
+            self._watchdog.start()
+
+    # --- requests -----------------------------------------------------------------------------
+    def _handle(self, msg: Message):
+        handler = getattr(self, f"_on_{msg.kind}", None)
+        if handler is None:
+            raise GcrError(f"unknown robot request {msg.kind!r}; this server answers describe, observe, act, reset, "
+                           "stop, estop, resume, status")
+        body = msg.body if isinstance(msg.body, dict) else {}
+        with self._lock:
+            try:
+                return handler(body)
+            except Exception:
+                self.counters.inc("backend_errors")
+                self._halt("stops")  # whatever failed, the arm must not keep moving
+                raise
+
+    def _on_describe(self, body: dict) -> dict:
+        return self.spec.to_dict()
+
+    def _on_status(self, body: dict) -> dict:
+        return self.status()
+
+    def _reply_obs(self) -> dict:
+        return {"obs": self.backend.observe(), "success": self.backend.success(), "ee_pos": self.backend.ee_position(),
+                "estopped": False}
+
+    def _on_observe(self, body: dict) -> dict:
+        self.counters.inc("observes")
+        return self._reply_obs()
+
+    def _on_act(self, body: dict) -> dict:
+        t0 = time.monotonic()
+        if self.estopped:
+            self.counters.inc("refused_estopped")
+            return {"estopped": True}
+        action = np.asarray(body.get("action"), dtype=np.float64)
+        if action.shape != (len(self.spec.action_names),) or not np.all(np.isfinite(action)):
+            raise GcrError(f"act needs a finite action of shape ({len(self.spec.action_names)},) "
+                           f"[{', '.join(self.spec.action_names)}], got {action!r:.200}")
+        period = float(body.get("period_s") or self.spec.control_period_s)
+        safe = self.safety(action, self.backend.ee_position() if self.safety.limits.has_box else None)
+        self._last_act, self._moving = time.monotonic(), True
+        self.backend.act(safe, period)
+        self.counters.inc("acts")
+        reply = self._reply_obs()
+        elapsed = time.monotonic() - t0
+        deadline = body.get("deadline_s")
+        late = deadline is not None and elapsed > float(deadline)
+        if late:
+            n = self.counters.inc("late")
+            self._late_log("robot server: an act took %.3f s, past its %.3f s deadline (%d late so far)",
+                           elapsed, float(deadline), n)
+        reply.update(applied=safe, late=late, elapsed_s=elapsed)
+        return reply
+
+    def _on_reset(self, body: dict) -> dict:
+        if self.estopped:
+            self.counters.inc("refused_estopped")
+            return {"estopped": True}
+        mode = body.get("mode") or "home"
+        if mode not in RESET_MODES:
+            raise GcrError(f"unknown reset mode {mode!r}; choose from {', '.join(RESET_MODES)}")
+        seed = body.get("seed")
+        self.backend.reset(seed=None if seed is None else int(seed), mode=mode,
+                           offset_m=float(body.get("offset_m") or 0.0))
+        self._moving = False
+        self.counters.inc("resets")
+        return self._reply_obs()
+
+    def _on_stop(self, body: dict) -> dict:
+        self._halt("stops")
+        return {"stopped": True}
+
+    def _on_estop(self, body: dict) -> dict:
+        self.estopped = True
+        self._halt("estops")
+        log.warning("robot server: E-STOP (%s); the arm stays halted until `gcr robot resume %s`",
+                    body.get("reason") or "no reason given", self.address)
+        return {"estopped": True}
+
+    def _on_resume(self, body: dict) -> dict:
+        was = self.estopped
+        self.estopped = False
+        if was:
+            self.counters.inc("resumes")
+            log.warning("robot server: resumed after an e-stop")
+        return {"estopped": False, "was_estopped": was}
+
+    # --- safety -------------------------------------------------------------------------------
+    def _halt(self, counter: str) -> None:
+        with self._lock:
+            self._moving = False
+            self.counters.inc(counter)
+            try:
+                self.backend.stop()
+            except Exception:  # noqa: BLE001 - logged loudly; the caller's reply still goes out
+                log.exception("robot server: the backend's stop() failed: HALT THE ARM BY HAND")
+
+    def _watch(self) -> None:
+        w = self.config.watchdog_s
+        while not self._closed.wait(min(0.05, w / 4)):
+            if self._moving and time.monotonic() - self._last_act > w:
+                with self._lock:
+                    if self._moving and time.monotonic() - self._last_act > w:
+                        self._halt("watchdog_stops")
+                        log.warning("robot server: no act for %.2f s: watchdog halted the arm", w)
+
+    def status(self) -> dict:
+        return {"address": self.address, "task": self.spec.task, "estopped": self.estopped, "moving": self._moving,
+                "watchdog_s": self.config.watchdog_s, **self.counters.snapshot(),
+                **self.safety.counters.snapshot(), "requests": self._reply.counters["requests"],
+                "rejected": self._reply.counters["rejected"]}
+
+    # --- lifetime -----------------------------------------------------------------------------
+    def close(self) -> None:
+        if self._closed.is_set():
+            return
+        self._closed.set()
+        self._reply.close()
+        if self._watchdog is not None:
+            self._watchdog.join(1.0)
+        with self._lock:
+            try:
+                self.backend.stop()
+            finally:
+                self.backend.close()
+
+    def __enter__(self) -> RobotServer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
