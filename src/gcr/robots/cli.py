@@ -81,9 +81,13 @@ def _client(args: argparse.Namespace):
 
 
 def cmd_estop(args: argparse.Namespace) -> int:
+    from gcr.robots.protocol import RobotError
+
     c = _client(args)
     try:
         c.estop(args.reason)
+    except RobotError as e:
+        raise RobotError(f"the e-stop was NOT delivered, halt the arm with its hardware e-stop: {e}") from None
     finally:
         c.close()
     print(f"gcr robot estop: {args.address} is halted; the client waits. Resume with `gcr robot resume {args.address}`")
