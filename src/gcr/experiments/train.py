@@ -345,6 +345,9 @@ class TrainConfig:
             problems.append(f"reward {self.reward} needs passive videos (--videos FILE ...) or demos to learn from")
         if self.env.reward_camera not in CAMERAS:
             problems.append(f"reward camera {self.env.reward_camera!r} is not one of {CAMERAS}")
+        if self.env.robot is not None and "://" not in str(self.env.robot):
+            problems.append(f"env.robot {self.env.robot!r} is not a ZeroMQ address; use e.g. tcp://127.0.0.1:5710 "
+                            "(where `gcr robot serve` listens)")
         if self.budget.env_steps is None and self.budget.minutes is None:
             problems.append("the budget has neither env_steps nor minutes; give at least one")
         if self.budget.env_steps is not None and self.budget.env_steps < 1:
