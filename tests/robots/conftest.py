@@ -14,9 +14,11 @@ from gcr.runtime import Transport
 class FakeArm(RobotBackend):
     """A point end effector that moves by action * scale per act; records every call."""
 
-    def __init__(self, *, act_s: float = 0.0, control_hz: float = 20.0, fail_on_act: bool = False):
+    def __init__(self, *, act_s: float = 0.0, control_hz: float = 20.0, fail_on_act: bool = False,
+                 reset_s: float = 0.0):
         self.pos = np.array([0.4, 0.0, 0.2])
-        self.act_s, self.control_hz, self.fail_on_act = act_s, control_hz, fail_on_act
+        self.act_s, self.control_hz, self.fail_on_act, self.reset_s = act_s, control_hz, fail_on_act, reset_s
+        self.halted = threading.Event()  # stop() cuts a long reset short, as a real arm's must
         self.calls: list[str] = []
         self.actions: list[np.ndarray] = []
 
@@ -39,10 +41,15 @@ class FakeArm(RobotBackend):
 
     def reset(self, *, seed, mode, offset_m):
         self.calls.append(f"reset:{mode}")
+        self.halted.clear()
+        if self.reset_s and self.halted.wait(self.reset_s):
+            self.calls.append("reset interrupted")
+            return
         self.pos = np.array([0.4, 0.0, 0.2])
 
     def stop(self):
         self.calls.append("stop")
+        self.halted.set()
 
     def ee_position(self):
         return self.pos.copy()

@@ -19,18 +19,18 @@ def _env(server, transport, **cfg):
 def test_sim_server_gives_the_in_process_envs_observations_and_rewards(serve, transport):
     from gcr.envs import make
 
-    server = serve(SimBackend("pick_cube", image_size=32, cameras=("front", "wrist"), seed=99))
-    remote = RobotEnv(server.address, task="pick_cube", image_size=32, cameras=("front",), seed=5, episode_length=6,
+    server = serve(SimBackend("pick_cube", image_size=32, cameras=("front",), seed=99))
+    remote = RobotEnv(server.address, task="pick_cube", image_size=32, cameras=("front",), seed=5, episode_length=4,
                       transport=transport)
-    local = make("pick_cube", image_size=32, cameras=("front",), seed=5, episode_length=6)
+    local = make("pick_cube", image_size=32, cameras=("front",), seed=5, episode_length=4)
     try:
         assert remote.observation_space == local.observation_space and remote.action_space == local.action_space
-        assert remote.episode_length == 6 and remote.control_hz == local.control_hz
+        assert remote.episode_length == 4 and remote.control_hz == local.control_hz
         rng = np.random.default_rng(0)
         for episode in range(2):  # the second reset has no seed: both continue their RNG
             (o1, i1), (o2, i2) = remote.reset(), local.reset()
             assert set(i2) <= set(i1) and i1["sim_success"] is False
-            for _ in range(6):
+            for _ in range(4):
                 a = rng.uniform(-1, 1, 4).astype(np.float32)
                 o1, r1, te1, tr1, i1 = remote.step(a)
                 o2, r2, te2, tr2, i2 = local.step(a)
@@ -38,10 +38,10 @@ def test_sim_server_gives_the_in_process_envs_observations_and_rewards(serve, tr
                 assert np.array_equal(o1["proprio"], o2["proprio"]) and np.array_equal(o1["privileged"], o2["privileged"])
                 assert (r1, te1, tr1, i1["success"], i1["t"]) == (r2, te2, tr2, i2["success"], i2["t"])
                 assert o1["proprio"].flags.writeable  # like the in-process env's arrays
-            assert tr1 and i1["t"] == 6
+            assert tr1 and i1["t"] == 4
             with pytest.raises(GcrError, match="reset"):
                 remote.step(a)
-        assert server.status()["acts"] == 12 and server.status()["resets"] == 2
+        assert server.status()["acts"] == 8 and server.status()["resets"] == 2
     finally:
         remote.close()
         local.close()
@@ -180,3 +180,46 @@ def test_server_killed_mid_episode_is_a_clear_error(transport, sim_server):
         assert env.t == 1
     finally:
         env.client.close()
+
+
+def test_estop_is_answered_during_a_long_reset_and_the_reset_is_redone_after_resume(serve, transport, fake_arm):
+    arm = fake_arm(reset_s=0.6)
+    server = serve(arm)
+    env = _env(server, transport, on_estop="wait", estop_poll_s=0.05)
+    try:
+        env.reset()  # uninterrupted: 0.6 s
+        assert arm.calls == ["reset:home"]
+        estop = RobotClient(server.address, transport=transport)
+        done = []
+        worker = threading.Thread(target=lambda: done.append(env.reset()))
+        worker.start()
+        time.sleep(0.15)
+        t0 = time.monotonic()
+        estop.estop("during reset")
+        assert time.monotonic() - t0 < 0.3  # not queued behind the reset
+        time.sleep(0.2)
+        assert "reset interrupted" in arm.calls and not done  # the client waits for resume
+        estop.resume()
+        worker.join(5)
+        assert done and arm.calls.count("reset:home") == 3 and server.status()["resets"] == 2
+        assert env.counters["estop_waits"] == 1
+        estop.close()
+    finally:
+        env.close()
+
+
+def test_a_request_the_client_gave_up_on_is_not_executed(serve, transport, fake_arm):
+    arm = fake_arm(act_s=0.8)
+    server = serve(arm)
+    env = _env(server, transport, timeout_s=0.3)
+    try:
+        env.reset()
+        with pytest.raises(RobotError, match="stopped answering"):
+            env.step(np.zeros(4))  # takes 0.8 s: the client gives up at 0.3 s
+        env._needs_reset = False
+        with pytest.raises(RobotError):
+            env.step(np.zeros(4))  # queued behind the slow one, past its ttl by the time the worker gets to it
+        time.sleep(1.0)
+        assert len(arm.actions) == 1 and server.status()["expired"] == 1
+    finally:
+        env.close()

@@ -3,8 +3,9 @@
 without hardware).
 
 A backend knows nothing about episodes, rewards or sockets: the client counts steps and the
-server owns safety, the watchdog and the e-stop. The server calls a backend from one thread at a
-time (under a lock), so a backend needs no locking of its own.
+server owns safety, the watchdog and the e-stop. The server calls ``observe``, ``act`` and
+``reset`` from one worker thread, one at a time; ``stop`` comes from other threads (e-stop,
+watchdog) at any moment, also during an ``act`` or ``reset``, which it must cut short.
 """
 
 from __future__ import annotations
@@ -52,8 +53,9 @@ class RobotBackend(ABC):
 
     @abstractmethod
     def stop(self) -> None:
-        """Halt the arm now (hold position, zero velocity). Called by e-stop, watchdog and ``stop``;
-        must be safe to call at any time and repeatedly."""
+        """Halt the arm now (hold position, zero velocity). Called by e-stop, watchdog and ``stop``
+        from another thread than ``act``/``reset``: safe at any time, repeatedly, and it must make a
+        running ``act`` or ``reset`` return early."""
 
     def ee_position(self) -> np.ndarray | None:
         """End-effector position (metres) for the workspace box; None: no box can be enforced."""

@@ -161,7 +161,8 @@ class RobotEnv(gym.Env):
         super().reset(seed=seed)
         if seed is None:
             seed, self._seed = self._seed, None  # the constructor's seed seeds the first episode only
-        body = {"seed": seed, "mode": self.cfg.reset_mode, "offset_m": self.cfg.reset_offset_m, **(options or {})}
+        body = {"seed": seed, "mode": self.cfg.reset_mode, "offset_m": self.cfg.reset_offset_m,
+                "ttl_s": self.cfg.timeout_s, **(options or {})}
         reply = self._call("reset", body, what=" during a reset")
         self._t, self._needs_reset = 0, False
         self.counters.inc("resets")
@@ -181,7 +182,8 @@ class RobotEnv(gym.Env):
         period = 1.0 / self.control_hz
         deadline = self.cfg.deadline_periods * period
         t0 = time.monotonic()
-        reply = self._call("act", {"action": safe, "period_s": period, "deadline_s": deadline},
+        body = {"action": safe, "period_s": period, "deadline_s": deadline, "ttl_s": self.cfg.timeout_s}
+        reply = self._call("act", body,
                            what=f" mid-episode (step {self._t + 1} of {self.episode_length})")
         elapsed = time.monotonic() - t0
         late = elapsed > deadline or bool(reply.get("late"))

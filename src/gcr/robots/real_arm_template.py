@@ -96,7 +96,8 @@ class MyArm(RobotBackend):
         self._next_tick = time.monotonic()
 
     def stop(self) -> None:
-        # TODO: controller.hold_current_pose() (zero velocity); must be safe to call at any time.
+        # TODO: controller.hold_current_pose() (zero velocity). Called from the e-stop / watchdog thread, also
+        # while act() or reset() runs: it must make a move in progress end early (e.g. cancel the motion goal).
         self._target = self.ee_position()
 
     def ee_position(self) -> np.ndarray:

@@ -5,32 +5,118 @@ The server, not the client, is the last line of defence: it clips every action t
 until ``resume``), and a watchdog thread halts it when ``act`` commands stop arriving for
 ``watchdog_s`` (a crashed or frozen client must not leave the arm tracking its last command).
 
-Requests are answered one at a time on the reply server's I/O thread, so an ``estop`` waits at
-most for the ``act`` in progress (one control period). Backend calls longer than that (an
-operator reset) delay it: keep the hardware e-stop button within reach.
+Requests that move or read the arm (``observe``, ``act``, ``reset``) run one at a time on a
+worker thread; ``estop``, ``stop``, ``resume``, ``status`` and ``describe`` are answered by the
+I/O thread at once, also while a long ``reset`` (a scripted or operator reset) is under way, so
+the backend's ``stop`` may be called from another thread at any moment.
 """
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import logging
+import queue
 import threading
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import zmq
 
 from gcr.errors import GcrError
 from gcr.robots.backend import RobotBackend
 from gcr.robots.protocol import DEFAULT_ADDRESS, RESET_MODES, RobotSpec, SafetyFilter, SafetyLimits
-from gcr.runtime.messages import Message
+from gcr.runtime.errors import MessageError
+from gcr.runtime.messages import Message, decode, encode
 from gcr.runtime.queues import Counters, RateLimitedLog
-from gcr.runtime.reqrep import ReplyServer
+from gcr.runtime.reqrep import ERROR_KIND, REPLY_KIND, ReplyServer
 from gcr.runtime.transport import Transport
 
 __all__ = ["RobotServer", "ServerConfig"]
 
 log = logging.getLogger(__name__)
+
+
+#: Answered on the I/O thread at once; everything else waits its turn on the worker.
+_INLINE = frozenset(("describe", "status", "estop", "resume", "stop"))
+
+
+class _WorkerReplyServer(ReplyServer):
+    """A :class:`ReplyServer` that hands slow requests to one worker thread and answers the rest at once.
+
+    A request that waited on the worker longer than its ``ttl_s`` (the client has given up on
+    it by then) is dropped, not executed: a stale ``act`` must never move the arm.
+    """
+
+    def __init__(self, address, handler, *, name, transport):
+        self._jobs: queue.Queue = queue.Queue()
+        self._done: collections.deque = collections.deque()
+        self._worker = threading.Thread(target=self._work, name=f"gcr-{name}-worker", daemon=True)
+        super().__init__(address, handler, name=name, transport=transport)
+        self.counters.inc("expired", 0)
+        self._worker.start()
+
+    def _reply_frames(self, request: Message) -> list:
+        meta = {"rid": request.meta.get("rid")}
+        try:
+            result = self.handler(request)
+            reply = result if isinstance(result, Message) else Message(REPLY_KIND, result)
+            return encode(reply.kind, reply.body, {**reply.meta, **meta})
+        except Exception as e:  # noqa: BLE001 - reported to the client, the server goes on
+            self.counters.inc("handler_errors")
+            log.exception("%s: handler failed on a %r request", self.name, request.kind)
+            return encode(ERROR_KIND, f"{type(e).__name__}: {e}", meta)
+
+    def _send(self, ident, out: list) -> None:
+        try:
+            self._sock.send_multipart([ident, *out], flags=zmq.NOBLOCK, copy=False)
+            self.counters.inc("replies")
+        except zmq.Again:
+            self._reject_log("%s: could not reply, the client's queue is full", self.name)
+
+    def _on_request(self) -> None:
+        while True:
+            try:
+                frames = self._sock.recv_multipart(zmq.NOBLOCK, copy=False)
+            except zmq.Again:
+                return
+            ident, payload = frames[0], frames[1:]
+            try:
+                request = decode(payload, source=f"a client of {self.name} on {self.address}")
+            except MessageError as e:
+                self.counters.inc("rejected")
+                self._reject_log("%s", e)
+                continue
+            self.counters.inc("requests")
+            if request.kind in _INLINE:
+                self._send(ident, self._reply_frames(request))
+            else:
+                self._jobs.put((time.monotonic(), ident, request))
+
+    def _work(self) -> None:
+        while not self._stopping.is_set():
+            try:
+                received, ident, request = self._jobs.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            ttl = request.body.get("ttl_s") if isinstance(request.body, dict) else None
+            if ttl is not None and time.monotonic() - received > float(ttl):
+                self.counters.inc("expired")
+                self._reject_log("%s: dropped a %r request that waited %.2f s, past its %.2f s ttl (the client had "
+                                 "given up on it)", self.name, request.kind, time.monotonic() - received, float(ttl))
+                continue
+            self._done.append((ident, self._reply_frames(request)))
+            self._wake()
+
+    def _service(self, now: float):
+        while self._done:
+            self._send(*self._done.popleft())
+        return None
+
+    def close(self, timeout: float = 5.0) -> None:
+        super().close(timeout)
+        self._worker.join(timeout)
 
 
 @dataclass
@@ -54,12 +140,11 @@ class RobotServer:
         self.counters = Counters(("acts", "observes", "resets", "stops", "estops", "resumes", "watchdog_stops",
                                   "late", "refused_estopped", "backend_errors"))
         self._late_log = RateLimitedLog(log)
-        self._lock = threading.RLock()  # one backend call at a time (handler thread vs watchdog)
         self.estopped = False
         self._moving = False  # an act was applied since the last stop/reset: the watchdog is armed
         self._last_act = time.monotonic()
         self._closed = threading.Event()
-        self._reply = ReplyServer(self.config.bind, self._handle, name="robot-server", transport=transport)
+        self._reply = _WorkerReplyServer(self.config.bind, self._handle, name="robot-server", transport=transport)
         self.address = self._reply.address
         self._watchdog = None
         if self.config.watchdog_s > 0:
@@ -73,13 +158,13 @@ class RobotServer:
             raise GcrError(f"unknown robot request {msg.kind!r}; this server answers describe, observe, act, reset, "
                            "stop, estop, resume, status")
         body = msg.body if isinstance(msg.body, dict) else {}
-        with self._lock:
-            try:
-                return handler(body)
-            except Exception:
+        try:
+            return handler(body)
+        except Exception:
+            if msg.kind not in _INLINE:
                 self.counters.inc("backend_errors")
                 self._halt("stops")  # whatever failed, the arm must not keep moving
-                raise
+            raise
 
     def _on_describe(self, body: dict) -> dict:
         return self.spec.to_dict()
@@ -108,6 +193,7 @@ class RobotServer:
         safe = self.safety(action, self.backend.ee_position() if self.safety.limits.has_box else None)
         self._last_act, self._moving = time.monotonic(), True
         self.backend.act(safe, period)
+        self._last_act = time.monotonic()
         self.counters.inc("acts")
         reply = self._reply_obs()
         elapsed = time.monotonic() - t0
@@ -128,9 +214,12 @@ class RobotServer:
         if mode not in RESET_MODES:
             raise GcrError(f"unknown reset mode {mode!r}; choose from {', '.join(RESET_MODES)}")
         seed = body.get("seed")
+        self._moving = False  # a reset is one supervised motion to its end: no watchdog
         self.backend.reset(seed=None if seed is None else int(seed), mode=mode,
                            offset_m=float(body.get("offset_m") or 0.0))
-        self._moving = False
+        if self.estopped:  # e-stopped while resetting: the reset is incomplete, do it again after resume
+            self.counters.inc("refused_estopped")
+            return {"estopped": True}
         self.counters.inc("resets")
         return self._reply_obs()
 
@@ -155,28 +244,26 @@ class RobotServer:
 
     # --- safety -------------------------------------------------------------------------------
     def _halt(self, counter: str) -> None:
-        with self._lock:
-            self._moving = False
-            self.counters.inc(counter)
-            try:
-                self.backend.stop()
-            except Exception:  # noqa: BLE001 - logged loudly; the caller's reply still goes out
-                log.exception("robot server: the backend's stop() failed: HALT THE ARM BY HAND")
+        # No lock: stop() must interrupt an act or reset that is under way on the worker.
+        self._moving = False
+        self.counters.inc(counter)
+        try:
+            self.backend.stop()
+        except Exception:  # noqa: BLE001 - logged loudly; the caller's reply still goes out
+            log.exception("robot server: the backend's stop() failed: HALT THE ARM BY HAND")
 
     def _watch(self) -> None:
         w = self.config.watchdog_s
         while not self._closed.wait(min(0.05, w / 4)):
             if self._moving and time.monotonic() - self._last_act > w:
-                with self._lock:
-                    if self._moving and time.monotonic() - self._last_act > w:
-                        self._halt("watchdog_stops")
-                        log.warning("robot server: no act for %.2f s: watchdog halted the arm", w)
+                self._halt("watchdog_stops")
+                log.warning("robot server: no act for %.2f s (or one hung that long): watchdog halted the arm", w)
 
     def status(self) -> dict:
         return {"address": self.address, "task": self.spec.task, "estopped": self.estopped, "moving": self._moving,
                 "watchdog_s": self.config.watchdog_s, **self.counters.snapshot(),
                 **self.safety.counters.snapshot(), "requests": self._reply.counters["requests"],
-                "rejected": self._reply.counters["rejected"]}
+                "rejected": self._reply.counters["rejected"], "expired": self._reply.counters["expired"]}
 
     # --- lifetime -----------------------------------------------------------------------------
     def close(self) -> None:
@@ -186,11 +273,10 @@ class RobotServer:
         self._reply.close()
         if self._watchdog is not None:
             self._watchdog.join(1.0)
-        with self._lock:
-            try:
-                self.backend.stop()
-            finally:
-                self.backend.close()
+        try:
+            self.backend.stop()
+        finally:
+            self.backend.close()
 
     def __enter__(self) -> RobotServer:
         return self
