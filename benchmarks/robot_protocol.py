@@ -101,8 +101,8 @@ def main() -> int:
     rows = []
     for name, s in steppers.items():
         t = np.asarray(s.times)
-        rows.append(f"| {name} | {len(t) / t.sum():.1f} | {1000 * np.median(t):.2f} | {1000 * np.percentile(t, 95):.2f} "
-                    f"| {s.episode} |")
+        rows.append(f"| {name} | {len(t) / t.sum():.1f} | {1000 * np.median(t):.2f} "
+                    f"| {1000 * np.percentile(t, 95):.2f} | {s.episode} |")
     overhead = 1000 * (np.sum(b.times) - np.sum(a.times)) / args.steps
     lines = [f"# Robot protocol overhead: {args.task}, front camera {args.image_size} px", "",
              f"`python benchmarks/robot_protocol.py --task {args.task} --steps {args.steps} --image-size "

@@ -33,7 +33,8 @@ def test_estop_of_an_unreachable_server_is_one_clear_line():
     res = subprocess.run([sys.executable, "-m", "gcr.cli", "robot", "estop", address, "--timeout", "0.3"],
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "Traceback" not in res.stderr
-    assert "e-stop was NOT delivered" in res.stderr and f"no robot server answered at {address}" in res.stderr and "gcr robot serve" in res.stderr
+    assert "e-stop was NOT delivered" in res.stderr
+    assert f"no robot server answered at {address}" in res.stderr and "gcr robot serve" in res.stderr
 
 
 def test_estop_status_and_resume_against_a_live_server(serve, fake_arm, capsys):

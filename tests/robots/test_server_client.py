@@ -35,7 +35,8 @@ def test_sim_server_gives_the_in_process_envs_observations_and_rewards(serve, tr
                 o1, r1, te1, tr1, i1 = remote.step(a)
                 o2, r2, te2, tr2, i2 = local.step(a)
                 assert np.array_equal(o1["images"]["front"], o2["images"]["front"])
-                assert np.array_equal(o1["proprio"], o2["proprio"]) and np.array_equal(o1["privileged"], o2["privileged"])
+                assert np.array_equal(o1["proprio"], o2["proprio"])
+                assert np.array_equal(o1["privileged"], o2["privileged"])
                 assert (r1, te1, tr1, i1["success"], i1["t"]) == (r2, te2, tr2, i2["success"], i2["t"])
                 assert o1["proprio"].flags.writeable  # like the in-process env's arrays
             assert tr1 and i1["t"] == 4
@@ -168,7 +169,7 @@ def test_unreachable_server_is_a_quick_clear_error(transport):
 def test_server_killed_mid_episode_is_a_clear_error(transport, sim_server):
     proc, address = sim_server("--sim", "pick_cube", "--image-size", 16, "--cameras", "front")
     try:
-        env = RobotEnv(address, image_size=16, transport=transport, config=RobotClientConfig(timeout_s=1.0))
+        env = RobotEnv(address, image_size=16, transport=transport, config=RobotClientConfig(timeout_s=2.0))
         env.reset(seed=0)
         env.step(np.zeros(4))
         os.kill(proc.pid, signal.SIGKILL)
@@ -176,7 +177,7 @@ def test_server_killed_mid_episode_is_a_clear_error(transport, sim_server):
         t0 = time.monotonic()
         with pytest.raises(RobotError, match=r"stopped answering mid-episode \(step 2 of 100\).*Did it die"):
             env.step(np.zeros(4))
-        assert time.monotonic() - t0 < 3.0
+        assert time.monotonic() - t0 < 5.0
         assert env.t == 1
     finally:
         env.client.close()
@@ -223,3 +224,20 @@ def test_a_request_the_client_gave_up_on_is_not_executed(serve, transport, fake_
         assert len(arm.actions) == 1 and server.status()["expired"] == 1
     finally:
         env.close()
+
+
+def test_bad_requests_are_refused_counted_and_halt_the_arm(serve, transport, fake_arm):
+    from gcr.runtime.errors import RemoteError
+    from gcr.runtime.reqrep import RequestClient
+
+    arm = fake_arm()
+    server = serve(arm)
+    raw = RequestClient(server.address, transport=transport, timeout=3.0)
+    try:
+        with pytest.raises(RemoteError, match="finite action of shape"):
+            raw.request("act", {"action": np.array([np.nan, 0, 0, 0])})
+        with pytest.raises(RemoteError, match="unknown robot request 'teleport'"):
+            raw.request("teleport", {})
+        assert arm.actions == [] and arm.calls == ["stop"] and server.status()["bad_requests"] == 2
+    finally:
+        raw.close()

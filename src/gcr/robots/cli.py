@@ -115,7 +115,8 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 def add_robot_commands(subparsers) -> argparse.ArgumentParser:
     rb = subparsers.add_parser(
-        "robot", help="serve an arm (real or simulated) to `gcr train` over the network; e-stop it", formatter_class=_FMT,
+        "robot", help="serve an arm (real or simulated) to `gcr train` over the network; e-stop it",
+        formatter_class=_FMT,
         description="The actor talks to an arm through a robot server: observe, act (end-effector delta + gripper), "
                     "reset, stop. The server clips actions to its limits, halts the arm when commands stop arriving "
                     "(watchdog) and on e-stop. `gcr train --set env.robot=ADDRESS` trains through it.",

@@ -54,8 +54,8 @@ class RobotClient:
             return self._client.request(kind, body, timeout=timeout).body
         except PeerTimeout as e:
             if self._client.counters["replies"] == 0:
-                raise RobotUnreachable(f"no robot server answered at {self.address}: {e} {_start_hint(self.address)}.") \
-                    from None
+                hint = _start_hint(self.address)
+                raise RobotUnreachable(f"no robot server answered at {self.address}: {e} {hint}.") from None
             raise RobotError(f"the robot server at {self.address} stopped answering{what}: {e} Did it die? Restart "
                              f"it; the data collected so far is kept. {_start_hint(self.address)}.") from None
         except RemoteError as e:
@@ -80,6 +80,8 @@ class RobotClientConfig:
     timeout_s: float = 10.0
     #: Longest wait for the first answer (``describe``) before RobotUnreachable.
     connect_timeout_s: float = 5.0
+    #: Longest wait for a reset (a scripted or operator reset of a real scene takes a while).
+    reset_timeout_s: float = 120.0
     #: An ``act`` answered later than this many control periods is late (counted, logged).
     deadline_periods: float = 2.0
     #: "wait": step blocks until the server is resumed; "raise": step raises EStopped.
@@ -162,8 +164,8 @@ class RobotEnv(gym.Env):
         if seed is None:
             seed, self._seed = self._seed, None  # the constructor's seed seeds the first episode only
         body = {"seed": seed, "mode": self.cfg.reset_mode, "offset_m": self.cfg.reset_offset_m,
-                "ttl_s": self.cfg.timeout_s, **(options or {})}
-        reply = self._call("reset", body, what=" during a reset")
+                "ttl_s": self.cfg.reset_timeout_s, **(options or {})}
+        reply = self._call("reset", body, what=" during a reset", timeout=self.cfg.reset_timeout_s)
         self._t, self._needs_reset = 0, False
         self.counters.inc("resets")
         obs = self._take(reply)
@@ -233,9 +235,9 @@ class RobotEnv(gym.Env):
             time.sleep(self.cfg.estop_poll_s)
 
     # --- internals ----------------------------------------------------------------------------
-    def _call(self, kind: str, body: dict, *, what: str) -> dict:
+    def _call(self, kind: str, body: dict, *, what: str, timeout: float | None = None) -> dict:
         while True:
-            reply = self.client.request(kind, body, what=what)
+            reply = self.client.request(kind, body, what=what, timeout=timeout)
             if not reply.get("estopped"):
                 return reply
             if self.cfg.on_estop == "raise":
@@ -269,8 +271,8 @@ class RobotEnv(gym.Env):
         return self._t
 
 
-def make_env(task: str, *, robot: str | None = None, image_size: int = 84, cameras: tuple[str, ...] = ("front", "wrist"),
-             seed: int | None = None, episode_length: int | None = None, transport: Transport | None = None,
+def make_env(task: str, *, robot: str | None = None, image_size: int = 84,
+             cameras: tuple[str, ...] = ("front", "wrist"), seed: int | None = None, episode_length: int | None = None, transport: Transport | None = None,
              should_stop: Callable[[], bool] | None = None, config: RobotClientConfig | None = None):
     """The actor's env: the in-process simulator (``robot=None``) or a robot server at ``robot``."""
     if robot is None:

@@ -26,7 +26,7 @@ import zmq
 
 from gcr.errors import GcrError
 from gcr.robots.backend import RobotBackend
-from gcr.robots.protocol import DEFAULT_ADDRESS, RESET_MODES, RobotSpec, SafetyFilter, SafetyLimits
+from gcr.robots.protocol import DEFAULT_ADDRESS, KINDS, RESET_MODES, RobotSpec, SafetyFilter, SafetyLimits
 from gcr.runtime.errors import MessageError
 from gcr.runtime.messages import Message, decode, encode
 from gcr.runtime.queues import Counters, RateLimitedLog
@@ -36,6 +36,10 @@ from gcr.runtime.transport import Transport
 __all__ = ["RobotServer", "ServerConfig"]
 
 log = logging.getLogger(__name__)
+
+
+class _BadRequest(GcrError):
+    """A request the server cannot act on (wrong action shape, NaN): the client's bug, not the arm's."""
 
 
 #: Answered on the I/O thread at once; everything else waits its turn on the worker.
@@ -138,7 +142,7 @@ class RobotServer:
         self.spec = dataclasses.replace(self.spec, safety=self.config.safety.to_dict())
         self.safety = SafetyFilter(self.config.safety, self.spec.action_names, self.spec.action_scale_m)
         self.counters = Counters(("acts", "observes", "resets", "stops", "estops", "resumes", "watchdog_stops",
-                                  "late", "refused_estopped", "backend_errors"))
+                                  "late", "refused_estopped", "backend_errors", "bad_requests"))
         self._late_log = RateLimitedLog(log)
         self.estopped = False
         self._moving = False  # an act was applied since the last stop/reset: the watchdog is armed
@@ -153,13 +157,16 @@ class RobotServer:
 
     # --- requests -----------------------------------------------------------------------------
     def _handle(self, msg: Message):
-        handler = getattr(self, f"_on_{msg.kind}", None)
-        if handler is None:
-            raise GcrError(f"unknown robot request {msg.kind!r}; this server answers describe, observe, act, reset, "
-                           "stop, estop, resume, status")
+        if msg.kind not in KINDS:
+            self.counters.inc("bad_requests")
+            raise GcrError(f"unknown robot request {msg.kind!r}; this server answers {', '.join(KINDS)}")
         body = msg.body if isinstance(msg.body, dict) else {}
         try:
-            return handler(body)
+            return getattr(self, f"_on_{msg.kind}")(body)
+        except _BadRequest:
+            self.counters.inc("bad_requests")
+            self._halt("stops")  # a confused client: hold still rather than keep its last command
+            raise
         except Exception:
             if msg.kind not in _INLINE:
                 self.counters.inc("backend_errors")
@@ -187,13 +194,15 @@ class RobotServer:
             return {"estopped": True}
         action = np.asarray(body.get("action"), dtype=np.float64)
         if action.shape != (len(self.spec.action_names),) or not np.all(np.isfinite(action)):
-            raise GcrError(f"act needs a finite action of shape ({len(self.spec.action_names)},) "
+            raise _BadRequest(f"act needs a finite action of shape ({len(self.spec.action_names)},) "
                            f"[{', '.join(self.spec.action_names)}], got {action!r:.200}")
         period = float(body.get("period_s") or self.spec.control_period_s)
         safe = self.safety(action, self.backend.ee_position() if self.safety.limits.has_box else None)
         self._last_act, self._moving = time.monotonic(), True
         self.backend.act(safe, period)
         self._last_act = time.monotonic()
+        if self.estopped:  # an e-stop raced this act's start: halt again (it moved one period at most)
+            self._halt_again()
         self.counters.inc("acts")
         reply = self._reply_obs()
         elapsed = time.monotonic() - t0
@@ -218,6 +227,7 @@ class RobotServer:
         self.backend.reset(seed=None if seed is None else int(seed), mode=mode,
                            offset_m=float(body.get("offset_m") or 0.0))
         if self.estopped:  # e-stopped while resetting: the reset is incomplete, do it again after resume
+            self._halt_again()
             self.counters.inc("refused_estopped")
             return {"estopped": True}
         self.counters.inc("resets")
@@ -250,6 +260,12 @@ class RobotServer:
         try:
             self.backend.stop()
         except Exception:  # noqa: BLE001 - logged loudly; the caller's reply still goes out
+            log.exception("robot server: the backend's stop() failed: HALT THE ARM BY HAND")
+
+    def _halt_again(self) -> None:
+        try:
+            self.backend.stop()
+        except Exception:  # noqa: BLE001
             log.exception("robot server: the backend's stop() failed: HALT THE ARM BY HAND")
 
     def _watch(self) -> None:
