@@ -59,9 +59,12 @@ def test_a_server_that_does_not_fit_the_run_is_named(serve, transport):
 def test_real_arm_info_has_no_sim_success_and_clips_are_counted_on_both_sides(serve, transport, fake_arm):
     arm = fake_arm()
     server = serve(arm, safety=SafetyLimits(max_action=0.5, workspace_low=(0, -1, 0.17), workspace_high=(1, 1, 1)))
-    env = _env(server, transport, safety=SafetyLimits(max_action=0.8))
+    box = {"workspace_low": (0, -1, 0), "workspace_high": (1, 1, 1)}
+    env = _env(server, transport, safety=SafetyLimits(max_action=0.8, **box))
     try:
+        assert env.client.request("observe")["obs"]["proprio"].shape == (3,)  # observe without moving
         obs, info = env.reset()
+        assert np.allclose(env._ee_pos, [0.4, 0.0, 0.2])  # the client's box needs the position
         assert info["sim_success"] is None and info["success"] is False and obs["privileged"].shape == (0,)
         _, reward, _, _, info = env.step(np.array([1.0, 0.0, -1.0, 1.0]))  # z 0.2 - 0.05 → box floor 0.17
         assert reward == 0.0 and info["safety"]["action_clips"] == 1  # the client's 0.8

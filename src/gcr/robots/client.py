@@ -164,7 +164,7 @@ class RobotEnv(gym.Env):
         if seed is None:
             seed, self._seed = self._seed, None  # the constructor's seed seeds the first episode only
         body = {"seed": seed, "mode": self.cfg.reset_mode, "offset_m": self.cfg.reset_offset_m,
-                "ttl_s": self.cfg.reset_timeout_s, **(options or {})}
+                "ttl_s": self.cfg.reset_timeout_s, "ee": self.safety.limits.has_box, **(options or {})}
         reply = self._call("reset", body, what=" during a reset", timeout=self.cfg.reset_timeout_s)
         self._t, self._needs_reset = 0, False
         self.counters.inc("resets")
@@ -184,7 +184,8 @@ class RobotEnv(gym.Env):
         period = 1.0 / self.control_hz
         deadline = self.cfg.deadline_periods * period
         t0 = time.monotonic()
-        body = {"action": safe, "period_s": period, "deadline_s": deadline, "ttl_s": self.cfg.timeout_s}
+        body = {"action": safe, "period_s": period, "deadline_s": deadline, "ttl_s": self.cfg.timeout_s,
+                "ee": self.safety.limits.has_box}
         reply = self._call("act", body,
                            what=f" mid-episode (step {self._t + 1} of {self.episode_length})")
         elapsed = time.monotonic() - t0
@@ -272,7 +273,8 @@ class RobotEnv(gym.Env):
 
 
 def make_env(task: str, *, robot: str | None = None, image_size: int = 84,
-             cameras: tuple[str, ...] = ("front", "wrist"), seed: int | None = None, episode_length: int | None = None, transport: Transport | None = None,
+             cameras: tuple[str, ...] = ("front", "wrist"), seed: int | None = None,
+             episode_length: int | None = None, transport: Transport | None = None,
              should_stop: Callable[[], bool] | None = None, config: RobotClientConfig | None = None):
     """The actor's env: the in-process simulator (``robot=None``) or a robot server at ``robot``."""
     if robot is None:

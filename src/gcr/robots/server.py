@@ -179,13 +179,14 @@ class RobotServer:
     def _on_status(self, body: dict) -> dict:
         return self.status()
 
-    def _reply_obs(self) -> dict:
-        return {"obs": self.backend.observe(), "success": self.backend.success(), "ee_pos": self.backend.ee_position(),
-                "estopped": False}
+    def _reply_obs(self, body: dict) -> dict:
+        """The observation; the end-effector position too when the client asks (``ee``: its own box)."""
+        return {"obs": self.backend.observe(), "success": self.backend.success(),
+                "ee_pos": self.backend.ee_position() if body.get("ee") else None, "estopped": False}
 
     def _on_observe(self, body: dict) -> dict:
         self.counters.inc("observes")
-        return self._reply_obs()
+        return self._reply_obs(body)
 
     def _on_act(self, body: dict) -> dict:
         t0 = time.monotonic()
@@ -204,7 +205,7 @@ class RobotServer:
         if self.estopped:  # an e-stop raced this act's start: halt again (it moved one period at most)
             self._halt_again()
         self.counters.inc("acts")
-        reply = self._reply_obs()
+        reply = self._reply_obs(body)
         elapsed = time.monotonic() - t0
         deadline = body.get("deadline_s")
         late = deadline is not None and elapsed > float(deadline)
@@ -231,7 +232,7 @@ class RobotServer:
             self.counters.inc("refused_estopped")
             return {"estopped": True}
         self.counters.inc("resets")
-        return self._reply_obs()
+        return self._reply_obs(body)
 
     def _on_stop(self, body: dict) -> dict:
         self._halt("stops")
