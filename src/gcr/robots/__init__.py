@@ -17,11 +17,11 @@ A real arm on the robot PC: fill in ``real_arm_template.py`` and serve it with
 """
 
 from gcr.robots.backend import RobotBackend, SimBackend
-from gcr.robots.client import RobotClient, RobotClientConfig, RobotEnv, make_env
+from gcr.robots.client import RobotClient, RobotClientConfig, RobotEnv, make_env, robot_dims
 from gcr.robots.protocol import (DEFAULT_ADDRESS, EStopped, RobotError, RobotSpec, RobotUnreachable, SafetyFilter,
                                  SafetyLimits)
 from gcr.robots.server import RobotServer, ServerConfig
 
 __all__ = ["DEFAULT_ADDRESS", "EStopped", "RobotBackend", "RobotClient", "RobotClientConfig", "RobotEnv",
            "RobotError", "RobotServer", "RobotSpec", "RobotUnreachable", "SafetyFilter", "SafetyLimits",
-           "ServerConfig", "SimBackend", "make_env"]
+           "ServerConfig", "SimBackend", "make_env", "robot_dims"]

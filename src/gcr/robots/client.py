@@ -32,7 +32,7 @@ from gcr.runtime.queues import Counters, RateLimitedLog
 from gcr.runtime.reqrep import RequestClient
 from gcr.runtime.transport import Transport
 
-__all__ = ["RobotClient", "RobotClientConfig", "RobotEnv", "make_env"]
+__all__ = ["RobotClient", "RobotClientConfig", "RobotEnv", "make_env", "robot_dims"]
 
 log = logging.getLogger(__name__)
 
@@ -270,6 +270,21 @@ class RobotEnv(gym.Env):
     @property
     def t(self) -> int:
         return self._t
+
+
+def robot_dims(address: str, task: str, *, keys_dir: str | None = None, timeout_s: float = 3.0) -> dict[str, int]:
+    """Action / proprio / privileged sizes from the robot server at ``address`` (a real arm's state
+    sizes need not match the simulator's); a clear error now, when the run is created, if no server
+    answers or it serves another task."""
+    with Transport(keys_dir) as transport:
+        client = RobotClient(address, timeout_s=timeout_s, transport=transport)
+        try:
+            spec = RobotSpec.from_dict(client.request("describe"))
+        finally:
+            client.close()
+    if spec.task != task:
+        raise GcrError(f"the robot server at {address} serves task {spec.task!r}, but this run trains {task!r}")
+    return {"action": len(spec.action_names), "proprio": spec.proprio_dim, "privileged": spec.privileged_dim}
 
 
 def make_env(task: str, *, robot: str | None = None, image_size: int = 84,

@@ -109,6 +109,10 @@ def create_run(run_dir: str | os.PathLike, cfg: TrainConfig, *, overwrite: bool 
         raise GcrError(f"{run_dir} already holds a run; continue it with `gcr train --resume {run_dir}` or choose "
                        "another --run folder")
     cfg.validate()
+    if not cfg.dims and cfg.env.robot:  # the arm's own sizes; fails now if no robot server answers
+        from gcr.robots import robot_dims
+
+        cfg.dims = robot_dims(cfg.env.robot, cfg.task, keys_dir=cfg.runtime.keys_dir)
     if not cfg.dims:
         from gcr.experiments.train import task_dims
 
