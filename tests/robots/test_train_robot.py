@@ -1,16 +1,18 @@
-"""`gcr train` with ``env.robot`` set: the actor drives a `gcr robot serve --sim pick_cube` process."""
+"""`gcr train` with ``env.robot`` set: the actor drives a `gcr robot serve --sim pick_cube` process,
+through an e-stop and a resume in the middle of the run."""
 
 import importlib.util
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
 from gcr.robots import RobotClient
 
-STEPS = 40
+STEPS = 60
 
 
 def _runtime_helpers():
@@ -33,8 +35,29 @@ def test_gcr_train_runs_all_five_roles_through_a_robot_server(tmp_path, sim_serv
     cmd = [sys.executable, "-m", "gcr.cli", "train", "--task", "pick_cube", "--reward", "gcr", "--agent", "rlpd",
            "--demos", demos, "--videos", demos, "--run", run, "--cpu", "--image-size", "32", "--env-steps", STEPS,
            "--quiet", *[a for s in sets for a in ("--set", s)]]
-    res = subprocess.run(list(map(str, cmd)), capture_output=True, text=True, timeout=170)
-    assert res.returncode == 0, res.stderr[-3000:]
+    err_file = open(tmp_path / "train.err", "w")  # noqa: SIM115 - a file, not a pipe: it never fills up
+    proc_train = subprocess.Popen(list(map(str, cmd)), stdout=subprocess.DEVNULL, stderr=err_file)
+    err = lambda: (tmp_path / "train.err").read_text()[-3000:]  # noqa: E731
+    client = RobotClient(address, timeout_s=5.0, transport=transport)
+    try:
+        # Mid-run e-stop: the actor stops stepping (it waits, it does not crash), then goes on after resume.
+        deadline = time.monotonic() + 120
+        while client.status()["acts"] < 10:
+            assert proc_train.poll() is None and time.monotonic() < deadline, err()
+            time.sleep(0.2)
+        client.estop("test")
+        time.sleep(0.5)
+        frozen = client.status()["acts"]
+        time.sleep(1.5)
+        assert client.status()["acts"] == frozen < STEPS and proc_train.poll() is None
+        client.resume()
+        assert proc_train.wait(timeout=150) == 0, err()
+        status = client.status()
+    finally:
+        client.close()
+        if proc_train.poll() is None:
+            proc_train.kill()
+        err_file.close()
     config = json.loads((run / "config.json").read_text())
     assert config["env"]["robot"] == address
     state = json.loads((run / "run_state.json").read_text())
@@ -43,11 +66,8 @@ def test_gcr_train_runs_all_five_roles_through_a_robot_server(tmp_path, sim_serv
         assert (run / "logs" / f"{role}.log").stat().st_size > 0, role
     actor = [json.loads(x) for x in (run / "actor" / "stats.jsonl").read_text().splitlines()][-1]
     assert actor["steps"] >= STEPS and actor["episodes"] >= 1
-    client = RobotClient(address, timeout_s=5.0, transport=transport)
-    try:
-        status = client.status()
-    finally:
-        client.close()
+    learner = json.loads((run / "learner" / (run / "learner" / "LATEST").read_text() / "state.json").read_text())
+    assert learner["env_steps"] == actor["transitions"]  # the e-stop lost no transition
     # Every env step of the run went through the server; the actor's exit halted the arm.
     assert status["acts"] == actor["steps"] and status["resets"] >= actor["episodes"] + 1
     assert status["stops"] >= 1 and proc.poll() is None
