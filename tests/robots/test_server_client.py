@@ -244,3 +244,23 @@ def test_bad_requests_are_refused_counted_and_halt_the_arm(serve, transport, fak
         assert arm.actions == [] and arm.calls == ["stop"] and server.status()["bad_requests"] == 2
     finally:
         raw.close()
+
+
+def test_malformed_numbers_never_kill_the_server(serve, transport, fake_arm):
+    from gcr.runtime.errors import RemoteError
+    from gcr.runtime.reqrep import RequestClient
+
+    arm = fake_arm()
+    server = serve(arm)
+    raw = RequestClient(server.address, transport=transport, timeout=3.0)
+    try:
+        for kind, body in [("act", {"action": np.zeros(4), "ttl_s": "soon"}), ("act", {"action": np.zeros(4),
+                           "deadline_s": "x"}), ("reset", {"seed": "7"}), ("reset", {"mode": "teleport"})]:
+            try:
+                raw.request(kind, body)
+            except RemoteError:
+                pass
+        assert server.status()["bad_requests"] == 3  # the ttl of "soon" is ignored: that act ran
+        assert raw.request("observe").body["obs"]["proprio"].shape == (3,)  # still serving
+    finally:
+        raw.close()

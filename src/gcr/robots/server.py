@@ -70,7 +70,7 @@ class _WorkerReplyServer(ReplyServer):
         except Exception as e:  # noqa: BLE001 - reported to the client, the server goes on
             self.counters.inc("handler_errors")
             log.exception("%s: handler failed on a %r request", self.name, request.kind)
-            return encode(ERROR_KIND, f"{type(e).__name__}: {e}", meta)
+            return encode(ERROR_KIND, f"{type(e).__name__}: {e}"[:2000], meta)
 
     def _send(self, ident, out: list) -> None:
         try:
@@ -105,12 +105,13 @@ class _WorkerReplyServer(ReplyServer):
             except queue.Empty:
                 continue
             ttl = request.body.get("ttl_s") if isinstance(request.body, dict) else None
-            if ttl is not None and time.monotonic() - received > float(ttl):
+            waited = time.monotonic() - received
+            if isinstance(ttl, (int, float)) and waited > ttl:
                 self.counters.inc("expired")
                 self._reject_log("%s: dropped a %r request that waited %.2f s, past its %.2f s ttl (the client had "
-                                 "given up on it)", self.name, request.kind, time.monotonic() - received, float(ttl))
+                                 "given up on it)", self.name, request.kind, waited, ttl)
                 continue
-            self._done.append((ident, self._reply_frames(request)))
+            self._done.append((ident, self._reply_frames(request)))  # never raises: errors become replies
             self._wake()
 
     def _service(self, now: float):
@@ -197,7 +198,12 @@ class RobotServer:
         if action.shape != (len(self.spec.action_names),) or not np.all(np.isfinite(action)):
             raise _BadRequest(f"act needs a finite action of shape ({len(self.spec.action_names)},) "
                            f"[{', '.join(self.spec.action_names)}], got {action!r:.200}")
-        period = float(body.get("period_s") or self.spec.control_period_s)
+        try:
+            period = float(body.get("period_s") or self.spec.control_period_s)
+            deadline = None if body.get("deadline_s") is None else float(body["deadline_s"])
+        except (TypeError, ValueError):
+            raise _BadRequest(f"act's period_s/deadline_s must be numbers, got {body.get('period_s')!r:.50}, "
+                              f"{body.get('deadline_s')!r:.50}") from None
         safe = self.safety(action, self.backend.ee_position() if self.safety.limits.has_box else None)
         self._last_act, self._moving = time.monotonic(), True
         self.backend.act(safe, period)
@@ -207,12 +213,11 @@ class RobotServer:
         self.counters.inc("acts")
         reply = self._reply_obs(body)
         elapsed = time.monotonic() - t0
-        deadline = body.get("deadline_s")
-        late = deadline is not None and elapsed > float(deadline)
+        late = deadline is not None and elapsed > deadline
         if late:
             n = self.counters.inc("late")
             self._late_log("robot server: an act took %.3f s, past its %.3f s deadline (%d late so far)",
-                           elapsed, float(deadline), n)
+                           elapsed, deadline, n)
         reply.update(applied=safe, late=late, elapsed_s=elapsed)
         return reply
 
@@ -221,12 +226,13 @@ class RobotServer:
             self.counters.inc("refused_estopped")
             return {"estopped": True}
         mode = body.get("mode") or "home"
+        seed, offset = body.get("seed"), body.get("offset_m") or 0.0
         if mode not in RESET_MODES:
-            raise GcrError(f"unknown reset mode {mode!r}; choose from {', '.join(RESET_MODES)}")
-        seed = body.get("seed")
+            raise _BadRequest(f"unknown reset mode {mode!r}; choose from {', '.join(RESET_MODES)}")
+        if not (seed is None or isinstance(seed, int)) or not isinstance(offset, (int, float)) or offset < 0:
+            raise _BadRequest(f"reset needs an int or null seed and offset_m >= 0, got {seed!r:.50}, {offset!r:.50}")
         self._moving = False  # a reset is one supervised motion to its end: no watchdog
-        self.backend.reset(seed=None if seed is None else int(seed), mode=mode,
-                           offset_m=float(body.get("offset_m") or 0.0))
+        self.backend.reset(seed=seed, mode=mode, offset_m=float(offset))
         if self.estopped:  # e-stopped while resetting: the reset is incomplete, do it again after resume
             self._halt_again()
             self.counters.inc("refused_estopped")
