@@ -87,6 +87,16 @@ def cmd_collect(args: argparse.Namespace) -> int:
     from gcr.envs import get_spec
 
     get_spec(args.task)  # unknown task: fail before anything is built
+    out = args.out or Path("data") / f"{args.task}_demos.hdf5"
+    if args.teleop:
+        from gcr.teleop.record import RecordConfig, collect_teleop
+
+        rcfg = RecordConfig(episodes=args.episodes, seed=args.seed,
+                            post_success_steps=None if args.full_length else args.post_success_steps)
+        summary = collect_teleop(args.teleop, str(out), args.task, _env_config(args), rcfg, overwrite=args.overwrite,
+                                 append=args.append, view=not args.no_view, device_options={"speed": args.speed})
+        _print_collect(summary)
+        return 130 if summary["interrupted"] else 0
     cfg = CollectConfig(
         task=args.task,
         expert=args.expert,
@@ -97,7 +107,6 @@ def cmd_collect(args: argparse.Namespace) -> int:
         action_noise=args.action_noise,
         env=_env_config(args),
     )
-    out = args.out or Path("data") / f"{args.task}_demos.hdf5"
     summary = collect(cfg, str(out), overwrite=args.overwrite, append=args.append, progress=not args.quiet)
     _print_collect(summary)
     return 130 if summary["interrupted"] else 0
@@ -106,7 +115,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
 def _print_collect(summary: dict) -> None:
     parts = [f"{k}: {v['success']}/{v['episodes']} succeeded" + (f" ({v['lost']} no longer at the end: their last "
              "frames show a failure)" if v.get("lost") else "") for k, v in summary["per_kind"].items()]
-    state = "interrupted; kept" if summary["interrupted"] else "wrote"
+    state = "interrupted; kept" if summary["interrupted"] or summary.get("stopped") else "wrote"
     print(f"{state} {summary['episodes']} episodes ({summary['steps']} steps, "
           f"{summary['steps_per_s']:.1f} steps/s) to {summary['out']} — " + "; ".join(parts))
 
@@ -240,7 +249,12 @@ def build_parser() -> argparse.ArgumentParser:
                     "Near-miss episodes end with the arm at the goal pose without the task done: the reward "
                     "hack a learned reward must not fall for. Ctrl-C keeps the episodes already written.",
         epilog="examples:\n  gcr collect --task lift --expert 20 --near-miss 10 --out data/lift.hdf5\n"
-               "  gcr collect --task can --expert 10 --embodiment iiwa --cameras front --out data/can_iiwa.hdf5")
+               "  gcr collect --task can --expert 10 --embodiment iiwa --cameras front --out data/can_iiwa.hdf5\n"
+               "  gcr collect --task pick_cube --teleop keyboard --episodes 5 --append --out data/pick_cube_demos.hdf5\n"
+               "teleop (--teleop): the operator drives the arm at the task's control rate; the success key marks\n"
+               "the episode (and every step from the press on) a success, the e-stop key ends recording and\n"
+               "discards the episode in progress. Controls: keyboard w/s a/d r/f move, c/o close/open, t takeover,\n"
+               "enter success, esc e-stop (see gcr.teleop.keyboard, .spacemouse, .gamepad for the others).")
     p.add_argument("--task", required=True, help="task name (see `gcr tasks`)")
     p.add_argument("--out", type=Path, help="output .hdf5 (default data/<task>_demos.hdf5)")
     p.add_argument("--expert", type=int, default=10, help="number of expert episodes (default 10)")
@@ -251,6 +265,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--post-success-steps", type=int, default=10,
                    help="end a successful episode this many steps after the first success (default 10)")
     p.add_argument("--full-length", action="store_true", help="never end early: record the full fixed length")
+    p.add_argument("--teleop", choices=("keyboard", "spacemouse", "gamepad"),
+                   help="record operator demos with this device instead of scripted experts")
+    p.add_argument("--episodes", type=int, default=10, help="with --teleop: episodes to record (default 10)")
+    p.add_argument("--speed", type=float, default=1.0, help="with --teleop: motion scale in (0, 1] (default 1)")
+    p.add_argument("--no-view", action="store_true", help="with --teleop: no camera window")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     g.add_argument("--append", action="store_true", help="add episodes to an existing output file")

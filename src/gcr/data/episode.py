@@ -8,8 +8,8 @@ from typing import Any
 import numpy as np
 
 #: Episode kinds. ``expert``/``near_miss``/``random`` come from scripted policies, ``video`` from
-#: imported passive videos, ``agent`` from RL rollouts.
-EPISODE_KINDS = ("expert", "near_miss", "random", "video", "agent", "unknown")
+#: imported passive videos, ``agent`` from RL rollouts, ``teleop`` from an operator's device.
+EPISODE_KINDS = ("expert", "near_miss", "random", "video", "agent", "teleop", "unknown")
 
 
 @dataclass
