@@ -1,0 +1,1 @@
+"""Real-robot hardware: cameras (``gcr.robots.cameras``)."""
