@@ -70,8 +70,13 @@ class SimSuccess(GoalClassifier):
         return out
 
 
+#: Short names for the plug-ins gcr ships: ``--goal-classifier human``.
+SHORT_NAMES = {"human": "gcr.teleop.human_goal:HumanGoal"}
+
+
 def load_classifier(spec: str, task: str, options: dict | None = None) -> GoalClassifier:
-    """``"sim"`` or a ``module:Class`` / ``file.py:Class`` plug-in, set up for ``task``."""
+    """``"sim"``, a short name in SHORT_NAMES, or a ``module:Class`` / ``file.py:Class`` plug-in, set up for ``task``."""
+    spec = SHORT_NAMES.get(spec, spec)
     if spec == "sim":
         clf: GoalClassifier = SimSuccess()
     else:
