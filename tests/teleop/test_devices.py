@@ -86,6 +86,36 @@ def test_keyboard_without_display_names_the_fix(monkeypatch):
         kb.start()
 
 
+def test_keyboard_start_wires_pynput_listener_to_the_handlers(monkeypatch):
+    monkeypatch.setenv("PYNPUT_BACKEND", "dummy")  # pynput's import-only backend: real Key/KeyCode classes
+    from pynput import keyboard
+
+    made = []
+
+    class FakeListener:
+        def __init__(self, on_press, on_release):
+            self.on_press, self.on_release, self.started, self.stopped = on_press, on_release, False, False
+            made.append(self)
+
+        def start(self):
+            self.started = True
+
+        def stop(self):
+            self.stopped = True
+
+    monkeypatch.setattr(keyboard, "Listener", FakeListener)
+    kb = open_device("keyboard", action_names=("dx", "dy", "dz", "gripper"))
+    (listener,) = made
+    assert listener.started
+    listener.on_press(keyboard.KeyCode.from_char("w"))
+    listener.on_press(keyboard.KeyCode.from_char("c"))
+    np.testing.assert_array_equal(kb.poll().action, [1, 0, 0, 1])
+    listener.on_release(keyboard.KeyCode.from_char("w"))
+    assert kb.poll().action[0] == 0
+    kb.close()
+    assert listener.stopped
+
+
 def test_factory_rejects_unknown_names_and_options():
     with pytest.raises(GcrError, match="unknown teleop device 'joystick'.*keyboard, spacemouse, gamepad"):
         open_device("joystick")

@@ -149,8 +149,10 @@ def record_demos(env, device: TeleopDevice, writer, cfg: RecordConfig | None = N
             st["late_steps"] += info["late_steps"]
             sim = f", simulator: {'success' if ep.meta['sim_success'] else 'failure'}" if "sim_success" in ep.meta \
                 else ""
+            late = (f"; {info['late_steps']} ticks late (the task steps slower than its control rate)"
+                    if info["late_steps"] else "")
             log(f"episode {i + 1}/{cfg.episodes} -> {name}: {ep.num_steps} steps, operator: "
-                f"{'success' if ep.success else 'failure'}{sim}")
+                f"{'success' if ep.success else 'failure'}{sim}{late}")
     except KeyboardInterrupt:
         interrupted = True
         log(f"interrupted: discarded the episode in progress, kept the {st['episodes']} episode(s) written")
