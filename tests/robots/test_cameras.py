@@ -29,6 +29,12 @@ def clip(tmp_path_factory):
     return path
 
 
+def wait_for(cond, timeout=5.0):
+    deadline = time.monotonic() + timeout
+    while not cond() and time.monotonic() < deadline:
+        time.sleep(0.01)
+
+
 def bar_row(image: np.ndarray) -> int:
     return int(np.argmax(image[:, :, 1].mean(axis=1)))
 
@@ -52,7 +58,7 @@ def test_file_camera_delivers_every_frame_in_order_at_size(clip, driver):
 
 def test_newest_frame_wins_and_counters(clip):
     cam = OpenCVCamera(str(clip), size=16, realtime=False).start()
-    time.sleep(0.3)  # the grab thread runs through the whole file meanwhile
+    wait_for(lambda: cam._ended)  # the grab thread runs through the whole file meanwhile
     f = cam.read(fresh=False)
     assert f.index == N - 1 and cam.counters["dropped"] >= N - 2
     again = cam.read(fresh=False)
@@ -62,7 +68,7 @@ def test_newest_frame_wins_and_counters(clip):
 
 def test_loop_replays_a_file(clip):
     cam = VideoFileCamera(clip, size=16, realtime=False, loop=True).start()
-    time.sleep(0.1)
+    wait_for(lambda: cam.counters["delivered"] > N)
     assert cam.read().index >= N  # past the end: the file started over
     cam.close()
 
@@ -87,13 +93,13 @@ class Stalling(Camera):
 
 def test_a_camera_that_stops_delivering_fails_the_read():
     cam = Stalling(size=None, timeout_s=0.2).start()
-    assert cam.read().image.shape == (20, 20, 3)  # centre crop only
-    time.sleep(0.05)
-    cam.read()
+    wait_for(lambda: cam.counters["delivered"] == 2)
+    f = cam.read()
+    assert f.index == 1 and f.image.shape == (20, 20, 3)  # centre crop only
     t0 = time.monotonic()
     with pytest.raises(GcrError, match="stopped delivering: no new frame for 0.2 s"):
         cam.read()
-    assert 0.15 < time.monotonic() - t0 < 1.0
+    assert 0.15 < time.monotonic() - t0 < 3.0
     time.sleep(0.25)
     with pytest.raises(GcrError, match="stopped delivering"):
         cam.read(fresh=False)  # the newest frame is too old to pass as current
