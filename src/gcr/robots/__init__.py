@@ -14,6 +14,7 @@ One machine, a simulated arm through the protocol::
 
 A real arm on the robot PC: fill in ``real_arm_template.py`` and serve it with
 ``--backend my_arm:MyArm --bind tcp://0.0.0.0:5710 --keys DIR`` (CURVE off loopback).
+Camera drivers for such a backend (OpenCV, RealSense, a video file) are in ``gcr.robots.cameras``.
 """
 
 from gcr.robots.backend import RobotBackend, SimBackend
