@@ -71,13 +71,18 @@ class SimSuccess(GoalClassifier):
 
 
 def load_classifier(spec: str, task: str, options: dict | None = None) -> GoalClassifier:
-    """``"sim"`` or a ``module:Class`` / ``file.py:Class`` plug-in, set up for ``task``."""
+    """``"sim"``, a short name of :data:`gcr.goals.PLUGINS` or a ``module:Class`` / ``file.py:Class`` plug-in."""
+    from gcr.goals import PLUGINS
+
     if spec == "sim":
         clf: GoalClassifier = SimSuccess()
     else:
         from gcr.runtime.launch import resolve
 
-        cls = resolve(spec)
+        if spec not in PLUGINS and ":" not in spec:
+            raise GcrError(f"unknown goal classifier {spec!r}; use sim, {', '.join(PLUGINS)}, "
+                           "or a plug-in as package.module:Class / path/to/file.py:Class")
+        cls = resolve(PLUGINS.get(spec, spec))
         clf = cls()
         if not hasattr(clf, "classify"):
             raise GcrError(f"goal classifier {spec!r} has no classify(steps) method; subclass "
@@ -126,7 +131,8 @@ class GoalClassifierRole(RoleBase):
                 self.set_status(queries=self.queries, positives=self.positives,
                                 ms_per_query=1000 * self.busy_s / max(1, self.queries),
                                 rejected=self.server.counters["rejected"],
-                                handler_errors=self.server.counters["handler_errors"])
+                                handler_errors=self.server.counters["handler_errors"],
+                                **({"classifier_stats": self.clf.stats()} if hasattr(self.clf, "stats") else {}))
         finally:
             self.close(self.server)
         return 0
