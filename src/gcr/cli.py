@@ -283,6 +283,9 @@ def build_parser() -> argparse.ArgumentParser:
     from gcr.reward.cli import add_reward_commands
 
     add_reward_commands(sub)
+    from gcr.goals.cli import add_goal_commands
+
+    add_goal_commands(sub)
     from gcr.runtime.cli import add_runtime_commands
 
     add_runtime_commands(sub)
