@@ -7,6 +7,7 @@ import sys
 import numpy as np
 import pytest
 
+from gcr.cli import main
 from gcr.data.episode import Episode
 from gcr.data.hdf5 import DatasetWriter
 from gcr.errors import GcrError
@@ -68,12 +69,12 @@ def test_split_holds_out_whole_episodes_of_both_outcomes():
         split_episodes(eps, 1.0, 0)
 
 
-def test_cli_trains_and_reports_held_out_accuracy(toy_data, tmp_path):
+def test_cli_trains_and_reports_held_out_accuracy(toy_data, tmp_path, capsys):
     out = tmp_path / "clf"
-    res = subprocess.run([sys.executable, "-m", "gcr.cli", "goal", "train", "--data", str(toy_data), "--out", str(out),
-                          "--camera", "front", "--steps", "60", "--batch-size", "32", "--quiet"], capture_output=True, text=True, timeout=300)
-    assert res.returncode == 0, res.stderr
-    assert "held-out accuracy" in res.stdout and "--goal-option path=" in res.stdout
+    assert main(["goal", "train", "--data", str(toy_data), "--out", str(out), "--camera", "front", "--steps", "60",
+                 "--batch-size", "32", "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "held-out accuracy" in printed and "--goal-option path=" in printed
     summary = json.loads((out / "summary.json").read_text())
     assert summary["episodes"] == {**summary["episodes"], "train": 6, "val": 2}
     val = summary["val"]
@@ -123,3 +124,26 @@ def test_goal_help(capsys):
         build_parser().parse_args(["goal", "train", "--help"])
     text = capsys.readouterr().out
     assert e.value.code == 0 and "--data" in text and "held-out" in text.replace("\n", " ")
+
+
+@pytest.mark.slow
+def test_pick_cube_frames_through_the_cli(tmp_path):
+    """3 expert + 3 near-miss pick_cube episodes at 32 px (~20 s of rollouts on a busy CPU): the held-out
+    episodes' success frames are told from failure frames well above chance (balanced accuracy 0.5)."""
+    from gcr.data.collect import CollectConfig, collect
+    from gcr.envs import EnvConfig
+
+    data = tmp_path / "cube.hdf5"
+    collect(CollectConfig(task="pick_cube", expert=3, near_miss=3, seed=0,
+                          env=EnvConfig(image_size=32, cameras=("front",))), str(data), progress=False)
+    out = tmp_path / "clf"
+    cmd = [sys.executable, "-m", "gcr.cli", "goal", "train", "--data", str(data), "--out", str(out),
+           "--steps", "200", "--val-fraction", "0.34", "--quiet"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    val = json.loads((out / "summary.json").read_text())["val"]
+    assert val["positives"] > 0 and val["frames"] > val["positives"]
+    assert val["balanced_accuracy"] >= 0.7, val
+    bad = subprocess.run([*cmd[:6], str(tmp_path / "missing.hdf5"), "--out", str(out)], capture_output=True,
+                         text=True, timeout=300)
+    assert bad.returncode == 2 and "no such file" in bad.stderr and "Traceback" not in bad.stderr
