@@ -9,14 +9,18 @@ WORDS = ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]", ".", "a", "an", "plushie"
 
 
 def save_tiny_grounding_dino(folder) -> None:
+    import transformers
     from transformers import (BertConfig, BertTokenizer, GroundingDinoConfig, GroundingDinoForObjectDetection,
-                              GroundingDinoImageProcessorPil, GroundingDinoProcessor, SwinConfig)
+                              GroundingDinoProcessor, SwinConfig)
+
+    # transformers 5 has PIL-only image processors (no torchvision needed); 4.x the classic ones.
+    image_processor = getattr(transformers, "GroundingDinoImageProcessorPil", transformers.GroundingDinoImageProcessor)
 
     folder.mkdir(parents=True, exist_ok=True)
     vocab = folder.parent / f"{folder.name}_vocab.txt"
     vocab.write_text("\n".join(WORDS) + "\n")
     processor = GroundingDinoProcessor(
-        image_processor=GroundingDinoImageProcessorPil(size={"shortest_edge": 64, "longest_edge": 64}),
+        image_processor=image_processor(size={"shortest_edge": 64, "longest_edge": 64}),
         tokenizer=BertTokenizer(str(vocab)))
     swin = SwinConfig(image_size=64, patch_size=4, embed_dim=8, depths=[1, 1, 1, 1], num_heads=[1, 1, 1, 1],
                       window_size=2, out_features=["stage2", "stage3", "stage4"])
@@ -32,8 +36,11 @@ def save_tiny_grounding_dino(folder) -> None:
 
 
 def save_tiny_sam(folder) -> None:
-    from transformers import (SamConfig, SamImageProcessorPil, SamMaskDecoderConfig, SamModel, SamProcessor,
-                              SamPromptEncoderConfig, SamVisionConfig)
+    import transformers
+    from transformers import (SamConfig, SamMaskDecoderConfig, SamModel, SamProcessor, SamPromptEncoderConfig,
+                              SamVisionConfig)
+
+    image_processor = getattr(transformers, "SamImageProcessorPil", transformers.SamImageProcessor)
 
     vision = SamVisionConfig(hidden_size=16, num_hidden_layers=1, num_attention_heads=2, mlp_dim=16,
                              output_channels=16, image_size=64, patch_size=8, window_size=2, global_attn_indexes=[0],
@@ -43,7 +50,7 @@ def save_tiny_sam(folder) -> None:
                                    iou_head_hidden_dim=16)
     SamModel(SamConfig(vision_config=vision, prompt_encoder_config=prompt, mask_decoder_config=decoder)).save_pretrained(
         str(folder))
-    SamProcessor(image_processor=SamImageProcessorPil(
+    SamProcessor(image_processor=image_processor(
         size={"longest_edge": 64}, pad_size={"height": 64, "width": 64}, mask_size={"longest_edge": 16},
         mask_pad_size={"height": 16, "width": 16})).save_pretrained(str(folder))
 

@@ -17,6 +17,7 @@ Without ``sam_path`` the detection box itself is the mask (faster, coarser).
 
 from __future__ import annotations
 
+import inspect
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -158,7 +159,12 @@ class DetectorGoal(PluginBase):
         sam = None if cfg.sam_path is None else check_model_folder(cfg.sam_path, "sam_path", "sam", False,
                                                                    "facebook/sam-vit-base")
         import torch
-        from transformers import AutoProcessor, GroundingDinoForObjectDetection, SamModel, SamProcessor
+
+        try:
+            from transformers import AutoProcessor, GroundingDinoForObjectDetection, SamModel, SamProcessor
+        except ImportError as e:
+            raise GcrError(f"the detector goal classifier needs Hugging Face transformers ({e}); install it with "
+                           "pip install 'gcr[detector]'") from None
 
         self.torch = torch
         self.device = torch.device(cfg.device)
@@ -183,9 +189,11 @@ class DetectorGoal(PluginBase):
                                     return_tensors="pt").to(self.device)
         with torch.inference_mode():
             outputs = self.detector(**inputs)
-        results = self.det_processor.post_process_grounded_object_detection(
-            outputs, inputs["input_ids"], threshold=self.cfg.box_threshold, text_threshold=self.cfg.text_threshold,
-            target_sizes=[im.shape[:2] for im in images])
+        post = self.det_processor.post_process_grounded_object_detection
+        # transformers < 4.51 names the box threshold box_threshold, later versions threshold.
+        key = "threshold" if "threshold" in inspect.signature(post).parameters else "box_threshold"
+        results = post(outputs, inputs["input_ids"], text_threshold=self.cfg.text_threshold,
+                       target_sizes=[im.shape[:2] for im in images], **{key: self.cfg.box_threshold})
         out = []
         for r in results:
             scores = r["scores"].float().cpu().numpy()

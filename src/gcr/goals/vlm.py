@@ -147,7 +147,10 @@ class VLMGoal(PluginBase):
                 raise GcrError(f"vlm option api_key_env={cfg.api_key_env}: that environment variable is not set "
                                "(or empty) in the goal classifier's environment; export it before `gcr train`")
             self.headers["Authorization"] = f"Bearer {key}"
-        import requests
+        try:
+            import requests
+        except ImportError:
+            raise GcrError("the vlm goal classifier needs requests; install it with pip install 'gcr[vlm]'") from None
 
         self.requests = requests
         self.session = requests.Session()
