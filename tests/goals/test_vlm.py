@@ -3,9 +3,7 @@
 import base64
 import io
 import json
-import threading
 import time
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import numpy as np
 import pytest
@@ -14,57 +12,9 @@ from gcr.errors import GcrError
 from gcr.goals.vlm import RateLimiter, VLMGoal, parse_yes_no
 from gcr.runtime.roles.goal_classifier import describe, load_classifier
 
-ANSWERS = {"yes": "Yes.", "no": "  NO", "garbage": "maybe", "both": "yes and no", "slow": "yes"}
 
-
-class Stub(BaseHTTPRequestHandler):
-    """The first path segment picks the behaviour: /yes/v1, /no/v1, /garbage/v1, /slow/v1, /500/v1, /flaky/v1."""
-
-    def do_POST(self):
-        body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
-        mode = self.path.strip("/").split("/")[0]
-        server = self.server
-        with server.lock:
-            server.requests.append({"t": time.monotonic(), "mode": mode, "body": body,
-                                    "auth": self.headers.get("Authorization")})
-            n = sum(r["mode"] == mode for r in server.requests)
-        if mode == "slow":
-            time.sleep(0.6)
-        if mode == "500" or (mode == "flaky" and n % 2 == 1):
-            return self._send(500, b"internal error")
-        if mode == "notjson":
-            return self._send(200, b"<html>oops</html>")
-        content = ANSWERS.get(mode, "yes")
-        self._send(200, json.dumps({"choices": [{"message": {"role": "assistant", "content": content}}]}).encode())
-
-    def _send(self, code, data):
-        try:
-            self.send_response(code)
-            self.send_header("Content-Type", "application/json")
-            self.send_header("Content-Length", str(len(data)))
-            self.end_headers()
-            self.wfile.write(data)
-        except (BrokenPipeError, ConnectionResetError):  # the client gave up (timeout test)
-            pass
-
-    def log_message(self, *args):
-        pass
-
-
-@pytest.fixture
-def stub():
-    server = ThreadingHTTPServer(("127.0.0.1", 0), Stub)
-    server.daemon_threads = True
-    server.requests, server.lock = [], threading.Lock()
-    thread = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True)
-    thread.start()
-    yield server, f"http://127.0.0.1:{server.server_address[1]}"
-    server.shutdown()
-    server.server_close()
-
-
-def make(base, mode, **opts):
-    return load_classifier("vlm", "kettle", {"url": f"{base}/{mode}/v1", "max_calls_per_s": 0, "timeout_s": 2,
+def make(stub, mode, **opts):
+    return load_classifier("vlm", "kettle", {"url": stub.url(mode), "max_calls_per_s": 0, "timeout_s": 2,
                                              "retry_backoff_s": 0.0, **opts})
 
 
@@ -86,13 +36,12 @@ def test_parse_yes_no_is_strict():
 
 
 def test_yes_no_and_the_request_payload(stub):
-    server, base = stub
-    clf = make(base, "yes", question="Is the kettle on the stove?", model="tiny-vlm")
+    clf = make(stub, "yes", question="Is the kettle on the stove?", model="tiny-vlm")
     assert isinstance(clf, VLMGoal) and describe(clf)["cameras"] == ["front"]
     assert describe(clf)["options"]["model"] == "tiny-vlm"
     assert clf.classify(steps(2)) == [True, True]
-    assert make(base, "no").classify(steps(1)) == [False]
-    req = server.requests[0]["body"]
+    assert make(stub, "no").classify(steps(1)) == [False]
+    req = stub.requests[0]["body"]
     assert req["model"] == "tiny-vlm"
     text, image = req["messages"][0]["content"]
     assert text == {"type": "text", "text": "Is the kettle on the stove?"}
@@ -106,25 +55,23 @@ def test_yes_no_and_the_request_payload(stub):
 
 
 def test_non_answers_are_counted_and_false(stub):
-    _, base = stub
     for mode in ("garbage", "both", "notjson"):
-        clf = make(base, mode)
+        clf = make(stub, mode)
         assert clf.classify(steps(2)) == [False, False]
         assert clf.stats()["unparsed"] == 2 and clf.stats()["calls"] == 2  # an answer is not retried
 
 
 def test_timeouts_and_server_errors_retry_then_count(stub):
-    server, base = stub
-    clf = make(base, "slow", timeout_s=0.15, retries=1)
+    clf = make(stub, "slow", timeout_s=0.15, retries=1)
     t0 = time.monotonic()
     assert clf.classify(steps(2)) == [False, False]
     assert time.monotonic() - t0 < 2.0  # bounded: 2 steps x 2 tries x 0.15 s, plus overhead
     assert clf.stats()["timeouts"] == 2 and clf.stats()["calls"] == 4 and clf.stats()["retries"] == 2
-    clf = make(base, "500", retries=2)
+    clf = make(stub, "500", retries=2)
     assert clf.classify(steps(1)) == [False]
     assert clf.stats()["http_errors"] == 1 and clf.stats()["calls"] == 3
     # A 500 followed by an answer: the retry gets it.
-    clf = make(base, "flaky", retries=1)
+    clf = make(stub, "flaky", retries=1)
     assert clf.classify(steps(1)) == [True] and clf.stats()["retries"] == 1
     # Nobody listening: a connection error is a timeout, not an exception.
     dead = load_classifier("vlm", "kettle", {"url": "http://127.0.0.1:9/v1", "retries": 0, "timeout_s": 0.5,
@@ -133,31 +80,29 @@ def test_timeouts_and_server_errors_retry_then_count(stub):
 
 
 def test_rate_bound(stub):
-    server, base = stub
-    clf = make(base, "yes", max_calls_per_s=20)
+    clf = make(stub, "yes", max_calls_per_s=20)
     t0 = time.monotonic()
     clf.classify(steps(5))
     assert time.monotonic() - t0 >= 4 / 20 - 0.01
-    times = [r["t"] for r in server.requests]
+    times = [r["t"] for r in stub.requests]
     assert len(times) == 5 and min(np.diff(times)) >= 1 / 20 - 0.01
     limiter = RateLimiter(0)
     assert limiter.wait() == 0.0
 
 
 def test_bad_queries_and_config(stub, monkeypatch):
-    server, base = stub
-    clf = make(base, "yes", camera="side")
+    clf = make(stub, "yes", camera="side")
     assert clf.classify(steps(1) + [{"images": {"side": np.zeros((4, 4), np.uint8)}}]) == [False, False]
-    assert clf.stats()["bad_input"] == 2 and not server.requests
+    assert clf.stats()["bad_input"] == 2 and not stub.requests
     with pytest.raises(GcrError, match="never put the API key"):
-        load_classifier("vlm", "kettle", {"url": base, "api_key": "sk-secret"})
+        load_classifier("vlm", "kettle", {"url": stub.base, "api_key": "sk-secret"})
     with pytest.raises(GcrError, match="GCR_TEST_KEY.*not set"):
-        load_classifier("vlm", "kettle", {"url": base, "api_key_env": "GCR_TEST_KEY"})
+        load_classifier("vlm", "kettle", {"url": stub.base, "api_key_env": "GCR_TEST_KEY"})
     with pytest.raises(GcrError, match="url="):
         load_classifier("vlm", "kettle", {})
     with pytest.raises(GcrError, match="timeout_s"):
-        load_classifier("vlm", "kettle", {"url": base, "timeout_s": 0})
+        load_classifier("vlm", "kettle", {"url": stub.base, "timeout_s": 0})
     monkeypatch.setenv("GCR_TEST_KEY", "sk-test")
-    keyed = make(base, "yes", api_key_env="GCR_TEST_KEY")
-    assert keyed.classify(steps(1)) == [True] and server.requests[-1]["auth"] == "Bearer sk-test"
+    keyed = make(stub, "yes", api_key_env="GCR_TEST_KEY")
+    assert keyed.classify(steps(1)) == [True] and stub.requests[-1]["auth"] == "Bearer sk-test"
     assert "sk-test" not in json.dumps(describe(keyed))
