@@ -81,11 +81,18 @@ def test_timeouts_and_server_errors_retry_then_count(stub):
 
 def test_rate_bound(stub):
     clf = make(stub, "yes", max_calls_per_s=20)
+    sent, post = [], clf.session.post
+
+    def timed_post(*args, **kwargs):
+        sent.append(time.monotonic())
+        return post(*args, **kwargs)
+
+    clf.session.post = timed_post
     t0 = time.monotonic()
-    clf.classify(steps(5))
-    assert time.monotonic() - t0 >= 4 / 20 - 0.01
-    times = [r["t"] for r in stub.requests]
-    assert len(times) == 5 and min(np.diff(times)) >= 1 / 20 - 0.01
+    assert clf.classify(steps(5)) == [True] * 5
+    assert time.monotonic() - t0 >= 4 / 20 - 0.005
+    # The bound holds between the calls the client makes (server arrival times jitter under load).
+    assert len(sent) == 5 and len(stub.requests) == 5 and min(np.diff(sent)) >= 1 / 20 - 0.002
     limiter = RateLimiter(0)
     assert limiter.wait() == 0.0
 

@@ -93,25 +93,28 @@ def encode_image(image: np.ndarray, fmt: str = "png") -> str:
 
 
 class RateLimiter:
-    """Spaces calls at least 1 / rate seconds apart (thread-safe); rate 0 never waits."""
+    """Spaces calls at least 1 / rate seconds apart (thread-safe); rate 0 never waits.
+
+    The next slot counts from when a call actually went out, so a late wake-up never lets two
+    calls through closer together than the bound (no catching up).
+    """
 
     def __init__(self, rate: float):
         self.interval = 1.0 / rate if rate > 0 else 0.0
-        self._next = 0.0
+        self._last = -float("inf")
         self._lock = threading.Lock()
 
     def wait(self) -> float:
         """Sleep until the next call is allowed; returns the seconds slept."""
         if not self.interval:
             return 0.0
-        with self._lock:
-            now = time.monotonic()
-            at = max(now, self._next)
-            self._next = at + self.interval
-        delay = at - now
-        if delay > 0:
-            time.sleep(delay)
-        return delay
+        with self._lock:  # callers queue here: each waits for the previous call's slot
+            start = now = time.monotonic()
+            while now < self._last + self.interval:
+                time.sleep(self._last + self.interval - now)
+                now = time.monotonic()
+            self._last = now
+        return now - start
 
 
 class VLMGoal(PluginBase):
