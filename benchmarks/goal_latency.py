@@ -36,12 +36,13 @@ def steps(n: int, size: int, seed: int = 0) -> list[dict]:
 
 
 def time_calls(clf, batch: int, size: int, calls: int) -> tuple[float, float]:
-    """Median and max ms per classify call (after 2 warm-up calls)."""
-    queries = steps(batch, size)
-    for _ in range(2):
-        clf.classify(queries)
+    """Median and max ms per classify call (after 2 warm-up calls), each call on new frames
+    (the plug-ins remember answers to steps they have seen)."""
+    for seed in range(2):
+        clf.classify(steps(batch, size, seed=10_000 + seed))
     times = []
-    for _ in range(calls):
+    for seed in range(calls):
+        queries = steps(batch, size, seed)
         t0 = time.perf_counter()
         clf.classify(queries)
         times.append(time.perf_counter() - t0)
@@ -109,7 +110,7 @@ def main() -> None:
                 plugins[label] = ("vlm", {**opts, "max_calls_per_s": 0})
             elif name == "classifier":
                 path = args.classifier_path or tiny_classifier(tmp, size)
-                plugins["classifier" + ("" if args.classifier_path else " (small conv, untrained)")] = (
+                plugins["classifier" + ("" if args.classifier_path else " (small conv, 2 training steps)")] = (
                     "classifier", {"path": str(path)})
         try:
             for label, (name, opts) in plugins.items():

@@ -112,6 +112,8 @@ def test_box_masks_without_sam_and_bad_queries_are_counted(tiny_models):
                                       good]))
     assert labels == [True, False, False, False, True]
     assert clf.stats()["bad_input"] == 3 and clf.stats()["queries"] == 5
+    # A step seen before (the actor re-sends a batch that timed out) is answered from memory.
+    assert clf.classify(steps_with([good])) == [True] and clf.stats()["cached"] == 1
     # A model failure mid-batch is counted, not raised out of classify.
     clf.detect = lambda images: (_ for _ in ()).throw(RuntimeError("boom"))
-    assert clf.classify(steps_with([good])) == [False] and clf.stats()["errors"] == 1
+    assert clf.classify(steps_with([{"front": img[::-1].copy()}])) == [False] and clf.stats()["errors"] == 1

@@ -59,6 +59,19 @@ def test_non_answers_are_counted_and_false(stub):
         clf = make(stub, mode)
         assert clf.classify(steps(2)) == [False, False]
         assert clf.stats()["unparsed"] == 2 and clf.stats()["calls"] == 2  # an answer is not retried
+    # ... and is asked again when the actor re-sends the step, where a real answer is remembered.
+    assert clf.classify(steps(2)) == [False, False] and clf.stats()["calls"] == 4 and clf.stats()["cached"] == 0
+
+
+def test_a_resent_batch_is_answered_from_memory(stub):
+    clf = make(stub, "yes")
+    assert clf.classify(steps(3)) == [True] * 3
+    assert clf.classify(steps(4)) == [True] * 4  # the actor's retry, with one more step
+    assert clf.stats()["calls"] == 4 and clf.stats()["cached"] == 3 and len(stub.requests) == 4
+    other = steps(1)
+    other[0]["images"]["front"] = other[0]["images"]["front"][::-1].copy()  # same (episode, t), new image
+    clf.classify(other)
+    assert clf.stats()["calls"] == 5
 
 
 def test_timeouts_and_server_errors_retry_then_count(stub):

@@ -7,7 +7,9 @@ labelled "not reached", while configuration mistakes fail loudly once, at setup.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import hashlib
 import logging
 import threading
 import types
@@ -80,6 +82,10 @@ class PluginBase(GoalClassifier):
     name: str = "plugin"
     #: Counter names beyond the common ones.
     extra_counters: tuple[str, ...] = ()
+    #: Answers remembered by (episode, t, image digest). The actor re-sends a batch whose reply
+    #: missed ``actor.goal_timeout_s``; a slow model then answers the repeat from here instead of
+    #: starting over, so the backlog drains rather than grows.
+    cache_size: int = 0
 
     def __init__(self) -> None:
         self.cfg: Any = None
@@ -87,7 +93,9 @@ class PluginBase(GoalClassifier):
         self.log = logging.getLogger(f"gcr.goals.{self.name}")
         self._warn = RateLimitedLog(self.log)
         self._lock = threading.Lock()
-        self.counters = dict.fromkeys(("queries", "positives", "bad_input", "errors", *self.extra_counters), 0)
+        self.counters = dict.fromkeys(("queries", "positives", "bad_input", "errors", "cached",
+                                       *self.extra_counters), 0)
+        self._answers: collections.OrderedDict[tuple, bool] = collections.OrderedDict()
 
     def count(self, key: str, n: int = 1) -> None:
         with self._lock:
@@ -117,6 +125,28 @@ class PluginBase(GoalClassifier):
                       "(H, W, 3) RGB")
             return None
         return arr
+
+    @staticmethod
+    def answer_key(step: dict, image: np.ndarray) -> tuple:
+        digest = hashlib.blake2b(np.ascontiguousarray(image).data, digest_size=12).digest()
+        return (_get(step, "episode"), _get(step, "t"), image.shape, digest)
+
+    def recall(self, key: tuple) -> bool | None:
+        """A remembered answer (counted as ``cached``), or None."""
+        with self._lock:
+            answer = self._answers.get(key)
+            if answer is not None:
+                self._answers.move_to_end(key)
+                self.counters["cached"] += 1
+            return answer
+
+    def remember(self, key: tuple, answer: bool) -> None:
+        if self.cache_size <= 0:
+            return
+        with self._lock:
+            self._answers[key] = bool(answer)
+            while len(self._answers) > self.cache_size:
+                self._answers.popitem(last=False)
 
     def _bad(self, message: str) -> None:
         self.count("bad_input")

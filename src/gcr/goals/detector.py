@@ -137,6 +137,7 @@ class DetectorGoal(PluginBase):
 
     name = "detector"
     extra_counters = ("detections", "no_detection")
+    cache_size = 4096
 
     def setup(self, task: str, **options: Any) -> None:
         cfg = options_to_config(DetectorConfig, options, self.name)
@@ -228,21 +229,25 @@ class DetectorGoal(PluginBase):
 
     def classify(self, steps) -> list[bool]:
         labels = [False] * len(steps)
-        frames = [(i, self.frame(s, self.cfg.camera)) for i, s in enumerate(steps)]
-        frames = [(i, f) for i, f in frames if f is not None]
-        # One detector pass per image size (frames of one camera normally share one).
-        by_shape: dict[tuple, list[tuple[int, np.ndarray]]] = {}
-        for i, f in frames:
-            by_shape.setdefault(f.shape, []).append((i, f))
+        by_shape: dict[tuple, list[tuple[int, np.ndarray, tuple]]] = {}
+        for i, s in enumerate(steps):
+            if (f := self.frame(s, self.cfg.camera)) is None:
+                continue
+            key = self.answer_key(s, f)
+            if (known := self.recall(key)) is not None:
+                labels[i] = known
+            else:  # one detector pass per image size (frames of one camera normally share one)
+                by_shape.setdefault(f.shape, []).append((i, f, key))
         for group in by_shape.values():
             try:
-                for (i, image), (boxes, _) in zip(group, self.detect([f for _, f in group])):
+                for (i, image, key), (boxes, _) in zip(group, self.detect([f for _, f, _ in group])):
                     self.count("detections", len(boxes))
                     if not len(boxes):
                         self.count("no_detection")
-                        continue
-                    labels[i] = any(mask_rule(m, self.region, self.cfg.min_area, self.cfg.max_area,
-                                              self.cfg.min_inside).success for m in self.segment(image, boxes))
+                    else:
+                        labels[i] = any(mask_rule(m, self.region, self.cfg.min_area, self.cfg.max_area,
+                                                  self.cfg.min_inside).success for m in self.segment(image, boxes))
+                    self.remember(key, labels[i])
             except Exception as e:  # noqa: BLE001 - one bad batch must not stop the role (labels stay False)
                 self.failed(f"detection on {len(group)} frame(s)", e)
         return self.finish(labels)

@@ -122,6 +122,7 @@ class VLMGoal(PluginBase):
 
     name = "vlm"
     extra_counters = ("calls", "unparsed", "timeouts", "http_errors", "retries")
+    cache_size = 4096
 
     def setup(self, task: str, **options: Any) -> None:
         if "api_key" in options:
@@ -217,9 +218,14 @@ class VLMGoal(PluginBase):
             image = self.frame(s, self.cfg.camera)
             answer = None
             if image is not None:
-                try:
-                    answer = self.ask(image)
-                except Exception as e:  # noqa: BLE001 - a step's failure must not stop the role
-                    self.failed("the VLM query", e)
+                key = self.answer_key(s, image)
+                answer = self.recall(key)
+                if answer is None:
+                    try:
+                        answer = self.ask(image)
+                    except Exception as e:  # noqa: BLE001 - a step's failure must not stop the role
+                        self.failed("the VLM query", e)
+                    if answer is not None:  # a non-answer is asked again if the step comes back
+                        self.remember(key, answer)
             labels.append(bool(answer))
         return self.finish(labels)
