@@ -269,7 +269,9 @@ def add_runtime_commands(sub) -> None:
     p.add_argument("--lockstep", type=float, metavar="STEPS_PER_UPDATE",
                    help="simulation only: the actor waits while more than this many env steps per learner update "
                         "ahead (benchmarks on a loaded CPU); default: never waits")
-    p.add_argument("--goal-classifier", metavar="SPEC", help="sim (default) or a plug-in module:Class / file.py:Class")
+    p.add_argument("--goal-classifier", metavar="SPEC",
+                   help="sim (default); detector, vlm or classifier (gcr.goals, options via --goal-option; see "
+                        "`gcr goal --help`); or a plug-in module:Class / file.py:Class")
     p.add_argument("--goal-option", action="append", metavar="KEY=VALUE", help="option for the goal classifier")
     p.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE",
                    help="any config field, e.g. sac.num_critics=10, learner.phi_max_lag=2 (JSON values); see "
