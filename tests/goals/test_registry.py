@@ -47,3 +47,20 @@ def test_options_are_typed_and_unknown_keys_named():
     assert parse_fractions("[0,0.5,1,1]", 4, "region") == (0.0, 0.5, 1.0, 1.0)
     with pytest.raises(GcrError, match="region must be 4"):
         parse_fractions("0,0,2,1", 4, "region")
+
+
+def test_goal_help_lists_every_option(capsys):
+    import dataclasses
+
+    from gcr.cli import build_parser
+    from gcr.goals.classifier import LearnedGoalConfig
+    from gcr.goals.detector import DetectorConfig
+    from gcr.goals.vlm import VLMConfig
+
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["goal", "--help"])
+    text = capsys.readouterr().out
+    for name, cfg in (("detector", DetectorConfig), ("vlm", VLMConfig), ("classifier", LearnedGoalConfig)):
+        block = text.split(f"  {name} ", 1)[1].split("\n  ", 2)
+        listed = " ".join(block[:2]).split()
+        assert all(f.name in " ".join(listed) for f in dataclasses.fields(cfg)), name

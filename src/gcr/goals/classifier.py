@@ -208,7 +208,6 @@ def train_success_classifier(data: list[str | Path], out: str | Path, cfg: GoalT
     gen = torch.Generator().manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     pos, neg = np.flatnonzero(y_train), np.flatnonzero(~y_train)
-    x_all = net.prepare(x_train)  # preprocessed once; frames are small
     half = cfg.batch_size // 2
     losses = []
     bar = None
@@ -220,7 +219,7 @@ def train_success_classifier(data: list[str | Path], out: str | Path, cfg: GoalT
     for step in range(cfg.steps):
         # Class-balanced batches: success frames are a small minority of most episodes.
         idx = np.concatenate([rng.choice(pos, half), rng.choice(neg, cfg.batch_size - half)])
-        x = _shift(x_all[idx], cfg.augment_shift, gen)
+        x = _shift(net.prepare(x_train[idx]), cfg.augment_shift, gen)  # frames stay uint8 until batched
         y = torch.from_numpy(y_train[idx].astype(np.float32))
         loss = F.binary_cross_entropy_with_logits(net(x), y)
         opt.zero_grad(set_to_none=True)

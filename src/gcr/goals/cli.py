@@ -29,7 +29,14 @@ def add_goal_commands(subparsers) -> argparse.ArgumentParser:
                                description="Goal classifiers answer 'did this step reach the goal?' where no "
                                            "simulator says so: --goal-classifier detector (Grounding DINO + SAM), "
                                            "vlm (a yes/no question to a vision-language model) or classifier (a "
-                                           "small conv net trained here on labelled frames).")
+                                           "small conv net trained here on labelled frames).",
+                               epilog="options (--goal-option KEY=VALUE of gcr train):\n"
+                                      "  detector    detector_path sam_path prompt camera region=x0,y0,x1,y1 min_area\n"
+                                      "              max_area min_inside box_threshold text_threshold max_detections device\n"
+                                      "  vlm         url model question api_key_env camera timeout_s retries\n"
+                                      "              retry_backoff_s max_calls_per_s image_format detail max_tokens temperature strict\n"
+                                      "  classifier  path threshold camera device\n"
+                                      "each plug-in's config dataclass in src/gcr/goals/ documents the defaults")
     gp.set_defaults(func=lambda a: (gp.print_help(), 2)[1])
     sub = gp.add_subparsers(dest="goal_command", metavar="COMMAND")
     p = sub.add_parser("train", help="train a binary success classifier on labelled frames", formatter_class=_FMT,
