@@ -1,0 +1,47 @@
+"""A slow goal classifier behind the real request/reply path and the actor's GoalClient.
+
+The actor waits ``goal_timeout_s`` per request and re-sends the batch when no reply comes. A
+plug-in slower than that must still label every step: it remembers answers, so a re-sent batch
+is answered at once instead of being recomputed forever.
+"""
+
+import logging
+import time
+
+import numpy as np
+
+from gcr.runtime import ReplyServer
+from gcr.runtime.roles.actor import GoalClient
+from gcr.runtime.roles.goal_classifier import describe, load_classifier
+from gcr.runtime.transport import Transport
+
+
+def test_slow_vlm_labels_every_step_despite_actor_timeouts(stub):
+    stub.slow_s = 0.12  # per step: a batch of 6 takes ~0.7 s, the actor waits only 0.3 s
+    clf = load_classifier("vlm", "kettle", {"url": stub.url("slow"), "timeout_s": 2, "max_calls_per_s": 0})
+
+    def handle(msg):  # what GoalClassifierRole.handle does
+        return describe(clf) if msg.kind == "describe" else {"success": clf.classify(msg.body["steps"])}
+
+    transport = Transport()
+    rng = np.random.default_rng(0)
+    try:
+        with ReplyServer("tcp://127.0.0.1:0", handle, transport=transport) as srv:
+            client = GoalClient(srv.address, transport, timeout=0.3, max_pending=100,
+                                log=logging.getLogger("test.goal"))
+            try:
+                for t in range(6):
+                    obs = {"images": {"front": rng.integers(0, 255, (16, 16, 3), dtype=np.uint8)},
+                           "proprio": np.zeros(2, np.float32)}
+                    client.submit(t, {"obs": obs, "sim_success": None, "episode": 0, "t": t})
+                labels, deadline = [], time.monotonic() + 20
+                while len(labels) < 6 and time.monotonic() < deadline:
+                    labels += client.results()
+                    time.sleep(0.05)
+            finally:
+                client.close()
+    finally:
+        transport.close(timeout=2.0)
+    assert sorted(labels) == [(t, True) for t in range(6)]
+    assert client.counters["timeouts"] >= 1  # the first batch did miss the deadline
+    assert clf.stats()["cached"] >= 1 and clf.stats()["calls"] <= 6 + 2  # repeats came from memory
