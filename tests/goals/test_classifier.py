@@ -93,6 +93,13 @@ def test_cli_trains_and_reports_held_out_accuracy(toy_data, tmp_path, capsys):
     steps = [{"images": {"front": square_frame(rng, t)}, "episode": 0, "t": i} for i, t in enumerate(truth)]
     labels = clf.classify(steps)
     assert np.mean(np.array(labels) == np.array(truth)) >= 0.9
+    # In simulation the queries carry the simulator's flag: the plug-in counts how it agrees.
+    sim = [{**s, "t": 100 + i, "sim_success": t} for i, (s, t) in enumerate(zip(steps, truth))]
+    sim_labels = clf.classify(sim)
+    st = clf.stats()
+    assert st["sim_tp"] == sum(a and b for a, b in zip(sim_labels, truth))
+    assert st["sim_tp"] + st["sim_fp"] + st["sim_fn"] + st["sim_tn"] == 20
+    assert st["sim_fp"] == sum(a and not b for a, b in zip(sim_labels, truth))
     # Frames of another size are resized; bad ones are counted, not raised.
     big = np.repeat(np.repeat(square_frame(rng, True), 2, axis=0), 2, axis=1)
     assert clf.classify([{"images": {"front": big}}, {"images": {}}, {"images": {"front": big[..., :2]}}]) == \

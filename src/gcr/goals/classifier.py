@@ -353,4 +353,4 @@ class LearnedGoal(PluginBase):
                 continue
             for (i, _), p in zip(group, probs):
                 labels[i] = bool(p >= self.cfg.threshold)
-        return self.finish(labels)
+        return self.finish(labels, steps)

@@ -93,8 +93,8 @@ class PluginBase(GoalClassifier):
         self.log = logging.getLogger(f"gcr.goals.{self.name}")
         self._warn = RateLimitedLog(self.log)
         self._lock = threading.Lock()
-        self.counters = dict.fromkeys(("queries", "positives", "bad_input", "errors", "cached",
-                                       *self.extra_counters), 0)
+        self.counters = dict.fromkeys(("queries", "positives", "bad_input", "errors", "cached", "sim_tp", "sim_fp",
+                                       "sim_fn", "sim_tn", *self.extra_counters), 0)
         self._answers: collections.OrderedDict[tuple, bool] = collections.OrderedDict()
 
     def count(self, key: str, n: int = 1) -> None:
@@ -159,10 +159,16 @@ class PluginBase(GoalClassifier):
         self._warn("%s goal classifier: %s failed (%s: %s); labelled as not reached (errors %d)", self.name, what,
                    type(error).__name__, error, self.counters["errors"])
 
-    def finish(self, labels: Sequence[bool]) -> list[bool]:
+    def finish(self, labels: Sequence[bool], steps: Sequence[dict] = ()) -> list[bool]:
+        """Count the labels; where a query carries the simulator's flag (a plug-in tried in
+        simulation), also how the labels agree with it: ``sim_tp``, ``sim_fp``, ``sim_fn``, ``sim_tn``."""
         out = [bool(x) for x in labels]
         self.count("queries", len(out))
         self.count("positives", sum(out))
+        for label, step in zip(out, steps):
+            flag = step.get("sim_success") if isinstance(step, dict) else None
+            if flag is not None:
+                self.count(f"sim_{'t' if label == bool(flag) else 'f'}{'p' if label else 'n'}")
         return out
 
 

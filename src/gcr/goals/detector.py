@@ -250,4 +250,4 @@ class DetectorGoal(PluginBase):
                     self.remember(key, labels[i])
             except Exception as e:  # noqa: BLE001 - one bad batch must not stop the role (labels stay False)
                 self.failed(f"detection on {len(group)} frame(s)", e)
-        return self.finish(labels)
+        return self.finish(labels, steps)

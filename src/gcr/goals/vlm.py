@@ -228,4 +228,4 @@ class VLMGoal(PluginBase):
                     if answer is not None:  # a non-answer is asked again if the step comes back
                         self.remember(key, answer)
             labels.append(bool(answer))
-        return self.finish(labels)
+        return self.finish(labels, steps)
