@@ -10,11 +10,13 @@ environment variable the config names, so no key ever sits in a run config::
         --goal-option question="Is the kettle on the stove? Answer yes or no." \\
         --set actor.goal_timeout_s=120
 
-Each call is bounded (``timeout_s`` per try, ``retries`` more tries) and rate-limited
-(``max_calls_per_s``). An answer that is neither yes nor no, or a call that keeps failing, is
-counted (``unparsed``, ``timeouts``, ``http_errors``) and labels the step "not reached";
-classify never raises and never blocks past its bounds. The actor asks about up to 64 steps in
-one request, so raise ``actor.goal_timeout_s`` above 64 × the VLM's latency.
+Each call is bounded (``timeout_s`` per try, as requests' connect/read timeout, and ``retries``
+more tries) and rate-limited (``max_calls_per_s``). An answer that is neither yes nor no, or a
+call that keeps failing, is counted (``unparsed``; ``timeouts``, which include an unreachable
+server; ``http_errors``) and labels the step "not reached"; classify never raises. The actor
+asks about up to 64 steps per request and re-sends them after ``actor.goal_timeout_s``; answers
+are remembered per step, so the re-sent steps are not asked again, but a timeout above
+64 × the VLM's latency saves the re-sends.
 """
 
 from __future__ import annotations
