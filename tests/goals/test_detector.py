@@ -117,3 +117,22 @@ def test_box_masks_without_sam_and_bad_queries_are_counted(tiny_models):
     # A model failure mid-batch is counted, not raised out of classify.
     clf.detect = lambda images: (_ for _ in ()).throw(RuntimeError("boom"))
     assert clf.classify(steps_with([{"front": img[::-1].copy()}])) == [False] and clf.stats()["errors"] == 1
+
+
+def test_hub_layout_with_preprocessor_config_loads(tiny_models, tmp_path):
+    """Folders as `huggingface-cli download` leaves them: preprocessor_config.json (with processor_class)
+    instead of the processor_config.json that transformers 5 writes."""
+    import shutil
+
+    folders = []
+    for src in tiny_models:
+        dst = shutil.copytree(src, tmp_path / src.name)
+        pc = json.loads((dst / "processor_config.json").read_text())
+        (dst / "preprocessor_config.json").write_text(json.dumps({**pc["image_processor"],
+                                                                  "processor_class": pc["processor_class"]}))
+        (dst / "processor_config.json").unlink()
+        folders.append(dst)
+    clf = load_classifier("detector", "pick_cube", {"detector_path": str(folders[0]), "sam_path": str(folders[1]),
+                                                     "box_threshold": 0.0, "text_threshold": 0.0})
+    img = np.random.default_rng(2).integers(0, 255, (40, 50, 3), dtype=np.uint8)
+    assert len(clf.classify(steps_with([{"front": img}]))) == 1 and clf.stats()["detections"] >= 1
