@@ -2,8 +2,9 @@
 
 In simulation the answer is the simulator's own success check, which the actor forwards with
 each query (:class:`SimSuccess`). On a real robot there is no such flag: a detector
-(Grounding DINO + SAM and a mask rule) or a vision-language model looks at the cameras. Such a
-classifier is a class with this interface, named in the run config as
+(Grounding DINO + SAM and a mask rule) or a vision-language model looks at the cameras; gcr
+ships those and a trained success classifier as ``detector``, ``vlm`` and ``classifier``
+(:mod:`gcr.goals`). Any other classifier is a class with this interface, named in the run config as
 ``goal.classifier = "package.module:Class"`` or ``"path/to/file.py:Class"`` (``gcr train
 --goal-classifier``) with keyword options ``goal.options`` (``--goal-option key=value``)::
 
