@@ -305,6 +305,9 @@ def build_parser() -> argparse.ArgumentParser:
     from gcr.robots.cli import add_robot_commands
 
     add_robot_commands(sub)
+    from gcr.goals.cli import add_goal_commands
+
+    add_goal_commands(sub)
     from gcr.runtime.cli import add_runtime_commands
 
     add_runtime_commands(sub)

@@ -2,8 +2,9 @@
 
 In simulation the answer is the simulator's own success check, which the actor forwards with
 each query (:class:`SimSuccess`). On a real robot there is no such flag: a detector
-(Grounding DINO + SAM and a mask rule) or a vision-language model looks at the cameras. Such a
-classifier is a class with this interface, named in the run config as
+(Grounding DINO + SAM and a mask rule) or a vision-language model looks at the cameras; gcr
+ships those and a trained success classifier as ``detector``, ``vlm`` and ``classifier``
+(:mod:`gcr.goals`). Any other classifier is a class with this interface, named in the run config as
 ``goal.classifier = "package.module:Class"`` or ``"path/to/file.py:Class"`` (``gcr train
 --goal-classifier``) with keyword options ``goal.options`` (``--goal-option key=value``)::
 
@@ -70,19 +71,19 @@ class SimSuccess(GoalClassifier):
         return out
 
 
-#: Short names for the plug-ins gcr ships: ``--goal-classifier human``.
-SHORT_NAMES = {"human": "gcr.teleop.human_goal:HumanGoal"}
-
-
 def load_classifier(spec: str, task: str, options: dict | None = None) -> GoalClassifier:
-    """``"sim"``, a short name in SHORT_NAMES, or a ``module:Class`` / ``file.py:Class`` plug-in, set up for ``task``."""
-    spec = SHORT_NAMES.get(spec, spec)
+    """``"sim"``, a short name of :data:`gcr.goals.PLUGINS` or a ``module:Class`` / ``file.py:Class`` plug-in."""
+    from gcr.goals import PLUGINS
+
     if spec == "sim":
         clf: GoalClassifier = SimSuccess()
     else:
         from gcr.runtime.launch import resolve
 
-        cls = resolve(spec)
+        if spec not in PLUGINS and ":" not in spec:
+            raise GcrError(f"unknown goal classifier {spec!r}; use sim, {', '.join(PLUGINS)}, "
+                           "or a plug-in as package.module:Class / path/to/file.py:Class")
+        cls = resolve(PLUGINS.get(spec, spec))
         clf = cls()
         if not hasattr(clf, "classify"):
             raise GcrError(f"goal classifier {spec!r} has no classify(steps) method; subclass "
@@ -131,7 +132,8 @@ class GoalClassifierRole(RoleBase):
                 self.set_status(queries=self.queries, positives=self.positives,
                                 ms_per_query=1000 * self.busy_s / max(1, self.queries),
                                 rejected=self.server.counters["rejected"],
-                                handler_errors=self.server.counters["handler_errors"])
+                                handler_errors=self.server.counters["handler_errors"],
+                                **({"classifier_stats": self.clf.stats()} if hasattr(self.clf, "stats") else {}))
         finally:
             self.close(self.server)
         return 0
