@@ -13,10 +13,10 @@ from gcr.runtime.roles.goal_classifier import SimSuccess, load_classifier
 
 
 def test_short_names_and_the_old_forms():
-    assert set(PLUGINS) == {"detector", "vlm", "classifier"}
+    assert set(PLUGINS) == {"detector", "vlm", "classifier", "human"}
     assert isinstance(load_classifier("sim", "pick_cube"), SimSuccess)
     assert isinstance(load_classifier("gcr.runtime.roles.goal_classifier:SimSuccess", "pick_cube"), SimSuccess)
-    with pytest.raises(GcrError, match="unknown goal classifier 'detectr'.*detector, vlm, classifier"):
+    with pytest.raises(GcrError, match="unknown goal classifier .detectr.*detector, vlm, classifier, human"):
         load_classifier("detectr", "pick_cube")
 
 
