@@ -213,3 +213,37 @@ def test_bytes_per_transition_for_two_84px_cameras():
     per = buf.bytes_per_transition(100)
     frames = 2 * 84 * 84 * 3
     assert frames < per < 1.02 * frames  # each frame once: about half of storing obs and next_obs
+
+
+def test_intervened_flag_is_sampled_filtered_lost_with_its_slot_and_kept_by_save_load(tmp_path, state_spec,
+                                                                                       obs_factory):
+    import h5py
+
+    buf = ReplayBuffer(state_spec, capacity=30, seed=0)
+    run_episode(buf, obs_factory, 0, 5)  # policy steps
+    for t in range(5):  # an operator's episode: obs values 100..104
+        buf.add(obs_factory(state_spec, 100 + t), np.zeros(4), 0.0, obs_factory(state_spec, 101 + t), False, t == 4,
+                intervened=True)
+    assert buf.num_intervened == 5 and buf.num_sampleable(intervened_only=True) == 5 and buf.num_sampleable() == 10
+    b = buf.sample(400)
+    np.testing.assert_array_equal(b["intervened"], b["obs"]["proprio"][:, 0] >= 100)
+    assert 0 < b["intervened"].mean() < 1
+    only = buf.sample(50, intervened_only=True)
+    assert only["intervened"].all() and (only["obs"]["proprio"][:, 0] >= 100).all()
+    with pytest.raises(GcrError, match="no transition intervened with Φ labelled"):
+        buf.sample(4, require_phi=True, intervened_only=True)
+    assert buf.num_sampleable(require_phi=True, intervened_only=True) == 0
+
+    back = ReplayBuffer.load(buf.save(tmp_path / "replay.h5"))
+    assert back.num_intervened == 5
+    a, c = buf.sample(64), back.sample(64)
+    np.testing.assert_array_equal(a["intervened"], c["intervened"])
+    np.testing.assert_array_equal(a["ids"], c["ids"])
+    # A file from before the flag (no "intervened" dataset) loads as "nothing intervened".
+    with h5py.File(tmp_path / "replay.h5", "a") as f:
+        del f["intervened"]
+    old = ReplayBuffer.load(tmp_path / "replay.h5")
+    assert old.num_intervened == 0 and len(old) == 10 and not old.sample(20)["intervened"].any()
+    # The ring overwriting an intervened slot takes its flag with it.
+    run_episode(back, obs_factory, 200, 28)  # 29 frames, ids 12..40: slots 12..29 and 0..10
+    assert back.num_intervened == 0 and not back._intervened.any()

@@ -84,3 +84,47 @@ def test_every_critic_slice_is_half_online_half_demos(demo_file):
         MixedSampler(online, demos, 0.0)
     with pytest.raises(GcrError, match="different specs"):
         MixedSampler(ReplayBuffer(ObsSpec(4, 5, 3), 10), demos)
+
+
+def _online_with_interventions(n_policy: int, n_operator: int) -> ReplayBuffer:
+    online = ReplayBuffer(SPEC, capacity=200, seed=0)
+    for i in range(n_policy + n_operator):
+        intervened = i >= n_policy
+        value = 200 if intervened else 7  # image value tells the source apart
+        obs = {"proprio": np.full(5, i, np.float32), "privileged": np.zeros(3, np.float32),
+               "images": {"front": np.full((16, 16, 3), value, np.uint8)}}
+        nxt = {**obs, "proprio": np.full(5, i + 1, np.float32)}
+        online.add(obs, np.zeros(4), 0.0, nxt, False, False, intervened=intervened, stream=int(intervened))
+    return online
+
+
+def test_intervened_transitions_are_drawn_on_the_demo_side_in_proportion(demo_file):
+    demos = load_demonstrations(demo_file, SPEC)  # 22 transitions, image values 10 and 100
+    online = _online_with_interventions(60, 22)
+    sampler = MixedSampler(online, demos, 0.5, interventions_to_demos=True, seed=0)
+    b = sampler.sample(batch_size=100, utd=4)
+    value = b["obs"]["images"]["front"][:, 0, 0, 0]
+    demo_side = b["demo"]
+    for i in range(4):  # the 50/50 split per critic slice is kept
+        assert demo_side[i * 100 : (i + 1) * 100].sum() == 50
+    np.testing.assert_array_equal(b["intervened"], value == 200)
+    # demo side: 22 demo + 22 intervened transitions, drawn uniformly over both
+    frac = (value[demo_side] == 200).mean()
+    assert 0.38 < frac < 0.62, frac
+    assert set(np.unique(value[demo_side])) == {10, 100, 200}
+    # online side: everything in the online buffer, the intervened steps included (22 of 82)
+    assert set(np.unique(value[~demo_side])) == {7, 200}
+    # the agent trains on it as it is
+    agent = SACAgent(SPEC, SACConfig.preset("rlpd_drq", hidden_dims=(16,), batch_size=100, utd=4, image_features=4))
+    assert agent.update(b)["skipped"] == 0.0
+
+    # Without the option, or before any intervention, the demo side is the demos only, and the
+    # draws are exactly those of a sampler without it.
+    off = MixedSampler(_online_with_interventions(60, 22), load_demonstrations(demo_file, SPEC, seed=1), 0.5)
+    assert not (off.sample(100, 2)["obs"]["images"]["front"][:, 0, 0, 0][off.sample(100, 2)["demo"]] == 200).any()
+    plain = MixedSampler(_online_with_interventions(60, 0), load_demonstrations(demo_file, SPEC, seed=1), 0.5)
+    hil = MixedSampler(_online_with_interventions(60, 0), load_demonstrations(demo_file, SPEC, seed=1), 0.5,
+                       interventions_to_demos=True, seed=5)
+    x, y = plain.sample(32, 2), hil.sample(32, 2)
+    for k in ("ids", "action", "demo"):
+        np.testing.assert_array_equal(x[k], y[k])

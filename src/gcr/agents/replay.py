@@ -13,6 +13,11 @@ the reward predictor labels it). The learner composes R' = shaped_reward(R, Φ(s
 batch, so refreshing Φ after a reward-model update is :meth:`ReplayBuffer.set_phi` on frame ids,
 never a rewrite of stored rewards.
 
+Interventions. A transition may be flagged ``intervened`` (an operator's action, HIL-SERL
+style); :meth:`ReplayBuffer.sample` can draw from the flagged ones only, which is how RLPD's
+demo side of a batch takes them in (:class:`~gcr.agents.rlpd.MixedSampler`). The flag is saved
+with the buffer; files from before it load as "not intervened".
+
 Threads. Every public method takes one lock, so an actor thread may insert while a learner
 thread samples. Inserts copy one step's frames and take microseconds. A sample picks rows and
 copies the small fields under the lock, then gathers the images (tens of MB for 1024
@@ -38,6 +43,8 @@ from gcr.errors import GcrError
 
 FORMAT = "gcr-replay-1"
 _FLOAT_KEYS = ("proprio", "privileged")
+#: Datasets added after FORMAT was fixed; older files lack them and load with the default (all False).
+_OPTIONAL = ("intervened",)
 
 
 class NonFiniteTransitionWarning(RuntimeWarning):
@@ -71,12 +78,14 @@ class ReplayBuffer:
         self._terminated = np.zeros(n, bool)
         self._truncated = np.zeros(n, bool)
         self._success = np.zeros(n, bool)
+        self._intervened = np.zeros(n, bool)  # the operator's action, not the policy's
         self._next_id = np.full(n, -1, np.int64)
         self._valid = np.zeros(n, bool)  # slot holds a sampleable transition
         self._written = 0  # frames ever written (the next frame id)
         self._added = 0  # transitions ever added
         self._episodes = 0  # episode ids handed out
         self._num_valid = 0
+        self._num_intervened = 0  # sampleable transitions flagged intervened
         self._rejected = 0  # non-finite transitions stored as not sampleable
         self._open: dict[Hashable, int] = {}  # actor stream → frame id of its last next_obs
         self._lock = threading.RLock()
@@ -94,6 +103,11 @@ class ReplayBuffer:
     @property
     def total_added(self) -> int:
         return self._added
+
+    @property
+    def num_intervened(self) -> int:
+        """Sampleable transitions flagged ``intervened``."""
+        return self._num_intervened
 
     @property
     def rejected_nonfinite(self) -> int:
@@ -120,7 +134,9 @@ class ReplayBuffer:
         self._frame_id[slots] = -1
         lost = self._valid[slots]
         self._num_valid -= int(lost.sum())
+        self._num_intervened -= int((lost & self._intervened[slots]).sum())
         self._valid[slots] = False
+        self._intervened[slots] = False
         self._next_id[slots] = -1
         for cam, arr in self._images.items():
             arr[slots] = obs["images"][cam]
@@ -159,7 +175,8 @@ class ReplayBuffer:
             return False
         return all(np.array_equal(self._images[c][s], obs["images"][c]) for c in self._images)
 
-    def _set_transitions(self, obs_ids, next_ids, action, reward, terminated, truncated, success) -> None:
+    def _set_transitions(self, obs_ids, next_ids, action, reward, terminated, truncated, success,
+                         intervened=False) -> None:
         slots = obs_ids % self.capacity
         self._action[slots] = action
         self._reward[slots] = reward
@@ -173,6 +190,8 @@ class ReplayBuffer:
                 finite &= np.isfinite(arr[slots]).all(axis=1) & np.isfinite(arr[next_ids % self.capacity]).all(axis=1)
         self._valid[slots] = finite
         self._num_valid += int(finite.sum())
+        self._intervened[slots] = intervened
+        self._num_intervened += int((finite & self._intervened[slots]).sum())
         self._added += len(slots)
         if not finite.all():
             self._rejected += int((~finite).sum())
@@ -181,14 +200,14 @@ class ReplayBuffer:
                           NonFiniteTransitionWarning, stacklevel=3)
 
     def add(self, obs, action, reward: float, next_obs, terminated: bool, truncated: bool, success: bool = False,
-            phi=np.nan, phi_next=np.nan, stream: Hashable = 0) -> tuple[int, int]:
+            phi=np.nan, phi_next=np.nan, stream: Hashable = 0, intervened: bool = False) -> tuple[int, int]:
         """Insert one env step (gym order); returns (obs frame id, next_obs frame id).
 
         Consecutive calls on one ``stream`` reuse the previous next_obs frame as this step's obs,
         so each frame is stored once; a step whose obs is not that frame (a reset without a
         done flag) starts a new episode. ``phi``/``phi_next``: Φ of the frames if known, else
         NaN (label later with :meth:`set_phi`); ``phi_dim`` values each when it is > 1. One stream
-        per actor thread.
+        per actor thread. ``intervened``: the action was an operator's (see the module docstring).
         """
         o, _ = check_obs(self.spec, obs, batched=False, what="obs")
         nx, _ = check_obs(self.spec, next_obs, batched=False, what="next_obs")
@@ -206,7 +225,7 @@ class ReplayBuffer:
             nid = int(self._write_frames(_batch1(nx), 1, episode, self._phi_rows(np.broadcast_to(
                 np.asarray(phi_next, np.float32), (self.phi_dim,)), 1, "phi_next"))[0])
             self._set_transitions(np.array([oid]), np.array([nid]), a[None], np.float32(reward),
-                                  bool(terminated), bool(truncated), bool(success))
+                                  bool(terminated), bool(truncated), bool(success), bool(intervened))
             if terminated or truncated:
                 self._open.pop(stream, None)
             else:
@@ -298,14 +317,15 @@ class ReplayBuffer:
             return self._images[camera][ids % self.capacity].copy()
 
     # --- sampling ------------------------------------------------------------------------------------
-    def sample(self, n: int, require_phi: bool = False) -> dict:
+    def sample(self, n: int, require_phi: bool = False, intervened_only: bool = False) -> dict:
         """n transitions drawn uniformly with replacement (copies; safe while others insert).
 
         ``require_phi`` draws only transitions whose Φ(s) and Φ(s′) are both labelled, as a
-        shaped-reward learner needs. Keys: obs, next_obs (dicts of images/proprio/privileged),
-        action, reward (sparse R), phi, phi_next, terminated, truncated, success, ids.
+        shaped-reward learner needs; ``intervened_only`` only those flagged intervened. Keys: obs,
+        next_obs (dicts of images/proprio/privileged), action, reward (sparse R), phi, phi_next,
+        terminated, truncated, success, intervened, ids.
         """
-        batch = self._sample_locked(n, require_phi)
+        batch = self._sample_locked(n, require_phi, intervened_only=intervened_only)
         if not self._images:
             return batch
         # The image gather (most of a pixel batch's bytes) runs outside the lock so that inserts
@@ -316,21 +336,35 @@ class ReplayBuffer:
         with self._lock:
             torn = (self._frame_id[slots] != batch["ids"]) | (self._frame_id[nslots] != batch["_next_ids"])
             if torn.any():
-                redo = self._sample_locked(int(torn.sum()), require_phi, images=True)
+                redo = self._sample_locked(int(torn.sum()), require_phi, images=True, intervened_only=intervened_only)
                 redo.pop("_slots")
                 _assign_rows(batch, redo, np.flatnonzero(torn))
         batch.pop("_next_ids")
         return batch
 
-    def _sample_locked(self, n: int, require_phi: bool, images: bool = False) -> dict:
+    def _mask(self, require_phi: bool, intervened_only: bool) -> np.ndarray:
+        mask = self._valid
+        if intervened_only:
+            mask = mask & self._intervened
+        if require_phi:
+            nxt = np.where(mask, self._next_id, 0) % self.capacity
+            mask = mask & ~self._unlabelled(slice(None)) & ~self._unlabelled(nxt)
+        return mask
+
+    def num_sampleable(self, require_phi: bool = False, intervened_only: bool = False) -> int:
+        """How many transitions :meth:`sample` with the same arguments draws from."""
         with self._lock:
-            mask = self._valid
-            if require_phi:
-                nxt = np.where(mask, self._next_id, 0) % self.capacity
-                mask = mask & ~self._unlabelled(slice(None)) & ~self._unlabelled(nxt)
+            if not require_phi:
+                return self._num_intervened if intervened_only else self._num_valid
+            return int(np.count_nonzero(self._mask(require_phi, intervened_only)))
+
+    def _sample_locked(self, n: int, require_phi: bool, images: bool = False, intervened_only: bool = False) -> dict:
+        with self._lock:
+            mask = self._mask(require_phi, intervened_only)
             valid = np.flatnonzero(mask)
             if len(valid) == 0:
-                what = "with Φ labelled for both frames " if require_phi else ""
+                what = ("intervened " if intervened_only else "") + ("with Φ labelled for both frames "
+                                                                     if require_phi else "")
                 raise GcrError(f"the replay buffer has no transition {what}to sample yet "
                                f"({self._num_valid} stored); add steps (or label Φ with set_phi) before sampling")
             slots = valid[self._rng.integers(0, len(valid), n)]
@@ -345,6 +379,7 @@ class ReplayBuffer:
                 "terminated": self._terminated[slots],
                 "truncated": self._truncated[slots],
                 "success": self._success[slots],
+                "intervened": self._intervened[slots],
                 "ids": self._frame_id[slots],
             }
             if self._images:
@@ -365,7 +400,8 @@ class ReplayBuffer:
         arrays = {f"images/{c}": a for c, a in self._images.items()}
         arrays.update(proprio=self._proprio, privileged=self._privileged, phi=self._phi, frame_id=self._frame_id,
                       episode=self._episode, action=self._action, reward=self._reward, terminated=self._terminated,
-                      truncated=self._truncated, success=self._success, next_id=self._next_id, valid=self._valid)
+                      truncated=self._truncated, success=self._success, next_id=self._next_id, valid=self._valid,
+                      intervened=self._intervened)
         return arrays
 
     def save(self, path: str | os.PathLike, compression: str | None = "lzf") -> Path:
@@ -425,12 +461,15 @@ class ReplayBuffer:
             buf = cls(ObsSpec.from_dict(meta["spec"]), meta["capacity"], phi_dim=int(meta.get("phi_dim", 1)))
             n = min(meta["written"], buf.capacity)
             for key, arr in buf._arrays().items():
+                if key not in f and key in _OPTIONAL:
+                    continue  # a file from before the field: its default (zeros) is right
                 if key not in f:
                     raise GcrError(f"{path}: missing dataset {key!r}; the file is incomplete - use an older copy")
                 arr[:n] = f[key][()]
         buf._written, buf._added, buf._episodes = meta["written"], meta["added"], meta["episodes"]
         buf._rejected = meta["rejected"]
         buf._num_valid = int(buf._valid.sum())
+        buf._num_intervened = int((buf._valid & buf._intervened).sum())
         buf._open = {k: int(v) for k, v in meta["open"]}
         buf._rng.bit_generator.state = meta["rng"]
         return buf

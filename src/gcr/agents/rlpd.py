@@ -3,6 +3,12 @@
 Keeping demos apart (instead of pouring them into the online buffer) fixes their share of each
 batch at ``demo_fraction`` however much online data arrives, which is RLPD's "symmetric
 sampling", and they are never overwritten by the ring.
+
+Human interventions (HIL-SERL). With ``interventions_to_demos`` the demo side of a batch is drawn
+from the demonstrations *and* the online buffer's intervened transitions, uniformly over both,
+as HIL-SERL adds every intervened step to its demo buffer as well as to its RL buffer. They are
+not copied: they stay in the online buffer (and are drawn on the online side too), so they
+share its ring and leave it when it wraps.
 """
 
 from __future__ import annotations
@@ -103,10 +109,14 @@ class MixedSampler:
     """Batches that are ``demo_fraction`` demonstrations and the rest online data, per critic slice.
 
     With UTD > 1 the agent splits a batch into ``utd`` slices; each slice keeps the mix, so no
-    critic step sees only one source. The batch gains ``demo`` (True for demonstration rows).
+    critic step sees only one source. The batch gains ``demo`` (True for rows of the demo side).
+    ``interventions_to_demos``: the demo side also draws the online buffer's intervened
+    transitions (see the module docstring); such rows have ``demo`` and ``intervened`` True.
+    Until one is stored, batches are exactly those without the option.
     """
 
-    def __init__(self, online: ReplayBuffer, demos: ReplayBuffer, demo_fraction: float = 0.5):
+    def __init__(self, online: ReplayBuffer, demos: ReplayBuffer, demo_fraction: float = 0.5, *,
+                 interventions_to_demos: bool = False, seed: int | None = None):
         if not 0.0 < demo_fraction < 1.0:
             raise GcrError(f"demo_fraction must be in (0, 1) for a mixed sampler, got {demo_fraction}; "
                            "sample the online buffer directly for plain SAC")
@@ -114,17 +124,37 @@ class MixedSampler:
             raise GcrError(f"online and demo buffers have different specs ({online.spec} vs {demos.spec}); "
                            "load the demos with the online buffer's ObsSpec")
         self.online, self.demos, self.demo_fraction = online, demos, demo_fraction
+        self.interventions_to_demos = interventions_to_demos
+        self._rng = np.random.default_rng(seed)
 
     def sample(self, batch_size: int, utd: int = 1, require_phi: bool = False) -> dict:
         """utd × batch_size transitions; slice i (rows i·batch_size…) is round(fraction·batch_size) demos."""
         n_demo = int(round(self.demo_fraction * batch_size))
         n_online = batch_size - n_demo
         parts = [(self.online.sample(utd * n_online, require_phi), n_online, False),
-                 (self.demos.sample(utd * n_demo, require_phi), n_demo, True)]
+                 (self._demo_side(utd * n_demo, require_phi), n_demo, True)]
         parts = [(b, n, flag) for b, n, flag in parts if n > 0]
         for b, n, flag in parts:
             b["demo"] = np.full(utd * n, flag)
         return _interleave([p[0] for p in parts], [p[1] for p in parts], utd)
+
+    def _demo_side(self, n: int, require_phi: bool) -> dict | None:
+        if n <= 0:
+            return None
+        if not (self.interventions_to_demos and self.online.num_intervened):
+            return self.demos.sample(n, require_phi)
+        k_int = self.online.num_sampleable(require_phi, intervened_only=True)
+        k_demo = self.demos.num_sampleable(require_phi)
+        n_int = int(self._rng.binomial(n, k_int / (k_int + k_demo))) if k_int + k_demo else 0
+        parts = [b for b in (self.demos.sample(n - n_int, require_phi) if n - n_int else None,
+                             self.online.sample(n_int, require_phi, intervened_only=True) if n_int else None) if b]
+        if len(parts) == 1:
+            return parts[0]
+        return _take(_interleave(parts, [n - n_int, n_int], 1), self._rng.permutation(n))
+
+
+def _take(batch: dict, rows: np.ndarray) -> dict:
+    return {k: _take(v, rows) if isinstance(v, dict) else v[rows] for k, v in batch.items()}
 
 
 def _interleave(batches: list[dict], sizes: list[int], utd: int) -> dict:
