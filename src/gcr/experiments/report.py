@@ -2,7 +2,10 @@
 
 Reads ``episodes.csv`` (one row per episode: env steps, return, success) and ``metrics.csv``
 (one row per log interval: rates, Φ statistics and staleness, reward-model losses, drops) and
-writes ``report/curves.png``, ``report/runtime.png`` and ``report/summary.md``.
+writes ``report/curves.png``, ``report/runtime.png`` and ``report/summary.md``. Runs with a
+human in the loop (``interventions.device``, or ``intervened_steps`` > 0 in episodes.csv) also get
+the intervention rate: a curve on the success panel and rows in the summary; other runs' reports
+are as before (files from before the column have none).
 """
 
 from __future__ import annotations
@@ -64,6 +67,20 @@ def _split_eval(episodes: list[dict]) -> tuple[list[dict], list[dict]]:
     return [e for e, f in zip(episodes, flags) if not f], [e for e, f in zip(episodes, flags) if f]
 
 
+def _intervention_rate(episodes: list[dict]) -> np.ndarray | None:
+    """Per episode, the fraction of steps the operator made; None for runs without interventions."""
+    steps, length = _col(episodes, "intervened_steps"), _col(episodes, "length")
+    if not len(steps) or not np.isfinite(steps).any():
+        return None
+    return np.where(np.isfinite(steps), steps, 0.0) / np.maximum(1.0, np.nan_to_num(length, nan=1.0))
+
+
+def _has_interventions(cfg: dict, episodes: list[dict]) -> bool:
+    if (cfg.get("interventions") or {}).get("device") is not None:
+        return True
+    return bool(np.nansum(_col(episodes, "intervened_steps")) > 0) if episodes else False
+
+
 def summarize(run_dir: str | os.PathLike) -> dict:
     run_dir = Path(run_dir)
     episodes = read_csv(run_dir / "episodes.csv")
@@ -91,6 +108,13 @@ def summarize(run_dir: str | os.PathLike) -> dict:
         "eval_success_rate_all": float(np.mean(ev_succ)) if len(ev_succ) else None,
     }
     out["episodes"] = len(train)
+    rate = _intervention_rate(episodes)
+    if _has_interventions(cfg, episodes):
+        steps_int = _col(episodes, "intervened_steps")
+        out.update(intervention_steps=int(np.nansum(steps_int)) if rate is not None else 0,
+                   intervened_episodes=int(np.nansum(steps_int > 0)) if rate is not None else 0,
+                   intervention_rate_all=float(np.mean(rate)) if rate is not None else None,
+                   intervention_rate_last10=float(np.mean(rate[-window:])) if rate is not None else None)
     for key in ("updates", "updates_per_s", "actor_steps_per_s", "phi_lag_mean", "phi_lag_max", "phi_used_lag_mean",
                 "phi_labelled_frac", "reward_step", "reward_loss", "negatives", "predictor_ms_per_frame",
                 "reward_ckpt_age_s", "actor_dropped", "rx_lost_by_sender", "rx_duplicates", "phi_discarded",
@@ -124,6 +148,9 @@ def plot_curves(run_dir: Path, out: Path) -> list[Path]:
 
     episodes = read_csv(run_dir / "episodes.csv")
     metrics = read_csv(run_dir / "metrics.csv")
+    cfg = json.loads((run_dir / "config.json").read_text()) if (run_dir / "config.json").exists() else {}
+    rate = _intervention_rate(episodes) if _has_interventions(cfg, episodes) else None
+    all_steps = _col(episodes, "env_steps")
     paths = []
     fig = Figure(figsize=(11, 7), dpi=100)
     axes = fig.subplots(2, 2)
@@ -135,8 +162,10 @@ def plot_curves(run_dir: Path, out: Path) -> list[Path]:
     if len(steps):
         axes[0, 0].plot(steps, moving(_col(episodes, "success"), 10), label="training episodes (last 10)")
         axes[0, 0].set_ylim(-0.05, 1.05)
+    if rate is not None:  # HIL-SERL's view: success rises as the operator's share of steps falls
+        axes[0, 0].plot(all_steps, moving(rate, 10), "r--", label="intervention rate (operator steps, last 10)")
         axes[0, 1].plot(steps, moving(_col(episodes, "return"), 10), label="sparse return (last 10)")
-    axes[0, 0].set_title("success rate")
+    axes[0, 0].set_title("success rate" if rate is None else "success rate and intervention rate")
     axes[0, 1].set_title("episode return (sparse, 1 per step at the goal)")
     msteps = _col(metrics, "env_steps")
     for key in ("phi_mean", "phi_std", "phi_labelled_frac"):
@@ -224,6 +253,9 @@ def write_report(run_dir: str | os.PathLike) -> Path:
         "predictor_ms_per_frame": "reward predictor ms/frame", "reward_ckpt_age_s_median": "reward checkpoint age at labelling, s",
         "actor_dropped": "transitions dropped by the actor's outbox", "rx_lost_by_sender": "transitions reported lost",
         "rx_duplicates": "duplicate deliveries dropped", "restarts": "role restarts",
+        "intervention_steps": "operator (intervention) steps", "intervened_episodes": "episodes with an intervention",
+        "intervention_rate_all": "intervention rate, all episodes",
+        "intervention_rate_last10": "intervention rate, last 10 episodes",
     }
     for key, label in labels.items():
         if key in s and s[key] is not None:

@@ -12,7 +12,8 @@ its folder alone. Sections:
 * ``sac``: overrides of :class:`gcr.agents.SACConfig` fields (the paper's DrQ/RLPD table is the
   default; the CPU preset shrinks the ensemble);
 * :class:`RewardSection`: the reward model, its pre-training and online fine-tuning;
-* :class:`LearnerSection`, :class:`ActorSection`, :class:`GoalSection`, :class:`RuntimeSection`.
+* :class:`LearnerSection`, :class:`ActorSection`, :class:`GoalSection`, :class:`RuntimeSection`;
+* :class:`InterventionSection`: a human in the loop (HIL-SERL style), off by default.
 
 Presets: :meth:`TrainConfig.preset` (task settings from the paper: episode length and image
 size) and ``cpu=True`` (two cores: small images, the paper's 10 critics at half its batch, a smaller buffer, one torch thread
@@ -173,6 +174,28 @@ class GoalSection:
 
 
 @dataclass
+class InterventionSection:
+    """Human interventions during training (HIL-SERL): the operator takes over from the policy.
+
+    While the device reports ``intervening`` the actor executes the operator's action instead of
+    the policy's and flags the transition ``intervened``; ``stop`` pauses the actor (nothing is
+    lost) until it clears. See :mod:`gcr.runtime.interventions`.
+    """
+
+    #: The operator's device; None: no human in the loop. A driver name for
+    #: ``gcr.teleop.open_device`` (e.g. ``keyboard``, ``spacemouse``, ``gamepad``),
+    #: ``scripted:FILE.json`` (a list of states replayed one per actor step: tests, replays), or
+    #: ``package.module:function`` / ``path/to/file.py:function`` returning a device.
+    device: str | None = None
+    #: Keywords for the device factory (``open_device(name, **options)`` or the function).
+    options: dict = field(default_factory=dict)
+    #: HIL-SERL's choice: intervened transitions are drawn on the demo side of RLPD batches as
+    #: well as with the online data. Agents without demos (sac, drq) have no demo side (HIL-SERL
+    #: always trains with demos): there they are online data only, as with False.
+    to_demos: bool = True
+
+
+@dataclass
 class RuntimeSection:
     #: First of 8 consecutive ports (one per channel); None picks a free range on loopback.
     base_port: int | None = None
@@ -217,6 +240,7 @@ class TrainConfig:
     learner: LearnerSection = field(default_factory=LearnerSection)
     actor: ActorSection = field(default_factory=ActorSection)
     goal: GoalSection = field(default_factory=GoalSection)
+    interventions: InterventionSection = field(default_factory=InterventionSection)
     runtime: RuntimeSection = field(default_factory=RuntimeSection)
     #: The preset this config started from (for the record).
     preset_name: str = ""
@@ -352,6 +376,13 @@ class TrainConfig:
         if self.reward_model.freeze_encoder and not self.reward_model.pretrained:
             problems.append("reward_model.freeze_encoder needs reward_model.pretrained (a VIP/LIV/R3M file): a frozen "
                             "random encoder gives the discriminator random features")
+        device = self.interventions.device
+        if device is not None and (not isinstance(device, str) or not device.strip()):
+            problems.append(f"interventions.device {device!r} is not a device name; give a driver name (keyboard, "
+                            "spacemouse, gamepad), scripted:FILE.json or module:function, or null for none")
+        elif device is not None and device.startswith("scripted:") and check_files:
+            if not Path(device.removeprefix("scripted:")).exists():
+                problems.append(f"interventions.device {device!r}: the scripted states file does not exist")
         if check_files:
             for path in [self.demos, *self.videos, self.reward_model.init, self.reward_model.pretrained]:
                 if path and not Path(path).exists():

@@ -37,12 +37,12 @@ def _overrides(pairs: list[str]) -> dict:
     return out
 
 
-def _options(pairs: list[str]) -> dict:
+def _options(pairs: list[str], flag: str = "--goal-option") -> dict:
     out = {}
     for pair in pairs or []:
         key, sep, value = pair.partition("=")
         if not sep:
-            raise GcrError(f"--goal-option {pair!r}: expected KEY=VALUE")
+            raise GcrError(f"{flag} {pair!r}: expected KEY=VALUE")
         out[key] = _parse_value(value)
     return out
 
@@ -57,7 +57,7 @@ def build_config(args: argparse.Namespace):
     if args.videos:
         changes["videos"] = tuple(str(v) for v in args.videos)
     cfg = TrainConfig.preset(args.task, cpu=cpu, **changes)
-    env, budget, reward, learner, runtime, actor, goal = {}, {}, {}, {}, {}, {}, {}
+    env, budget, reward, learner, runtime, actor, goal, hil = {}, {}, {}, {}, {}, {}, {}, {}
     if args.image_size:
         env["image_size"] = args.image_size
     if args.realtime:
@@ -89,8 +89,12 @@ def build_config(args: argparse.Namespace):
         goal["classifier"] = args.goal_classifier
     if args.goal_option:
         goal["options"] = _options(args.goal_option)
+    if args.intervene:
+        hil["device"] = args.intervene
+    if args.intervene_option:
+        hil["options"] = _options(args.intervene_option, "--intervene-option")
     sections = {"env": env, "budget": budget, "reward_model": reward, "learner": learner, "runtime": runtime,
-                "actor": actor, "goal": goal}
+                "actor": actor, "goal": goal, "interventions": hil}
     cfg.update(**{k: v for k, v in sections.items() if v})
     cfg.update(**_overrides(args.set))
     return cfg
@@ -271,6 +275,12 @@ def add_runtime_commands(sub) -> None:
                         "ahead (benchmarks on a loaded CPU); default: never waits")
     p.add_argument("--goal-classifier", metavar="SPEC", help="sim (default) or a plug-in module:Class / file.py:Class")
     p.add_argument("--goal-option", action="append", metavar="KEY=VALUE", help="option for the goal classifier")
+    p.add_argument("--intervene", metavar="DEVICE",
+                   help="a human in the loop (HIL-SERL): while the operator takes over on DEVICE the robot executes "
+                        "their action, flagged 'intervened' (RLPD: also drawn on the demo side); the stop key "
+                        "pauses the actor. DEVICE: keyboard, spacemouse, gamepad (gcr.teleop drivers), "
+                        "scripted:FILE.json or module:function; see the interventions section of --print-config")
+    p.add_argument("--intervene-option", action="append", metavar="KEY=VALUE", help="option for the --intervene device")
     p.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE",
                    help="any config field, e.g. sac.num_critics=10, learner.phi_max_lag=2 (JSON values); see "
                         "--print-config")

@@ -12,6 +12,12 @@ paper's setting).
 
 The only opt-in wait is simulation lock-step (``actor.max_steps_per_update``), for benchmarks
 whose learner speed depends on machine load; a robot never uses it.
+
+A human in the loop (``interventions.device``, HIL-SERL style; :mod:`gcr.runtime.interventions`):
+the device is polled every step; while the operator intervenes the env executes their action
+and the transition carries it with ``intervened: true`` (a key sent only when a device is
+configured, so runs without one send what they always did); the device's ``stop`` pauses
+stepping until it clears, while labels and transitions keep flowing.
 """
 
 from __future__ import annotations
@@ -168,6 +174,20 @@ class Actor(RoleBase):
         self.act_s = 0.0
         self.env_s = 0.0
         self.meter = RateMeter()
+        self.operator = None
+        if cfg.interventions.device is not None:
+            from gcr.runtime.interventions import Operator, open_operator_device
+
+            device = open_operator_device(cfg.interventions.device, cfg.interventions.options)
+            self.operator = Operator(device, self.spec.action_dim, cfg.interventions.device)
+            self.log.info("human interventions from %s", cfg.interventions.device)
+        self._init_interventions()
+
+    def _init_interventions(self) -> None:
+        self.hil = Counters(("intervention_steps", "intervened_episodes", "pauses"))
+        self.paused_since: float | None = None
+        self.paused_s = 0.0
+        self.last_action: np.ndarray | None = None
 
     # --- weights ----------------------------------------------------------------------------
     def poll_weights(self) -> None:
@@ -213,6 +233,7 @@ class Actor(RoleBase):
         finished: collections.deque[dict] = collections.deque()  # episodes waiting for their last labels
         labels: dict[int, bool] = {}
         key = 0
+        ep_intervened = 0  # operator steps in the current episode
         dt = 1.0 / self.env.control_hz
         next_tick = time.monotonic()
         self.set_status(phase="acting")
@@ -229,11 +250,22 @@ class Actor(RoleBase):
                     self.wait_s += time.monotonic() - t0
                     self._update_status(t_start)
                     continue
+                operator = self.operator.poll() if self.operator is not None else None
+                if operator is not None and self._paused(operator.stop):
+                    self.ctx.wait(0.02)
+                    next_tick = time.monotonic()
+                    self._update_status(t_start)
+                    continue
                 t0 = time.perf_counter()
                 evaluating = bool(cfg.actor.eval_every) and episode % cfg.actor.eval_every == cfg.actor.eval_every - 1
-                random_action = not evaluating and (self.policy_version == 0
-                                                    or self.env_step_estimate < self.sac.random_steps)
-                if evaluating:
+                intervened = operator is not None and operator.intervening
+                random_action = not evaluating and not intervened and (
+                    self.policy_version == 0 or self.env_step_estimate < self.sac.random_steps)
+                if intervened:
+                    action = self.operator.action(operator, self.last_action)
+                    self.hil.inc("intervention_steps")
+                    ep_intervened += 1
+                elif evaluating:
                     action = self.agent.act(obs, deterministic=True)
                 elif random_action:
                     action = self.agent.np_rng.uniform(-1.0, 1.0, self.spec.action_dim).astype(np.float32)
@@ -246,9 +278,11 @@ class Actor(RoleBase):
                 self.act_s += t1 - t0
                 self.env_s += t2 - t1
                 self.counters.inc("steps")
+                self.last_action = action
                 step = {"key": key, "obs": obs, "next_obs": next_obs, "action": action, "episode": episode,
                         "t": info["t"] - 1, "terminated": bool(terminated), "truncated": bool(truncated),
-                        "policy_version": self.policy_version, "random": random_action, "eval": evaluating}
+                        "policy_version": self.policy_version, "random": random_action, "eval": evaluating,
+                        "intervened": intervened}
                 pending.append(step)
                 self.goal.submit(key, {"obs": next_obs, "sim_success": bool(info["success"]),
                                        "episode": episode, "t": info["t"]})
@@ -259,6 +293,10 @@ class Actor(RoleBase):
                 if terminated or truncated:
                     finished.append({"episode": episode, "last_key": key - 1, "frames": ep_frames,
                                      "first_key": key - info["t"]})
+                    if ep_intervened:
+                        self.hil.inc("intervened_episodes")
+                    ep_intervened = 0
+                    self.last_action = None
                     episode += 1
                     obs, info = self.env.reset(seed=self.seed_base + episode)
                     ep_frames = [obs["images"][rc]] if rc in obs["images"] else []
@@ -283,6 +321,8 @@ class Actor(RoleBase):
                     "action": s["action"], "reward": 1.0 if success else 0.0, "success": success,
                     "terminated": s["terminated"], "truncated": s["truncated"], "episode": s["episode"],
                     "t": s["t"], "policy_version": s["policy_version"], "random": s["random"], "eval": s["eval"]}
+            if self.operator is not None:
+                body["intervened"] = bool(s["intervened"])
             self.tx.send(body, copy=False)
             self.counters.inc("transitions")
             while finished and finished[0]["last_key"] <= s["key"]:
@@ -332,15 +372,40 @@ class Actor(RoleBase):
         for old in kept[: max(0, len(kept) - self.cfg.actor.keep_failed_episodes)]:
             old.unlink(missing_ok=True)
 
+    def _paused(self, stop: bool) -> bool:
+        """Track the operator's stop: True while it holds (the caller steps nothing)."""
+        now = time.monotonic()
+        if stop and self.paused_since is None:
+            self.paused_since = now
+            self.hil.inc("pauses")
+            self.log.info("operator stop: the actor pauses (nothing is lost) until it clears")
+        elif not stop and self.paused_since is not None:
+            self.paused_s += now - self.paused_since
+            self.log.info("operator stop cleared after %.1f s: acting again", now - self.paused_since)
+            self.paused_since = None
+        return stop
+
+    def _paused_total(self, now: float) -> float:
+        return self.paused_s + (now - self.paused_since if self.paused_since is not None else 0.0)
+
+    def _hil_status(self, now: float) -> dict:
+        if self.operator is None:
+            return {}
+        h = self.hil.snapshot()
+        return {**h, "paused": self.paused_since is not None, "paused_s": self._paused_total(now),
+                "intervention_frac": h["intervention_steps"] / max(1, self.counters["steps"])}
+
     def _update_status(self, t_start: float) -> None:
         c = self.counters.snapshot()
         now = time.monotonic()
         n = max(1, c["steps"])
         tx = self.tx.stats()
         self.set_status(
-            phase="acting", steps=c["steps"], episodes=c["episodes"], successes=c["successes"],
-            transitions=c["transitions"], random_steps=c["random_steps"], steps_per_s=self.meter.rate(c["steps"], now),
-            steps_per_s_total=c["steps"] / max(1e-9, now - t_start - self.wait_s), lockstep_wait_s=self.wait_s,
+            phase="paused" if self.paused_since is not None else "acting", steps=c["steps"], episodes=c["episodes"],
+            successes=c["successes"], transitions=c["transitions"], random_steps=c["random_steps"],
+            steps_per_s=self.meter.rate(c["steps"], now),
+            steps_per_s_total=c["steps"] / max(1e-9, now - t_start - self.wait_s - self._paused_total(now)),
+            lockstep_wait_s=self.wait_s,
             ms_act=1000 * self.act_s / n, ms_env=1000 * self.env_s / n, policy_version=self.policy_version,
             weights_age_s=(now - self.weights_at) if self.weights_at else -1.0, epoch=self.tx.epoch,
             unacked=tx["unacked"], dropped=tx["dropped"], resent=tx["resent"], connected=tx["connected"],
@@ -349,7 +414,7 @@ class Actor(RoleBase):
             negatives_sent=c["negatives_sent"], negative_frames_sent=c["negative_frames_sent"],
             agent_frames_sent=c["agent_frames_sent"],
             negatives_unacked=self.neg_tx.unacked if self.neg_tx else 0,
-            negatives_dropped=self.neg_tx.counters["dropped"] if self.neg_tx else 0)
+            negatives_dropped=self.neg_tx.counters["dropped"] if self.neg_tx else 0, **self._hil_status(now))
 
     def _shutdown(self, pending, labels, finished, t_start: float) -> None:
         # Label what is still pending (briefly), then let the learner acknowledge everything.
@@ -370,13 +435,18 @@ class Actor(RoleBase):
         stats = {"epoch": self.tx.epoch, "negatives_epoch": self.neg_tx.epoch if self.neg_tx else None,
                  "incarnation": self.ctx.incarnation, **self.counters.snapshot(),
                  "unsent_pending": len(pending), "tx": self.tx.stats(),
-                 "neg_tx": self.neg_tx.stats() if self.neg_tx else None}
+                 "neg_tx": self.neg_tx.stats() if self.neg_tx else None, **self._hil_status(time.monotonic())}
         try:
             with open(self.state_dir / "stats.jsonl", "a") as f:
                 f.write(json.dumps(stats, default=str) + "\n")
         except OSError:
             pass
         self.goal.close()
+        if self.operator is not None:
+            try:
+                self.operator.close()
+            except Exception:  # noqa: BLE001 - a device that fails to close must not lose the shutdown
+                self.log.warning("closing the intervention device failed", exc_info=True)
         self.env.close()
         self.close(self.weights, self.tx, self.neg_tx)
 

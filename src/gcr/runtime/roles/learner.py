@@ -14,6 +14,12 @@ checkpoints are asked again, oldest first. A label more than ``learner.phi_max_l
 checkpoints behind the newest is discarded (NaN), so ``sample(require_phi=True)`` never uses
 it: the staleness of any Φ in an update is bounded. Demonstration frames (RLPD) are labelled the
 same way. The CSV reports the lag of stored labels and of the labels actually used.
+
+Interventions (HIL-SERL). A transition the operator made carries ``intervened: true`` (one
+without the key, as every actor sent before, is not intervened); it is stored flagged in the
+online buffer, so checkpoints keep the flag, and with ``interventions.to_demos`` RLPD batches
+also draw it on their demo side (:class:`gcr.agents.MixedSampler`). ``episodes.csv`` counts
+each episode's operator steps (``intervened_steps``, ``intervened_frac``).
 """
 
 from __future__ import annotations
@@ -34,7 +40,9 @@ from gcr.runtime.roles.common import RateMeter, RoleBase, read_json, write_json
 from gcr.runtime.wal import WriteAheadLog
 
 EPISODE_FIELDS = ("env_steps", "episode", "actor_epoch", "return", "success", "length", "policy_version",
-                  "random_frac", "eval", "time_s")
+                  "random_frac", "eval", "time_s", "intervened_steps", "intervened_frac")
+#: Columns added after the first runs: an older episodes.csv gains them (0: no operator then).
+_NEW_EPISODE_FIELDS = {"intervened_steps": 0, "intervened_frac": 0}
 
 
 class LabelTable:
@@ -122,7 +130,16 @@ class Learner(RoleBase):
         if self.demos is not None:
             from gcr.agents import MixedSampler
 
-            self.sampler = MixedSampler(self.buffer, self.demos, self.sac.demo_fraction)
+            self.sampler = MixedSampler(self.buffer, self.demos, self.sac.demo_fraction,
+                                        interventions_to_demos=cfg.interventions.to_demos, seed=cfg.seed + 3)
+        if cfg.interventions.device is not None:
+            if self.sampler is None:
+                where = f"online data only (agent {cfg.agent} has no demo side)"
+            elif cfg.interventions.to_demos:
+                where = "drawn on the demo side of every batch as well as with the online data"
+            else:
+                where = "online data only (interventions.to_demos is off)"
+            self.log.info("human interventions (%s): intervened transitions are %s", cfg.interventions.device, where)
         self.episode_csv = self.run_dir / "episodes.csv"
         self.recent_episodes: list[dict] = []
         self.episode_keys = self._episode_keys()
@@ -210,7 +227,8 @@ class Learner(RoleBase):
         nimages = {c: nobs["images"][c] for c in self.spec.cameras}
         oid, nid = self.buffer.add({**obs, "images": images}, body["action"], float(body["reward"]),
                                    {**nobs, "images": nimages}, bool(body["terminated"]), bool(body["truncated"]),
-                                   success=bool(body["success"]), stream=stream)
+                                   success=bool(body["success"]), stream=stream,
+                                   intervened=bool(body.get("intervened", False)))
         if self.shaped:
             if self.last_nid.get(stream) != oid:
                 self.labels.new_frame(oid, obs["images"].get(self.rc))
@@ -223,6 +241,7 @@ class Learner(RoleBase):
         tr["success"] = tr["success"] or bool(body["success"])
         tr["length"] += 1
         tr["random"] += int(bool(body.get("random", False)))
+        tr["intervened"] = tr.get("intervened", 0) + int(bool(body.get("intervened", False)))
         if body["terminated"] or body["truncated"]:
             key = f"{epoch}:{int(body['episode'])}"
             if key not in self.episode_keys:
@@ -233,14 +252,33 @@ class Learner(RoleBase):
                                       "policy_version": int(body.get("policy_version", 0)),
                                       "random_frac": round(tr["random"] / max(1, tr["length"]), 3),
                                       "eval": int(bool(body.get("eval", False))),
-                                      "time_s": round(self.train_time_s + time.monotonic() - self.started, 1)})
+                                      "time_s": round(self.train_time_s + time.monotonic() - self.started, 1),
+                                      "intervened_steps": tr["intervened"],
+                                      "intervened_frac": round(tr["intervened"] / max(1, tr["length"]), 3)})
             del self.trackers[stream]
 
     def _episode_keys(self) -> set[str]:
         if not self.episode_csv.exists():
             return set()
         with open(self.episode_csv, newline="") as f:
-            return {f"{r['actor_epoch']}:{r['episode']}" for r in csv.DictReader(f)}
+            reader = csv.DictReader(f)
+            rows = list(reader)
+            header = reader.fieldnames or []
+        if header and tuple(header) != EPISODE_FIELDS and set(header) <= set(EPISODE_FIELDS):
+            self._upgrade_episode_csv(rows)
+        return {f"{r['actor_epoch']}:{r['episode']}" for r in rows}
+
+    def _upgrade_episode_csv(self, rows: list[dict]) -> None:
+        """An episodes.csv from before the newer columns gains them (atomically), so rows stay aligned."""
+        tmp = self.episode_csv.with_name(self.episode_csv.name + ".tmp")
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=EPISODE_FIELDS)
+            w.writeheader()
+            for r in rows:
+                w.writerow({**_NEW_EPISODE_FIELDS, **{k: v for k, v in r.items() if k in EPISODE_FIELDS}})
+        os.replace(tmp, self.episode_csv)
+        self.log.info("episodes.csv: added the columns %s to %d earlier rows", ", ".join(_NEW_EPISODE_FIELDS),
+                      len(rows))
 
     def _append_episode(self, row: dict) -> None:
         new = not self.episode_csv.exists() or self.episode_csv.stat().st_size == 0
@@ -405,7 +443,8 @@ class Learner(RoleBase):
             return False
         if self.shaped and self.versions:
             ids = batch["ids"]
-            demo = batch.get("demo", np.zeros(len(ids), bool))
+            # Demo-side rows that are intervened transitions come from the online buffer.
+            demo = batch.get("demo", np.zeros(len(ids), bool)) & ~batch.get("intervened", np.zeros(len(ids), bool))
             vers = np.where(demo, self.demo_labels.version[ids % self.demo_labels.capacity] if self.demo_labels
                             is not None else 0, self.labels.version[ids % self.labels.capacity])
             self.used_lag.append(float(self._lag(vers).mean()))
@@ -520,6 +559,7 @@ class Learner(RoleBase):
             rx_delivered=rx["delivered"], rx_duplicates=rx["duplicates"], rx_lost_by_sender=rx["lost_by_sender"],
             rx_rejected=rx["rejected"], rx_queue=rx["queue"]["depth"], wal_records=self.wal.records_written,
             checkpoints=self.ckpt_index, checkpoint_s=self.last_ckpt_s,
+            **({"intervened_stored": self.buffer.num_intervened} if self.cfg.interventions.device is not None else {}),
             frames_unacked=self.frames_tx.unacked if self.frames_tx else 0,
             **{f"agent_{k}": v for k, v in info.items()}, **(self.phi_stats() if self.shaped else {}))
 
