@@ -162,9 +162,9 @@ def plot_curves(run_dir: Path, out: Path) -> list[Path]:
     if len(steps):
         axes[0, 0].plot(steps, moving(_col(episodes, "success"), 10), label="training episodes (last 10)")
         axes[0, 0].set_ylim(-0.05, 1.05)
+        axes[0, 1].plot(steps, moving(_col(episodes, "return"), 10), label="sparse return (last 10)")
     if rate is not None:  # HIL-SERL's view: success rises as the operator's share of steps falls
         axes[0, 0].plot(all_steps, moving(rate, 10), "r--", label="intervention rate (operator steps, last 10)")
-        axes[0, 1].plot(steps, moving(_col(episodes, "return"), 10), label="sparse return (last 10)")
     axes[0, 0].set_title("success rate" if rate is None else "success rate and intervention rate")
     axes[0, 1].set_title("episode return (sparse, 1 per step at the goal)")
     msteps = _col(metrics, "env_steps")
