@@ -314,3 +314,51 @@ def test_an_older_episodes_csv_gains_the_columns_on_resume(tmp_path):
     rows = list(csv.DictReader(open(tmp_path / "episodes.csv")))
     assert [r["intervened_steps"] for r in rows] == ["0", "1"] and rows[0]["length"] == "1"
     assert all(None not in r for r in rows)  # every row has exactly the header's columns
+
+
+# --- end to end: `gcr train` with a scripted operator, then --resume ----------------------------------------
+
+
+@pytest.mark.slow
+def test_gcr_train_with_a_scripted_operator_keeps_interventions_through_resume(tmp_path, synthetic_demos):
+    import subprocess
+    import sys
+
+    from gcr.experiments.report import summarize
+
+    states = tmp_path / "states.json"  # 5 idle polls, 10 operator steps, a stop of 30 polls, then the policy
+    states.write_text(json.dumps([{"repeat": 5}, {"intervening": True, "action": [0.2, 0.0, -0.3, 3.0], "repeat": 10},
+                                  {"stop": True, "repeat": 30}, {}]))
+    run = tmp_path / "run"
+    sets = ["env.episode_length=20", "sac.hidden_dims=[32,32]", "sac.num_critics=2", "sac.batch_size=16",
+            "sac.random_steps=20", "sac.buffer_capacity=4000", "learner.start_after=16", "runtime.log_every_s=1",
+            "runtime.heartbeat_s=0.5", "runtime.auto_restart=0"]
+    cmd = [sys.executable, "-m", "gcr.cli", "train", "--task", "pick_cube", "--reward", "sparse", "--agent", "rlpd",
+           "--demos", str(synthetic_demos), "--run", str(run), "--cpu", "--image-size", "32", "--env-steps", "40",
+           "--intervene", f"scripted:{states}", "--quiet", *[a for s in sets for a in ("--set", s)]]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+    assert res.returncode == 0, res.stderr[-3000:]
+
+    def latest_buffer():
+        ckpt = run / "learner" / (run / "learner" / "LATEST").read_text()
+        return ReplayBuffer.load(ckpt / "replay.h5")
+
+    buf = latest_buffer()
+    assert buf.num_intervened == 10  # the checkpoint holds the operator's steps, flagged
+    b = buf.sample(64, intervened_only=True)
+    np.testing.assert_allclose(b["action"], np.broadcast_to(np.float32([0.2, 0.0, -0.3, 1.0]), (64, 4)))
+    actor = [json.loads(x) for x in (run / "actor" / "stats.jsonl").read_text().splitlines()]
+    assert actor[-1]["intervention_steps"] == 10 and actor[-1]["pauses"] == 1 and actor[-1]["tx"]["dropped"] == 0
+    rows = list(csv.DictReader(open(run / "episodes.csv")))
+    assert [r["intervened_steps"] for r in rows[:2]] == ["10", "0"]
+    assert "drawn on the demo side" in (run / "logs" / "learner.log").read_text()
+
+    # Resumed, the learner restores the flagged transitions; the new actor's operator adds 10 more.
+    stored = buf.total_added  # the actor runs on while the learner stops: often past the budget
+    res = subprocess.run([sys.executable, "-m", "gcr.cli", "train", "--resume", str(run), "--quiet", "--set",
+                          f"budget.env_steps={stored + 40}"], capture_output=True, text=True, timeout=240)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert latest_buffer().num_intervened == 20
+    s = summarize(run)
+    assert s["intervention_steps"] == 20 and s["intervened_episodes"] == 2 and 0 < s["intervention_rate_all"] < 0.5
+    assert "intervention rate" in (run / "report" / "summary.md").read_text()
