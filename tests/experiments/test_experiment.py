@@ -396,3 +396,13 @@ def test_ctrl_c_stops_the_running_cell_at_a_checkpoint_and_marks_it_stopped(tmp_
     rec = json.loads((exp / "results/t1/pick_cube-sparse-rlpd-d2-s0/cell.json").read_text())
     assert rec["status"] == "stopped" and rec["crashes"] == 0
     assert "stopped t1/pick_cube-sparse-rlpd-d2-s0" in err
+
+
+def test_interventions_enter_a_cells_settings_only_when_a_device_is_set(tmp_path, demos):
+    spec = ExperimentSpec.load(toy_spec(tmp_path / "s.toml", demos, grids=GRID))
+    cell = spec.cells()[0]
+    s = settings(spec, cell, tmp_path)
+    assert "interventions" not in s  # off: cells recorded before the section keep their hash
+    cell.sets = cell.sets + ("interventions.device=keyboard",)
+    with_device = settings(spec, cell, tmp_path)
+    assert with_device["interventions"]["device"] == "keyboard" and settings_hash(with_device) != settings_hash(s)
