@@ -335,9 +335,10 @@ def test_gcr_train_with_a_scripted_operator_keeps_interventions_through_resume(t
             "runtime.heartbeat_s=0.5", "runtime.auto_restart=0"]
     cmd = [sys.executable, "-m", "gcr.cli", "train", "--task", "pick_cube", "--reward", "sparse", "--agent", "rlpd",
            "--demos", str(synthetic_demos), "--run", str(run), "--cpu", "--image-size", "32", "--env-steps", "40",
-           "--intervene", f"scripted:{states}", "--quiet", *[a for s in sets for a in ("--set", s)]]
+           "--intervene", f"scripted:{states}", *[a for s in sets for a in ("--set", s)]]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
     assert res.returncode == 0, res.stderr[-3000:]
+    assert "| operator " in res.stdout + res.stderr  # the progress line shows the operator's steps
 
     def latest_buffer():
         ckpt = run / "learner" / (run / "learner" / "LATEST").read_text()

@@ -323,6 +323,10 @@ class TrainingRun:
                          f"lag {_fmt_num(row.get('phi_lag_mean'), 1)}")
             parts.append(f"rwd step {_fmt_num(row.get('reward_step'))} loss {_fmt_num(row.get('reward_loss'))} "
                          f"neg {_fmt_num(row.get('negatives'))}")
+        if self.cfg.interventions.device is not None:  # the operator sees their share, and a pause
+            a = self.statuses().get("actor", {})
+            parts.append(f"operator {_fmt_num(a.get('intervention_steps') or 0)} steps"
+                         + (" PAUSED (stop)" if a.get("paused") else ""))
         parts.append(f"roles {row['roles_alive']}/{len(self.cfg.roles)}")
         if row.get("actor_dropped"):
             parts.append(f"DROPPED {row['actor_dropped']}")
