@@ -91,6 +91,9 @@ def test_config_section_round_trips_and_is_validated(tmp_path):
     cfg.interventions.device = ""
     with pytest.raises(GcrError, match="not a device name"):
         cfg.validate()
+    cfg.interventions.device, cfg.interventions.options = "keyboard", "fast"
+    with pytest.raises(GcrError, match="options must be a JSON object"):
+        cfg.validate()
 
 
 def test_cli_flags_set_the_section():

@@ -342,26 +342,29 @@ class ReplayBuffer:
         batch.pop("_next_ids")
         return batch
 
-    def _mask(self, require_phi: bool, intervened_only: bool) -> np.ndarray:
+    def _candidates(self, require_phi: bool, intervened_only: bool) -> np.ndarray:
+        """Slots :meth:`sample` draws from (lock held), in slot order."""
+        if intervened_only:  # few: check the labels of these slots only, not of the whole ring
+            slots = np.flatnonzero(self._valid & self._intervened)
+            if require_phi:
+                slots = slots[~self._unlabelled(slots) & ~self._unlabelled(self._next_id[slots] % self.capacity)]
+            return slots
         mask = self._valid
-        if intervened_only:
-            mask = mask & self._intervened
         if require_phi:
             nxt = np.where(mask, self._next_id, 0) % self.capacity
             mask = mask & ~self._unlabelled(slice(None)) & ~self._unlabelled(nxt)
-        return mask
+        return np.flatnonzero(mask)
 
     def num_sampleable(self, require_phi: bool = False, intervened_only: bool = False) -> int:
         """How many transitions :meth:`sample` with the same arguments draws from."""
         with self._lock:
             if not require_phi:
                 return self._num_intervened if intervened_only else self._num_valid
-            return int(np.count_nonzero(self._mask(require_phi, intervened_only)))
+            return len(self._candidates(require_phi, intervened_only))
 
     def _sample_locked(self, n: int, require_phi: bool, images: bool = False, intervened_only: bool = False) -> dict:
         with self._lock:
-            mask = self._mask(require_phi, intervened_only)
-            valid = np.flatnonzero(mask)
+            valid = self._candidates(require_phi, intervened_only)
             if len(valid) == 0:
                 what = ("intervened " if intervened_only else "") + ("with Φ labelled for both frames "
                                                                      if require_phi else "")

@@ -380,6 +380,9 @@ class TrainConfig:
         if device is not None and (not isinstance(device, str) or not device.strip()):
             problems.append(f"interventions.device {device!r} is not a device name; give a driver name (keyboard, "
                             "spacemouse, gamepad), scripted:FILE.json or module:function, or null for none")
+        elif not isinstance(self.interventions.options, dict):
+            problems.append(f"interventions.options must be a JSON object of keywords for the device, got "
+                            f"{self.interventions.options!r}")
         elif device is not None and device.startswith("scripted:") and check_files:
             if not Path(device.removeprefix("scripted:")).exists():
                 problems.append(f"interventions.device {device!r}: the scripted states file does not exist")
