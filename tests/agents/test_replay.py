@@ -233,6 +233,14 @@ def test_intervened_flag_is_sampled_filtered_lost_with_its_slot_and_kept_by_save
     with pytest.raises(GcrError, match="no transition intervened with Φ labelled"):
         buf.sample(4, require_phi=True, intervened_only=True)
     assert buf.num_sampleable(require_phi=True, intervened_only=True) == 0
+    # label frames 6..8 (the operator's obs 100, 101, 102): transitions 100→101 and 101→102 are labelled
+    buf.set_phi(np.array([6, 7, 8]), np.ones(3))
+    buf.set_phi(np.array([0, 1]), np.ones(2))  # and one policy transition, 0→1
+    assert buf.num_sampleable(require_phi=True, intervened_only=True) == 2
+    assert buf.num_sampleable(require_phi=True) == 3
+    lab = buf.sample(100, require_phi=True, intervened_only=True)
+    assert set(lab["obs"]["proprio"][:, 0].tolist()) == {100, 101} and lab["intervened"].all()
+    buf.set_phi(np.arange(12), np.full(12, np.nan))
 
     back = ReplayBuffer.load(buf.save(tmp_path / "replay.h5"))
     assert back.num_intervened == 5
