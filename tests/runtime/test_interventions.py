@@ -5,6 +5,7 @@ import csv
 import json
 import logging
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -105,6 +106,9 @@ def test_cli_flags_set_the_section():
     cfg = build_config(args)
     assert cfg.interventions.device == "gamepad" and cfg.interventions.options == {"deadzone": 0.2}
     assert cfg.interventions.to_demos is True
+    rel = build_config(build_parser().parse_args(["train", "--reward", "sparse", "--agent", "sac", "--cpu",
+                                                  "--intervene", "scripted:states.json"]))
+    assert rel.interventions.device == f"scripted:{Path.cwd() / 'states.json'}"
     plain = build_config(build_parser().parse_args(["train", "--reward", "sparse", "--agent", "sac", "--cpu"]))
     assert plain.interventions.device is None
 

@@ -90,7 +90,10 @@ def build_config(args: argparse.Namespace):
     if args.goal_option:
         goal["options"] = _options(args.goal_option)
     if args.intervene:
-        hil["device"] = args.intervene
+        device = args.intervene
+        if device.startswith("scripted:"):  # the roles may run elsewhere: name the file absolutely
+            device = "scripted:" + os.path.abspath(device.removeprefix("scripted:"))
+        hil["device"] = device
     if args.intervene_option:
         hil["options"] = _options(args.intervene_option, "--intervene-option")
     sections = {"env": env, "budget": budget, "reward_model": reward, "learner": learner, "runtime": runtime,
@@ -244,6 +247,7 @@ def add_runtime_commands(sub) -> None:
                "  gcr train --task pick_cube --reward gcr --agent rlpd --demos demos.hdf5 --videos demos.hdf5\n"
                "  gcr train --task pick_cube --reward sparse --agent rlpd --demos demos.hdf5 --env-steps 5000\n"
                "  gcr train --resume runs/pick_cube-gcr-rlpd-s0-20250101-120000\n"
+               "  gcr train ... --realtime --intervene spacemouse        (a human in the loop, HIL-SERL)\n"
                "  gcr train ... --bind-host 0.0.0.0 --host 10.0.0.5 --keys keys/ --remote-actor   (GPU server)\n"
                "  gcr serve actor --run RUN --host 10.0.0.5 --keys keys/                             (robot PC)\n"
                "rewards: sparse (the task's 0/1), vip-frozen, vip-online, gcr (SC), gcr-abs (absolute "
