@@ -62,6 +62,12 @@ def test_bad_scripted_files_and_bad_operator_actions_are_named(tmp_path):
     bad.write_text(json.dumps([{"intervene": True}]))
     with pytest.raises(GcrError, match="unknown key.*intervene"):
         load_scripted_states(bad)
+    bad.write_text(json.dumps([{"repeat": "3"}]))
+    with pytest.raises(GcrError, match="state 0 has repeat '3'"):
+        load_scripted_states(bad)
+    bad.write_text(json.dumps([{"action": ["left"]}]))
+    with pytest.raises(GcrError, match="list of numbers"):
+        load_scripted_states(bad)
     bad.write_text("{nope")
     with pytest.raises(GcrError, match="not JSON"):
         load_scripted_states(bad)

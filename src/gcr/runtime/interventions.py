@@ -49,10 +49,16 @@ def load_scripted_states(path: str | Path) -> list[TeleopState]:
         bad = set(s) - _STATE_KEYS
         if bad:
             raise GcrError(f"{path}: state {i} has unknown key(s) {sorted(bad)}; known: {sorted(_STATE_KEYS)}")
-        action = None if s.get("action") is None else np.asarray(s["action"], np.float32)
+        repeat = s.get("repeat", 1)
+        if not isinstance(repeat, int) or isinstance(repeat, bool) or repeat < 0:
+            raise GcrError(f"{path}: state {i} has repeat {repeat!r}; give a whole number of polls >= 0")
+        try:
+            action = None if s.get("action") is None else np.asarray(s["action"], np.float32).reshape(-1)
+        except (TypeError, ValueError):
+            raise GcrError(f"{path}: state {i} has action {s['action']!r}; give a list of numbers or null") from None
         state = TeleopState(action=action, intervening=bool(s.get("intervening", False)),
                             success=bool(s.get("success", False)), stop=bool(s.get("stop", False)))
-        states += [state] * int(s.get("repeat", 1))
+        states += [state] * repeat
     return states
 
 
