@@ -42,7 +42,11 @@ def test_keyboard_held_keys_move_and_one_shot_flags():
     assert s.success and not s.stop and s.stamp > 0
     assert not kb.poll().success  # reported once
     kb.on_press(key(name="esc"))
-    assert kb.poll().stop and not kb.poll().stop
+    kb.on_press(key(name="esc"))  # auto-repeat while held: still on
+    assert kb.poll().stop and kb.poll().stop  # latched: the e-stop holds until the next press
+    kb.on_release(key(name="esc"))
+    kb.on_press(key(name="esc"))
+    assert not kb.poll().stop
     kb.on_press("t")
     kb.on_release("t")
     assert kb.poll().intervening

@@ -23,7 +23,8 @@ class TeleopState:
     intervening: bool = False
     #: The operator marked the current step a success (a key press; reported once).
     success: bool = False
-    #: The operator asked to stop (e-stop key): the arm halts, the run pauses, nothing is lost.
+    #: E-stop, latched: on from the operator's stop press until the next press. While it is on the
+    #: arm halts and the run pauses (nothing is lost); recording discards the episode in progress.
     stop: bool = False
     #: Monotonic time of the device's newest event (0: none yet).
     stamp: float = 0.0
@@ -33,7 +34,7 @@ class TeleopState:
 @runtime_checkable
 class TeleopDevice(Protocol):
     def poll(self) -> TeleopState:
-        """The newest state; never blocks. One-shot flags (success) are cleared by reading them."""
+        """The newest state; never blocks. ``success`` is one-shot (cleared by reading it); ``stop`` is latched."""
         ...
 
     def close(self) -> None: ...

@@ -36,8 +36,9 @@ def action_indices(action_names: Sequence[str]) -> list[int]:
 class EventDevice:
     """Base of the drivers: event handlers write under a lock, :meth:`poll` reads a copy.
 
-    ``success`` and ``stop`` are latched by the handlers and cleared when a poll reports them, so
-    a press between two polls is never missed and is reported once per press.
+    ``success`` is latched by the handler and cleared when a poll reports it, so a press between
+    two polls is never missed and is reported once per press. ``stop`` is an e-stop: a press turns
+    it on and it stays on, poll after poll, until the next press (a deliberate resume).
     """
 
     def __init__(self, action_names: Sequence[str] = DEFAULT_ACTION_NAMES, speed: float = 1.0):
@@ -69,7 +70,7 @@ class EventDevice:
 
     def mark_stop(self) -> None:
         with self._lock:
-            self._stop = True
+            self._stop = not self._stop
             self._touch()
 
     def toggle_intervening(self) -> None:
@@ -88,7 +89,7 @@ class EventDevice:
         with self._lock:
             state = TeleopState(action=self.action(), intervening=self.intervening, success=self._success,
                                 stop=self._stop, stamp=self.stamp)
-            self._success = self._stop = False
+            self._success = False
         return state
 
     # --- event thread -----------------------------------------------------------------------

@@ -8,7 +8,7 @@ right stick            z (push up: +z) and yaw (push left: +yaw)
 A (button 0)           toggle the gripper (close / open)
 B (button 1)           takeover toggle (``intervening``)
 Y (button 3)           success (once per press)
-Back / Select (6)      e-stop (once per press)
+Back / Select (6)      e-stop: on until pressed again
 =====================  =====================================================
 
 The event thread pumps pygame's event queue and hands each event to

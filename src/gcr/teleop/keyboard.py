@@ -12,7 +12,7 @@ Default key map (change any key with :class:`KeyMap`; names are characters or py
 ``c`` / ``o``             close / open the gripper (stays until the other key)
 ``t``                     takeover toggle (``intervening``)
 ``enter``                 success (reported once per press)
-``esc``                   e-stop (reported once per press)
+``esc``                   e-stop: on until pressed again
 ========================  ==========================================
 
 Motion keys act while held (opposite keys cancel); pynput's listener is global, so keys
@@ -129,7 +129,8 @@ class KeyboardDevice(EventDevice):
         if name == m.success:
             self.mark_success()
         elif name == m.stop:
-            self.mark_stop()
+            if name not in self._held:  # auto-repeat of a held key must not toggle the e-stop off again
+                self.mark_stop()
         elif name == m.intervene:
             now = time.monotonic()
             if name not in self._held and now - self._last_toggle >= self.toggle_debounce_s:
