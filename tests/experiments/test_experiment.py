@@ -398,11 +398,14 @@ def test_ctrl_c_stops_the_running_cell_at_a_checkpoint_and_marks_it_stopped(tmp_
     assert "stopped t1/pick_cube-sparse-rlpd-d2-s0" in err
 
 
-def test_interventions_enter_a_cells_settings_only_when_a_device_is_set(tmp_path, demos):
+@pytest.mark.parametrize("key, value", [("interventions.device", "keyboard"),
+                                        ("env.robot", "tcp://127.0.0.1:5710")])
+def test_settings_added_later_enter_a_cells_hash_only_when_on(tmp_path, demos, key, value):
     spec = ExperimentSpec.load(toy_spec(tmp_path / "s.toml", demos, grids=GRID))
     cell = spec.cells()[0]
     s = settings(spec, cell, tmp_path)
-    assert "interventions" not in s  # off: cells recorded before the section keep their hash
-    cell.sets = cell.sets + ("interventions.device=keyboard",)
-    with_device = settings(spec, cell, tmp_path)
-    assert with_device["interventions"]["device"] == "keyboard" and settings_hash(with_device) != settings_hash(s)
+    section, name = key.split(".")
+    assert name not in s.get(section, {})  # off: cells recorded before the setting keep their hash
+    cell.sets = cell.sets + (f"{key}={value}",)
+    on = settings(spec, cell, tmp_path)
+    assert on[section][name] == value and settings_hash(on) != settings_hash(s)

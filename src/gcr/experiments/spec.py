@@ -309,8 +309,11 @@ def settings(spec: ExperimentSpec, cell: Cell, data_dir: Path, cfg=None) -> dict
         for k in path[:-1]:
             node = node.get(k, {})
         node.pop(path[-1], None)
+    # Settings added after cells were recorded are left out while off, so those cells keep their hash.
     if (d.get("interventions") or {}).get("device") is None:
-        d.pop("interventions", None)  # off, it computes nothing: cells recorded before the section keep their hash
+        d.pop("interventions", None)
+    if d.get("env", {}).get("robot") is None:
+        d.get("env", {}).pop("robot", None)  # the in-process simulator
     d["data"] = {"demos": _data_identity(spec, cell.demo_data), "videos": [_data_identity(spec, v)
                                                                            for v in cell.video_data]}
     return d
