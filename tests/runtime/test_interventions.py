@@ -376,3 +376,27 @@ def test_gcr_train_with_a_scripted_operator_keeps_interventions_through_resume(t
     s = summarize(run)
     assert s["intervention_steps"] == 20 and s["intervened_episodes"] == 2 and 0 < s["intervention_rate_all"] < 0.5
     assert "intervention rate" in (run / "report" / "summary.md").read_text()
+
+
+def test_the_run_stopping_while_the_robot_is_estopped_ends_the_actor_cleanly(tmp_path):
+    from gcr.robots.protocol import EStopped
+
+    actor = fake_actor(tmp_path, None, steps=10)
+    real_step = actor.env.step
+    stopping = {"now": False}
+
+    def step(action):  # a RobotEnv waiting on an e-stop raises EStopped once the run stops
+        if len(actor.env.actions) == 3:
+            stopping["now"] = True
+            raise EStopped("e-stopped and this process is stopping")
+        return real_step(action)
+
+    actor.env.step = step
+    actor.ctx.should_stop = lambda: stopping["now"]
+    assert actor.run() == 0
+    assert len(actor.tx.sent) == 3  # the steps made before the e-stop all reached the learner
+
+    actor = fake_actor(tmp_path, None, steps=10)
+    actor.env.step = lambda action: (_ for _ in ()).throw(EStopped("e-stopped"))
+    with pytest.raises(EStopped):  # not stopping: the e-stop is the run's to handle (supervisor restart)
+        actor.run()

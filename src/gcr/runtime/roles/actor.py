@@ -30,6 +30,7 @@ import time
 
 import numpy as np
 
+from gcr.robots.protocol import EStopped
 from gcr.runtime.errors import PeerTimeout, RemoteError
 from gcr.runtime.pubsub import Subscriber
 from gcr.runtime.queues import Counters, RateLimitedLog
@@ -311,6 +312,10 @@ class Actor(RoleBase):
                     else:
                         next_tick = time.monotonic()
                 self._update_status(t_start)
+        except EStopped:  # the run is stopping while the robot server is e-stopped: a clean stop
+            if not self.ctx.should_stop():
+                raise
+            self.log.info("stopping while the robot is e-stopped; the step in flight was not executed")
         finally:
             self._shutdown(pending, labels, finished, t_start)
         return 0
