@@ -10,8 +10,8 @@ encoding, pre/post-processing, HTTP) rather than the real models'. Pass real fol
 endpoint to time those. Writes benchmarks/results/goal_latency.md unless --no-write; refuses to
 write under load (see machine.LoadGuard).
 
-The actor sends up to 64 steps per request and waits ``actor.goal_timeout_s`` (2 s) for the answer,
-so a plug-in slower than ~30 ms per step at batch 64 needs that raised.
+The actor sends up to 64 steps per request and waits ``actor.goal_timeout_s`` (2 s) for the answer;
+it halves a batch that timed out, so only a plug-in slower than that per single step needs it raised.
 """
 
 from __future__ import annotations

@@ -54,3 +54,12 @@ def test_validation_names_the_fix(tmp_path):
         TrainConfig.preset("pick_cub")
     with pytest.raises(GcrError, match="neither env_steps nor minutes"):
         TrainConfig.preset("pick_cube", agent="sac", reward="sparse", budget={"env_steps": None}).validate()
+
+
+@pytest.mark.parametrize("classifier, options, cams", [
+    ("sim", {}, ()), ("human", {}, ()), ("vlm", {}, ("front",)), ("detector", {"camera": "wrist"}, ("wrist",)),
+    ("my_pkg.goal:Drawer", {"camera": "wrist"}, ("wrist",)), ("my_pkg.goal:Drawer", {}, ())])
+def test_the_actor_renders_the_camera_a_vision_goal_classifier_looks_at(classifier, options, cams):
+    cfg = TrainConfig.preset("pick_cube", cpu=True, reward="sparse", agent="sac",
+                             goal={"classifier": classifier, "options": options})
+    assert cfg.env_cameras() == cams  # a state-based sparse run renders nothing else

@@ -45,3 +45,37 @@ def test_slow_vlm_labels_every_step_despite_actor_timeouts(stub):
     assert sorted(labels) == [(t, True) for t in range(6)]
     assert client.counters["timeouts"] >= 1  # the first batch did miss the deadline
     assert clf.stats()["cached"] >= 1 and clf.stats()["calls"] <= 6 + 2  # repeats came from memory
+
+
+def test_a_slow_classifier_that_remembers_nothing_still_labels_every_step():
+    """The actor halves a batch that timed out, so a model slower than the deadline per batch (but not
+    per step) is not re-sent the same too-large batch forever."""
+    calls = []
+
+    def handle(msg):
+        if msg.kind == "describe":
+            return {"name": "slow", "cameras": [], "needs_sim_success": True}
+        steps = msg.body["steps"]
+        calls.append(len(steps))
+        time.sleep(0.05 * len(steps))  # 50 ms a step: 16 steps take 0.8 s, the actor waits 0.3 s
+        return {"success": [bool(s["sim_success"]) for s in steps]}
+
+    transport = Transport()
+    try:
+        with ReplyServer("tcp://127.0.0.1:0", handle, transport=transport) as srv:
+            client = GoalClient(srv.address, transport, timeout=0.3, max_pending=100,
+                                log=logging.getLogger("test.goal"))
+            try:
+                for t in range(16):
+                    client.submit(t, {"obs": {"images": {}, "proprio": np.zeros(2, np.float32)},
+                                      "sim_success": t % 2 == 0, "episode": 0, "t": t})
+                labels, deadline = [], time.monotonic() + 30
+                while len(labels) < 16 and time.monotonic() < deadline:
+                    labels += client.results()
+                    time.sleep(0.05)
+            finally:
+                client.close()
+    finally:
+        transport.close(timeout=2.0)
+    assert sorted(labels) == [(t, t % 2 == 0) for t in range(16)]
+    assert client.counters["timeouts"] >= 1 and calls[0] == 16 and min(calls) < 16 and client.batch < 16

@@ -170,7 +170,8 @@ class ActorSection:
 
 @dataclass
 class GoalSection:
-    #: ``sim`` (the simulator's success check) or a plug-in ``package.module:Class`` /
+    #: ``sim`` (the simulator's success check), a shipped plug-in (``detector``, ``vlm``,
+    #: ``classifier``, ``human``: gcr.goals) or your own ``package.module:Class`` /
     #: ``path/to/file.py:Class`` (see gcr.runtime.roles.goal_classifier).
     classifier: str = "sim"
     options: dict = field(default_factory=dict)
@@ -313,10 +314,17 @@ class TrainConfig:
         return SACConfig.preset(AGENT_PRESETS[self.agent], **changes)
 
     def env_cameras(self) -> tuple[str, ...]:
-        """What the actor renders: the agent's cameras (pixels) plus the reward camera."""
+        """What the actor renders: the agent's cameras (pixels), the reward camera, and the camera a
+        vision goal classifier looks at (option ``camera``, default front; a state-based sparse run
+        would otherwise render nothing for it to see)."""
         cams = list(self.env.agent_cameras) if self.agent == "drq" else []
         if self.uses_reward_model and self.env.reward_camera not in cams:
             cams.append(self.env.reward_camera)
+        if self.goal.classifier in ("detector", "vlm", "classifier") or (
+                ":" in self.goal.classifier and "camera" in self.goal.options):
+            cam = str(self.goal.options.get("camera", "front"))
+            if cam not in cams:
+                cams.append(cam)
         return tuple(cams)
 
     def obs_spec(self):

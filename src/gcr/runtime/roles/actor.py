@@ -44,13 +44,18 @@ class GoalClient:
 
     ``submit`` never blocks. Past ``max_pending`` unanswered steps, the oldest is labelled
     with the simulator's flag when there is one (counted as ``fallbacks``), else as failure
-    (counted as ``unlabelled``): never silently.
+    (counted as ``unlabelled``): never silently. The batch size adapts to the classifier: a
+    timed-out batch is halved (a slow model would otherwise miss the deadline on every re-send),
+    and after each answer the batch is sized to take about half the timeout (at most 64 steps).
     """
+
+    MAX_BATCH = 64
 
     def __init__(self, address: str, transport, *, timeout: float, max_pending: int, log):
         self.client = RequestClient(address, peer="goal classifier", timeout=timeout, transport=transport)
         self.max_pending, self.log = max_pending, log
         self.counters = Counters(("queries", "labels", "timeouts", "errors", "fallbacks", "unlabelled"))
+        self.timeout, self.batch = float(timeout), self.MAX_BATCH
         self.info: dict | None = None
         self._pending: collections.OrderedDict[int, dict] = collections.OrderedDict()
         self._done: collections.deque[tuple[int, bool]] = collections.deque()
@@ -96,7 +101,7 @@ class GoalClient:
                 self._cond.wait_for(lambda: self._pending or self._stop.is_set(), 0.5)
                 if self._stop.is_set():
                     return
-                batch = list(self._pending.items())[:64]
+                batch = list(self._pending.items())[:self.batch]
             if not batch:
                 continue
             try:
@@ -108,9 +113,13 @@ class GoalClient:
                           "proprio": q["obs"]["proprio"], "sim_success": q.get("sim_success"),
                           "episode": q["episode"], "t": q["t"]} for _, q in batch]
                 self.counters.inc("queries")
+                t0 = time.monotonic()
                 labels = self.client.request("classify", {"steps": steps}).body["success"]
+                per_step = (time.monotonic() - t0) / len(batch)
+                self.batch = max(1, min(self.MAX_BATCH, int(0.5 * self.timeout / max(per_step, 1e-6))))
             except PeerTimeout as e:
                 self.counters.inc("timeouts")
+                self.batch = max(1, len(batch) // 2)
                 self._warn("goal classifier: %s (retrying; %d steps wait)", e, len(self._pending))
                 self._stop.wait(0.2)
                 continue
