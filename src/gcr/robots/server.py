@@ -22,15 +22,13 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import zmq
 
 from gcr.errors import GcrError
 from gcr.robots.backend import RobotBackend
 from gcr.robots.protocol import DEFAULT_ADDRESS, KINDS, RESET_MODES, RobotSpec, SafetyFilter, SafetyLimits
-from gcr.runtime.errors import MessageError
-from gcr.runtime.messages import Message, decode, encode
+from gcr.runtime.messages import Message
 from gcr.runtime.queues import Counters, RateLimitedLog
-from gcr.runtime.reqrep import ERROR_KIND, REPLY_KIND, ReplyServer
+from gcr.runtime.reqrep import ReplyServer
 from gcr.runtime.transport import Transport
 
 __all__ = ["RobotServer", "ServerConfig"]
@@ -61,42 +59,11 @@ class _WorkerReplyServer(ReplyServer):
         self.counters.inc("expired", 0)
         self._worker.start()
 
-    def _reply_frames(self, request: Message) -> list:
-        meta = {"rid": request.meta.get("rid")}
-        try:
-            result = self.handler(request)
-            reply = result if isinstance(result, Message) else Message(REPLY_KIND, result)
-            return encode(reply.kind, reply.body, {**reply.meta, **meta})
-        except Exception as e:  # noqa: BLE001 - reported to the client, the server goes on
-            self.counters.inc("handler_errors")
-            log.exception("%s: handler failed on a %r request", self.name, request.kind)
-            return encode(ERROR_KIND, f"{type(e).__name__}: {e}"[:2000], meta)
-
-    def _send(self, ident, out: list) -> None:
-        try:
-            self._sock.send_multipart([ident, *out], flags=zmq.NOBLOCK, copy=False)
-            self.counters.inc("replies")
-        except zmq.Again:
-            self._reject_log("%s: could not reply, the client's queue is full", self.name)
-
-    def _on_request(self) -> None:
-        while True:
-            try:
-                frames = self._sock.recv_multipart(zmq.NOBLOCK, copy=False)
-            except zmq.Again:
-                return
-            ident, payload = frames[0], frames[1:]
-            try:
-                request = decode(payload, source=f"a client of {self.name} on {self.address}")
-            except MessageError as e:
-                self.counters.inc("rejected")
-                self._reject_log("%s", e)
-                continue
-            self.counters.inc("requests")
-            if request.kind in _INLINE:
-                self._send(ident, self._reply_frames(request))
-            else:
-                self._jobs.put((time.monotonic(), ident, request))
+    def _dispatch(self, ident, request: Message) -> None:
+        if request.kind in _INLINE:
+            self._send(ident, self._reply_frames(request))
+        else:
+            self._jobs.put((time.monotonic(), ident, request))
 
     def _work(self) -> None:
         while not self._stopping.is_set():

@@ -163,17 +163,26 @@ class ReplyServer(IOComponent):
                 self._reject_log("%s", e)
                 continue
             self.counters.inc("requests")
-            meta = {"rid": request.meta.get("rid")}
-            try:
-                result = self.handler(request)
-                reply = result if isinstance(result, Message) else Message(REPLY_KIND, result)
-                out = encode(reply.kind, reply.body, {**reply.meta, **meta})
-            except Exception as e:  # noqa: BLE001 - reported to the client, the server goes on
-                self.counters.inc("handler_errors")
-                log.exception("%s: handler failed on a %r request", self.name, request.kind)
-                out = encode(ERROR_KIND, f"{type(e).__name__}: {e}", meta)
-            try:
-                self._sock.send_multipart([ident, *out], flags=zmq.NOBLOCK, copy=False)
-                self.counters.inc("replies")
-            except zmq.Again:
-                self._reject_log("%s: could not reply, the client's queue is full", self.name)
+            self._dispatch(ident, request)
+
+    def _dispatch(self, ident, request: Message) -> None:
+        """Answer on the I/O thread (a subclass may hand slow requests to a worker instead)."""
+        self._send(ident, self._reply_frames(request))
+
+    def _reply_frames(self, request: Message) -> list:
+        meta = {"rid": request.meta.get("rid")}
+        try:
+            result = self.handler(request)
+            reply = result if isinstance(result, Message) else Message(REPLY_KIND, result)
+            return encode(reply.kind, reply.body, {**reply.meta, **meta})
+        except Exception as e:  # noqa: BLE001 - reported to the client, the server goes on
+            self.counters.inc("handler_errors")
+            log.exception("%s: handler failed on a %r request", self.name, request.kind)
+            return encode(ERROR_KIND, f"{type(e).__name__}: {e}"[:2000], meta)
+
+    def _send(self, ident, out: list) -> None:
+        try:
+            self._sock.send_multipart([ident, *out], flags=zmq.NOBLOCK, copy=False)
+            self.counters.inc("replies")
+        except zmq.Again:
+            self._reject_log("%s: could not reply, the client's queue is full", self.name)
