@@ -61,6 +61,18 @@ class Camera:
     or ``_END`` at the end of a finite stream.
     """
 
+    #: Seconds between frames of a file played at its own rate (0: as fast as it decodes).
+    _period = 0.0
+    _next = 0.0
+
+    def _pace(self) -> None:
+        """Play a file at its frame rate; a reader that falls behind skips the wait, never catches up."""
+        if self._period:
+            wait = self._next - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+            self._next = max(self._next + self._period, time.monotonic() - self._period)
+
     def __init__(self, name: str, size: int | None = 128, timeout_s: float = 2.0):
         if size is not None and size < 1:
             raise GcrError(f"camera {name}: size must be a positive number of pixels, got {size}")
@@ -225,11 +237,7 @@ class OpenCVCamera(Camera):
     def _grab(self):
         import cv2
 
-        if self._period:
-            wait = self._next - time.monotonic()
-            if wait > 0:
-                time.sleep(wait)
-            self._next = max(self._next + self._period, time.monotonic() - self._period)
+        self._pace()
         ok, bgr = self._cap.read()
         if not ok:
             return _END if self.is_file else None
@@ -269,11 +277,7 @@ class VideoFileCamera(Camera):
         self._next = time.monotonic()
 
     def _grab(self):
-        if self._period:
-            wait = self._next - time.monotonic()
-            if wait > 0:
-                time.sleep(wait)
-            self._next = max(self._next + self._period, time.monotonic() - self._period)
+        self._pace()
         frame = next(self._frames, None)
         if frame is None:
             if not self.loop:
