@@ -66,6 +66,7 @@ def test_gcr_train_runs_all_five_roles_through_a_robot_server(tmp_path, sim_serv
         assert (run / "logs" / f"{role}.log").stat().st_size > 0, role
     actor = [json.loads(x) for x in (run / "actor" / "stats.jsonl").read_text().splitlines()][-1]
     assert actor["steps"] >= STEPS and actor["episodes"] >= 1
+    assert actor["robot"]["steps"] == actor["steps"] and actor["robot"]["estop_waits"] >= 1  # in the actor's status
     learner = json.loads((run / "learner" / (run / "learner" / "LATEST").read_text() / "state.json").read_text())
     assert learner["env_steps"] == actor["transitions"]  # the e-stop lost no transition
     # Every env step of the run went through the server; the actor's exit halted the arm.

@@ -271,6 +271,10 @@ class RobotEnv(gym.Env):
     def t(self) -> int:
         return self._t
 
+    def robot_status(self) -> dict:
+        """Client-side counters for the actor's status: steps, resets, late answers, e-stop waits, clips."""
+        return {**self.counters.snapshot(), **self.safety.counters.snapshot()}
+
 
 def robot_dims(address: str, task: str, *, keys_dir: str | None = None, timeout_s: float = 3.0) -> dict[str, int]:
     """Action / proprio / privileged sizes from the robot server at ``address`` (a real arm's state

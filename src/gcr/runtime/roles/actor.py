@@ -431,7 +431,8 @@ class Actor(RoleBase):
             negatives_sent=c["negatives_sent"], negative_frames_sent=c["negative_frames_sent"],
             agent_frames_sent=c["agent_frames_sent"],
             negatives_unacked=self.neg_tx.unacked if self.neg_tx else 0,
-            negatives_dropped=self.neg_tx.counters["dropped"] if self.neg_tx else 0, **self._hil_status(now))
+            negatives_dropped=self.neg_tx.counters["dropped"] if self.neg_tx else 0, **self._hil_status(now),
+            **({"robot": self.env.robot_status()} if hasattr(self.env, "robot_status") else {}))
 
     def _shutdown(self, pending, labels, finished, t_start: float) -> None:
         # Label what is still pending (briefly), then let the learner acknowledge everything.
