@@ -432,7 +432,11 @@ class Actor(RoleBase):
             agent_frames_sent=c["agent_frames_sent"],
             negatives_unacked=self.neg_tx.unacked if self.neg_tx else 0,
             negatives_dropped=self.neg_tx.counters["dropped"] if self.neg_tx else 0, **self._hil_status(now),
-            **({"robot": self.env.robot_status()} if hasattr(self.env, "robot_status") else {}))
+            **self._robot_status())
+
+    def _robot_status(self) -> dict:
+        """The robot client's counters when the arm is behind a robot server (nothing for a simulator)."""
+        return {"robot": self.env.robot_status()} if hasattr(self.env, "robot_status") else {}
 
     def _shutdown(self, pending, labels, finished, t_start: float) -> None:
         # Label what is still pending (briefly), then let the learner acknowledge everything.
@@ -453,7 +457,8 @@ class Actor(RoleBase):
         stats = {"epoch": self.tx.epoch, "negatives_epoch": self.neg_tx.epoch if self.neg_tx else None,
                  "incarnation": self.ctx.incarnation, **self.counters.snapshot(),
                  "unsent_pending": len(pending), "tx": self.tx.stats(),
-                 "neg_tx": self.neg_tx.stats() if self.neg_tx else None, **self._hil_status(time.monotonic())}
+                 "neg_tx": self.neg_tx.stats() if self.neg_tx else None, **self._hil_status(time.monotonic()),
+                 **self._robot_status()}
         try:
             with open(self.state_dir / "stats.jsonl", "a") as f:
                 f.write(json.dumps(stats, default=str) + "\n")
