@@ -75,8 +75,9 @@ def main() -> int:
     from gcr.envs import make
     from gcr.robots import RobotEnv
 
-    # Two busy processes (client + server); a dry run only checks that the script works.
-    guard = LoadGuard("robot_protocol", threads=2, force=args.force, enforce=not args.dry_run)
+    # Three busy processes at times: this one (in-process env, client), the server, and their ZeroMQ I/O;
+    # a dry run only checks that the script works.
+    guard = LoadGuard("robot_protocol", threads=3, force=args.force, enforce=not args.dry_run)
     proc, address = start_server(args.task, args.image_size, "front")
     try:
         local = make(args.task, image_size=args.image_size, cameras=("front",), seed=args.seed)

@@ -17,18 +17,22 @@ from gcr.runtime.roles.goal_classifier import describe, load_classifier
 from gcr.runtime.transport import Transport
 
 
-def labels_through_goal_client(handle, queries: list[dict], wait_s: float = 30.0):
+def labels_through_goal_client(handle, queries: list[dict], wait_s: float = 30.0, first_alone: bool = False):
     """Submit ``queries`` through the actor's GoalClient (0.3 s timeout) to a ReplyServer running
-    ``handle``; returns the labels that came back within ``wait_s`` and the client (its counters)."""
+    ``handle`` (``first_alone``: the first one, answered, before the rest); returns the labels that
+    came back within ``wait_s`` and the client (its counters)."""
     transport = Transport()
     try:
         with ReplyServer("tcp://127.0.0.1:0", handle, transport=transport) as srv:
             client = GoalClient(srv.address, transport, timeout=0.3, max_pending=100,
                                 log=logging.getLogger("test.goal"))
             try:
+                labels, deadline = [], time.monotonic() + wait_s
                 for t, q in enumerate(queries):
                     client.submit(t, q)
-                labels, deadline = [], time.monotonic() + wait_s
+                    while first_alone and t == 0 and not labels and time.monotonic() < deadline:
+                        labels += client.results()
+                        time.sleep(0.01)
                 while len(labels) < len(queries) and time.monotonic() < deadline:
                     labels += client.results()
                     time.sleep(0.05)
@@ -72,3 +76,24 @@ def test_a_slow_classifier_that_remembers_nothing_still_labels_every_step():
     labels, client = labels_through_goal_client(handle, queries)
     assert sorted(labels) == [(t, t % 2 == 0) for t in range(16)]
     assert client.counters["timeouts"] >= 1 and calls[0] == 16 and min(calls) < 16 and client.batch < 16
+
+
+def test_a_classifier_with_a_fixed_cost_per_call_gets_larger_batches():
+    """A model (or a hosted API) that takes the same time for one step as for many: after a quick
+    answer the actor doubles the batch, so labels keep up with the robot."""
+    calls = []
+
+    def handle(msg):
+        if msg.kind == "describe":
+            return {"name": "fixed", "cameras": [], "needs_sim_success": True}
+        calls.append(len(msg.body["steps"]))
+        time.sleep(0.1)  # whatever the batch: a third of the 0.3 s timeout
+        return {"success": [bool(s["sim_success"]) for s in msg.body["steps"]]}
+
+    queries = [{"obs": {"images": {}, "proprio": np.zeros(2, np.float32)}, "sim_success": True, "episode": 0, "t": t}
+               for t in range(100)]
+    t0 = time.monotonic()
+    labels, client = labels_through_goal_client(handle, queries, first_alone=True)
+    assert len(labels) == 100 and client.counters["timeouts"] == 0
+    assert calls[0] == 1 and len(calls) <= 10 and max(calls) >= 32  # not 99 more calls of one step each
+    assert time.monotonic() - t0 < 5

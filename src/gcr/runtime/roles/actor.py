@@ -46,7 +46,8 @@ class GoalClient:
     with the simulator's flag when there is one (counted as ``fallbacks``), else as failure
     (counted as ``unlabelled``): never silently. The batch size adapts to the classifier: a
     timed-out batch is halved (a slow model would otherwise miss the deadline on every re-send),
-    and after each answer the batch is sized to take about half the timeout (at most 64 steps).
+    an answer that took over 0.8 of the timeout halves the next, one under half doubles it (at
+    most 64 steps): a call's fixed cost is shared by as many steps as the deadline allows.
     """
 
     MAX_BATCH = 64
@@ -115,8 +116,11 @@ class GoalClient:
                 self.counters.inc("queries")
                 t0 = time.monotonic()
                 labels = self.client.request("classify", {"steps": steps}).body["success"]
-                per_step = (time.monotonic() - t0) / len(batch)
-                self.batch = max(1, min(self.MAX_BATCH, int(0.5 * self.timeout / max(per_step, 1e-6))))
+                took = time.monotonic() - t0
+                if took < 0.5 * self.timeout:  # room: a call's fixed cost (a model, a network) is shared by more
+                    self.batch = min(self.MAX_BATCH, 2 * self.batch)
+                elif took > 0.8 * self.timeout:
+                    self.batch = max(1, self.batch // 2)
             except PeerTimeout as e:
                 self.counters.inc("timeouts")
                 self.batch = max(1, len(batch) // 2)
