@@ -56,7 +56,7 @@ class GoalClient:
         self.client = RequestClient(address, peer="goal classifier", timeout=timeout, transport=transport)
         self.max_pending, self.log = max_pending, log
         self.counters = Counters(("queries", "labels", "timeouts", "errors", "fallbacks", "unlabelled"))
-        self.timeout, self.batch = float(timeout), self.MAX_BATCH
+        self.batch = self.MAX_BATCH
         self.info: dict | None = None
         self._pending: collections.OrderedDict[int, dict] = collections.OrderedDict()
         self._done: collections.deque[tuple[int, bool]] = collections.deque()
@@ -117,9 +117,9 @@ class GoalClient:
                 t0 = time.monotonic()
                 labels = self.client.request("classify", {"steps": steps}).body["success"]
                 took = time.monotonic() - t0
-                if took < 0.5 * self.timeout:  # room: a call's fixed cost (a model, a network) is shared by more
+                if took < 0.5 * self.client.timeout:  # room: a call's fixed cost (a model, a network) is shared by more
                     self.batch = min(self.MAX_BATCH, 2 * self.batch)
-                elif took > 0.8 * self.timeout:
+                elif took > 0.8 * self.client.timeout:
                     self.batch = max(1, self.batch // 2)
             except PeerTimeout as e:
                 self.counters.inc("timeouts")
