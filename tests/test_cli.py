@@ -14,7 +14,8 @@ def _run(*args):
 
 
 @pytest.mark.parametrize("cmd", [[], ["tasks"], ["collect"], ["quickstart"], ["dataset"], ["dataset", "info"],
-                                 ["dataset", "export-video"], ["dataset", "import-videos"], ["reward"],
+                                 ["dataset", "export-video"], ["dataset", "import-videos"],
+                                 ["dataset", "import-lerobot"], ["dataset", "export-lerobot"], ["reward"],
                                  ["reward", "train"], ["reward", "inspect"]])
 def test_every_command_has_help(cmd, capsys):
     with pytest.raises(SystemExit) as e:

@@ -10,6 +10,10 @@ import json
 from pathlib import Path
 
 _FMT = argparse.RawDescriptionHelpFormatter
+#: Copies of gcr.data.lerobot's READ_VERSIONS and SUCCESS_RULES (a test keeps them equal), so that
+#: building the parser does not import av, h5py and pyarrow.
+LEROBOT_READ_VERSIONS = ("v3.0", "v2.1", "v2.0")
+LEROBOT_SUCCESS_RULES = ("auto", "all", "none", "last-reward", "any-reward")
 
 
 def _episodes(text: str) -> list[int | str]:
@@ -77,14 +81,38 @@ def cmd_import_videos(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_import_lerobot(args: argparse.Namespace) -> int:
+    from gcr.data.lerobot import import_lerobot
+
+    summary = import_lerobot(args.dir, args.out, camera=args.camera, success=args.success,
+                             success_column=args.success_column, size=args.size, task=args.task,
+                             embodiment=args.embodiment, kind=args.kind, actions=not args.no_actions,
+                             overwrite=args.overwrite)
+    print(summary)
+    return 0
+
+
+def cmd_export_lerobot(args: argparse.Namespace) -> int:
+    from gcr.data.lerobot import export_lerobot
+
+    summary = export_lerobot(args.file, args.out, fps=args.fps, camera=args.camera, episodes=args.episodes,
+                             actions=not args.no_actions, episodes_per_file=args.episodes_per_file,
+                             overwrite=args.overwrite)
+    print(summary)
+    return 0
+
+
 def add_dataset_commands(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Register ``dataset`` with ``info``, ``export-video`` and ``import-videos``; returns its parser."""
+    """Register ``dataset`` with ``info``, ``export-video``, ``import-videos``, ``import-lerobot`` and
+    ``export-lerobot``; returns its parser."""
     ds = subparsers.add_parser(
         "dataset", help="inspect, export and import episode datasets (.hdf5)", formatter_class=_FMT,
         description="Work with gcr episode datasets. They use robomimic's HDF5 layout, so robomimic and "
                     "MimicGen files work here too.",
         epilog="examples:\n  gcr dataset info demos.hdf5\n  gcr dataset export-video demos.hdf5 --episodes 0,1\n"
-               "  gcr dataset import-videos clips/ --task lift --out clips.hdf5 --success")
+               "  gcr dataset import-videos clips/ --task lift --out clips.hdf5 --success\n"
+               "  gcr dataset import-lerobot ~/so100_pick --out so100.hdf5 --camera front\n"
+               "  gcr dataset export-lerobot demos.hdf5 --out demos_lerobot")
 
     def _help(_: argparse.Namespace) -> int:
         ds.print_help()
@@ -152,5 +180,61 @@ def add_dataset_commands(subparsers: argparse._SubParsersAction) -> argparse.Arg
     p.add_argument("--skip-bad", action="store_true", help="skip videos that fail to decode instead of stopping")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     p.set_defaults(func=cmd_import_videos)
+
+    p = sub.add_parser(
+        "import-lerobot", help="read a local LeRobotDataset folder (v3.0, v2.1, v2.0) into a dataset",
+        formatter_class=_FMT,
+        description="Read a LeRobotDataset folder (meta/info.json, data/ parquet, videos/ mp4; layout versions "
+                    f"{', '.join(LEROBOT_READ_VERSIONS)}) into one gcr episode per LeRobot episode. Frames come from the "
+                    "chosen cameras; observation.state becomes proprio, observation.environment_state privileged. "
+                    "When the dataset has an `action` feature the episodes keep their actions (and next.reward, "
+                    "next.success), so they can serve as RLPD demos; LeRobot records no observation after the "
+                    "last action, so the last frame is repeated as the final observation (a folder written by "
+                    "export-lerobot round-trips exactly). Without actions they are passive videos for the reward.",
+        epilog="success (--success):\n"
+               "  auto         gcr's own flag (export-lerobot), else any next.success, else last next.reward > 0\n"
+               "  all / none   every episode succeeded / failed\n"
+               "  last-reward  the last frame's next.reward > 0 (HIL-SERL's convention)\n"
+               "  any-reward   any next.reward > 0\n"
+               "  --success-column NAME: any true value of that per-frame column\n\n"
+               "examples:\n  gcr dataset import-lerobot ~/hil_serl_cube --out cube.hdf5 --camera front --size 128\n"
+               "  gcr dataset import-lerobot ~/so100_pick --out so100.hdf5 --success all --no-actions")
+    p.add_argument("dir", type=Path, help="LeRobot dataset folder (the one holding meta/info.json)")
+    p.add_argument("--out", type=Path, required=True, help="output dataset .hdf5")
+    p.add_argument("--camera", help="cameras to import, comma-separated: front or observation.images.front "
+                   "(default: all; they must share one image size unless --size is given)")
+    p.add_argument("--size", type=_size, help="resize frames to 84 (square) or HxW like 96x128, center-cropping "
+                   "to that aspect ratio (default: keep the dataset's size)")
+    p.add_argument("--success", choices=LEROBOT_SUCCESS_RULES, default="auto", help="how to tell successful episodes "
+                   "(default: auto; see below)")
+    p.add_argument("--success-column", help="per-frame column whose any true value marks success, "
+                   "e.g. next.success or complementary_info.success")
+    p.add_argument("--task", help="task name for every episode (default: the dataset's task text)")
+    p.add_argument("--embodiment", help="embodiment for every episode (default: info.json's robot_type)")
+    p.add_argument("--kind", help="episode kind (default: teleop with actions, video without)")
+    p.add_argument("--no-actions", action="store_true", help="import frames only, as passive videos")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    p.set_defaults(func=cmd_import_lerobot)
+
+    p = sub.add_parser(
+        "export-lerobot", help="write a dataset as a LeRobotDataset v3.0 folder", formatter_class=_FMT,
+        description="Write episodes as a LeRobotDataset v3.0 folder: data/ parquet (action, observation.state, "
+                    "observation.environment_state, next.reward, next.success, next.done, timestamp, indices), "
+                    "one H.264 mp4 per camera per file under videos/, and meta/ (info.json, stats.json, "
+                    "tasks.parquet, episodes/). An episode with T actions gets T+1 rows: the last holds the "
+                    "observation after the final action and repeats that action. The folder is built beside --out "
+                    "and moved into place when complete.",
+        epilog="example:\n  gcr dataset export-lerobot demos.hdf5 --out demos_lerobot --camera front --episodes 0-9")
+    p.add_argument("file", type=Path, help="dataset .hdf5")
+    p.add_argument("--out", type=Path, required=True, help="output folder (must not exist unless --overwrite)")
+    p.add_argument("--fps", type=float, help="frame rate, a whole number (default: the episodes' control rate, "
+                   "else 10)")
+    p.add_argument("--camera", help="cameras to write, comma-separated (default: all of the first episode's)")
+    p.add_argument("--episodes", type=_episodes, help="episode indices, e.g. 0,3,5 or 2-4 (default: all)")
+    p.add_argument("--no-actions", action="store_true", help="write frames (and states) only, no action feature")
+    p.add_argument("--episodes-per-file", type=int, default=500,
+                   help="episodes packed into one parquet/mp4 file (default: 500)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    p.set_defaults(func=cmd_export_lerobot)
     return ds
 
