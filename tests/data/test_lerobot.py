@@ -161,7 +161,8 @@ def test_mixed_store_needs_no_actions(store, tmp_path, make_episode):
     assert not (tmp_path / "lr").exists()
     with pytest.raises(GcrError, match=r"different control rates \(15, 20 Hz\).*pass --fps"):
         export_lerobot(path, tmp_path / "lr", actions=False, progress=False)
-    export_lerobot(path, tmp_path / "lr", actions=False, camera="front", fps=20, progress=False)
+    with pytest.warns(UserWarning, match="proprio and privileged missing from some episodes.*observation.state"):
+        export_lerobot(path, tmp_path / "lr", actions=False, camera="front", fps=20, progress=False)
     import_lerobot(tmp_path / "lr", tmp_path / "b.hdf5", progress=False)
     with Dataset(tmp_path / "b.hdf5") as ds:
         assert [v.num_steps for v in ds] == [10, 10, 10, 5] and ds[0].cameras == ["front"]

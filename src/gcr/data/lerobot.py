@@ -21,7 +21,8 @@ import math
 import os
 import shutil
 import uuid
-from collections.abc import Iterable, Iterator
+import warnings
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
@@ -30,7 +31,7 @@ from typing import Any
 import av
 import numpy as np
 
-from gcr.data.episode import Episode
+from gcr.data.episode import EPISODE_KINDS, Episode
 from gcr.data.hdf5 import Dataset, DatasetWriter, EpisodeView, check_output
 from gcr.data.video import _target_hw, resize_frame
 from gcr.errors import GcrError
@@ -145,17 +146,17 @@ def _read_parquet(path: Path, columns: list[str] | None = None):
     if not path.is_file():
         raise GcrError(f"{path}: missing parquet file; the dataset is incomplete - re-download or re-copy it")
     try:
-        table = pq.read_table(path)
+        if columns is not None:  # read only what is needed: other cameras' embedded images can be large
+            names = pq.read_schema(path).names
+            if missing := [c for c in columns if c not in names]:
+                raise GcrError(f"{path}: no column(s) {missing}; it has {names} - the file does not match "
+                               "meta/info.json")
+        return pq.read_table(path, columns=columns)
+    except GcrError:
+        raise
     except Exception as e:  # pyarrow raises several types for damaged files
         raise GcrError(f"{path}: cannot read as parquet ({e}); the file is corrupt or truncated - "
                        "re-download or re-copy it") from e
-    if columns is not None:
-        missing = [c for c in columns if c not in table.column_names]
-        if missing:
-            raise GcrError(f"{path}: no column(s) {missing}; it has {table.column_names} - the file does not "
-                           "match meta/info.json")
-        table = table.select(columns)
-    return table
 
 
 def _load_layout(src: Path) -> _Layout:
@@ -258,15 +259,19 @@ def _decode_image(cell: Any, where: str) -> np.ndarray:
     return np.ascontiguousarray(img[..., :3]).astype(np.uint8)
 
 
-def _vector(table, key: str, n: int) -> np.ndarray:
-    col = table[key].combine_chunks() if hasattr(table[key], "combine_chunks") else table[key]
-    values = col.to_pylist()
-    arr = np.asarray(values, dtype=np.float32)
-    return arr.reshape(n, -1)
+def _vector(table, key: str) -> np.ndarray:
+    """A numeric column as float32 (N, D): fixed or variable lists (D values a row) or scalars (D = 1)."""
+    pa, _ = _pa()
+    col = table[key].combine_chunks()
+    if pa.types.is_list(col.type) or pa.types.is_large_list(col.type) or pa.types.is_fixed_size_list(col.type):
+        col = col.flatten()
+    if col.null_count:
+        raise GcrError(f"column {key!r} has {col.null_count} missing values; gcr needs a value in every row")
+    return np.asarray(col.to_numpy(zero_copy_only=False), dtype=np.float32).reshape(len(table), -1)
 
 
 def _flag(table, key: str) -> np.ndarray:
-    return np.asarray(table[key].to_pylist(), dtype=float).reshape(len(table), -1)[:, 0]
+    return _vector(table, key)[:, 0]
 
 
 @dataclass
@@ -324,6 +329,8 @@ def import_lerobot(src_dir: str | os.PathLike, out_path: str | os.PathLike,
     src, out = Path(src_dir), Path(out_path)
     if success not in SUCCESS_RULES:
         raise GcrError(f"unknown success rule {success!r}; use one of {', '.join(SUCCESS_RULES)}")
+    if kind is not None and kind not in EPISODE_KINDS:
+        raise GcrError(f"unknown episode kind {kind!r}; use one of {', '.join(EPISODE_KINDS)}")
     check_output(out, overwrite)
     layout = _load_layout(src)
     keys = _pick_cameras(layout, camera)
@@ -441,12 +448,12 @@ def _episode(layout: _Layout, ep: dict, table, images: dict[str, np.ndarray], ha
         ok = bool(np.any(rewards > 0))
     else:
         ok = bool(steps.any())
-    proprio = _vector(table, _STATE, n) if _STATE in cols else None
-    privileged = _vector(table, _ENV_STATE, n) if _ENV_STATE in cols else None
+    proprio = _vector(table, _STATE) if _STATE in cols else None
+    privileged = _vector(table, _ENV_STATE) if _ENV_STATE in cols else None
     meta: dict[str, Any] = {"lerobot_episode_index": int(ep["episode_index"])}
     acts = None
     if has_actions:
-        acts = _vector(table, "action", n)
+        acts = _vector(table, "action")
         if final_obs and n >= 2:
             acts, rewards = acts[:-1], None if rewards is None else rewards[:-1]
             steps = None if steps is None else steps[:-1]
@@ -492,37 +499,59 @@ class LeRobotExportSummary:
 
 
 class _Stats:
-    """Running per-feature count/sum/sum of squares/min/max, as LeRobot's stats.json holds them."""
+    """Per-feature count/mean/std/min/max, as LeRobot's stats.json and meta/episodes hold them.
+
+    Frames are kept as per-channel histograms of their 0..255 values: exact, and no float copy
+    of a long high-resolution episode is ever made. Image stats are in [0, 1] with shape (3, 1, 1).
+    """
 
     def __init__(self) -> None:
         self.acc: dict[str, list] = {}
 
-    def add(self, key: str, values: np.ndarray, image: bool = False) -> dict[str, list]:
-        """Add (N, D) rows, or (N, H, W, 3) uint8 frames as per-channel [0, 1] values; returns this batch's stats."""
+    def add(self, key: str, values: np.ndarray, image: bool = False) -> None:
+        """Add (N, ...) rows, or (N, H, W, 3) uint8 frames."""
         if image:
-            v = values.reshape(-1, 3).astype(np.float64) / 255.0
+            part = [len(values), np.stack([np.bincount(values[..., c].ravel(), minlength=256) for c in range(3)])]
         else:
             v = values.reshape(len(values), -1).astype(np.float64)
-        part = [len(values), v.sum(0), (v ** 2).sum(0), v.min(0), v.max(0), len(v)]
-        if key in self.acc:
+            part = [len(values), v.sum(0), (v ** 2).sum(0), v.min(0), v.max(0)]
+        self._merge(key, part)
+
+    def _merge(self, key: str, part: list) -> None:
+        if key not in self.acc:
+            self.acc[key] = part
+        elif len(part) == 2:
+            self.acc[key] = [self.acc[key][0] + part[0], self.acc[key][1] + part[1]]
+        else:
             a = self.acc[key]
             self.acc[key] = [a[0] + part[0], a[1] + part[1], a[2] + part[2], np.minimum(a[3], part[3]),
-                             np.maximum(a[4], part[4]), a[5] + part[5]]
-        else:
-            self.acc[key] = part
-        return self._finish(part, image)
+                             np.maximum(a[4], part[4])]
+
+    def absorb(self, other: _Stats) -> None:
+        for key, part in other.acc.items():
+            self._merge(key, part)
 
     @staticmethod
-    def _finish(a: list, image: bool) -> dict[str, list]:
-        n, s, sq, lo, hi, rows = a
-        mean = s / rows
-        std = np.sqrt(np.maximum(sq / rows - mean ** 2, 0.0))
-        shape = (3, 1, 1) if image else (-1,)
+    def _finish(a: list) -> dict[str, list]:
+        if len(a) == 2:  # histogram of frame values
+            n, hist = a
+            levels = np.arange(256) / 255.0
+            total = hist.sum(1)
+            mean = hist @ levels / total
+            std = np.sqrt(np.maximum(hist @ levels ** 2 / total - mean ** 2, 0.0))
+            lo = np.array([levels[np.flatnonzero(h)[0]] for h in hist])
+            hi = np.array([levels[np.flatnonzero(h)[-1]] for h in hist])
+            shape: tuple[int, ...] = (3, 1, 1)
+        else:
+            n, s, sq, lo, hi = a
+            mean = s / n
+            std = np.sqrt(np.maximum(sq / n - mean ** 2, 0.0))
+            shape = (-1,)
         return {"min": lo.reshape(shape).tolist(), "max": hi.reshape(shape).tolist(),
                 "mean": mean.reshape(shape).tolist(), "std": std.reshape(shape).tolist(), "count": [int(n)]}
 
-    def result(self, images: set[str]) -> dict[str, dict[str, list]]:
-        return {k: self._finish(a, k in images) for k, a in self.acc.items()}
+    def result(self) -> dict[str, dict[str, list]]:
+        return {k: self._finish(a) for k, a in self.acc.items()}
 
 
 class _VideoFile:
@@ -537,23 +566,16 @@ class _VideoFile:
         self.stream.codec_context.time_base = Fraction(1, fps)
         self.fps = fps
 
-    def add(self, frames: Iterable[np.ndarray]) -> tuple[float, float]:
-        start = self.frames
+    def add(self, frames: Iterable[np.ndarray]) -> None:
         for f in frames:
             vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(f), format="rgb24")
             vf.pts, vf.time_base = self.frames, Fraction(1, self.fps)
             self.container.mux(self.stream.encode(vf))
             self.frames += 1
-        return start / self.fps, self.frames / self.fps
 
     def close(self) -> None:
         self.container.mux(self.stream.encode())
         self.container.close()
-
-
-def _chunked(view: EpisodeView, camera: str, n: int, chunk: int = 64) -> Iterator[np.ndarray]:
-    for s in range(0, n, chunk):
-        yield from view.frames(camera, s, min(s + chunk, n))
 
 
 def _tasks_table(tasks: list[str]):
@@ -580,7 +602,7 @@ def _vector_feature(dim: int, dtype: str, prefix: str) -> dict:
 def export_lerobot(store_path: str | os.PathLike, out_dir: str | os.PathLike, fps: float | None = None,
                    camera: str | Iterable[str] | None = None, episodes: Iterable[int | str] | None = None,
                    actions: bool = True, episodes_per_file: int = 500, overwrite: bool = False,
-                   repo_id: str | None = None, progress: bool = True) -> LeRobotExportSummary:
+                   progress: bool = True) -> LeRobotExportSummary:
     """Write a store's episodes as a LeRobot v3.0 folder (parquet + one mp4 per camera per file).
 
     ``camera``: cameras to write (default: every camera of the first episode; all episodes need
@@ -615,13 +637,18 @@ def export_lerobot(store_path: str | os.PathLike, out_dir: str | os.PathLike, fp
         if hw[0] % 2 or hw[1] % 2:
             raise GcrError(f"{ds.path}: frames are {hw[0]}x{hw[1]}; H.264 (yuv420p) needs even sizes - re-import or "
                            "re-collect at an even --size")
-        dims = {}
+        dims, dropped = {}, []
         for key, attr in ((_STATE, "proprio"), (_ENV_STATE, "privileged"), ("action", "actions")):
             if key == "action" and not has_actions:
                 continue
-            arrays = [getattr(v, attr) for v in views]
-            if all(a is not None for a in arrays) and len({a.shape[1] for a in arrays}) == 1:
-                dims[key] = arrays[0].shape[1]
+            found = {a.shape[1] for v in views if (a := getattr(v, attr)) is not None}
+            if len(found) == 1 and all(getattr(v, attr) is not None for v in views):
+                dims[key] = found.pop()
+            elif found:  # a LeRobot feature has one shape in every row
+                dropped.append((attr, key))
+        if dropped:
+            warnings.warn(f"{ds.path}: {' and '.join(a for a, _ in dropped)} missing from some episodes or of "
+                          f"different sizes; not exported ({', '.join(k for _, k in dropped)})", stacklevel=2)
         with_rewards = has_actions and any(v.rewards is not None for v in views)
         tasks = list(dict.fromkeys(v.task for v in views))
         features: dict[str, dict] = {}
@@ -657,19 +684,24 @@ def export_lerobot(store_path: str | os.PathLike, out_dir: str | os.PathLike, fp
                     videos = {cam: _VideoFile(tmp / VIDEO_PATH.format(video_key=f"observation.images.{cam}",
                                                                       chunk_index=chunk, file_index=file), rate, hw)
                               for cam in cams}
-                table, ep_stats, n, final_obs = _episode_rows(v, i, total, tasks, dims, with_rewards, has_actions,
-                                                              rate, stats)
+                ep_stats = _Stats()
+                table, n, final_obs = _episode_rows(v, cams, i, total, tasks, dims, with_rewards, has_actions,
+                                                    rate, ep_stats)
                 row = {"episode_index": i, "tasks": [v.task], "length": n,
                        "data/chunk_index": chunk, "data/file_index": file,
                        "dataset_from_index": total, "dataset_to_index": total + n}
                 for cam in cams:
                     key = f"observation.images.{cam}"
-                    frames = list(_chunked(v, cam, n))
-                    start, end = videos[cam].add(frames)
+                    start = videos[cam].frames / rate
+                    for s in range(0, n, 64):  # a long episode never sits in memory whole
+                        batch = v.frames(cam, s, min(s + 64, n))
+                        videos[cam].add(batch)
+                        ep_stats.add(key, batch, image=True)
                     row.update({f"videos/{key}/chunk_index": chunk, f"videos/{key}/file_index": file,
-                                f"videos/{key}/from_timestamp": start, f"videos/{key}/to_timestamp": end})
-                    ep_stats[key] = stats.add(key, np.stack(frames), image=True)
-                for key, st in ep_stats.items():
+                                f"videos/{key}/from_timestamp": start,
+                                f"videos/{key}/to_timestamp": videos[cam].frames / rate})
+                stats.absorb(ep_stats)
+                for key, st in ep_stats.result().items():
                     for name, value in st.items():
                         row[f"stats/{key}/{name}"] = value
                 row.update({f"{_MARK}success": bool(v.success), f"{_MARK}kind": v.kind,
@@ -691,11 +723,8 @@ def export_lerobot(store_path: str | os.PathLike, out_dir: str | os.PathLike, fp
                     "chunks_size": CHUNKS_SIZE, "data_files_size_in_mb": DATA_FILES_MB,
                     "video_files_size_in_mb": VIDEO_FILES_MB, "fps": rate, "splits": {"train": f"0:{len(views)}"},
                     "data_path": DATA_PATH, "video_path": VIDEO_PATH if cams else None, "features": features}
-            if repo_id:
-                info["repo_id"] = repo_id
             (tmp / "meta" / "info.json").write_text(json.dumps(info, indent=4))
-            (tmp / "meta" / "stats.json").write_text(json.dumps(stats.result(
-                {f"observation.images.{c}" for c in cams}), indent=4))
+            (tmp / "meta" / "stats.json").write_text(json.dumps(stats.result(), indent=4))
             files += [path, tmp / "meta" / "tasks.parquet", tmp / "meta" / "info.json", tmp / "meta" / "stats.json"]
             _move_into_place(tmp, out)
         except BaseException:
@@ -740,34 +769,36 @@ def _robot_type(views: list[EpisodeView]) -> str | None:
     return kinds.pop() if len(kinds) == 1 else None
 
 
-def _episode_rows(v: EpisodeView, ep_index: int, offset: int, tasks: list[str], dims: dict[str, int],
-                  with_rewards: bool, has_actions: bool, fps: int, stats: _Stats):
-    """The episode's parquet rows and per-episode stats; with actions, one more row for the final observation."""
+def _episode_rows(v: EpisodeView, cams: list[str], ep_index: int, offset: int, tasks: list[str],
+                  dims: dict[str, int], with_rewards: bool, has_actions: bool, fps: int, stats: _Stats):
+    """The episode's parquet rows (stats added to ``stats``); with actions, one more row for the final observation.
+
+    Returns (table, rows, whether the last row is the observation after the final action).
+    """
     pa, _ = _pa()
+    frames = min(v.num_frames(c) for c in cams)
+    lowdim = {key: np.asarray(getattr(v, attr), np.float32) for key, attr in
+              ((_STATE, "proprio"), (_ENV_STATE, "privileged")) if key in dims}
+    n = min([frames, *(len(a) for a in lowdim.values())])
     acts = v.actions if has_actions else None
-    n = v.num_frames(v.cameras[0]) if acts is None else len(acts) + 1
-    final_obs = acts is not None
-    cols: dict[str, Any] = {}
-    ep_stats: dict[str, dict] = {}
-    for key, attr in ((_STATE, "proprio"), (_ENV_STATE, "privileged")):
-        if key in dims:
-            cols[key] = np.asarray(getattr(v, attr), np.float32)[:n]
-    if acts is not None:
-        cols["action"] = np.concatenate([acts, acts[-1:]]).astype(np.float32)  # the final row holds its action
+    if acts is not None:  # a robomimic file without next_obs has no frame after the last action: drop that one
+        t = min(len(acts), n - 1)
+        acts, n = np.asarray(acts[:t], np.float32), t + 1
+    cols: dict[str, np.ndarray] = {key: a[:n] for key, a in lowdim.items()}
     steps = v.step_success
-    if steps is not None and acts is not None and len(steps) == len(acts):
-        success = np.concatenate([steps, steps[-1:]]).astype(bool)
+    if acts is not None:
+        cols["action"] = np.concatenate([acts, acts[-1:]])  # the final-observation row repeats the last action
+    if acts is not None and steps is not None and len(steps) >= n - 1 and n > 1:
+        success = np.concatenate([steps[:n - 1], steps[n - 2:n - 1]]).astype(bool)
     else:  # no per-step flags: only the last frame is known to show the outcome
         success = np.zeros(n, bool)
         success[-1] = bool(v.success)
     if with_rewards:
         r = v.rewards
-        r = success[:-1].astype(np.float32) if r is None or len(r) != n - 1 else np.asarray(r, np.float32)
+        r = np.asarray(r[:n - 1], np.float32) if r is not None and len(r) >= n - 1 else success[:-1].astype(np.float32)
         cols["next.reward"] = np.concatenate([r, r[-1:]]) if len(r) else np.zeros(n, np.float32)
     cols["next.success"] = success
-    done = np.zeros(n, bool)
-    done[-1] = True
-    cols["next.done"] = done
+    cols["next.done"] = np.arange(n) == n - 1
     cols["timestamp"] = (np.arange(n) / fps).astype(np.float32)
     cols["frame_index"] = np.arange(n, dtype=np.int64)
     cols["episode_index"] = np.full(n, ep_index, np.int64)
@@ -775,12 +806,12 @@ def _episode_rows(v: EpisodeView, ep_index: int, offset: int, tasks: list[str], 
     cols["task_index"] = np.full(n, tasks.index(v.task), np.int64)
     arrays = {}
     for key, arr in cols.items():
-        ep_stats[key] = stats.add(key, arr)
+        stats.add(key, arr)
         if arr.ndim == 2:
             arrays[key] = pa.FixedSizeListArray.from_arrays(pa.array(arr.reshape(-1)), arr.shape[1])
         else:
             arrays[key] = pa.array(arr)
-    return pa.table(arrays), ep_stats, n, final_obs
+    return pa.table(arrays), n, acts is not None
 
 
 def _flush(root: Path, chunk: int, file: int, rows: list, videos: dict[str, _VideoFile]) -> list[Path]:
