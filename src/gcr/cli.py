@@ -69,16 +69,15 @@ def cmd_tasks(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
-    from rich.console import Console
-    from rich.table import Table
+    from gcr.tables import new_table, print_table
 
-    table = Table(title="gcr tasks (build one with gcr.envs.make(name, **options))")
-    for col in ("task", "simulator", "steps", "hz", "actions", "rotation", "embodiments", "description"):
-        table.add_column(col)
+    # rotation is left to --json: the action names say it (droll/dpitch/dyaw); lists get spaces so they can wrap.
+    table = new_table(("task", "simulator", "steps", "Hz", "embodiments", "actions", "description"),
+                      names=("task", "simulator"), title="gcr tasks (build one with gcr.envs.make(name, **options))")
     for r in rows:
-        table.add_row(*(str(r[c]) for c in ("task", "simulator", "steps", "hz", "actions", "rotation",
-                                             "embodiments", "description")))
-    Console().print(table)
+        table.add_row(r["task"], r["simulator"], str(r["steps"]), f"{r['hz']:g}", r["embodiments"].replace(",", ", "),
+                      r["actions"].replace(",", ", "), r["description"])
+    print_table(table)
     return 0
 
 

@@ -38,6 +38,19 @@ def test_info_table_json_markdown(dataset, capsys):
     assert "| Total steps | 19 |" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("columns", ["60", "80"])
+def test_info_table_prints_the_path_whole(columns, tmp_path, episodes, monkeypatch, capsys):
+    """Piped (rich assumes 80 columns) or in a narrow terminal, the file's path is never cut."""
+    path = tmp_path / "a_dataset_name_long_enough_to_overflow_the_terminal_pick_cube_expert_5.hdf5"
+    with DatasetWriter(path, "push") as w:
+        w.add(episodes[0])
+    monkeypatch.setenv("COLUMNS", columns)
+    assert run("info", str(path)) == 0
+    out = capsys.readouterr().out
+    assert str(path) in out and "…" not in out
+    assert "Success rate" in out and "Episodes" in out
+
+
 def test_export_video(dataset, tmp_path, capsys):
     out = tmp_path / "vids"
     assert run("export-video", str(dataset), "--out", str(out), "--episodes", "0,2", "--no-contact-sheet") == 0

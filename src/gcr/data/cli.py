@@ -51,9 +51,9 @@ def cmd_info(args: argparse.Namespace) -> int:
     elif args.markdown:
         print(info_markdown(info))
     else:
-        from rich.console import Console
+        from gcr.tables import print_table
 
-        Console().print(info_table(info))
+        print_table(info_table(info))
     return 0
 
 

@@ -632,12 +632,19 @@ def info_markdown(info: dict[str, Any]) -> str:
 
 
 def info_table(info: dict[str, Any]):  # -> rich.table.Table (rich imported lazily)
-    """rich table of :func:`dataset_info` for the terminal."""
-    from rich.table import Table
+    """rich table of :func:`dataset_info` for the terminal (print it with :func:`gcr.tables.print_table`: the
+    file's path stays whole, on a row of its own)."""
+    from rich.text import Text
 
-    table = Table(title=f"Dataset {Path(info['path']).name}", show_header=False)
-    table.add_column(style="bold")
-    table.add_column()
+    from gcr.tables import new_table
+
+    table = new_table(("key", "value"), names=("key",), title=f"Dataset {Path(info['path']).name}",
+                      show_header=False)
+    table.columns[0].style = "bold"
     for key, value in _info_rows(info):
-        table.add_row(key, value)
+        if key == "File":
+            table.add_row("File", Text(str(info["path"]), no_wrap=True))
+            table.add_row("Size", f"{_human_bytes(info['file_size_bytes'])}, {info['format']}")
+        else:
+            table.add_row(key, value)
     return table
