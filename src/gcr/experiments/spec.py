@@ -280,7 +280,6 @@ class ExperimentSpec:
 def train_config(spec: ExperimentSpec, cell: Cell, data_dir: Path):
     """The TrainConfig of a cell (files resolved under ``data_dir``)."""
     from gcr.experiments.train import TrainConfig
-    from gcr.runtime.cli import _overrides
 
     changes: dict = {"reward": cell.reward, "agent": cell.agent, "seed": cell.seed}
     if cell.demo_data:
@@ -295,7 +294,7 @@ def train_config(spec: ExperimentSpec, cell: Cell, data_dir: Path):
         cfg.update(actor={"max_steps_per_update": cell.lockstep})
     if cell.image_size:
         cfg.update(env={"image_size": cell.image_size})
-    cfg.update(**_overrides(list(cell.sets)))
+    cfg.apply_overrides(cell.sets, flag=f"{spec.path}: grid {cell.grid}: set")
     cfg.update(runtime={"stop_on_failed_role": True})  # unattended: a role that keeps dying is a crash
     return cfg
 

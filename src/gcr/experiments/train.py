@@ -469,6 +469,13 @@ class TrainConfig:
             cfg.learner.phi_max_lag = 3
         return cfg.update(**changes)
 
+    def apply_overrides(self, pairs, flag: str = "--set") -> TrainConfig:
+        """Apply ``section.field=value`` pairs (``--set``, a spec's ``set = [...]``), typed from the dataclasses:
+        see :mod:`gcr.config_overrides`. ``sac.FIELD`` keys are :class:`gcr.agents.SACConfig` fields."""
+        from gcr.config_overrides import apply_overrides
+
+        return apply_overrides(self, pairs, flag, typed_dicts={"sac": _sac_config_class})
+
     def update(self, **changes) -> TrainConfig:
         """Set top-level fields, or update sections with dicts (``budget={"env_steps": 500}``)."""
         for key, value in changes.items():
@@ -487,6 +494,12 @@ class TrainConfig:
             else:
                 setattr(self, key, tuple(value) if isinstance(current, tuple) else value)
         return self
+
+
+def _sac_config_class():
+    from gcr.agents.config import SACConfig
+
+    return SACConfig
 
 
 def _from_dict(cls, d: dict):

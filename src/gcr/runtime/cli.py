@@ -10,41 +10,10 @@ import sys
 import time
 from pathlib import Path
 
+from gcr.config_overrides import parse_options
 from gcr.errors import GcrError
 
 _FMT = argparse.RawDescriptionHelpFormatter
-
-
-def _parse_value(text: str):
-    try:
-        return json.loads(text)
-    except ValueError:
-        return text
-
-
-def _overrides(pairs: list[str]) -> dict:
-    """``section.field=value`` pairs → {"section": {"field": value}}; top-level ``field=value`` too."""
-    out: dict = {}
-    for pair in pairs or []:
-        key, sep, value = pair.partition("=")
-        if not sep or not key:
-            raise GcrError(f"--set {pair!r}: expected KEY=VALUE, e.g. --set sac.num_critics=2")
-        section, dot, field = key.partition(".")
-        if dot:
-            out.setdefault(section, {})[field] = _parse_value(value)
-        else:
-            out[key] = _parse_value(value)
-    return out
-
-
-def _options(pairs: list[str], flag: str = "--goal-option") -> dict:
-    out = {}
-    for pair in pairs or []:
-        key, sep, value = pair.partition("=")
-        if not sep:
-            raise GcrError(f"{flag} {pair!r}: expected KEY=VALUE")
-        out[key] = _parse_value(value)
-    return out
 
 
 def build_config(args: argparse.Namespace):
@@ -88,18 +57,18 @@ def build_config(args: argparse.Namespace):
     if args.goal_classifier:
         goal["classifier"] = args.goal_classifier
     if args.goal_option:
-        goal["options"] = _options(args.goal_option)
+        goal["options"] = parse_options(args.goal_option, "--goal-option")
     if args.intervene:
         device = args.intervene
         if device.startswith("scripted:"):  # the roles may run elsewhere: name the file absolutely
             device = "scripted:" + os.path.abspath(device.removeprefix("scripted:"))
         hil["device"] = device
     if args.intervene_option:
-        hil["options"] = _options(args.intervene_option, "--intervene-option")
+        hil["options"] = parse_options(args.intervene_option, "--intervene-option")
     sections = {"env": env, "budget": budget, "reward_model": reward, "learner": learner, "runtime": runtime,
                 "actor": actor, "goal": goal, "interventions": hil}
     cfg.update(**{k: v for k, v in sections.items() if v})
-    cfg.update(**_overrides(args.set))
+    cfg.apply_overrides(args.set)
     return cfg
 
 
@@ -123,7 +92,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             from gcr.experiments.train import TrainConfig
 
             cfg = TrainConfig.load(run_dir)
-            cfg.update(**_overrides(args.set))
+            cfg.apply_overrides(args.set)
             cfg.validate()
             cfg.save(run_dir / "config.json")
         print(f"gcr train: resuming {run_dir}", file=sys.stderr, flush=True)
@@ -288,7 +257,8 @@ def add_runtime_commands(sub) -> None:
                         "scripted:FILE.json or module:function; see the interventions section of --print-config")
     p.add_argument("--intervene-option", action="append", metavar="KEY=VALUE", help="option for the --intervene device")
     p.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE",
-                   help="any config field, e.g. sac.num_critics=10, learner.phi_max_lag=2 (JSON values); see "
+                   help="any config field, e.g. sac.num_critics=10, learner.phi_max_lag=2, env.realtime=yes, "
+                        "runtime.threads.learner=2 (typed from the config; lists comma-separated); see "
                         "--print-config")
     p.add_argument("--remote-actor", action="store_true", help="do not start the actor here: wait for `gcr serve actor`")
     p.add_argument("--no-auto-restart", action="store_true",
