@@ -1,9 +1,18 @@
 """TrainConfig: presets, validation, JSON round trip, derived settings per reward and agent."""
 
+import dataclasses
+
 import pytest
 
 from gcr.errors import GcrError
-from gcr.experiments.train import REWARDS, ROLES, TrainConfig
+from gcr.experiments.train import (
+    BASELINE_REWARDS,
+    REWARD_SETTINGS,
+    REWARDS,
+    ROLES,
+    RewardSettings,
+    TrainConfig,
+)
 
 
 def test_paper_and_cpu_presets():
@@ -26,6 +35,18 @@ def test_reward_choices(reward, contrastive, variant, online, negatives):
     assert cfg.sac_config().shaping.variant == variant and cfg.sac_config().reward == "shaped"
     assert cfg.trains_reward_online is online and cfg.sends_negatives is negatives
     assert cfg.roles == ROLES and "front" in cfg.env_cameras()
+
+
+def test_reward_settings_by_name():
+    """Every learned reward has settings; the baselines train online on all frames, without negatives."""
+    assert set(REWARD_SETTINGS) == set(REWARDS) - {"sparse"}
+    assert TrainConfig(reward="sparse").reward_settings == RewardSettings("none", "delta", False, False)
+    for name in BASELINE_REWARDS:
+        s = TrainConfig(reward=name).reward_settings
+        assert s.online and not s.negatives and s.shaping in ("absolute", "airl")
+    assert TrainConfig(reward="airl").label_dim == 2 and TrainConfig(reward="gail").label_dim == 1
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        REWARD_SETTINGS["gcr"].online = False
 
 
 def test_sparse_runs_three_roles_and_drq_sees_pixels():

@@ -36,19 +36,33 @@ REWARDS = ("sparse", "vip-frozen", "vip-online", "gcr", "gcr-abs", "gcr-ic", *BA
 AGENTS = ("sac", "drq", "rlpd")
 ROLES = ("goal_classifier", "reward_learner", "reward_predictor", "learner", "actor")
 
-#: reward choice → (contrastive term, shaping variant, trained online?, negatives used?). The
-#: baselines (gcr.reward.baselines) label frames with their own reward and are composed in the
-#: absolute form, R' = 10·R + c·r(s′) (AIRL: c·f(s, s′)); they learn from all agent frames.
-REWARD_SETTINGS: dict[str, tuple[str, str, bool, bool]] = {
-    "vip-frozen": ("none", "delta", False, False),
-    "vip-online": ("none", "delta", True, False),
-    "gcr": ("sc", "delta", True, True),
-    "gcr-abs": ("sc", "absolute", True, True),
-    "gcr-ic": ("ic", "delta", True, True),
-    "r2r": ("none", "absolute", True, False),
-    "gail": ("none", "absolute", True, False),
-    "vice": ("none", "absolute", True, False),
-    "airl": ("none", "airl", True, False),
+@dataclass(frozen=True)
+class RewardSettings:
+    """What a reward choice trains. The baselines (gcr.reward.baselines) label frames with their own
+    reward and are composed in the absolute form, R' = 10·R + c·r(s′) (AIRL: c·f(s, s′)); they learn
+    from all agent frames."""
+
+    #: The contrastive term of the GCR loss: ``none``, ``sc`` or ``ic`` (gcr.reward.losses).
+    contrastive: str = "none"
+    #: The shaping variant R' is composed with (gcr.reward.shaping): ``delta``, ``absolute``, ``airl``.
+    shaping: str = "delta"
+    #: The reward model keeps training on the agent's frames during the run.
+    online: bool = False
+    #: The actor sends failed episodes' frames as negatives.
+    negatives: bool = False
+
+
+#: reward choice → what it trains (``sparse`` uses no reward model: the defaults).
+REWARD_SETTINGS: dict[str, RewardSettings] = {
+    "vip-frozen": RewardSettings("none", "delta", online=False, negatives=False),
+    "vip-online": RewardSettings("none", "delta", online=True, negatives=False),
+    "gcr": RewardSettings("sc", "delta", online=True, negatives=True),
+    "gcr-abs": RewardSettings("sc", "absolute", online=True, negatives=True),
+    "gcr-ic": RewardSettings("ic", "delta", online=True, negatives=True),
+    "r2r": RewardSettings("none", "absolute", online=True, negatives=False),
+    "gail": RewardSettings("none", "absolute", online=True, negatives=False),
+    "vice": RewardSettings("none", "absolute", online=True, negatives=False),
+    "airl": RewardSettings("none", "airl", online=True, negatives=False),
 }
 #: agent choice → SACConfig preset
 AGENT_PRESETS = {"sac": "state", "drq": "drq", "rlpd": "rlpd"}
@@ -258,16 +272,16 @@ class TrainConfig:
         return self.reward != "sparse"
 
     @property
-    def reward_settings(self) -> tuple[str, str, bool, bool]:
-        return REWARD_SETTINGS.get(self.reward, ("none", "delta", False, False))
+    def reward_settings(self) -> RewardSettings:
+        return REWARD_SETTINGS.get(self.reward, RewardSettings())
 
     @property
     def trains_reward_online(self) -> bool:
-        return self.uses_reward_model and self.reward_settings[2]
+        return self.uses_reward_model and self.reward_settings.online
 
     @property
     def sends_negatives(self) -> bool:
-        return self.uses_reward_model and self.reward_settings[3]
+        return self.uses_reward_model and self.reward_settings.negatives
 
     @property
     def sends_videos(self) -> bool:
@@ -285,7 +299,7 @@ class TrainConfig:
     @property
     def label_dim(self) -> int:
         """Reward-label channels per frame: 2 for AIRL's (g, h), else 1 (Φ or a baseline's r)."""
-        return 2 if self.reward_settings[1] == "airl" else 1
+        return 2 if self.reward_settings.shaping == "airl" else 1
 
     @property
     def roles(self) -> tuple[str, ...]:
@@ -305,7 +319,7 @@ class TrainConfig:
         from gcr.agents import SACConfig
         from gcr.reward.shaping import ShapingConfig
 
-        shaping = ShapingConfig(variant=self.reward_settings[1],
+        shaping = ShapingConfig(variant=self.reward_settings.shaping,
                                 intrinsic_scale=self.reward_model.irl_reward_scale if self.is_baseline else 10.0,
                                 gamma=self.discount)
         changes = {"reward": "shaped" if self.uses_reward_model else "sparse", "shaping": shaping, **self.sac}
@@ -353,7 +367,7 @@ class TrainConfig:
         return RewardTrainConfig(
             model=RewardModelConfig(encoder=r.encoder, embed_dim=r.embed_dim, image_size=self.env.image_size,
                                     camera=self.env.reward_camera),
-            loss=GCRLossConfig(omega1=r.omega1, omega2=r.omega2, contrastive=self.reward_settings[0]),
+            loss=GCRLossConfig(omega1=r.omega1, omega2=r.omega2, contrastive=self.reward_settings.contrastive),
             steps=r.pretrain_steps, batch_size=r.batch_size, lr=r.lr, weight_decay=r.weight_decay,
             checkpoint_every=max(1, r.publish_every), target_embodiment=r.target_embodiment, alpha=r.alpha,
             augment_shift=r.augment_shift, seed=self.seed, threads=int(self.runtime.threads.get("reward_learner", 1)),

@@ -121,7 +121,7 @@ class RewardLearner(RoleBase):
             for v in self.videos:  # failed episodes in the video files: the first negatives / agent frames
                 if v.success:
                     continue
-                if cfg.sends_negatives or cfg.reward_settings[0] != "none":
+                if cfg.sends_negatives or cfg.reward_settings.contrastive != "none":
                     self.negatives.add_episode(v.frames, False)
                 if self.agent_frames is not None:
                     self.agent_frames.add_episode(v.frames)
