@@ -107,11 +107,23 @@ class _Outer:
     name: str = "a"
     inner: _Inner = dataclasses.field(default_factory=_Inner)
     pair: tuple[int, str] = (1, "x")
+    maybe: _Inner | None = None
     unresolved: Undefined = None  # noqa: F821 - an annotation that does not resolve leaves only its field untyped
 
 
 def test_any_dataclass():
     o = apply_overrides(_Outer(), ["inner.rate=2.5", "pair=3,y", "name=b", "unresolved=[1]"])
     assert o == _Outer(name="b", inner=_Inner(rate=2.5), pair=(3, "y"), unresolved=[1])
+    assert apply_overrides(_Outer(), ["maybe.rate=3"]).maybe == _Inner(rate=3)
+    assert apply_overrides(_Outer(maybe=_Inner()), ["maybe=none"]).maybe is None
     with pytest.raises(GcrError, match="pair takes"):
         apply_overrides(_Outer(), ["pair=1,2,3"])
+
+
+@dataclasses.dataclass
+class _Loose:
+    extra: dict | None = None
+
+
+def test_an_unset_optional_dict_takes_keys():
+    assert apply_overrides(_Loose(), ["extra.a=1", "extra.b=x"]).extra == {"a": 1, "b": "x"}

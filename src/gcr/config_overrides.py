@@ -101,14 +101,16 @@ class _Assign:
         current = getattr(node, name) if is_object else node.get(name)
         sub = self.typed_dicts.get(path)
         sub_schema = sub() if sub else _dataclass_in(tp)
-        if dataclasses.is_dataclass(current) and not isinstance(current, type):
+        if not rest and type(None) in typing.get_args(tp) and text.strip().lower() in _NONE:
+            value = None  # an optional field (a section-like one too) switched off
+        elif dataclasses.is_dataclass(current) and not isinstance(current, type):
             if rest:
                 self.set(current, type(current), rest, text, path + ".")
             else:  # a whole section from a JSON object, field by field (typed, checked)
                 for k, v in self.json_object(text, path).items():
                     self.set(current, type(current), [k], _as_text(v), path + ".")
             return
-        if rest or sub_schema is not None:
+        elif rest or sub_schema is not None:
             if rest and not (sub_schema is not None or _is_dict(tp) or isinstance(current, dict)):
                 raise self.fail(f"{path} is {_type_name(tp)}, not a section: it has no {rest[0]!r}; use "
                                 f"{self.flag} {path}=VALUE")
@@ -123,6 +125,12 @@ class _Assign:
                 for k, v in self.json_object(text, path).items():
                     self.set(merged, sub_schema, [k], _as_text(v), path + ".")
             value = merged
+            # an optional dataclass field that was None: built from the keys set
+            if is_object and sub is None and sub_schema is not None and not isinstance(current, dict):
+                try:
+                    value = sub_schema(**merged)
+                except TypeError as e:
+                    raise self.fail(f"{path}: {e}") from None
         else:
             value = self.convert(text, tp, path)
         if is_object:
@@ -154,9 +162,13 @@ class _Assign:
     def convert(self, text: str, tp: Any, path: str) -> Any:
         try:
             return _convert(text, tp)
-        except (ValueError, TypeError) as e:
-            detail = f" ({e})" if str(e) else ""
+        except (ValueError, TypeError) as e:  # only our own reasons are worth showing, not int()'s or json's
+            detail = f" ({e})" if isinstance(e, _Bad) and str(e) else ""
             raise self.fail(f"{path} takes {_type_name(tp)}, got {text!r}{detail}") from None
+
+
+class _Bad(ValueError):
+    """A value that is not of the field's type, with a reason worth showing."""
 
 
 def _convert(text: str, tp: Any) -> Any:
@@ -183,13 +195,13 @@ def _convert(text: str, tp: Any) -> Any:
         for a in args:
             if str(a) == s:
                 return a
-        raise ValueError(f"one of {', '.join(map(str, args))}")
+        raise _Bad(f"one of {', '.join(map(str, args))}")
     if tp is bool:
         if s.lower() in _TRUE:
             return True
         if s.lower() in _FALSE:
             return False
-        raise ValueError("true/false, yes/no, on/off or 1/0")
+        raise ValueError("")  # the type's name lists the spellings
     if tp is int:
         return int(s)
     if tp is float:
@@ -198,7 +210,7 @@ def _convert(text: str, tp: Any) -> Any:
         except ValueError:
             value = float(s)
         if not math.isfinite(value):
-            raise ValueError("a finite number: config.json is JSON")
+            raise _Bad("a finite number: config.json is JSON")
         return value
     if tp is str:
         if len(s) >= 2 and s[0] == s[-1] == '"':
@@ -210,7 +222,7 @@ def _convert(text: str, tp: Any) -> Any:
         items = _items(s)
         if origin is tuple and args and not (len(args) == 2 and args[1] is Ellipsis):
             if len(items) != len(args):
-                raise ValueError(f"{len(args)} values, comma-separated")
+                raise _Bad(f"{len(args)} values, comma-separated")
             return tuple(_convert(_as_text(x), a) for x, a in zip(items, args))
         elem = args[0] if args else Any
         values = [_convert(_as_text(x), elem) for x in items]
@@ -218,7 +230,7 @@ def _convert(text: str, tp: Any) -> Any:
     if _is_dict(tp):
         value = json.loads(s)
         if not isinstance(value, dict):
-            raise ValueError('a JSON object, e.g. {"key": 1}')
+            raise _Bad('a JSON object, e.g. {"key": 1}')
         return value
     return json_or_text(text)
 
@@ -227,7 +239,7 @@ def _items(s: str) -> list:
     if s.startswith("["):
         value = json.loads(s)
         if not isinstance(value, list):
-            raise ValueError("a JSON list or comma-separated values")
+            raise _Bad("a JSON list or comma-separated values")
         return value
     if s in ("", "()"):
         return []
@@ -239,6 +251,9 @@ def _as_text(value: Any) -> str:
 
 
 def _is_dict(tp: Any) -> bool:
+    """``dict``, ``dict[K, V]``, also inside ``X | None``."""
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        return any(_is_dict(a) for a in typing.get_args(tp))
     return tp is dict or typing.get_origin(tp) is dict
 
 
