@@ -1,5 +1,6 @@
 """`gcr experiment`: specs expand into cells, cells run as `gcr train` runs and resume, the report."""
 
+import argparse
 import csv
 import json
 import os
@@ -409,3 +410,26 @@ def test_settings_added_later_enter_a_cells_hash_only_when_on(tmp_path, demos, k
     cell.sets = cell.sets + (f"{key}={value}",)
     on = settings(spec, cell, tmp_path)
     assert on[section][name] == value and settings_hash(on) != settings_hash(s)
+
+
+def test_the_shipped_results_keep_their_settings_hash(tmp_path, monkeypatch, capsys):
+    """The committed paper_cpu results are finished cells to the runner: a change to how a config is
+    built or overridden that moved a hash would turn them into conflicts (and the plan prints names whole)."""
+    from gcr.experiments.cli import cmd_plan
+    from gcr.experiments.runner import Experiment
+
+    root = Path(__file__).resolve().parents[2]
+    results = root / "benchmarks" / "results" / "paper_cpu"
+    recorded = {json.loads(p.read_text())["name"]: json.loads(p.read_text())["hash"]
+                for p in results.glob("*/*/cell.json")}
+    if not recorded:
+        pytest.skip("no committed paper_cpu results")
+    spec = ExperimentSpec.load(root / "experiments" / "paper_cpu.toml")
+    plans = {p.cell.name: p for p in Experiment(spec, tmp_path, results).plan()}
+    assert {name: plans[name].hash for name in recorded} == recorded
+    assert not [p.cell.name for p in plans.values() if p.action == "conflict"]
+    monkeypatch.setenv("COLUMNS", "60")
+    cmd_plan(argparse.Namespace(spec=str(root / "experiments" / "paper_cpu.toml"), dir=str(tmp_path),
+                                results=str(results), grid=None, jobs=1))
+    out = capsys.readouterr().out
+    assert all(name in out for name, p in plans.items() if p.action != "skip") and "…" not in out
