@@ -112,9 +112,7 @@ def main(argv=None) -> int:
                              reward_model={"pretrain_steps": 50}, learner={"num_demos": 5},
                              runtime={"log_every_s": 5.0})
     cfg.env.image_size = size
-    from gcr.runtime.cli import _overrides
-
-    cfg.update(**_overrides(args.set))
+    cfg.apply_overrides(args.set)
     create_run(run_dir, cfg)
     print(f"full run ({args.minutes:g} min, five processes) in {run_dir} ...", flush=True)
     TrainingRun(run_dir, progress=False).run()
