@@ -224,6 +224,16 @@ class RuntimeSection:
     #: Stop the run (exit code 1) once a role has died more than ``auto_restart`` times, instead of
     #: waiting for you to fix and rejoin it: unattended runs (``gcr experiment``) count it a crash.
     stop_on_failed_role: bool = False
+    #: Weights & Biases (``pip install 'gcr[wandb]'``): the metrics.csv scalars at env steps, the config
+    #: and the kept failed episodes as videos (gcr.runtime.loggers). Resumes continue the same W&B run.
+    wandb: bool = False
+    wandb_project: str = "gcr"
+    #: None: the run folder's name.
+    wandb_name: str | None = None
+    #: online, offline or disabled; None: online when WANDB_API_KEY is set, else offline (no network).
+    wandb_mode: str | None = None
+    #: Where W&B writes its files; None: the run folder (``RUN/wandb/``).
+    wandb_dir: str | None = None
 
 
 @dataclass
@@ -390,6 +400,9 @@ class TrainConfig:
         if self.reward_model.freeze_encoder and not self.reward_model.pretrained:
             problems.append("reward_model.freeze_encoder needs reward_model.pretrained (a VIP/LIV/R3M file): a frozen "
                             "random encoder gives the discriminator random features")
+        if self.runtime.wandb_mode not in (None, "online", "offline", "disabled"):
+            problems.append(f"runtime.wandb_mode {self.runtime.wandb_mode!r} is not one of online, offline, disabled "
+                            "(or null: online when WANDB_API_KEY is set, else offline)")
         device = self.interventions.device
         if device is not None and (not isinstance(device, str) or not device.strip()):
             problems.append(f"interventions.device {device!r} is not a device name; give a driver name (keyboard, "

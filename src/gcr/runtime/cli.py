@@ -85,6 +85,13 @@ def build_config(args: argparse.Namespace):
         runtime["remote_actor"] = True
     if args.no_auto_restart:
         runtime["auto_restart"] = 0
+    if args.wandb:
+        runtime["wandb"] = True
+    for name in ("wandb_project", "wandb_name", "wandb_mode"):
+        if getattr(args, name) is not None:
+            runtime[name] = getattr(args, name)
+    if args.wandb_dir is not None:
+        runtime["wandb_dir"] = str(args.wandb_dir.resolve())
     if args.goal_classifier:
         goal["classifier"] = args.goal_classifier
     if args.goal_option:
@@ -219,6 +226,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
     s = evaluate(args.run, episodes=args.episodes, videos=args.videos, out=args.out, seed=args.seed,
                  stochastic=args.stochastic, progress=not args.quiet)
     out = Path(args.out) if args.out else Path(args.run) / "eval"
+    from gcr.runtime.loggers import log_eval_to_wandb
+
+    log_eval_to_wandb(args.run, s, out)  # a run trained with --wandb gets its eval videos as media
     print(f"success rate {100 * s['success_rate']:.0f}% over {s['episodes']} episodes (checkpoint at "
           f"{s['env_steps']} env steps); {out / 'eval.md'}, videos in {out}")
     return 0
@@ -294,6 +304,15 @@ def add_runtime_commands(sub) -> None:
     p.add_argument("--no-auto-restart", action="store_true",
                    help="report a dead role but do not restart it (restart it with `gcr serve ROLE --rejoin`)")
     p.add_argument("--overwrite", action="store_true", help="reuse a --run folder that holds a config")
+    g = p.add_argument_group("Weights & Biases (pip install 'gcr[wandb]')")
+    g.add_argument("--wandb", action="store_true",
+                   help="also log the metrics.csv scalars, the config and the kept failed episodes' videos to W&B "
+                        "(runtime.wandb); --resume continues the same W&B run")
+    g.add_argument("--wandb-project", help="W&B project (default gcr)")
+    g.add_argument("--wandb-name", help="W&B run name (default: the run folder's name)")
+    g.add_argument("--wandb-mode", choices=("online", "offline", "disabled"),
+                   help="default: online when WANDB_API_KEY is set, else offline (upload later with `wandb sync`)")
+    g.add_argument("--wandb-dir", type=Path, help="where W&B writes its files (default: the run folder)")
     p.add_argument("--print-config", action="store_true", help="print the resolved config as JSON and exit")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     _add_address_options(p)

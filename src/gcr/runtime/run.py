@@ -2,8 +2,9 @@
 
 :class:`TrainingRun` creates (or resumes) a run folder, starts the roles of the run as
 supervised subprocesses (one torch thread each, background roles niced), listens to their
-heartbeats, and every ``runtime.log_every_s`` writes a metrics row (``metrics.csv`` and
-TensorBoard events under ``events/``) and a progress line. A role that exits unexpectedly
+heartbeats, and every ``runtime.log_every_s`` writes a metrics row (``metrics.csv``, TensorBoard
+events under ``events/`` and, with ``runtime.wandb``, Weights & Biases: gcr.runtime.loggers) and a
+progress line. A role that exits unexpectedly
 or stops beating is reported with its log file; it is restarted (``runtime.auto_restart``
 times) and picks up its state from the run folder, or you restart it yourself with ``gcr
 serve ROLE --run RUN --rejoin`` (also on another host). The run ends when the budget is spent
@@ -18,6 +19,7 @@ Run folder::
     metrics.csv         one row per log interval (see METRICS)
     episodes.csv        one row per episode, written by the learner (exactly once per episode)
     events/             TensorBoard scalars (tensorboard --logdir RUN/events)
+    wandb.json, wandb/  with runtime.wandb: the W&B run id (resumes continue it) and W&B's own files
     logs/<role>.log     each role's output
     learner/            checkpoint (agent, replay buffer, Φ labels, counters) + write-ahead log
     reward_learner/     reward checkpoint, optimizer, negative buffer + write-ahead log
@@ -39,9 +41,9 @@ from pathlib import Path
 from gcr.errors import GcrError
 from gcr.experiments.train import TrainConfig
 from gcr.runtime.heartbeat import HeartbeatMonitor, PeerEvent
+from gcr.runtime.loggers import TensorBoardSink, WandbSink, import_wandb
 from gcr.runtime.roles.common import ROLE_TARGETS, addresses_for, read_json, write_json
 from gcr.runtime.supervisor import RoleExit, RoleSpec, Supervisor
-from gcr.runtime.tblog import EventWriter
 from gcr.runtime.transport import Transport
 
 log = logging.getLogger(__name__)
@@ -125,6 +127,10 @@ def create_run(run_dir: str | os.PathLike, cfg: TrainConfig, *, overwrite: bool 
         cfg.reward_model.init = str(Path(cfg.reward_model.init).resolve())
     if cfg.runtime.keys_dir:
         cfg.runtime.keys_dir = str(Path(cfg.runtime.keys_dir).resolve())
+    if cfg.runtime.wandb:  # fail before the run folder exists, not when its roles are about to start
+        import_wandb()
+        if cfg.runtime.wandb_dir:
+            cfg.runtime.wandb_dir = str(Path(cfg.runtime.wandb_dir).resolve())
     if cfg.runtime.base_port is None:
         cfg.runtime.base_port = pick_base_port(cfg.runtime.bind_host or cfg.runtime.host)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -157,7 +163,8 @@ class TrainingRun:
         self.addresses = addresses_for(self.cfg)
         self.monitor: HeartbeatMonitor | None = None
         self.supervisor: Supervisor | None = None
-        self.writer: EventWriter | None = None
+        #: Metric sinks besides metrics.csv (TensorBoard, W&B), open between start() and stop().
+        self.loggers: list[TensorBoardSink | WandbSink] = []
         self.transport: Transport | None = None
         self.events: list[str] = []
         self.exits: list[RoleExit] = []
@@ -189,6 +196,7 @@ class TrainingRun:
 
     def start(self) -> None:
         self._wait_for_old_roles()
+        self.open_loggers()
         rt = self.cfg.runtime
         host = rt.bind_host or rt.host
         if not all(_port_free(host, self.cfg.runtime.base_port + i) for i in range(8)):
@@ -209,7 +217,6 @@ class TrainingRun:
                                   {"run_dir": str(self.run_dir), "addresses": self.addresses.to_dict(), "rejoin": True},
                                   threads=int(rt.threads.get(role, 1))))
         self.supervisor = Supervisor(specs, log_dir=self.run_dir / "logs", grace_s=20.0, on_exit=self._on_exit)
-        self.writer = EventWriter(self.run_dir / "events")
         self.state["segments"] = int(self.state.get("segments", 0)) + 1
         self.state["status"] = "running"
         self.started_at = time.monotonic()
@@ -307,10 +314,29 @@ class TrainingRun:
             if new:
                 w.writeheader()
             w.writerow({k: ("" if v is None else (round(v, 6) if isinstance(v, float) else v)) for k, v in row.items()})
-        if self.writer is not None:
-            self.writer.add_scalars(int(row.get("env_steps") or 0),
-                                    {f"{_group(k)}/{k}": v for k, v in row.items() if v is not None and k != "time_s"})
+        if self.loggers:
+            scalars = {f"{_group(k)}/{k}": v for k, v in row.items() if v is not None and k != "time_s"}
+            for sink in self.loggers:
+                sink.log_scalars(int(row.get("env_steps") or 0), scalars)
         return row
+
+    def open_loggers(self) -> None:
+        """TensorBoard always; W&B when ``runtime.wandb`` (before the roles start: a missing package stops here)."""
+        self.loggers = [TensorBoardSink(self.run_dir / "events")]
+        if self.cfg.runtime.wandb:
+            sink = WandbSink(self.run_dir, self.cfg)
+            self.loggers.append(sink)
+            if self.progress:
+                self._say(f"gcr train: {sink.describe()}")
+
+    def close_loggers(self) -> None:
+        """Close every sink (W&B first logs the kept failed episodes as videos); one failing spares the rest."""
+        for sink in self.loggers:
+            try:
+                sink.close()
+            except Exception as e:  # noqa: BLE001 - the run's own files are complete already
+                log.warning("closing %s failed: %s", type(sink).__name__, e)
+        self.loggers = []
 
     def progress_line(self, row: dict) -> str:
         b = self.cfg.budget
@@ -414,12 +440,12 @@ class TrainingRun:
         self.state["stop_reason"] = self.stop_reason
         self.state["pids"] = {}
         self._save_state()
-        for c in (self.monitor, self.writer):
-            if c is not None:
-                c.close()
+        if self.monitor is not None:
+            self.monitor.close()
+        self.close_loggers()
         if self.transport is not None:
             self.transport.close(timeout=2.0)
-        self.monitor = self.writer = self.transport = None
+        self.monitor = self.transport = None
         if self.progress:
             self._say(f"\ngcr train: {self.stop_reason}; {self.env_steps_from_files():,} env steps stored")
         try:
