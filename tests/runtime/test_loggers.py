@@ -331,3 +331,19 @@ def test_real_wandb_offline_run_holds_the_scalars_and_resumes_the_same_id(tmp_pa
     assert run.run_id == run_id and run.display_name == "run"
     config = {u.key: json.loads(u.value_json) for u in run.config.update}
     assert config["task"] == "pick_cube" and config["runtime"]["wandb"] is True
+
+
+def test_a_wandb_run_that_cannot_start_is_a_clear_error_and_eval_only_warns(tmp_path, fake_wandb, caplog):
+    from gcr.runtime.run import TrainingRun, create_run
+
+    def init(**kwargs):
+        raise TimeoutError("no answer from api.wandb.ai")
+
+    fake_wandb.init = init
+    run_dir = create_run(tmp_path / "run", _sparse_cfg(wandb=True, wandb_mode="online"))
+    run = TrainingRun(run_dir, progress=False)
+    with pytest.raises(GcrError, match="--wandb-mode offline"):
+        run.open_loggers()
+    assert run.loggers == []  # the TensorBoard writer it had opened is closed again
+    assert not log_eval_to_wandb(run_dir, {"env_steps": 1}, run_dir / "eval")
+    assert "not sent to W&B" in caplog.text

@@ -230,7 +230,7 @@ class RuntimeSection:
     wandb_project: str = "gcr"
     #: None: the run folder's name.
     wandb_name: str | None = None
-    #: online, offline or disabled; None: online when WANDB_API_KEY is set, else offline (no network).
+    #: online, offline or disabled; None: $WANDB_MODE, else online when WANDB_API_KEY is set, else offline.
     wandb_mode: str | None = None
     #: Where W&B writes its files; None: the run folder (``RUN/wandb/``).
     wandb_dir: str | None = None

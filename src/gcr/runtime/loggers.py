@@ -127,9 +127,13 @@ class WandbSink:
         wdir = Path(rt.wandb_dir) if rt.wandb_dir else self.run_dir
         wdir.mkdir(parents=True, exist_ok=True)
         # console="off": the orchestrator's progress line and the roles' logs stay as they are.
-        self.run = self._wandb.init(project=rt.wandb_project, name=rt.wandb_name or self.run_dir.name, id=run_id,
-                                    resume="allow", mode=self.mode, dir=str(wdir), job_type=job_type,
-                                    config=cfg.to_dict() if new else None, settings={"console": "off"})
+        try:
+            self.run = self._wandb.init(project=rt.wandb_project, name=rt.wandb_name or self.run_dir.name, id=run_id,
+                                        resume="allow", mode=self.mode, dir=str(wdir), job_type=job_type,
+                                        config=cfg.to_dict() if new else None, settings={"console": "off"})
+        except Exception as e:  # noqa: BLE001 - wandb raises many kinds (network, auth, settings)
+            raise GcrError(f"W&B could not start run {run_id} in {self.mode} mode ({type(e).__name__}: {e}); check "
+                           "WANDB_API_KEY and the network, or use --wandb-mode offline (runtime.wandb_mode)") from None
         self.run.define_metric(STEP_TAG)
         self.run.define_metric("*", step_metric=STEP_TAG)
         self.state.update(id=run_id, project=rt.wandb_project, mode=self.mode)
@@ -222,7 +226,11 @@ def log_eval_to_wandb(run_dir: str | os.PathLike, summary: Mapping[str, Any], ou
     cfg = TrainConfig.load(run_dir)
     if not cfg.runtime.wandb:
         return False
-    sink = WandbSink(run_dir, cfg, job_type="eval")
+    try:
+        sink = WandbSink(run_dir, cfg, job_type="eval")
+    except GcrError as e:  # the evaluation itself is written already; W&B is the extra
+        log.warning("eval results not sent to W&B: %s", e)
+        return False
     try:
         step = int(summary.get("env_steps") or 0)
         sink.log_scalars(step, {"eval/success_rate": summary.get("success_rate"),

@@ -324,7 +324,11 @@ class TrainingRun:
         """TensorBoard always; W&B when ``runtime.wandb`` (before the roles start: a missing package stops here)."""
         self.loggers = [TensorBoardSink(self.run_dir / "events")]
         if self.cfg.runtime.wandb:
-            sink = WandbSink(self.run_dir, self.cfg)
+            try:
+                sink = WandbSink(self.run_dir, self.cfg)
+            except GcrError:
+                self.close_loggers()
+                raise
             self.loggers.append(sink)
             if self.progress:
                 self._say(f"gcr train: {sink.describe()}")
