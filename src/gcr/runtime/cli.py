@@ -308,11 +308,11 @@ def add_runtime_commands(sub) -> None:
     g.add_argument("--wandb", action="store_true",
                    help="also log the metrics.csv scalars, the config and the kept failed episodes' videos to W&B "
                         "(runtime.wandb); --resume continues the same W&B run")
-    g.add_argument("--wandb-project", help="W&B project (default gcr)")
-    g.add_argument("--wandb-name", help="W&B run name (default: the run folder's name)")
+    g.add_argument("--wandb-project", metavar="PROJECT", help="W&B project (default gcr)")
+    g.add_argument("--wandb-name", metavar="NAME", help="W&B run name (default: the run folder's name)")
     g.add_argument("--wandb-mode", choices=("online", "offline", "disabled"),
                    help="default: online when WANDB_API_KEY is set, else offline (upload later with `wandb sync`)")
-    g.add_argument("--wandb-dir", type=Path, help="where W&B writes its files (default: the run folder)")
+    g.add_argument("--wandb-dir", type=Path, metavar="DIR", help="where W&B writes its files (default: the run folder)")
     p.add_argument("--print-config", action="store_true", help="print the resolved config as JSON and exit")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     _add_address_options(p)

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from gcr.errors import GcrError
+from gcr.runtime.roles.common import read_json, write_json
 
 __all__ = ["STEP_TAG", "WANDB_MODES", "TensorBoardSink", "WandbSink", "finite_scalars", "import_wandb",
            "log_eval_to_wandb", "wandb_mode"]
@@ -113,8 +114,6 @@ class WandbSink:
     """
 
     def __init__(self, run_dir: str | os.PathLike, cfg, *, job_type: str = "train"):
-        from gcr.runtime.roles.common import read_json, write_json
-
         self._wandb = import_wandb()
         self.run_dir = Path(run_dir)
         self.cfg = cfg
@@ -139,7 +138,6 @@ class WandbSink:
         self.state.update(id=run_id, project=rt.wandb_project, mode=self.mode)
         self.state.setdefault("logged_episodes", [])
         write_json(self.state_path, self.state)
-        self._write_state = write_json
         self._failed = False
         self._tmp = tempfile.TemporaryDirectory(prefix="gcr-wandb-")
 
@@ -194,7 +192,7 @@ class WandbSink:
             self.log_video("media/failed_episode", mp4, steps, f"failed episode {episode} (actor step {steps})")
             self.state["logged_episodes"].append(name)
             n += 1
-        self._write_state(self.state_path, self.state)
+        write_json(self.state_path, self.state)
         return n
 
     def close(self, *, videos: bool = True) -> None:
