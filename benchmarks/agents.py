@@ -26,7 +26,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np
 import torch
 
-from gcr.agents import LoopCritic, ObsSpec, ReplayBuffer, SACAgent, SACConfig
+from gcr.agents import ObsSpec, ReplayBuffer, SACAgent, SACConfig
+from gcr.agents.networks import LoopCritic
 from machine import LoadGuard, add_force_arg
 
 OUT = Path(__file__).parent / "results"

@@ -102,17 +102,19 @@ def test_inspect_writes_plots_and_summary(tmp_path, toy_videos):
     assert 0.0 <= result["auc_success_vs_failed"] <= 1.0
 
 
-def test_random_shift_keeps_shape_and_moves_content():
-    from gcr.reward.train import random_shift
-
+def test_augment_is_drqs_random_shift_with_the_offsets_earlier_runs_drew(tmp_path, toy_videos):
+    good, bad = toy_videos
+    trainer = RewardTrainer(_cfg(1, augment_shift=4), good, _negatives(bad), tmp_path / "a")
     frames = np.zeros((64, 16, 16, 3), np.uint8)
     frames[:, 6:10, 6:10] = 255
-    out = random_shift(frames, 4, np.random.default_rng(0))
-    assert out.shape == frames.shape and out.dtype == np.uint8
-    centres = {tuple(np.argwhere(o[..., 0] == 255).mean(0).round().astype(int)) for o in out}
-    assert len(centres) > 10  # shifted by different offsets
-    assert all(abs(c[0] - 7.5) <= 4.5 and abs(c[1] - 7.5) <= 4.5 for c in centres)
-    assert (out[..., 0] == 255).sum(axis=(1, 2)).min() == 16  # nothing cut off at pad 4 here
+    frames[:, 0, :, 1] = np.arange(16)  # a ramp along the top row: edge replication shows in it
+    out = trainer.augment(frames)
+    # By hand, as the trainer's numpy version did before: pad by the edge pixels, crop at offsets (rows, cols).
+    oy, ox = np.random.default_rng(_cfg(1).seed + 2).integers(0, 9, size=(2, 64))
+    padded = np.pad(frames, ((0, 0), (4, 4), (4, 4), (0, 0)), mode="edge")
+    want = np.stack([padded[i, oy[i]:oy[i] + 16, ox[i]:ox[i] + 16] for i in range(64)])
+    np.testing.assert_array_equal(out, want)
+    assert out.dtype == np.uint8 and len({(a, b) for a, b in zip(oy, ox)}) > 10  # shifted by different offsets
 
 
 def test_augmented_training_changes_the_batches_not_the_api(tmp_path, toy_videos):

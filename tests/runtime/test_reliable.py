@@ -124,13 +124,11 @@ def test_outbox_is_bounded_in_bytes_too(transport):
         tx.send(1)
 
 
-def test_block_policy_raises_a_clear_timeout(transport):
-    with ReliableSender("tcp://127.0.0.1:9", sender_id="actor", outbox_size=2, on_full="block",
-                        transport=transport, peer="RL learner") as tx:
+def test_flush_raises_a_clear_timeout(transport):
+    with ReliableSender("tcp://127.0.0.1:9", sender_id="actor", outbox_size=2, transport=transport,
+                        peer="RL learner") as tx:
         tx.send(1), tx.send(2)
-        with pytest.raises(PeerTimeout, match=r"RL learner at tcp://127.0.0.1:9.*outbox is full"):
-            tx.send(3, timeout=0.1)
-        with pytest.raises(PeerTimeout, match="did not acknowledge 2 items"):
+        with pytest.raises(PeerTimeout, match=r"RL learner at tcp://127.0.0.1:9 did not acknowledge 2 items"):
             tx.flush(0.1)
 
 

@@ -34,3 +34,20 @@ def test_append_rotate_replay_prune_and_torn_tail(tmp_path):
     w3 = WriteAheadLog(tmp_path / "wal")
     w3.prune(start)
     assert w3.segments() == [start]
+
+
+def test_replay_unseen_skips_what_the_snapshot_holds_and_reads_records_without_kinds(tmp_path):
+    from gcr.runtime.reliable import Delivery
+
+    wal = WriteAheadLog(tmp_path / "wal", fsync_every_s=0)
+    # A record as the learner wrote them before per-item kinds were logged.
+    wal.append("transitions", [{"i": 1}, {"i": 2}], {"items": [["actor", "e1", 1], ["actor", "e1", 2]]})
+    wal.append_deliveries("negatives", [Delivery("actor", "e1", 3, "video", {"i": 3}, {}),
+                                        Delivery("actor", "e2", 1, "negatives", {"i": 4}, {}),
+                                        Delivery("actor", "e2", 1, "negatives", {"i": 4}, {})])  # a duplicate
+    wal.close()
+    progress = {"actor": ("e1", 1)}  # the snapshot stored item 1 of epoch e1
+    got = list(WriteAheadLog(tmp_path / "wal").replay_unseen(0, progress))
+    assert got == [("actor", "e1", 2, {"i": 2}, "transitions"), ("actor", "e1", 3, {"i": 3}, "video"),
+                   ("actor", "e2", 1, {"i": 4}, "negatives")]
+    assert progress == {"actor": ("e2", 1)}

@@ -11,7 +11,7 @@ Rewards are composed per batch from the stored sparse R and Φ labels (gcr.rewar
 """
 
 from gcr.agents.config import PRESETS, ObsSpec, SACConfig, default_observation
-from gcr.agents.networks import EnsembleCritic, LoopCritic, TanhGaussianActor, random_shift
+from gcr.agents.networks import EnsembleCritic, TanhGaussianActor, random_shift
 from gcr.agents.replay import NonFiniteTransitionWarning, ReplayBuffer
 from gcr.agents.rlpd import MixedSampler, load_demonstrations
 from gcr.agents.sac import NonFiniteBatchWarning, SACAgent
@@ -19,7 +19,6 @@ from gcr.agents.sac import NonFiniteBatchWarning, SACAgent
 __all__ = [
     "PRESETS",
     "EnsembleCritic",
-    "LoopCritic",
     "MixedSampler",
     "NonFiniteBatchWarning",
     "NonFiniteTransitionWarning",

@@ -18,12 +18,8 @@ style); :meth:`ReplayBuffer.sample` can draw from the flagged ones only, which i
 demo side of a batch takes them in (:class:`~gcr.agents.rlpd.MixedSampler`). The flag is saved
 with the buffer; files from before it load as "not intervened".
 
-Threads. Every public method takes one lock, so an actor thread may insert while a learner
-thread samples. Inserts copy one step's frames and take microseconds. A sample picks rows and
-copies the small fields under the lock, then gathers the images (tens of MB for 1024
-transitions of two 84×84 cameras) outside it; a writer marks a slot's id invalid before it
-touches the slot, so rows overwritten during the gather are detected and redrawn. :meth:`save`
-holds the lock for the whole write.
+Threads. Every public method takes one lock, so one thread may insert while another samples
+(the learner does both from its one loop). :meth:`save` holds the lock for the whole write.
 """
 
 from __future__ import annotations
@@ -39,6 +35,7 @@ import numpy as np
 
 from gcr.agents.config import ObsSpec
 from gcr.agents.obs import check_action, check_obs
+from gcr.checkpoint_io import atomic_path
 from gcr.errors import GcrError
 
 FORMAT = "gcr-replay-1"
@@ -130,8 +127,6 @@ class ReplayBuffer:
                            "raise the capacity or add shorter episodes")
         ids = self._written + np.arange(n, dtype=np.int64)
         slots = ids % self.capacity
-        # Invalidate first: a sampler copying these images outside the lock sees the id change.
-        self._frame_id[slots] = -1
         lost = self._valid[slots]
         self._num_valid -= int(lost.sum())
         self._num_intervened -= int((lost & self._intervened[slots]).sum())
@@ -325,22 +320,28 @@ class ReplayBuffer:
         next_obs (dicts of images/proprio/privileged), action, reward (sparse R), phi, phi_next,
         terminated, truncated, success, intervened, ids.
         """
-        batch = self._sample_locked(n, require_phi, intervened_only=intervened_only)
-        if not self._images:
-            return batch
-        # The image gather (most of a pixel batch's bytes) runs outside the lock so that inserts
-        # are not held up; rows whose frames were overwritten meanwhile are redrawn under it.
-        slots, nslots = batch.pop("_slots")
-        for key, sl in (("obs", slots), ("next_obs", nslots)):
-            batch[key]["images"] = {c: a[sl] for c, a in self._images.items()}
         with self._lock:
-            torn = (self._frame_id[slots] != batch["ids"]) | (self._frame_id[nslots] != batch["_next_ids"])
-            if torn.any():
-                redo = self._sample_locked(int(torn.sum()), require_phi, images=True, intervened_only=intervened_only)
-                redo.pop("_slots")
-                _assign_rows(batch, redo, np.flatnonzero(torn))
-        batch.pop("_next_ids")
-        return batch
+            valid = self._candidates(require_phi, intervened_only)
+            if len(valid) == 0:
+                what = ("intervened " if intervened_only else "") + ("with Φ labelled for both frames "
+                                                                     if require_phi else "")
+                raise GcrError(f"the replay buffer has no transition {what}to sample yet "
+                               f"({self._num_valid} stored); add steps (or label Φ with set_phi) before sampling")
+            slots = valid[self._rng.integers(0, len(valid), n)]
+            nslots = self._next_id[slots] % self.capacity
+            return {
+                "obs": self._gather_obs(slots),
+                "next_obs": self._gather_obs(nslots),
+                "action": self._action[slots],
+                "reward": self._reward[slots],
+                "phi": self._phi[slots],
+                "phi_next": self._phi[nslots],
+                "terminated": self._terminated[slots],
+                "truncated": self._truncated[slots],
+                "success": self._success[slots],
+                "intervened": self._intervened[slots],
+                "ids": self._frame_id[slots],
+            }
 
     def _candidates(self, require_phi: bool, intervened_only: bool) -> np.ndarray:
         """Slots :meth:`sample` draws from (lock held), in slot order."""
@@ -362,36 +363,8 @@ class ReplayBuffer:
                 return self._num_intervened if intervened_only else self._num_valid
             return len(self._candidates(require_phi, intervened_only))
 
-    def _sample_locked(self, n: int, require_phi: bool, images: bool = False, intervened_only: bool = False) -> dict:
-        with self._lock:
-            valid = self._candidates(require_phi, intervened_only)
-            if len(valid) == 0:
-                what = ("intervened " if intervened_only else "") + ("with Φ labelled for both frames "
-                                                                     if require_phi else "")
-                raise GcrError(f"the replay buffer has no transition {what}to sample yet "
-                               f"({self._num_valid} stored); add steps (or label Φ with set_phi) before sampling")
-            slots = valid[self._rng.integers(0, len(valid), n)]
-            nslots = self._next_id[slots] % self.capacity
-            batch = {
-                "obs": self._gather_obs(slots, images),
-                "next_obs": self._gather_obs(nslots, images),
-                "action": self._action[slots],
-                "reward": self._reward[slots],
-                "phi": self._phi[slots],
-                "phi_next": self._phi[nslots],
-                "terminated": self._terminated[slots],
-                "truncated": self._truncated[slots],
-                "success": self._success[slots],
-                "intervened": self._intervened[slots],
-                "ids": self._frame_id[slots],
-            }
-            if self._images:
-                batch["_slots"] = (slots, nslots)
-                batch["_next_ids"] = self._frame_id[nslots]
-            return batch
-
-    def _gather_obs(self, slots: np.ndarray, images: bool = True) -> dict:
-        out: dict = {"images": {c: a[slots] for c, a in self._images.items()} if images else {}}
+    def _gather_obs(self, slots: np.ndarray) -> dict:
+        out: dict = {"images": {c: a[slots] for c, a in self._images.items()}}
         if self.spec.proprio_dim:
             out["proprio"] = self._proprio[slots]
         if self.spec.privileged_dim:
@@ -417,11 +390,10 @@ class ReplayBuffer:
 
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
         with self._lock:
             n = self.num_frames
             try:
-                with h5py.File(tmp, "w") as f:
+                with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
                     for key, arr in self._arrays().items():
                         part = arr[:n]
                         kw = {}
@@ -434,9 +406,7 @@ class ReplayBuffer:
                             "phi_dim": self.phi_dim,
                             "rng": self._rng.bit_generator.state}
                     f.attrs["gcr_replay"] = json.dumps(meta, default=int)
-                os.replace(tmp, path)
             except OSError as e:
-                tmp.unlink(missing_ok=True)
                 raise GcrError(f"{path}: cannot write the replay buffer ({e}); check the folder and free disk space") from e
         return path
 
@@ -476,14 +446,6 @@ class ReplayBuffer:
         buf._open = {k: int(v) for k, v in meta["open"]}
         buf._rng.bit_generator.state = meta["rng"]
         return buf
-
-
-def _assign_rows(batch: dict, redo: dict, rows: np.ndarray) -> None:
-    for k, v in redo.items():
-        if isinstance(v, dict):
-            _assign_rows(batch[k], v, rows)
-        else:
-            batch[k][rows] = v
 
 
 def _batch1(obs: dict) -> dict:

@@ -36,7 +36,7 @@ from gcr.agents import speed
 from gcr.agents.config import ObsSpec, SACConfig
 from gcr.agents.networks import EnsembleCritic, TanhGaussianActor, build_obs_encoder, draw_shifts, random_shift
 from gcr.agents.obs import check_action, check_obs
-from gcr.checkpoint_io import write_safetensors_and_json
+from gcr.checkpoint_io import load_optimizer, optimizer_tensors, write_safetensors_and_json
 from gcr.errors import GcrError
 from gcr.reward.shaping import shaped_reward
 
@@ -413,19 +413,20 @@ class SACAgent:
         for name, module in self._modules().items():
             tensors.update({f"{name}.{k}": v for k, v in module.state_dict().items()})
         tensors["log_alpha"] = self.log_alpha.detach()
-        groups = {}
+        groups, scalars = {}, {}
         for name, opt in self._optimizers().items():
-            sd = opt.state_dict()
-            groups[name] = sd["param_groups"]
-            for pid, st in sd["state"].items():
-                for k, v in st.items():
-                    tensors[f"optim.{name}.{pid}.{k}"] = torch.as_tensor(v)
+            part, meta = optimizer_tensors(opt, prefix=f"optim.{name}.")
+            tensors.update(part)
+            groups[name] = meta["param_groups"]
+            if meta["scalars"]:
+                scalars[name] = meta["scalars"]
         tensors["rng.torch"] = self.generator.get_state()
         tensors = {k: v.detach().contiguous().cpu().clone() for k, v in tensors.items()}
         meta = {"format": FORMAT, "gcr_version": __version__, "config": self.config.to_dict(),
                 "spec": self.spec.to_dict(), "seed": self.seed, "critic_updates": self.critic_updates,
                 "actor_updates": self.actor_updates, "skipped_batches": self.skipped_batches,
-                "param_groups": groups, "rng_numpy": self.np_rng.bit_generator.state, **(extra or {})}
+                "param_groups": groups, **({"optim_scalars": scalars} if scalars else {}),
+                "rng_numpy": self.np_rng.bit_generator.state, **(extra or {})}
         return write_safetensors_and_json(path, tensors, meta, default=int)
 
     @classmethod
@@ -457,13 +458,9 @@ class SACAgent:
         with torch.no_grad():
             agent.log_alpha.copy_(state["log_alpha"])
         for name, opt in agent._optimizers().items():
-            sd = opt.state_dict()
-            st: dict = {}
-            for key, v in state.items():
-                if key.startswith(f"optim.{name}."):
-                    _, _, pid, k = key.split(".", 3)
-                    st.setdefault(int(pid), {})[k] = v.to(agent.device) if k != "step" else v
-            opt.load_state_dict({"state": st, "param_groups": meta["param_groups"][name] or sd["param_groups"]})
+            load_optimizer(opt, state, {"param_groups": meta["param_groups"][name],
+                                        "scalars": meta.get("optim_scalars", {}).get(name)},
+                           prefix=f"optim.{name}.", device=agent.device)
         agent.generator.set_state(state["rng.torch"])
         agent.np_rng.bit_generator.state = meta["rng_numpy"]
         agent.critic_updates, agent.actor_updates = meta["critic_updates"], meta["actor_updates"]

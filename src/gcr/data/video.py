@@ -63,6 +63,13 @@ def resize_frame(frame: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
     return t[0].permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy()
 
 
+def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
+    """(N, H, W, 3) frames as (N, size, size, 3) by :func:`resize_frame`; the same array when they already are."""
+    if frames.shape[1:3] == (size, size):
+        return frames
+    return np.stack([resize_frame(f, (size, size)) for f in frames])
+
+
 def read_video(path: str | os.PathLike, size: int | tuple[int, int] | None = None,
                max_frames: int | None = None, fps: float | None = None) -> tuple[np.ndarray, float]:
     """Decode a video to uint8 (N, H, W, 3) RGB frames and its frame rate.

@@ -18,11 +18,13 @@ from gcr.errors import GcrError
 
 
 def latest_agent(run_dir: Path) -> Path:
-    pointer = run_dir / "learner" / "LATEST"
-    if not pointer.exists():
+    from gcr.checkpoint_io import CheckpointDir
+
+    folder = CheckpointDir(run_dir / "learner").latest()
+    if folder is None:
         raise GcrError(f"{run_dir} has no learner checkpoint yet (learner/LATEST is missing); train longer, or wait for "
                        "the first checkpoint (learner.checkpoint_every_s)")
-    path = run_dir / "learner" / pointer.read_text().strip() / "agent.safetensors"
+    path = folder / "agent.safetensors"
     if not path.exists():
         raise GcrError(f"{path} is missing; the run folder is damaged")
     return path

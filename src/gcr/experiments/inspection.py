@@ -19,11 +19,11 @@ from gcr.errors import GcrError
 
 def reward_checkpoint(run_dir: Path) -> Path | None:
     """The run's last published reward checkpoint (or the one it started from)."""
-    latest = run_dir / "reward_learner" / "LATEST"
-    if latest.exists():
-        path = run_dir / "reward_learner" / latest.read_text().strip() / "reward_latest.safetensors"
-        if path.exists():
-            return path
+    from gcr.checkpoint_io import CheckpointDir
+
+    latest = CheckpointDir(run_dir / "reward_learner", required=("reward_latest.safetensors",)).latest()
+    if latest is not None:
+        return latest / "reward_latest.safetensors"
     cfg = json.loads((run_dir / "config.json").read_text())
     init = (cfg.get("reward_model") or {}).get("init")
     return Path(init) if init and Path(init).exists() else None
@@ -39,7 +39,7 @@ def inspect_failures(run_dir: str | Path, max_videos: int = 8) -> dict | None:
     from gcr.reward.inspect import evaluate
     from gcr.reward.model import load_reward_model
     from gcr.data.hdf5 import Dataset
-    from gcr.runtime.roles.learner import _resized
+    from gcr.data.video import resize_frames
 
     run_dir = Path(run_dir)
     cfg = json.loads((run_dir / "config.json").read_text())
@@ -55,7 +55,7 @@ def inspect_failures(run_dir: str | Path, max_videos: int = 8) -> dict | None:
     episodes = []
     for f in failed:
         with np.load(f) as z:
-            episodes.append({"frames": _resized(z["frames"], size), "success": False, "kind": "agent_failed",
+            episodes.append({"frames": resize_frames(z["frames"], size), "success": False, "kind": "agent_failed",
                              "env_steps": int(z["env_steps"]), "embodiment": "agent"})
     firsts = []  # per successful video: the frame where the task first holds
     with_first = 0
@@ -67,7 +67,7 @@ def inspect_failures(run_dir: str | Path, max_videos: int = 8) -> dict | None:
                 if camera not in ep.cameras:
                     continue
                 steps = ep.step_success
-                frames = _resized(ep.frames(camera), size)
+                frames = resize_frames(ep.frames(camera), size)
                 first = int(np.argmax(steps)) + 1 if steps is not None and len(steps) and steps.any() else \
                     int(0.95 * (len(frames) - 1))
                 firsts.append(min(first, len(frames) - 1))

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gcr.checkpoint_io import atomic_path
 from gcr.errors import GcrError
 
 
@@ -101,13 +102,12 @@ class NegativeBuffer:
         path = Path(path)
         meta = {"capacity": self.capacity, "frame_shape": list(self.frame_shape), "alpha": self.alpha,
                 "total_added": self._added, "format": "gcr-negatives-1"}
-        tmp = path.with_name(path.name + ".tmp")
         with self._lock:
             order = (self._next + np.arange(self._size)) % self.capacity if self._size == self.capacity \
                 else np.arange(self._size)
             tensors = {"frames": np.ascontiguousarray(self._frames[order]), "linked": self._linked[order].copy()}
-        save_file(tensors, str(tmp), metadata={"gcr": json.dumps(meta)})
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            save_file(tensors, str(tmp), metadata={"gcr": json.dumps(meta)})
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "NegativeBuffer":

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from gcr.checkpoint_io import write_safetensors_and_json
+from gcr.checkpoint_io import load_optimizer, optimizer_tensors, write_safetensors_and_json
 from gcr.errors import GcrError
 from gcr.reward.losses import GCRLossConfig, gcr_loss
 from gcr.reward.model import RewardModel, RewardModelConfig
@@ -88,36 +88,12 @@ class RewardTrainConfig:
         return LR_PRETRAINED if self.pretrained else LR_SCRATCH
 
 
-def _optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
-    """Adam state as flat tensors + JSON (no pickle in checkpoints)."""
-    sd = opt.state_dict()
-    tensors, scalars = {}, {}
-    for idx, st in sd["state"].items():
-        for k, v in st.items():
-            if torch.is_tensor(v):
-                tensors[f"{idx}.{k}"] = v.contiguous()
-            else:
-                scalars[f"{idx}.{k}"] = v
-    return tensors, {"param_groups": sd["param_groups"], "scalars": scalars}
-
-
-def _load_optimizer(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], meta: dict) -> None:
-    state: dict[int, dict] = {}
-    for key, v in tensors.items():
-        idx, name = key.split(".", 1)
-        state.setdefault(int(idx), {})[name] = v
-    for key, v in meta["scalars"].items():
-        idx, name = key.split(".", 1)
-        state.setdefault(int(idx), {})[name] = v
-    opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
-
-
 class RewardTrainer:
     """GCR / VIP training; :class:`gcr.reward.baselines.BaselineTrainer` reuses its loop and checkpoints."""
 
     def __init__(self, cfg: RewardTrainConfig, videos: list[Video], negatives: NegativeBuffer | None,
                  out_dir: str | os.PathLike, model: RewardModel | None = None):
-        torch.set_num_threads(cfg.threads)
+        torch.set_num_threads(max(1, cfg.threads))
         torch.manual_seed(cfg.seed)
         self.cfg, self.out = cfg, Path(out_dir)
         self.sampler = VideoSampler(videos, cfg.target_embodiment, cfg.alpha, seed=cfg.seed)
@@ -167,7 +143,7 @@ class RewardTrainer:
         self.model.train()
         frames = np.concatenate(parts)
         if self.cfg.augment_shift:
-            frames = random_shift(frames, self.cfg.augment_shift, self.aug_rng)
+            frames = self.augment(frames)
         emb = self.model.embed(frames)
         chunks = list(torch.split(emb, b))
         e0, eg, et, et1 = chunks[:4]
@@ -185,6 +161,15 @@ class RewardTrainer:
         self.model.step += 1
         return {"step": self.model.step, "loss": float(loss.detach()), **{k: float(v) for k, v in stats.items()}}
 
+    def augment(self, frames: np.ndarray) -> np.ndarray:
+        """DrQ's random shift (:func:`gcr.agents.networks.random_shift`) with offsets from ``aug_rng``,
+        drawn as earlier runs drew them (rows, then columns), so a resumed or repeated run shifts alike."""
+        from gcr.agents.networks import random_shift
+
+        pad = self.cfg.augment_shift
+        offsets = self.aug_rng.integers(0, 2 * pad + 1, size=(2, len(frames))).T
+        return random_shift(torch.from_numpy(frames), pad, shift=torch.from_numpy(np.ascontiguousarray(offsets))).numpy()
+
     # --- checkpoints -----------------------------------------------------------------------
     def _rngs(self) -> dict[str, np.random.Generator]:
         """The NumPy generators a checkpoint restores, so a resumed run draws what it would have."""
@@ -192,7 +177,7 @@ class RewardTrainer:
 
     def save(self, name: str = "latest") -> Path:
         ckpt = self.model.save(self.out / f"reward_{name}", extra={"train": _jsonable(asdict(self.cfg))})
-        tensors, meta = _optimizer_tensors(self.opt)
+        tensors, meta = optimizer_tensors(self.opt)
         for key, rng in self._rngs().items():
             meta[key] = rng.bit_generator.state
         meta["torch_gen"] = self.gen.get_state().tolist()
@@ -214,7 +199,7 @@ class RewardTrainer:
             self.model.disc_steps = loaded.disc_steps
         meta = json.loads((self.out / f"optim_{name}.json").read_text())
         tensors = {k: v for k, v in load_file(str(self.out / f"optim_{name}.safetensors")).items() if k != "_empty"}
-        _load_optimizer(self.opt, tensors, meta)
+        load_optimizer(self.opt, tensors, meta)
         for key, rng in self._rngs().items():
             if key in meta:
                 rng.bit_generator.state = meta[key]
@@ -275,16 +260,6 @@ class RewardTrainer:
             w.writeheader()
             w.writerows(self.history)
         plot_history(self.history, self.out / "reward_loss.png")
-
-
-def random_shift(frames: np.ndarray, pad: int, rng: np.random.Generator) -> np.ndarray:
-    """Each (H, W, 3) frame padded by ``pad`` edge pixels and cropped back at a random offset."""
-    n, h, w, _ = frames.shape
-    padded = np.pad(frames, ((0, 0), (pad, pad), (pad, pad), (0, 0)), mode="edge")
-    oy, ox = rng.integers(0, 2 * pad + 1, size=(2, n))
-    rows = (oy[:, None] + np.arange(h))[:, :, None]
-    cols = (ox[:, None] + np.arange(w))[:, None, :]
-    return padded[np.arange(n)[:, None, None], rows, cols]
 
 
 def plot_history(history: list[dict], path: Path) -> None:

@@ -189,7 +189,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     print(f"gcr serve: {args.role} of {run_dir} ({'rejoining' if args.rejoin else 'fresh'}); channels on "
           f"{cfg.runtime.host}:{cfg.runtime.base_port}..; Ctrl-C stops it", file=sys.stderr, flush=True)
     fn = resolve(ROLE_TARGETS[args.role])
-    return int(fn(ctx, run_dir=str(run_dir), addresses=addresses.to_dict(), rejoin=bool(args.rejoin)) or 0)
+    return int(fn(ctx, run_dir=str(run_dir), addresses=addresses.to_dict()) or 0)
 
 
 def cmd_keys(args: argparse.Namespace) -> int:

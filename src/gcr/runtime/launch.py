@@ -19,7 +19,7 @@ import time
 from collections.abc import Callable
 
 from gcr.errors import GcrError
-from gcr.runtime.supervisor import SPEC_ENV, RoleContext, thread_env
+from gcr.runtime.supervisor import SPEC_ENV, RoleContext, set_torch_threads, thread_env
 
 ORPHAN_GRACE_S = 10.0
 
@@ -71,12 +71,7 @@ def main(argv: list[str] | None = None) -> int:
         threading.Thread(target=_watch_parent, args=(parent, ctx), daemon=True, name="gcr-parent-watch").start()
     fn = resolve(spec["target"])
     if "torch" in sys.modules:  # only pay torch's import if the role uses it
-        torch = sys.modules["torch"]
-        torch.set_num_threads(int(os.environ.get("GCR_TORCH_THREADS", threads)))
-        try:
-            torch.set_num_interop_threads(1)
-        except RuntimeError:
-            pass  # already fixed by earlier parallel work
+        set_torch_threads(int(os.environ.get("GCR_TORCH_THREADS", threads)))
     result = fn(ctx, **spec.get("kwargs", {}))
     return result if isinstance(result, int) else 0
 

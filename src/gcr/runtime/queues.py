@@ -1,7 +1,7 @@
-"""Bounded queues that count and log every drop, and the counters every runtime component exposes.
+"""A bounded queue that pushes back, and the counters every runtime component exposes.
 
-SERL's queues drop silently when full; here a full queue is either backpressure (the producer
-waits) or a counted, logged drop, so an overloaded learner shows up in the numbers.
+SERL's queues drop silently when full; here a full queue is backpressure (the producer waits),
+and a put that gives up is a counted, logged drop, so an overloaded learner shows up in the numbers.
 """
 
 from __future__ import annotations
@@ -11,13 +11,12 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from typing import Generic, TypeVar
 
-__all__ = ["POLICIES", "BoundedQueue", "Counters", "RateLimitedLog"]
+__all__ = ["BoundedQueue", "Counters", "RateLimitedLog"]
 
 T = TypeVar("T")
-POLICIES = ("block", "drop_oldest", "drop_newest")
 
 
 class Counters:
@@ -67,24 +66,16 @@ class RateLimitedLog:
 
 
 class BoundedQueue(Generic[T]):
-    """A thread-safe FIFO of at most ``maxsize`` items with an explicit overflow ``policy``.
-
-    * ``"block"``: :meth:`put` waits for space (backpressure); after ``timeout`` the item is
-      dropped, counted and logged, and ``put`` returns False.
-    * ``"drop_oldest"``: never blocks; the oldest item makes room (counted, logged). For
-      producers that must not stall, e.g. the actor, where fresh data matters most.
-    * ``"drop_newest"``: never blocks; the new item is dropped (counted, logged).
+    """A thread-safe FIFO of at most ``maxsize`` items: :meth:`put` waits for space (backpressure);
+    after ``timeout`` the item is dropped, counted and logged, and ``put`` returns False.
 
     Counters: ``put`` (accepted), ``got``, ``dropped``; :meth:`stats` adds depth and high-water mark.
     """
 
-    def __init__(self, maxsize: int, *, name: str = "queue", policy: str = "block",
-                 logger: logging.Logger | None = None, on_drop: Callable[[T], None] | None = None):
+    def __init__(self, maxsize: int, *, name: str = "queue", logger: logging.Logger | None = None):
         if maxsize < 1:
             raise ValueError(f"maxsize must be >= 1, got {maxsize}")
-        if policy not in POLICIES:
-            raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
-        self.maxsize, self.name, self.policy, self.on_drop = maxsize, name, policy, on_drop
+        self.maxsize, self.name = maxsize, name
         self.counters = Counters(("put", "got", "dropped"))
         self._items: collections.deque[T] = collections.deque()
         self._high_water = 0
@@ -99,31 +90,18 @@ class BoundedQueue(Generic[T]):
         with self._cond:
             return len(self._items) >= self.maxsize
 
-    def _drop(self, item: T, why: str) -> None:
-        total = self.counters.inc("dropped")
-        self._log("queue %r (maxsize %d, policy %s) dropped an item: %s; %d dropped so far",
-                  self.name, self.maxsize, self.policy, why, total)
-        if self.on_drop is not None:
-            self.on_drop(item)
-
     def put(self, item: T, timeout: float | None = None) -> bool:
-        """Enqueue ``item``; False if it was dropped (``drop_newest``, or ``block`` timing out)."""
-        evicted = None
+        """Enqueue ``item``, waiting up to ``timeout`` s (None: forever) for space; False if it was dropped."""
         with self._cond:
-            if len(self._items) >= self.maxsize:
-                if self.policy == "drop_oldest":
-                    evicted = self._items.popleft()
-                elif self.policy == "block":
-                    self._cond.wait_for(lambda: len(self._items) < self.maxsize, timeout)
-            rejected = len(self._items) >= self.maxsize
-            if not rejected:
+            added = self._cond.wait_for(lambda: len(self._items) < self.maxsize, timeout)
+            if added:
                 self._items.append(item)
                 self._high_water = max(self._high_water, len(self._items))
                 self._cond.notify_all()
-        if evicted is not None:
-            self._drop(evicted, "full, evicted the oldest")
-        if rejected:
-            self._drop(item, "full" if self.policy == "drop_newest" else f"still full after {timeout} s")
+        if not added:
+            total = self.counters.inc("dropped")
+            self._log("queue %r (maxsize %d) dropped an item: still full after %s s; %d dropped so far",
+                      self.name, self.maxsize, timeout, total)
             return False
         self.counters.inc("put")
         return True

@@ -19,9 +19,8 @@ replay buffer). Acknowledge only after storing (``auto_ack=False`` + :meth:`ack`
 lost either. Without ``resume`` it is at-least-once: items stored but not yet acknowledged
 before the crash arrive again.
 
-If the receiver is gone for so long that the outbox overflows, the sender either drops its
-oldest item (``on_full="drop_oldest"``, default: the actor must not stall; counted, logged, and
-counted again at the receiver as ``lost_by_sender``) or blocks (``"block"``).
+If the receiver is gone for so long that the outbox overflows, the sender drops its oldest item
+(the actor must not stall; counted, logged, and counted again at the receiver as ``lost_by_sender``).
 """
 
 from __future__ import annotations
@@ -76,14 +75,12 @@ class ReliableSender(IOComponent):
     """
 
     def __init__(self, address: str, *, sender_id: str, transport: Transport | None = None, outbox_size: int = 10_000,
-                 outbox_bytes: int = 1 << 30, on_full: str = "drop_oldest", resend_after: float = 3.0, hwm: int = 256,
-                 peer: str = "receiver", epoch: str | None = None):
-        if on_full not in ("drop_oldest", "block"):
-            raise ValueError(f"on_full must be 'drop_oldest' or 'block', got {on_full!r}")
+                 outbox_bytes: int = 1 << 30, resend_after: float = 3.0, hwm: int = 256, peer: str = "receiver",
+                 epoch: str | None = None):
         super().__init__(f"sender-{sender_id}")
         self.address, self.sender_id, self.peer = address, sender_id, peer
         self.outbox_size, self.outbox_bytes = outbox_size, outbox_bytes
-        self.on_full, self.resend_after = on_full, resend_after
+        self.resend_after = resend_after
         self.epoch = epoch or uuid.uuid4().hex[:12]
         self.transport = transport or Transport.default()
         self.counters = Counters(("queued", "sent", "resent", "acked", "dropped", "go_backs", "rejected", "errors"))
@@ -108,14 +105,9 @@ class ReliableSender(IOComponent):
         self._start()
 
     # -- any thread ---------------------------------------------------------------------------------
-    def send(self, body: Any, *, kind: str = "transition", meta: Mapping | None = None, copy: bool = True,
-             timeout: float | None = None) -> int:
-        """Queue ``body`` for delivery; return its sequence number.
-
-        ``copy=True`` copies arrays now (the caller may reuse its buffers). With
-        ``on_full="block"`` a full outbox waits up to ``timeout`` s, then raises
-        :class:`PeerTimeout`; with ``"drop_oldest"`` it evicts the oldest item (counted, logged).
-        """
+    def send(self, body: Any, *, kind: str = "transition", meta: Mapping | None = None, copy: bool = True) -> int:
+        """Queue ``body`` for delivery; return its sequence number. A full outbox evicts its oldest item
+        (counted, logged). ``copy=True`` copies arrays now (the caller may reuse its buffers)."""
         if self._stopping.is_set():
             raise GcrError(f"{self.name} is closed; create a new ReliableSender")
         frames = encode(kind, body, meta, copy=copy)
@@ -126,9 +118,6 @@ class ReliableSender(IOComponent):
             return bool(self._outbox) and (len(self._outbox) >= self.outbox_size or self._bytes + size > self.outbox_bytes)
 
         with self._cond:
-            if full() and self.on_full == "block" and not self._cond.wait_for(lambda: not full(), timeout):
-                raise PeerTimeout(f"{self.peer} at {self.address} has not acknowledged {len(self._outbox)} items "
-                                  f"for {timeout:g} s and the outbox is full ({self._why()}). Is it running?")
             while full():
                 old, (_, old_size) = self._outbox.popitem(last=False)
                 self._bytes -= old_size
@@ -294,7 +283,7 @@ class ReliableReceiver(IOComponent):
         self.transport = transport or Transport.default()
         self.counters = Counters(("delivered", "duplicates", "out_of_order", "lost_by_sender", "rejected",
                                   "acks_sent", "nacks_sent", "unroutable", "errors"))
-        self._queue: BoundedQueue[Delivery] = BoundedQueue(maxsize, name=f"{name} deliveries", policy="block", logger=log)
+        self._queue: BoundedQueue[Delivery] = BoundedQueue(maxsize, name=f"{name} deliveries", logger=log)
         self._lock = threading.Lock()
         self._peers: dict[str, _Peer] = {s: _Peer(str(e), int(q) + 1, int(q)) for s, (e, q) in (resume or {}).items()}
         self._gated = False

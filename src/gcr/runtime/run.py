@@ -206,7 +206,7 @@ class TrainingRun:
         specs = []
         for role in self.local_roles:
             specs.append(RoleSpec(role, ROLE_TARGETS[role],
-                                  {"run_dir": str(self.run_dir), "addresses": self.addresses.to_dict(), "rejoin": True},
+                                  {"run_dir": str(self.run_dir), "addresses": self.addresses.to_dict()},
                                   threads=int(rt.threads.get(role, 1))))
         self.supervisor = Supervisor(specs, log_dir=self.run_dir / "logs", grace_s=20.0, on_exit=self._on_exit)
         self.writer = EventWriter(self.run_dir / "events")
@@ -432,11 +432,10 @@ class TrainingRun:
             log.warning("report failed: %s", e)
 
     def env_steps_from_files(self) -> int:
-        state = self.run_dir / "learner" / "LATEST"
-        if state.exists():
-            s = read_json(self.run_dir / "learner" / state.read_text().strip() / "state.json", {})
-            return int(s.get("env_steps", 0))
-        return 0
+        from gcr.checkpoint_io import CheckpointDir
+
+        latest = CheckpointDir(self.run_dir / "learner").latest()
+        return int(read_json(latest / "state.json", {}).get("env_steps", 0)) if latest is not None else 0
 
     def _save_state(self) -> None:
         write_json(self.state_path, self.state)

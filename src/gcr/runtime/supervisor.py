@@ -38,6 +38,17 @@ def thread_env(threads: int) -> dict[str, str]:
     return {var: str(threads) for var in THREAD_VARS}
 
 
+def set_torch_threads(threads: int) -> None:
+    """Cap this process's torch at ``threads`` intra-op threads and one inter-op thread (roles share few cores)."""
+    import torch
+
+    torch.set_num_threads(max(1, int(threads)))
+    try:
+        torch.set_num_interop_threads(1)
+    except RuntimeError:
+        pass  # already fixed by earlier parallel work
+
+
 @dataclasses.dataclass
 class RoleContext:
     """Handed to a role function: who it is, and whether it was asked to stop (SIGTERM)."""

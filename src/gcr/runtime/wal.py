@@ -85,6 +85,27 @@ class WriteAheadLog:
             os.fsync(fd)
             self._last_sync = now
 
+    def append_deliveries(self, kind: str, items: list) -> None:
+        """One record of stream items (:class:`~gcr.runtime.reliable.Delivery`), each with its
+        ``(sender, epoch, seq)`` and kind, so that :meth:`replay_unseen` can skip what a snapshot holds."""
+        self.append(kind, [d.body for d in items], {"items": [[d.sender, d.epoch, d.seq] for d in items],
+                                                     "kinds": [d.kind for d in items]})
+
+    def replay_unseen(self, start: int, progress: dict[str, tuple[str, int]]) -> Iterator[tuple[str, str, int, Any, str]]:
+        """``(sender, epoch, seq, body, kind)`` of every logged item that ``progress`` does not cover yet, oldest
+        first; ``progress`` (sender → (epoch, last seq stored)) advances past each one.
+
+        Records without per-item kinds (the learner's, before they were logged) give the record's kind.
+        """
+        for msg in self.replay(start):
+            kinds = msg.meta.get("kinds") or [msg.kind] * len(msg.body)
+            for (sender, epoch, seq), body, kind in zip(msg.meta["items"], msg.body, kinds):
+                done = progress.get(sender)
+                if done is not None and done[0] == epoch and seq <= done[1]:
+                    continue
+                yield sender, epoch, int(seq), body, kind
+                progress[sender] = (epoch, int(seq))
+
     def rotate(self) -> int:
         """Close the current segment and start a new one; return the new segment's number.
 

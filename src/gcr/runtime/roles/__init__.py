@@ -1,4 +1,4 @@
-"""The five processes of a ``gcr train`` run, each a role function ``run(ctx, run_dir, addresses, rejoin)``.
+"""The five processes of a ``gcr train`` run, each a role function ``run(ctx, run_dir, addresses)``.
 
 =================  ====================================================================  =====================
 role               does                                                                  binds
@@ -18,7 +18,8 @@ Where Φ comes from: the learner stores every transition unlabelled, sends the r
 frames to the predictor, and samples with ``require_phi`` (shaped rewards only use labelled
 transitions). When a new reward checkpoint arrives the learner asks for the stored frames
 again, oldest label first; a label more than ``learner.phi_max_lag`` checkpoints old is
-discarded, so the staleness of any Φ used in an update is bounded (and reported in the CSV).
+discarded, so the staleness of any Φ used in an update is bounded (and reported in the CSV);
+:mod:`gcr.reward.labelling` holds that logic.
 
 Every role reads the run's ``config.json`` (:class:`gcr.experiments.train.TrainConfig`),
 beats to the orchestrator's heartbeat monitor with its counters as status, and keeps what it

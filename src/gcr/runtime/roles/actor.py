@@ -24,12 +24,12 @@ from __future__ import annotations
 
 import collections
 import json
-import os
 import threading
 import time
 
 import numpy as np
 
+from gcr.checkpoint_io import atomic_path
 from gcr.robots.protocol import EStopped
 from gcr.runtime.errors import PeerTimeout, RemoteError
 from gcr.runtime.pubsub import Subscriber
@@ -386,9 +386,8 @@ class Actor(RoleBase):
         folder = self.state_dir / "failed"
         folder.mkdir(exist_ok=True)
         name = f"{time.time_ns()}-{self.tx.epoch}-episode{episode:06d}.npz"  # names sort by time
-        tmp = folder / f".{name}.tmp.npz"
-        np.savez_compressed(tmp, frames=frames, episode=episode, env_steps=self.counters.snapshot()["steps"])
-        os.replace(tmp, folder / name)
+        with atomic_path(folder / name) as tmp:
+            np.savez_compressed(tmp, frames=frames, episode=episode, env_steps=self.counters.snapshot()["steps"])
         kept = sorted(folder.glob("[0-9]*.npz"))
         for old in kept[: max(0, len(kept) - self.cfg.actor.keep_failed_episodes)]:
             old.unlink(missing_ok=True)
@@ -478,5 +477,5 @@ class Actor(RoleBase):
         self.close(self.weights, self.tx, self.neg_tx)
 
 
-def run(ctx, run_dir: str, addresses: dict | None = None, rejoin: bool = False) -> int:
+def run(ctx, run_dir: str, addresses: dict | None = None) -> int:
     return Actor(ctx, run_dir, addresses).run()

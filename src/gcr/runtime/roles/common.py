@@ -10,10 +10,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+from gcr.checkpoint_io import write_text_atomic
 from gcr.errors import GcrError
 from gcr.experiments.train import TrainConfig
 from gcr.runtime.config import RuntimeAddresses
 from gcr.runtime.heartbeat import HeartbeatSender
+from gcr.runtime.supervisor import set_torch_threads
 from gcr.runtime.transport import Transport
 
 ROLE_TARGETS = {
@@ -59,9 +61,7 @@ class RoleBase:
                 self.log.warning("could not lower the priority of %s by %d", role, nice)
         threads = int(self.cfg.runtime.threads.get(role, 1))
         if "torch" in __import__("sys").modules or role != "goal_classifier":
-            import torch
-
-            torch.set_num_threads(threads)
+            set_torch_threads(threads)
         keys = self.addresses.keys_dir
         self.transport = Transport(Path(keys) if keys else None, client=os.environ.get(KEY_ENV, "client"))
         self.state_dir = self.run_dir / role
@@ -98,10 +98,8 @@ class RoleBase:
 
 
 def write_json(path: Path, data: Any) -> None:
-    """Atomically (tmp + rename); the tmp name is per thread, so two writers never share one."""
-    tmp = path.with_name(f"{path.name}.{os.getpid()}-{threading.get_ident()}.tmp")
-    tmp.write_text(json.dumps(data, indent=1, default=_default))
-    os.replace(tmp, path)
+    """Atomically (:func:`gcr.checkpoint_io.atomic_path`): a reader never sees half a state file."""
+    write_text_atomic(path, json.dumps(data, indent=1, default=_default))
 
 
 def read_json(path: Path, default: Any = None) -> Any:
@@ -137,3 +135,4 @@ class RateMeter:
             self._marks.pop(0)
         t0, c0 = self._marks[0]
         return (count - c0) / (now - t0) if now > t0 else 0.0
+

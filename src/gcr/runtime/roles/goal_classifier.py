@@ -139,5 +139,5 @@ class GoalClassifierRole(RoleBase):
         return 0
 
 
-def run(ctx, run_dir: str, addresses: dict | None = None, rejoin: bool = False) -> int:
+def run(ctx, run_dir: str, addresses: dict | None = None) -> int:
     return GoalClassifierRole(ctx, run_dir, addresses).run()

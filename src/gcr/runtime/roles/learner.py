@@ -7,13 +7,14 @@ frames, Φ labels, counters, the receiver's progress) is written every
 ``kill -9``) loads the checkpoint, replays the log and resumes the receiver from the stored
 progress: the actor re-sends what was never acknowledged and nothing is stored twice.
 
-Φ labels. New frames of the reward camera go to the reward predictor in requests of
-``learner.phi_batch`` frames (at most ``learner.phi_inflight`` in flight); its answers carry
-the checkpoint version used. Once all frames are labelled, frames labelled by older
-checkpoints are asked again, oldest first. A label more than ``learner.phi_max_lag``
-checkpoints behind the newest is discarded (NaN), so ``sample(require_phi=True)`` never uses
-it: the staleness of any Φ in an update is bounded. Demonstration frames (RLPD) are labelled the
-same way. The CSV reports the lag of stored labels and of the labels actually used.
+Φ labels (:class:`gcr.reward.labelling.PhiLabeller`). New frames of the reward camera go to the
+reward predictor in requests of ``learner.phi_batch`` frames (at most ``learner.phi_inflight`` in
+flight); its answers carry the checkpoint version used. Once all frames are labelled, frames
+labelled by older checkpoints are asked again, oldest first. A label more than
+``learner.phi_max_lag`` checkpoints behind the newest is discarded (NaN), so
+``sample(require_phi=True)`` never uses it: the staleness of any Φ in an update is bounded.
+Demonstration frames (RLPD) are labelled the same way. The CSV reports the lag of stored labels
+and of the labels actually used.
 
 Interventions (HIL-SERL). A transition the operator made carries ``intervened: true`` (one
 without the key, as every actor sent before, is not intervened); it is stored flagged in the
@@ -26,14 +27,14 @@ from __future__ import annotations
 
 import csv
 import math
-import os
-import shutil
 import time
 from pathlib import Path
 
 import numpy as np
 
+from gcr.checkpoint_io import CheckpointDir, atomic_path
 from gcr.errors import GcrError
+from gcr.reward.labelling import LabelTable, PhiLabeller
 from gcr.runtime.pubsub import Publisher
 from gcr.runtime.reliable import ReliableReceiver, ReliableSender
 from gcr.runtime.roles.common import RateMeter, RoleBase, read_json, write_json
@@ -45,39 +46,9 @@ EPISODE_FIELDS = ("env_steps", "episode", "actor_epoch", "return", "success", "l
 _NEW_EPISODE_FIELDS = {"intervened_steps": 0, "intervened_frac": 0}
 
 
-class LabelTable:
-    """Per-slot bookkeeping of one buffer's reward-camera frames: id, Φ, label version, request time."""
-
-    def __init__(self, capacity: int, frame_shape: tuple[int, int, int] | None, dim: int = 1):
-        self.capacity = capacity
-        self.slot_id = np.full(capacity, -1, np.int64)
-        #: (capacity,) labels, or (capacity, dim) for several channels per frame (AIRL's g, h)
-        self.phi = np.full((capacity,) if dim == 1 else (capacity, dim), np.nan, np.float32)
-        self.version = np.full(capacity, -1, np.int64)  # -1: never labelled or discarded
-        self.inflight = np.zeros(capacity, np.float64)  # monotonic time of the open request, 0: none
-        self.frames = np.zeros((capacity, *frame_shape), np.uint8) if frame_shape else None
-
-    def new_frame(self, fid: int, frame: np.ndarray | None) -> None:
-        s = fid % self.capacity
-        self.slot_id[s], self.phi[s], self.version[s], self.inflight[s] = fid, np.nan, -1, 0.0
-        if self.frames is not None and frame is not None:
-            self.frames[s] = frame
-
-    def alive(self, ids: np.ndarray) -> np.ndarray:
-        return self.slot_id[ids % self.capacity] == ids
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        out = {"slot_id": self.slot_id, "phi": self.phi, "version": self.version}
-        if self.frames is not None:
-            out["frames"] = self.frames
-        return out
-
-
 class Learner(RoleBase):
     def __init__(self, ctx, run_dir, addresses=None):
         super().__init__(ctx, "learner", run_dir, addresses)
-        import torch
-
         from gcr.agents import ReplayBuffer, SACAgent
 
         cfg = self.cfg
@@ -85,7 +56,6 @@ class Learner(RoleBase):
         self.spec, self.sac = cfg.obs_spec(), cfg.sac_config()
         self.shaped = self.sac.reward == "shaped"
         self.rc = cfg.env.reward_camera
-        self.ckpt_root = self.state_dir
         self.wal = WriteAheadLog(self.state_dir / "wal", fsync_every_s=self.lcfg.wal_fsync_s)
         size = cfg.env.image_size
         self.frame_shape = (size, size, 3)
@@ -94,10 +64,11 @@ class Learner(RoleBase):
         self.demo_labels = None
         if cfg.agent == "rlpd":
             self._load_demos()
-        latest = self._latest_checkpoint()
+        self.checkpoints = CheckpointDir(self.state_dir, required=("state.json",))
+        latest = self.checkpoints.latest()
         self.updates = 0
         self.publishes = 0
-        self.versions: list[int] = []
+        versions: list[int] = []
         self.progress: dict[str, tuple[str, int]] = {}
         self.stream_counts: dict[str, int] = {}
         self.trackers: dict[str, dict] = {}
@@ -109,11 +80,11 @@ class Learner(RoleBase):
             state = read_json(latest / "state.json")
             self.agent = SACAgent.load(latest / "agent", device=self.lcfg.device)
             self.buffer = ReplayBuffer.load(latest / "replay.h5")
-            self.labels = self._load_labels(latest / "labels_online.npz", self.buffer.capacity)
+            self.labels = LabelTable.load(latest / "labels_online.npz", self.buffer.capacity)
             if self.demo_labels is not None and (latest / "labels_demo.npz").exists():
-                self._restore_demo_labels(latest / "labels_demo.npz")
+                self.demo_labels.restore_labels(latest / "labels_demo.npz", self.demos)
             self.updates, self.publishes = state["updates"], state["publishes"]
-            self.versions = state["versions"]
+            versions = state["versions"]
             self.progress = {k: (v[0], int(v[1])) for k, v in state["progress"].items()}
             self.stream_counts, self.trackers = state["stream_counts"], state["trackers"]
             self.last_nid = state["last_nid"]
@@ -144,16 +115,18 @@ class Learner(RoleBase):
         self.recent_episodes: list[dict] = []
         self.episode_keys = self._episode_keys()
         replayed = 0
-        for msg in self.wal.replay(wal_from):
-            for (sender, epoch, seq), body in zip(msg.meta["items"], msg.body):
-                done = self.progress.get(sender)
-                if done is not None and done[0] == epoch and seq <= done[1]:
-                    continue
-                self._store(sender, epoch, int(seq), body)
-                replayed += 1
+        for sender, epoch, seq, body, _ in self.wal.replay_unseen(wal_from, self.progress):
+            self._store(sender, epoch, seq, body)
+            replayed += 1
         if replayed:
             self.log.info("replayed %d transitions from the write-ahead log", replayed)
-        torch.set_num_threads(int(cfg.runtime.threads.get("learner", 1)))
+        tables = {"online": (self.labels, self.buffer)}
+        if self.demo_labels is not None:
+            tables["demo"] = (self.demo_labels, self.demos)
+        self.phi = PhiLabeller(tables, batch=self.lcfg.phi_batch, inflight=self.lcfg.phi_inflight,
+                               max_lag=self.lcfg.phi_max_lag, request_timeout_s=self.lcfg.phi_request_timeout_s,
+                               camera=self.rc, log=self.log)
+        self.phi.versions = versions
         self.rx = ReliableReceiver(self.address("transitions", bind=True), transport=self.transport, name="transitions",
                                    maxsize=4096, auto_ack=False, resume=self.progress)
         self.pub = Publisher(self.address("actor_weights", bind=True), "actor_weights", transport=self.transport)
@@ -166,16 +139,14 @@ class Learner(RoleBase):
         self.meter = RateMeter()
         self.store_meter = RateMeter()
         self.last_info: dict = {}
-        self.used_lag: list[float] = []
         self.phi_waits = 0
-        self.phi_requests = self.phi_answers = self.phi_discarded = self.phi_rejected = 0
-        self.phi_latency_ms: list[float] = []
         self.last_ckpt_s = 0.0
 
     # --- demonstrations --------------------------------------------------------------------------
     def _load_demos(self) -> None:
         from gcr.agents import load_demonstrations
         from gcr.data.hdf5 import Dataset
+        from gcr.data.video import resize_frames
 
         cfg = self.cfg
         self.demos = load_demonstrations(cfg.demos, self.spec, successful_only=True, end_on_success=False,
@@ -189,7 +160,7 @@ class Learner(RoleBase):
                 if self.rc not in ev.cameras:
                     raise GcrError(f"{cfg.demos}: demo {ev.name} has no {self.rc!r} camera, which the reward model "
                                    f"needs; collect demos with --cameras {self.rc}")
-                parts.append(_resized(ev.frames(self.rc), cfg.env.image_size))
+                parts.append(resize_frames(ev.frames(self.rc), cfg.env.image_size))
         frames = np.concatenate(parts)
         n = self.demos.num_frames
         if len(frames) != n:
@@ -197,27 +168,6 @@ class Learner(RoleBase):
         self.demo_labels = LabelTable(self.demos.capacity, self.frame_shape, cfg.label_dim)
         for i in range(n):
             self.demo_labels.new_frame(i, frames[i])
-
-    def _restore_demo_labels(self, path: Path) -> None:
-        with np.load(path) as z:
-            if z["phi"].shape == self.demo_labels.phi.shape:
-                self.demo_labels.phi[:] = z["phi"]
-                self.demo_labels.version[:] = z["version"]
-                ok = self.demo_labels.version >= 0
-                ids = self.demo_labels.slot_id[ok]
-                self.demos.set_phi(ids, self.demo_labels.phi[ok])
-
-    @staticmethod
-    def _load_labels(path: Path, capacity: int) -> LabelTable:
-        with np.load(path) as z:
-            shape = tuple(z["frames"].shape[1:]) if "frames" in z else None
-            table = LabelTable(capacity, shape, 1 if z["phi"].ndim == 1 else z["phi"].shape[1])
-            table.slot_id[:] = z["slot_id"]
-            table.phi[:] = z["phi"]
-            table.version[:] = z["version"]
-            if shape:
-                table.frames[:] = z["frames"]
-        return table
 
     # --- storing -----------------------------------------------------------------------------------
     def _store(self, sender: str, epoch: str, seq: int, body: dict) -> None:
@@ -270,13 +220,11 @@ class Learner(RoleBase):
 
     def _upgrade_episode_csv(self, rows: list[dict]) -> None:
         """An episodes.csv from before the newer columns gains them (atomically), so rows stay aligned."""
-        tmp = self.episode_csv.with_name(self.episode_csv.name + ".tmp")
-        with open(tmp, "w", newline="") as f:
+        with atomic_path(self.episode_csv) as tmp, open(tmp, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=EPISODE_FIELDS)
             w.writeheader()
             for r in rows:
                 w.writerow({**_NEW_EPISODE_FIELDS, **{k: v for k, v in r.items() if k in EPISODE_FIELDS}})
-        os.replace(tmp, self.episode_csv)
         self.log.info("episodes.csv: added the columns %s to %d earlier rows", ", ".join(_NEW_EPISODE_FIELDS),
                       len(rows))
 
@@ -294,136 +242,25 @@ class Learner(RoleBase):
         items = self.rx.recv_many(1024, timeout=timeout)
         if not items:
             return 0
-        self.wal.append("transitions", [d.body for d in items], {"items": [[d.sender, d.epoch, d.seq] for d in items]})
+        self.wal.append_deliveries("transitions", items)
         for d in items:
             self._store(d.sender, d.epoch, d.seq, d.body)
         self.rx.ack(items)
         return len(items)
 
-    # --- Φ labels ------------------------------------------------------------------------------------
-    def _tables(self):
-        yield "online", self.labels, self.buffer
-        if self.demo_labels is not None:
-            yield "demo", self.demo_labels, self.demos
-
-    def _frames(self, name: str, table: LabelTable, ids: np.ndarray) -> np.ndarray:
-        if table.frames is not None:
-            return table.frames[ids % table.capacity].copy()
-        return self.buffer.frames(ids, self.rc)
-
+    # --- Φ labels (gcr.reward.labelling) -----------------------------------------------------------
     def apply_values(self) -> None:
-        if self.values_rx is None:
-            return
-        for d in self.values_rx.recv_many(64, timeout=0):
-            b = d.body
-            table, buf = (self.labels, self.buffer) if b["buf"] == "online" else (self.demo_labels, self.demos)
-            if table is None:
-                continue
-            ids = np.asarray(b["ids"], np.int64)
-            phi = np.asarray(b["phi"], np.float32)
-            version = int(b["version"])
-            if phi.shape != (len(ids), *table.phi.shape[1:]):
-                self.phi_rejected += 1
-                self.log.error("reward predictor sent labels of shape %s for %d frames; this run's reward needs %s "
-                               "per frame (rejected %d answers): is the predictor running another run's model?",
-                               phi.shape, len(ids), table.phi.shape[1:] or "one value", self.phi_rejected)
-                continue
-            slots = ids % table.capacity
-            ok = table.alive(ids) & (table.version[slots] <= version)
-            table.inflight[slots[table.alive(ids)]] = 0.0
-            buf.set_phi(ids[ok], phi[ok])
-            table.phi[slots[ok]] = phi[ok]
-            table.version[slots[ok]] = version
-            self.phi_answers += 1
-            if "sent_at" in b:
-                self.phi_latency_ms.append(1000 * (time.time() - float(b["sent_at"])))
-                del self.phi_latency_ms[:-200]
-            if version not in self.versions:
-                self.versions = sorted([*self.versions, version])[-(self.lcfg.phi_max_lag + 50):]
-        self._enforce_staleness()
-
-    def _enforce_staleness(self) -> None:
-        k = self.lcfg.phi_max_lag
-        if len(self.versions) <= k:
-            return
-        cut = self.versions[-(k + 1)]
-        for _, table, buf in self._tables():
-            stale = (table.version >= 0) & (table.version < cut)
-            if stale.any():
-                ids = table.slot_id[stale]
-                buf.set_phi(ids, np.full(table.phi[stale].shape, np.nan, np.float32))
-                table.phi[stale] = np.nan
-                table.version[stale] = -1
-                self.phi_discarded += int(stale.sum())
+        if self.values_rx is not None:
+            self.phi.apply(d.body for d in self.values_rx.recv_many(64, timeout=0))
 
     def request_phi(self) -> None:
         if self.frames_tx is None:
             return
-        now = time.monotonic()
-        room = self.lcfg.phi_inflight
-        for _, table, _ in self._tables():
-            expired = (table.inflight > 0) & (now - table.inflight > self.lcfg.phi_request_timeout_s)
-            table.inflight[expired] = 0.0
-            room -= int((table.inflight > 0).sum())
-        if not self.versions and room < self.lcfg.phi_inflight:
-            return  # no answer yet (the predictor waits for its first checkpoint): one request at a time
-        latest = self.versions[-1] if self.versions else None
-        batch = self.lcfg.phi_batch
-        while room >= min(batch, 16):
-            picked = None
-            for priority in ("new", "stale"):
-                for name, table, _ in self._tables():
-                    free = (table.slot_id >= 0) & (table.inflight == 0)
-                    if priority == "new":
-                        cand = np.flatnonzero(free & (table.version < 0))
-                        if len(cand):
-                            order = np.argsort(-table.slot_id[cand])  # newest first
-                            picked = (name, table, np.sort(table.slot_id[cand[order[:batch]]]))
-                    elif latest is not None:
-                        cand = np.flatnonzero(free & (table.version >= 0) & (table.version < latest))
-                        if len(cand):
-                            order = np.lexsort((table.slot_id[cand], table.version[cand]))  # oldest label first
-                            picked = (name, table, np.sort(table.slot_id[cand[order[:batch]]]))
-                    if picked:
-                        break
-                if picked:
-                    break
-            if not picked:
-                return
-            name, table, ids = picked
-            frames = self._frames(name, table, ids)
-            self.frames_tx.send({"buf": name, "ids": ids, "frames": frames, "sent_at": time.time()}, kind="frames",
-                                copy=False)
-            table.inflight[ids % table.capacity] = now
-            room -= len(ids)
-            self.phi_requests += 1
-            if not self.versions:
-                return
+        for req in self.phi.next_requests():
+            self.frames_tx.send({**req, "sent_at": time.time()}, kind="frames", copy=False)
 
     def phi_stats(self) -> dict:
-        t = self.labels
-        alive = t.slot_id >= 0
-        labelled = alive & (t.version >= 0)
-        out = {"phi_frames": int(alive.sum()), "phi_labelled_frac": float(labelled.sum() / max(1, alive.sum())),
-               "phi_version": self.versions[-1] if self.versions else -1, "phi_discarded": self.phi_discarded,
-               "phi_requests": self.phi_requests, "phi_answers": self.phi_answers, "phi_waits": self.phi_waits,
-               "phi_rejected": getattr(self, "phi_rejected", 0)}
-        if labelled.any():
-            phis = t.phi[labelled]
-            lag = self._lag(t.version[labelled])
-            out.update(phi_mean=float(phis.mean()), phi_std=float(phis.std()), phi_min=float(phis.min()),
-                       phi_max=float(phis.max()), phi_lag_mean=float(lag.mean()), phi_lag_max=int(lag.max()),
-                       phi_stale_frac=float((lag > 0).mean()))
-        if self.used_lag:
-            out["phi_used_lag_mean"] = float(np.mean(self.used_lag))
-            out["phi_used_lag_max"] = float(np.max(self.used_lag))
-        if self.phi_latency_ms:
-            out["phi_latency_ms"] = float(np.median(self.phi_latency_ms))
-        return out
-
-    def _lag(self, versions: np.ndarray) -> np.ndarray:
-        known = np.asarray(self.versions, np.int64)
-        return len(known) - np.searchsorted(known, versions, side="right")
+        return {**self.phi.stats(), "phi_waits": self.phi_waits}
 
     # --- learning ------------------------------------------------------------------------------------
     def ready(self) -> bool:
@@ -441,14 +278,11 @@ class Learner(RoleBase):
         except _E:
             self.phi_waits += 1
             return False
-        if self.shaped and self.versions:
+        if self.shaped:
             ids = batch["ids"]
             # Demo-side rows that are intervened transitions come from the online buffer.
             demo = batch.get("demo", np.zeros(len(ids), bool)) & ~batch.get("intervened", np.zeros(len(ids), bool))
-            vers = np.where(demo, self.demo_labels.version[ids % self.demo_labels.capacity] if self.demo_labels
-                            is not None else 0, self.labels.version[ids % self.labels.capacity])
-            self.used_lag.append(float(self._lag(vers).mean()))
-            del self.used_lag[:-100]
+            self.phi.note_used(ids, demo)
         info = self.agent.update(batch)
         self.updates += 1
         self.last_info = info
@@ -461,43 +295,28 @@ class Learner(RoleBase):
                          version=self.publishes, copy=False)
 
     # --- checkpoints -----------------------------------------------------------------------------------
-    def _latest_checkpoint(self) -> Path | None:
-        pointer = self.state_dir / "LATEST"
-        if not pointer.exists():
-            return None
-        path = self.state_dir / pointer.read_text().strip()
-        return path if (path / "state.json").exists() else None
-
     def checkpoint(self) -> Path:
         t0 = time.monotonic()
         wal_from = self.wal.rotate()
         self.ckpt_index += 1
-        name = f"ckpt-{self.ckpt_index:06d}"
-        tmp = self.state_dir / (name + ".tmp")
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir(parents=True)
-        self.agent.save(tmp / "agent", extra={"env_steps": self.buffer.total_added, "updates": self.updates})
-        self.buffer.save(tmp / "replay.h5", compression=None)
-        np.savez(tmp / "labels_online.npz", **self.labels.arrays())
-        if self.demo_labels is not None:
-            np.savez(tmp / "labels_demo.npz", phi=self.demo_labels.phi, version=self.demo_labels.version)
-        write_json(tmp / "state.json", {
-            "updates": self.updates, "publishes": self.publishes, "versions": self.versions,
-            "progress": self.progress, "stream_counts": self.stream_counts, "trackers": self.trackers,
-            "last_nid": self.last_nid, "ckpt_index": self.ckpt_index, "wal_from": wal_from,
-            "env_steps": self.buffer.total_added, "train_time_s": self.train_time_s + time.monotonic() - self.started,
-            "time": time.time()})
-        final = self.state_dir / name
-        os.replace(tmp, final)
-        pointer = self.state_dir / "LATEST.tmp"
-        pointer.write_text(name)
-        os.replace(pointer, self.state_dir / "LATEST")
-        for old in self.state_dir.glob("ckpt-*"):
-            if old.name != name:
-                shutil.rmtree(old, ignore_errors=True)
+
+        def fill(folder: Path) -> None:
+            self.agent.save(folder / "agent", extra={"env_steps": self.buffer.total_added, "updates": self.updates})
+            self.buffer.save(folder / "replay.h5", compression=None)
+            np.savez(folder / "labels_online.npz", **self.labels.arrays())
+            if self.demo_labels is not None:
+                np.savez(folder / "labels_demo.npz", phi=self.demo_labels.phi, version=self.demo_labels.version)
+            write_json(folder / "state.json", {
+                "updates": self.updates, "publishes": self.publishes, "versions": self.phi.versions,
+                "progress": self.progress, "stream_counts": self.stream_counts, "trackers": self.trackers,
+                "last_nid": self.last_nid, "ckpt_index": self.ckpt_index, "wal_from": wal_from,
+                "env_steps": self.buffer.total_added,
+                "train_time_s": self.train_time_s + time.monotonic() - self.started, "time": time.time()})
+
+        final = self.checkpoints.write(self.ckpt_index, fill)
         self.wal.prune(wal_from)
         self.last_ckpt_s = time.monotonic() - t0
-        self.log.info("checkpoint %s: %d transitions, %d updates (%.1f s)", name, self.buffer.total_added,
+        self.log.info("checkpoint %s: %d transitions, %d updates (%.1f s)", final.name, self.buffer.total_added,
                       self.updates, self.last_ckpt_s)
         return final
 
@@ -564,13 +383,5 @@ class Learner(RoleBase):
             **{f"agent_{k}": v for k, v in info.items()}, **(self.phi_stats() if self.shaped else {}))
 
 
-def _resized(frames: np.ndarray, size: int) -> np.ndarray:
-    if frames.shape[1:3] == (size, size):
-        return frames
-    from gcr.data.video import resize_frame
-
-    return np.stack([resize_frame(f, (size, size)) for f in frames])
-
-
-def run(ctx, run_dir: str, addresses: dict | None = None, rejoin: bool = False) -> int:
+def run(ctx, run_dir: str, addresses: dict | None = None) -> int:
     return Learner(ctx, run_dir, addresses).run()

@@ -33,6 +33,7 @@ import time
 
 import numpy as np
 
+from gcr.checkpoint_io import CheckpointDir, atomic_path
 from gcr.errors import GcrError
 from gcr.runtime.pubsub import Publisher
 from gcr.runtime.reliable import ReliableReceiver
@@ -47,10 +48,10 @@ def model_message(model) -> dict:
 
 
 def _resize_videos(videos, size: int):
-    from gcr.runtime.roles.learner import _resized
+    from gcr.data.video import resize_frames
 
     for v in videos:
-        v.frames = _resized(v.frames, size)
+        v.frames = resize_frames(v.frames, size)
     return videos
 
 
@@ -85,7 +86,8 @@ class RewardLearner(RoleBase):
         self.negatives_in = 0
         wal_from = 0
         self.ckpt_index = 0
-        latest = self._latest_checkpoint()
+        self.checkpoints = CheckpointDir(self.state_dir, required=("reward_latest.safetensors", "optim_latest.json"))
+        latest = self.checkpoints.latest()
         resumed = state is not None and latest is not None
         if resumed:
             if (self.state_dir / "negatives.safetensors").exists() and state.get("negatives_saved"):
@@ -97,17 +99,13 @@ class RewardLearner(RoleBase):
             self.trainer = make_trainer(self.rcfg, self.videos + self.online_videos, latest, negatives=self.negatives,
                                         agent_frames=self.agent_frames)
             self.trainer.resume("latest")
-            self.ckpt_index = int(latest.name.split("-")[1])
+            self.ckpt_index = CheckpointDir.index(latest)
             self.progress = {k: (v[0], int(v[1])) for k, v in state["progress"].items()}
             self.negatives_in = state.get("negatives_in", 0)
             self.agent_frames_in = state.get("agent_frames_in", 0)
             wal_from = state["wal_from"]
-            for msg in self.wal.replay(wal_from):
-                for (sender, epoch, seq), body, kind in zip(msg.meta["items"], msg.body, msg.meta["kinds"]):
-                    done = self.progress.get(sender)
-                    if done is None or done[0] != epoch or seq > done[1]:
-                        self._add(kind, body)
-                        self.progress[sender] = (epoch, int(seq))
+            for _, _, _, body, kind in self.wal.replay_unseen(wal_from, self.progress):
+                self._add(kind, body)
             self.log.info("resumed at reward step %d with %d negatives", self.trainer.model.step, len(self.negatives))
         else:
             model = load_reward_model(r.init) if r.init else None
@@ -168,8 +166,7 @@ class RewardLearner(RoleBase):
         items = self.rx.recv_many(64, timeout=timeout)
         if not items:
             return 0
-        self.wal.append("negatives", [d.body for d in items],
-                        {"items": [[d.sender, d.epoch, d.seq] for d in items], "kinds": [d.kind for d in items]})
+        self.wal.append_deliveries("negatives", items)
         for d in items:
             self._add(d.kind, d.body)
             self.progress[d.sender] = (d.epoch, d.seq)
@@ -191,9 +188,8 @@ class RewardLearner(RoleBase):
         if self.agent_frames is not None:
             self.agent_frames.save(self.state_dir / "agent_frames.safetensors")
         if self.online_videos:
-            tmp = self.state_dir / "online_videos.tmp.npz"
-            np.savez(tmp, **{f"video_{i}": v.frames for i, v in enumerate(self.online_videos)})
-            tmp.replace(self.state_dir / "online_videos.npz")
+            with atomic_path(self.state_dir / "online_videos.npz") as tmp:
+                np.savez(tmp, **{f"video_{i}": v.frames for i, v in enumerate(self.online_videos)})
         self._write_state(wal_from, negatives_saved=True)
         self.wal.prune(wal_from)
 
@@ -212,7 +208,7 @@ class RewardLearner(RoleBase):
             self.nan_restarts += 1
             self.log.error("reward loss became NaN/inf at step %d; back to the last checkpoint (%d so far)",
                            self.model.step + 1, self.nan_restarts)
-            latest = self._latest_checkpoint()
+            latest = self.checkpoints.latest()
             if latest is not None:
                 self.trainer.out = latest
                 self.trainer.resume("latest")
@@ -235,35 +231,16 @@ class RewardLearner(RoleBase):
             self.pub.publish(model_message(self.model), version=version, copy=False)
             self.publishes += 1
 
-    def _latest_checkpoint(self):
-        pointer = self.state_dir / "LATEST"
-        if not pointer.exists():
-            return None
-        path = self.state_dir / pointer.read_text().strip()
-        return path if (path / "reward_latest.safetensors").exists() and (path / "optim_latest.json").exists() else None
-
     def save_checkpoint(self) -> None:
-        """Model + optimizer + sampler state into a fresh folder, renamed into place: a kill mid-write
-        leaves the previous checkpoint whole."""
-        import os
-        import shutil
+        """Model + optimizer + sampler state as a new checkpoint folder (:class:`gcr.checkpoint_io.CheckpointDir`):
+        a kill mid-write leaves the previous checkpoint whole."""
+
+        def fill(folder):
+            self.trainer.out = folder
+            self.trainer.save("latest")
 
         self.ckpt_index += 1
-        name = f"ckpt-{self.ckpt_index:06d}"
-        tmp = self.state_dir / (name + ".tmp")
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir(parents=True)
-        self.trainer.out = tmp
-        self.trainer.save("latest")
-        final = self.state_dir / name
-        os.replace(tmp, final)
-        self.trainer.out = final
-        pointer = self.state_dir / "LATEST.tmp"
-        pointer.write_text(name)
-        os.replace(pointer, self.state_dir / "LATEST")
-        for old in self.state_dir.glob("ckpt-*"):
-            if old.name != name:
-                shutil.rmtree(old, ignore_errors=True)
+        self.trainer.out = self.checkpoints.write(self.ckpt_index, fill)
 
     def pretrain(self) -> None:
         steps = self.cfg.reward_model.pretrain_steps
@@ -338,5 +315,5 @@ class RewardLearner(RoleBase):
                         **self._losses())
 
 
-def run(ctx, run_dir: str, addresses: dict | None = None, rejoin: bool = False) -> int:
+def run(ctx, run_dir: str, addresses: dict | None = None) -> int:
     return RewardLearner(ctx, run_dir, addresses).run()

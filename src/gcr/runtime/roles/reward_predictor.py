@@ -109,5 +109,5 @@ class RewardPredictor(RoleBase):
             unacked=self.tx.unacked)
 
 
-def run(ctx, run_dir: str, addresses: dict | None = None, rejoin: bool = False) -> int:
+def run(ctx, run_dir: str, addresses: dict | None = None) -> int:
     return RewardPredictor(ctx, run_dir, addresses).run()
