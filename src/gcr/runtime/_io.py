@@ -83,6 +83,8 @@ class _Loop:
                     self.attach(c)
                 for c in removing:
                     self.detach(c)
+                if not self.components:
+                    continue  # the last one closed: end the thread, unless another came meanwhile
                 timeout = None
                 now = time.monotonic()
                 for c in list(self.components):

@@ -50,6 +50,7 @@ log = logging.getLogger(__name__)
 DATA = "rel.data"
 ACK = "rel.ack"
 _NACK_EVERY_S = 0.5
+_HWM = 256  # messages ZeroMQ queues on a connection (and so the size of a re-send burst)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,23 +66,21 @@ class Delivery:
 
 
 class ReliableSender(IOComponent):
-    """Streams items to a :class:`ReliableReceiver` at ``address``; :meth:`send` never blocks by default.
+    """Streams items to a :class:`ReliableReceiver` at ``address``; :meth:`send` never blocks.
 
     ``sender_id`` must be unique among the receiver's live senders ("actor-0"). ``outbox_size``
     (items) and ``outbox_bytes`` bound the unacknowledged items kept for re-sending: 10,000
     transitions are half an hour of 5 Hz control, enough to ride out a learner restart.
-    ``hwm`` caps the messages ZeroMQ queues on the connection (and so each re-send burst).
     Thread-safe.
     """
 
     def __init__(self, address: str, *, sender_id: str, transport: Transport | None = None, outbox_size: int = 10_000,
-                 outbox_bytes: int = 1 << 30, resend_after: float = 3.0, hwm: int = 256, peer: str = "receiver",
-                 epoch: str | None = None):
+                 outbox_bytes: int = 1 << 30, resend_after: float = 3.0, peer: str = "receiver"):
         super().__init__(f"sender-{sender_id}")
         self.address, self.sender_id, self.peer = address, sender_id, peer
         self.outbox_size, self.outbox_bytes = outbox_size, outbox_bytes
         self.resend_after = resend_after
-        self.epoch = epoch or uuid.uuid4().hex[:12]
+        self.epoch = uuid.uuid4().hex[:12]
         self.transport = transport or Transport.default()
         self.counters = Counters(("queued", "sent", "resent", "acked", "dropped", "go_backs", "rejected", "errors"))
         self._cond = threading.Condition()
@@ -96,7 +95,7 @@ class ReliableSender(IOComponent):
         self._drop_log = RateLimitedLog(log)
         self._reject_log = RateLimitedLog(log)
         sock = self.transport.socket(zmq.DEALER)
-        sock.sndhwm = hwm
+        sock.sndhwm = _HWM
         sock.immediate = True  # queue only on a live connection: a dead one's queue would be lost anyway
         self._watch = self._connect(sock, address, watch=True)
         self._register(sock, self._on_readable)
@@ -277,7 +276,7 @@ class ReliableReceiver(IOComponent):
 
     def __init__(self, address: str, *, transport: Transport | None = None, name: str = "receiver",
                  maxsize: int = 1000, auto_ack: bool = True, resume: Mapping[str, tuple[str, int]] | None = None,
-                 ack_interval: float = 1.0, hwm: int = 256):
+                 ack_interval: float = 1.0):
         super().__init__(name)
         self.auto_ack, self.ack_interval = auto_ack, ack_interval
         self.transport = transport or Transport.default()
@@ -290,7 +289,7 @@ class ReliableReceiver(IOComponent):
         self._reject_log = RateLimitedLog(log)
         self._loss_log = RateLimitedLog(log)
         sock = self.transport.socket(zmq.ROUTER)
-        sock.rcvhwm = hwm
+        sock.rcvhwm = _HWM
         sock.router_mandatory = True  # an ack to a vanished sender raises instead of vanishing silently
         self.address = self._bind(sock, address)
         self._register(sock, self._on_readable)
