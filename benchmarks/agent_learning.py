@@ -39,8 +39,15 @@ OUT = Path(__file__).parent / "results"
 GUARD: LoadGuard | None = None
 
 
-def _write(name: str, rows: list[dict], summary: list[str], ykey: str, ylabel: str, target: float | None,
-           train_key: str | None = None) -> None:
+def _write(
+    name: str,
+    rows: list[dict],
+    summary: list[str],
+    ykey: str,
+    ylabel: str,
+    target: float | None,
+    train_key: str | None = None,
+) -> None:
     OUT.mkdir(exist_ok=True)
     with open(OUT / f"agent_learning_{name}.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -130,28 +137,50 @@ def pendulum(args) -> int:
             info = agent.update(buf.sample(agent.sample_size))
         if (step + 1) % args.eval_every == 0:
             mean, std = evaluate()
-            rows.append({"env_steps": step + 1, "updates": agent.actor_updates, "wall_s": round(time.perf_counter() - t0, 1),
-                         "cpu_s": round(time.process_time() - c0, 1),
-                         "eval_return_mean": round(mean, 1), "eval_return_std": round(std, 1),
-                         "train_return": round(float(last_ret), 1), "temperature": info.get("temperature", cfg.init_temperature),
-                         "critic_loss": info.get("critic_loss", float("nan"))})
+            rows.append(
+                {
+                    "env_steps": step + 1,
+                    "updates": agent.actor_updates,
+                    "wall_s": round(time.perf_counter() - t0, 1),
+                    "cpu_s": round(time.process_time() - c0, 1),
+                    "eval_return_mean": round(mean, 1),
+                    "eval_return_std": round(std, 1),
+                    "train_return": round(float(last_ret), 1),
+                    "temperature": info.get("temperature", cfg.init_temperature),
+                    "critic_loss": info.get("critic_loss", float("nan")),
+                }
+            )
             print(json.dumps(rows[-1]), flush=True)
             if mean > -300 and solved_at is None:
                 solved_at = rows[-1]
                 if not args.keep_going:
                     break
     cmd = ("python benchmarks/agent_learning.py pendulum " + " ".join(sys.argv[2:])).strip()
-    verdict = (f"**Solved** (mean return {solved_at['eval_return_mean']} > -300 over 10 episodes) after "
-               f"{solved_at['env_steps']} env steps, {solved_at['updates']} UTD-{cfg.utd} updates, {solved_at['cpu_s']} s CPU ({solved_at['wall_s']} s wall)."
-               if solved_at else f"**Not solved** within {args.steps} env steps.")
-    summary = [f"# Pendulum-v1, state SAC", "", f"`{cmd}`", "",
-               f"Settings: {cfg.num_critics} critics (subsample {cfg.critic_subsample}), UTD {cfg.utd}, batch {cfg.batch_size}, "
-               f"{cfg.random_steps} random steps, discount {cfg.discount}, lr 3e-4, tau {cfg.tau}, initial temperature "
-               f"{cfg.init_temperature}, target entropy -|A|/2; torch threads 1, shared 2-core CPU, seed {args.seed}; "
-               f"learner path: bf16 matmuls {agent.bf16}, compiled losses {agent._critic_fn.enabled}.", "",
-               verdict, "", *_table(rows, list(rows[0])), "", f"Curve: `agent_learning_pendulum{args.tag}.png`."]
-    _write("pendulum" + args.tag, rows, summary, "eval_return_mean", "mean eval return (10 episodes)", -300,
-           "train_return")
+    verdict = (
+        f"**Solved** (mean return {solved_at['eval_return_mean']} > -300 over 10 episodes) after "
+        f"{solved_at['env_steps']} env steps, {solved_at['updates']} UTD-{cfg.utd} updates, {solved_at['cpu_s']} s CPU ({solved_at['wall_s']} s wall)."
+        if solved_at
+        else f"**Not solved** within {args.steps} env steps."
+    )
+    summary = [
+        "# Pendulum-v1, state SAC",
+        "",
+        f"`{cmd}`",
+        "",
+        f"Settings: {cfg.num_critics} critics (subsample {cfg.critic_subsample}), UTD {cfg.utd}, batch {cfg.batch_size}, "
+        f"{cfg.random_steps} random steps, discount {cfg.discount}, lr 3e-4, tau {cfg.tau}, initial temperature "
+        f"{cfg.init_temperature}, target entropy -|A|/2; torch threads 1, shared 2-core CPU, seed {args.seed}; "
+        f"learner path: bf16 matmuls {agent.bf16}, compiled losses {agent._critic_fn.enabled}.",
+        "",
+        verdict,
+        "",
+        *_table(rows, list(rows[0])),
+        "",
+        f"Curve: `agent_learning_pendulum{args.tag}.png`.",
+    ]
+    _write(
+        "pendulum" + args.tag, rows, summary, "eval_return_mean", "mean eval return (10 episodes)", -300, "train_return"
+    )
     return 0 if solved_at else 1
 
 
@@ -166,9 +195,16 @@ def pick_cube(args) -> int:
     demo_path = Path(args.demo_file)
     if not demo_path.exists():
         t = time.perf_counter()
-        summary = collect(CollectConfig(task="pick_cube", expert=args.demos, seed=1000, env=EnvConfig(cameras=())),
-                          str(demo_path), overwrite=True, progress=False)
-        print(f"collected {summary['episodes']} demos ({summary['per_kind']}) in {time.perf_counter() - t:.0f} s", flush=True)
+        summary = collect(
+            CollectConfig(task="pick_cube", expert=args.demos, seed=1000, env=EnvConfig(cameras=())),
+            str(demo_path),
+            overwrite=True,
+            progress=False,
+        )
+        print(
+            f"collected {summary['episodes']} demos ({summary['per_kind']}) in {time.perf_counter() - t:.0f} s",
+            flush=True,
+        )
     env = E.make("pick_cube", cameras=(), end_on_success=True, seed=args.seed)
     eval_env = E.make("pick_cube", cameras=(), end_on_success=True)
     spec = ObsSpec.from_env(env, "state")
@@ -209,11 +245,19 @@ def pick_cube(args) -> int:
         if (step + 1) % args.eval_every == 0 or over:
             rate = evaluate(args.eval_episodes)
             recent = train_succ[-20:]
-            rows.append({"env_steps": step + 1, "updates": agent.actor_updates, "wall_s": round(time.perf_counter() - t0, 1),
-                         "cpu_s": round(time.process_time() - c0, 1),
-                         "eval_success": rate, "train_success_last20": round(float(np.mean(recent)) if recent else 0.0, 2),
-                         "episodes": len(train_succ), "temperature": round(info.get("temperature", cfg.init_temperature), 5),
-                         "critic_loss": round(info.get("critic_loss", float("nan")), 4)})
+            rows.append(
+                {
+                    "env_steps": step + 1,
+                    "updates": agent.actor_updates,
+                    "wall_s": round(time.perf_counter() - t0, 1),
+                    "cpu_s": round(time.process_time() - c0, 1),
+                    "eval_success": rate,
+                    "train_success_last20": round(float(np.mean(recent)) if recent else 0.0, 2),
+                    "episodes": len(train_succ),
+                    "temperature": round(info.get("temperature", cfg.init_temperature), 5),
+                    "critic_loss": round(info.get("critic_loss", float("nan")), 4),
+                }
+            )
             print(json.dumps(rows[-1]), flush=True)
             if rate >= 0.5 and reached is None:
                 reached = rows[-1]
@@ -222,18 +266,38 @@ def pick_cube(args) -> int:
         if over:
             break
     cmd = ("python benchmarks/agent_learning.py pick_cube " + " ".join(sys.argv[2:])).strip()
-    verdict = (f"**Reached** {reached['eval_success']:.0%} success ({args.eval_episodes} deterministic episodes) after "
-               f"{reached['env_steps']} env steps, {reached['updates']} UTD-{cfg.utd} updates, {reached['cpu_s']} s CPU ({reached['wall_s']} s wall)."
-               if reached else f"**Not reached**: best {max(r['eval_success'] for r in rows):.0%} within "
-               f"{rows[-1]['env_steps']} env steps / {rows[-1]['cpu_s']} s CPU ({rows[-1]['wall_s']} s wall).")
-    summary = [f"# pick_cube, state RLPD, sparse reward", "", f"`{cmd}`", "",
-               f"Settings: {args.demos} scripted expert demos (cut at first success, terminal), half of every batch from "
-               f"them; {cfg.num_critics} critics (subsample {cfg.critic_subsample}), UTD {cfg.utd}, batch {cfg.batch_size}, "
-               f"{cfg.random_steps} random steps, discount {cfg.discount}, R' = 10·R (sparse only); env cameras=(), 100 steps at "
-               f"10 Hz, end_on_success; torch threads 1, shared 2-core CPU, budget {args.budget_min} CPU min, seed {args.seed}.", "",
-               verdict, "", *_table(rows, list(rows[0])), "", f"Curve: `agent_learning_pick_cube{args.tag}.png`."]
-    _write("pick_cube" + args.tag, rows, summary, "eval_success", f"success rate ({args.eval_episodes} eval episodes)", 0.5,
-           "train_success_last20")
+    verdict = (
+        f"**Reached** {reached['eval_success']:.0%} success ({args.eval_episodes} deterministic episodes) after "
+        f"{reached['env_steps']} env steps, {reached['updates']} UTD-{cfg.utd} updates, {reached['cpu_s']} s CPU ({reached['wall_s']} s wall)."
+        if reached
+        else f"**Not reached**: best {max(r['eval_success'] for r in rows):.0%} within "
+        f"{rows[-1]['env_steps']} env steps / {rows[-1]['cpu_s']} s CPU ({rows[-1]['wall_s']} s wall)."
+    )
+    summary = [
+        "# pick_cube, state RLPD, sparse reward",
+        "",
+        f"`{cmd}`",
+        "",
+        f"Settings: {args.demos} scripted expert demos (cut at first success, terminal), half of every batch from "
+        f"them; {cfg.num_critics} critics (subsample {cfg.critic_subsample}), UTD {cfg.utd}, batch {cfg.batch_size}, "
+        f"{cfg.random_steps} random steps, discount {cfg.discount}, R' = 10·R (sparse only); env cameras=(), 100 steps at "
+        f"10 Hz, end_on_success; torch threads 1, shared 2-core CPU, budget {args.budget_min} CPU min, seed {args.seed}.",
+        "",
+        verdict,
+        "",
+        *_table(rows, list(rows[0])),
+        "",
+        f"Curve: `agent_learning_pick_cube{args.tag}.png`.",
+    ]
+    _write(
+        "pick_cube" + args.tag,
+        rows,
+        summary,
+        "eval_success",
+        f"success rate ({args.eval_episodes} eval episodes)",
+        0.5,
+        "train_success_last20",
+    )
     return 0 if reached else 1
 
 

@@ -40,8 +40,10 @@ def filled_buffer(spec: ObsSpec, frames: int, seed: int = 0) -> ReplayBuffer:
     buf = ReplayBuffer(spec, capacity=max(frames, 2), seed=seed)
     t = 100
     while buf.num_frames + t + 1 <= frames:
-        obs = {"proprio": rng.normal(size=(t + 1, spec.proprio_dim)).astype(np.float32),
-               "images": {c: rng.integers(0, 256, (t + 1, *spec.image_shape), dtype=np.uint8) for c in spec.cameras}}
+        obs = {
+            "proprio": rng.normal(size=(t + 1, spec.proprio_dim)).astype(np.float32),
+            "images": {c: rng.integers(0, 256, (t + 1, *spec.image_shape), dtype=np.uint8) for c in spec.cameras},
+        }
         if spec.privileged_dim:
             obs["privileged"] = rng.normal(size=(t + 1, spec.privileged_dim)).astype(np.float32)
         buf.add_episode(obs, rng.uniform(-1, 1, (t, spec.action_dim)), (rng.random(t) < 0.1).astype(np.float32))
@@ -56,8 +58,10 @@ def with_loop_critic(agent: SACAgent) -> SACAgent:
         p.requires_grad_(False)
     enc = [p for p in agent.encoder.parameters() if p.requires_grad]
     agent.critic_opt = torch.optim.Adam([*agent.critic.parameters(), *enc], lr=agent.config.critic_lr)
-    pairs = [*zip(agent.critic.parameters(), agent.target_critic.parameters()),
-             *((p, t) for p, t in zip(agent.encoder.parameters(), agent.target_encoder.parameters()) if p.requires_grad)]
+    pairs = [
+        *zip(agent.critic.parameters(), agent.target_critic.parameters()),
+        *((p, t) for p, t in zip(agent.encoder.parameters(), agent.target_encoder.parameters()) if p.requires_grad),
+    ]
     agent._online, agent._target = [p for p, _ in pairs], [t for _, t in pairs]
     return agent
 
@@ -88,7 +92,10 @@ def replay_numbers(reps: int = 20) -> list[tuple[str, str]]:
         buf.sample(1024)
         sample_ms.append(1e3 * (time.perf_counter() - t0))
     rng = np.random.default_rng(0)
-    o = {"proprio": np.zeros(18, np.float32), "images": {c: rng.integers(0, 256, (84, 84, 3), dtype=np.uint8) for c in PIXELS.cameras}}
+    o = {
+        "proprio": np.zeros(18, np.float32),
+        "images": {c: rng.integers(0, 256, (84, 84, 3), dtype=np.uint8) for c in PIXELS.cameras},
+    }
     add_us = []
     for i in range(200):
         n = {"proprio": np.full(18, i + 1, np.float32), "images": o["images"]}
@@ -98,11 +105,13 @@ def replay_numbers(reps: int = 20) -> list[tuple[str, str]]:
         o = n
     per = full.bytes_per_transition(100)
     naive = 2 * full.frame_nbytes()  # obs and next_obs each stored in full
-    return [("bytes per transition, 2×84×84 cameras + 18-d proprio, 100-step episodes", f"{per:,.0f} B"),
-            ("same, storing obs and next_obs separately", f"{naive:,.0f} B"),
-            ("200k-frame buffer (the default capacity), fully used", f"{full.frame_nbytes() * 200_000 / 2**30:.2f} GiB"),
-            ("sample 1024 transitions (2 cameras, obs + next_obs)", f"{np.median(sample_ms):.1f} ms"),
-            ("insert one step (add, 2 cameras)", f"{np.median(add_us):.0f} µs")]
+    return [
+        ("bytes per transition, 2×84×84 cameras + 18-d proprio, 100-step episodes", f"{per:,.0f} B"),
+        ("same, storing obs and next_obs separately", f"{naive:,.0f} B"),
+        ("200k-frame buffer (the default capacity), fully used", f"{full.frame_nbytes() * 200_000 / 2**30:.2f} GiB"),
+        ("sample 1024 transitions (2 cameras, obs + next_obs)", f"{np.median(sample_ms):.1f} ms"),
+        ("insert one step (add, 2 cameras)", f"{np.median(add_us):.0f} µs"),
+    ]
 
 
 #: the state rows: name → SACConfig changes (paper settings otherwise)
@@ -117,7 +126,9 @@ STATE_VARIANTS = {
 
 def drift(ref: list[dict], got: list[dict], p_ref: torch.Tensor, p: torch.Tensor) -> str:
     """Largest relative difference of the critic / actor losses over the run, and of the weights."""
-    worst = max(abs(g[k] - r[k]) / max(1e-3, abs(r[k])) for r, g in zip(ref, got) for k in ("critic_loss", "actor_loss"))
+    worst = max(
+        abs(g[k] - r[k]) / max(1e-3, abs(r[k])) for r, g in zip(ref, got) for k in ("critic_loss", "actor_loss")
+    )
     return f"losses ≤ {worst:.1e}, weights {float((p - p_ref).norm() / p_ref.norm()):.1e}"
 
 
@@ -167,16 +178,26 @@ def main() -> None:
 
     def row(name, secs, note=""):
         med = float(np.median(secs))
-        rows.append({"setting": name, "ms_per_update": round(1e3 * med, 1), "updates_per_s": round(1 / med, 2),
-                     "critic_steps_per_s": round(4 / med, 1), "n": len(secs), "note": note})
+        rows.append(
+            {
+                "setting": name,
+                "ms_per_update": round(1e3 * med, 1),
+                "updates_per_s": round(1 / med, 2),
+                "critic_steps_per_s": round(4 / med, 1),
+                "n": len(secs),
+                "note": note,
+            }
+        )
         print(rows[-1], flush=True)
 
     state_buf = filled_buffer(STATE, 20_200)
     agents = {k: SACAgent(STATE, SACConfig(**v), device=dev, seed=0) for k, v in STATE_VARIANTS.items()}
     agents["fp32 eager, Python loop over 10 critic modules"] = with_loop_critic(
-        SACAgent(STATE, SACConfig(bf16=False, compile=False), device=dev, seed=0))
+        SACAgent(STATE, SACConfig(bf16=False, compile=False), device=dev, seed=0)
+    )
     agents["CPU preset: 2 critics, batch 128, default path"] = SACAgent(
-        STATE, SACConfig(num_critics=2, batch_size=128), device=dev, seed=0)
+        STATE, SACConfig(num_critics=2, batch_size=128), device=dev, seed=0
+    )
     # Numerics: the same 8 updates from the same weights, each path against the reference.
     check = [state_buf.sample(1024) for _ in range(8)]
     ref_name = next(iter(STATE_VARIANTS))
@@ -186,9 +207,12 @@ def main() -> None:
         t0 = time.time()
         infos = [a.update(b) for b in check]
         runs[name] = (infos, weights(a), time.time() - t0)
-    notes = {name: drift(runs[ref_name][0], infos, runs[ref_name][1], w) + (
-        f"; first update {secs:.0f} s (compiling)" if STATE_VARIANTS[name].get("compile") else "")
-        for name, (infos, w, secs) in runs.items() if name != ref_name}
+    notes = {
+        name: drift(runs[ref_name][0], infos, runs[ref_name][1], w)
+        + (f"; first update {secs:.0f} s (compiling)" if STATE_VARIANTS[name].get("compile") else "")
+        for name, (infos, w, secs) in runs.items()
+        if name != ref_name
+    }
     t = time_updates(agents, state_buf, args.reps)
     for name, secs in t.items():
         row(f"state, 10 critics: {name}" if "preset" not in name else f"state, {name}", secs, notes.get(name, ""))
@@ -197,11 +221,15 @@ def main() -> None:
     drq_rows = []
     if not args.skip_drq:
         pix_buf = filled_buffer(PIXELS, 3030)
-        drq = {"fp32 eager": SACAgent(PIXELS, SACConfig.preset("drq", bf16=False, compile=False), device=dev, seed=0),
-               "bf16 eager + channels_last": SACAgent(PIXELS, SACConfig.preset("drq", bf16=True, compile=False),
-                                                      device=dev, seed=0),
-               "bf16 compiled (the default where bf16 units exist)": SACAgent(
-                   PIXELS, SACConfig.preset("drq", bf16=True, compile=True), device=dev, seed=0)}
+        drq = {
+            "fp32 eager": SACAgent(PIXELS, SACConfig.preset("drq", bf16=False, compile=False), device=dev, seed=0),
+            "bf16 eager + channels_last": SACAgent(
+                PIXELS, SACConfig.preset("drq", bf16=True, compile=False), device=dev, seed=0
+            ),
+            "bf16 compiled (the default where bf16 units exist)": SACAgent(
+                PIXELS, SACConfig.preset("drq", bf16=True, compile=True), device=dev, seed=0
+            ),
+        }
         t = time_updates(drq, pix_buf, args.drq_reps, block=1)
         for name, secs in t.items():
             row(f"DrQ 84×84, 2 cameras, 10 critics: {name}", secs)
@@ -219,24 +247,37 @@ def main() -> None:
         f"`python benchmarks/agents.py --threads {args.threads} --reps {args.reps} --drq-reps {args.drq_reps}"
         f"{' --skip-drq' if args.skip_drq else ''}{' --device ' + dev if dev != 'cpu' else ''}"
         f"{'' if args.out_name == 'agents' else ' --out-name ' + args.out_name}` "
-        f"({args.threads} thread(s), device {dev}; medians of alternating blocks).", "",
+        f"({args.threads} thread(s), device {dev}; medians of alternating blocks).",
+        "",
         "One update = the paper's UTD-4 step (4 critic steps on slices of 256 + 1 actor/temperature step) with "
         "10 critics (target min over 2), 256×256 LayerNorm-tanh MLPs: updates/s is also the env steps/s a "
-        "synchronous UTD-4 learner sustains. \"drift\" is the largest relative difference from the fp32 eager "
-        "reference over the same 8 updates from the same weights.", "",
+        'synchronous UTD-4 learner sustains. "drift" is the largest relative difference from the fp32 eager '
+        "reference over the same 8 updates from the same weights.",
+        "",
         "| setting | ms / update | updates/s | critic steps/s | n | vs reference | drift from fp32 |",
-        "|---|---|---|---|---|---|---|"]
-    lines += [f"| {r['setting']} | {r['ms_per_update']} | {r['updates_per_s']} | {r['critic_steps_per_s']} | {r['n']} | "
-              f"{ref_ms / r['ms_per_update']:.2f}× | {r['note']} |" if r["setting"].startswith("state") else
-              f"| {r['setting']} | {r['ms_per_update']} | {r['updates_per_s']} | {r['critic_steps_per_s']} | {r['n']} | | |"
-              for r in rows]
-    lines += ["", f"**The floor.** One update is {flops / 1e9:.2f} GFLOP (FlopCounterMode, forward + backward). This "
-              f"{dev.upper()} runs the critic's (10, 256, 256) batched GEMM at {rate32:.0f} GFLOP/s in fp32 and "
-              f"{rate16:.0f} in bf16 on {args.threads} thread(s), so the GEMMs alone need ≥ {flops / rate32 / 1e6:.0f} ms "
-              f"in fp32 and ≥ {flops / rate16 / 1e6:.0f} ms in bf16. The fastest path ({best['setting'].split(': ')[-1]}) "
-              f"takes {best['ms_per_update']} ms: the rest is elementwise work (LayerNorm, tanh, Adam, the soft target "
-              "update) over activations larger than the L2 cache.", "",
-              "## Replay buffer", "", "| | |", "|---|---|"] + [f"| {k} | {v} |" for k, v in replay]
+        "|---|---|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {r['setting']} | {r['ms_per_update']} | {r['updates_per_s']} | {r['critic_steps_per_s']} | {r['n']} | "
+        f"{ref_ms / r['ms_per_update']:.2f}× | {r['note']} |"
+        if r["setting"].startswith("state")
+        else f"| {r['setting']} | {r['ms_per_update']} | {r['updates_per_s']} | {r['critic_steps_per_s']} | {r['n']} | | |"
+        for r in rows
+    ]
+    lines += [
+        "",
+        f"**The floor.** One update is {flops / 1e9:.2f} GFLOP (FlopCounterMode, forward + backward). This "
+        f"{dev.upper()} runs the critic's (10, 256, 256) batched GEMM at {rate32:.0f} GFLOP/s in fp32 and "
+        f"{rate16:.0f} in bf16 on {args.threads} thread(s), so the GEMMs alone need ≥ {flops / rate32 / 1e6:.0f} ms "
+        f"in fp32 and ≥ {flops / rate16 / 1e6:.0f} ms in bf16. The fastest path ({best['setting'].split(': ')[-1]}) "
+        f"takes {best['ms_per_update']} ms: the rest is elementwise work (LayerNorm, tanh, Adam, the soft target "
+        "update) over activations larger than the L2 cache.",
+        "",
+        "## Replay buffer",
+        "",
+        "| | |",
+        "|---|---|",
+    ] + [f"| {k} | {v} |" for k, v in replay]
     (OUT / f"{args.out_name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

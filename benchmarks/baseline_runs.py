@@ -39,16 +39,49 @@ def main(argv=None) -> int:
     args.work.mkdir(parents=True, exist_ok=True)
     data = args.work.parent / "pc48.hdf5"
     if not data.exists():
-        subprocess.run(gcr("collect", "--task", "pick_cube", "--expert", 5, "--near-miss", 3, "--image-size", 48,
-                           "--cameras", "front", "--out", data), check=True)
+        subprocess.run(
+            gcr(
+                "collect",
+                "--task",
+                "pick_cube",
+                "--expert",
+                5,
+                "--near-miss",
+                3,
+                "--image-size",
+                48,
+                "--cameras",
+                "front",
+                "--out",
+                data,
+            ),
+            check=True,
+        )
     rows = []
     for reward in args.rewards.split(","):
         run = args.work / reward
         state = json.loads((run / "run_state.json").read_text()) if (run / "run_state.json").exists() else {}
         if state.get("status") != "finished":
-            cmd = gcr("train", "--resume", run, "--quiet") if (run / "config.json").exists() else gcr(
-                "train", "--task", "pick_cube", "--reward", reward, "--agent", "sac", "--videos", data,
-                "--env-steps", args.env_steps, "--run", run, "--quiet")
+            cmd = (
+                gcr("train", "--resume", run, "--quiet")
+                if (run / "config.json").exists()
+                else gcr(
+                    "train",
+                    "--task",
+                    "pick_cube",
+                    "--reward",
+                    reward,
+                    "--agent",
+                    "sac",
+                    "--videos",
+                    data,
+                    "--env-steps",
+                    args.env_steps,
+                    "--run",
+                    run,
+                    "--quiet",
+                )
+            )
             subprocess.run(cmd, check=True)
         s = json.loads((run / "report" / "summary.json").read_text())
         actor = [json.loads(x) for x in (run / "actor" / "stats.jsonl").read_text().splitlines()][-1]
@@ -57,16 +90,19 @@ def main(argv=None) -> int:
     lines = guard.header() + [
         f"`python benchmarks/baseline_runs.py --env-steps {args.env_steps}`: pick_cube, CPU preset, model-free state "
         "SAC, the reward learnt from 5 expert + 3 near-miss videos (48x48 front camera). A check that each baseline "
-        "runs online in all five roles, far too short to compare learning.", "",
+        "runs online in all five roles, far too short to compare learning.",
+        "",
         "| reward | status | env steps | learner updates | reward-model steps | agent frames sent / taken in "
         "| stored frames with a Φ label | transitions dropped / lost | role restarts | minutes |",
-        "|---|---|---|---|---|---|---|---|---|---|"]
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for reward, s, actor, rl in rows:
         lines.append(
             f"| {reward} | {s['status']} | {s['env_steps']:,} | {s['updates']:,.0f} | {s['reward_step']:,.0f} | "
             f"{actor.get('agent_frames_sent', 0):,} / {rl.get('agent_frames_in', 0):,} | {s['phi_labelled_frac']:.2f} | "
             f"{s['actor_dropped'] or 0:.0f} / {s['rx_lost_by_sender'] or 0:.0f} | {s['restarts'] or 'none'} | "
-            f"{s['elapsed_s'] / 60:.1f} |")
+            f"{s['elapsed_s'] / 60:.1f} |"
+        )
     lines += ["", f"Run folders (config, metrics, episodes, report/summary.md, curves.png) under `{args.work}`.", ""]
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "baseline_runs.md").write_text("\n".join(lines))

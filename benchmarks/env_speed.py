@@ -148,8 +148,12 @@ def main() -> None:
             return f"{v:.1f}x"
         return f"{v:.1f}"
 
-    lines = header + [f"Steps/s at {args.image_size}x{args.image_size}, `python benchmarks/env_speed.py`.", "",
-             "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines = header + [
+        f"Steps/s at {args.image_size}x{args.image_size}, `python benchmarks/env_speed.py`.",
+        "",
+        "| " + " | ".join(cols) + " |",
+        "|" + "---|" * len(cols),
+    ]
     lines += ["| " + " | ".join(fmt(c, r[c]) for c in cols) + " |" for r in rows]
     (OUT / "env_speed.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -47,9 +47,17 @@ def main() -> None:
                 held += ep.meta["final_success"]
                 first = ep.meta["first_success_step"]
                 lengths.append(first + 1 if first >= 0 else ep.num_steps)
-            row = {"task": task, "embodiment": args.embodiment, "policy": kind, "seeds": args.seeds,
-                   "success": ok, "rate": ok / args.seeds, "held": held, "mean_steps": float(np.mean(lengths)),
-                   "seconds": time.time() - t0}
+            row = {
+                "task": task,
+                "embodiment": args.embodiment,
+                "policy": kind,
+                "seeds": args.seeds,
+                "success": ok,
+                "rate": ok / args.seeds,
+                "held": held,
+                "mean_steps": float(np.mean(lengths)),
+                "seconds": time.time() - t0,
+            }
             print(row, flush=True)
             rows.append(row)
         env.close()
@@ -58,13 +66,23 @@ def main() -> None:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    lines = ["| task | robot | policy | success | rate | still successful 10 steps later | mean steps to success "
-             "(or end) |", "|---|---|---|---|---|---|---|"]
-    lines += [f"| {r['task']} | {r['embodiment']} | {r['policy']} | {r['success']}/{r['seeds']} | {r['rate']:.0%} | "
-              f"{r['held']}/{r['success']} | {r['mean_steps']:.0f} |" for r in rows]
-    cmd = f"python benchmarks/expert_success.py --seeds {args.seeds}" + (f" --tasks {args.tasks}" if args.tasks != ",".join(PLANS) else "")
-    lines += ["", f"`{cmd}` (seeds 1000+, physics only). A demo counts as held when the task is still done at its "
-              "last step, 10 steps after its first success."]
+    lines = [
+        "| task | robot | policy | success | rate | still successful 10 steps later | mean steps to success (or end) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {r['task']} | {r['embodiment']} | {r['policy']} | {r['success']}/{r['seeds']} | {r['rate']:.0%} | "
+        f"{r['held']}/{r['success']} | {r['mean_steps']:.0f} |"
+        for r in rows
+    ]
+    cmd = f"python benchmarks/expert_success.py --seeds {args.seeds}" + (
+        f" --tasks {args.tasks}" if args.tasks != ",".join(PLANS) else ""
+    )
+    lines += [
+        "",
+        f"`{cmd}` (seeds 1000+, physics only). A demo counts as held when the task is still done at its "
+        "last step, 10 steps after its first success.",
+    ]
     (OUT / f"expert_success{tag}.md").write_text("\n".join(guard.header() + lines) + "\n")
     print("\n".join(lines))
 

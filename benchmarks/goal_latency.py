@@ -31,8 +31,16 @@ OUT = Path(__file__).parent / "results"
 
 def steps(n: int, size: int, seed: int = 0) -> list[dict]:
     rng = np.random.default_rng(seed)
-    return [{"images": {"front": rng.integers(0, 255, (size, size, 3), dtype=np.uint8)}, "proprio": None,
-             "sim_success": None, "episode": 0, "t": t} for t in range(n)]
+    return [
+        {
+            "images": {"front": rng.integers(0, 255, (size, size, 3), dtype=np.uint8)},
+            "proprio": None,
+            "sim_success": None,
+            "episode": 0,
+            "t": t,
+        }
+        for t in range(n)
+    ]
 
 
 def time_calls(clf, batch: int, size: int, calls: int) -> tuple[float, float]:
@@ -59,10 +67,18 @@ def tiny_classifier(folder: Path, size: int) -> Path:
     with DatasetWriter(data, task="bench") as w:
         for i in range(4):
             flags = np.arange(8) >= (4 if i % 2 == 0 else 99)
-            w.add(Episode(images={"front": rng.integers(0, 255, (9, size, size, 3), dtype=np.uint8)}, task="bench",
-                          kind="expert", success=bool(flags.any()), proprio=np.zeros((9, 2), np.float32),
-                          actions=np.zeros((8, 2), np.float32), rewards=flags.astype(np.float32),
-                          step_success=flags))
+            w.add(
+                Episode(
+                    images={"front": rng.integers(0, 255, (9, size, size, 3), dtype=np.uint8)},
+                    task="bench",
+                    kind="expert",
+                    success=bool(flags.any()),
+                    proprio=np.zeros((9, 2), np.float32),
+                    actions=np.zeros((8, 2), np.float32),
+                    rewards=flags.astype(np.float32),
+                    step_success=flags,
+                )
+            )
     train_success_classifier([data], folder / "clf", GoalTrainConfig(steps=2, batch_size=4, val_fraction=0.0))
     return folder / "clf"
 
@@ -80,8 +96,9 @@ def main() -> None:
     ap.add_argument("--no-write", action="store_true", help="print only; write no results file")
     add_force_arg(ap)
     args = ap.parse_args()
-    guard = LoadGuard("goal_latency", threads=args.threads, force=args.force or args.no_write,
-                      enforce=not args.no_write)
+    guard = LoadGuard(
+        "goal_latency", threads=args.threads, force=args.force or args.no_write, enforce=not args.no_write
+    )
     torch.set_num_threads(args.threads)
     from gcr.goals.testing import StubChatServer, save_tiny_grounding_dino, save_tiny_sam
     from gcr.runtime.roles.goal_classifier import load_classifier
@@ -111,22 +128,30 @@ def main() -> None:
             elif name == "classifier":
                 path = args.classifier_path or tiny_classifier(tmp, size)
                 plugins["classifier" + ("" if args.classifier_path else " (small conv, 2 training steps)")] = (
-                    "classifier", {"path": str(path)})
+                    "classifier",
+                    {"path": str(path)},
+                )
         try:
             for label, (name, opts) in plugins.items():
                 clf = load_classifier(name, "bench", opts)
                 for b in batches:
                     med, worst = time_calls(clf, b, size, args.calls)
                     rows.append((label, b, med, worst))
-                    print(f"{label}: batch {b}: {med:.1f} ms per call ({med / b:.1f} ms per step), max {worst:.1f}",
-                          flush=True)
+                    print(
+                        f"{label}: batch {b}: {med:.1f} ms per call ({med / b:.1f} ms per step), max {worst:.1f}",
+                        flush=True,
+                    )
         finally:
             if stub is not None:
                 stub.close()
-    lines = [f"`python benchmarks/goal_latency.py --image-size {size} --calls {args.calls} --threads {args.threads}` "
-             f"({size}×{size} frames, CPU, {args.threads} torch thread(s)); median of {args.calls} calls after 2 "
-             "warm-up calls.", "",
-             "| plug-in | steps per call | ms per call (median) | ms per step | max ms |", "|---|---|---|---|---|"]
+    lines = [
+        f"`python benchmarks/goal_latency.py --image-size {size} --calls {args.calls} --threads {args.threads}` "
+        f"({size}×{size} frames, CPU, {args.threads} torch thread(s)); median of {args.calls} calls after 2 "
+        "warm-up calls.",
+        "",
+        "| plug-in | steps per call | ms per call (median) | ms per step | max ms |",
+        "|---|---|---|---|---|",
+    ]
     lines += [f"| {label} | {b} | {med:.1f} | {med / b:.1f} | {worst:.1f} |" for label, b, med, worst in rows]
     print("\n".join(lines))
     if not args.no_write:

@@ -36,7 +36,7 @@ def cpu_model() -> str:
 
 
 def bf16_units() -> str:
-    """"AMX", "AVX-512-BF16" or "none": what makes bf16 matmuls fast on this CPU."""
+    """ "AMX", "AVX-512-BF16" or "none": what makes bf16 matmuls fast on this CPU."""
     try:
         import torch
 
@@ -53,9 +53,16 @@ def describe() -> dict:
     import torch
 
     load1, load5, _ = os.getloadavg()
-    return {"cores": os.cpu_count(), "cpu": cpu_model(), "bf16_units": bf16_units(), "torch": torch.__version__,
-            "load1": round(load1, 2), "load5": round(load5, 2), "python": platform.python_version(),
-            "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
+    return {
+        "cores": os.cpu_count(),
+        "cpu": cpu_model(),
+        "bf16_units": bf16_units(),
+        "torch": torch.__version__,
+        "load1": round(load1, 2),
+        "load5": round(load5, 2),
+        "python": platform.python_version(),
+        "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+    }
 
 
 class LoadGuard:
@@ -73,9 +80,11 @@ class LoadGuard:
         self._stop = threading.Event()
         self.t0 = time.time()
         if self.enforce and self.max_other > self.free + 0.25 and not force:
-            sys.exit(f"{name}: the 1-minute load average is {self.max_other:.2f} but this benchmark leaves only "
-                     f"{self.free} of {self.start['cores']} cores free; its timings would be void. Stop the other "
-                     "jobs (see `uptime`, `top`) and run it again, or pass --force to record them marked as loaded.")
+            sys.exit(
+                f"{name}: the 1-minute load average is {self.max_other:.2f} but this benchmark leaves only "
+                f"{self.free} of {self.start['cores']} cores free; its timings would be void. Stop the other "
+                "jobs (see `uptime`, `top`) and run it again, or pass --force to record them marked as loaded."
+            )
         self._thread = threading.Thread(target=self._sample, args=(every_s,), daemon=True)
         self._thread.start()
 
@@ -98,27 +107,38 @@ class LoadGuard:
         self._stop.set()
         end = describe()
         if self.enforce and self.loaded and not self.force:
-            sys.exit(f"{self.name}: other jobs raised the load to {self.max_other:.2f} (beyond our own "
-                     f"{self.threads} thread(s)) while this ran, on {self.start['cores']} cores: results not written. "
-                     "Run it alone, or pass --force to write them marked as loaded.")
+            sys.exit(
+                f"{self.name}: other jobs raised the load to {self.max_other:.2f} (beyond our own "
+                f"{self.threads} thread(s)) while this ran, on {self.start['cores']} cores: results not written. "
+                "Run it alone, or pass --force to write them marked as loaded."
+            )
         s = self.start
         lines = []
         if self.loaded and self.enforce:
-            lines.append(f"**Measured under load (forced with --force): other jobs reached a load of "
-                         f"{self.max_other:.2f} with {self.free} core(s) free; timings are pessimistic.**")
+            lines.append(
+                f"**Measured under load (forced with --force): other jobs reached a load of "
+                f"{self.max_other:.2f} with {self.free} core(s) free; timings are pessimistic.**"
+            )
             lines.append("")
         elif self.loaded:
-            lines.append(f"Other jobs ran alongside (load up to {self.max_other:.2f} with {self.free} core(s) free): "
-                         "the results do not depend on speed, but wall-clock and rate columns are pessimistic.")
+            lines.append(
+                f"Other jobs ran alongside (load up to {self.max_other:.2f} with {self.free} core(s) free): "
+                "the results do not depend on speed, but wall-clock and rate columns are pessimistic."
+            )
             lines.append("")
         gpu = f", GPU {s['cuda']}" if s["cuda"] else ""
-        lines.append(f"Machine: {s['cores']} cores, {s['cpu']} (bf16 units: {s['bf16_units']}){gpu}; torch {s['torch']}, "
-                     f"Python {s['python']}. Load average (1 min): {s['load1']:.2f} at the start, {end['load1']:.2f} at "
-                     f"the end, at most {self.max_other:.2f} from other jobs while it ran ({self.threads} thread(s) "
-                     f"of its own); measured {time.strftime('%Y-%m-%d %H:%M', time.localtime(self.t0))}.")
+        lines.append(
+            f"Machine: {s['cores']} cores, {s['cpu']} (bf16 units: {s['bf16_units']}){gpu}; torch {s['torch']}, "
+            f"Python {s['python']}. Load average (1 min): {s['load1']:.2f} at the start, {end['load1']:.2f} at "
+            f"the end, at most {self.max_other:.2f} from other jobs while it ran ({self.threads} thread(s) "
+            f"of its own); measured {time.strftime('%Y-%m-%d %H:%M', time.localtime(self.t0))}."
+        )
         return lines + [""]
 
 
 def add_force_arg(ap) -> None:
-    ap.add_argument("--force", action="store_true",
-                    help="write results even when other jobs loaded the machine (the file then says so)")
+    ap.add_argument(
+        "--force",
+        action="store_true",
+        help="write results even when other jobs loaded the machine (the file then says so)",
+    )

@@ -32,7 +32,7 @@ import numpy as np
 from gcr.data.collect import CollectConfig, collect
 from gcr.envs import EnvConfig
 from gcr.reward.agent_frames import AgentFrameBuffer
-from gcr.reward.inspect import episodes_from, evaluate
+from gcr.reward.diagnostics import episodes_from, evaluate
 from gcr.reward.losses import GCRLossConfig
 from gcr.reward.model import RewardModelConfig, load_reward_model
 from gcr.reward.negatives import NegativeBuffer
@@ -41,8 +41,15 @@ from gcr.reward.train import LR_SCRATCH, RewardTrainConfig, make_trainer
 from machine import LoadGuard
 
 OUT = Path(__file__).parent / "results"
-VARIANTS = {"VIP only": "none", "GCR (SC)": "sc", "GCR (IC)": "ic", "R2R": "r2r", "GAIL": "gail", "VICE": "vice",
-            "AIRL": "airl"}
+VARIANTS = {
+    "VIP only": "none",
+    "GCR (SC)": "sc",
+    "GCR (IC)": "ic",
+    "R2R": "r2r",
+    "GAIL": "gail",
+    "VICE": "vice",
+    "AIRL": "airl",
+}
 BASELINES = ("r2r", "gail", "vice", "airl")
 
 
@@ -55,8 +62,9 @@ SEEDS = {"train": 200, "test": 5000}
 LOSS_VERSION = 2
 
 
-def intrinsic_returns(curves: list[np.ndarray], episodes: list[dict], scale: float = 10.0,
-                      absolute: bool = False) -> tuple[float, float]:
+def intrinsic_returns(
+    curves: list[np.ndarray], episodes: list[dict], scale: float = 10.0, absolute: bool = False
+) -> tuple[float, float]:
     """Mean intrinsic return of held-out successes and of near-misses: what each earns from the reward.
 
     GCR / VIP (delta shaping, which telescopes): 10·(Φ_T − Φ_0). A baseline (absolute form, scale
@@ -64,8 +72,9 @@ def intrinsic_returns(curves: list[np.ndarray], episodes: list[dict], scale: flo
     transition already). A reward fooled by the near-miss pays it about as much as a success.
     """
     if absolute:
-        gain = scale * np.array([c.sum() if len(c) < len(e["frames"]) else c[1:].sum()
-                                 for c, e in zip(curves, episodes)])
+        gain = scale * np.array(
+            [c.sum() if len(c) < len(e["frames"]) else c[1:].sum() for c, e in zip(curves, episodes)]
+        )
     else:
         gain = scale * np.array([c[-1] - c[0] for c in curves])
     ok = np.array([bool(e["success"]) for e in episodes])
@@ -104,9 +113,12 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--alpha", type=float, default=0.8)
     ap.add_argument("--lr", type=float, default=LR_SCRATCH, help="learning rate of the from-scratch encoder")
-    ap.add_argument("--variants", default=",".join(VARIANTS.values()),
-                    help="which of none,sc,ic to train; two processes on disjoint variants share the two cores, "
-                         "and a last run with all of them reuses their results and writes the table")
+    ap.add_argument(
+        "--variants",
+        default=",".join(VARIANTS.values()),
+        help="which of none,sc,ic to train; two processes on disjoint variants share the two cores, "
+        "and a last run with all of them reuses their results and writes the table",
+    )
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--data-dir", type=Path, default=Path("outputs/reward_quality"))
     ap.add_argument("--tag", default="", help="suffix for the result files (reward_quality<tag>.md)")
@@ -132,11 +144,18 @@ def main() -> None:
                     negatives.add_episode(v.frames, v.success)
                     if not v.success:
                         agent.add_episode(v.frames)
-                cfg = RewardTrainConfig(model=RewardModelConfig(),
-                                        loss=GCRLossConfig(contrastive="none" if baseline else contrastive),
-                                        method=contrastive if baseline else "gcr",
-                                        steps=args.steps, seed=seed, threads=args.threads, alpha=args.alpha, lr=args.lr,
-                                        checkpoint_every=args.steps, log_every=10)
+                cfg = RewardTrainConfig(
+                    model=RewardModelConfig(),
+                    loss=GCRLossConfig(contrastive="none" if baseline else contrastive),
+                    method=contrastive if baseline else "gcr",
+                    steps=args.steps,
+                    seed=seed,
+                    threads=args.threads,
+                    alpha=args.alpha,
+                    lr=args.lr,
+                    checkpoint_every=args.steps,
+                    log_every=10,
+                )
                 run_dir = args.data_dir / "runs" / f"{task}_{contrastive}_{seed}"
                 ckpt, timing = run_dir / "reward_latest.safetensors", run_dir / "timing.json"
                 setting = {"steps": args.steps, "lr": args.lr, "alpha": args.alpha, "loss_version": LOSS_VERSION}
@@ -151,43 +170,63 @@ def main() -> None:
                     timing.write_text(json.dumps({**setting, "seconds": seconds}))
                 model = load_reward_model(ckpt)
                 m = evaluate(model, held_out)
-                row = {"task": task, "variant": label, "seed": seed, "steps": args.steps,
-                       "auc_near_miss": m["auc_success_vs_near_miss"], "spearman": m["spearman_success"],
-                       "phi_success": m["final_phi_success"], "phi_near_miss": m["final_phi"].get("near_miss", np.nan),
-                       **dict(zip(("return_success", "return_near_miss"),
-                                  intrinsic_returns(m["curves"], held_out, 1.0 if baseline else 10.0, baseline))),
-                       "train_steps_per_s": args.steps / seconds}
+                row = {
+                    "task": task,
+                    "variant": label,
+                    "seed": seed,
+                    "steps": args.steps,
+                    "auc_near_miss": m["auc_success_vs_near_miss"],
+                    "spearman": m["spearman_success"],
+                    "phi_success": m["final_phi_success"],
+                    "phi_near_miss": m["final_phi"].get("near_miss", np.nan),
+                    **dict(
+                        zip(
+                            ("return_success", "return_near_miss"),
+                            intrinsic_returns(m["curves"], held_out, 1.0 if baseline else 10.0, baseline),
+                        )
+                    ),
+                    "train_steps_per_s": args.steps / seconds,
+                }
                 print(row, flush=True)
                 rows.append(row)
     with open(OUT / f"reward_quality{args.tag}.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    sizes = ", ".join(f"{t}: train {SPLITS[t]['train'][0]} experts + {SPLITS[t]['train'][1]} near-misses, held-out "
-                      f"{SPLITS[t]['test'][0]} + {SPLITS[t]['test'][1]}" for t in args.tasks.split(",") if t in SPLITS)
+    sizes = ", ".join(
+        f"{t}: train {SPLITS[t]['train'][0]} experts + {SPLITS[t]['train'][1]} near-misses, held-out "
+        f"{SPLITS[t]['test'][0]} + {SPLITS[t]['test'][1]}"
+        for t in args.tasks.split(",")
+        if t in SPLITS
+    )
     tag = f" --tag {args.tag}" if args.tag else ""
     lr = f" --lr {args.lr:g}" if args.lr != LR_SCRATCH else ""
-    lines = [f"`python benchmarks/reward_quality.py --tasks {args.tasks} --seeds {args.seeds} --steps {args.steps}{lr}{tag}` "
-             f"(small_conv encoder from scratch, 84x84 front camera, batch 32, lr {args.lr:g}, alpha {args.alpha}, "
-             f"{args.seeds} seeds; mean ± std; {sizes}). GCR's negatives are the final frames of the training "
-             "near-misses; the baselines' offline \"agent frames\" are every frame of those same near-miss "
-             "episodes. For a baseline, Φ below reads as its reward per frame (r(s), or AIRL's f per "
-             "transition) and its intrinsic return is Σ_t r(s_{t+1}) (the absolute form, scale 1), so returns "
-             "compare within a row, not across rows.", "",
-             "| task | variant | ROC AUC success vs near-miss | Spearman Φ~time | final Φ success | final Φ near-miss "
-             "| intrinsic return success / near-miss (GCR, VIP: 10·(Φ_T − Φ_0)) | train steps/s |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"`python benchmarks/reward_quality.py --tasks {args.tasks} --seeds {args.seeds} --steps {args.steps}{lr}{tag}` "
+        f"(small_conv encoder from scratch, 84x84 front camera, batch 32, lr {args.lr:g}, alpha {args.alpha}, "
+        f"{args.seeds} seeds; mean ± std; {sizes}). GCR's negatives are the final frames of the training "
+        'near-misses; the baselines\' offline "agent frames" are every frame of those same near-miss '
+        "episodes. For a baseline, Φ below reads as its reward per frame (r(s), or AIRL's f per "
+        "transition) and its intrinsic return is Σ_t r(s_{t+1}) (the absolute form, scale 1), so returns "
+        "compare within a row, not across rows.",
+        "",
+        "| task | variant | ROC AUC success vs near-miss | Spearman Φ~time | final Φ success | final Φ near-miss "
+        "| intrinsic return success / near-miss (GCR, VIP: 10·(Φ_T − Φ_0)) | train steps/s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     summary = {}
     labels = [label for label, c in VARIANTS.items() if c in chosen]
     for task in args.tasks.split(","):
         for label in labels:
             sel = [r for r in rows if r["task"] == task and r["variant"] == label]
-            get = lambda k: np.array([r[k] for r in sel], float)  # noqa: E731
+            get = lambda k: np.array([r[k] for r in sel], float)  # noqa: E731, B023  (used in this iteration only)
             summary[(task, label)] = get("auc_near_miss")
-            lines.append(f"| {task} | {label} | {get('auc_near_miss').mean():.3f} ± {get('auc_near_miss').std():.3f} | "
-                         f"{get('spearman').mean():.3f} ± {get('spearman').std():.3f} | {get('phi_success').mean():.3f} | "
-                         f"{get('phi_near_miss').mean():.3f} | {get('return_success').mean():.2f} / "
-                         f"{get('return_near_miss').mean():.2f} | {get('train_steps_per_s').mean():.2f} |")
+            lines.append(
+                f"| {task} | {label} | {get('auc_near_miss').mean():.3f} ± {get('auc_near_miss').std():.3f} | "
+                f"{get('spearman').mean():.3f} ± {get('spearman').std():.3f} | {get('phi_success').mean():.3f} | "
+                f"{get('phi_near_miss').mean():.3f} | {get('return_success').mean():.2f} / "
+                f"{get('return_near_miss').mean():.2f} | {get('train_steps_per_s').mean():.2f} |"
+            )
     (OUT / f"reward_quality{args.tag}.md").write_text("\n".join(guard.header() + lines) + "\n")
     print("\n".join(lines))
     from matplotlib.figure import Figure
@@ -198,8 +237,14 @@ def main() -> None:
     width = 0.8 / max(1, len(labels))
     for i, label in enumerate(labels):
         vals = [summary[(t, label)] for t in tasks]
-        ax.bar(np.arange(len(tasks)) + i * width, [v.mean() for v in vals], width, yerr=[v.std() for v in vals],
-               label=label, capsize=3)
+        ax.bar(
+            np.arange(len(tasks)) + i * width,
+            [v.mean() for v in vals],
+            width,
+            yerr=[v.std() for v in vals],
+            label=label,
+            capsize=3,
+        )
     ax.set_xticks(np.arange(len(tasks)) + width * (len(labels) - 1) / 2, tasks)
     ax.set_ylim(0, 1.05)
     ax.axhline(0.5, color="gray", lw=0.8, ls="--")

@@ -70,8 +70,11 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--encoders", default="small_conv,resnet18,resnet34,resnet50,clip_rn50")
     ap.add_argument("--latency-only", default="", help="encoders to time for inference only")
-    ap.add_argument("--bf16-encoders", default="small_conv",
-                    help="encoders whose training is also timed with bf16 autocast (slow without bf16 hardware)")
+    ap.add_argument(
+        "--bf16-encoders",
+        default="small_conv",
+        help="encoders whose training is also timed with bf16 autocast (slow without bf16 hardware)",
+    )
     add_force_arg(ap)
     args = ap.parse_args()
     guard = LoadGuard("reward_speed", threads=args.threads, force=args.force)
@@ -79,10 +82,13 @@ def main() -> None:
     OUT.mkdir(exist_ok=True)
     cmd = f"--threads {args.threads} --encoders {args.encoders}"
     cmd += f" --latency-only {args.latency_only}" if args.latency_only else ""
-    lines = [f"`python benchmarks/reward_speed.py {cmd}` (batch 32 = 224 frames per GCR step: "
-             "o_0, g, o_t, o_t+1, g, g', g_neg).", "",
-             "| encoder | input | params | 1-frame inference (fp32, 1 thread) | train steps/s fp32 | train steps/s bf16+channels_last |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        f"`python benchmarks/reward_speed.py {cmd}` (batch 32 = 224 frames per GCR step: "
+        "o_0, g, o_t, o_t+1, g, g', g_neg).",
+        "",
+        "| encoder | input | params | 1-frame inference (fp32, 1 thread) | train steps/s fp32 | train steps/s bf16+channels_last |",
+        "|---|---|---|---|---|---|",
+    ]
     names = args.encoders.split(",") + [e for e in args.latency_only.split(",") if e]
     rows = []
     for name in names:
@@ -101,12 +107,21 @@ def main() -> None:
                 tr = f"{fp32:.2f} | –"
         else:
             tr = "– | –"
-        row = f"| {name} | {size}x{size} | {sum(p.numel() for p in enc.parameters()) / 1e6:.1f} M | {lat:.1f} ms | {tr} |"
+        row = (
+            f"| {name} | {size}x{size} | {sum(p.numel() for p in enc.parameters()) / 1e6:.1f} M | {lat:.1f} ms | {tr} |"
+        )
         print(row, flush=True)
         lines.append(row)
-        rows.append({"encoder": name, "input": size, "params_m": sum(p.numel() for p in enc.parameters()) / 1e6,
-                     "latency_ms_1thread": lat, "train_steps_per_s_fp32": tr.split(" | ")[0],
-                     "train_steps_per_s_bf16": tr.split(" | ")[1]})
+        rows.append(
+            {
+                "encoder": name,
+                "input": size,
+                "params_m": sum(p.numel() for p in enc.parameters()) / 1e6,
+                "latency_ms_1thread": lat,
+                "train_steps_per_s_fp32": tr.split(" | ")[0],
+                "train_steps_per_s_bf16": tr.split(" | ")[1],
+            }
+        )
     lines += ["", "Target: small encoder inference ≤ 5 ms/frame."]
     (OUT / "reward_speed.md").write_text("\n".join(guard.header() + lines) + "\n")
     import csv

@@ -28,8 +28,23 @@ OUT = Path(__file__).parent / "results"
 
 
 def start_server(task: str, image_size: int, cameras: str) -> tuple[subprocess.Popen, str]:
-    cmd = [sys.executable, "-m", "gcr.cli", "robot", "serve", "--sim", task, "--image-size", str(image_size),
-           "--cameras", cameras, "--bind", "tcp://127.0.0.1:0", "--watchdog-s", "5"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "gcr.cli",
+        "robot",
+        "serve",
+        "--sim",
+        task,
+        "--image-size",
+        str(image_size),
+        "--cameras",
+        cameras,
+        "--bind",
+        "tcp://127.0.0.1:0",
+        "--watchdog-s",
+        "5",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     for line in proc.stderr:
         m = re.search(r" on (tcp://\S+);", line)
@@ -56,8 +71,9 @@ class Stepper:
                 self.episode += 1
                 self.env.reset(seed=self.seed + self.episode)
             self.times.append(time.perf_counter() - t0)
-            self.frames.append(hashlib.blake2b(obs["images"]["front"].tobytes() + obs["proprio"].tobytes(),
-                                               digest_size=8).digest())
+            self.frames.append(
+                hashlib.blake2b(obs["images"]["front"].tobytes() + obs["proprio"].tobytes(), digest_size=8).digest()
+            )
             self.rewards.append(reward)
 
 
@@ -87,7 +103,7 @@ def main() -> int:
         steppers = {"in-process": Stepper(local, args.seed), "robot protocol": Stepper(remote, args.seed)}
         for i in range(0, args.steps, args.block):
             for s in steppers.values():
-                s.run(actions[i:i + args.block])
+                s.run(actions[i : i + args.block])
         server_status = remote.client.status()
         remote.close()
         local.close()
@@ -102,18 +118,28 @@ def main() -> int:
     rows = []
     for name, s in steppers.items():
         t = np.asarray(s.times)
-        rows.append(f"| {name} | {len(t) / t.sum():.1f} | {1000 * np.median(t):.2f} "
-                    f"| {1000 * np.percentile(t, 95):.2f} | {s.episode} |")
+        rows.append(
+            f"| {name} | {len(t) / t.sum():.1f} | {1000 * np.median(t):.2f} "
+            f"| {1000 * np.percentile(t, 95):.2f} | {s.episode} |"
+        )
     overhead = 1000 * (np.sum(b.times) - np.sum(a.times)) / args.steps
-    lines = [f"# Robot protocol overhead: {args.task}, front camera {args.image_size} px", "",
-             f"`python benchmarks/robot_protocol.py --task {args.task} --steps {args.steps} --image-size "
-             f"{args.image_size}`: the same seed and {args.steps} uniform random actions, in-process "
-             f"(`gcr.envs.make`) and through `gcr robot serve --sim {args.task}` on loopback (RobotEnv), in "
-             f"alternating blocks of {args.block} steps; times include the resets at episode ends.", "",
-             "| env | steps/s | median ms/step | p95 ms/step | episodes |", "|---|---|---|---|---|", *rows, "",
-             f"Protocol overhead: {overhead:.2f} ms per step. Observations and rewards identical: "
-             f"{'yes' if same else 'NO'}. Server counters: acts {server_status['acts']}, late "
-             f"{server_status['late']}, watchdog stops {server_status['watchdog_stops']}.", ""]
+    lines = [
+        f"# Robot protocol overhead: {args.task}, front camera {args.image_size} px",
+        "",
+        f"`python benchmarks/robot_protocol.py --task {args.task} --steps {args.steps} --image-size "
+        f"{args.image_size}`: the same seed and {args.steps} uniform random actions, in-process "
+        f"(`gcr.envs.make`) and through `gcr robot serve --sim {args.task}` on loopback (RobotEnv), in "
+        f"alternating blocks of {args.block} steps; times include the resets at episode ends.",
+        "",
+        "| env | steps/s | median ms/step | p95 ms/step | episodes |",
+        "|---|---|---|---|---|",
+        *rows,
+        "",
+        f"Protocol overhead: {overhead:.2f} ms per step. Observations and rewards identical: "
+        f"{'yes' if same else 'NO'}. Server counters: acts {server_status['acts']}, late "
+        f"{server_status['late']}, watchdog stops {server_status['watchdog_stops']}.",
+        "",
+    ]
     print("\n".join(lines))
     if not same:
         print("robot_protocol: the protocol changed what the agent sees", file=sys.stderr)

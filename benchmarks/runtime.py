@@ -59,9 +59,14 @@ def collect_demos(path: Path, size: int) -> Path:
     from gcr.data.collect import CollectConfig, collect
     from gcr.envs import EnvConfig
 
-    collect(CollectConfig(task="pick_cube", expert=5, near_miss=2, seed=0,
-                          env=EnvConfig(image_size=size, cameras=("front",), seed=0)), str(path), overwrite=True,
-            progress=False)
+    collect(
+        CollectConfig(
+            task="pick_cube", expert=5, near_miss=2, seed=0, env=EnvConfig(image_size=size, cameras=("front",), seed=0)
+        ),
+        str(path),
+        overwrite=True,
+        progress=False,
+    )
     return path
 
 
@@ -86,16 +91,23 @@ def main(argv=None) -> int:
     ap.add_argument("--work", type=Path, default=Path("/tmp/gcr_bench_runtime"))
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--out-name", default="runtime", help="results file stem (default runtime)")
-    ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=JSON",
-                    help="config overrides, e.g. sac.num_critics=10 sac.batch_size=256 (the paper's agent)")
-    ap.add_argument("--paper", action="store_true", help="the paper's preset (GPU: DrQ-size settings) instead of the CPU one")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.FIELD=JSON",
+        help="config overrides, e.g. sac.num_critics=10 sac.batch_size=256 (the paper's agent)",
+    )
+    ap.add_argument(
+        "--paper", action="store_true", help="the paper's preset (GPU: DrQ-size settings) instead of the CPU one"
+    )
     add_force_arg(ap)
     args = ap.parse_args(argv)
     # The whole run uses every core: it needs a quiet machine. Its own load is up to the five roles
     # plus this process (the raw env measurement), all runnable at once at times.
     guard = LoadGuard(args.out_name, threads=6, force=args.force)
 
-    from gcr.experiments.train import TrainConfig
+    from gcr.config import TrainConfig
     from gcr.runtime.run import TrainingRun, create_run
 
     size = 84 if args.paper else 48  # the paper's cameras; the CPU preset's
@@ -107,10 +119,18 @@ def main(argv=None) -> int:
 
     run_dir = args.work / "run"
     shutil.rmtree(run_dir, ignore_errors=True)
-    cfg = TrainConfig.preset("pick_cube", cpu=not args.paper, reward="gcr", agent="rlpd", demos=str(demos),
-                             videos=(str(demos),), budget={"env_steps": None, "minutes": args.minutes},
-                             reward_model={"pretrain_steps": 50}, learner={"num_demos": 5},
-                             runtime={"log_every_s": 5.0})
+    cfg = TrainConfig.preset(
+        "pick_cube",
+        cpu=not args.paper,
+        reward="gcr",
+        agent="rlpd",
+        demos=str(demos),
+        videos=(str(demos),),
+        budget={"env_steps": None, "minutes": args.minutes},
+        reward_model={"pretrain_steps": 50},
+        learner={"num_demos": 5},
+        runtime={"log_every_s": 5.0},
+    )
     cfg.env.image_size = size
     cfg.apply_overrides(args.set)
     create_run(run_dir, cfg)
@@ -124,8 +144,9 @@ def main(argv=None) -> int:
 
     actor_rates = _col(rows, "actor_steps_per_s")
     actor_stats = [json.loads(line) for line in (run_dir / "actor" / "stats.jsonl").read_text().splitlines()]
-    learner_state = json.loads((run_dir / "learner" / (run_dir / "learner" / "LATEST").read_text() /
-                                "state.json").read_text())
+    learner_state = json.loads(
+        (run_dir / "learner" / (run_dir / "learner" / "LATEST").read_text() / "state.json").read_text()
+    )
     raw = (raw_before + raw_after) / 2
     actor = statistics.median(actor_rates) if actor_rates else float("nan")
     phi_batch = cfg.learner.phi_batch
@@ -135,16 +156,25 @@ def main(argv=None) -> int:
         return statistics.median(c) if c else float("nan")
 
     result = {
-        "raw_env_steps_per_s_before": raw_before, "raw_env_steps_per_s_after": raw_after, "raw_env_steps_per_s": raw,
-        "actor_env_steps_per_s_full_run": actor, "ratio": actor / raw,
-        "actor_steps_total": actor_stats[-1]["steps"], "transitions_stored": learner_state["env_steps"],
+        "raw_env_steps_per_s_before": raw_before,
+        "raw_env_steps_per_s_after": raw_after,
+        "raw_env_steps_per_s": raw,
+        "actor_env_steps_per_s_full_run": actor,
+        "ratio": actor / raw,
+        "actor_steps_total": actor_stats[-1]["steps"],
+        "transitions_stored": learner_state["env_steps"],
         "actor_dropped": actor_stats[-1]["tx"]["dropped"],
-        "learner_updates_per_s": med("updates_per_s"), "reward_learner_steps_per_s": med("reward_steps_per_s"),
+        "learner_updates_per_s": med("updates_per_s"),
+        "reward_learner_steps_per_s": med("reward_steps_per_s"),
         "predictor_ms_per_frame": med("predictor_ms_per_frame"),
-        "phi_request_round_trip_ms": med("phi_latency_ms"), "phi_request_frames_max": phi_batch,
-        "reward_ckpt_age_at_label_s": med("reward_ckpt_age_s"), "phi_lag_mean": med("phi_lag_mean"),
+        "phi_request_round_trip_ms": med("phi_latency_ms"),
+        "phi_request_frames_max": phi_batch,
+        "reward_ckpt_age_at_label_s": med("reward_ckpt_age_s"),
+        "phi_lag_mean": med("phi_lag_mean"),
         "phi_lag_max": max(_col(rows, "phi_lag_max") or [float("nan")]),
-        "phi_labelled_frac": med("phi_labelled_frac"), "rows": len(rows), "minutes": args.minutes,
+        "phi_labelled_frac": med("phi_labelled_frac"),
+        "rows": len(rows),
+        "minutes": args.minutes,
     }
     args.out.mkdir(parents=True, exist_ok=True)
     header = guard.header()  # exits here, before any file is written, if other jobs loaded the machine

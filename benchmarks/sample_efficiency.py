@@ -41,9 +41,18 @@ def collect_data(path: Path, size: int, experts: int, near_misses: int) -> Path:
     from gcr.data.collect import CollectConfig, collect
     from gcr.envs import EnvConfig
 
-    collect(CollectConfig(task="pick_cube", expert=experts, near_miss=near_misses, seed=100,
-                          env=EnvConfig(image_size=size, cameras=("front",), seed=100)), str(path), overwrite=True,
-            progress=False)
+    collect(
+        CollectConfig(
+            task="pick_cube",
+            expert=experts,
+            near_miss=near_misses,
+            seed=100,
+            env=EnvConfig(image_size=size, cameras=("front",), seed=100),
+        ),
+        str(path),
+        overwrite=True,
+        progress=False,
+    )
     return path
 
 
@@ -58,25 +67,39 @@ def pretrain(data: Path, out: Path, size: int, steps: int) -> Path:
     negatives = NegativeBuffer(20_000, (size, size, 3))
     for v in videos:
         negatives.add_episode(v.frames, v.success)
-    cfg = RewardTrainConfig(model=RewardModelConfig(image_size=size), loss=GCRLossConfig(contrastive="sc"),
-                            steps=steps, checkpoint_every=steps, seed=0)
+    cfg = RewardTrainConfig(
+        model=RewardModelConfig(image_size=size),
+        loss=GCRLossConfig(contrastive="sc"),
+        steps=steps,
+        checkpoint_every=steps,
+        seed=0,
+    )
     shutil.rmtree(out, ignore_errors=True)
     RewardTrainer(cfg, videos, negatives, out).train(progress=False)
     return out / "reward_latest.safetensors"
 
 
 def run_one(work: Path, reward: str, seed: int, data: Path, init: Path, args) -> Path:
-    from gcr.experiments.train import TrainConfig
+    from gcr.config import TrainConfig
     from gcr.runtime.run import TrainingRun, create_run
 
     run_dir = work / f"{reward}-s{seed}"
     shutil.rmtree(run_dir, ignore_errors=True)
-    cfg = TrainConfig.preset("pick_cube", cpu=True, reward=reward, agent="rlpd", seed=seed, demos=str(data),
-                             videos=(str(data),), budget={"env_steps": args.env_steps, "minutes": args.minutes_per_run},
-                             env={"image_size": args.image_size, "episode_length": args.episode_length},
-                             reward_model={"init": str(init)}, learner={"num_demos": args.demos},
-                             actor={"max_steps_per_update": args.lockstep, "eval_every": args.eval_every},
-                             runtime={"log_every_s": 10.0})
+    cfg = TrainConfig.preset(
+        "pick_cube",
+        cpu=True,
+        reward=reward,
+        agent="rlpd",
+        seed=seed,
+        demos=str(data),
+        videos=(str(data),),
+        budget={"env_steps": args.env_steps, "minutes": args.minutes_per_run},
+        env={"image_size": args.image_size, "episode_length": args.episode_length},
+        reward_model={"init": str(init)},
+        learner={"num_demos": args.demos},
+        actor={"max_steps_per_update": args.lockstep, "eval_every": args.eval_every},
+        runtime={"log_every_s": 10.0},
+    )
     create_run(run_dir, cfg)
     t0 = time.time()
     why = TrainingRun(run_dir, progress=False).run()
@@ -86,7 +109,7 @@ def run_one(work: Path, reward: str, seed: int, data: Path, init: Path, args) ->
 
 def extend_one(run_dir: Path, env_steps: int, minutes: float) -> Path:
     """Continue a finished run to a larger budget (``gcr train --resume`` with a new budget)."""
-    from gcr.experiments.train import TrainConfig
+    from gcr.config import TrainConfig
     from gcr.runtime.run import TrainingRun
 
     cfg = TrainConfig.load(run_dir)
@@ -102,8 +125,11 @@ def episodes(run_dir: Path, evaluation: bool = False) -> tuple[np.ndarray, np.nd
     """(env steps, success, return) of the training episodes, or of the deterministic eval episodes."""
     with open(run_dir / "episodes.csv") as f:
         rows = [r for r in csv.DictReader(f) if (r.get("eval") == "1") == evaluation]
-    return (np.array([float(r["env_steps"]) for r in rows]), np.array([float(r["success"]) for r in rows]),
-            np.array([float(r["return"]) for r in rows]))
+    return (
+        np.array([float(r["env_steps"]) for r in rows]),
+        np.array([float(r["success"]) for r in rows]),
+        np.array([float(r["return"]) for r in rows]),
+    )
 
 
 def binned(steps, values, edges):
@@ -127,10 +153,17 @@ def main(argv=None) -> int:
     ap.add_argument("--image-size", type=int, default=48)
     ap.add_argument("--pretrain-steps", type=int, default=300)
     ap.add_argument("--bin", type=int, default=500, help="env steps per curve bin")
-    ap.add_argument("--eval-every", type=int, default=2,
-                    help="every Nth episode uses the deterministic policy (an eval point; default 2)")
-    ap.add_argument("--extend", action="store_true",
-                    help="resume the runs already in --work to the new --env-steps instead of starting over")
+    ap.add_argument(
+        "--eval-every",
+        type=int,
+        default=2,
+        help="every Nth episode uses the deterministic policy (an eval point; default 2)",
+    )
+    ap.add_argument(
+        "--extend",
+        action="store_true",
+        help="resume the runs already in --work to the new --env-steps instead of starting over",
+    )
     ap.add_argument("--work", type=Path, default=Path("/tmp/gcr_bench_sample_efficiency"))
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args(argv)
@@ -163,16 +196,21 @@ def main(argv=None) -> int:
         evals = np.array([binned(*episodes(d, True)[:2], edges) for d in dirs])
         rets = np.array([binned(episodes(d)[0], episodes(d)[2], edges) for d in dirs])
         summaries = [json.loads((d / "report" / "summary.json").read_text()) for d in dirs]
-        table[reward] = {"success_mean": np.nanmean(curves, 0), "success_std": np.nanstd(curves, 0),
-                         "eval_mean": np.nanmean(evals, 0), "eval_std": np.nanstd(evals, 0),
-                         "final_eval": [float(np.mean(episodes(d, True)[1][-3:])) if len(episodes(d, True)[1])
-                                        else float("nan") for d in dirs],
-                         "return_mean": np.nanmean(rets, 0),
-                         "final_success": [float(np.nanmean(episodes(d)[1][-5:])) for d in dirs],
-                         "env_steps": [s["env_steps"] for s in summaries],
-                         "first_success": [s["first_success_env_step"] for s in summaries],
-                         "minutes": [round((s["elapsed_s"] or 0) / 60, 1) for s in summaries],
-                         "updates": [s["updates"] for s in summaries]}
+        table[reward] = {
+            "success_mean": np.nanmean(curves, 0),
+            "success_std": np.nanstd(curves, 0),
+            "eval_mean": np.nanmean(evals, 0),
+            "eval_std": np.nanstd(evals, 0),
+            "final_eval": [
+                float(np.mean(episodes(d, True)[1][-3:])) if len(episodes(d, True)[1]) else float("nan") for d in dirs
+            ],
+            "return_mean": np.nanmean(rets, 0),
+            "final_success": [float(np.nanmean(episodes(d)[1][-5:])) for d in dirs],
+            "env_steps": [s["env_steps"] for s in summaries],
+            "first_success": [s["first_success_env_step"] for s in summaries],
+            "minutes": [round((s["elapsed_s"] or 0) / 60, 1) for s in summaries],
+            "updates": [s["updates"] for s in summaries],
+        }
 
     from matplotlib.figure import Figure
 
@@ -199,40 +237,85 @@ def main(argv=None) -> int:
 
     with open(args.out / "sample_efficiency.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["reward", "env_steps_bin_end", "eval_success_mean", "eval_success_std", "success_mean",
-                    "success_std", "return_mean", "seeds"])
+        w.writerow(
+            [
+                "reward",
+                "env_steps_bin_end",
+                "eval_success_mean",
+                "eval_success_std",
+                "success_mean",
+                "success_std",
+                "return_mean",
+                "seeds",
+            ]
+        )
         for reward, t in table.items():
             for i, c in enumerate(centers):
-                w.writerow([reward, int(c), f"{t['eval_mean'][i]:.3f}", f"{t['eval_std'][i]:.3f}",
-                            f"{t['success_mean'][i]:.3f}", f"{t['success_std'][i]:.3f}",
-                            f"{t['return_mean'][i]:.2f}", len(args.seeds)])
+                w.writerow(
+                    [
+                        reward,
+                        int(c),
+                        f"{t['eval_mean'][i]:.3f}",
+                        f"{t['eval_std'][i]:.3f}",
+                        f"{t['success_mean'][i]:.3f}",
+                        f"{t['success_std'][i]:.3f}",
+                        f"{t['return_mean'][i]:.2f}",
+                        len(args.seeds),
+                    ]
+                )
     cmd = "python benchmarks/sample_efficiency.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    md = [f"# Sample efficiency on pick_cube: GCR + RLPD vs sparse + RLPD", "", f"`{cmd.strip()}`", "",
-          f"Setting: state-based RLPD (the CPU preset at the time of the run: see each run's config.json), {args.demos} "
-          f"scripted expert demos ({args.image_size}x{args.image_size} front camera; also GCR's passive videos), "
-          f"{args.near_misses} near-misses seeding GCR's negatives, GCR pre-trained {args.pretrain_steps} steps once "
-          f"and fine-tuned online; episodes of {args.episode_length or 100} steps; budget {args.env_steps:,} env steps "
-          f"per run (cap {args.minutes_per_run:g} min); lock-step at most {args.lockstep:g} env step per learner "
-          f"update; seeds {args.seeds}. 2 shared CPU cores; {total_min:.0f} min in total"
-          + (" for this extension (the runs were resumed from their checkpoints to the new budget)" if args.extend
-             else "") + ".", "",
-          f"Success rate, mean ± std over seeds, per bin of env steps: of the deterministic (mean-action) episodes "
-          f"the actor runs every {args.eval_every}nd episode (eval), and of the other, stochastic training episodes:",
-          "", "| env steps | " + " | ".join(f"{r} + RLPD eval | {r} + RLPD training" for r in table) + " |",
-          "|---|" + "---|---|" * len(table)]
+    md = [
+        "# Sample efficiency on pick_cube: GCR + RLPD vs sparse + RLPD",
+        "",
+        f"`{cmd.strip()}`",
+        "",
+        f"Setting: state-based RLPD (the CPU preset at the time of the run: see each run's config.json), {args.demos} "
+        f"scripted expert demos ({args.image_size}x{args.image_size} front camera; also GCR's passive videos), "
+        f"{args.near_misses} near-misses seeding GCR's negatives, GCR pre-trained {args.pretrain_steps} steps once "
+        f"and fine-tuned online; episodes of {args.episode_length or 100} steps; budget {args.env_steps:,} env steps "
+        f"per run (cap {args.minutes_per_run:g} min); lock-step at most {args.lockstep:g} env step per learner "
+        f"update; seeds {args.seeds}. 2 shared CPU cores; {total_min:.0f} min in total"
+        + (
+            " for this extension (the runs were resumed from their checkpoints to the new budget)"
+            if args.extend
+            else ""
+        )
+        + ".",
+        "",
+        f"Success rate, mean ± std over seeds, per bin of env steps: of the deterministic (mean-action) episodes "
+        f"the actor runs every {args.eval_every}nd episode (eval), and of the other, stochastic training episodes:",
+        "",
+        "| env steps | " + " | ".join(f"{r} + RLPD eval | {r} + RLPD training" for r in table) + " |",
+        "|---|" + "---|---|" * len(table),
+    ]
     for i, c in enumerate(centers):
-        md.append(f"| {int(c - args.bin)}–{int(c)} | " + " | ".join(
-            f"{t['eval_mean'][i]:.2f} ± {t['eval_std'][i]:.2f} | {t['success_mean'][i]:.2f} ± {t['success_std'][i]:.2f}"
-            for t in table.values()) + " |")
-    md += ["", "| run | env steps (last training episode) | updates | minutes | first training success (env step) | training success, last 5 | "
-           "eval success, last 3 |", "|---|---|---|---|---|---|---|"]
+        md.append(
+            f"| {int(c - args.bin)}–{int(c)} | "
+            + " | ".join(
+                f"{t['eval_mean'][i]:.2f} ± {t['eval_std'][i]:.2f} | {t['success_mean'][i]:.2f} ± {t['success_std'][i]:.2f}"
+                for t in table.values()
+            )
+            + " |"
+        )
+    md += [
+        "",
+        "| run | env steps (last training episode) | updates | minutes | first training success (env step) | training success, last 5 | "
+        "eval success, last 3 |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for reward, t in table.items():
         for j, seed in enumerate(args.seeds):
-            md.append(f"| {reward} s{seed} | {t['env_steps'][j]} | {t['updates'][j]} | {t['minutes'][j]} | "
-                      f"{t['first_success'][j] if t['first_success'][j] is not None else 'none'} | "
-                      f"{t['final_success'][j]:.2f} | {t['final_eval'][j]:.2f} |")
-    md += ["", "Curves: `sample_efficiency.png`; per-bin numbers: `sample_efficiency.csv`; run folders (config, "
-           f"metrics, episodes, reports) under `{args.work}`.", ""]
+            md.append(
+                f"| {reward} s{seed} | {t['env_steps'][j]} | {t['updates'][j]} | {t['minutes'][j]} | "
+                f"{t['first_success'][j] if t['first_success'][j] is not None else 'none'} | "
+                f"{t['final_success'][j]:.2f} | {t['final_eval'][j]:.2f} |"
+            )
+    md += [
+        "",
+        "Curves: `sample_efficiency.png`; per-bin numbers: `sample_efficiency.csv`; run folders (config, "
+        f"metrics, episodes, reports) under `{args.work}`.",
+        "",
+    ]
     (args.out / "sample_efficiency.md").write_text("\n".join(md[:1] + [""] + guard.header() + md[1:]))
     print("\n".join(md))
     return 0

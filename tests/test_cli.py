@@ -13,10 +13,24 @@ def _run(*args):
     return subprocess.run([sys.executable, "-m", "gcr.cli", *args], capture_output=True, text=True, timeout=300)
 
 
-@pytest.mark.parametrize("cmd", [[], ["tasks"], ["collect"], ["quickstart"], ["dataset"], ["dataset", "info"],
-                                 ["dataset", "export-video"], ["dataset", "import-videos"],
-                                 ["dataset", "import-lerobot"], ["dataset", "export-lerobot"], ["reward"],
-                                 ["reward", "train"], ["reward", "inspect"]])
+@pytest.mark.parametrize(
+    "cmd",
+    [
+        [],
+        ["tasks"],
+        ["collect"],
+        ["quickstart"],
+        ["dataset"],
+        ["dataset", "info"],
+        ["dataset", "export-video"],
+        ["dataset", "import-videos"],
+        ["dataset", "import-lerobot"],
+        ["dataset", "export-lerobot"],
+        ["reward"],
+        ["reward", "train"],
+        ["reward", "inspect"],
+    ],
+)
 def test_every_command_has_help(cmd, capsys):
     with pytest.raises(SystemExit) as e:
         build_parser().parse_args([*cmd, "--help"])

@@ -17,6 +17,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from gcr.errors import GcrError
+
 if TYPE_CHECKING:  # torch is imported where tensors are written: atomic files need no torch
     import torch
 
@@ -45,8 +47,9 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     return Path(path)
 
 
-def write_safetensors_and_json(path: str | os.PathLike, tensors: dict[str, torch.Tensor], meta: dict,
-                               **json_kwargs: Any) -> Path:
+def write_safetensors_and_json(
+    path: str | os.PathLike, tensors: dict[str, torch.Tensor], meta: dict, **json_kwargs: Any
+) -> Path:
     """Write ``path`` (.safetensors) and the same name with .json, each atomically (tmp + rename).
 
     A crash mid-write leaves the previous checkpoint intact rather than half a new one.
@@ -125,8 +128,13 @@ def optimizer_tensors(opt: torch.optim.Optimizer, prefix: str = "") -> tuple[dic
     return tensors, {"param_groups": sd["param_groups"], "scalars": scalars}
 
 
-def load_optimizer(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], meta: dict, prefix: str = "",
-                   device: torch.device | str | None = None) -> None:
+def load_optimizer(
+    opt: torch.optim.Optimizer,
+    tensors: dict[str, torch.Tensor],
+    meta: dict,
+    prefix: str = "",
+    device: torch.device | str | None = None,
+) -> None:
     """Restore what :func:`optimizer_tensors` wrote; keys in ``tensors`` without ``prefix`` are ignored.
 
     ``meta["param_groups"]`` None keeps the optimizer's own groups. Tensors move to ``device``,
@@ -136,9 +144,33 @@ def load_optimizer(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor],
     for key, v in tensors.items():
         if not key.startswith(prefix):
             continue
-        idx, name = key[len(prefix):].split(".", 1)
+        idx, name = key[len(prefix) :].split(".", 1)
         state.setdefault(int(idx), {})[name] = v.to(device) if device is not None and name != "step" else v
     for key, v in (meta.get("scalars") or {}).items():
         idx, name = key.split(".", 1)
         state.setdefault(int(idx), {})[name] = v
     opt.load_state_dict({"state": state, "param_groups": meta.get("param_groups") or opt.state_dict()["param_groups"]})
+
+
+def write_json(path: Path, data: Any) -> None:
+    """Atomically (:func:`atomic_path`): a reader never sees half a state file."""
+    write_text_atomic(path, json.dumps(data, indent=1, default=_default))
+
+
+def read_json(path: Path, default: Any = None) -> Any:
+    if not path.exists():
+        return default
+    try:
+        return json.loads(path.read_text())
+    except ValueError as e:
+        raise GcrError(f"{path}: unreadable state file ({e}); the run folder is damaged") from None
+
+
+def _default(o):
+    import numpy as np
+
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON: {type(o).__name__}")

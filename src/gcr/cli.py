@@ -38,13 +38,24 @@ def _env_config(args: argparse.Namespace):
 def _add_env_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("environment")
     g.add_argument("--image-size", type=int, default=84, help="square image size in pixels (default 84)")
-    g.add_argument("--cameras", type=_cameras, default=("front", "wrist"),
-                   help="comma-separated cameras to render: front,wrist (default), front, or none")
+    g.add_argument(
+        "--cameras",
+        type=_cameras,
+        default=("front", "wrist"),
+        help="comma-separated cameras to render: front,wrist (default), front, or none",
+    )
     g.add_argument("--embodiment", default="panda", help="robot arm: panda (default) or iiwa (lift, can)")
-    g.add_argument("--stock-render", action="store_true",
-                   help="keep the simulator's slow stock render settings (shadows, multisampling, reflections)")
-    g.add_argument("--geometry", choices=("visual", "collision"), default="visual",
-                   help="draw visual meshes (default) or the cheaper low-poly collision geoms")
+    g.add_argument(
+        "--stock-render",
+        action="store_true",
+        help="keep the simulator's slow stock render settings (shadows, multisampling, reflections)",
+    )
+    g.add_argument(
+        "--geometry",
+        choices=("visual", "collision"),
+        default="visual",
+        help="draw visual meshes (default) or the cheaper low-poly collision geoms",
+    )
     g.add_argument("--hard-reset", action="store_true", help="reload the model at every reset (robosuite; slow)")
     g.add_argument("--episode-length", type=int, help="override the task's fixed episode length")
 
@@ -72,11 +83,21 @@ def cmd_tasks(args: argparse.Namespace) -> int:
     from gcr.tables import new_table, print_table
 
     # rotation is left to --json: the action names say it (droll/dpitch/dyaw); lists get spaces so they can wrap.
-    table = new_table(("task", "simulator", "steps", "Hz", "embodiments", "actions", "description"),
-                      names=("task", "simulator"), title="gcr tasks (build one with gcr.envs.make(name, **options))")
+    table = new_table(
+        ("task", "simulator", "steps", "Hz", "embodiments", "actions", "description"),
+        names=("task", "simulator"),
+        title="gcr tasks (build one with gcr.envs.make(name, **options))",
+    )
     for r in rows:
-        table.add_row(r["task"], r["simulator"], str(r["steps"]), f"{r['hz']:g}", r["embodiments"].replace(",", ", "),
-                      r["actions"].replace(",", ", "), r["description"])
+        table.add_row(
+            r["task"],
+            r["simulator"],
+            str(r["steps"]),
+            f"{r['hz']:g}",
+            r["embodiments"].replace(",", ", "),
+            r["actions"].replace(",", ", "),
+            r["description"],
+        )
     print_table(table)
     return 0
 
@@ -90,10 +111,22 @@ def cmd_collect(args: argparse.Namespace) -> int:
     if args.teleop:
         from gcr.teleop.record import RecordConfig, collect_teleop
 
-        rcfg = RecordConfig(episodes=args.episodes, seed=args.seed,
-                            post_success_steps=None if args.full_length else args.post_success_steps)
-        summary = collect_teleop(args.teleop, str(out), args.task, _env_config(args), rcfg, overwrite=args.overwrite,
-                                 append=args.append, view=not args.no_view, device_options={"speed": args.speed})
+        rcfg = RecordConfig(
+            episodes=args.episodes,
+            seed=args.seed,
+            post_success_steps=None if args.full_length else args.post_success_steps,
+        )
+        summary = collect_teleop(
+            args.teleop,
+            str(out),
+            args.task,
+            _env_config(args),
+            rcfg,
+            overwrite=args.overwrite,
+            append=args.append,
+            view=not args.no_view,
+            device_options={"speed": args.speed},
+        )
         _print_collect(summary)
         return 130 if summary["interrupted"] else 0
     cfg = CollectConfig(
@@ -112,11 +145,16 @@ def cmd_collect(args: argparse.Namespace) -> int:
 
 
 def _print_collect(summary: dict) -> None:
-    parts = [f"{k}: {v['success']}/{v['episodes']} succeeded" + (f" ({v['lost']} no longer at the end: their last "
-             "frames show a failure)" if v.get("lost") else "") for k, v in summary["per_kind"].items()]
+    parts = [
+        f"{k}: {v['success']}/{v['episodes']} succeeded"
+        + (f" ({v['lost']} no longer at the end: their last frames show a failure)" if v.get("lost") else "")
+        for k, v in summary["per_kind"].items()
+    ]
     state = "interrupted; kept" if summary["interrupted"] or summary.get("stopped") else "wrote"
-    print(f"{state} {summary['episodes']} episodes ({summary['steps']} steps, "
-          f"{summary['steps_per_s']:.1f} steps/s) to {summary['out']} — " + "; ".join(parts))
+    print(
+        f"{state} {summary['episodes']} episodes ({summary['steps']} steps, "
+        f"{summary['steps_per_s']:.1f} steps/s) to {summary['out']} — " + "; ".join(parts)
+    )
 
 
 def cmd_quickstart(args: argparse.Namespace) -> int:
@@ -134,8 +172,10 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
     if not args.overwrite:
         for p in (demos, run_dir / "config.json"):
             if p.exists():
-                raise GcrError(f"{p} exists from an earlier quickstart; pass --overwrite to start over, or continue "
-                               f"that run with `gcr train --resume {run_dir}`")
+                raise GcrError(
+                    f"{p} exists from an earlier quickstart; pass --overwrite to start over, or continue "
+                    f"that run with `gcr train --resume {run_dir}`"
+                )
     # Rough costs on a shared 2-core CPU (measured 3.9 min in all at load 3.5): ~10 env steps/s with
     # one camera, ~0.25 s per reward step, ~15 env steps/s in the full five-process run after ~60 s
     # of start-up (the learner compiles its losses on its first update).
@@ -144,18 +184,27 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
     train_s = min(args.env_steps / 15 + 60, 60 * args.minutes + 60)
     eval_s = 10 + args.eval_episodes * 100 / 10
     total = (collect_s + pretrain_s + train_s + eval_s) / 60
-    print(f"gcr quickstart: (1) collect {n_exp} scripted expert demos, {n_miss} near-miss and {n_rand} random failures "
-          f"of pick_cube ({size}x{size} front camera) into {demos}, with mp4s; (2) pre-train the GCR reward model for "
-          f"{args.pretrain_steps} steps on them (near-misses as negatives); (3) train state-based RLPD with {args.demos} "
-          f"demos and the GCR reward online: actor, learner, reward learner, reward predictor and goal classifier "
-          f"as five processes, for {args.env_steps:,} env steps (at most {args.minutes:g} min); (4) write learning "
-          f"curves, a summary and {args.eval_episodes} evaluation episodes to {run_dir}. Expect about "
-          f"{total:.0f} minutes on a 2-core CPU (the short budget shows the system working; learning pick_cube "
-          "takes far more steps).", flush=True)
+    print(
+        f"gcr quickstart: (1) collect {n_exp} scripted expert demos, {n_miss} near-miss and {n_rand} random failures "
+        f"of pick_cube ({size}x{size} front camera) into {demos}, with mp4s; (2) pre-train the GCR reward model for "
+        f"{args.pretrain_steps} steps on them (near-misses as negatives); (3) train state-based RLPD with {args.demos} "
+        f"demos and the GCR reward online: actor, learner, reward learner, reward predictor and goal classifier "
+        f"as five processes, for {args.env_steps:,} env steps (at most {args.minutes:g} min); (4) write learning "
+        f"curves, a summary and {args.eval_episodes} evaluation episodes to {run_dir}. Expect about "
+        f"{total:.0f} minutes on a 2-core CPU (the short budget shows the system working; learning pick_cube "
+        "takes far more steps).",
+        flush=True,
+    )
     t0 = time.time()
     print("[1/4] collecting demonstrations", flush=True)
-    cfg = CollectConfig(task="pick_cube", expert=n_exp, near_miss=n_miss, random=n_rand, seed=args.seed,
-                        env=EnvConfig(seed=args.seed, image_size=size, cameras=("front",)))
+    cfg = CollectConfig(
+        task="pick_cube",
+        expert=n_exp,
+        near_miss=n_miss,
+        random=n_rand,
+        seed=args.seed,
+        env=EnvConfig(seed=args.seed, image_size=size, cameras=("front",)),
+    )
     summary = collect(cfg, str(demos), overwrite=args.overwrite)
     _print_collect(summary)
     if summary["interrupted"]:
@@ -175,26 +224,41 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
     negatives = NegativeBuffer(20_000, (size, size, 3))
     for v in videos:
         negatives.add_episode(v.frames, v.success)
-    rcfg = RewardTrainConfig(model=RewardModelConfig(image_size=size), loss=GCRLossConfig(contrastive="sc"),
-                             steps=args.pretrain_steps, checkpoint_every=max(50, args.pretrain_steps), seed=args.seed)
+    rcfg = RewardTrainConfig(
+        model=RewardModelConfig(image_size=size),
+        loss=GCRLossConfig(contrastive="sc"),
+        steps=args.pretrain_steps,
+        checkpoint_every=max(50, args.pretrain_steps),
+        seed=args.seed,
+    )
     if reward_dir.exists() and args.overwrite:
         import shutil
 
         shutil.rmtree(reward_dir)
     result = RewardTrainer(rcfg, videos, negatives, reward_dir).train(progress=True)
-    print(f"reward model: {result['steps']} steps in {result['seconds']:.0f} s, final loss {result['final_loss']:.3f}",
-          flush=True)
+    print(
+        f"reward model: {result['steps']} steps in {result['seconds']:.0f} s, final loss {result['final_loss']:.3f}",
+        flush=True,
+    )
 
     print(f"[3/4] online RL with GCR ({args.env_steps:,} env steps, at most {args.minutes:g} min)", flush=True)
-    from gcr.experiments.train import TrainConfig
+    from gcr.config import TrainConfig
     from gcr.runtime.run import TrainingRun, create_run
 
-    tcfg = TrainConfig.preset("pick_cube", cpu=True, reward="gcr", agent="rlpd", seed=args.seed, demos=str(demos),
-                              videos=(str(demos),), env={"image_size": size},
-                              budget={"env_steps": args.env_steps, "minutes": args.minutes},
-                              reward_model={"init": str(reward_dir / "reward_latest.safetensors")},
-                              learner={"num_demos": args.demos, "checkpoint_every_s": 60.0},
-                              runtime={"log_every_s": 15.0})
+    tcfg = TrainConfig.preset(
+        "pick_cube",
+        cpu=True,
+        reward="gcr",
+        agent="rlpd",
+        seed=args.seed,
+        demos=str(demos),
+        videos=(str(demos),),
+        env={"image_size": size},
+        budget={"env_steps": args.env_steps, "minutes": args.minutes},
+        reward_model={"init": str(reward_dir / "reward_latest.safetensors")},
+        learner={"num_demos": args.demos, "checkpoint_every_s": 60.0},
+        runtime={"log_every_s": 15.0},
+    )
     if run_dir.exists() and args.overwrite:
         import shutil
 
@@ -208,12 +272,16 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
 
     ev = evaluate(run_dir, episodes=args.eval_episodes, videos=min(2, args.eval_episodes), progress=False)
     print((run_dir / "report" / "summary.md").read_text())
-    print(f"evaluation: success rate {100 * ev['success_rate']:.0f}% over {ev['episodes']} episodes "
-          f"(deterministic policy at {ev['env_steps']} env steps)")
-    print(f"done in {(time.time() - t0) / 60:.1f} min. Look at: {run_dir / 'report' / 'curves.png'}, "
-          f"{run_dir / 'report' / 'summary.md'}, {run_dir / 'eval'}, {out_dir / 'videos'}; "
-          f"TensorBoard: tensorboard --logdir {run_dir / 'events'}; continue training with "
-          f"`gcr train --resume {run_dir} --set budget.env_steps=20000`.")
+    print(
+        f"evaluation: success rate {100 * ev['success_rate']:.0f}% over {ev['episodes']} episodes "
+        f"(deterministic policy at {ev['env_steps']} env steps)"
+    )
+    print(
+        f"done in {(time.time() - t0) / 60:.1f} min. Look at: {run_dir / 'report' / 'curves.png'}, "
+        f"{run_dir / 'report' / 'summary.md'}, {run_dir / 'eval'}, {out_dir / 'videos'}; "
+        f"TensorBoard: tensorboard --logdir {run_dir / 'events'}; continue training with "
+        f"`gcr train --resume {run_dir} --set budget.env_steps=20000`."
+    )
     return 0
 
 
@@ -225,35 +293,43 @@ def build_parser() -> argparse.ArgumentParser:
         prog="gcr",
         formatter_class=_FMT,
         description="Goal-Contrastive Rewards: turn a few passive videos of a task into a dense, "
-                    "self-correcting reward for robot RL.",
-        epilog="start here:\n  gcr quickstart            demos, GCR pre-training, online RL with GCR, report (~15 min)\n"
-               "  gcr train --help          the five-process training run\n"
-               "  gcr experiment --help     the paper's comparisons as one resumable command\n"
-               "  gcr tasks                 list the simulated tasks\n"
-               "  gcr COMMAND --help        details of one command",
+        "self-correcting reward for robot RL.",
+        epilog="start here:\n"
+        "  gcr quickstart            demos, GCR pre-training, online RL with GCR, report (~15 min)\n"
+        "  gcr train --help          the five-process training run\n"
+        "  gcr experiment --help     the paper's comparisons as one resumable command\n"
+        "  gcr tasks                 list the simulated tasks\n"
+        "  gcr COMMAND --help        details of one command",
     )
     parser.add_argument("--version", action="version", version=f"gcr {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    p = sub.add_parser("tasks", help="list the simulated tasks and their settings", formatter_class=_FMT,
-                       description="List every task with its simulator, fixed episode length, control rate, "
-                                   "action dimensions (all in [-1, 1]), end-effector rotation mode and robots.")
+    p = sub.add_parser(
+        "tasks",
+        help="list the simulated tasks and their settings",
+        formatter_class=_FMT,
+        description="List every task with its simulator, fixed episode length, control rate, "
+        "action dimensions (all in [-1, 1]), end-effector rotation mode and robots.",
+    )
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_tasks)
 
     p = sub.add_parser(
-        "collect", help="roll out scripted experts/failures and write an HDF5 dataset", formatter_class=_FMT,
+        "collect",
+        help="roll out scripted experts/failures and write an HDF5 dataset",
+        formatter_class=_FMT,
         description="Run noisy scripted experts (and optionally near-miss and random failures) in a task and "
-                    "store every episode with images, proprioception, actions, rewards and success. "
-                    "Near-miss episodes end with the arm at the goal pose without the task done: the reward "
-                    "hack a learned reward must not fall for. Ctrl-C keeps the episodes already written.",
+        "store every episode with images, proprioception, actions, rewards and success. "
+        "Near-miss episodes end with the arm at the goal pose without the task done: the reward "
+        "hack a learned reward must not fall for. Ctrl-C keeps the episodes already written.",
         epilog="examples:\n  gcr collect --task lift --expert 20 --near-miss 10 --out data/lift.hdf5\n"
-               "  gcr collect --task can --expert 10 --embodiment iiwa --cameras front --out data/can_iiwa.hdf5\n"
-               "  gcr collect --task pick_cube --teleop keyboard --episodes 5 --append --out data/pick_cube_demos.hdf5\n"
-               "teleop (--teleop): the operator drives the arm at the task's control rate; the success key marks\n"
-               "the episode (and every step from the press on) a success, the e-stop key ends recording and\n"
-               "discards the episode in progress. Controls: keyboard w/s a/d r/f move, c/o close/open, t takeover,\n"
-               "enter success, esc e-stop (see gcr.teleop.keyboard, .spacemouse, .gamepad for the others).")
+        "  gcr collect --task can --expert 10 --embodiment iiwa --cameras front --out data/can_iiwa.hdf5\n"
+        "  gcr collect --task pick_cube --teleop keyboard --episodes 5 --append --out data/pick_cube_demos.hdf5\n"
+        "teleop (--teleop): the operator drives the arm at the task's control rate; the success key marks\n"
+        "the episode (and every step from the press on) a success, the e-stop key ends recording and\n"
+        "discards the episode in progress. Controls: keyboard w/s a/d r/f move, c/o close/open, t takeover,\n"
+        "enter success, esc e-stop (see gcr.teleop.keyboard, .spacemouse, .gamepad for the others).",
+    )
     p.add_argument("--task", required=True, help="task name (see `gcr tasks`)")
     p.add_argument("--out", type=Path, help="output .hdf5 (default data/<task>_demos.hdf5)")
     p.add_argument("--expert", type=int, default=10, help="number of expert episodes (default 10)")
@@ -261,11 +337,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--random", type=int, default=0, help="number of random-motion episodes")
     p.add_argument("--seed", type=int, default=0, help="first seed; episode i uses seed+i")
     p.add_argument("--action-noise", type=float, default=0.1, help="std of Gaussian noise on expert actions")
-    p.add_argument("--post-success-steps", type=int, default=10,
-                   help="end a successful episode this many steps after the first success (default 10)")
+    p.add_argument(
+        "--post-success-steps",
+        type=int,
+        default=10,
+        help="end a successful episode this many steps after the first success (default 10)",
+    )
     p.add_argument("--full-length", action="store_true", help="never end early: record the full fixed length")
-    p.add_argument("--teleop", choices=("keyboard", "spacemouse", "gamepad"),
-                   help="record operator demos with this device instead of scripted experts")
+    p.add_argument(
+        "--teleop",
+        choices=("keyboard", "spacemouse", "gamepad"),
+        help="record operator demos with this device instead of scripted experts",
+    )
     p.add_argument("--episodes", type=int, default=10, help="with --teleop: episodes to record (default 10)")
     p.add_argument("--speed", type=float, default=1.0, help="with --teleop: motion scale in (0, 1] (default 1)")
     p.add_argument("--no-view", action="store_true", help="with --teleop: no camera window")
@@ -277,12 +360,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_collect)
 
     p = sub.add_parser(
-        "quickstart", help="the main job end to end: demos, GCR pre-training, online RL with GCR, report",
+        "quickstart",
+        help="the main job end to end: demos, GCR pre-training, online RL with GCR, report",
         formatter_class=_FMT,
         description="On pick_cube: collect scripted demos (plus near-miss and random failures) with mp4s, pre-train "
-                    "the GCR reward model on them, train state-based RLPD with the GCR reward for a short budget with "
-                    "all five runtime processes, then write learning curves, a summary and evaluation videos. "
-                    "About 15 minutes on a 2-core CPU; it prints its plan and estimate first.")
+        "the GCR reward model on them, train state-based RLPD with the GCR reward for a short budget with "
+        "all five runtime processes, then write learning curves, a summary and evaluation videos. "
+        "About 15 minutes on a 2-core CPU; it prints its plan and estimate first.",
+    )
     p.add_argument("--out", default="outputs/quickstart", help="output folder (default outputs/quickstart)")
     p.add_argument("--expert", type=int, default=8, help="scripted expert demos to collect (default 8)")
     p.add_argument("--near-miss", type=int, default=4, help="near-miss failures (reward negatives; default 4)")

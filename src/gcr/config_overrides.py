@@ -61,8 +61,9 @@ def parse_options(pairs: Iterable[str] | None, flag: str) -> dict:
     return out
 
 
-def apply_overrides(config, pairs: Iterable[str] | None, flag: str = "--set",
-                    typed_dicts: dict[str, Callable[[], type]] | None = None):
+def apply_overrides(
+    config, pairs: Iterable[str] | None, flag: str = "--set", typed_dicts: dict[str, Callable[[], type]] | None = None
+):
     """Set ``section.field=value`` (or top-level ``field=value``) pairs on the dataclass ``config``, in order.
 
     ``typed_dicts`` maps the dotted path of a dict field to a function returning the dataclass its
@@ -112,8 +113,9 @@ class _Assign:
             return
         elif rest or sub_schema is not None:
             if rest and not (sub_schema is not None or _is_dict(tp) or isinstance(current, dict)):
-                raise self.fail(f"{path} is {_type_name(tp)}, not a section: it has no {rest[0]!r}; use "
-                                f"{self.flag} {path}=VALUE")
+                raise self.fail(
+                    f"{path} is {_type_name(tp)}, not a section: it has no {rest[0]!r}; use {self.flag} {path}=VALUE"
+                )
             merged = dict(current) if isinstance(current, dict) else {}
             if rest:
                 self.set(merged, sub_schema, rest, text, path + ".")
@@ -146,8 +148,10 @@ class _Assign:
             return f"{prefix[:-1]} has no field {name!r}{hint}; its fields: {', '.join(fields)}"
         sections = [f for f, t in _hints(schema).items() if _dataclass_in(t) is not None or f in self.typed_dicts]
         plain = [f for f in fields if f not in sections]
-        return (f"{schema.__name__} has no section or field {name!r}{hint}; sections (SECTION.FIELD=VALUE): "
-                f"{', '.join(sections)}; top-level fields: {', '.join(plain)}")
+        return (
+            f"{schema.__name__} has no section or field {name!r}{hint}; sections (SECTION.FIELD=VALUE): "
+            f"{', '.join(sections)}; top-level fields: {', '.join(plain)}"
+        )
 
     def json_object(self, text: str, path: str) -> dict:
         try:
@@ -155,8 +159,10 @@ class _Assign:
         except ValueError:
             value = None
         if not isinstance(value, dict):
-            raise self.fail(f"{path} takes a JSON object, e.g. {self.flag} '{path}={{\"key\": 1}}' (or set one key "
-                            f"with {path}.KEY=VALUE), got {text!r}")
+            raise self.fail(
+                f"{path} takes a JSON object, e.g. {self.flag} '{path}={{\"key\": 1}}' (or set one key "
+                f"with {path}.KEY=VALUE), got {text!r}"
+            )
         return value
 
     def convert(self, text: str, tp: Any, path: str) -> Any:

@@ -63,6 +63,7 @@ def print_table(table, console=None) -> None:
     console = console or Console()
     need = needed_width(table, console)
     if need > console.width:
-        console = Console(file=console.file, width=need, color_system=console.color_system,
-                          force_terminal=console.is_terminal)
+        console = Console(
+            file=console.file, width=need, color_system=console.color_system, force_terminal=console.is_terminal
+        )
     console.print(table)

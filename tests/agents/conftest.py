@@ -32,10 +32,16 @@ def random_batch(spec: ObsSpec, n: int, seed: int = 0) -> dict:
             o["privileged"] = rng.normal(size=(n, spec.privileged_dim)).astype(np.float32)
         return o
 
-    return {"obs": obs(), "next_obs": obs(), "action": rng.uniform(-1, 1, (n, spec.action_dim)).astype(np.float32),
-            "reward": (rng.random(n) < 0.3).astype(np.float32), "phi": rng.random(n).astype(np.float32),
-            "phi_next": rng.random(n).astype(np.float32), "terminated": rng.random(n) < 0.1,
-            "truncated": np.zeros(n, bool)}
+    return {
+        "obs": obs(),
+        "next_obs": obs(),
+        "action": rng.uniform(-1, 1, (n, spec.action_dim)).astype(np.float32),
+        "reward": (rng.random(n) < 0.3).astype(np.float32),
+        "phi": rng.random(n).astype(np.float32),
+        "phi_next": rng.random(n).astype(np.float32),
+        "terminated": rng.random(n) < 0.1,
+        "truncated": np.zeros(n, bool),
+    }
 
 
 @pytest.fixture

@@ -38,7 +38,7 @@ def test_tanh_gaussian_log_prob_matches_torch_distributions():
     mean, log_std = actor.dist_params(feats)
     base = torch.distributions.Normal(mean, log_std.exp())
     u = torch.atanh(a.clamp(-1 + 1e-6, 1 - 1e-6))
-    ref = (base.log_prob(u) - torch.log1p(-torch.tanh(u) ** 2 + 1e-12)).sum(-1)
+    ref = (base.log_prob(u) - torch.log1p(-(torch.tanh(u) ** 2) + 1e-12)).sum(-1)
     ok = a.abs().max(-1).values < 0.999  # atanh loses precision at the edges
     torch.testing.assert_close(logp[ok], ref[ok], rtol=1e-3, atol=1e-3)
     det, _ = actor(feats, deterministic=True)

@@ -1,5 +1,4 @@
 import threading
-import warnings
 
 import numpy as np
 import pytest
@@ -13,9 +12,18 @@ def run_episode(buf, obs_factory, start: int, steps: int, stream=0, terminal=Fal
     ids = []
     for t in range(steps):
         last = t == steps - 1
-        ids.append(buf.add(obs_factory(buf.spec, start + t), np.full(buf.spec.action_dim, 0.5, np.float32),
-                           float(start + t), obs_factory(buf.spec, start + t + 1), terminated=last and terminal,
-                           truncated=last and not terminal, success=last, stream=stream))
+        ids.append(
+            buf.add(
+                obs_factory(buf.spec, start + t),
+                np.full(buf.spec.action_dim, 0.5, np.float32),
+                float(start + t),
+                obs_factory(buf.spec, start + t + 1),
+                terminated=last and terminal,
+                truncated=last and not terminal,
+                success=last,
+                stream=stream,
+            )
+        )
     return ids
 
 
@@ -71,8 +79,15 @@ def test_streams_interleave_and_a_reset_without_done_starts_a_new_episode(state_
     buf = ReplayBuffer(state_spec, capacity=200, seed=0)
     for t in range(5):  # two actors stepping in turn
         for s, base in ((0, 0), (1, 500)):
-            buf.add(obs_factory(state_spec, base + t), np.zeros(4), base + t, obs_factory(state_spec, base + t + 1),
-                    False, t == 4, stream=s)
+            buf.add(
+                obs_factory(state_spec, base + t),
+                np.zeros(4),
+                base + t,
+                obs_factory(state_spec, base + t + 1),
+                False,
+                t == 4,
+                stream=s,
+            )
     assert buf.num_frames == 12 and len(buf) == 10
     assert_consistent(buf.sample(300))
     buf.add(obs_factory(state_spec, 50), np.zeros(4), 50, obs_factory(state_spec, 51), False, False)
@@ -149,7 +164,14 @@ def test_save_and_restore_round_trip(tmp_path, pixel_spec, obs_factory):
 def test_bad_input_is_named(state_spec, pixel_spec, obs_factory):
     buf = ReplayBuffer(state_spec, capacity=20)
     with pytest.raises(GcrError, match="proprio has shape"):
-        buf.add({"proprio": np.zeros(6), "privileged": np.zeros(3)}, np.zeros(4), 0, obs_factory(state_spec, 1), False, False)
+        buf.add(
+            {"proprio": np.zeros(6), "privileged": np.zeros(3)},
+            np.zeros(4),
+            0,
+            obs_factory(state_spec, 1),
+            False,
+            False,
+        )
     with pytest.raises(GcrError, match="action has shape"):
         buf.add(obs_factory(state_spec, 0), np.zeros(5), 0, obs_factory(state_spec, 1), False, False)
     with pytest.raises(GcrError, match="no 'privileged'"):
@@ -215,15 +237,23 @@ def test_bytes_per_transition_for_two_84px_cameras():
     assert frames < per < 1.02 * frames  # each frame once: about half of storing obs and next_obs
 
 
-def test_intervened_flag_is_sampled_filtered_lost_with_its_slot_and_kept_by_save_load(tmp_path, state_spec,
-                                                                                       obs_factory):
+def test_intervened_flag_is_sampled_filtered_lost_with_its_slot_and_kept_by_save_load(
+    tmp_path, state_spec, obs_factory
+):
     import h5py
 
     buf = ReplayBuffer(state_spec, capacity=30, seed=0)
     run_episode(buf, obs_factory, 0, 5)  # policy steps
     for t in range(5):  # an operator's episode: obs values 100..104
-        buf.add(obs_factory(state_spec, 100 + t), np.zeros(4), 0.0, obs_factory(state_spec, 101 + t), False, t == 4,
-                intervened=True)
+        buf.add(
+            obs_factory(state_spec, 100 + t),
+            np.zeros(4),
+            0.0,
+            obs_factory(state_spec, 101 + t),
+            False,
+            t == 4,
+            intervened=True,
+        )
     assert buf.num_intervened == 5 and buf.num_sampleable(intervened_only=True) == 5 and buf.num_sampleable() == 10
     b = buf.sample(400)
     np.testing.assert_array_equal(b["intervened"], b["obs"]["proprio"][:, 0] >= 100)

@@ -13,13 +13,18 @@ def episode(t: int, success_at: int | None, value: float, actions: bool = True) 
     step_success = np.zeros(t, bool)
     if success_at is not None:
         step_success[success_at:] = True
-    return Episode(images={"front": np.full((t + 1, 16, 16, 3), int(value), np.uint8)}, task="pick_cube",
-                   kind="expert", success=success_at is not None,
-                   proprio=np.full((t + 1, 5), value, np.float32) + np.arange(t + 1)[:, None],
-                   privileged=np.zeros((t + 1, 3), np.float32),
-                   actions=np.full((t, 4), 1.5, np.float32) if actions else None,
-                   rewards=step_success.astype(np.float32) if actions else None,
-                   step_success=step_success if actions else None, control_hz=10.0)
+    return Episode(
+        images={"front": np.full((t + 1, 16, 16, 3), int(value), np.uint8)},
+        task="pick_cube",
+        kind="expert",
+        success=success_at is not None,
+        proprio=np.full((t + 1, 5), value, np.float32) + np.arange(t + 1)[:, None],
+        privileged=np.zeros((t + 1, 3), np.float32),
+        actions=np.full((t, 4), 1.5, np.float32) if actions else None,
+        rewards=step_success.astype(np.float32) if actions else None,
+        step_success=step_success if actions else None,
+        control_hz=10.0,
+    )
 
 
 @pytest.fixture
@@ -67,8 +72,11 @@ def test_demos_without_actions_or_with_the_wrong_spec_fail_clearly(tmp_path, dem
 def test_every_critic_slice_is_half_online_half_demos(demo_file):
     demos = load_demonstrations(demo_file, SPEC)
     online = ReplayBuffer(SPEC, capacity=100, seed=0)
-    obs = {"proprio": np.full((21, 5), -7.0, np.float32), "privileged": np.zeros((21, 3), np.float32),
-           "images": {"front": np.full((21, 16, 16, 3), 7, np.uint8)}}
+    obs = {
+        "proprio": np.full((21, 5), -7.0, np.float32),
+        "privileged": np.zeros((21, 3), np.float32),
+        "images": {"front": np.full((21, 16, 16, 3), 7, np.uint8)},
+    }
     online.add_episode(obs, np.zeros((20, 4)), np.zeros(20))
     sampler = MixedSampler(online, demos, 0.5)
     b = sampler.sample(batch_size=10, utd=4)
@@ -91,8 +99,11 @@ def _online_with_interventions(n_policy: int, n_operator: int) -> ReplayBuffer:
     for i in range(n_policy + n_operator):
         intervened = i >= n_policy
         value = 200 if intervened else 7  # image value tells the source apart
-        obs = {"proprio": np.full(5, i, np.float32), "privileged": np.zeros(3, np.float32),
-               "images": {"front": np.full((16, 16, 3), value, np.uint8)}}
+        obs = {
+            "proprio": np.full(5, i, np.float32),
+            "privileged": np.zeros(3, np.float32),
+            "images": {"front": np.full((16, 16, 3), value, np.uint8)},
+        }
         nxt = {**obs, "proprio": np.full(5, i + 1, np.float32)}
         online.add(obs, np.zeros(4), 0.0, nxt, False, False, intervened=intervened, stream=int(intervened))
     return online
@@ -123,8 +134,13 @@ def test_intervened_transitions_are_drawn_on_the_demo_side_in_proportion(demo_fi
     off = MixedSampler(_online_with_interventions(60, 22), load_demonstrations(demo_file, SPEC, seed=1), 0.5)
     assert not (off.sample(100, 2)["obs"]["images"]["front"][:, 0, 0, 0][off.sample(100, 2)["demo"]] == 200).any()
     plain = MixedSampler(_online_with_interventions(60, 0), load_demonstrations(demo_file, SPEC, seed=1), 0.5)
-    hil = MixedSampler(_online_with_interventions(60, 0), load_demonstrations(demo_file, SPEC, seed=1), 0.5,
-                       interventions_to_demos=True, seed=5)
+    hil = MixedSampler(
+        _online_with_interventions(60, 0),
+        load_demonstrations(demo_file, SPEC, seed=1),
+        0.5,
+        interventions_to_demos=True,
+        seed=5,
+    )
     x, y = plain.sample(32, 2), hil.sample(32, 2)
     for k in ("ids", "action", "demo"):
         np.testing.assert_array_equal(x[k], y[k])

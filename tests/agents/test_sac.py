@@ -1,5 +1,3 @@
-import warnings
-
 import numpy as np
 import pytest
 import torch
@@ -112,19 +110,25 @@ def test_the_learner_composes_the_shaped_reward(state_spec, batch_factory):
 def test_airl_labels_two_channels_per_frame_compose_f(state_spec, batch_factory):
     batch = batch_factory(state_spec, 6)
     rng = np.random.default_rng(1)
-    batch["phi"], batch["phi_next"] = rng.normal(size=(6, 2)).astype(np.float32), rng.normal(size=(6, 2)).astype(np.float32)
+    batch["phi"], batch["phi_next"] = (
+        rng.normal(size=(6, 2)).astype(np.float32),
+        rng.normal(size=(6, 2)).astype(np.float32),
+    )
     shaping = ShapingConfig("airl", intrinsic_scale=1.0, gamma=0.96)
     agent = SACAgent(state_spec, SACConfig(**SMALL, reward="shaped", shaping=shaping), seed=0)
     g, h, h1 = batch["phi"][:, 0], batch["phi"][:, 1], batch["phi_next"][:, 1]
-    np.testing.assert_allclose(agent.prepare_batch(batch)["reward"].numpy(), 10 * batch["reward"] + g + 0.96 * h1 - h,
-                               rtol=1e-5)
+    np.testing.assert_allclose(
+        agent.prepare_batch(batch)["reward"].numpy(), 10 * batch["reward"] + g + 0.96 * h1 - h, rtol=1e-5
+    )
 
 
 def test_nonfinite_batches_are_skipped_counted_and_change_nothing(state_spec, batch_factory):
     agent = SACAgent(state_spec, SACConfig(**SMALL), seed=0)
     before = params(agent.actor, agent.critic, agent.target_critic)
     alpha = agent.temperature
-    for i, (key, sub) in enumerate((("action", None), ("reward", None), ("obs", "proprio"), ("next_obs", "privileged"))):
+    for i, (key, sub) in enumerate(
+        (("action", None), ("reward", None), ("obs", "proprio"), ("next_obs", "privileged"))
+    ):
         batch = batch_factory(state_spec, agent.sample_size)
         arr = batch[key] if sub is None else batch[key][sub]
         arr.reshape(-1)[5] = np.inf if i % 2 else np.nan
@@ -185,7 +189,9 @@ def test_save_load_reproduces_actions_and_training(tmp_path, state_spec, obs_fac
     batch = batch_factory(state_spec, agent.sample_size, seed=9)
     agent.update(batch)
     back.update(batch)
-    assert torch.equal(params(agent.actor, agent.critic, agent.target_critic), params(back.actor, back.critic, back.target_critic))
+    assert torch.equal(
+        params(agent.actor, agent.critic, agent.target_critic), params(back.actor, back.critic, back.target_critic)
+    )
     assert agent.temperature == back.temperature
     path.with_suffix(".json").unlink()
     with pytest.raises(GcrError, match="missing"):
@@ -243,7 +249,9 @@ def test_drq_with_a_frozen_pretrained_resnet(tmp_path, obs_factory, batch_factor
     path = tmp_path / "resnet18.pt"
     torch.save(ResNet(18).state_dict(), path)  # a torchvision-layout file, as a user would have
     spec = ObsSpec(action_dim=2, proprio_dim=3, cameras=("front",), image_size=16)
-    cfg = SACConfig.preset("drq", hidden_dims=(16,), batch_size=2, utd=1, image_features=8, pretrained_encoder=str(path))
+    cfg = SACConfig.preset(
+        "drq", hidden_dims=(16,), batch_size=2, utd=1, image_features=8, pretrained_encoder=str(path)
+    )
     agent = SACAgent(spec, cfg, seed=0)
     backbone, neck = agent.encoder.backbones["front"], agent.encoder.necks["front"]
     assert not any(p.requires_grad for p in backbone.parameters())

@@ -74,6 +74,7 @@ def test_a_compile_failure_falls_back_to_eager_fp32_with_one_warning(batch_facto
     def broken(fn, **kw):
         def run(*a):
             raise RuntimeError("no working C++ compiler (test)")
+
         return run
 
     monkeypatch.setattr(torch, "compile", broken)

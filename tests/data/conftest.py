@@ -14,27 +14,47 @@ def moving_square(n: int, h: int = 24, w: int = 32, color=(255, 40, 40), seed: i
     side = max(h // 3, 2)
     for i in range(n):
         x = (i * 2) % (w - side)
-        frames[i, h // 3:h // 3 + side, x:x + side] = color
+        frames[i, h // 3 : h // 3 + side, x : x + side] = color
     return frames
 
 
-def make_episode(steps: int = 6, passive: bool = False, success: bool = True, kind: str = "expert",
-                 embodiment: str = "panda", seed: int = 0, cams=("front", "wrist"), h: int = 24,
-                 w: int = 32) -> Episode:
+def make_episode(
+    steps: int = 6,
+    passive: bool = False,
+    success: bool = True,
+    kind: str = "expert",
+    embodiment: str = "panda",
+    seed: int = 0,
+    cams=("front", "wrist"),
+    h: int = 24,
+    w: int = 32,
+) -> Episode:
     rng = np.random.default_rng(seed)
     n = steps if passive else steps + 1
     images = {c: moving_square(n, h, w, color=(255, 40 * i, 40), seed=seed) for i, c in enumerate(cams)}
     if passive:
-        return Episode(images=images, task="push", embodiment=embodiment, kind="video", success=success,
-                       control_hz=15.0, meta={"source_file": f"clip_{seed}.mp4"})
+        return Episode(
+            images=images,
+            task="push",
+            embodiment=embodiment,
+            kind="video",
+            success=success,
+            control_hz=15.0,
+            meta={"source_file": f"clip_{seed}.mp4"},
+        )
     return Episode(
-        images=images, task="push", embodiment=embodiment, kind=kind, success=success,
+        images=images,
+        task="push",
+        embodiment=embodiment,
+        kind=kind,
+        success=success,
         proprio=rng.normal(size=(n, 7)).astype(np.float32),
         privileged=rng.normal(size=(n, 4)).astype(np.float32),
         actions=rng.uniform(-1, 1, size=(steps, 4)).astype(np.float32),
         rewards=rng.uniform(size=steps).astype(np.float32),
         step_success=(np.arange(steps) == steps - 1).astype(np.uint8) if success else np.zeros(steps, np.uint8),
-        control_hz=20.0, meta={"seed": seed, "options": {"noise": 0.1, "levels": [1, 2]}},
+        control_hz=20.0,
+        meta={"seed": seed, "options": {"noise": 0.1, "levels": [1, 2]}},
     )
 
 
@@ -51,5 +71,8 @@ def make_episode_fixture():
 @pytest.fixture
 def episodes() -> list[Episode]:
     """Two episodes with actions (one failed) and one passive video."""
-    return [make_episode(6, seed=0), make_episode(4, success=False, kind="near_miss", seed=1, embodiment="ur5"),
-            make_episode(9, passive=True, seed=2, embodiment="human")]
+    return [
+        make_episode(6, seed=0),
+        make_episode(4, success=False, kind="near_miss", seed=1, embodiment="ur5"),
+        make_episode(9, passive=True, seed=2, embodiment="human"),
+    ]

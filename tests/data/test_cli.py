@@ -58,7 +58,10 @@ def test_export_video(dataset, tmp_path, capsys):
     assert "Wrote 2 videos" in capsys.readouterr().out
     assert run("export-video", str(dataset), "--episodes", "1-2") == 0  # default --out: next to the file
     assert sorted(p.name for p in (tmp_path / "d_videos").iterdir()) == [
-        "contact_sheet.png", "demo_1_failed.mp4", "demo_2_success.mp4"]
+        "contact_sheet.png",
+        "demo_1_failed.mp4",
+        "demo_2_success.mp4",
+    ]
     with pytest.raises(GcrError, match="already exist.*--overwrite"):
         run("export-video", str(dataset), "--episodes", "1")
     assert run("export-video", str(dataset), "--episodes", "1", "--overwrite") == 0
@@ -73,8 +76,22 @@ def test_import_videos(tmp_path, capsys, moving_square):
         write_video(src / f"c{i}.mp4", moving_square(6, 30, 40, seed=i), fps=10)
     (src / "labels.csv").write_text("file,success,embodiment\nc1.mp4,no,\n")
     out = tmp_path / "c.hdf5"
-    assert run("import-videos", str(src), "--task", "push", "--out", str(out), "--size", "12x16",
-               "--success", "--embodiment", "human") == 0
+    assert (
+        run(
+            "import-videos",
+            str(src),
+            "--task",
+            "push",
+            "--out",
+            str(out),
+            "--size",
+            "12x16",
+            "--success",
+            "--embodiment",
+            "human",
+        )
+        == 0
+    )
     assert "Imported 2 videos" in capsys.readouterr().out
     with Dataset(out) as ds:
         assert [(v.success, v.embodiment) for v in ds] == [(True, "human"), (False, "human")]

@@ -16,8 +16,14 @@ from gcr.envs import EnvConfig
 
 def test_collect_writes_labelled_episodes(tmp_path):
     out = tmp_path / "pc.hdf5"
-    cfg = CollectConfig(task="pick_cube", expert=2, near_miss=1, random=1, seed=3,
-                        env=EnvConfig(image_size=32, cameras=("front", "wrist")))
+    cfg = CollectConfig(
+        task="pick_cube",
+        expert=2,
+        near_miss=1,
+        random=1,
+        seed=3,
+        env=EnvConfig(image_size=32, cameras=("front", "wrist")),
+    )
     summary = collect(cfg, str(out), progress=False)
     assert summary["episodes"] == 4 and not summary["interrupted"]
     with Dataset(out) as ds:
@@ -38,10 +44,25 @@ def test_collect_writes_labelled_episodes(tmp_path):
 @pytest.mark.slow
 def test_ctrl_c_keeps_finished_episodes(tmp_path):
     out = tmp_path / "interrupted.hdf5"
-    cmd = [sys.executable, "-m", "gcr.cli", "collect", "--task", "pick_cube", "--expert", "50",
-           "--cameras", "front", "--image-size", "32", "--out", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    cmd = [
+        sys.executable,
+        "-m",
+        "gcr.cli",
+        "collect",
+        "--task",
+        "pick_cube",
+        "--expert",
+        "50",
+        "--cameras",
+        "front",
+        "--image-size",
+        "32",
+        "--out",
+        str(out),
+    ]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1")
+    )
     deadline = time.time() + 240
     seen = ""
     while time.time() < deadline:  # wait until tqdm reports two finished episodes

@@ -34,7 +34,13 @@ def test_round_trip(tmp_path, episodes):
             got.validate()
             assert view.cameras == ["front", "wrist"] and not view.success_inferred
             assert (view.num_steps, view.success, view.task, view.embodiment, view.kind, view.control_hz) == (
-                ep.num_steps, ep.success, ep.task, ep.embodiment, ep.kind, ep.control_hz)
+                ep.num_steps,
+                ep.success,
+                ep.task,
+                ep.embodiment,
+                ep.kind,
+                ep.control_hz,
+            )
             for cam in ep.images:
                 np.testing.assert_array_equal(got.images[cam], ep.images[cam])
             for name in ("proprio", "privileged", "actions", "rewards", "step_success"):
@@ -130,8 +136,12 @@ WRITER_SCRIPT = textwrap.dedent("""
 def test_sigint_leaves_readable_file(tmp_path, make_episode):
     path = tmp_path / "interrupted.hdf5"
     synth = Path(__file__).with_name("conftest.py")
-    proc = subprocess.Popen([sys.executable, "-c", WRITER_SCRIPT, str(path), str(synth)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", WRITER_SCRIPT, str(path), str(synth)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         for _ in range(3):
             assert proc.stdout.readline().startswith("wrote"), proc.stderr.read()
@@ -173,15 +183,20 @@ def build_robomimic(path: Path, next_obs: bool = True) -> None:
     with h5py.File(path, "w") as f:
         data = f.create_group("data")
         data.attrs["total"] = 10
-        data.attrs["env_args"] = json.dumps({"env_name": "Lift", "type": 1,
-                                             "env_kwargs": {"robots": ["Panda"], "control_freq": 20}})
+        data.attrs["env_args"] = json.dumps(
+            {"env_name": "Lift", "type": 1, "env_kwargs": {"robots": ["Panda"], "control_freq": 20}}
+        )
         for i, (t, last_reward) in enumerate([(6, 1.0), (4, 0.0)]):
             g = data.create_group(f"demo_{i}")
             g.attrs["num_samples"] = t
-            obs = {"agentview_image": rng.integers(0, 255, (t + 1, 8, 8, 3), dtype=np.uint8),
-                   "robot0_eye_in_hand_image": rng.integers(0, 255, (t + 1, 8, 8, 3), dtype=np.uint8),
-                   "robot0_eef_pos": rng.normal(size=(t + 1, 3)), "robot0_eef_quat": rng.normal(size=(t + 1, 4)),
-                   "robot0_gripper_qpos": rng.normal(size=(t + 1, 2)), "object": rng.normal(size=(t + 1, 10))}
+            obs = {
+                "agentview_image": rng.integers(0, 255, (t + 1, 8, 8, 3), dtype=np.uint8),
+                "robot0_eye_in_hand_image": rng.integers(0, 255, (t + 1, 8, 8, 3), dtype=np.uint8),
+                "robot0_eef_pos": rng.normal(size=(t + 1, 3)),
+                "robot0_eef_quat": rng.normal(size=(t + 1, 4)),
+                "robot0_gripper_qpos": rng.normal(size=(t + 1, 2)),
+                "object": rng.normal(size=(t + 1, 10)),
+            }
             for k, v in obs.items():
                 g.create_dataset(f"obs/{k}", data=v[:-1])
                 if next_obs:
@@ -272,8 +287,11 @@ def test_mismatched_camera_sizes(tmp_path):
         f.create_dataset("data/demo_0/obs/front_image", data=np.zeros((3, 8, 8, 3), np.uint8))
         f.create_dataset("data/demo_0/obs/wrist_image", data=np.zeros((3, 16, 16, 3), np.uint8))
     with Dataset(path) as ds:
-        with pytest.raises(GcrError, match=r"mixed.hdf5: episode demo_0: cameras have mismatched image sizes "
-                                           r"\(front 3 frames of 8x8, wrist 3 frames of 16x16\)"):
+        with pytest.raises(
+            GcrError,
+            match=r"mixed.hdf5: episode demo_0: cameras have mismatched image sizes "
+            r"\(front 3 frames of 8x8, wrist 3 frames of 16x16\)",
+        ):
             ds[0].load()
     with pytest.raises(GcrError, match="demo_0.*mismatched"):
         dataset_info(path)

@@ -65,7 +65,12 @@ def test_round_trip_keeps_frames_actions_success_and_boundaries(store, tmp_path)
             np.testing.assert_array_equal(ep.rewards, e.rewards)
             np.testing.assert_array_equal(ep.step_success, e.step_success)
             assert (ep.success, ep.task, ep.kind, ep.embodiment, ep.control_hz) == (
-                e.success, e.task, e.kind, e.embodiment, 20.0)
+                e.success,
+                e.task,
+                e.kind,
+                e.embodiment,
+                20.0,
+            )
 
 
 def test_exported_files_read_with_plain_pyarrow(store, tmp_path):
@@ -78,8 +83,10 @@ def test_exported_files_read_with_plain_pyarrow(store, tmp_path):
     assert info["features"]["observation.images.front"]["shape"] == [32, 32, 3]
     assert info["features"]["action"]["shape"] == [4]
     files = sorted((out / "data").rglob("*.parquet"))
-    assert [f.relative_to(out).as_posix() for f in files] == ["data/chunk-000/file-000.parquet",
-                                                               "data/chunk-000/file-001.parquet"]
+    assert [f.relative_to(out).as_posix() for f in files] == [
+        "data/chunk-000/file-000.parquet",
+        "data/chunk-000/file-001.parquet",
+    ]
     data = pa.concat_tables([pq.read_table(f) for f in files])
     assert data.num_rows == 30
     assert data["index"].to_pylist() == list(range(30))
@@ -93,10 +100,16 @@ def test_exported_files_read_with_plain_pyarrow(store, tmp_path):
     assert data["next.done"].to_pylist() == ([False] * 9 + [True]) * 3
     episodes = pq.read_table(out / "meta" / "episodes" / "chunk-000" / "file-000.parquet").to_pylist()
     assert [(e["dataset_from_index"], e["dataset_to_index"], e["data/file_index"]) for e in episodes] == [
-        (0, 10, 0), (10, 20, 0), (20, 30, 1)]
+        (0, 10, 0),
+        (10, 20, 0),
+        (20, 30, 1),
+    ]
     key = "videos/observation.images.front"
     assert [(e[f"{key}/from_timestamp"], e[f"{key}/to_timestamp"]) for e in episodes] == [
-        (0.0, 0.5), (0.5, 1.0), (0.0, 0.5)]
+        (0.0, 0.5),
+        (0.5, 1.0),
+        (0.0, 0.5),
+    ]
     with av.open(str(out / "videos" / "observation.images.front" / "chunk-000" / "file-000.mp4")) as c:
         assert sum(1 for _ in c.decode(video=0)) == 20
     tasks = pq.read_table(out / "meta" / "tasks.parquet")
@@ -108,8 +121,9 @@ def test_exported_files_read_with_plain_pyarrow(store, tmp_path):
     np.testing.assert_allclose(stats["action"]["std"], actions.std(0), rtol=1e-5)
     np.testing.assert_allclose(stats["action"]["min"], actions.min(0))
     front = np.concatenate([e.images["front"] for e in eps]) / 255.0
-    np.testing.assert_allclose(np.asarray(stats["observation.images.front"]["mean"]).reshape(3),
-                               front.reshape(-1, 3).mean(0), rtol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(stats["observation.images.front"]["mean"]).reshape(3), front.reshape(-1, 3).mean(0), rtol=1e-6
+    )
     assert np.asarray(stats["observation.images.front"]["max"]).shape == (3, 1, 1)
     try:
         import datasets  # only checked where it happens to be installed
@@ -184,29 +198,50 @@ def _write_mp4(path, frames, fps):
 def make_v21(root, moving_square, lengths=(6, 7), fps=10):
     """What LeRobot 0.2/0.3 wrote: one parquet and one mp4 per episode, jsonl metadata."""
     feats = {
-        "observation.images.top": {"dtype": "video", "shape": [24, 32, 3], "names": ["height", "width", "channel"],
-                                   "info": {"video.fps": fps, "video.codec": "h264"}},
+        "observation.images.top": {
+            "dtype": "video",
+            "shape": [24, 32, 3],
+            "names": ["height", "width", "channel"],
+            "info": {"video.fps": fps, "video.codec": "h264"},
+        },
         "observation.state": {"dtype": "float32", "shape": [2], "names": ["x", "y"]},
         "action": {"dtype": "float32", "shape": [2], "names": ["x", "y"]},
         "next.reward": {"dtype": "float32", "shape": [1], "names": None},
         "next.done": {"dtype": "bool", "shape": [1], "names": None},
-        **{k: {"dtype": "float32" if k == "timestamp" else "int64", "shape": [1], "names": None}
-           for k in ("timestamp", "frame_index", "episode_index", "index", "task_index")}}
-    info = {"codebase_version": "v2.1", "robot_type": "so100", "total_episodes": len(lengths),
-            "total_frames": sum(lengths), "total_tasks": 2, "total_videos": len(lengths), "total_chunks": 1,
-            "chunks_size": 1000, "fps": fps, "splits": {"train": f"0:{len(lengths)}"},
-            "data_path": "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
-            "video_path": "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4",
-            "features": feats}
+        **{
+            k: {"dtype": "float32" if k == "timestamp" else "int64", "shape": [1], "names": None}
+            for k in ("timestamp", "frame_index", "episode_index", "index", "task_index")
+        },
+    }
+    info = {
+        "codebase_version": "v2.1",
+        "robot_type": "so100",
+        "total_episodes": len(lengths),
+        "total_frames": sum(lengths),
+        "total_tasks": 2,
+        "total_videos": len(lengths),
+        "total_chunks": 1,
+        "chunks_size": 1000,
+        "fps": fps,
+        "splits": {"train": f"0:{len(lengths)}"},
+        "data_path": "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
+        "video_path": "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4",
+        "features": feats,
+    }
     (root / "meta").mkdir(parents=True)
     (root / "meta" / "info.json").write_text(json.dumps(info))
     tasks = ["pick the cube", "place the cube"]
-    (root / "meta" / "tasks.jsonl").write_text("".join(json.dumps({"task_index": i, "task": t}) + "\n"
-                                                       for i, t in enumerate(tasks)))
-    (root / "meta" / "episodes.jsonl").write_text("".join(
-        json.dumps({"episode_index": i, "tasks": [tasks[i]], "length": n}) + "\n" for i, n in enumerate(lengths)))
-    (root / "meta" / "episodes_stats.jsonl").write_text("".join(
-        json.dumps({"episode_index": i, "stats": {}}) + "\n" for i in range(len(lengths))))
+    (root / "meta" / "tasks.jsonl").write_text(
+        "".join(json.dumps({"task_index": i, "task": t}) + "\n" for i, t in enumerate(tasks))
+    )
+    (root / "meta" / "episodes.jsonl").write_text(
+        "".join(
+            json.dumps({"episode_index": i, "tasks": [tasks[i]], "length": n}) + "\n" for i, n in enumerate(lengths)
+        )
+    )
+    (root / "meta" / "episodes_stats.jsonl").write_text(
+        "".join(json.dumps({"episode_index": i, "stats": {}}) + "\n" for i in range(len(lengths)))
+    )
     frames, offset = [], 0
     for i, n in enumerate(lengths):
         f = moving_square(n, 24, 32, seed=3 * i)
@@ -215,12 +250,19 @@ def make_v21(root, moving_square, lengths=(6, 7), fps=10):
         state = np.stack([np.arange(n), np.full(n, i)], 1).astype(np.float32)
         reward = np.zeros(n, np.float32)
         reward[-1] = 1.0 if i == 0 else 0.0  # episode 0 succeeds at its last frame
-        table = pa.table({
-            "observation.state": pa.FixedSizeListArray.from_arrays(pa.array(state.reshape(-1)), 2),
-            "action": pa.FixedSizeListArray.from_arrays(pa.array((state + 0.5).reshape(-1)), 2),
-            "next.reward": reward, "next.done": np.arange(n) == n - 1,
-            "timestamp": (np.arange(n) / fps).astype(np.float32), "frame_index": np.arange(n),
-            "episode_index": np.full(n, i), "index": np.arange(offset, offset + n), "task_index": np.full(n, i)})
+        table = pa.table(
+            {
+                "observation.state": pa.FixedSizeListArray.from_arrays(pa.array(state.reshape(-1)), 2),
+                "action": pa.FixedSizeListArray.from_arrays(pa.array((state + 0.5).reshape(-1)), 2),
+                "next.reward": reward,
+                "next.done": np.arange(n) == n - 1,
+                "timestamp": (np.arange(n) / fps).astype(np.float32),
+                "frame_index": np.arange(n),
+                "episode_index": np.full(n, i),
+                "index": np.arange(offset, offset + n),
+                "task_index": np.full(n, i),
+            }
+        )
         (root / "data" / "chunk-000").mkdir(parents=True, exist_ok=True)
         pq.write_table(table, root / f"data/chunk-000/episode_{i:06d}.parquet")
         offset += n
@@ -245,7 +287,11 @@ def test_v21_folder_imports(tmp_path, moving_square):
             np.testing.assert_array_equal(ep.proprio[:n, 0], np.arange(n))
             assert ep.rewards[-1] == (1.0 if i == 0 else 0.0)
             assert (ep.success, ep.task, ep.embodiment, ep.kind) == (
-                i == 0, ["pick the cube", "place the cube"][i], "so100", "teleop")
+                i == 0,
+                ["pick the cube", "place the cube"][i],
+                "so100",
+                "teleop",
+            )
             assert ep.meta["lerobot_final_obs_repeated"] is True and ep.control_hz == 10.0
     # resize on request, passive import, success flags
     import_lerobot(src, out, size=16, actions=False, success="all", overwrite=True, progress=False)
@@ -260,8 +306,11 @@ def test_image_features_embedded_in_parquet_import(tmp_path, moving_square):
     src = tmp_path / "v21"
     frames = make_v21(src, moving_square)
     info = json.loads((src / "meta" / "info.json").read_text())
-    info["features"]["observation.images.side"] = {"dtype": "image", "shape": [24, 32, 3],
-                                                   "names": ["height", "width", "channel"]}
+    info["features"]["observation.images.side"] = {
+        "dtype": "image",
+        "shape": [24, 32, 3],
+        "names": ["height", "width", "channel"],
+    }
     (src / "meta" / "info.json").write_text(json.dumps(info))
     for i, f in enumerate(frames):
         path = src / f"data/chunk-000/episode_{i:06d}.parquet"
@@ -356,8 +405,19 @@ def test_cli_round_trip_and_help(store, tmp_path, capsys):
     path, _ = store
     assert run("export-lerobot", str(path), "--out", str(tmp_path / "lr"), "--camera", "front") == 0
     assert "Wrote LeRobot v3.0 dataset" in capsys.readouterr().out
-    assert run("import-lerobot", str(tmp_path / "lr"), "--out", str(tmp_path / "b.hdf5"),
-               "--success", "none", "--embodiment", "so100") == 0
+    assert (
+        run(
+            "import-lerobot",
+            str(tmp_path / "lr"),
+            "--out",
+            str(tmp_path / "b.hdf5"),
+            "--success",
+            "none",
+            "--embodiment",
+            "so100",
+        )
+        == 0
+    )
     assert "Imported 3 LeRobot v3.0 episodes" in capsys.readouterr().out
     with Dataset(tmp_path / "b.hdf5") as ds:
         assert [(v.success, v.embodiment) for v in ds] == [(False, "so100")] * 3

@@ -34,7 +34,7 @@ def test_odd_size_is_padded_to_even(tmp_path, moving_square):
 
 def test_resize_center_crops_instead_of_stretching(tmp_path):
     frame = np.zeros((32, 64, 3), np.uint8)
-    frame[:, :16] = (255, 0, 0)     # left quarter: cropped away for a square target
+    frame[:, :16] = (255, 0, 0)  # left quarter: cropped away for a square target
     frame[:, 16:48] = (0, 255, 0)
     frame[:, 48:] = (0, 0, 255)
     small = resize_frame(frame, (8, 8))
@@ -83,8 +83,11 @@ def test_bad_videos_name_the_file(tmp_path, moving_square):
 
 
 def test_truncated_video_with_index_first_keeps_decoded_frames(tmp_path, moving_square):
-    frames = (moving_square(40, 96, 128).astype(int)
-              + np.random.default_rng(0).integers(0, 40, (40, 96, 128, 3))).clip(0, 255).astype(np.uint8)
+    frames = (
+        (moving_square(40, 96, 128).astype(int) + np.random.default_rng(0).integers(0, 40, (40, 96, 128, 3)))
+        .clip(0, 255)
+        .astype(np.uint8)
+    )
     with av.open(str(tmp_path / "fs.mp4"), "w", options={"movflags": "faststart"}) as c:
         s = c.add_stream("libx264", rate=10)
         s.width, s.height, s.pix_fmt = 128, 96, "yuv420p"
@@ -100,15 +103,15 @@ def test_truncated_video_with_index_first_keeps_decoded_frames(tmp_path, moving_
 
 def make_clips(moving_square, folder: Path, n: int = 3, frames: int = 8) -> list[Path]:
     folder.mkdir(exist_ok=True)
-    return [write_video(folder / f"clip_{i}.mp4", moving_square(frames + i, 36, 48, seed=i), fps=10)
-            for i in range(n)]
+    return [write_video(folder / f"clip_{i}.mp4", moving_square(frames + i, 36, 48, seed=i), fps=10) for i in range(n)]
 
 
 def test_import_with_labels_csv(tmp_path, moving_square):
     src = tmp_path / "clips"
     make_clips(moving_square, src, 3)
-    (src / "labels.csv").write_text("file,success,embodiment\nclip_0.mp4,yes,human\nclip_1.mp4,0,panda\n"
-                                    "ghost.mp4,1,human\n")
+    (src / "labels.csv").write_text(
+        "file,success,embodiment\nclip_0.mp4,yes,human\nclip_1.mp4,0,panda\nghost.mp4,1,human\n"
+    )
     out = tmp_path / "clips.hdf5"
     with pytest.warns(UserWarning, match="ghost.mp4"):
         summary = import_videos(src, out, task="push", size=16, success=True, progress=False)
@@ -125,11 +128,13 @@ def test_import_labels_json_and_flag_defaults(tmp_path, moving_square):
     make_clips(moving_square, src, 2)
     (src / "labels.json").write_text(json.dumps({"clip_1.mp4": {"success": "false"}}))
     out = tmp_path / "o.hdf5"
-    import_videos(src, out, task="push", size=(8, 12), success=True, embodiment="human", camera="wrist",
-                  fps=5, progress=False)
+    import_videos(
+        src, out, task="push", size=(8, 12), success=True, embodiment="human", camera="wrist", fps=5, progress=False
+    )
     with Dataset(out) as ds:
         assert [(v.success, v.embodiment, v.cameras) for v in ds] == [(True, "human", ["wrist"])] * 1 + [
-            (False, "human", ["wrist"])]
+            (False, "human", ["wrist"])
+        ]
         assert ds[0].frames("wrist").shape == (4, 8, 12, 3) and ds[0].control_hz == 5
 
 
@@ -158,10 +163,13 @@ def test_import_errors(tmp_path, moving_square):
 
 
 def test_read_labels_formats(tmp_path):
-    (tmp_path / "l.json").write_text(json.dumps([{"file": "a.mp4", "success": 1, "embodiment": "human"},
-                                                 {"file": "sub/b.mp4", "success": "no"}]))
-    assert read_labels(tmp_path / "l.json") == {"a.mp4": {"success": True, "embodiment": "human"},
-                                                "b.mp4": {"success": False, "embodiment": None}}
+    (tmp_path / "l.json").write_text(
+        json.dumps([{"file": "a.mp4", "success": 1, "embodiment": "human"}, {"file": "sub/b.mp4", "success": "no"}])
+    )
+    assert read_labels(tmp_path / "l.json") == {
+        "a.mp4": {"success": True, "embodiment": "human"},
+        "b.mp4": {"success": False, "embodiment": None},
+    }
     (tmp_path / "l.csv").write_text("name,success\na.mp4,1\n")
     with pytest.raises(GcrError, match="l.csv: needs a header row with a 'file' column"):
         read_labels(tmp_path / "l.csv")
@@ -184,8 +192,9 @@ def test_export_videos_and_contact_sheet(tmp_path, episodes):
     assert sheet == out / "contact_sheet.png" and sheet.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(GcrError, match=r"videos: 4 output files already exist.*--overwrite"):
         export_videos(path, out, progress=False)
-    summary = export_videos(path, out, camera="wrist", episodes=[1], fps=5, contact_sheet=False,
-                            overwrite=True, progress=False)
+    summary = export_videos(
+        path, out, camera="wrist", episodes=[1], fps=5, contact_sheet=False, overwrite=True, progress=False
+    )
     assert [p.name for p in summary.videos] == ["demo_1_failed.mp4"] and summary.contact_sheet is None
     assert read_video(summary.videos[0])[1] == 5
     with pytest.raises(GcrError, match="demo_0 has no camera 'side'"):

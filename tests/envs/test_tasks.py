@@ -162,9 +162,11 @@ def test_no_renderer_is_a_clear_error(monkeypatch):
 
 
 def test_mujoco_imported_first_is_a_clear_error():
-    code = ("import os; os.environ.pop('MUJOCO_GL', None); os.environ.pop('DISPLAY', None)\n"
-            "import mujoco\nimport gcr.envs as E\nfrom gcr.errors import GcrError\n"
-            "try:\n    E.make('pick_cube')\nexcept GcrError as e:\n    print('GCRERROR', e)\n")
+    code = (
+        "import os; os.environ.pop('MUJOCO_GL', None); os.environ.pop('DISPLAY', None)\n"
+        "import mujoco\nimport gcr.envs as E\nfrom gcr.errors import GcrError\n"
+        "try:\n    E.make('pick_cube')\nexcept GcrError as e:\n    print('GCRERROR', e)\n"
+    )
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY")}
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
     assert "GCRERROR" in res.stdout and "import gcr.envs before mujoco" in res.stdout, res.stdout + res.stderr
@@ -196,6 +198,7 @@ def test_frames_survive_other_envs_closing_and_interleaving():
     lift = E.make("lift", cameras=("front",), image_size=32)
     can = E.make("can", cameras=("front",), image_size=32)
     cube = E.make("pick_cube", cameras=("front",), image_size=32)
+
     def same(a, b):  # a leaked buffer shows up as a black/noise frame, ~100 levels off
         return np.mean(a != b) < 0.01 and np.abs(a.astype(int) - b).mean() < 1.0
 
@@ -212,7 +215,8 @@ def test_object_state_is_fresh_after_reset(task):
     # robosuite's own reset() reports a zero object-state for these tasks.
     env = E.make(task, cameras=())
     obs, _ = env.reset(seed=4)
-    np.testing.assert_allclose(obs["privileged"], env.env._get_observations(force_update=True)["object-state"],
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        obs["privileged"], env.env._get_observations(force_update=True)["object-state"], rtol=1e-6
+    )
     assert np.abs(obs["privileged"]).max() > 0.01
     env.close()

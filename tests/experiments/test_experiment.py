@@ -19,10 +19,21 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "runtime"))
 from conftest import write_synthetic_demos  # noqa: E402  (tests/runtime/conftest.py)
 
 #: Every part of a real run, sized for a test (as tests/runtime's tiny_train_config).
-TINY = ["env.episode_length=20", "sac.hidden_dims=[32,32]", "sac.batch_size=16", "sac.random_steps=20",
-        "sac.buffer_capacity=4000", "sac.num_critics=2", "reward_model.pretrain_steps=4",
-        "reward_model.publish_every=4", "reward_model.batch_size=4", "reward_model.embed_dim=16",
-        "learner.start_after=16", "runtime.log_every_s=1", "runtime.heartbeat_s=0.5"]
+TINY = [
+    "env.episode_length=20",
+    "sac.hidden_dims=[32,32]",
+    "sac.batch_size=16",
+    "sac.random_steps=20",
+    "sac.buffer_capacity=4000",
+    "sac.num_critics=2",
+    "reward_model.pretrain_steps=4",
+    "reward_model.publish_every=4",
+    "reward_model.batch_size=4",
+    "reward_model.embed_dim=16",
+    "learner.start_after=16",
+    "runtime.log_every_s=1",
+    "runtime.heartbeat_s=0.5",
+]
 
 
 def toy_spec(path: Path, demos: Path, *, grids: str, env_steps: int = 60, extra: str = "") -> Path:
@@ -58,7 +69,7 @@ video_data = ["demos"]
 """
 SPARSE = GRID.replace('"gcr", "sparse"', '"sparse"')
 #: A sparse cell that checkpoints every 2 s, for the tests that stop a runner mid-cell.
-SPARSE_CHECKPOINTED = SPARSE.replace('demo_data =', 'set = ["learner.checkpoint_every_s=2"]\ndemo_data =')
+SPARSE_CHECKPOINTED = SPARSE.replace("demo_data =", 'set = ["learner.checkpoint_every_s=2"]\ndemo_data =')
 BROKEN = """
 [[grid]]
 name = "broken"
@@ -91,8 +102,14 @@ def demos(tmp_path_factory):
 
 # --- specs ---------------------------------------------------------------------------------------
 def test_spec_expands_a_grid_into_named_cells_with_variants(tmp_path, demos):
-    spec = ExperimentSpec.load(toy_spec(tmp_path / "s.toml", demos, grids=GRID.replace('seeds = [0]', 'seeds = [0, 1]')
-                                        + '[grid.variants]\nbase = {}\nw0 = { set = ["reward_model.omega1=0"] }\n'))
+    spec = ExperimentSpec.load(
+        toy_spec(
+            tmp_path / "s.toml",
+            demos,
+            grids=GRID.replace("seeds = [0]", "seeds = [0, 1]")
+            + '[grid.variants]\nbase = {}\nw0 = { set = ["reward_model.omega1=0"] }\n',
+        )
+    )
     cells = spec.cells()
     names = [c.name for c in cells]
     assert len(cells) == 2 * 2 * 2 and len(set(names)) == 8
@@ -114,12 +131,15 @@ def test_settings_hash_ignores_the_budget_but_not_a_setting(tmp_path, demos):
     assert settings_hash(settings(spec, cell, tmp_path)) != h
 
 
-@pytest.mark.parametrize("text, needle", [
-    ("[[grid]]\nname='a'\ntasks=['pick_cube']\nrewards=['gcr']\nseeds=[0]\nenv_steps=10\nbogus=1\n", "bogus"),
-    ("[[grid]]\nname='a'\ntasks=['pick_cube']\nrewards=['gcr']\nseeds=[0]\n", "env_steps"),
-    ("name='x'\n", "no [[grid]]"),
-    ("[[grid]\n", "not valid TOML"),
-])
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        ("[[grid]]\nname='a'\ntasks=['pick_cube']\nrewards=['gcr']\nseeds=[0]\nenv_steps=10\nbogus=1\n", "bogus"),
+        ("[[grid]]\nname='a'\ntasks=['pick_cube']\nrewards=['gcr']\nseeds=[0]\n", "env_steps"),
+        ("name='x'\n", "no [[grid]]"),
+        ("[[grid]\n", "not valid TOML"),
+    ],
+)
 def test_bad_specs_name_the_problem(tmp_path, text, needle):
     (tmp_path / "bad.toml").write_text(text)
     with pytest.raises(GcrError, match=needle.replace("[", r"\[")):
@@ -148,8 +168,12 @@ def ran(tmp_path_factory, demos):
     """One toy experiment: GCR + sparse cells that finish, plus cells that cannot run."""
     root = tmp_path_factory.mktemp("exp")
     spec = toy_spec(root / "toy.toml", demos, grids=GRID + BROKEN)
-    res = subprocess.run(_gcr("experiment", "run", spec, "--dir", root / "exp", "--progress-every", "2"),
-                         capture_output=True, text=True, timeout=400)
+    res = subprocess.run(
+        _gcr("experiment", "run", spec, "--dir", root / "exp", "--progress-every", "2"),
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
     return root, spec, res
 
 
@@ -179,13 +203,25 @@ def test_run_finishes_cells_and_marks_the_broken_ones_failed(ran):
 @pytest.mark.slow
 def test_a_second_run_skips_finished_cells_and_a_raised_budget_extends_them(ran, tmp_path):
     root, spec, _ = ran
-    res = subprocess.run(_gcr("experiment", "run", spec, "--dir", root / "exp", "--grid", "t1"), capture_output=True,
-                         text=True, timeout=120)
+    res = subprocess.run(
+        _gcr("experiment", "run", spec, "--dir", root / "exp", "--grid", "t1"),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert res.returncode == 0 and "2 finished" in res.stderr and "start " not in res.stderr, res.stderr[-2000:]
-    toy_spec(spec, Path(json.loads((root / "exp/results/t1/pick_cube-sparse-rlpd-d2-s0/config.json").read_text())
-                                   ["demos"]), grids=GRID, env_steps=120)
-    res = subprocess.run(_gcr("experiment", "run", spec, "--dir", root / "exp", "--grid", "t1"), capture_output=True,
-                         text=True, timeout=300)
+    toy_spec(
+        spec,
+        Path(json.loads((root / "exp/results/t1/pick_cube-sparse-rlpd-d2-s0/config.json").read_text())["demos"]),
+        grids=GRID,
+        env_steps=120,
+    )
+    res = subprocess.run(
+        _gcr("experiment", "run", spec, "--dir", root / "exp", "--grid", "t1"),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert res.returncode == 0 and "extend" in res.stderr, res.stderr[-3000:]
     for reward in ("gcr", "sparse"):
         rec = json.loads((root / f"exp/results/t1/pick_cube-{reward}-rlpd-d2-s0/cell.json").read_text())
@@ -200,8 +236,12 @@ def test_a_changed_setting_is_refused(ran):
     text = spec.read_text()
     spec.write_text(text.replace('"reward_model.embed_dim=16"', '"reward_model.embed_dim=8"'))
     try:
-        res = subprocess.run(_gcr("experiment", "run", spec, "--dir", root / "exp", "--grid", "t1"),
-                             capture_output=True, text=True, timeout=120)
+        res = subprocess.run(
+            _gcr("experiment", "run", spec, "--dir", root / "exp", "--grid", "t1"),
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
     finally:
         spec.write_text(text)
     assert res.returncode == 2 and "refusing to run" in res.stderr and "reward_model.embed_dim: 16 -> 8" in res.stderr
@@ -233,8 +273,13 @@ def _start_runner(tmp_path: Path, demos: Path, env_steps: int):
     """`gcr experiment run` on one sparse cell in its own session (so a test can signal it as a terminal would)."""
     spec = toy_spec(tmp_path / "toy.toml", demos, grids=SPARSE_CHECKPOINTED, env_steps=env_steps)
     exp = tmp_path / "exp"
-    proc = subprocess.Popen(_gcr("experiment", "run", spec, "--dir", exp), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        _gcr("experiment", "run", spec, "--dir", exp),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     return spec, exp, proc, exp / "cells/t1/pick_cube-sparse-rlpd-d2-s0"
 
 
@@ -243,8 +288,11 @@ def test_kill_9_of_the_runner_stops_its_cell_cleanly_and_a_rerun_finishes_it(tmp
     spec, exp, proc, run = _start_runner(tmp_path, demos, 1500)
     try:
         deadline = time.monotonic() + 120
-        while not ((run / "learner/LATEST").exists() and (run / "metrics.csv").exists()
-                   and (run / "metrics.csv").read_text().count("\n") >= 3):
+        while not (
+            (run / "learner/LATEST").exists()
+            and (run / "metrics.csv").exists()
+            and (run / "metrics.csv").read_text().count("\n") >= 3
+        ):
             assert time.monotonic() < deadline and proc.poll() is None, "the cell did not start"
             time.sleep(0.3)
         os.kill(proc.pid, signal.SIGKILL)
@@ -268,9 +316,9 @@ def test_ray_runs_cells_as_tasks_and_writes_results_back(tmp_path, demos):
     ray = pytest.importorskip("ray")
     from gcr.experiments.runner import Experiment
 
-    spec = ExperimentSpec.load(toy_spec(tmp_path / "toy.toml", demos,
-                                        grids=SPARSE.replace("[0]", "[0, 1]"),
-                                        extra="cpus = 1"))
+    spec = ExperimentSpec.load(
+        toy_spec(tmp_path / "toy.toml", demos, grids=SPARSE.replace("[0]", "[0, 1]"), extra="cpus = 1")
+    )
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         counts = Experiment(spec, tmp_path / "exp").run(ray_address="local", progress_every_s=5)
@@ -294,8 +342,17 @@ def test_a_twin_cell_copies_results_instead_of_running(tmp_path, demos):
     rdir = exp.result_dir(p1.cell)
     rdir.mkdir(parents=True)
     (rdir / "episodes.csv").write_text("episode,env_steps,return,success\n0,20,0,0\n")
-    (rdir / "cell.json").write_text(json.dumps({"name": p1.cell.name, "hash": p1.hash, "status": "finished",
-                                                "env_steps_target": p1.cell.env_steps, "cell": p1.cell.describe()}))
+    (rdir / "cell.json").write_text(
+        json.dumps(
+            {
+                "name": p1.cell.name,
+                "hash": p1.hash,
+                "status": "finished",
+                "env_steps_target": p1.cell.env_steps,
+                "cell": p1.cell.describe(),
+            }
+        )
+    )
     calls = []
     exp._attempts(p2, Progress(exp, [p2], 1, lambda t: None), lambda *a: calls.append(a))
     rec = json.loads((exp.result_dir(p2.cell) / "cell.json").read_text())
@@ -307,23 +364,35 @@ def test_a_twin_cell_copies_results_instead_of_running(tmp_path, demos):
 def _fake_cell(results: Path, reward: str, seed: int, returns: list[float], grid: str = "g") -> None:
     rdir = results / grid / f"pick_cube-{reward}-rlpd-d1-s{seed}"
     rdir.mkdir(parents=True)
-    rows = ["episode,env_steps,return,success,eval"] + [f"{i},{100 * (i + 1)},{r},{int(r > 0)},0"
-                                                         for i, r in enumerate(returns)]
+    rows = ["episode,env_steps,return,success,eval"] + [
+        f"{i},{100 * (i + 1)},{r},{int(r > 0)},0" for i, r in enumerate(returns)
+    ]
     (rdir / "episodes.csv").write_text("\n".join(rows) + "\n")
-    cell = {"grid": grid, "task": "pick_cube", "reward": reward, "agent": "rlpd", "demos": 1, "variant": "",
-            "seed": seed, "env_steps": 100 * len(returns)}
-    (rdir / "cell.json").write_text(json.dumps({"name": f"{grid}/{rdir.name}", "status": "finished", "cell": cell,
-                                                "env_steps_target": cell["env_steps"]}))
+    cell = {
+        "grid": grid,
+        "task": "pick_cube",
+        "reward": reward,
+        "agent": "rlpd",
+        "demos": 1,
+        "variant": "",
+        "seed": seed,
+        "env_steps": 100 * len(returns),
+    }
+    (rdir / "cell.json").write_text(
+        json.dumps(
+            {"name": f"{grid}/{rdir.name}", "status": "finished", "cell": cell, "env_steps_target": cell["env_steps"]}
+        )
+    )
 
 
 def test_report_numbers_equal_a_hand_computation(tmp_path):
     from gcr.experiments.comparison import write_report
 
     res = tmp_path / "results"
-    _fake_cell(res, "gcr", 0, [0, 10, 30, 40])   # mean 20, cumulative 80
-    _fake_cell(res, "gcr", 1, [0, 20, 30, 30])   # mean 20, cumulative 80
-    _fake_cell(res, "sparse", 0, [0, 0, 0, 8])   # mean 2, cumulative 8
-    _fake_cell(res, "sparse", 1, [0, 0, 0, 0])   # mean 0
+    _fake_cell(res, "gcr", 0, [0, 10, 30, 40])  # mean 20, cumulative 80
+    _fake_cell(res, "gcr", 1, [0, 20, 30, 30])  # mean 20, cumulative 80
+    _fake_cell(res, "sparse", 0, [0, 0, 0, 8])  # mean 2, cumulative 8
+    _fake_cell(res, "sparse", 1, [0, 0, 0, 0])  # mean 0
     md = write_report(res).read_text()
     # gcr 20 ± 0 is the best; sparse 1 ± 1 is not within the best's std (0): not bold
     assert "| pick_cube, 1 demo | **20.0 ± 0.0 (n=2)** | 1.0 ± 1.0 (n=2) |" in md
@@ -352,8 +421,17 @@ def test_a_cell_failed_by_crashes_waits_for_retry_failed(tmp_path, demos):
     spec = ExperimentSpec.load(toy_spec(tmp_path / "toy.toml", demos, grids=SPARSE))
     exp = Experiment(spec, tmp_path / "exp")
     (p,) = exp.plan()
-    exp._save_record(p.cell, {"name": p.cell.name, "hash": p.hash, "settings": p.settings, "status": "failed",
-                              "crashes": 3, "error": "gcr train exited 1: learner: ValueError: boom"})
+    exp._save_record(
+        p.cell,
+        {
+            "name": p.cell.name,
+            "hash": p.hash,
+            "settings": p.settings,
+            "status": "failed",
+            "crashes": 3,
+            "error": "gcr train exited 1: learner: ValueError: boom",
+        },
+    )
     (again,) = exp.plan()
     assert again.action == "failed" and "boom" in again.why and "--retry-failed" in again.why
     (retry,) = exp.plan(retry_failed=True)
@@ -399,8 +477,7 @@ def test_ctrl_c_stops_the_running_cell_at_a_checkpoint_and_marks_it_stopped(tmp_
     assert "stopped t1/pick_cube-sparse-rlpd-d2-s0" in err
 
 
-@pytest.mark.parametrize("key, value", [("interventions.device", "keyboard"),
-                                        ("env.robot", "tcp://127.0.0.1:5710")])
+@pytest.mark.parametrize("key, value", [("interventions.device", "keyboard"), ("env.robot", "tcp://127.0.0.1:5710")])
 def test_settings_added_later_enter_a_cells_hash_only_when_on(tmp_path, demos, key, value):
     spec = ExperimentSpec.load(toy_spec(tmp_path / "s.toml", demos, grids=GRID))
     cell = spec.cells()[0]
@@ -420,8 +497,9 @@ def test_the_shipped_results_keep_their_settings_hash(tmp_path, monkeypatch, cap
 
     root = Path(__file__).resolve().parents[2]
     results = root / "benchmarks" / "results" / "paper_cpu"
-    recorded = {json.loads(p.read_text())["name"]: json.loads(p.read_text())["hash"]
-                for p in results.glob("*/*/cell.json")}
+    recorded = {
+        json.loads(p.read_text())["name"]: json.loads(p.read_text())["hash"] for p in results.glob("*/*/cell.json")
+    }
     if not recorded:
         pytest.skip("no committed paper_cpu results")
     spec = ExperimentSpec.load(root / "experiments" / "paper_cpu.toml")
@@ -429,7 +507,14 @@ def test_the_shipped_results_keep_their_settings_hash(tmp_path, monkeypatch, cap
     assert {name: plans[name].hash for name in recorded} == recorded
     assert not [p.cell.name for p in plans.values() if p.action == "conflict"]
     monkeypatch.setenv("COLUMNS", "60")
-    cmd_plan(argparse.Namespace(spec=str(root / "experiments" / "paper_cpu.toml"), dir=str(tmp_path),
-                                results=str(results), grid=None, jobs=1))
+    cmd_plan(
+        argparse.Namespace(
+            spec=str(root / "experiments" / "paper_cpu.toml"),
+            dir=str(tmp_path),
+            results=str(results),
+            grid=None,
+            jobs=1,
+        )
+    )
     out = capsys.readouterr().out
     assert all(name in out for name, p in plans.items() if p.action != "skip") and "…" not in out

@@ -3,8 +3,8 @@
 import csv
 import json
 
+from gcr.config import TrainConfig
 from gcr.experiments.report import moving, summarize, write_report
-from gcr.experiments.train import TrainConfig
 from gcr.runtime.roles.learner import EPISODE_FIELDS
 from gcr.runtime.run import METRIC_COLUMNS
 
@@ -16,14 +16,34 @@ def test_report_from_csvs(tmp_path):
         w = csv.DictWriter(f, fieldnames=EPISODE_FIELDS)
         w.writeheader()
         for i in range(20):
-            w.writerow({"env_steps": 100 * (i + 1), "episode": i, "actor_epoch": "e", "return": 5.0 * (i >= 10),
-                        "success": int(i >= 10), "length": 100, "policy_version": i, "random_frac": 0, "time_s": i})
+            w.writerow(
+                {
+                    "env_steps": 100 * (i + 1),
+                    "episode": i,
+                    "actor_epoch": "e",
+                    "return": 5.0 * (i >= 10),
+                    "success": int(i >= 10),
+                    "length": 100,
+                    "policy_version": i,
+                    "random_frac": 0,
+                    "time_s": i,
+                }
+            )
     with open(tmp_path / "metrics.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=METRIC_COLUMNS)
         w.writeheader()
         for i in range(5):
-            w.writerow({"time_s": 10 * i, "env_steps": 400 * i, "phi_mean": 0.5, "phi_lag_mean": 0.2,
-                        "phi_lag_max": 2, "reward_loss": 1.0 / (i + 1), "actor_steps_per_s": 9.0})
+            w.writerow(
+                {
+                    "time_s": 10 * i,
+                    "env_steps": 400 * i,
+                    "phi_mean": 0.5,
+                    "phi_lag_mean": 0.2,
+                    "phi_lag_max": 2,
+                    "reward_loss": 1.0 / (i + 1),
+                    "actor_steps_per_s": 9.0,
+                }
+            )
     out = write_report(tmp_path)
     s = summarize(tmp_path)
     assert s["success_rate_all"] == 0.5 and s["success_rate_last10"] == 1.0 and s["first_success_env_step"] == 1100
@@ -48,9 +68,23 @@ def test_intervention_rate_in_the_report_with_and_without_the_column(tmp_path):
     import numpy as np
     from matplotlib.image import imread
 
-    rows = [{"env_steps": 20 * (i + 1), "episode": i, "actor_epoch": "e", "return": 0.0, "success": int(i >= 6),
-             "length": 20, "policy_version": i, "random_frac": 0, "eval": 0, "time_s": i,
-             "intervened_steps": max(0, 10 - 2 * i), "intervened_frac": max(0, 10 - 2 * i) / 20} for i in range(10)]
+    rows = [
+        {
+            "env_steps": 20 * (i + 1),
+            "episode": i,
+            "actor_epoch": "e",
+            "return": 0.0,
+            "success": int(i >= 6),
+            "length": 20,
+            "policy_version": i,
+            "random_frac": 0,
+            "eval": 0,
+            "time_s": i,
+            "intervened_steps": max(0, 10 - 2 * i),
+            "intervened_frac": max(0, 10 - 2 * i) / 20,
+        }
+        for i in range(10)
+    ]
     hil = _run_folder(tmp_path / "hil", EPISODE_FIELDS, rows, interventions={"device": "keyboard"})
     s = summarize(hil)
     assert s["intervention_steps"] == 30 and s["intervened_episodes"] == 5
@@ -58,7 +92,7 @@ def test_intervention_rate_in_the_report_with_and_without_the_column(tmp_path):
     out = write_report(hil)
     assert "intervention rate, last 10 episodes | 0.15" in (out / "summary.md").read_text()
     # an old run: no interventions section, episodes.csv without the columns
-    old_fields = EPISODE_FIELDS[:EPISODE_FIELDS.index("intervened_steps")]
+    old_fields = EPISODE_FIELDS[: EPISODE_FIELDS.index("intervened_steps")]
     old = _run_folder(tmp_path / "old", old_fields, rows)
     s_old = summarize(old)
     assert "intervention_rate_all" not in s_old and s_old["success_rate_all"] == s["success_rate_all"]

@@ -11,10 +11,10 @@ import time
 
 import numpy as np
 
-from gcr.runtime import ReplyServer
+from gcr.messaging import ReplyServer
+from gcr.messaging.transport import Transport
 from gcr.runtime.roles.actor import GoalClient
 from gcr.runtime.roles.goal_classifier import describe, load_classifier
-from gcr.runtime.transport import Transport
 
 
 def labels_through_goal_client(handle, queries: list[dict], wait_s: float = 30.0, first_alone: bool = False):
@@ -24,8 +24,9 @@ def labels_through_goal_client(handle, queries: list[dict], wait_s: float = 30.0
     transport = Transport()
     try:
         with ReplyServer("tcp://127.0.0.1:0", handle, transport=transport) as srv:
-            client = GoalClient(srv.address, transport, timeout=0.3, max_pending=100,
-                                log=logging.getLogger("test.goal"))
+            client = GoalClient(
+                srv.address, transport, timeout=0.3, max_pending=100, log=logging.getLogger("test.goal")
+            )
             try:
                 labels, deadline = [], time.monotonic() + wait_s
                 for t, q in enumerate(queries):
@@ -51,9 +52,18 @@ def test_slow_vlm_labels_every_step_despite_actor_timeouts(stub):
         return describe(clf) if msg.kind == "describe" else {"success": clf.classify(msg.body["steps"])}
 
     rng = np.random.default_rng(0)
-    queries = [{"obs": {"images": {"front": rng.integers(0, 255, (16, 16, 3), dtype=np.uint8)},
-                        "proprio": np.zeros(2, np.float32)}, "sim_success": None, "episode": 0, "t": t}
-               for t in range(6)]
+    queries = [
+        {
+            "obs": {
+                "images": {"front": rng.integers(0, 255, (16, 16, 3), dtype=np.uint8)},
+                "proprio": np.zeros(2, np.float32),
+            },
+            "sim_success": None,
+            "episode": 0,
+            "t": t,
+        }
+        for t in range(6)
+    ]
     labels, client = labels_through_goal_client(handle, queries, wait_s=20)
     assert sorted(labels) == [(t, True) for t in range(6)]
     assert client.counters["timeouts"] >= 1  # the first batch did miss the deadline
@@ -71,8 +81,10 @@ def test_a_slow_classifier_that_remembers_nothing_still_labels_every_step():
         time.sleep(0.05 * len(steps))  # 50 ms a step: 16 steps take 0.8 s, the actor waits 0.3 s
         return {"success": [bool(s["sim_success"]) for s in steps]}
 
-    queries = [{"obs": {"images": {}, "proprio": np.zeros(2, np.float32)}, "sim_success": t % 2 == 0,
-                "episode": 0, "t": t} for t in range(16)]
+    queries = [
+        {"obs": {"images": {}, "proprio": np.zeros(2, np.float32)}, "sim_success": t % 2 == 0, "episode": 0, "t": t}
+        for t in range(16)
+    ]
     labels, client = labels_through_goal_client(handle, queries)
     assert sorted(labels) == [(t, t % 2 == 0) for t in range(16)]
     assert client.counters["timeouts"] >= 1 and calls[0] == 16 and min(calls) < 16 and client.batch < 16
@@ -90,8 +102,10 @@ def test_a_classifier_with_a_fixed_cost_per_call_gets_larger_batches():
         time.sleep(0.1)  # whatever the batch: a third of the 0.3 s timeout
         return {"success": [bool(s["sim_success"]) for s in msg.body["steps"]]}
 
-    queries = [{"obs": {"images": {}, "proprio": np.zeros(2, np.float32)}, "sim_success": True, "episode": 0, "t": t}
-               for t in range(100)]
+    queries = [
+        {"obs": {"images": {}, "proprio": np.zeros(2, np.float32)}, "sim_success": True, "episode": 0, "t": t}
+        for t in range(100)
+    ]
     t0 = time.monotonic()
     labels, client = labels_through_goal_client(handle, queries, first_alone=True)
     assert len(labels) == 100 and client.counters["timeouts"] == 0

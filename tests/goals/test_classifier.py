@@ -11,8 +11,15 @@ from gcr.cli import main
 from gcr.data.episode import Episode
 from gcr.data.hdf5 import DatasetWriter
 from gcr.errors import GcrError
-from gcr.goals.classifier import (GoalTrainConfig, LabelledEpisode, LearnedGoal, load_success_net, metrics,
-                                  split_episodes, train_success_classifier)
+from gcr.goals.classifier import (
+    GoalTrainConfig,
+    LabelledEpisode,
+    LearnedGoal,
+    load_success_net,
+    metrics,
+    split_episodes,
+    train_success_classifier,
+)
 from gcr.runtime.roles.goal_classifier import describe, load_classifier
 
 
@@ -23,23 +30,29 @@ def square_frame(rng, success: bool, size: int = 16) -> np.ndarray:
     s = size // 4
     if success:
         y, x = size - s - 1, size - s - 1
-        f[y:y + s, x:x + s] = (40, 220, 40)
+        f[y : y + s, x : x + s] = (40, 220, 40)
     else:
         y, x = rng.integers(0, size // 2 - s), rng.integers(0, size - s)
-        f[y:y + s, x:x + s] = (220, 40, 40)
+        f[y : y + s, x : x + s] = (220, 40, 40)
     return f
 
 
 def synthetic_episode(rng, success: bool, steps: int = 12) -> Episode:
     flags = np.zeros(steps, bool)
     if success:
-        flags[steps // 2:] = True  # the goal holds from the middle on
+        flags[steps // 2 :] = True  # the goal holds from the middle on
     # Frame t+1 is the observation after action t: it shows what step_success[t] says.
     frames = np.stack([square_frame(rng, False)] + [square_frame(rng, f) for f in flags])
-    return Episode(images={"front": frames, "wrist": frames[..., ::-1].copy()}, task="toy",
-                   kind="expert" if success else "near_miss", success=success,
-                   proprio=np.zeros((steps + 1, 3), np.float32), actions=np.zeros((steps, 4), np.float32),
-                   rewards=flags.astype(np.float32), step_success=flags)
+    return Episode(
+        images={"front": frames, "wrist": frames[..., ::-1].copy()},
+        task="toy",
+        kind="expert" if success else "near_miss",
+        success=success,
+        proprio=np.zeros((steps + 1, 3), np.float32),
+        actions=np.zeros((steps, 4), np.float32),
+        rewards=flags.astype(np.float32),
+        step_success=flags,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -60,8 +73,10 @@ def test_metrics_and_confusion_counts():
 
 
 def test_split_holds_out_whole_episodes_of_both_outcomes():
-    eps = [LabelledEpisode("f", f"demo_{i}", np.zeros((3, 4, 4, 3), np.uint8), np.array([0, 0, i < 3], bool))
-           for i in range(7)]
+    eps = [
+        LabelledEpisode("f", f"demo_{i}", np.zeros((3, 4, 4, 3), np.uint8), np.array([0, 0, i < 3], bool))
+        for i in range(7)
+    ]
     train, val = split_episodes(eps, 0.25, seed=0)
     assert len(train) + len(val) == 7 and not {e.name for e in train} & {e.name for e in val}
     assert any(e.has_success for e in val) and any(not e.has_success for e in val)
@@ -71,8 +86,26 @@ def test_split_holds_out_whole_episodes_of_both_outcomes():
 
 def test_cli_trains_and_reports_held_out_accuracy(toy_data, tmp_path, capsys):
     out = tmp_path / "clf"
-    assert main(["goal", "train", "--data", str(toy_data), "--out", str(out), "--camera", "front", "--steps", "60",
-                 "--batch-size", "32", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "goal",
+                "train",
+                "--data",
+                str(toy_data),
+                "--out",
+                str(out),
+                "--camera",
+                "front",
+                "--steps",
+                "60",
+                "--batch-size",
+                "32",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     printed = capsys.readouterr().out
     assert "held-out accuracy" in printed and "--goal-option path=" in printed
     summary = json.loads((out / "summary.json").read_text())
@@ -81,8 +114,12 @@ def test_cli_trains_and_reports_held_out_accuracy(toy_data, tmp_path, capsys):
     assert val["frames"] == 24 and val["positives"] == 6
     assert val["accuracy"] >= 0.9 and val["balanced_accuracy"] >= 0.9  # chance: 0.75 / 0.5
     assert "held-out" in (out / "summary.md").read_text()
-    assert sorted(p.name for p in out.iterdir()) == ["goal_classifier.json", "goal_classifier.safetensors",
-                                                     "summary.json", "summary.md"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "goal_classifier.json",
+        "goal_classifier.safetensors",
+        "summary.json",
+        "summary.md",
+    ]
 
     # The plug-in loads the folder and labels fresh frames as the held-out metrics promise.
     clf = load_classifier("classifier", "toy", {"path": str(out)})
@@ -102,8 +139,11 @@ def test_cli_trains_and_reports_held_out_accuracy(toy_data, tmp_path, capsys):
     assert st["sim_fp"] == sum(a and not b for a, b in zip(sim_labels, truth))
     # Frames of another size are resized; bad ones are counted, not raised.
     big = np.repeat(np.repeat(square_frame(rng, True), 2, axis=0), 2, axis=1)
-    assert clf.classify([{"images": {"front": big}}, {"images": {}}, {"images": {"front": big[..., :2]}}]) == \
-        [True, False, False]
+    assert clf.classify([{"images": {"front": big}}, {"images": {}}, {"images": {"front": big[..., :2]}}]) == [
+        True,
+        False,
+        False,
+    ]
     assert clf.stats()["bad_input"] == 2
     never = load_classifier("classifier", "toy", {"path": str(out), "threshold": 1.0})
     assert never.classify(steps) == [False] * 20
@@ -141,16 +181,36 @@ def test_pick_cube_frames_through_the_cli(tmp_path):
     from gcr.envs import EnvConfig
 
     data = tmp_path / "cube.hdf5"
-    collect(CollectConfig(task="pick_cube", expert=3, near_miss=3, seed=0,
-                          env=EnvConfig(image_size=32, cameras=("front",))), str(data), progress=False)
+    collect(
+        CollectConfig(
+            task="pick_cube", expert=3, near_miss=3, seed=0, env=EnvConfig(image_size=32, cameras=("front",))
+        ),
+        str(data),
+        progress=False,
+    )
     out = tmp_path / "clf"
-    cmd = [sys.executable, "-m", "gcr.cli", "goal", "train", "--data", str(data), "--out", str(out),
-           "--steps", "200", "--val-fraction", "0.34", "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "gcr.cli",
+        "goal",
+        "train",
+        "--data",
+        str(data),
+        "--out",
+        str(out),
+        "--steps",
+        "200",
+        "--val-fraction",
+        "0.34",
+        "--quiet",
+    ]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
     val = json.loads((out / "summary.json").read_text())["val"]
     assert val["positives"] > 0 and val["frames"] > val["positives"]
     assert val["balanced_accuracy"] >= 0.7, val
-    bad = subprocess.run([*cmd[:6], str(tmp_path / "missing.hdf5"), "--out", str(out)], capture_output=True,
-                         text=True, timeout=300)
+    bad = subprocess.run(
+        [*cmd[:6], str(tmp_path / "missing.hdf5"), "--out", str(out)], capture_output=True, text=True, timeout=300
+    )
     assert bad.returncode == 2 and "no such file" in bad.stderr and "Traceback" not in bad.stderr

@@ -12,7 +12,7 @@ from gcr.runtime.roles.goal_classifier import describe, load_classifier
 
 def blob(h, w, rows, cols):
     m = np.zeros((h, w), bool)
-    m[rows[0]:rows[1], cols[0]:cols[1]] = True
+    m[rows[0] : rows[1], cols[0] : cols[1]] = True
     return m
 
 
@@ -73,16 +73,26 @@ def test_setup_errors_name_the_folder_and_missing_files(tmp_path):
 
 
 def steps_with(images):
-    return [{"images": im, "proprio": np.zeros(3, np.float32), "sim_success": None, "episode": 0, "t": t}
-            for t, im in enumerate(images)]
+    return [
+        {"images": im, "proprio": np.zeros(3, np.float32), "sim_success": None, "episode": 0, "t": t}
+        for t, im in enumerate(images)
+    ]
 
 
 def test_tiny_models_end_to_end(tiny_models):
     gdino, sam = tiny_models
     rng = np.random.default_rng(0)
     img = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
-    opts = {"detector_path": str(gdino), "sam_path": str(sam), "prompt": "A plushie", "camera": "front",
-            "region": "0,0,1,1", "min_inside": 0.0, "box_threshold": 0.0, "text_threshold": 0.0}
+    opts = {
+        "detector_path": str(gdino),
+        "sam_path": str(sam),
+        "prompt": "A plushie",
+        "camera": "front",
+        "region": "0,0,1,1",
+        "min_inside": 0.0,
+        "box_threshold": 0.0,
+        "text_threshold": 0.0,
+    }
     clf = load_classifier("detector", "pick_cube", opts)
     assert isinstance(clf, DetectorGoal) and clf.text == "a plushie."
     info = describe(clf)
@@ -103,13 +113,17 @@ def test_tiny_models_end_to_end(tiny_models):
 def test_box_masks_without_sam_and_bad_queries_are_counted(tiny_models):
     gdino, _ = tiny_models
     img = np.random.default_rng(1).integers(0, 255, (32, 32, 3), dtype=np.uint8)
-    clf = load_classifier("detector", "pick_cube", {"detector_path": str(gdino), "box_threshold": 0.0,
-                                                     "text_threshold": 0.0, "min_inside": 0.0})
+    clf = load_classifier(
+        "detector",
+        "pick_cube",
+        {"detector_path": str(gdino), "box_threshold": 0.0, "text_threshold": 0.0, "min_inside": 0.0},
+    )
     assert clf.sam is None
     # A box has pixels, and the whole image is the region: success.
     good = {"front": img}
-    labels = clf.classify(steps_with([good, {"wrist": img}, {"front": img[..., 0]}, {"front": img.astype(float)},
-                                      good]))
+    labels = clf.classify(
+        steps_with([good, {"wrist": img}, {"front": img[..., 0]}, {"front": img.astype(float)}, good])
+    )
     assert labels == [True, False, False, False, True]
     assert clf.stats()["bad_input"] == 3 and clf.stats()["queries"] == 5
     # A step seen before (the actor re-sends a batch that timed out) is answered from memory.
@@ -128,11 +142,15 @@ def test_hub_layout_with_preprocessor_config_loads(tiny_models, tmp_path):
     for src in tiny_models:
         dst = shutil.copytree(src, tmp_path / src.name)
         pc = json.loads((dst / "processor_config.json").read_text())
-        (dst / "preprocessor_config.json").write_text(json.dumps({**pc["image_processor"],
-                                                                  "processor_class": pc["processor_class"]}))
+        (dst / "preprocessor_config.json").write_text(
+            json.dumps({**pc["image_processor"], "processor_class": pc["processor_class"]})
+        )
         (dst / "processor_config.json").unlink()
         folders.append(dst)
-    clf = load_classifier("detector", "pick_cube", {"detector_path": str(folders[0]), "sam_path": str(folders[1]),
-                                                     "box_threshold": 0.0, "text_threshold": 0.0})
+    clf = load_classifier(
+        "detector",
+        "pick_cube",
+        {"detector_path": str(folders[0]), "sam_path": str(folders[1]), "box_threshold": 0.0, "text_threshold": 0.0},
+    )
     img = np.random.default_rng(2).integers(0, 255, (40, 50, 3), dtype=np.uint8)
     assert len(clf.classify(steps_with([{"front": img}]))) == 1 and clf.stats()["detections"] >= 1

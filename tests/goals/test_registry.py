@@ -21,8 +21,10 @@ def test_short_names_and_the_old_forms():
 
 
 def test_the_registry_imports_nothing_heavy():
-    code = ("import sys, gcr.goals, gcr.runtime.roles.goal_classifier; "
-            "print(any(m in sys.modules for m in ('transformers', 'requests')))")
+    code = (
+        "import sys, gcr.goals, gcr.runtime.roles.goal_classifier; "
+        "print(any(m in sys.modules for m in ('transformers', 'requests')))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and out.stdout.strip() == "False", out.stderr
 

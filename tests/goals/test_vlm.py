@@ -14,14 +14,23 @@ from gcr.runtime.roles.goal_classifier import describe, load_classifier
 
 
 def make(stub, mode, **opts):
-    return load_classifier("vlm", "kettle", {"url": stub.url(mode), "max_calls_per_s": 0, "timeout_s": 2,
-                                             "retry_backoff_s": 0.0, **opts})
+    return load_classifier(
+        "vlm", "kettle", {"url": stub.url(mode), "max_calls_per_s": 0, "timeout_s": 2, "retry_backoff_s": 0.0, **opts}
+    )
 
 
 def steps(n, size=(24, 32)):
     rng = np.random.default_rng(0)
-    return [{"images": {"front": rng.integers(0, 255, (*size, 3), dtype=np.uint8)}, "proprio": None,
-             "sim_success": None, "episode": 0, "t": t} for t in range(n)]
+    return [
+        {
+            "images": {"front": rng.integers(0, 255, (*size, 3), dtype=np.uint8)},
+            "proprio": None,
+            "sim_success": None,
+            "episode": 0,
+            "t": t,
+        }
+        for t in range(n)
+    ]
 
 
 def test_parse_yes_no_is_strict():
@@ -87,8 +96,9 @@ def test_timeouts_and_server_errors_retry_then_count(stub):
     clf = make(stub, "flaky", retries=1)
     assert clf.classify(steps(1)) == [True] and clf.stats()["retries"] == 1
     # Nobody listening: a connection error is a timeout, not an exception.
-    dead = load_classifier("vlm", "kettle", {"url": "http://127.0.0.1:9/v1", "retries": 0, "timeout_s": 0.5,
-                                             "max_calls_per_s": 0})
+    dead = load_classifier(
+        "vlm", "kettle", {"url": "http://127.0.0.1:9/v1", "retries": 0, "timeout_s": 0.5, "max_calls_per_s": 0}
+    )
     assert dead.classify(steps(1)) == [False] and dead.stats()["timeouts"] == 1
 
 

@@ -4,8 +4,15 @@ import pytest
 from gcr.reward.sampling import Video
 
 
-def square_video(T: int, start: float, end: float, size: int = 32, embodiment: str = "panda", success: bool = True,
-                 color=(255, 60, 60)) -> Video:
+def square_video(
+    T: int,
+    start: float,
+    end: float,
+    size: int = 32,
+    embodiment: str = "panda",
+    success: bool = True,
+    color=(255, 60, 60),
+) -> Video:
     """A bright square sliding from x=start to x=end (fractions of the width) over a dark floor."""
     frames = np.full((T, size, size, 3), 30, np.uint8)
     for t in range(T):

@@ -16,7 +16,7 @@ from gcr.reward.baselines import (
     bce_with_mixup,
     paper_batch_size,
 )
-from gcr.reward.inspect import roc_auc, spearman
+from gcr.reward.diagnostics import roc_auc, spearman
 from gcr.reward.model import RewardModelConfig, load_reward_model
 from gcr.reward.sampling import Video
 from gcr.reward.train import RewardTrainConfig, make_trainer
@@ -36,8 +36,9 @@ def test_bce_with_mixup_matches_a_hand_computation():
     lam = 0.3
     loss, mixed_y = bce_with_mixup(lambda x: 2 * x[:, 0], [x], y, (lam, perm))
     xm = [lam * x[i, 0].item() + (1 - lam) * x[perm[i], 0].item() for i in range(3)]
-    expected = sum(lam * _bce(2 * v, y[i].item()) + (1 - lam) * _bce(2 * v, y[perm[i]].item())
-                   for i, v in enumerate(xm)) / 3
+    expected = (
+        sum(lam * _bce(2 * v, y[i].item()) + (1 - lam) * _bce(2 * v, y[perm[i]].item()) for i, v in enumerate(xm)) / 3
+    )
     assert loss.item() == pytest.approx(expected, rel=1e-6)
     assert mixed_y.tolist() == pytest.approx([lam * 1 + 0.7 * 1, lam * 0 + 0.7 * 1, lam * 1 + 0.7 * 0])
     plain, _ = bce_with_mixup(lambda x: 2 * x[:, 0], [x], y, None)
@@ -159,8 +160,9 @@ def test_a_frozen_encoder_trains_the_heads_only(tmp_path, toy_videos):
     enc = build_encoder("small_conv", 16, 32)
     cfg = RewardTrainConfig(model=SMALL, method="gail", steps=5)
     cfg.baseline = dataclasses.replace(cfg.baseline, batch_size=8, freeze_encoder=True)
-    t = make_trainer(cfg, good + bad, tmp_path / "f", agent_frames=agent,
-                     model=BaselineRewardModel(SMALL, cfg.baseline, encoder=enc))
+    t = make_trainer(
+        cfg, good + bad, tmp_path / "f", agent_frames=agent, model=BaselineRewardModel(SMALL, cfg.baseline, encoder=enc)
+    )
     before = [p.clone() for p in t.model.encoder.parameters()]
     head_before = [p.clone() for p in t.model.disc_head.parameters()]
     for _ in range(3):

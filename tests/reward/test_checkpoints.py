@@ -41,8 +41,13 @@ def _vip_file(model, path, module=True):
 def _liv_file(model, path, module=True):
     pre = "module." if module else ""
     sd = {f"{pre}model.visual.{k}": v for k, v in model.state_dict().items()}
-    sd.update({f"{pre}model.transformer.resblocks.0.attn.in_proj_weight": torch.zeros(6, 2),
-               f"{pre}model.token_embedding.weight": torch.zeros(5, 2), f"{pre}model.logit_scale": torch.tensor(4.6)})
+    sd.update(
+        {
+            f"{pre}model.transformer.resblocks.0.attn.in_proj_weight": torch.zeros(6, 2),
+            f"{pre}model.token_embedding.weight": torch.zeros(5, 2),
+            f"{pre}model.logit_scale": torch.tensor(4.6),
+        }
+    )
     torch.save({"liv": sd}, path)
     return path
 
@@ -84,8 +89,15 @@ def test_liv_full_size_layout(tmp_path):
 def test_liv_half_precision_weights_load_as_float32(tmp_path):
     src = _tiny_clip()
     path = tmp_path / "half.pt"
-    torch.save({"liv": {f"module.model.visual.{k}": (v.half() if v.is_floating_point() else v)
-                        for k, v in src.state_dict().items()}}, path)
+    torch.save(
+        {
+            "liv": {
+                f"module.model.visual.{k}": (v.half() if v.is_floating_point() else v)
+                for k, v in src.state_dict().items()
+            }
+        },
+        path,
+    )
     enc = load_pretrained(None, path)
     assert enc.conv1.weight.dtype == torch.float32
     assert torch.equal(enc.conv1.weight, src.conv1.weight.half().float())
@@ -205,8 +217,10 @@ def test_missing_and_unexpected_keys_are_counted(tmp_path):
 
 
 def test_shape_mismatch_names_the_key_and_both_shapes(tmp_path):
-    torch.save({"vip": {f"module.convnet.{k}": v for k, v in ResNet(18, fc_out=64).state_dict().items()}},
-               tmp_path / "vip18.pt")
+    torch.save(
+        {"vip": {f"module.convnet.{k}": v for k, v in ResNet(18, fc_out=64).state_dict().items()}},
+        tmp_path / "vip18.pt",
+    )
     with pytest.raises(GcrError, match=r"fc.weight: file \(64, 512\) vs model \(128, 512\)"):
         load_pretrained(ResNet(18, fc_out=128), tmp_path / "vip18.pt")
     # Without an encoder the shapes come from the file.

@@ -139,9 +139,16 @@ def test_resnet_matches_torchvision_parameter_counts(depth, count):
 
 def test_resnet_key_layout():
     keys18 = ResNet(18).state_dict().keys()
-    for k in ("conv1.weight", "bn1.running_mean", "bn1.num_batches_tracked", "layer1.0.conv1.weight",
-              "layer1.1.bn2.bias", "layer2.0.downsample.0.weight", "layer2.0.downsample.1.running_var",
-              "layer4.1.conv2.weight"):
+    for k in (
+        "conv1.weight",
+        "bn1.running_mean",
+        "bn1.num_batches_tracked",
+        "layer1.0.conv1.weight",
+        "layer1.1.bn2.bias",
+        "layer2.0.downsample.0.weight",
+        "layer2.0.downsample.1.running_var",
+        "layer4.1.conv2.weight",
+    ):
         assert k in keys18
     assert "layer1.0.downsample.0.weight" not in keys18 and not any(k.startswith("fc.") for k in keys18)
     sd50 = ResNet(50, fc_out=1024).state_dict()
@@ -172,12 +179,20 @@ def test_clip_rn50_full_size_layout_and_shapes():
     assert enc.num_parameters() == 38_316_896  # CLIP RN50's visual tower: 38.3 M
     assert enc.attnpool.num_heads == 32 and enc.embed_dim == 1024 and enc.preprocess == CLIP
     shapes = {
-        "conv1.weight": (32, 3, 3, 3), "conv2.weight": (32, 32, 3, 3), "conv3.weight": (64, 32, 3, 3),
-        "bn3.running_var": (64,), "layer1.0.conv1.weight": (64, 64, 1, 1),
-        "layer1.0.downsample.0.weight": (256, 64, 1, 1), "layer1.0.downsample.1.weight": (256,),
-        "layer2.0.conv2.weight": (128, 128, 3, 3), "layer4.2.conv3.weight": (2048, 512, 1, 1),
-        "attnpool.positional_embedding": (50, 2048), "attnpool.q_proj.weight": (2048, 2048),
-        "attnpool.k_proj.bias": (2048,), "attnpool.v_proj.weight": (2048, 2048), "attnpool.c_proj.weight": (1024, 2048),
+        "conv1.weight": (32, 3, 3, 3),
+        "conv2.weight": (32, 32, 3, 3),
+        "conv3.weight": (64, 32, 3, 3),
+        "bn3.running_var": (64,),
+        "layer1.0.conv1.weight": (64, 64, 1, 1),
+        "layer1.0.downsample.0.weight": (256, 64, 1, 1),
+        "layer1.0.downsample.1.weight": (256,),
+        "layer2.0.conv2.weight": (128, 128, 3, 3),
+        "layer4.2.conv3.weight": (2048, 512, 1, 1),
+        "attnpool.positional_embedding": (50, 2048),
+        "attnpool.q_proj.weight": (2048, 2048),
+        "attnpool.k_proj.bias": (2048,),
+        "attnpool.v_proj.weight": (2048, 2048),
+        "attnpool.c_proj.weight": (1024, 2048),
     }
     for k, s in shapes.items():
         assert tuple(sd[k].shape) == s, k
@@ -191,11 +206,26 @@ def _clip_attnpool_reference(pool, x):
     x = x.flatten(start_dim=2).permute(2, 0, 1)
     x = torch.cat([x.mean(dim=0, keepdim=True), x], dim=0) + pool.positional_embedding[:, None, :]
     out, _ = F.multi_head_attention_forward(
-        query=x[:1], key=x, value=x, embed_dim_to_check=x.shape[-1], num_heads=pool.num_heads,
-        q_proj_weight=pool.q_proj.weight, k_proj_weight=pool.k_proj.weight, v_proj_weight=pool.v_proj.weight,
-        in_proj_weight=None, in_proj_bias=torch.cat([pool.q_proj.bias, pool.k_proj.bias, pool.v_proj.bias]),
-        bias_k=None, bias_v=None, add_zero_attn=False, dropout_p=0.0, out_proj_weight=pool.c_proj.weight,
-        out_proj_bias=pool.c_proj.bias, use_separate_proj_weight=True, training=False, need_weights=False)
+        query=x[:1],
+        key=x,
+        value=x,
+        embed_dim_to_check=x.shape[-1],
+        num_heads=pool.num_heads,
+        q_proj_weight=pool.q_proj.weight,
+        k_proj_weight=pool.k_proj.weight,
+        v_proj_weight=pool.v_proj.weight,
+        in_proj_weight=None,
+        in_proj_bias=torch.cat([pool.q_proj.bias, pool.k_proj.bias, pool.v_proj.bias]),
+        bias_k=None,
+        bias_v=None,
+        add_zero_attn=False,
+        dropout_p=0.0,
+        out_proj_weight=pool.c_proj.weight,
+        out_proj_bias=pool.c_proj.bias,
+        use_separate_proj_weight=True,
+        training=False,
+        need_weights=False,
+    )
     return out.squeeze(0)
 
 
@@ -232,8 +262,14 @@ def test_build_encoder_names_and_errors():
         build_encoder("small_conv", embed_dim=None)
 
 
-@pytest.mark.parametrize("enc", [SmallConv(embed_dim=8, image_size=32, channels=(4, 8), strides=(2, 2)),
-                                 ResNet(18, fc_out=8), CLIPResNet50(width=8, output_dim=16, input_resolution=64)])
+@pytest.mark.parametrize(
+    "enc",
+    [
+        SmallConv(embed_dim=8, image_size=32, channels=(4, 8), strides=(2, 2)),
+        ResNet(18, fc_out=8),
+        CLIPResNet50(width=8, output_dim=16, input_resolution=64),
+    ],
+)
 def test_spec_rebuilds_the_same_architecture(enc):
     from gcr.reward.encoders import encoder_from_spec
 

@@ -59,8 +59,9 @@ def test_vip_negatives_match_a_hand_computation_with_fixed_permutations():
         a, b = a.tolist(), b.tolist()
         return sum(x * y for x, y in zip(a, b)) / math.sqrt(sum(x * x for x in a) * sum(y * y for y in b))
 
-    exps = [50 * cos(e_t[p[i]], e_goal[i]) - 0.98 * 50 * cos(e_next[p[i]], e_goal[i]) + 1
-            for p in perms for i in range(2)]
+    exps = [
+        50 * cos(e_t[p[i]], e_goal[i]) - 0.98 * 50 * cos(e_next[p[i]], e_goal[i]) + 1 for p in perms for i in range(2)
+    ]
     expected = math.log(sum(math.exp(x) for x in exps) / len(exps))
     assert stats["vip/negatives"].item() == pytest.approx(expected, rel=1e-6)
 
@@ -117,7 +118,9 @@ def test_sc_is_a_lower_bound_of_ic():
     sc, ic = goal_contrastive_sc(g, g_pos, g_neg), goal_contrastive_ic(g, g_pos, g_neg)
     assert ic.item() > sc.item() + 1e-4  # Jensen: log E exp(x) >= E x
     same = g_neg[:, :1].expand(-1, 5, -1)  # equal negatives: equality
-    assert goal_contrastive_ic(g, g_pos, same).item() == pytest.approx(goal_contrastive_sc(g, g_pos, same).item(), abs=1e-6)
+    assert goal_contrastive_ic(g, g_pos, same).item() == pytest.approx(
+        goal_contrastive_sc(g, g_pos, same).item(), abs=1e-6
+    )
 
 
 def test_shared_negative_pool_broadcasts():

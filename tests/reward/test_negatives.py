@@ -57,7 +57,7 @@ def test_concurrent_adds_and_samples_lose_nothing():
     errors = []
 
     def writer(k):
-        for i in range(100):
+        for _i in range(100):
             buf.add_frames(_frames([k] * 10, shape=(2, 2, 3)))
 
     def reader():

@@ -64,8 +64,11 @@ def test_load_videos_from_a_dataset(tmp_path):
 
     with DatasetWriter(tmp_path / "d.hdf5", task="lift") as w:
         for i, ok in enumerate([True, False]):
-            w.add(Episode(images={"front": _video(i, 10).frames}, task="lift", kind="video", success=ok,
-                          embodiment="human"))
+            w.add(
+                Episode(
+                    images={"front": _video(i, 10).frames}, task="lift", kind="video", success=ok, embodiment="human"
+                )
+            )
     videos = load_videos([tmp_path / "d.hdf5"])
     assert [v.success for v in videos] == [True, False] and videos[0].frames.shape == (10, 4, 4, 3)
     with pytest.raises(GcrError, match="no camera 'wrist'"):
@@ -79,8 +82,16 @@ def test_load_videos_warns_about_a_success_that_is_undone_at_the_end(tmp_path, c
     steps = {"kept": [0] * 6 + [1] * 3, "dropped": [0] * 6 + [1, 0, 0]}
     with DatasetWriter(tmp_path / "d.hdf5", task="lift") as w:
         for i, flags in enumerate(steps.values()):
-            w.add(Episode(images={"front": _video(i, 10).frames}, task="lift", kind="expert", success=True,
-                          actions=np.zeros((9, 4), np.float32), step_success=np.array(flags, bool)))
+            w.add(
+                Episode(
+                    images={"front": _video(i, 10).frames},
+                    task="lift",
+                    kind="expert",
+                    success=True,
+                    actions=np.zeros((9, 4), np.float32),
+                    step_success=np.array(flags, bool),
+                )
+            )
     with caplog.at_level("WARNING", logger="gcr.reward.sampling"):
         videos = load_videos([tmp_path / "d.hdf5"])
     assert len(videos) == 2

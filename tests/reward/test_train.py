@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from gcr.errors import GcrError
-from gcr.reward.inspect import evaluate, inspect_checkpoint, roc_auc, spearman
+from gcr.reward.diagnostics import evaluate, inspect_checkpoint, roc_auc, spearman
 from gcr.reward.losses import GCRLossConfig
 from gcr.reward.model import RewardModelConfig
 from gcr.reward.negatives import NegativeBuffer
@@ -11,9 +11,15 @@ from gcr.reward.train import RewardTrainConfig, RewardTrainer
 
 
 def _cfg(steps, contrastive="sc", **kw):
-    return RewardTrainConfig(model=RewardModelConfig(image_size=32, embed_dim=16),
-                             loss=GCRLossConfig(contrastive=contrastive), steps=steps, batch_size=16,
-                             checkpoint_every=10, log_every=1, **kw)
+    return RewardTrainConfig(
+        model=RewardModelConfig(image_size=32, embed_dim=16),
+        loss=GCRLossConfig(contrastive=contrastive),
+        steps=steps,
+        batch_size=16,
+        checkpoint_every=10,
+        log_every=1,
+        **kw,
+    )
 
 
 def _negatives(bad):
@@ -38,8 +44,9 @@ def test_training_lowers_the_loss_and_separates_near_misses(tmp_path, toy_videos
     assert np.mean(losses[-10:]) < np.mean(losses[:10])
     assert (tmp_path / "reward_latest.safetensors").exists() and (tmp_path / "reward_loss.png").exists()
     assert (tmp_path / "reward_history.csv").exists() and result["steps"] == 60
-    episodes = [{"frames": v.frames, "success": v.success, "kind": "expert" if v.success else "near_miss"}
-                for v in good + bad]
+    episodes = [
+        {"frames": v.frames, "success": v.success, "kind": "expert" if v.success else "near_miss"} for v in good + bad
+    ]
     metrics = evaluate(trainer.model, episodes)
     assert metrics["auc_success_vs_near_miss"] > 0.9
     assert metrics["spearman_success"] > 0.5
@@ -93,10 +100,17 @@ def test_inspect_writes_plots_and_summary(tmp_path, toy_videos):
     trainer.train(progress=False)
     with DatasetWriter(tmp_path / "held.hdf5", task="toy") as w:
         for v, kind in [(good[0], "expert"), (good[1], "expert"), (bad[0], "near_miss")]:
-            w.add(Episode(images={"front": v.frames}, task="toy", kind="video" if kind == "expert" else kind,
-                          success=v.success))
-    result = inspect_checkpoint(tmp_path / "run" / "reward_latest.safetensors", [tmp_path / "held.hdf5"],
-                                tmp_path / "insp")
+            w.add(
+                Episode(
+                    images={"front": v.frames},
+                    task="toy",
+                    kind="video" if kind == "expert" else kind,
+                    success=v.success,
+                )
+            )
+    result = inspect_checkpoint(
+        tmp_path / "run" / "reward_latest.safetensors", [tmp_path / "held.hdf5"], tmp_path / "insp"
+    )
     for name in ("phi_curves.png", "embedding.png", "summary.md"):
         assert (tmp_path / "insp" / name).exists()
     assert 0.0 <= result["auc_success_vs_failed"] <= 1.0
@@ -112,7 +126,7 @@ def test_augment_is_drqs_random_shift_with_the_offsets_earlier_runs_drew(tmp_pat
     # By hand, as the trainer's numpy version did before: pad by the edge pixels, crop at offsets (rows, cols).
     oy, ox = np.random.default_rng(_cfg(1).seed + 2).integers(0, 9, size=(2, 64))
     padded = np.pad(frames, ((0, 0), (4, 4), (4, 4), (0, 0)), mode="edge")
-    want = np.stack([padded[i, oy[i]:oy[i] + 16, ox[i]:ox[i] + 16] for i in range(64)])
+    want = np.stack([padded[i, oy[i] : oy[i] + 16, ox[i] : ox[i] + 16] for i in range(64)])
     np.testing.assert_array_equal(out, want)
     assert out.dtype == np.uint8 and len({(a, b) for a, b in zip(oy, ox)}) > 10  # shifted by different offsets
 

@@ -7,15 +7,16 @@ import time
 import numpy as np
 import pytest
 
+from gcr.messaging import Transport
 from gcr.robots import RobotBackend, RobotServer, RobotSpec, ServerConfig
-from gcr.runtime import Transport
 
 
 class FakeArm(RobotBackend):
     """A point end effector that moves by action * scale per act; records every call."""
 
-    def __init__(self, *, act_s: float = 0.0, control_hz: float = 20.0, fail_on_act: bool = False,
-                 reset_s: float = 0.0):
+    def __init__(
+        self, *, act_s: float = 0.0, control_hz: float = 20.0, fail_on_act: bool = False, reset_s: float = 0.0
+    ):
         self.pos = np.array([0.4, 0.0, 0.2])
         self.act_s, self.control_hz, self.fail_on_act, self.reset_s = act_s, control_hz, fail_on_act, reset_s
         self.halted = threading.Event()  # stop() cuts a long reset short, as a real arm's must
@@ -23,9 +24,18 @@ class FakeArm(RobotBackend):
         self.actions: list[np.ndarray] = []
 
     def describe(self):
-        return RobotSpec(task="fake", action_names=("dx", "dy", "dz", "gripper"), cameras=("front",), image_size=16,
-                         proprio_dim=3, privileged_dim=0, control_hz=self.control_hz, episode_length=5,
-                         simulator=False, action_scale_m=0.1)
+        return RobotSpec(
+            task="fake",
+            action_names=("dx", "dy", "dz", "gripper"),
+            cameras=("front",),
+            image_size=16,
+            proprio_dim=3,
+            privileged_dim=0,
+            control_hz=self.control_hz,
+            episode_length=5,
+            simulator=False,
+            action_scale_m=0.1,
+        )
 
     def observe(self):
         img = np.full((16, 16, 3), len(self.actions) % 256, np.uint8)
@@ -83,8 +93,12 @@ def gcr_cmd(*args):
 
 def start_sim_server(*args, timeout: float = 60.0):
     """``gcr robot serve --sim ...`` as a subprocess on a free port → (process, address)."""
-    proc = subprocess.Popen(gcr_cmd("robot", "serve", "--bind", "tcp://127.0.0.1:0", *args),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        gcr_cmd("robot", "serve", "--bind", "tcp://127.0.0.1:0", *args),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.monotonic() + timeout
     lines = []
     while time.monotonic() < deadline:

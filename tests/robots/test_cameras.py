@@ -23,7 +23,7 @@ def clip(tmp_path_factory):
     frames = np.zeros((N, 48, 64, 3), np.uint8)
     frames[..., 0] = 200
     for i in range(N):
-        frames[i, 2 * i:2 * i + 4, :, :] = 255
+        frames[i, 2 * i : 2 * i + 4, :, :] = 255
     path = tmp_path_factory.mktemp("cam") / "clip.mp4"
     write_video(path, frames, fps=FPS)
     return path

@@ -2,20 +2,33 @@ import numpy as np
 import pytest
 
 from gcr.errors import GcrError
+from gcr.messaging.messages import decode, encode
 from gcr.robots import RobotSpec, SafetyFilter, SafetyLimits
-from gcr.runtime.messages import decode, encode
 
 NAMES = ("dx", "dy", "dz", "gripper")
 
 
 def test_spec_and_an_observation_survive_the_wire():
-    spec = RobotSpec(task="pick_cube", action_names=NAMES, cameras=("front", "wrist"), image_size=48, proprio_dim=18,
-                     privileged_dim=10, control_hz=10.0, episode_length=100, simulator=True, action_scale_m=0.03,
-                     safety=SafetyLimits(0.5, (0, -1, 0), (1, 1, 1)).to_dict())
+    spec = RobotSpec(
+        task="pick_cube",
+        action_names=NAMES,
+        cameras=("front", "wrist"),
+        image_size=48,
+        proprio_dim=18,
+        privileged_dim=10,
+        control_hz=10.0,
+        episode_length=100,
+        simulator=True,
+        action_scale_m=0.03,
+        safety=SafetyLimits(0.5, (0, -1, 0), (1, 1, 1)).to_dict(),
+    )
     back = RobotSpec.from_dict(decode(encode("reply", spec.to_dict())).body)
     assert back == spec and back.control_period_s == pytest.approx(0.1)
-    obs = {"images": {"front": np.arange(48 * 48 * 3, dtype=np.uint8).reshape(48, 48, 3)},
-           "proprio": np.linspace(0, 1, 18, dtype=np.float32), "privileged": np.zeros(0, np.float32)}
+    obs = {
+        "images": {"front": np.arange(48 * 48 * 3, dtype=np.uint8).reshape(48, 48, 3)},
+        "proprio": np.linspace(0, 1, 18, dtype=np.float32),
+        "privileged": np.zeros(0, np.float32),
+    }
     got = decode(encode("reply", {"obs": obs, "success": None, "ee_pos": None})).body
     assert np.array_equal(got["obs"]["images"]["front"], obs["images"]["front"])
     assert got["obs"]["proprio"].dtype == np.float32 and np.array_equal(got["obs"]["proprio"], obs["proprio"])

@@ -9,8 +9,9 @@ import pytest
 from gcr.cli import build_parser, main
 
 
-@pytest.mark.parametrize("cmd", [["robot"], ["robot", "serve"], ["robot", "estop"], ["robot", "resume"],
-                                 ["robot", "status"]])
+@pytest.mark.parametrize(
+    "cmd", [["robot"], ["robot", "serve"], ["robot", "estop"], ["robot", "resume"], ["robot", "status"]]
+)
 def test_robot_commands_have_help(cmd, capsys):
     with pytest.raises(SystemExit) as e:
         build_parser().parse_args([*cmd, "--help"])
@@ -30,8 +31,12 @@ def test_estop_of_an_unreachable_server_is_one_clear_line():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         address = f"tcp://127.0.0.1:{s.getsockname()[1]}"
-    res = subprocess.run([sys.executable, "-m", "gcr.cli", "robot", "estop", address, "--timeout", "0.3"],
-                         capture_output=True, text=True, timeout=60)
+    res = subprocess.run(
+        [sys.executable, "-m", "gcr.cli", "robot", "estop", address, "--timeout", "0.3"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert res.returncode == 2 and "Traceback" not in res.stderr
     assert "e-stop was NOT delivered" in res.stderr
     assert f"no robot server answered at {address}" in res.stderr and "gcr robot serve" in res.stderr

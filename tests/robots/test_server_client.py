@@ -8,8 +8,16 @@ import numpy as np
 import pytest
 
 from gcr.errors import GcrError
-from gcr.robots import (EStopped, RobotClient, RobotClientConfig, RobotEnv, RobotError, RobotUnreachable, SafetyLimits,
-                        SimBackend)
+from gcr.robots import (
+    EStopped,
+    RobotClient,
+    RobotClientConfig,
+    RobotEnv,
+    RobotError,
+    RobotUnreachable,
+    SafetyLimits,
+    SimBackend,
+)
 
 
 def _env(server, transport, **cfg):
@@ -20,14 +28,21 @@ def test_sim_server_gives_the_in_process_envs_observations_and_rewards(serve, tr
     from gcr.envs import make
 
     server = serve(SimBackend("pick_cube", image_size=32, cameras=("front",), seed=99))
-    remote = RobotEnv(server.address, task="pick_cube", image_size=32, cameras=("front",), seed=5, episode_length=4,
-                      transport=transport)
+    remote = RobotEnv(
+        server.address,
+        task="pick_cube",
+        image_size=32,
+        cameras=("front",),
+        seed=5,
+        episode_length=4,
+        transport=transport,
+    )
     local = make("pick_cube", image_size=32, cameras=("front",), seed=5, episode_length=4)
     try:
         assert remote.observation_space == local.observation_space and remote.action_space == local.action_space
         assert remote.episode_length == 4 and remote.control_hz == local.control_hz
         rng = np.random.default_rng(0)
-        for episode in range(2):  # the second reset has no seed: both continue their RNG
+        for _episode in range(2):  # the second reset has no seed: both continue their RNG
             (o1, i1), (o2, i2) = remote.reset(), local.reset()
             assert set(i2) <= set(i1) and i1["sim_success"] is False
             for _ in range(4):
@@ -230,8 +245,8 @@ def test_a_request_the_client_gave_up_on_is_not_executed(serve, transport, fake_
 
 
 def test_bad_requests_are_refused_counted_and_halt_the_arm(serve, transport, fake_arm):
-    from gcr.runtime.errors import RemoteError
-    from gcr.runtime.reqrep import RequestClient
+    from gcr.messaging.errors import RemoteError
+    from gcr.messaging.reqrep import RequestClient
 
     arm = fake_arm()
     server = serve(arm)
@@ -247,15 +262,19 @@ def test_bad_requests_are_refused_counted_and_halt_the_arm(serve, transport, fak
 
 
 def test_malformed_numbers_never_kill_the_server(serve, transport, fake_arm):
-    from gcr.runtime.errors import RemoteError
-    from gcr.runtime.reqrep import RequestClient
+    from gcr.messaging.errors import RemoteError
+    from gcr.messaging.reqrep import RequestClient
 
     arm = fake_arm()
     server = serve(arm)
     raw = RequestClient(server.address, transport=transport, timeout=3.0)
     try:
-        for kind, body in [("act", {"action": np.zeros(4), "ttl_s": "soon"}), ("act", {"action": np.zeros(4),
-                           "deadline_s": "x"}), ("reset", {"seed": "7"}), ("reset", {"mode": "teleport"})]:
+        for kind, body in [
+            ("act", {"action": np.zeros(4), "ttl_s": "soon"}),
+            ("act", {"action": np.zeros(4), "deadline_s": "x"}),
+            ("reset", {"seed": "7"}),
+            ("reset", {"mode": "teleport"}),
+        ]:
             try:
                 raw.request(kind, body)
             except RemoteError:

@@ -1,7 +1,7 @@
 import pytest
 
+from gcr.config import TrainConfig
 from gcr.errors import GcrError
-from gcr.experiments.train import TrainConfig
 
 
 def test_env_robot_is_saved_in_config_json_and_checked(tmp_path):
@@ -13,8 +13,7 @@ def test_env_robot_is_saved_in_config_json_and_checked(tmp_path):
         cfg.validate()
 
 
-def test_a_run_through_a_robot_takes_its_sizes_from_the_server_and_fails_early_without_one(tmp_path, serve,
-                                                                                            fake_arm):
+def test_a_run_through_a_robot_takes_its_sizes_from_the_server_and_fails_early_without_one(tmp_path, serve, fake_arm):
     from gcr.robots import RobotUnreachable
     from gcr.runtime.run import create_run
 

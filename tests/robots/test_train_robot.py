@@ -28,13 +28,47 @@ def test_gcr_train_runs_all_five_roles_through_a_robot_server(tmp_path, sim_serv
     demos = _runtime_helpers().write_synthetic_demos(tmp_path / "demos.hdf5")
     proc, address = sim_server("--sim", "pick_cube", "--image-size", 32, "--cameras", "front", "--watchdog-s", 2)
     run = tmp_path / "run"
-    sets = ["env.episode_length=20", "sac.hidden_dims=[32,32]", "sac.batch_size=16", "sac.random_steps=20",
-            "sac.buffer_capacity=4000", "reward_model.pretrain_steps=4", "reward_model.publish_every=4",
-            "reward_model.batch_size=4", "reward_model.embed_dim=16", "reward_model.max_steps_per_s=4",
-            "learner.start_after=16", "runtime.log_every_s=1", "runtime.heartbeat_s=0.5", f"env.robot={address}"]
-    cmd = [sys.executable, "-m", "gcr.cli", "train", "--task", "pick_cube", "--reward", "gcr", "--agent", "rlpd",
-           "--demos", demos, "--videos", demos, "--run", run, "--cpu", "--image-size", "32", "--env-steps", STEPS,
-           "--quiet", *[a for s in sets for a in ("--set", s)]]
+    sets = [
+        "env.episode_length=20",
+        "sac.hidden_dims=[32,32]",
+        "sac.batch_size=16",
+        "sac.random_steps=20",
+        "sac.buffer_capacity=4000",
+        "reward_model.pretrain_steps=4",
+        "reward_model.publish_every=4",
+        "reward_model.batch_size=4",
+        "reward_model.embed_dim=16",
+        "reward_model.max_steps_per_s=4",
+        "learner.start_after=16",
+        "runtime.log_every_s=1",
+        "runtime.heartbeat_s=0.5",
+        f"env.robot={address}",
+    ]
+    cmd = [
+        sys.executable,
+        "-m",
+        "gcr.cli",
+        "train",
+        "--task",
+        "pick_cube",
+        "--reward",
+        "gcr",
+        "--agent",
+        "rlpd",
+        "--demos",
+        demos,
+        "--videos",
+        demos,
+        "--run",
+        run,
+        "--cpu",
+        "--image-size",
+        "32",
+        "--env-steps",
+        STEPS,
+        "--quiet",
+        *[a for s in sets for a in ("--set", s)],
+    ]
     err_file = open(tmp_path / "train.err", "w")  # noqa: SIM115 - a file, not a pipe: it never fills up
     proc_train = subprocess.Popen(list(map(str, cmd)), stdout=subprocess.DEVNULL, stderr=err_file)
     err = lambda: (tmp_path / "train.err").read_text()[-3000:]  # noqa: E731

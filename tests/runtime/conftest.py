@@ -1,68 +1,16 @@
-import ipaddress
 import json
-import socket
-import subprocess
 import threading
 import time
 from pathlib import Path
 
 import pytest
 
-from gcr.runtime import Transport
-
 ROLES = Path(__file__).with_name("roles.py")
 
 
-@pytest.fixture
-def transport():
-    """A private ZeroMQ context per test, so a failing test's sockets cannot disturb the next."""
-    t = Transport()
-    yield t
-    t.close(timeout=2.0)
-
-
-def _bindable(ip: str) -> bool:
-    try:
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-            s.bind((ip, 0))
-        return True
-    except OSError:
-        return False
-
-
-def find_lan_ip() -> str | None:
-    """A non-loopback IPv4 address of this machine (`hostname -I`, else the default route's)."""
-    candidates = []
-    try:
-        candidates += subprocess.run(["hostname", "-I"], capture_output=True, text=True, timeout=5).stdout.split()
-    except (OSError, subprocess.SubprocessError):
-        pass
-    try:
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.connect(("192.0.2.1", 9))  # no packet is sent; this only picks the outgoing interface
-            candidates.append(s.getsockname()[0])
-    except OSError:
-        pass
-    for c in candidates:
-        try:
-            ip = ipaddress.ip_address(c)
-        except ValueError:
-            continue
-        if ip.version == 4 and not ip.is_loopback and not ip.is_unspecified and _bindable(c):
-            return c
-    return None
-
-
-@pytest.fixture(scope="session")
-def lan_ip():
-    ip = find_lan_ip()
-    if ip is None:
-        pytest.skip("this machine has no bindable non-loopback IPv4 address (hostname -I found none)")
-    return ip
-
-
-def write_synthetic_demos(path: Path, *, episodes: int = 4, failures: int = 1, steps: int = 20, size: int = 32,
-                          seed: int = 0) -> Path:
+def write_synthetic_demos(
+    path: Path, *, episodes: int = 4, failures: int = 1, steps: int = 20, size: int = 32, seed: int = 0
+) -> Path:
     """A tiny pick_cube-shaped dataset without a simulator: front frames brighten towards the goal.
 
     Right dims for pick_cube (4-d actions, 18-d proprio, 10-d object state), so the RL learner
@@ -84,28 +32,53 @@ def write_synthetic_demos(path: Path, *, episodes: int = 4, failures: int = 1, s
             step_success = np.zeros(steps, bool)
             if success:
                 step_success[-3:] = True
-            w.add(Episode(images={"front": frames.astype(np.uint8)}, task="pick_cube", kind="expert" if success else
-                          "near_miss", success=success,
-                          proprio=rng.normal(size=(steps + 1, 18)).astype(np.float32),
-                          privileged=rng.normal(size=(steps + 1, 10)).astype(np.float32),
-                          actions=rng.uniform(-1, 1, (steps, 4)).astype(np.float32),
-                          rewards=step_success.astype(np.float32), step_success=step_success, control_hz=10.0))
+            w.add(
+                Episode(
+                    images={"front": frames.astype(np.uint8)},
+                    task="pick_cube",
+                    kind="expert" if success else "near_miss",
+                    success=success,
+                    proprio=rng.normal(size=(steps + 1, 18)).astype(np.float32),
+                    privileged=rng.normal(size=(steps + 1, 10)).astype(np.float32),
+                    actions=rng.uniform(-1, 1, (steps, 4)).astype(np.float32),
+                    rewards=step_success.astype(np.float32),
+                    step_success=step_success,
+                    control_hz=10.0,
+                )
+            )
     return path
 
 
 def tiny_train_config(demos: Path, **changes):
     """Every part of a real run, sized for a test: 32x32 frames, 20-step episodes, tiny networks."""
-    from gcr.experiments.train import TrainConfig
+    from gcr.config import TrainConfig
 
     sections = {
         "env": {"image_size": 32, "episode_length": 20},
         "budget": {"env_steps": 100_000},
-        "sac": {"num_critics": 2, "hidden_dims": [32, 32], "batch_size": 16, "random_steps": 20,
-                "buffer_capacity": 4000},
-        "reward_model": {"pretrain_steps": 4, "publish_every": 4, "batch_size": 4, "embed_dim": 16,
-                         "max_steps_per_s": 4.0, "negatives_snapshot_s": 6.0, "augment_shift": 0},
-        "learner": {"start_after": 16, "checkpoint_every_s": 5.0, "weights_every": 5, "phi_batch": 64,
-                    "wal_fsync_s": 0.5},
+        "sac": {
+            "num_critics": 2,
+            "hidden_dims": [32, 32],
+            "batch_size": 16,
+            "random_steps": 20,
+            "buffer_capacity": 4000,
+        },
+        "reward_model": {
+            "pretrain_steps": 4,
+            "publish_every": 4,
+            "batch_size": 4,
+            "embed_dim": 16,
+            "max_steps_per_s": 4.0,
+            "negatives_snapshot_s": 6.0,
+            "augment_shift": 0,
+        },
+        "learner": {
+            "start_after": 16,
+            "checkpoint_every_s": 5.0,
+            "weights_every": 5,
+            "phi_batch": 64,
+            "wal_fsync_s": 0.5,
+        },
         "runtime": {"log_every_s": 1.0, "heartbeat_s": 0.5, "missed_beats": 8, "auto_restart": 0},
     }
     for key, value in changes.items():
@@ -136,9 +109,12 @@ def wait_for(pred, timeout, what, run=None):
     while not pred():
         if time.monotonic() > deadline:
             st = run.statuses() if run is not None else {}
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}; statuses: "
-                                 + json.dumps({k: {kk: vv for kk, vv in v.items() if kk != 'streams'}
-                                               for k, v in st.items()}, default=str)[:3000])
+            raise AssertionError(
+                f"timed out after {timeout} s waiting for {what}; statuses: "
+                + json.dumps(
+                    {k: {kk: vv for kk, vv in v.items() if kk != "streams"} for k, v in st.items()}, default=str
+                )[:3000]
+            )
         time.sleep(0.2)
 
 

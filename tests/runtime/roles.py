@@ -7,7 +7,7 @@ import os
 import sys
 from pathlib import Path
 
-from gcr.runtime import HeartbeatSender, ReliableReceiver
+from gcr.messaging import HeartbeatSender, ReliableReceiver
 
 
 def record_env(ctx, out: str, crash_first: bool = True, use_torch: bool = False) -> int:

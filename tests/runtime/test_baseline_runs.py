@@ -10,26 +10,46 @@ from gcr.runtime.run import TrainingRun, create_run
 
 @pytest.mark.slow
 @pytest.mark.parametrize("reward", ["r2r", "gail", "vice", "airl"])
-def test_a_baseline_trains_online_on_agent_frames_and_loses_none_to_kill_9(reward, tmp_path, synthetic_demos,
-                                                                             tiny_config, rt):
+def test_a_baseline_trains_online_on_agent_frames_and_loses_none_to_kill_9(
+    reward, tmp_path, synthetic_demos, tiny_config, rt
+):
     cfg = tiny_config(synthetic_demos, reward=reward, reward_model={"negatives_snapshot_s": 3.0})
     run = TrainingRun(create_run(tmp_path / "run", cfg), progress=False)
     run.start()
     driver = rt.Driver(run)
     try:
         # Agent frames reach the discriminator, which trains online; the learner's labels come from it.
-        rt.wait(lambda: rt.st(run, "reward_learner", "agent_frames_in") >= 40 and rt.st(run, "reward_learner", "step") > 6
-              and rt.st(run, "learner", "updates") > 0 and rt.st(run, "learner", "phi_labelled_frac") > 0.5, 150,
-              "agent frames, online discriminator steps and labelled learner updates", run)
+        rt.wait(
+            lambda: (
+                rt.st(run, "reward_learner", "agent_frames_in") >= 40
+                and rt.st(run, "reward_learner", "step") > 6
+                and rt.st(run, "learner", "updates") > 0
+                and rt.st(run, "learner", "phi_labelled_frac") > 0.5
+            ),
+            150,
+            "agent frames, online discriminator steps and labelled learner updates",
+            run,
+        )
         assert rt.st(run, "reward_learner", "rejected") == 0
         # kill -9 of the reward learner: what it had acknowledged comes back from its snapshot + log.
         run.supervisor.kill("reward_learner")
-        rt.wait(lambda: any(e.name == "reward_learner" and e.returncode == -9 for e in run.exits), 10,
-              "the reward learner's death", run)
+        rt.wait(
+            lambda: any(e.name == "reward_learner" and e.returncode == -9 for e in run.exits),
+            10,
+            "the reward learner's death",
+            run,
+        )
         sent = rt.st(run, "actor", "agent_frames_sent")
         run.rejoin("reward_learner")
-        rt.wait(lambda: rt.st(run, "reward_learner", "incarnation") == 1
-              and rt.st(run, "reward_learner", "agent_frames_in") > sent, 90, "the reward learner to take frames again", run)
+        rt.wait(
+            lambda: (
+                rt.st(run, "reward_learner", "incarnation") == 1
+                and rt.st(run, "reward_learner", "agent_frames_in") > sent
+            ),
+            90,
+            "the reward learner to take frames again",
+            run,
+        )
     finally:
         driver.stop()
         run.stop("test done")
@@ -45,4 +65,3 @@ def test_a_baseline_trains_online_on_agent_frames_and_loses_none_to_kill_9(rewar
     log = (run.run_dir / "logs" / "reward_learner.log").read_text()
     assert "resumed at reward step" in log
     assert (run.run_dir / "report" / "summary.md").exists()
-

@@ -6,7 +6,7 @@ import pytest
 from gcr.errors import GcrError
 from gcr.runtime.roles.goal_classifier import GoalClassifier, SimSuccess, describe, load_classifier
 
-PLUGIN = '''
+PLUGIN = """
 from gcr.runtime.roles.goal_classifier import GoalClassifier
 
 class BrightFront(GoalClassifier):
@@ -15,7 +15,7 @@ class BrightFront(GoalClassifier):
         self.task, self.threshold = task, threshold
     def classify(self, steps):
         return [float(s["images"]["front"].mean()) > self.threshold for s in steps]
-'''
+"""
 
 
 def test_sim_classifier_needs_the_flag():

@@ -6,16 +6,22 @@ from pathlib import Path
 import pytest
 import zmq
 
-from gcr.runtime import HeartbeatMonitor, HeartbeatSender, PeerTimeout, RoleSpec, Supervisor, encode
+from gcr.messaging import HeartbeatMonitor, HeartbeatSender, PeerTimeout, encode
+from gcr.runtime import RoleSpec, Supervisor
 
 ROLES = Path(__file__).with_name("roles.py")
 
 
 def test_monitor_notices_death_and_rejoin_of_a_process(tmp_path, transport):
     events = []
-    with HeartbeatMonitor("tcp://127.0.0.1:0", missed=3, transport=transport, on_event=events.append) as monitor, \
-            Supervisor([RoleSpec("beater", f"{ROLES}:beat", {"address": monitor.address, "interval": 0.1})],
-                       log_dir=tmp_path, grace_s=2) as sup:
+    with (
+        HeartbeatMonitor("tcp://127.0.0.1:0", missed=3, transport=transport, on_event=events.append) as monitor,
+        Supervisor(
+            [RoleSpec("beater", f"{ROLES}:beat", {"address": monitor.address, "interval": 0.1})],
+            log_dir=tmp_path,
+            grace_s=2,
+        ) as sup,
+    ):
         sup.start()
         first = monitor.wait_for("beater", alive=True, timeout=10)
         assert first.pid == sup.pid("beater") and first.interval == 0.1

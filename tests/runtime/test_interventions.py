@@ -12,13 +12,13 @@ import pytest
 
 import gcr.teleop
 from gcr.agents import ObsSpec, ReplayBuffer
+from gcr.config import TrainConfig
 from gcr.errors import GcrError
-from gcr.experiments.train import TrainConfig
-from gcr.runtime.interventions import Operator, load_scripted_states, open_operator_device
-from gcr.runtime.queues import Counters
+from gcr.messaging.queues import Counters
 from gcr.runtime.roles.actor import Actor
 from gcr.runtime.roles.learner import EPISODE_FIELDS, Learner
 from gcr.teleop import ScriptedDevice, TeleopState
+from gcr.teleop.operator import Operator, load_scripted_states, open_operator_device
 
 OP = [0.5, -0.5, 2.0, 1.0]  # the operator's action; 2.0 is clipped to 1.0 like a policy's
 
@@ -36,8 +36,10 @@ def test_scripted_states_file_and_module_function_devices(tmp_path, monkeypatch)
     np.testing.assert_array_equal(states[2].action, np.float32(OP))
 
     plugin = tmp_path / "mydevice.py"
-    plugin.write_text("from gcr.teleop import ScriptedDevice, TeleopState\n"
-                      "def make(n=1):\n    return ScriptedDevice([TeleopState(intervening=True)] * n)\n")
+    plugin.write_text(
+        "from gcr.teleop import ScriptedDevice, TeleopState\n"
+        "def make(n=1):\n    return ScriptedDevice([TeleopState(intervening=True)] * n)\n"
+    )
     dev = open_operator_device(f"{plugin}:make", {"n": 3})
     assert isinstance(dev, ScriptedDevice) and len(dev.states) == 3
     with pytest.raises(GcrError, match="has no poll"):
@@ -47,8 +49,9 @@ def test_scripted_states_file_and_module_function_devices(tmp_path, monkeypatch)
 
     # A driver name goes to gcr.teleop.open_device (the drivers' factory) with the options ...
     calls = []
-    monkeypatch.setattr(gcr.teleop, "open_device", lambda name, **kw: calls.append((name, kw)) or ScriptedDevice([]),
-                        raising=False)
+    monkeypatch.setattr(
+        gcr.teleop, "open_device", lambda name, **kw: calls.append((name, kw)) or ScriptedDevice([]), raising=False
+    )
     assert isinstance(open_operator_device("spacemouse", {"deadzone": 0.1}), ScriptedDevice)
     assert calls == [("spacemouse", {"deadzone": 0.1})]
     # ... and, where that factory does not exist yet, the error says what to use instead.
@@ -84,8 +87,13 @@ def test_bad_scripted_files_and_bad_operator_actions_are_named(tmp_path):
 
 
 def test_config_section_round_trips_and_is_validated(tmp_path):
-    cfg = TrainConfig.preset("pick_cube", cpu=True, reward="sparse", agent="sac",
-                             interventions={"device": "keyboard", "options": {"speed": 0.5}, "to_demos": False})
+    cfg = TrainConfig.preset(
+        "pick_cube",
+        cpu=True,
+        reward="sparse",
+        agent="sac",
+        interventions={"device": "keyboard", "options": {"speed": 0.5}, "to_demos": False},
+    )
     back = TrainConfig.load(cfg.save(tmp_path / "config.json"))
     assert back.interventions == cfg.interventions and back.to_dict() == cfg.to_dict()
     old = cfg.to_dict()
@@ -107,13 +115,28 @@ def test_cli_flags_set_the_section():
     from gcr.cli import build_parser
     from gcr.runtime.cli import build_config
 
-    args = build_parser().parse_args(["train", "--reward", "sparse", "--agent", "sac", "--cpu", "--intervene",
-                                      "gamepad", "--intervene-option", "deadzone=0.2"])
+    args = build_parser().parse_args(
+        [
+            "train",
+            "--reward",
+            "sparse",
+            "--agent",
+            "sac",
+            "--cpu",
+            "--intervene",
+            "gamepad",
+            "--intervene-option",
+            "deadzone=0.2",
+        ]
+    )
     cfg = build_config(args)
     assert cfg.interventions.device == "gamepad" and cfg.interventions.options == {"deadzone": 0.2}
     assert cfg.interventions.to_demos is True
-    rel = build_config(build_parser().parse_args(["train", "--reward", "sparse", "--agent", "sac", "--cpu",
-                                                  "--intervene", "scripted:states.json"]))
+    rel = build_config(
+        build_parser().parse_args(
+            ["train", "--reward", "sparse", "--agent", "sac", "--cpu", "--intervene", "scripted:states.json"]
+        )
+    )
     assert rel.interventions.device == f"scripted:{Path.cwd() / 'states.json'}"
     plain = build_config(build_parser().parse_args(["train", "--reward", "sparse", "--agent", "sac", "--cpu"]))
     assert plain.interventions.device is None
@@ -217,8 +240,20 @@ def fake_actor(tmp_path, states, steps: int):
     a.spec, a.sac = ObsSpec(action_dim=4, proprio_dim=3, privileged_dim=2), a.cfg.sac_config()
     a.cameras, a.seed_base, a.state_dir, a.log = (), 0, tmp_path, logging.getLogger("test.actor")
     a.weights, a.heartbeat, a.transport = Nothing(), Nothing(), Nothing()
-    a.counters = Counters(("steps", "episodes", "successes", "transitions", "random_steps", "negatives_sent",
-                           "negative_frames_sent", "videos_sent", "agent_frames_sent", "weights_loaded"))
+    a.counters = Counters(
+        (
+            "steps",
+            "episodes",
+            "successes",
+            "transitions",
+            "random_steps",
+            "negatives_sent",
+            "negative_frames_sent",
+            "videos_sent",
+            "agent_frames_sent",
+            "weights_loaded",
+        )
+    )
     a.policy_version, a.learner_steps, a.learner_updates, a.steps_at_weights = 1, 0, 0, 0
     a.weights_at, a.wait_s, a.act_s, a.env_s = None, 0.0, 0.0, 0.0
     a.started, a._status, a._status_lock = 0.0, {}, threading.Lock()
@@ -287,10 +322,20 @@ def fake_learner(tmp_path):
 
 def transition(t: int, intervened: bool | None, last: bool = False) -> dict:
     obs = {"proprio": np.full(3, t, np.float32), "privileged": np.zeros(2, np.float32), "images": {}}
-    body = {"obs": obs, "next_obs": {**obs, "proprio": np.full(3, t + 1, np.float32)},
-            "action": np.full(4, 0.5 if intervened else 0.1, np.float32), "reward": 0.0, "success": False,
-            "terminated": False, "truncated": last, "episode": 0, "t": t, "policy_version": 1, "random": False,
-            "eval": False}
+    body = {
+        "obs": obs,
+        "next_obs": {**obs, "proprio": np.full(3, t + 1, np.float32)},
+        "action": np.full(4, 0.5 if intervened else 0.1, np.float32),
+        "reward": 0.0,
+        "success": False,
+        "terminated": False,
+        "truncated": last,
+        "episode": 0,
+        "t": t,
+        "policy_version": 1,
+        "random": False,
+        "eval": False,
+    }
     if intervened is not None:
         body["intervened"] = intervened
     return body
@@ -315,7 +360,7 @@ def test_the_learner_stores_the_flag_and_counts_it_per_episode(tmp_path):
 
 
 def test_an_older_episodes_csv_gains_the_columns_on_resume(tmp_path):
-    old = EPISODE_FIELDS[:EPISODE_FIELDS.index("intervened_steps")]
+    old = EPISODE_FIELDS[: EPISODE_FIELDS.index("intervened_steps")]
     with open(tmp_path / "episodes.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=old)
         w.writeheader()
@@ -340,15 +385,53 @@ def test_gcr_train_with_a_scripted_operator_keeps_interventions_through_resume(t
     from gcr.experiments.report import summarize
 
     states = tmp_path / "states.json"  # 5 idle polls, 10 operator steps, a stop of 30 polls, then the policy
-    states.write_text(json.dumps([{"repeat": 5}, {"intervening": True, "action": [0.2, 0.0, -0.3, 3.0], "repeat": 10},
-                                  {"stop": True, "repeat": 30}, {}]))
+    states.write_text(
+        json.dumps(
+            [
+                {"repeat": 5},
+                {"intervening": True, "action": [0.2, 0.0, -0.3, 3.0], "repeat": 10},
+                {"stop": True, "repeat": 30},
+                {},
+            ]
+        )
+    )
     run = tmp_path / "run"
-    sets = ["env.episode_length=20", "sac.hidden_dims=[32,32]", "sac.num_critics=2", "sac.batch_size=16",
-            "sac.random_steps=20", "sac.buffer_capacity=4000", "learner.start_after=16", "runtime.log_every_s=1",
-            "runtime.heartbeat_s=0.5", "runtime.auto_restart=0"]
-    cmd = [sys.executable, "-m", "gcr.cli", "train", "--task", "pick_cube", "--reward", "sparse", "--agent", "rlpd",
-           "--demos", str(synthetic_demos), "--run", str(run), "--cpu", "--image-size", "32", "--env-steps", "40",
-           "--intervene", f"scripted:{states}", *[a for s in sets for a in ("--set", s)]]
+    sets = [
+        "env.episode_length=20",
+        "sac.hidden_dims=[32,32]",
+        "sac.num_critics=2",
+        "sac.batch_size=16",
+        "sac.random_steps=20",
+        "sac.buffer_capacity=4000",
+        "learner.start_after=16",
+        "runtime.log_every_s=1",
+        "runtime.heartbeat_s=0.5",
+        "runtime.auto_restart=0",
+    ]
+    cmd = [
+        sys.executable,
+        "-m",
+        "gcr.cli",
+        "train",
+        "--task",
+        "pick_cube",
+        "--reward",
+        "sparse",
+        "--agent",
+        "rlpd",
+        "--demos",
+        str(synthetic_demos),
+        "--run",
+        str(run),
+        "--cpu",
+        "--image-size",
+        "32",
+        "--env-steps",
+        "40",
+        "--intervene",
+        f"scripted:{states}",
+        *[a for s in sets for a in ("--set", s)],
+    ]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
     assert res.returncode == 0, res.stderr[-3000:]
     assert "| operator " in res.stdout + res.stderr  # the progress line shows the operator's steps
@@ -369,8 +452,22 @@ def test_gcr_train_with_a_scripted_operator_keeps_interventions_through_resume(t
 
     # Resumed, the learner restores the flagged transitions; the new actor's operator adds 10 more.
     stored = buf.total_added  # the actor runs on while the learner stops: often past the budget
-    res = subprocess.run([sys.executable, "-m", "gcr.cli", "train", "--resume", str(run), "--quiet", "--set",
-                          f"budget.env_steps={stored + 40}"], capture_output=True, text=True, timeout=240)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "gcr.cli",
+            "train",
+            "--resume",
+            str(run),
+            "--quiet",
+            "--set",
+            f"budget.env_steps={stored + 40}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     assert latest_buffer().num_intervened == 20
     s = summarize(run)

@@ -8,7 +8,8 @@ import pytest
 import zmq
 
 from gcr.errors import GcrError
-from gcr.runtime import PeerTimeout, ReliableReceiver, ReliableSender, RoleSpec, Supervisor, encode
+from gcr.messaging import PeerTimeout, ReliableReceiver, ReliableSender, encode
+from gcr.runtime import RoleSpec, Supervisor
 
 ROLES = Path(__file__).with_name("roles.py")
 
@@ -27,8 +28,11 @@ def _lines(path: Path) -> list[str]:
 
 def test_receiver_killed_mid_stream_loses_nothing_and_duplicates_nothing(tmp_path, transport):
     out, addr_file = tmp_path / "stored.txt", tmp_path / "address"
-    spec = RoleSpec("learner", f"{ROLES}:receive",
-                    {"address": "tcp://127.0.0.1:0", "address_file": str(addr_file), "out": str(out), "delay": 0.02})
+    spec = RoleSpec(
+        "learner",
+        f"{ROLES}:receive",
+        {"address": "tcp://127.0.0.1:0", "address_file": str(addr_file), "out": str(out), "delay": 0.02},
+    )
     n = 3000
     with Supervisor([spec], log_dir=tmp_path / "logs", grace_s=2) as sup:
         sup.start()
@@ -59,8 +63,10 @@ def test_receiver_killed_mid_stream_loses_nothing_and_duplicates_nothing(tmp_pat
 
 
 def test_order_acks_and_dedup_in_process(transport):
-    with ReliableReceiver("tcp://127.0.0.1:0", transport=transport, auto_ack=False, ack_interval=0.1) as rx, \
-            ReliableSender(rx.address, sender_id="actor", transport=transport) as tx:
+    with (
+        ReliableReceiver("tcp://127.0.0.1:0", transport=transport, auto_ack=False, ack_interval=0.1) as rx,
+        ReliableSender(rx.address, sender_id="actor", transport=transport) as tx,
+    ):
         seqs = [tx.send({"i": i}, meta={"episode": 3}) for i in range(200)]
         assert seqs == list(range(1, 201))
         got = []
@@ -125,8 +131,9 @@ def test_outbox_is_bounded_in_bytes_too(transport):
 
 
 def test_flush_raises_a_clear_timeout(transport):
-    with ReliableSender("tcp://127.0.0.1:9", sender_id="actor", outbox_size=2, transport=transport,
-                        peer="RL learner") as tx:
+    with ReliableSender(
+        "tcp://127.0.0.1:9", sender_id="actor", outbox_size=2, transport=transport, peer="RL learner"
+    ) as tx:
         tx.send(1), tx.send(2)
         with pytest.raises(PeerTimeout, match=r"RL learner at tcp://127.0.0.1:9 did not acknowledge 2 items"):
             tx.flush(0.1)

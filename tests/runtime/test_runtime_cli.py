@@ -17,9 +17,32 @@ def test_help(cmd, capsys):
 def test_print_config_resolves_presets_and_overrides(capsys, tmp_path):
     demos = tmp_path / "d.hdf5"
     demos.write_bytes(b"")
-    assert main(["train", "--task", "pick_cube", "--reward", "gcr-ic", "--agent", "rlpd", "--demos", str(demos),
-                 "--cpu", "--env-steps", "500", "--set", "sac.num_critics=4", "--set", "learner.phi_max_lag=2",
-                 "--goal-option", "threshold=0.5", "--print-config"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--task",
+                "pick_cube",
+                "--reward",
+                "gcr-ic",
+                "--agent",
+                "rlpd",
+                "--demos",
+                str(demos),
+                "--cpu",
+                "--env-steps",
+                "500",
+                "--set",
+                "sac.num_critics=4",
+                "--set",
+                "learner.phi_max_lag=2",
+                "--goal-option",
+                "threshold=0.5",
+                "--print-config",
+            ]
+        )
+        == 0
+    )
     cfg = json.loads(capsys.readouterr().out)
     assert cfg["reward"] == "gcr-ic" and cfg["budget"]["env_steps"] == 500 and cfg["sac"]["num_critics"] == 4
     assert cfg["learner"]["phi_max_lag"] == 2 and cfg["env"]["image_size"] == 48
@@ -28,9 +51,14 @@ def test_print_config_resolves_presets_and_overrides(capsys, tmp_path):
 
 def test_keys_and_serve_refuses_to_clobber_state(tmp_path, capsys):
     assert main(["keys", str(tmp_path / "keys"), "--clients", "robot,gpu"]) == 0
-    assert {p.name for p in (tmp_path / "keys").iterdir()} >= {"server.key", "server.key_secret", "robot.key",
-                                                               "gpu.key_secret", "authorized_clients"}
-    from gcr.experiments.train import TrainConfig
+    assert {p.name for p in (tmp_path / "keys").iterdir()} >= {
+        "server.key",
+        "server.key_secret",
+        "robot.key",
+        "gpu.key_secret",
+        "authorized_clients",
+    }
+    from gcr.config import TrainConfig
 
     run = tmp_path / "run"
     (run / "learner").mkdir(parents=True)
@@ -38,8 +66,10 @@ def test_keys_and_serve_refuses_to_clobber_state(tmp_path, capsys):
     (run / "learner" / "LATEST").write_text("ckpt-000001")
     assert main(["serve", "learner", "--run", str(run)]) == 2
     assert "--rejoin" in capsys.readouterr().err
-    assert main(["serve", "actor", "--run", str(run), "--host", "10.1.2.3", "--base-port", "7000",
-                 "--print-addresses"]) == 0
+    assert (
+        main(["serve", "actor", "--run", str(run), "--host", "10.1.2.3", "--base-port", "7000", "--print-addresses"])
+        == 0
+    )
     addr = json.loads(capsys.readouterr().out)
     assert addr["transitions"] == {"host": "10.1.2.3", "port": 7000, "bind_host": None}
 

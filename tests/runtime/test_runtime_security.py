@@ -7,16 +7,27 @@ import numpy as np
 import pytest
 import zmq
 
-from gcr.experiments.train import TrainConfig
-from gcr.runtime import (KeyRing, PeerTimeout, ReliableSender, RoleContext, Subscriber, Transport, encode,
-                         generate_keys)
+from gcr.config import TrainConfig
+from gcr.messaging import KeyRing, PeerTimeout, ReliableSender, Subscriber, Transport, encode, generate_keys
+from gcr.runtime import RoleContext
 from gcr.runtime.run import create_run, pick_base_port
 
 
 def _transition(i: int) -> dict:
     obs = {"proprio": np.full(18, i, np.float32), "privileged": np.zeros(10, np.float32), "images": {}}
-    return {"obs": obs, "next_obs": obs, "action": np.zeros(4, np.float32), "reward": 0.0, "success": False,
-            "terminated": False, "truncated": False, "episode": 0, "t": i, "policy_version": 0, "random": True}
+    return {
+        "obs": obs,
+        "next_obs": obs,
+        "action": np.zeros(4, np.float32),
+        "reward": 0.0,
+        "success": False,
+        "terminated": False,
+        "truncated": False,
+        "episode": 0,
+        "t": i,
+        "policy_version": 0,
+        "random": True,
+    }
 
 
 def test_unauthenticated_clients_cannot_inject_transitions_or_read_weights(tmp_path, lan_ip):
@@ -24,10 +35,20 @@ def test_unauthenticated_clients_cannot_inject_transitions_or_read_weights(tmp_p
 
     keys = generate_keys(tmp_path / "keys")
     other = generate_keys(tmp_path / "other", clients=["stranger"])
-    cfg = TrainConfig.preset("pick_cube", cpu=True, reward="sparse", agent="sac", budget={"env_steps": 1000},
-                             runtime={"host": lan_ip, "keys_dir": str(keys.directory), "nice": {},
-                                      "base_port": pick_base_port(lan_ip, preferred=pick_base_port(lan_ip))},
-                             learner={"start_after": 10_000})
+    cfg = TrainConfig.preset(
+        "pick_cube",
+        cpu=True,
+        reward="sparse",
+        agent="sac",
+        budget={"env_steps": 1000},
+        runtime={
+            "host": lan_ip,
+            "keys_dir": str(keys.directory),
+            "nice": {},
+            "base_port": pick_base_port(lan_ip, preferred=pick_base_port(lan_ip)),
+        },
+        learner={"start_after": 10_000},
+    )
     run_dir = create_run(tmp_path / "run", cfg)
     ctx = RoleContext("learner", 0, 1)
     learner = Learner(ctx, run_dir)
@@ -36,8 +57,9 @@ def test_unauthenticated_clients_cannot_inject_transitions_or_read_weights(tmp_p
     thread.start()
     address = learner.addresses.connect_address("transitions")
     good_t = Transport(keys.directory)
-    stranger_t = Transport(KeyRing(other.directory, keys.server_public, None, "stranger", other.client_public,
-                                   other.client_secret))
+    stranger_t = Transport(
+        KeyRing(other.directory, keys.server_public, None, "stranger", other.client_public, other.client_secret)
+    )
     try:
         # A client with an unlisted key: the handshake is refused, nothing is delivered, no weights leak.
         bad = ReliableSender(address, sender_id="intruder", transport=stranger_t, resend_after=0.3)
@@ -51,8 +73,9 @@ def test_unauthenticated_clients_cannot_inject_transitions_or_read_weights(tmp_p
         raw = good_t.context.socket(zmq.DEALER)
         raw.linger = 0
         raw.connect(address)
-        raw.send_multipart(encode("rel.data", None, {"s": "raw", "e": "e", "q": 1, "b": 1}) + encode("transition",
-                                                                                                   _transition(7)))
+        raw.send_multipart(
+            encode("rel.data", None, {"s": "raw", "e": "e", "q": 1, "b": 1}) + encode("transition", _transition(7))
+        )
         time.sleep(0.5)
         raw.close()
         assert learner.buffer.total_added == 0

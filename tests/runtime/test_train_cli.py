@@ -23,14 +23,44 @@ STEPS = 200
 @pytest.mark.slow
 def test_train_is_killed_with_sigkill_and_resume_finishes_the_run(tmp_path, synthetic_demos):
     run = tmp_path / "run"
-    sets = ["env.episode_length=20", "sac.hidden_dims=[32,32]", "sac.batch_size=16", "sac.random_steps=20",
-            "sac.buffer_capacity=4000", "reward_model.pretrain_steps=4", "reward_model.publish_every=4",
-            "reward_model.batch_size=4", "reward_model.embed_dim=16", "reward_model.max_steps_per_s=4",
-            "learner.start_after=16", "learner.checkpoint_every_s=4", "runtime.log_every_s=1",
-            "runtime.heartbeat_s=0.5", "actor.max_steps_per_update=2"]
-    cmd = _gcr("train", "--task", "pick_cube", "--reward", "gcr", "--agent", "rlpd", "--demos", synthetic_demos,
-               "--videos", synthetic_demos, "--run", run, "--cpu", "--image-size", 32, "--env-steps", STEPS,
-               *[a for s in sets for a in ("--set", s)])
+    sets = [
+        "env.episode_length=20",
+        "sac.hidden_dims=[32,32]",
+        "sac.batch_size=16",
+        "sac.random_steps=20",
+        "sac.buffer_capacity=4000",
+        "reward_model.pretrain_steps=4",
+        "reward_model.publish_every=4",
+        "reward_model.batch_size=4",
+        "reward_model.embed_dim=16",
+        "reward_model.max_steps_per_s=4",
+        "learner.start_after=16",
+        "learner.checkpoint_every_s=4",
+        "runtime.log_every_s=1",
+        "runtime.heartbeat_s=0.5",
+        "actor.max_steps_per_update=2",
+    ]
+    cmd = _gcr(
+        "train",
+        "--task",
+        "pick_cube",
+        "--reward",
+        "gcr",
+        "--agent",
+        "rlpd",
+        "--demos",
+        synthetic_demos,
+        "--videos",
+        synthetic_demos,
+        "--run",
+        run,
+        "--cpu",
+        "--image-size",
+        32,
+        "--env-steps",
+        STEPS,
+        *[a for s in sets for a in ("--set", s)],
+    )
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
     try:
         deadline = time.monotonic() + 120

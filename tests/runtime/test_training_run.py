@@ -24,18 +24,26 @@ def live_run(tmp_path_factory, synthetic_demos, tiny_config, rt):
 @pytest.mark.slow
 def test_all_five_roles_exchange_transitions_weights_negatives_and_checkpoints(live_run, rt):
     run = live_run
-    rt.wait(lambda: rt.st(run, "learner", "env_steps") >= 80 and rt.st(run, "reward_learner", "negatives_in") > 0
-          and rt.st(run, "reward_predictor", "checkpoints_loaded") >= 2 and rt.st(run, "learner", "updates") > 0,
-          150, "80 stored transitions, negatives, two reward checkpoints and learner updates", run)
+    rt.wait(
+        lambda: (
+            rt.st(run, "learner", "env_steps") >= 80
+            and rt.st(run, "reward_learner", "negatives_in") > 0
+            and rt.st(run, "reward_predictor", "checkpoints_loaded") >= 2
+            and rt.st(run, "learner", "updates") > 0
+        ),
+        150,
+        "80 stored transitions, negatives, two reward checkpoints and learner updates",
+        run,
+    )
     st = run.statuses()
     assert set(st) == {"actor", "learner", "reward_learner", "reward_predictor", "goal_classifier"}
     actor, learner, rl, rp = st["actor"], st["learner"], st["reward_learner"], st["reward_predictor"]
-    assert actor["transitions"] >= 70 and actor["dropped"] == 0               # transitions flowed ...
-    assert actor["policy_version"] > 1 and actor["weights_age_s"] >= 0         # ... and weights came back
-    assert actor["negatives_sent"] >= 1 and rl["negatives_in"] > 0            # failed episodes' final frames
+    assert actor["transitions"] >= 70 and actor["dropped"] == 0  # transitions flowed ...
+    assert actor["policy_version"] > 1 and actor["weights_age_s"] >= 0  # ... and weights came back
+    assert actor["negatives_sent"] >= 1 and rl["negatives_in"] > 0  # failed episodes' final frames
     assert rl["publishes"] >= 2 and rp["version"] > 0 and rp["version"] >= rl["version"] - 8  # checkpoints
     assert learner["phi_version"] > 0 and learner["phi_labelled_frac"] > 0.5  # Φ from the predictor
-    assert learner["phi_lag_max"] <= run.cfg.learner.phi_max_lag              # bounded staleness
+    assert learner["phi_lag_max"] <= run.cfg.learner.phi_max_lag  # bounded staleness
     assert st["goal_classifier"]["queries"] >= actor["transitions"] - 30  # rewards from the classifier (beats lag)
     assert learner["rx_lost_by_sender"] == 0 and learner["rx_rejected"] == 0
     rows = list(csv.DictReader(open(run.run_dir / "metrics.csv")))
@@ -45,27 +53,55 @@ def test_all_five_roles_exchange_transitions_weights_negatives_and_checkpoints(l
 @pytest.mark.slow
 def test_killed_reward_learner_and_learner_rejoin_and_no_transition_is_lost(live_run, rt):
     run = live_run
-    rt.wait(lambda: rt.st(run, "learner", "checkpoints") >= 1 and rt.st(run, "learner", "env_steps") >= 60, 120,
-          "a first learner checkpoint", run)
+    rt.wait(
+        lambda: rt.st(run, "learner", "checkpoints") >= 1 and rt.st(run, "learner", "env_steps") >= 60,
+        120,
+        "a first learner checkpoint",
+        run,
+    )
     # 1. The reward learner dies (SIGKILL) mid-run; the others go on; restarted, it resumes.
     step_before = rt.st(run, "reward_learner", "step")
     negs_before = rt.st(run, "actor", "negatives_sent")
     run.supervisor.kill("reward_learner")
-    rt.wait(lambda: any(e.name == "reward_learner" and e.returncode == -9 for e in run.exits), 10,
-          "the reward learner's death to be reported", run)
+    rt.wait(
+        lambda: any(e.name == "reward_learner" and e.returncode == -9 for e in run.exits),
+        10,
+        "the reward learner's death to be reported",
+        run,
+    )
     run.rejoin("reward_learner")
-    rt.wait(lambda: rt.st(run, "reward_learner", "incarnation") == 1 and rt.st(run, "reward_learner", "step") > step_before
-          and rt.st(run, "actor", "negatives_sent") > negs_before, 90, "the reward learner to train again", run)
+    rt.wait(
+        lambda: (
+            rt.st(run, "reward_learner", "incarnation") == 1
+            and rt.st(run, "reward_learner", "step") > step_before
+            and rt.st(run, "actor", "negatives_sent") > negs_before
+        ),
+        90,
+        "the reward learner to train again",
+        run,
+    )
 
     # 2. The learner dies (SIGKILL) while the actor keeps sending; restarted, it replays its log.
     stored_before = rt.st(run, "learner", "env_steps")
     run.supervisor.kill("learner")
-    rt.wait(lambda: any(e.name == "learner" and e.returncode == -9 for e in run.exits), 10,
-          "the learner's death to be reported", run)
+    rt.wait(
+        lambda: any(e.name == "learner" and e.returncode == -9 for e in run.exits),
+        10,
+        "the learner's death to be reported",
+        run,
+    )
     time.sleep(1.0)  # the actor queues transitions while nobody acknowledges them
     run.rejoin("learner")
-    rt.wait(lambda: rt.st(run, "learner", "incarnation") == 1 and rt.st(run, "learner", "env_steps") > stored_before + 25
-          and rt.st(run, "learner", "updates") > 0, 90, "the learner to store and learn again", run)
+    rt.wait(
+        lambda: (
+            rt.st(run, "learner", "incarnation") == 1
+            and rt.st(run, "learner", "env_steps") > stored_before + 25
+            and rt.st(run, "learner", "updates") > 0
+        ),
+        90,
+        "the learner to store and learn again",
+        run,
+    )
     assert any("exited" in e or "killed" in e or "beating" in e for e in run.events) or run.exits
     run.stop("test done")
 
@@ -74,8 +110,9 @@ def test_killed_reward_learner_and_learner_rejoin_and_no_transition_is_lost(live
     assert len(stats) == 1
     actor = stats[0]
     assert actor["tx"]["unacked"] == 0 and actor["tx"]["dropped"] == 0
-    state = json.loads((run.run_dir / "learner" / (run.run_dir / "learner" / "LATEST").read_text() / "state.json")
-                       .read_text())
+    state = json.loads(
+        (run.run_dir / "learner" / (run.run_dir / "learner" / "LATEST").read_text() / "state.json").read_text()
+    )
     assert state["stream_counts"] == {f"actor/{actor['epoch']}": actor["transitions"]}
     assert state["progress"]["actor"] == [actor["epoch"], actor["transitions"]]
     assert state["env_steps"] == actor["transitions"]

@@ -23,6 +23,7 @@ def key(char=None, name=None):
 
 # ---------------------------------------------------------------------------------------- keyboard
 
+
 def test_keyboard_held_keys_move_and_one_shot_flags():
     kb = KeyboardDevice(toggle_debounce_s=0.0)
     assert isinstance(kb, TeleopDevice)
@@ -130,13 +131,15 @@ def test_factory_rejects_unknown_names_and_options():
 
 # ---------------------------------------------------------------------------------------- spacemouse
 
+
 def report(rid, *values, fmt="h"):
     return bytes([rid]) + struct.pack(f"<{len(values)}{fmt}", *values)
 
 
 def test_spacemouse_parses_translation_rotation_and_buttons():
-    sm = SpaceMouseDevice(action_names=("dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"),
-                          full_scale=350, dead_zone=0.1)
+    sm = SpaceMouseDevice(
+        action_names=("dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"), full_scale=350, dead_zone=0.1
+    )
     # Push the cap away (device -y), to the left (device -x), no lift: +x, +y on the robot.
     sm.feed(report(1, -350, -350, 0))
     a = sm.poll().action
@@ -213,6 +216,7 @@ def test_spacemouse_missing_device_is_a_clear_error(monkeypatch):
 
 
 # ---------------------------------------------------------------------------------------- gamepad
+
 
 @pytest.fixture
 def pygame_dummy(monkeypatch):

@@ -17,8 +17,14 @@ def q(episode, t):
 
 def test_newest_press_marks_its_episode_from_the_press_on():
     # One poll per classify call: the press is seen by the third call.
-    polls = [TeleopState(), TeleopState(), TeleopState(success=True), TeleopState(), TeleopState(success=True),
-             TeleopState()]
+    polls = [
+        TeleopState(),
+        TeleopState(),
+        TeleopState(success=True),
+        TeleopState(),
+        TeleopState(success=True),
+        TeleopState(),
+    ]
     clf = load_classifier("human", "pick_cube", {"device": ScriptedDevice(polls)})
     assert isinstance(clf, HumanGoal) and isinstance(clf, GoalClassifier)
     assert describe(clf)["device"] == "ScriptedDevice" and describe(clf)["cameras"] == []

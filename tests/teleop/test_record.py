@@ -48,7 +48,7 @@ def test_record_demos_writes_operator_episodes(env, tmp_path):
         # Marked at tick 3, two more ticks: actions 0..5 are the device's first six.
         assert a.num_steps == 6 and b.num_steps == LEN
         np.testing.assert_array_equal(a.actions, np.stack([s.action for s in first[:6]]))
-        np.testing.assert_array_equal(b.actions, np.stack([s.action for s in first[6:] + second[:LEN - 2]]))
+        np.testing.assert_array_equal(b.actions, np.stack([s.action for s in first[6:] + second[: LEN - 2]]))
         np.testing.assert_array_equal(a.step_success, [0, 0, 0, 1, 1, 1])
         np.testing.assert_array_equal(a.rewards, a.step_success.astype(np.float32))
         assert not b.step_success.any()
@@ -71,8 +71,13 @@ def test_estop_discards_the_current_episode_and_keeps_earlier_ones(env, tmp_path
     assert any("e-stop" in m and "discarded" in m for m in messages)
     # Append a second session to the same store.
     with DatasetWriter(out, task="pick_cube", append=True) as writer:
-        record_demos(env, ScriptedDevice(scripted(LEN, success_at=0)), writer,
-                     RecordConfig(episodes=1, post_success_steps=0, realtime=False), log=lambda m: None)
+        record_demos(
+            env,
+            ScriptedDevice(scripted(LEN, success_at=0)),
+            writer,
+            RecordConfig(episodes=1, post_success_steps=0, realtime=False),
+            log=lambda m: None,
+        )
     with Dataset(out) as ds:
         assert len(ds) == 2 and [e.num_steps for e in ds] == [4, 1] and all(e.success for e in ds)
 
@@ -108,9 +113,14 @@ def test_collect_teleop_opens_the_task_and_checks_the_output(tmp_path):
     with pytest.raises(Exception, match="already exists"):
         collect_teleop(ScriptedDevice([]), str(out), "pick_cube")
     out.unlink()
-    summary = collect_teleop(ScriptedDevice(scripted(3, success_at=1)), str(out), "pick_cube",
-                             EnvConfig(image_size=16, cameras=("front",), episode_length=3),
-                             RecordConfig(episodes=1, realtime=False), view=False)
+    summary = collect_teleop(
+        ScriptedDevice(scripted(3, success_at=1)),
+        str(out),
+        "pick_cube",
+        EnvConfig(image_size=16, cameras=("front",), episode_length=3),
+        RecordConfig(episodes=1, realtime=False),
+        view=False,
+    )
     assert summary["episodes"] == 1
     with Dataset(out) as ds:
         assert ds.env_args["env_name"] == "pick_cube" and ds[0].cameras == ["front"]
@@ -119,8 +129,27 @@ def test_collect_teleop_opens_the_task_and_checks_the_output(tmp_path):
 def test_cli_teleop_without_display_fails_cleanly(tmp_path):
     env = {k: v for k, v in __import__("os").environ.items() if k not in ("DISPLAY", "PYNPUT_BACKEND")}
     out = tmp_path / "k.hdf5"
-    r = subprocess.run([sys.executable, "-m", "gcr.cli", "collect", "--teleop", "keyboard", "--task", "pick_cube",
-                        "--image-size", "16", "--cameras", "front", "--out", str(out)],
-                       capture_output=True, text=True, env=env, timeout=120)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "gcr.cli",
+            "collect",
+            "--teleop",
+            "keyboard",
+            "--task",
+            "pick_cube",
+            "--image-size",
+            "16",
+            "--cameras",
+            "front",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
     assert r.returncode == 2 and "DISPLAY" in r.stderr and "Traceback" not in r.stderr
     assert not out.exists()

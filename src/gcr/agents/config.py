@@ -39,9 +39,13 @@ class ObsSpec:
         if self.action_dim < 1:
             raise GcrError(f"ObsSpec.action_dim must be >= 1, got {self.action_dim}")
         if self.proprio_dim < 0 or self.privileged_dim < 0:
-            raise GcrError(f"ObsSpec dims must be >= 0, got proprio {self.proprio_dim}, privileged {self.privileged_dim}")
+            raise GcrError(
+                f"ObsSpec dims must be >= 0, got proprio {self.proprio_dim}, privileged {self.privileged_dim}"
+            )
         if self.cameras and self.image_size < 16:
-            raise GcrError(f"ObsSpec.image_size {self.image_size} is too small for the conv encoder; use >= 16 (84 default)")
+            raise GcrError(
+                f"ObsSpec.image_size {self.image_size} is too small for the conv encoder; use >= 16 (84 default)"
+            )
         if len(set(self.cameras)) != len(self.cameras):
             raise GcrError(f"ObsSpec.cameras {list(self.cameras)} names a camera twice")
 
@@ -50,18 +54,24 @@ class ObsSpec:
         return (self.image_size, self.image_size, 3)
 
     @classmethod
-    def from_env(cls, env: Any, observation: str = "state") -> "ObsSpec":
+    def from_env(cls, env: Any, observation: str = "state") -> ObsSpec:
         """The spec of a gcr env: ``state`` keeps proprio + privileged, ``pixels`` cameras + proprio."""
         if observation not in OBSERVATIONS:
             raise GcrError(f"unknown observation {observation!r}; choose from {OBSERVATIONS}")
         space = env.observation_space
         cams = tuple(space["images"].spaces) if observation == "pixels" else ()
         if observation == "pixels" and not cams:
-            raise GcrError("a pixel agent needs cameras, but the env renders none; make it with cameras=('front', 'wrist')")
+            raise GcrError(
+                "a pixel agent needs cameras, but the env renders none; make it with cameras=('front', 'wrist')"
+            )
         size = space["images"][cams[0]].shape[0] if cams else 84
-        return cls(action_dim=int(env.action_space.shape[0]), proprio_dim=int(space["proprio"].shape[0]),
-                   privileged_dim=int(space["privileged"].shape[0]) if observation == "state" else 0,
-                   cameras=cams, image_size=int(size))
+        return cls(
+            action_dim=int(env.action_space.shape[0]),
+            proprio_dim=int(space["proprio"].shape[0]),
+            privileged_dim=int(space["privileged"].shape[0]) if observation == "state" else 0,
+            cameras=cams,
+            image_size=int(size),
+        )
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -69,7 +79,7 @@ class ObsSpec:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "ObsSpec":
+    def from_dict(cls, d: dict) -> ObsSpec:
         return cls(**{**d, "cameras": tuple(d.get("cameras", ()))})
 
 
@@ -156,7 +166,9 @@ class SACConfig:
         if self.num_critics < 1:
             problems.append(f"num_critics must be >= 1, got {self.num_critics}")
         if not 1 <= self.critic_subsample <= self.num_critics:
-            problems.append(f"critic_subsample must be in 1..num_critics ({self.num_critics}), got {self.critic_subsample}")
+            problems.append(
+                f"critic_subsample must be in 1..num_critics ({self.num_critics}), got {self.critic_subsample}"
+            )
         if not 0.0 <= self.discount < 1.0:
             problems.append(f"discount must be in [0, 1), got {self.discount}")
         if not 0.0 < self.tau <= 1.0:
@@ -183,7 +195,7 @@ class SACConfig:
     def target_entropy_for(self, action_dim: int) -> float:
         return -action_dim / 2.0 if self.target_entropy is None else float(self.target_entropy)
 
-    def replace(self, **changes) -> "SACConfig":
+    def replace(self, **changes) -> SACConfig:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:
@@ -192,7 +204,7 @@ class SACConfig:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "SACConfig":
+    def from_dict(cls, d: dict) -> SACConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:
@@ -200,14 +212,18 @@ class SACConfig:
         return cls(**{**d, "shaping": ShapingConfig(**d["shaping"]) if "shaping" in d else ShapingConfig()})
 
     @classmethod
-    def preset(cls, name: str, **changes) -> "SACConfig":
+    def preset(cls, name: str, **changes) -> SACConfig:
         """``state`` (SAC on proprio + object state), ``drq`` (pixels), ``rlpd`` / ``rlpd_drq``
         (the same with half of every batch from demonstrations); ``auto`` is ``drq`` where CUDA
         is available and ``state`` on a CPU-only machine."""
         if name == "auto":
             name = "drq" if default_observation() == "pixels" else "state"
-        base = {"state": {}, "drq": {"observation": "pixels"}, "rlpd": {"demo_fraction": 0.5},
-                "rlpd_drq": {"observation": "pixels", "demo_fraction": 0.5}}
+        base = {
+            "state": {},
+            "drq": {"observation": "pixels"},
+            "rlpd": {"demo_fraction": 0.5},
+            "rlpd_drq": {"observation": "pixels", "demo_fraction": 0.5},
+        }
         if name not in base:
             raise GcrError(f"unknown preset {name!r}; choose from {PRESETS}")
         return cls(**{**base[name], **changes})

@@ -33,7 +33,6 @@ class Tanh(nn.Tanh):
         return torch.tanh(x)
 
 
-
 def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int | None = None) -> nn.Sequential:
     """Dense → LayerNorm → tanh per hidden layer (SERL's choice; LayerNorm keeps high-UTD critics stable)."""
     layers: list[nn.Module] = []
@@ -95,7 +94,9 @@ class EnsembleCritic(nn.Module):
         layers.append(EnsembleLinear(members, in_dim, 1))
         self.net = nn.Sequential(*layers)
 
-    def forward(self, features: torch.Tensor, action: torch.Tensor, members: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self, features: torch.Tensor, action: torch.Tensor, members: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """(E, B) Q-values, or (len(members), B) for the chosen members only.
 
         Under bf16 autocast the hidden matmuls run in bf16; the last layer (256 → 1, cheap)
@@ -120,13 +121,15 @@ class LoopCritic(nn.Module):
         self.members = members
         self.nets = nn.ModuleList(mlp(in_dim, hidden, 1) for _ in range(members))
 
-    def forward(self, features: torch.Tensor, action: torch.Tensor, members: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self, features: torch.Tensor, action: torch.Tensor, members: torch.Tensor | None = None
+    ) -> torch.Tensor:
         x = torch.cat([features, action], dim=-1)
         nets = self.nets if members is None else [self.nets[int(i)] for i in members]
         return torch.stack([net(x).squeeze(-1) for net in nets])
 
     @classmethod
-    def from_ensemble(cls, ens: EnsembleCritic) -> "LoopCritic":
+    def from_ensemble(cls, ens: EnsembleCritic) -> LoopCritic:
         """A loop critic holding exactly the ensemble's weights (member i ↔ nets[i])."""
         lins = [m for m in ens.net if isinstance(m, EnsembleLinear)]
         norms = [m for m in ens.net if isinstance(m, EnsembleLayerNorm)]
@@ -163,8 +166,13 @@ class TanhGaussianActor(nn.Module):
             mean, log_std = self.head(h.float()).chunk(2, dim=-1)
         return mean, log_std.clamp(self.log_std_min, self.log_std_max)
 
-    def forward(self, features: torch.Tensor, generator: torch.Generator | None = None,
-                deterministic: bool = False, noise: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self,
+        features: torch.Tensor,
+        generator: torch.Generator | None = None,
+        deterministic: bool = False,
+        noise: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """(action, log π(action|s)); the sample is reparameterised, so gradients flow through it.
 
         ``noise``: the standard-normal draw to use (B, A), so a compiled caller can draw it outside.
@@ -191,8 +199,9 @@ def draw_shifts(batch: int, pad: int, generator: torch.Generator | None, device)
     return torch.randint(0, 2 * pad + 1, (batch, 2), generator=generator, device=dev).to(device)
 
 
-def random_shift(images: torch.Tensor, pad: int, generator: torch.Generator | None = None,
-                 shift: torch.Tensor | None = None) -> torch.Tensor:
+def random_shift(
+    images: torch.Tensor, pad: int, generator: torch.Generator | None = None, shift: torch.Tensor | None = None
+) -> torch.Tensor:
     """DrQ's augmentation on uint8 (B, H, W, C): replicate-pad by ``pad`` and crop a random H×W window.
 
     Done as one gather with clamped indices (clamping an index *is* replicate padding), so no
@@ -222,8 +231,9 @@ class StateEncoder(nn.Module):
         if self.out_dim == 0:
             raise GcrError("a state agent needs proprio and/or privileged dims > 0 in its ObsSpec")
 
-    def forward(self, obs: dict, augment: bool = False, generator: torch.Generator | None = None,
-                shifts: dict | None = None) -> torch.Tensor:
+    def forward(
+        self, obs: dict, augment: bool = False, generator: torch.Generator | None = None, shifts: dict | None = None
+    ) -> torch.Tensor:
         parts = [obs[k] for k in ("proprio", "privileged") if getattr(self.spec, f"{k}_dim")]
         return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
 
@@ -257,8 +267,9 @@ class PixelEncoder(nn.Module):
             if self.bf16:
                 channels_last(enc)
             backbones[cam] = enc
-            necks[cam] = nn.Sequential(nn.Linear(enc.embed_dim, config.image_features),
-                                       nn.LayerNorm(config.image_features), nn.Tanh())
+            necks[cam] = nn.Sequential(
+                nn.Linear(enc.embed_dim, config.image_features), nn.LayerNorm(config.image_features), nn.Tanh()
+            )
         self.backbones, self.necks = nn.ModuleDict(backbones), nn.ModuleDict(necks)
         self.out_dim = config.image_features * len(spec.cameras) + spec.proprio_dim
 
@@ -269,8 +280,9 @@ class PixelEncoder(nn.Module):
                 b.eval()
         return self
 
-    def forward(self, obs: dict, augment: bool = False, generator: torch.Generator | None = None,
-                shifts: dict | None = None) -> torch.Tensor:
+    def forward(
+        self, obs: dict, augment: bool = False, generator: torch.Generator | None = None, shifts: dict | None = None
+    ) -> torch.Tensor:
         """Features of ``obs``; ``shifts`` (camera → (B, 2) offsets) applies DrQ's random shift."""
         from gcr.reward.encoders import bf16_autocast
 

@@ -26,8 +26,10 @@ def check_obs(spec: ObsSpec, obs, *, batched: bool | None, what: str = "observat
     vectors become float32.
     """
     if not isinstance(obs, Mapping):
-        raise GcrError(f"{what} must be a dict with 'proprio', 'privileged' and 'images' "
-                       f"(gcr's observation layout), got {type(obs).__name__}")
+        raise GcrError(
+            f"{what} must be a dict with 'proprio', 'privileged' and 'images' "
+            f"(gcr's observation layout), got {type(obs).__name__}"
+        )
     out: dict = {"images": {}}
     batch: int | None = None
     decided = batched
@@ -37,24 +39,30 @@ def check_obs(spec: ObsSpec, obs, *, batched: bool | None, what: str = "observat
         if decided is None:
             decided = len(shape) == len(core) + 1
         want = ("B", *core) if decided else core
-        ok = len(shape) == len(want) and tuple(shape[len(shape) - len(core):]) == core
+        ok = len(shape) == len(want) and tuple(shape[len(shape) - len(core) :]) == core
         if not ok:
-            raise GcrError(f"{what}: {name} has shape {shape}, expected {want} from the agent's ObsSpec; "
-                           "build the agent/buffer with ObsSpec.from_env(env) for this env, or fix the observation")
+            raise GcrError(
+                f"{what}: {name} has shape {shape}, expected {want} from the agent's ObsSpec; "
+                "build the agent/buffer with ObsSpec.from_env(env) for this env, or fix the observation"
+            )
         if decided:
             if batch is None:
                 batch = int(shape[0])
             elif shape[0] != batch:
-                raise GcrError(f"{what}: {name} has {shape[0]} rows but other keys have {batch}; "
-                               "every key of a batch needs the same leading size")
+                raise GcrError(
+                    f"{what}: {name} has {shape[0]} rows but other keys have {batch}; "
+                    "every key of a batch needs the same leading size"
+                )
 
     for key in ("proprio", "privileged"):
         dim = getattr(spec, f"{key}_dim")
         if not dim:
             continue
         if key not in obs or obs[key] is None:
-            raise GcrError(f"{what} has no {key!r} but the agent's ObsSpec needs {key}_dim={dim}; "
-                           "pass the env's full observation dict")
+            raise GcrError(
+                f"{what} has no {key!r} but the agent's ObsSpec needs {key}_dim={dim}; "
+                "pass the env's full observation dict"
+            )
         arr = np.asarray(obs[key])
         if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
             raise GcrError(f"{what}: {key} must be numeric, got dtype {arr.dtype}")
@@ -63,16 +71,22 @@ def check_obs(spec: ObsSpec, obs, *, batched: bool | None, what: str = "observat
     if spec.cameras:
         images = obs.get("images")
         if not isinstance(images, Mapping):
-            raise GcrError(f"{what} has no 'images' dict but the agent's ObsSpec needs cameras {list(spec.cameras)}; "
-                           f"make the env with cameras={tuple(spec.cameras)}")
+            raise GcrError(
+                f"{what} has no 'images' dict but the agent's ObsSpec needs cameras {list(spec.cameras)}; "
+                f"make the env with cameras={tuple(spec.cameras)}"
+            )
         for cam in spec.cameras:
             if cam not in images:
-                raise GcrError(f"{what}: camera {cam!r} is missing (got {sorted(images)}); "
-                               f"make the env with cameras={tuple(spec.cameras)}")
+                raise GcrError(
+                    f"{what}: camera {cam!r} is missing (got {sorted(images)}); "
+                    f"make the env with cameras={tuple(spec.cameras)}"
+                )
             arr = np.asarray(images[cam])
             if arr.dtype != np.uint8:
-                raise GcrError(f"{what}: camera {cam!r} has dtype {arr.dtype}; pass the raw uint8 HxWx3 frames "
-                               "(the buffer stores uint8 and the encoder scales them)")
+                raise GcrError(
+                    f"{what}: camera {cam!r} has dtype {arr.dtype}; pass the raw uint8 HxWx3 frames "
+                    "(the buffer stores uint8 and the encoder scales them)"
+                )
             lead(f"images[{cam!r}]", arr.shape, spec.image_shape)
             out["images"][cam] = arr
     if decided is None:
@@ -84,8 +98,10 @@ def check_action(spec: ObsSpec, action, *, batched: bool, what: str = "action") 
     arr = np.asarray(action, dtype=np.float32)
     want = (arr.shape[0], spec.action_dim) if batched and arr.ndim == 2 else (spec.action_dim,)
     if (batched and (arr.ndim != 2 or arr.shape[1] != spec.action_dim)) or (not batched and arr.shape != want):
-        raise GcrError(f"{what} has shape {arr.shape}, expected {('B', spec.action_dim) if batched else want} "
-                       f"(the agent's ObsSpec.action_dim is {spec.action_dim}); check the env's action space")
+        raise GcrError(
+            f"{what} has shape {arr.shape}, expected {('B', spec.action_dim) if batched else want} "
+            f"(the agent's ObsSpec.action_dim is {spec.action_dim}); check the env's action space"
+        )
     return arr
 
 

@@ -123,8 +123,10 @@ class ReplayBuffer:
     def _write_frames(self, obs: dict, n: int, episode: int, phi: np.ndarray | None) -> np.ndarray:
         """Write n frames (lock held); returns their ids. Overwritten slots lose their transition."""
         if n > self.capacity:
-            raise GcrError(f"{n} frames do not fit a replay buffer of capacity {self.capacity}; "
-                           "raise the capacity or add shorter episodes")
+            raise GcrError(
+                f"{n} frames do not fit a replay buffer of capacity {self.capacity}; "
+                "raise the capacity or add shorter episodes"
+            )
         ids = self._written + np.arange(n, dtype=np.int64)
         slots = ids % self.capacity
         lost = self._valid[slots]
@@ -150,8 +152,10 @@ class ReplayBuffer:
         values = np.asarray(values, np.float32)
         shape = (n,) if self.phi_dim == 1 else (n, self.phi_dim)
         if values.size != int(np.prod(shape)):
-            raise GcrError(f"{what} has {values.size} values for {n} frames with {self.phi_dim} label channel(s); "
-                           f"pass an array of shape {shape}")
+            raise GcrError(
+                f"{what} has {values.size} values for {n} frames with {self.phi_dim} label channel(s); "
+                f"pass an array of shape {shape}"
+            )
         return values.reshape(shape)
 
     def _unlabelled(self, slots) -> np.ndarray:
@@ -170,8 +174,9 @@ class ReplayBuffer:
             return False
         return all(np.array_equal(self._images[c][s], obs["images"][c]) for c in self._images)
 
-    def _set_transitions(self, obs_ids, next_ids, action, reward, terminated, truncated, success,
-                         intervened=False) -> None:
+    def _set_transitions(
+        self, obs_ids, next_ids, action, reward, terminated, truncated, success, intervened=False
+    ) -> None:
         slots = obs_ids % self.capacity
         self._action[slots] = action
         self._reward[slots] = reward
@@ -190,12 +195,27 @@ class ReplayBuffer:
         self._added += len(slots)
         if not finite.all():
             self._rejected += int((~finite).sum())
-            warnings.warn(f"replay buffer: {int((~finite).sum())} transition(s) with NaN/inf in obs, action or reward "
-                          f"are stored but will never be sampled ({self._rejected} so far); check the env and policy",
-                          NonFiniteTransitionWarning, stacklevel=3)
+            warnings.warn(
+                f"replay buffer: {int((~finite).sum())} transition(s) with NaN/inf in obs, action or reward "
+                f"are stored but will never be sampled ({self._rejected} so far); check the env and policy",
+                NonFiniteTransitionWarning,
+                stacklevel=3,
+            )
 
-    def add(self, obs, action, reward: float, next_obs, terminated: bool, truncated: bool, success: bool = False,
-            phi=np.nan, phi_next=np.nan, stream: Hashable = 0, intervened: bool = False) -> tuple[int, int]:
+    def add(
+        self,
+        obs,
+        action,
+        reward: float,
+        next_obs,
+        terminated: bool,
+        truncated: bool,
+        success: bool = False,
+        phi=np.nan,
+        phi_next=np.nan,
+        stream: Hashable = 0,
+        intervened: bool = False,
+    ) -> tuple[int, int]:
         """Insert one env step (gym order); returns (obs frame id, next_obs frame id).
 
         Consecutive calls on one ``stream`` reuse the previous next_obs frame as this step's obs,
@@ -210,25 +230,44 @@ class ReplayBuffer:
         with self._lock:
             oid = self._open.get(stream)
             # Reuse only a live frame that will not be overwritten by writing next_obs.
-            if (oid is None or not self._alive(np.array([oid]))[0] or oid <= self._written - self.capacity
-                    or not self._same_frame(oid, o)):
+            if (
+                oid is None
+                or not self._alive(np.array([oid]))[0]
+                or oid <= self._written - self.capacity
+                or not self._same_frame(oid, o)
+            ):
                 oid = int(self._write_frames(_batch1(o), 1, self._episodes, None)[0])
                 self._episodes += 1
             if not np.isnan(np.asarray(phi, np.float32)).any():
                 self._phi[oid % self.capacity] = self._phi_rows(phi, 1)[0]
             episode = int(self._episode[oid % self.capacity])
-            nid = int(self._write_frames(_batch1(nx), 1, episode, self._phi_rows(np.broadcast_to(
-                np.asarray(phi_next, np.float32), (self.phi_dim,)), 1, "phi_next"))[0])
-            self._set_transitions(np.array([oid]), np.array([nid]), a[None], np.float32(reward),
-                                  bool(terminated), bool(truncated), bool(success), bool(intervened))
+            nid = int(
+                self._write_frames(
+                    _batch1(nx),
+                    1,
+                    episode,
+                    self._phi_rows(np.broadcast_to(np.asarray(phi_next, np.float32), (self.phi_dim,)), 1, "phi_next"),
+                )[0]
+            )
+            self._set_transitions(
+                np.array([oid]),
+                np.array([nid]),
+                a[None],
+                np.float32(reward),
+                bool(terminated),
+                bool(truncated),
+                bool(success),
+                bool(intervened),
+            )
             if terminated or truncated:
                 self._open.pop(stream, None)
             else:
                 self._open[stream] = nid
         return oid, nid
 
-    def add_episode(self, obs, actions, rewards, *, terminated=False, truncated=None, success=None,
-                    phi=None) -> np.ndarray:
+    def add_episode(
+        self, obs, actions, rewards, *, terminated=False, truncated=None, success=None, phi=None
+    ) -> np.ndarray:
         """Insert a whole episode of T steps at once; returns the T + 1 frame ids.
 
         ``obs`` holds T + 1 observations (the last is the frame after the final action).
@@ -242,8 +281,10 @@ class ReplayBuffer:
             raise GcrError("add_episode got an episode with no steps; drop empty episodes")
         o, b = check_obs(self.spec, obs, batched=True, what="episode obs")
         if b != t + 1:
-            raise GcrError(f"an episode with {t} actions needs {t + 1} observations (the last is the frame after the "
-                           f"final action), got {b}")
+            raise GcrError(
+                f"an episode with {t} actions needs {t + 1} observations (the last is the frame after the "
+                f"final action), got {b}"
+            )
         rewards = np.asarray(rewards, np.float32).reshape(-1)
         if len(rewards) != t:
             raise GcrError(f"rewards has {len(rewards)} entries for {t} actions")
@@ -278,8 +319,10 @@ class ReplayBuffer:
         ids = (int(ids) + np.arange(n)) if np.ndim(ids) == 0 else np.asarray(ids, np.int64).reshape(-1)
         values = values.reshape(-1) if self.phi_dim == 1 else values
         if values.size != len(ids) * self.phi_dim or (self.phi_dim > 1 and values.shape[-1:] != (self.phi_dim,)):
-            raise GcrError(f"set_phi got {len(ids)} ids and {len(values)} values; pass one value "
-                           f"({self.phi_dim} channel(s)) per frame id")
+            raise GcrError(
+                f"set_phi got {len(ids)} ids and {len(values)} values; pass one value "
+                f"({self.phi_dim} channel(s)) per frame id"
+            )
         if self.phi_dim > 1:
             values = values.reshape(len(ids), self.phi_dim)
         with self._lock:
@@ -307,8 +350,10 @@ class ReplayBuffer:
         with self._lock:
             alive = self._alive(ids)
             if not alive.all():
-                raise GcrError(f"frame ids {ids[~alive][:5].tolist()} are no longer stored (overwritten); "
-                               "check buffer.alive(ids) first")
+                raise GcrError(
+                    f"frame ids {ids[~alive][:5].tolist()} are no longer stored (overwritten); "
+                    "check buffer.alive(ids) first"
+                )
             return self._images[camera][ids % self.capacity].copy()
 
     # --- sampling ------------------------------------------------------------------------------------
@@ -323,10 +368,13 @@ class ReplayBuffer:
         with self._lock:
             valid = self._candidates(require_phi, intervened_only)
             if len(valid) == 0:
-                what = ("intervened " if intervened_only else "") + ("with Φ labelled for both frames "
-                                                                     if require_phi else "")
-                raise GcrError(f"the replay buffer has no transition {what}to sample yet "
-                               f"({self._num_valid} stored); add steps (or label Φ with set_phi) before sampling")
+                what = ("intervened " if intervened_only else "") + (
+                    "with Φ labelled for both frames " if require_phi else ""
+                )
+                raise GcrError(
+                    f"the replay buffer has no transition {what}to sample yet "
+                    f"({self._num_valid} stored); add steps (or label Φ with set_phi) before sampling"
+                )
             slots = valid[self._rng.integers(0, len(valid), n)]
             nslots = self._next_id[slots] % self.capacity
             return {
@@ -374,10 +422,21 @@ class ReplayBuffer:
     # --- disk ------------------------------------------------------------------------------------------
     def _arrays(self) -> dict[str, np.ndarray]:
         arrays = {f"images/{c}": a for c, a in self._images.items()}
-        arrays.update(proprio=self._proprio, privileged=self._privileged, phi=self._phi, frame_id=self._frame_id,
-                      episode=self._episode, action=self._action, reward=self._reward, terminated=self._terminated,
-                      truncated=self._truncated, success=self._success, next_id=self._next_id, valid=self._valid,
-                      intervened=self._intervened)
+        arrays.update(
+            proprio=self._proprio,
+            privileged=self._privileged,
+            phi=self._phi,
+            frame_id=self._frame_id,
+            episode=self._episode,
+            action=self._action,
+            reward=self._reward,
+            terminated=self._terminated,
+            truncated=self._truncated,
+            success=self._success,
+            next_id=self._next_id,
+            valid=self._valid,
+            intervened=self._intervened,
+        )
         return arrays
 
     def save(self, path: str | os.PathLike, compression: str | None = "lzf") -> Path:
@@ -400,18 +459,27 @@ class ReplayBuffer:
                         if n and part.ndim == 4:
                             kw = {"chunks": (min(n, 64), *part.shape[1:]), "compression": compression}
                         f.create_dataset(key, data=part, **kw)
-                    meta = {"format": FORMAT, "spec": self.spec.to_dict(), "capacity": self.capacity,
-                            "written": self._written, "added": self._added, "episodes": self._episodes,
-                            "rejected": self._rejected, "open": [[_key_json(k), v] for k, v in self._open.items()],
-                            "phi_dim": self.phi_dim,
-                            "rng": self._rng.bit_generator.state}
+                    meta = {
+                        "format": FORMAT,
+                        "spec": self.spec.to_dict(),
+                        "capacity": self.capacity,
+                        "written": self._written,
+                        "added": self._added,
+                        "episodes": self._episodes,
+                        "rejected": self._rejected,
+                        "open": [[_key_json(k), v] for k, v in self._open.items()],
+                        "phi_dim": self.phi_dim,
+                        "rng": self._rng.bit_generator.state,
+                    }
                     f.attrs["gcr_replay"] = json.dumps(meta, default=int)
             except OSError as e:
-                raise GcrError(f"{path}: cannot write the replay buffer ({e}); check the folder and free disk space") from e
+                raise GcrError(
+                    f"{path}: cannot write the replay buffer ({e}); check the folder and free disk space"
+                ) from e
         return path
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "ReplayBuffer":
+    def load(cls, path: str | os.PathLike) -> ReplayBuffer:
         """Restore a buffer written by :meth:`save`: same capacity, frames, Φ labels, open episodes and RNG."""
         import h5py
 
@@ -421,16 +489,21 @@ class ReplayBuffer:
         try:
             f = h5py.File(path, "r")
         except OSError as e:
-            raise GcrError(f"{path}: not a readable HDF5 file ({e}); the save was probably interrupted - "
-                           "use an older copy") from e
+            raise GcrError(
+                f"{path}: not a readable HDF5 file ({e}); the save was probably interrupted - use an older copy"
+            ) from e
         with f:
             raw = f.attrs.get("gcr_replay")
             if raw is None:
-                raise GcrError(f"{path}: not a gcr replay buffer (no 'gcr_replay' metadata); pass a file from ReplayBuffer.save")
+                raise GcrError(
+                    f"{path}: not a gcr replay buffer (no 'gcr_replay' metadata); pass a file from ReplayBuffer.save"
+                )
             meta = json.loads(raw)
             if meta.get("format") != FORMAT:
-                raise GcrError(f"{path}: replay format {meta.get('format')!r} is not {FORMAT!r}; "
-                               "it was written by another gcr version")
+                raise GcrError(
+                    f"{path}: replay format {meta.get('format')!r} is not {FORMAT!r}; "
+                    "it was written by another gcr version"
+                )
             buf = cls(ObsSpec.from_dict(meta["spec"]), meta["capacity"], phi_dim=int(meta.get("phi_dim", 1)))
             n = min(meta["written"], buf.capacity)
             for key, arr in buf._arrays().items():

@@ -53,8 +53,10 @@ def resolve_device(device: str | torch.device | None) -> torch.device:
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     device = torch.device(device)
     if device.type == "cuda" and not torch.cuda.is_available():
-        raise GcrError(f"device {device} was asked for but this torch has no CUDA (torch {torch.__version__}); "
-                       "use device='cpu' or install a CUDA build of torch")
+        raise GcrError(
+            f"device {device} was asked for but this torch has no CUDA (torch {torch.__version__}); "
+            "use device='cpu' or install a CUDA build of torch"
+        )
     return device
 
 
@@ -67,8 +69,13 @@ class SACAgent:
     and the same batches give the same run on CPU.
     """
 
-    def __init__(self, spec: ObsSpec, config: SACConfig = SACConfig(), device: str | torch.device | None = None,
-                 seed: int = 0):
+    def __init__(
+        self,
+        spec: ObsSpec,
+        config: SACConfig = SACConfig(),  # noqa: B008  (frozen: one shared default is safe)
+        device: str | torch.device | None = None,
+        seed: int = 0,
+    ):
         self.spec, self.config, self.seed = spec, config, int(seed)
         self.device = resolve_device(device)
         if config.observation == "state" and spec.proprio_dim + spec.privileged_dim == 0:
@@ -79,8 +86,9 @@ class SACAgent:
             torch.manual_seed(self.seed)
             self.encoder = build_obs_encoder(spec, config, self.bf16).to(self.device)
             feat = self.encoder.out_dim
-            self.actor = TanhGaussianActor(feat, spec.action_dim, config.hidden_dims,
-                                           config.log_std_min, config.log_std_max).to(self.device)
+            self.actor = TanhGaussianActor(
+                feat, spec.action_dim, config.hidden_dims, config.log_std_min, config.log_std_max
+            ).to(self.device)
             self.critic = EnsembleCritic(config.num_critics, feat + spec.action_dim, config.hidden_dims).to(self.device)
         self.target_encoder = copy.deepcopy(self.encoder)
         self.target_critic = copy.deepcopy(self.critic)
@@ -97,13 +105,17 @@ class SACAgent:
         if self.device.type == "cpu":
             speed.keep_freed_memory()
         compiled = speed.compile_wanted(config.compile)
-        self._critic_fn = speed.MaybeCompiled(self._critic_loss_fast, self._critic_loss_fp32, "critic loss", compiled,
-                                              self._fast_path_failed)
-        self._actor_fn = speed.MaybeCompiled(self._actor_loss_fast, self._actor_loss_fp32, "actor loss", compiled,
-                                             self._fast_path_failed)
+        self._critic_fn = speed.MaybeCompiled(
+            self._critic_loss_fast, self._critic_loss_fp32, "critic loss", compiled, self._fast_path_failed
+        )
+        self._actor_fn = speed.MaybeCompiled(
+            self._actor_loss_fast, self._actor_loss_fp32, "actor loss", compiled, self._fast_path_failed
+        )
         # Soft-updated pairs; a frozen pretrained backbone is equal in both and is skipped.
-        pairs = [*zip(self.critic.parameters(), self.target_critic.parameters()),
-                 *((p, t) for p, t in zip(self.encoder.parameters(), self.target_encoder.parameters()) if p.requires_grad)]
+        pairs = [
+            *zip(self.critic.parameters(), self.target_critic.parameters()),
+            *((p, t) for p, t in zip(self.encoder.parameters(), self.target_encoder.parameters()) if p.requires_grad),
+        ]
         self._online, self._target = [p for p, _ in pairs], [t for _, t in pairs]
         self.generator = torch.Generator(device=self.device).manual_seed(self.seed + 1)
         self.np_rng = np.random.default_rng(self.seed + 2)
@@ -125,8 +137,12 @@ class SACAgent:
 
     # --- batches -------------------------------------------------------------------------------
     def _obs_tensors(self, obs: dict) -> dict:
-        out = {"images": {c: torch.from_numpy(np.ascontiguousarray(a)).to(self.device, non_blocking=True)
-                          for c, a in obs["images"].items()}}
+        out = {
+            "images": {
+                c: torch.from_numpy(np.ascontiguousarray(a)).to(self.device, non_blocking=True)
+                for c, a in obs["images"].items()
+            }
+        }
         for k in ("proprio", "privileged"):
             if k in obs:
                 out[k] = torch.from_numpy(np.ascontiguousarray(obs[k], np.float32)).to(self.device)
@@ -137,15 +153,19 @@ class SACAgent:
         if self.config.reward == "sparse":
             return shaped_reward(reward, None, None, self.config.shaping)
         if phi is None or phi_next is None:
-            raise GcrError("the agent is configured with reward='shaped' but the batch has no 'phi'/'phi_next'; "
-                           "sample with buffer.sample(n, require_phi=True) or use reward='sparse'")
+            raise GcrError(
+                "the agent is configured with reward='shaped' but the batch has no 'phi'/'phi_next'; "
+                "sample with buffer.sample(n, require_phi=True) or use reward='sparse'"
+            )
         return shaped_reward(reward, phi, phi_next, self.config.shaping)
 
     def prepare_batch(self, batch: dict) -> dict | None:
         """Validate a NumPy batch and move it to the device; None (counted, warned) if it holds NaN/inf."""
         if not isinstance(batch, dict) or "obs" not in batch or "next_obs" not in batch:
-            raise GcrError("a batch is a dict with obs, next_obs, action, reward (+ phi, phi_next, terminated); "
-                           "use ReplayBuffer.sample or MixedSampler.sample")
+            raise GcrError(
+                "a batch is a dict with obs, next_obs, action, reward (+ phi, phi_next, terminated); "
+                "use ReplayBuffer.sample or MixedSampler.sample"
+            )
         obs, b = check_obs(self.spec, batch["obs"], batched=True, what="batch obs")
         nobs, b2 = check_obs(self.spec, batch["next_obs"], batched=True, what="batch next_obs")
         action = check_action(self.spec, batch["action"], batched=True, what="batch action")
@@ -162,39 +182,55 @@ class SACAgent:
             phi, phi_next = (_labels(batch[k]) for k in ("phi", "phi_next"))
         sizes = {len(x) for x in (action, reward, term, *(p for p in (phi, phi_next) if p is not None))} | {b, b2}
         if len(sizes) != 1:
-            raise GcrError(f"batch fields have different lengths {sorted(sizes)}; every field needs one row per transition")
+            raise GcrError(
+                f"batch fields have different lengths {sorted(sizes)}; every field needs one row per transition"
+            )
         r = self.compose_reward(reward, phi, phi_next)
-        floats = [("action", action), ("reward", r)] + [(f"{w}.{k}", o[k]) for w, o in (("obs", obs), ("next_obs", nobs))
-                                                       for k in ("proprio", "privileged") if k in o]
+        floats = [("action", action), ("reward", r)] + [
+            (f"{w}.{k}", o[k])
+            for w, o in (("obs", obs), ("next_obs", nobs))
+            for k in ("proprio", "privileged")
+            if k in o
+        ]
         bad = [name for name, x in floats if not np.isfinite(x).all()]
         if bad:
             self._skip(f"NaN/inf in {', '.join(bad)}")
             return None
-        return {"obs": self._obs_tensors(obs), "next_obs": self._obs_tensors(nobs),
-                "action": torch.from_numpy(action).to(self.device),
-                "reward": torch.from_numpy(np.asarray(r, np.float32)).to(self.device),
-                "discount": torch.from_numpy(self.config.discount * (1.0 - term)).to(self.device)}
+        return {
+            "obs": self._obs_tensors(obs),
+            "next_obs": self._obs_tensors(nobs),
+            "action": torch.from_numpy(action).to(self.device),
+            "reward": torch.from_numpy(np.asarray(r, np.float32)).to(self.device),
+            "discount": torch.from_numpy(self.config.discount * (1.0 - term)).to(self.device),
+        }
 
     def _skip(self, why: str) -> None:
         self.skipped_batches += 1
-        warnings.warn(f"skipped an update: {why} ({self.skipped_batches} skipped so far); the networks were not "
-                      "changed - check the env, the reward labels and the learning rate", NonFiniteBatchWarning,
-                      stacklevel=3)
+        warnings.warn(
+            f"skipped an update: {why} ({self.skipped_batches} skipped so far); the networks were not "
+            "changed - check the env, the reward labels and the learning rate",
+            NonFiniteBatchWarning,
+            stacklevel=3,
+        )
 
     def _shifts(self, obs: dict) -> dict | None:
         """DrQ's random-shift offsets per camera (drawn here, applied inside the encoder), or None."""
         if self.config.observation != "pixels" or self.config.augment_pad <= 0:
             return None
-        return {c: draw_shifts(len(a), self.config.augment_pad, self.generator, self.device)
-                for c, a in obs["images"].items()}
+        return {
+            c: draw_shifts(len(a), self.config.augment_pad, self.generator, self.device)
+            for c, a in obs["images"].items()
+        }
 
     def _augment(self, obs: dict) -> dict:
         """``obs`` with DrQ's random shift applied to its images (what the encoder sees in training)."""
         shifts = self._shifts(obs)
         if shifts is None:
             return obs
-        return {**obs, "images": {c: random_shift(a, self.config.augment_pad, shift=shifts[c])
-                                  for c, a in obs["images"].items()}}
+        return {
+            **obs,
+            "images": {c: random_shift(a, self.config.augment_pad, shift=shifts[c]) for c, a in obs["images"].items()},
+        }
 
     @staticmethod
     def _slice(b: dict, sl: slice) -> dict:
@@ -276,8 +312,9 @@ class SACAgent:
     def _critic_step(self, b: dict) -> tuple[dict, torch.Tensor] | None:
         obs_shift, nxt_shift = self._shifts(b["obs"]), self._shifts(b["next_obs"])
         noise, members = self._noise(len(b["reward"])), self._target_members()
-        loss, q_mean, target_mean, features = self._critic_fn(b["obs"], obs_shift, b["action"], b["reward"],
-                                                              b["discount"], b["next_obs"], nxt_shift, noise, members)
+        loss, q_mean, target_mean, features = self._critic_fn(
+            b["obs"], obs_shift, b["action"], b["reward"], b["discount"], b["next_obs"], nxt_shift, noise, members
+        )
         if self.device.type == "cuda":  # CUDA-graph outputs are reused by the next replay: keep copies
             q_mean, target_mean, features = q_mean.clone(), target_mean.clone(), features.clone()
         if not torch.isfinite(loss):
@@ -329,8 +366,10 @@ class SACAgent:
         n = len(b["action"])
         utd = self.config.utd
         if n % utd:
-            raise GcrError(f"update() splits its batch into utd={utd} critic steps, but got {n} transitions; "
-                           f"sample agent.sample_size ({self.sample_size}) or a multiple of {utd}")
+            raise GcrError(
+                f"update() splits its batch into utd={utd} critic steps, but got {n} transitions; "
+                f"sample agent.sample_size ({self.sample_size}) or a multiple of {utd}"
+            )
         step = n // utd
         info: dict = {}
         features = None
@@ -361,8 +400,11 @@ class SACAgent:
         with torch.no_grad():
             features = self.encoder(self._augment(b["obs"]))
         out = self._actor_step(features)
-        return {"skipped": 1.0} if out is None else {**{k: float(v) for k, v in out.items()},
-                                                       "temperature": self.temperature, "skipped": 0.0}
+        return (
+            {"skipped": 1.0}
+            if out is None
+            else {**{k: float(v) for k, v in out.items()}, "temperature": self.temperature, "skipped": 0.0}
+        )
 
     # --- acting ----------------------------------------------------------------------------------
     @torch.no_grad()
@@ -395,13 +437,18 @@ class SACAgent:
 
     def load_policy_state_dict(self, state: dict[str, torch.Tensor]) -> None:
         for name, module in (("encoder", self.encoder), ("actor", self.actor)):
-            part = {k[len(name) + 1:]: v for k, v in state.items() if k.startswith(name + ".")}
+            part = {k[len(name) + 1 :]: v for k, v in state.items() if k.startswith(name + ".")}
             module.load_state_dict(part)
 
     # --- checkpoints ---------------------------------------------------------------------------------
     def _modules(self) -> dict[str, torch.nn.Module]:
-        return {"encoder": self.encoder, "target_encoder": self.target_encoder, "actor": self.actor,
-                "critic": self.critic, "target_critic": self.target_critic}
+        return {
+            "encoder": self.encoder,
+            "target_encoder": self.target_encoder,
+            "actor": self.actor,
+            "critic": self.critic,
+            "target_critic": self.target_critic,
+        }
 
     def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"actor": self.actor_opt, "critic": self.critic_opt, "temperature": self.temperature_opt}
@@ -422,15 +469,24 @@ class SACAgent:
                 scalars[name] = meta["scalars"]
         tensors["rng.torch"] = self.generator.get_state()
         tensors = {k: v.detach().contiguous().cpu().clone() for k, v in tensors.items()}
-        meta = {"format": FORMAT, "gcr_version": __version__, "config": self.config.to_dict(),
-                "spec": self.spec.to_dict(), "seed": self.seed, "critic_updates": self.critic_updates,
-                "actor_updates": self.actor_updates, "skipped_batches": self.skipped_batches,
-                "param_groups": groups, **({"optim_scalars": scalars} if scalars else {}),
-                "rng_numpy": self.np_rng.bit_generator.state, **(extra or {})}
+        meta = {
+            "format": FORMAT,
+            "gcr_version": __version__,
+            "config": self.config.to_dict(),
+            "spec": self.spec.to_dict(),
+            "seed": self.seed,
+            "critic_updates": self.critic_updates,
+            "actor_updates": self.actor_updates,
+            "skipped_batches": self.skipped_batches,
+            "param_groups": groups,
+            **({"optim_scalars": scalars} if scalars else {}),
+            "rng_numpy": self.np_rng.bit_generator.state,
+            **(extra or {}),
+        }
         return write_safetensors_and_json(path, tensors, meta, default=int)
 
     @classmethod
-    def load(cls, path: str | os.PathLike, device: str | torch.device | None = None) -> "SACAgent":
+    def load(cls, path: str | os.PathLike, device: str | torch.device | None = None) -> SACAgent:
         """Rebuild an agent from :meth:`save`'s files, optimizers and RNG included, on ``device``."""
         from safetensors.torch import load_file
 
@@ -438,8 +494,10 @@ class SACAgent:
         meta_path = path.with_suffix(".json")
         for p in (path, meta_path):
             if not p.exists():
-                raise GcrError(f"{p}: missing; an agent checkpoint is a .safetensors file with a .json beside it "
-                               "(written by SACAgent.save)")
+                raise GcrError(
+                    f"{p}: missing; an agent checkpoint is a .safetensors file with a .json beside it "
+                    "(written by SACAgent.save)"
+                )
         try:
             meta = json.loads(meta_path.read_text())
             state = load_file(str(path))
@@ -449,18 +507,24 @@ class SACAgent:
             raise GcrError(f"{meta_path}: not a gcr agent checkpoint (format {meta.get('format')!r}, want {FORMAT!r})")
         agent = cls(ObsSpec.from_dict(meta["spec"]), SACConfig.from_dict(meta["config"]), device, meta["seed"])
         for name, module in agent._modules().items():
-            part = {k[len(name) + 1:]: v for k, v in state.items() if k.startswith(name + ".")}
+            part = {k[len(name) + 1 :]: v for k, v in state.items() if k.startswith(name + ".")}
             try:
                 module.load_state_dict(part)
             except RuntimeError as e:
-                raise GcrError(f"{path}: weights of {name} do not fit the config in {meta_path.name} ({e}); "
-                               "the two files come from different runs") from e
+                raise GcrError(
+                    f"{path}: weights of {name} do not fit the config in {meta_path.name} ({e}); "
+                    "the two files come from different runs"
+                ) from e
         with torch.no_grad():
             agent.log_alpha.copy_(state["log_alpha"])
         for name, opt in agent._optimizers().items():
-            load_optimizer(opt, state, {"param_groups": meta["param_groups"][name],
-                                        "scalars": meta.get("optim_scalars", {}).get(name)},
-                           prefix=f"optim.{name}.", device=agent.device)
+            load_optimizer(
+                opt,
+                state,
+                {"param_groups": meta["param_groups"][name], "scalars": meta.get("optim_scalars", {}).get(name)},
+                prefix=f"optim.{name}.",
+                device=agent.device,
+            )
         agent.generator.set_state(state["rng.torch"])
         agent.np_rng.bit_generator.state = meta["rng_numpy"]
         agent.critic_updates, agent.actor_updates = meta["critic_updates"], meta["actor_updates"]

@@ -97,8 +97,12 @@ class MaybeCompiled:
             return self.compiled(*args)
         except Exception as e:  # noqa: BLE001 - any compiler problem: run eager instead
             self.failed = f"{type(e).__name__}: {str(e).strip().splitlines()[0][:300] if str(e).strip() else ''}"
-            warnings.warn(f"torch.compile of the {self.name} failed ({self.failed}); running it eagerly in fp32 "
-                          "(set compile=False to skip trying)", SpeedFallbackWarning, stacklevel=2)
+            warnings.warn(
+                f"torch.compile of the {self.name} failed ({self.failed}); running it eagerly in fp32 "
+                "(set compile=False to skip trying)",
+                SpeedFallbackWarning,
+                stacklevel=2,
+            )
             if self.on_fallback is not None:
                 self.on_fallback(self.failed)
             return self.fallback(*args)
@@ -129,8 +133,11 @@ def keep_freed_memory() -> bool:
         libc = ctypes.CDLL("libc.so.6")
         m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3
         # 32 MiB is the highest mmap threshold glibc accepts on 64-bit (half its heap size).
-        ok = libc.mallopt(m_mmap_threshold, 32 << 20) and libc.mallopt(m_trim_threshold, (1 << 31) - 1) \
+        ok = (
+            libc.mallopt(m_mmap_threshold, 32 << 20)
+            and libc.mallopt(m_trim_threshold, (1 << 31) - 1)
             and libc.mallopt(m_top_pad, 64 << 20)
+        )
         return bool(ok)
     except (OSError, AttributeError):
         return False

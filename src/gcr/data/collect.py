@@ -63,8 +63,12 @@ def rollout(env: GcrEnv, policy: ScriptedPolicy, seed: int, cfg: CollectConfig) 
             break
     # Success at the last step too: an episode that succeeded and then lost it (a dropped cube)
     # still counts as a success, but its last frames are no goal images.
-    meta = {"seed": seed, "policy": policy.kind, "first_success_step": -1 if first_success is None else first_success,
-            "final_success": bool(step_success and step_success[-1])}
+    meta = {
+        "seed": seed,
+        "policy": policy.kind,
+        "first_success_step": -1 if first_success is None else first_success,
+        "final_success": bool(step_success and step_success[-1]),
+    }
     if policy.mode:
         meta["near_miss_mode"] = policy.mode
     return Episode(

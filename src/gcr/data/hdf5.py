@@ -56,12 +56,16 @@ def _open_h5(path: Path, mode: str) -> h5py.File:
         return h5py.File(path, mode)
     except OSError as e:
         if re.search(r"\block(ing)?\b", str(e).lower()):  # not "sblock->..." of a truncated file
-            raise GcrError(f"{path}: file is open for writing in another process; wait for it to finish "
-                           "or copy the file and open the copy") from e
+            raise GcrError(
+                f"{path}: file is open for writing in another process; wait for it to finish "
+                "or copy the file and open the copy"
+            ) from e
         if mode != "r":
             raise GcrError(f"{path}: cannot write the file ({e}); check that its folder is writable") from e
-        raise GcrError(f"{path}: cannot open as HDF5 ({e}); the file is probably truncated or corrupt - "
-                       "re-create it or restore it from a copy") from e
+        raise GcrError(
+            f"{path}: cannot open as HDF5 ({e}); the file is probably truncated or corrupt - "
+            "re-create it or restore it from a copy"
+        ) from e
 
 
 def _camera_key(name: str) -> str:
@@ -115,8 +119,10 @@ def check_output(path: str | os.PathLike, overwrite: bool = False, append: bool 
     """Refuse to replace an existing file unless asked: call it before any slow work starts."""
     path = Path(path)
     if path.exists() and not (overwrite or append):
-        raise GcrError(f"{path} already exists; pass --overwrite (overwrite=True) to replace it, "
-                       "append=True to add to it, or choose another output path")
+        raise GcrError(
+            f"{path} already exists; pass --overwrite (overwrite=True) to replace it, "
+            "append=True to add to it, or choose another output path"
+        )
 
 
 class DatasetWriter:
@@ -126,8 +132,14 @@ class DatasetWriter:
     is flushed, so an interrupted collection leaves a readable file with every finished episode.
     """
 
-    def __init__(self, path: str | os.PathLike, task: str, env_args: dict | None = None,
-                 overwrite: bool = False, append: bool = False) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        task: str,
+        env_args: dict | None = None,
+        overwrite: bool = False,
+        append: bool = False,
+    ) -> None:
         self.path = Path(path)
         check_output(self.path, overwrite, append)
         self._successful: list[str] = []
@@ -136,14 +148,17 @@ class DatasetWriter:
             self._file = _open_h5(self.path, "a")
             if "data" not in self._file:
                 self._file.close()
-                raise GcrError(f"{self.path}: cannot append, no 'data' group (not a gcr/robomimic dataset); "
-                               "write to a new file instead")
+                raise GcrError(
+                    f"{self.path}: cannot append, no 'data' group (not a gcr/robomimic dataset); "
+                    "write to a new file instead"
+                )
             self._data = self._file["data"]
             self._drop_incomplete()
             indices = [int(m.group(1)) for k in self._data if (m := _DEMO_RE.fullmatch(k))]
             self._next, self._count = max(indices, default=-1) + 1, len(indices)
-            self._total = int(sum(int(self._data[k].attrs.get("num_samples", 0)) for k in self._data
-                                  if _DEMO_RE.fullmatch(k)))
+            self._total = int(
+                sum(int(self._data[k].attrs.get("num_samples", 0)) for k in self._data if _DEMO_RE.fullmatch(k))
+            )
             self._load_masks()
             if env_args is not None:
                 self._data.attrs["env_args"] = json.dumps(self._env_args(task, env_args))
@@ -188,14 +203,19 @@ class DatasetWriter:
         try:
             episode.validate()
         except ValueError as e:
-            raise GcrError(f"{self.path}: episode {self._next} ({name}) is invalid: {e}; "
-                           "fix the code that built this Episode") from e
+            raise GcrError(
+                f"{self.path}: episode {self._next} ({name}) is invalid: {e}; fix the code that built this Episode"
+            ) from e
         if episode.num_steps == 0:
-            raise GcrError(f"{self.path}: episode {self._next} ({name}) is empty (no frames or actions); "
-                           "drop empty episodes before writing")
+            raise GcrError(
+                f"{self.path}: episode {self._next} ({name}) is empty (no frames or actions); "
+                "drop empty episodes before writing"
+            )
         if clash := sorted(_RESERVED_ATTRS & set(episode.meta)):
-            raise GcrError(f"{self.path}: episode {self._next} ({name}): meta keys {clash} clash with "
-                           "reserved attributes; rename them")
+            raise GcrError(
+                f"{self.path}: episode {self._next} ({name}): meta keys {clash} clash with "
+                "reserved attributes; rename them"
+            )
         tmp = f"{_INCOMPLETE_PREFIX}{self._next}"
         with _deferred_sigint():
             if tmp in self._data:
@@ -226,8 +246,7 @@ class DatasetWriter:
         n_obs = ep.num_steps if has_actions else ep.num_frames
         obs = g.create_group("obs")
         final = g.create_group("final_obs") if has_actions else None
-        streams: dict[str, tuple[np.ndarray, bool]] = {
-            _camera_key(cam): (arr, True) for cam, arr in ep.images.items()}
+        streams: dict[str, tuple[np.ndarray, bool]] = {_camera_key(cam): (arr, True) for cam, arr in ep.images.items()}
         for key in ("proprio", "privileged"):
             if (arr := getattr(ep, key)) is not None:
                 streams[key] = (np.asarray(arr, dtype=np.float32), False)
@@ -248,8 +267,14 @@ class DatasetWriter:
             g.create_dataset("rewards", data=np.asarray(ep.rewards, np.float32), **LOWDIM_COMPRESSION)
         if ep.step_success is not None:
             g.create_dataset("step_success", data=np.asarray(ep.step_success, np.uint8), **LOWDIM_COMPRESSION)
-        g.attrs.update(num_samples=ep.num_steps, success=bool(ep.success), task=ep.task,
-                       embodiment=ep.embodiment, kind=ep.kind, control_hz=float(ep.control_hz))
+        g.attrs.update(
+            num_samples=ep.num_steps,
+            success=bool(ep.success),
+            task=ep.task,
+            embodiment=ep.embodiment,
+            kind=ep.kind,
+            control_hz=float(ep.control_hz),
+        )
         json_keys = []
         for key, value in ep.meta.items():
             g.attrs[key], is_json = _meta_attr(value)
@@ -309,9 +334,11 @@ class EpisodeView:
         shapes = {cam: obs[key].shape for cam, key in keys.items()}
         if len({s[:3] for s in shapes.values()}) > 1:
             desc = ", ".join(f"{cam} {s[0]} frames of {s[1]}x{s[2]}" for cam, s in shapes.items())
-            raise GcrError(f"{self.dataset.path}: episode {self.name}: cameras have mismatched image sizes "
-                           f"({desc}); every camera of an episode must share frame count and HxW - "
-                           "re-create this episode with one image size")
+            raise GcrError(
+                f"{self.dataset.path}: episode {self.name}: cameras have mismatched image sizes "
+                f"({desc}); every camera of an episode must share frame count and HxW - "
+                "re-create this episode with one image size"
+            )
         return keys
 
     @property
@@ -344,8 +371,10 @@ class EpisodeView:
         if not self.success_inferred:
             return bool(self.attrs["success"])
         rewards, dones = self._g.get("rewards"), self._g.get("dones")
-        return bool((rewards is not None and rewards.shape[0] and np.any(rewards[()] > 0))
-                    or (dones is not None and dones.shape[0] and dones[-1] == 1))
+        return bool(
+            (rewards is not None and rewards.shape[0] and np.any(rewards[()] > 0))
+            or (dones is not None and dones.shape[0] and dones[-1] == 1)
+        )
 
     @property
     def _env_kwargs(self) -> dict:
@@ -381,12 +410,13 @@ class EpisodeView:
 
     def _key(self, camera: str) -> str:
         if camera not in self._camera_keys:
-            raise GcrError(f"{self.dataset.path}: episode {self.name} has no camera {camera!r}; "
-                           f"available: {', '.join(self.cameras) or 'none'}")
+            raise GcrError(
+                f"{self.dataset.path}: episode {self.name} has no camera {camera!r}; "
+                f"available: {', '.join(self.cameras) or 'none'}"
+            )
         return self._camera_keys[camera]
 
-    def frames(self, camera: str, start: int = 0, stop: int | None = None,
-               include_final: bool = True) -> np.ndarray:
+    def frames(self, camera: str, start: int = 0, stop: int | None = None, include_final: bool = True) -> np.ndarray:
         """uint8 (N, H, W, 3) frames ``[start:stop]``; reads only that slice from disk.
 
         With ``include_final`` the observation after the last action is frame ``num_steps``.
@@ -396,9 +426,9 @@ class EpisodeView:
         n_obs = obs.shape[0]
         final = self._final_row(key) if include_final else None
         start, stop, _ = slice(start, stop).indices(n_obs + (0 if final is None else len(final)))
-        parts = [obs[start:min(stop, n_obs)]] if start < min(stop, n_obs) else []
+        parts = [obs[start : min(stop, n_obs)]] if start < min(stop, n_obs) else []
         if final is not None and stop > n_obs:
-            parts.append(final[max(start - n_obs, 0):stop - n_obs])
+            parts.append(final[max(start - n_obs, 0) : stop - n_obs])
         return np.concatenate(parts) if parts else np.zeros((0, *obs.shape[1:]), np.uint8)
 
     def _lowdim(self, keys: tuple[str, ...]) -> np.ndarray | None:
@@ -469,14 +499,25 @@ class EpisodeView:
             actions = actions[:t]
             rewards = rewards[:t] if rewards is not None else None
             step_success = step_success[:t] if step_success is not None else None
-            images = {cam: a[:t + 1] for cam, a in images.items()}
-            proprio = proprio[:t + 1] if proprio is not None else None
-            privileged = privileged[:t + 1] if privileged is not None else None
+            images = {cam: a[: t + 1] for cam, a in images.items()}
+            proprio = proprio[: t + 1] if proprio is not None else None
+            privileged = privileged[: t + 1] if privileged is not None else None
         if self.success_inferred:
             meta["success_inferred"] = True
-        return Episode(images=images, task=self.task, embodiment=self.embodiment, kind=self.kind,
-                       success=self.success, proprio=proprio, privileged=privileged, actions=actions,
-                       rewards=rewards, step_success=step_success, control_hz=self.control_hz, meta=meta)
+        return Episode(
+            images=images,
+            task=self.task,
+            embodiment=self.embodiment,
+            kind=self.kind,
+            success=self.success,
+            proprio=proprio,
+            privileged=privileged,
+            actions=actions,
+            rewards=rewards,
+            step_success=step_success,
+            control_hz=self.control_hz,
+            meta=meta,
+        )
 
 
 class Dataset:
@@ -487,14 +528,18 @@ class Dataset:
         self._file = _open_h5(self.path, "r")
         if "data" not in self._file:
             self._file.close()
-            raise GcrError(f"{self.path}: not a gcr/robomimic dataset: no 'data' group; pass a file written by "
-                           "gcr (e.g. `gcr dataset import-videos`) or a robomimic/MimicGen .hdf5")
+            raise GcrError(
+                f"{self.path}: not a gcr/robomimic dataset: no 'data' group; pass a file written by "
+                "gcr (e.g. `gcr dataset import-videos`) or a robomimic/MimicGen .hdf5"
+            )
         self._data: h5py.Group = self._file["data"]
         names = [k for k in self._data if _DEMO_RE.fullmatch(k)]
         if not names:
             self._file.close()
-            raise GcrError(f"{self.path}: empty dataset: 'data' has no demo_N episodes; the collection that "
-                           "wrote it probably stopped before its first episode - collect again")
+            raise GcrError(
+                f"{self.path}: empty dataset: 'data' has no demo_N episodes; the collection that "
+                "wrote it probably stopped before its first episode - collect again"
+            )
         self.episode_names: list[str] = sorted(names, key=lambda k: int(k[5:]))
 
     @cached_property
@@ -526,24 +571,36 @@ class Dataset:
     def __getitem__(self, index: int | str) -> EpisodeView:
         if isinstance(index, str):
             if index not in self.episode_names:
-                raise GcrError(f"{self.path}: no episode {index!r}; it has {self.episode_names[0]}.."
-                               f"{self.episode_names[-1]}")
+                raise GcrError(
+                    f"{self.path}: no episode {index!r}; it has {self.episode_names[0]}..{self.episode_names[-1]}"
+                )
             return EpisodeView(self, index)
         try:
             return EpisodeView(self, self.episode_names[index])
         except IndexError:
-            raise GcrError(f"{self.path}: episode index {index} out of range; it has {len(self)} episodes "
-                           f"(0..{len(self) - 1})") from None
+            raise GcrError(
+                f"{self.path}: episode index {index} out of range; it has {len(self)} episodes (0..{len(self) - 1})"
+            ) from None
 
     def __iter__(self) -> Iterator[EpisodeView]:
         return (EpisodeView(self, n) for n in self.episode_names)
 
-    def select(self, success: bool | None = None, embodiment: str | None = None,
-               kind: str | None = None, task: str | None = None) -> list[EpisodeView]:
+    def select(
+        self,
+        success: bool | None = None,
+        embodiment: str | None = None,
+        kind: str | None = None,
+        task: str | None = None,
+    ) -> list[EpisodeView]:
         """Episodes matching every given filter (None = any)."""
-        return [e for e in self if (success is None or e.success == success)
-                and (embodiment is None or e.embodiment == embodiment)
-                and (kind is None or e.kind == kind) and (task is None or e.task == task)]
+        return [
+            e
+            for e in self
+            if (success is None or e.success == success)
+            and (embodiment is None or e.embodiment == embodiment)
+            and (kind is None or e.kind == kind)
+            and (task is None or e.task == task)
+        ]
 
     def successful(self) -> list[EpisodeView]:
         return self.select(success=True)
@@ -638,8 +695,7 @@ def info_table(info: dict[str, Any]):  # -> rich.table.Table (rich imported lazi
 
     from gcr.tables import new_table
 
-    table = new_table(("key", "value"), names=("key",), title=f"Dataset {Path(info['path']).name}",
-                      show_header=False)
+    table = new_table(("key", "value"), names=("key",), title=f"Dataset {Path(info['path']).name}", show_header=False)
     table.columns[0].style = "bold"
     for key, value in _info_rows(info):
         if key == "File":

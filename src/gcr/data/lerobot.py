@@ -64,7 +64,7 @@ def camera_name(key: str) -> str:
     """``observation.images.front`` -> ``front``; ``observation.image`` -> ``image``."""
     for prefix in ("observation.images.", "observation."):
         if key.startswith(prefix):
-            return key[len(prefix):]
+            return key[len(prefix) :]
     return key
 
 
@@ -92,11 +92,15 @@ class _Layout:
         return [k for k, f in self.features.items() if f.get("dtype") in ("video", "image")]
 
     def data_file(self, ep: dict) -> Path:
-        tpl = self.info.get("data_path") or (DATA_PATH if self.version == "v3.0" else
-                                             "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet")
+        tpl = self.info.get("data_path") or (
+            DATA_PATH
+            if self.version == "v3.0"
+            else "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
+        )
         if self.version == "v3.0":
-            return self.root / tpl.format(chunk_index=int(ep["data/chunk_index"]),
-                                          file_index=int(ep["data/file_index"]))
+            return self.root / tpl.format(
+                chunk_index=int(ep["data/chunk_index"]), file_index=int(ep["data/file_index"])
+            )
         i = int(ep["episode_index"])
         return self.root / tpl.format(episode_chunk=i // self._chunks, episode_index=i)
 
@@ -109,8 +113,10 @@ class _Layout:
                 chunk, file = int(ep[f"videos/{key}/chunk_index"]), int(ep[f"videos/{key}/file_index"])
                 start = float(ep[f"videos/{key}/from_timestamp"])
             except (KeyError, TypeError) as e:
-                raise GcrError(f"{self.root}: meta/episodes has no videos/{key}/... entry ({e}) for episode "
-                               f"{ep['episode_index']}; the metadata is incomplete - re-create the dataset") from e
+                raise GcrError(
+                    f"{self.root}: meta/episodes has no videos/{key}/... entry ({e}) for episode "
+                    f"{ep['episode_index']}; the metadata is incomplete - re-create the dataset"
+                ) from e
             return self.root / tpl.format(video_key=key, chunk_index=chunk, file_index=file), start
         tpl = tpl or "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4"
         i = int(ep["episode_index"])
@@ -149,14 +155,16 @@ def _read_parquet(path: Path, columns: list[str] | None = None):
         if columns is not None:  # read only what is needed: other cameras' embedded images can be large
             names = pq.read_schema(path).names
             if missing := [c for c in columns if c not in names]:
-                raise GcrError(f"{path}: no column(s) {missing}; it has {names} - the file does not match "
-                               "meta/info.json")
+                raise GcrError(
+                    f"{path}: no column(s) {missing}; it has {names} - the file does not match meta/info.json"
+                )
         return pq.read_table(path, columns=columns)
     except GcrError:
         raise
     except Exception as e:  # pyarrow raises several types for damaged files
-        raise GcrError(f"{path}: cannot read as parquet ({e}); the file is corrupt or truncated - "
-                       "re-download or re-copy it") from e
+        raise GcrError(
+            f"{path}: cannot read as parquet ({e}); the file is corrupt or truncated - re-download or re-copy it"
+        ) from e
 
 
 def _load_layout(src: Path) -> _Layout:
@@ -164,15 +172,19 @@ def _load_layout(src: Path) -> _Layout:
         raise GcrError(f"{src}: not a directory; pass the LeRobot dataset folder (the one holding meta/)")
     info_path = src / "meta" / "info.json"
     if not info_path.is_file():
-        raise GcrError(f"{src}: not a LeRobot dataset folder: no meta/info.json; pass the dataset's root folder "
-                       "(download it first, e.g. with `huggingface-cli download --repo-type dataset REPO`)")
+        raise GcrError(
+            f"{src}: not a LeRobot dataset folder: no meta/info.json; pass the dataset's root folder "
+            "(download it first, e.g. with `huggingface-cli download --repo-type dataset REPO`)"
+        )
     info = _read_json(info_path)
     if not isinstance(info, dict):
         raise GcrError(f"{info_path}: expected a JSON object; the file is corrupt - re-download it")
     version = str(info.get("codebase_version", "?"))
     if version not in READ_VERSIONS:
-        raise GcrError(f"{info_path}: codebase_version {version!r} is not supported; gcr reads "
-                       f"{', '.join(READ_VERSIONS)} - convert the dataset with LeRobot's converter to v3.0")
+        raise GcrError(
+            f"{info_path}: codebase_version {version!r} is not supported; gcr reads "
+            f"{', '.join(READ_VERSIONS)} - convert the dataset with LeRobot's converter to v3.0"
+        )
     if version == "v3.0":
         files = sorted((src / "meta" / "episodes").glob("chunk-*/*.parquet"))
         if not files:
@@ -208,8 +220,9 @@ def _decode_at(path: Path, times: np.ndarray, fps: float) -> list[np.ndarray]:
     try:
         container = av.open(str(path))
     except (av.FFmpegError, OSError) as e:
-        raise GcrError(f"{path}: cannot read as a video ({e}); the file is corrupt or truncated - "
-                       "re-download or re-copy it") from e
+        raise GcrError(
+            f"{path}: cannot read as a video ({e}); the file is corrupt or truncated - re-download or re-copy it"
+        ) from e
     got: list[tuple[float, np.ndarray]] = []
     with container:
         if not container.streams.video:
@@ -227,19 +240,24 @@ def _decode_at(path: Path, times: np.ndarray, fps: float) -> list[np.ndarray]:
                     break
                 got.append((t, frame.to_ndarray(format="rgb24")))
         except av.FFmpegError as e:
-            raise GcrError(f"{path}: decoding failed ({e}); the file is corrupt or truncated - "
-                           "re-download or re-copy it") from e
+            raise GcrError(
+                f"{path}: decoding failed ({e}); the file is corrupt or truncated - re-download or re-copy it"
+            ) from e
     if not got:
-        raise GcrError(f"{path}: no frames between {first:.3f}s and {last:.3f}s; the video is shorter than "
-                       "meta says (truncated?) - re-download or re-copy it")
+        raise GcrError(
+            f"{path}: no frames between {first:.3f}s and {last:.3f}s; the video is shorter than "
+            "meta says (truncated?) - re-download or re-copy it"
+        )
     stamps = np.array([t for t, _ in got])
     idx = np.searchsorted(stamps, times).clip(1, len(stamps) - 1) if len(stamps) > 1 else np.zeros(len(times), int)
     if len(stamps) > 1:
         idx = np.where(np.abs(stamps[idx - 1] - times) <= np.abs(stamps[idx] - times), idx - 1, idx)
     worst = int(np.argmax(np.abs(stamps[idx] - times)))
     if abs(stamps[idx[worst]] - times[worst]) > tol:
-        raise GcrError(f"{path}: no frame at {times[worst]:.3f}s (nearest {stamps[idx[worst]]:.3f}s); the video "
-                       "is truncated or its timestamps disagree with the parquet data - re-download or re-copy it")
+        raise GcrError(
+            f"{path}: no frame at {times[worst]:.3f}s (nearest {stamps[idx[worst]]:.3f}s); the video "
+            "is truncated or its timestamps disagree with the parquet data - re-download or re-copy it"
+        )
     return [got[i][1] for i in idx]
 
 
@@ -287,15 +305,18 @@ class LeRobotImportSummary:
 
     def __str__(self) -> str:
         acts = "with actions (usable as RLPD demos)" if self.has_actions else "without actions (passive videos)"
-        return (f"Imported {self.episodes} LeRobot {self.version} episodes ({self.frames} frames, {self.successes} "
-                f"successful by {self.success_rule}) {acts}, cameras {', '.join(self.cameras)}, into {self.out_path}")
+        return (
+            f"Imported {self.episodes} LeRobot {self.version} episodes ({self.frames} frames, {self.successes} "
+            f"successful by {self.success_rule}) {acts}, cameras {', '.join(self.cameras)}, into {self.out_path}"
+        )
 
 
 def _pick_cameras(layout: _Layout, camera: str | Iterable[str] | None) -> list[str]:
     available = layout.cameras
     if not available:
-        raise GcrError(f"{layout.root}: the dataset has no camera (no video or image feature in meta/info.json); "
-                       "gcr needs frames")
+        raise GcrError(
+            f"{layout.root}: the dataset has no camera (no video or image feature in meta/info.json); gcr needs frames"
+        )
     wanted = [camera] if isinstance(camera, str) else list(camera or [])
     wanted = [c.strip() for w in wanted for c in w.split(",") if c.strip()]
     if not wanted:
@@ -304,17 +325,28 @@ def _pick_cameras(layout: _Layout, camera: str | Iterable[str] | None) -> list[s
     for w in wanted:
         key = next((k for k in available if w in (k, camera_name(k))), None)
         if key is None:
-            raise GcrError(f"{layout.root}: no camera {w!r}; cameras there are: "
-                           f"{', '.join(f'{camera_name(k)} ({k})' for k in available)}")
+            raise GcrError(
+                f"{layout.root}: no camera {w!r}; cameras there are: "
+                f"{', '.join(f'{camera_name(k)} ({k})' for k in available)}"
+            )
         keys.append(key)
     return keys
 
 
-def import_lerobot(src_dir: str | os.PathLike, out_path: str | os.PathLike,
-                   camera: str | Iterable[str] | None = None, success: str = "auto",
-                   success_column: str | None = None, size: int | tuple[int, int] | None = None,
-                   task: str | None = None, embodiment: str | None = None, kind: str | None = None,
-                   actions: bool = True, overwrite: bool = False, progress: bool = True) -> LeRobotImportSummary:
+def import_lerobot(
+    src_dir: str | os.PathLike,
+    out_path: str | os.PathLike,
+    camera: str | Iterable[str] | None = None,
+    success: str = "auto",
+    success_column: str | None = None,
+    size: int | tuple[int, int] | None = None,
+    task: str | None = None,
+    embodiment: str | None = None,
+    kind: str | None = None,
+    actions: bool = True,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> LeRobotImportSummary:
     """Read a local LeRobotDataset folder into a new store, one gcr episode per LeRobot episode.
 
     ``camera``: names (``front`` or ``observation.images.front``, comma-separated or a list); default
@@ -339,8 +371,10 @@ def import_lerobot(src_dir: str | os.PathLike, out_path: str | os.PathLike,
     shapes = {k: tuple(feats[k].get("shape") or ())[:2] for k in keys}
     if hw is None and len(set(shapes.values())) > 1:
         desc = ", ".join(f"{camera_name(k)} {s[0]}x{s[1]}" for k, s in shapes.items() if len(s) == 2)
-        raise GcrError(f"{src}: the chosen cameras have different image sizes ({desc}); a gcr episode needs one "
-                       "size for all its cameras - pick one with --camera or resize with --size")
+        raise GcrError(
+            f"{src}: the chosen cameras have different image sizes ({desc}); a gcr episode needs one "
+            "size for all its cameras - pick one with --camera or resize with --size"
+        )
     has_actions = actions and "action" in feats
     marked = f"{_MARK}final_observation" in layout.episodes[0]
     if success_column is not None and success_column not in feats:
@@ -357,11 +391,15 @@ def import_lerobot(src_dir: str | os.PathLike, out_path: str | os.PathLike,
         elif "next.reward" in feats:
             rule = "last-reward"
         else:
-            raise GcrError(f"{src}: no success information (no next.success or next.reward column); pass --success "
-                           "all (every episode shows the task done), --success none, or --success-column NAME")
+            raise GcrError(
+                f"{src}: no success information (no next.success or next.reward column); pass --success "
+                "all (every episode shows the task done), --success none, or --success-column NAME"
+            )
     if rule in ("last-reward", "any-reward") and "next.reward" not in feats:
-        raise GcrError(f"{src}: --success {rule} needs a next.reward column, and the dataset has none; "
-                       "use --success all|none or --success-column NAME")
+        raise GcrError(
+            f"{src}: --success {rule} needs a next.reward column, and the dataset has none; "
+            "use --success all|none or --success-column NAME"
+        )
     step_col = success_column or ("next.success" if "next.success" in feats else None)
     lowdim = [k for k in ("action", _STATE, _ENV_STATE, "next.reward", step_col) if k and k in feats]
     image_keys = [k for k in keys if feats[k].get("dtype") == "image"]
@@ -369,12 +407,23 @@ def import_lerobot(src_dir: str | os.PathLike, out_path: str | os.PathLike,
     columns = list(dict.fromkeys(columns))
     fps = layout.fps
     names = [camera_name(k) for k in keys]
-    summary = LeRobotImportSummary(out_path=out, version=layout.version, cameras=names, has_actions=has_actions,
-                                   success_rule=rule)
-    env_args = {"env_name": task or (layout.tasks.get(0) if layout.tasks else None) or "lerobot", "type": "lerobot",
-                "env_kwargs": {"source_dir": str(src), "codebase_version": layout.version, "fps": fps,
-                               "cameras": dict(zip(names, keys, strict=True)), "has_actions": has_actions,
-                               "robot_type": layout.info.get("robot_type"), "size": size, "success_rule": rule}}
+    summary = LeRobotImportSummary(
+        out_path=out, version=layout.version, cameras=names, has_actions=has_actions, success_rule=rule
+    )
+    env_args = {
+        "env_name": task or (layout.tasks.get(0) if layout.tasks else None) or "lerobot",
+        "type": "lerobot",
+        "env_kwargs": {
+            "source_dir": str(src),
+            "codebase_version": layout.version,
+            "fps": fps,
+            "cameras": dict(zip(names, keys, strict=True)),
+            "has_actions": has_actions,
+            "robot_type": layout.info.get("robot_type"),
+            "size": size,
+            "success_rule": rule,
+        },
+    }
     tmp = out.with_name(f".{out.name}.{uuid.uuid4().hex[:8]}.tmp")
     tables: dict[Path, Any] = {}
     try:
@@ -392,8 +441,10 @@ def import_lerobot(src_dir: str | os.PathLike, out_path: str | os.PathLike,
                     table = table.filter(pc.equal(table["episode_index"], int(ep["episode_index"])))
                 n = len(table)
                 if n == 0:
-                    raise GcrError(f"{data_file}: no rows for episode {ep['episode_index']}, which meta/episodes "
-                                   "lists; the data does not match the metadata - re-download the dataset")
+                    raise GcrError(
+                        f"{data_file}: no rows for episode {ep['episode_index']}, which meta/episodes "
+                        "lists; the data does not match the metadata - re-download the dataset"
+                    )
                 stamps = np.asarray(table["timestamp"].to_pylist(), dtype=np.float64).reshape(n)
                 images = {}
                 for key, name in zip(keys, names, strict=True):
@@ -404,19 +455,24 @@ def import_lerobot(src_dir: str | os.PathLike, out_path: str | os.PathLike,
                         frames = _decode_at(path, start + stamps, fps)
                     want = shapes[key]
                     if len(want) == 2 and frames[0].shape[:2] != want:
-                        raise GcrError(f"{src}: camera {name} frames are {frames[0].shape[0]}x{frames[0].shape[1]}, "
-                                       f"meta/info.json says {want[0]}x{want[1]}; the dataset is inconsistent")
+                        raise GcrError(
+                            f"{src}: camera {name} frames are {frames[0].shape[0]}x{frames[0].shape[1]}, "
+                            f"meta/info.json says {want[0]}x{want[1]}; the dataset is inconsistent"
+                        )
                     if hw is not None:
                         frames = [resize_frame(f, hw) for f in frames]
                     images[name] = np.stack(frames)
                 if hw is None and len({a.shape[1:3] for a in images.values()}) > 1:
-                    raise GcrError(f"{src}: episode {ep['episode_index']}: cameras have different image sizes "
-                                   f"({', '.join(f'{c} {a.shape[1]}x{a.shape[2]}' for c, a in images.items())}); "
-                                   "pick one with --camera or resize with --size")
+                    raise GcrError(
+                        f"{src}: episode {ep['episode_index']}: cameras have different image sizes "
+                        f"({', '.join(f'{c} {a.shape[1]}x{a.shape[2]}' for c, a in images.items())}); "
+                        "pick one with --camera or resize with --size"
+                    )
                 final_obs = bool(ep.get(f"{_MARK}final_observation")) if marked else False
                 summary.frames += n
-                episode = _episode(layout, ep, table, images, has_actions, final_obs, step_col, rule, task,
-                                   embodiment, kind)
+                episode = _episode(
+                    layout, ep, table, images, has_actions, final_obs, step_col, rule, task, embodiment, kind
+                )
                 writer.add(episode)
                 summary.episodes += 1
                 summary.successes += bool(episode.success)
@@ -428,9 +484,19 @@ def import_lerobot(src_dir: str | os.PathLike, out_path: str | os.PathLike,
     return summary
 
 
-def _episode(layout: _Layout, ep: dict, table, images: dict[str, np.ndarray], has_actions: bool, final_obs: bool,
-             step_col: str | None, rule: str, task: str | None, embodiment: str | None,
-             kind: str | None) -> Episode:
+def _episode(
+    layout: _Layout,
+    ep: dict,
+    table,
+    images: dict[str, np.ndarray],
+    has_actions: bool,
+    final_obs: bool,
+    step_col: str | None,
+    rule: str,
+    task: str | None,
+    embodiment: str | None,
+    kind: str | None,
+) -> Episode:
     """One LeRobot episode as a gcr Episode (see the module docstring for the row convention)."""
     n = len(table)
     cols = table.column_names
@@ -474,10 +540,20 @@ def _episode(layout: _Layout, ep: dict, table, images: dict[str, np.ndarray], ha
             task = "lerobot"
     emb = embodiment or ep.get(f"{_MARK}embodiment") or layout.info.get("robot_type") or "unknown"
     kind = kind or ep.get(f"{_MARK}kind") or ("teleop" if acts is not None else "video")
-    return Episode(images=images, task=task, embodiment=str(emb), kind=str(kind), success=ok, proprio=proprio,
-                   privileged=privileged, actions=acts, rewards=rewards,
-                   step_success=None if steps is None else steps.astype(np.uint8),
-                   control_hz=layout.fps, meta=meta)
+    return Episode(
+        images=images,
+        task=task,
+        embodiment=str(emb),
+        kind=str(kind),
+        success=ok,
+        proprio=proprio,
+        privileged=privileged,
+        actions=acts,
+        rewards=rewards,
+        step_success=None if steps is None else steps.astype(np.uint8),
+        control_hz=layout.fps,
+        meta=meta,
+    )
 
 
 # ---------------------------------------------------------------------------------------- export
@@ -494,8 +570,10 @@ class LeRobotExportSummary:
 
     def __str__(self) -> str:
         acts = "with actions" if self.has_actions else "without actions"
-        return (f"Wrote LeRobot {WRITE_VERSION} dataset {self.out_dir}: {self.episodes} episodes, {self.frames} "
-                f"frames, cameras {', '.join(self.cameras)}, {acts}")
+        return (
+            f"Wrote LeRobot {WRITE_VERSION} dataset {self.out_dir}: {self.episodes} episodes, {self.frames} "
+            f"frames, cameras {', '.join(self.cameras)}, {acts}"
+        )
 
 
 class _Stats:
@@ -514,7 +592,7 @@ class _Stats:
             part = [len(values), np.stack([np.bincount(values[..., c].ravel(), minlength=256) for c in range(3)])]
         else:
             v = values.reshape(len(values), -1).astype(np.float64)
-            part = [len(values), v.sum(0), (v ** 2).sum(0), v.min(0), v.max(0)]
+            part = [len(values), v.sum(0), (v**2).sum(0), v.min(0), v.max(0)]
         self._merge(key, part)
 
     def _merge(self, key: str, part: list) -> None:
@@ -524,8 +602,13 @@ class _Stats:
             self.acc[key] = [self.acc[key][0] + part[0], self.acc[key][1] + part[1]]
         else:
             a = self.acc[key]
-            self.acc[key] = [a[0] + part[0], a[1] + part[1], a[2] + part[2], np.minimum(a[3], part[3]),
-                             np.maximum(a[4], part[4])]
+            self.acc[key] = [
+                a[0] + part[0],
+                a[1] + part[1],
+                a[2] + part[2],
+                np.minimum(a[3], part[3]),
+                np.maximum(a[4], part[4]),
+            ]
 
     def absorb(self, other: _Stats) -> None:
         for key, part in other.acc.items():
@@ -538,17 +621,22 @@ class _Stats:
             levels = np.arange(256) / 255.0
             total = hist.sum(1)
             mean = hist @ levels / total
-            std = np.sqrt(np.maximum(hist @ levels ** 2 / total - mean ** 2, 0.0))
+            std = np.sqrt(np.maximum(hist @ levels**2 / total - mean**2, 0.0))
             lo = np.array([levels[np.flatnonzero(h)[0]] for h in hist])
             hi = np.array([levels[np.flatnonzero(h)[-1]] for h in hist])
             shape: tuple[int, ...] = (3, 1, 1)
         else:
             n, s, sq, lo, hi = a
             mean = s / n
-            std = np.sqrt(np.maximum(sq / n - mean ** 2, 0.0))
+            std = np.sqrt(np.maximum(sq / n - mean**2, 0.0))
             shape = (-1,)
-        return {"min": lo.reshape(shape).tolist(), "max": hi.reshape(shape).tolist(),
-                "mean": mean.reshape(shape).tolist(), "std": std.reshape(shape).tolist(), "count": [int(n)]}
+        return {
+            "min": lo.reshape(shape).tolist(),
+            "max": hi.reshape(shape).tolist(),
+            "mean": mean.reshape(shape).tolist(),
+            "std": std.reshape(shape).tolist(),
+            "count": [int(n)],
+        }
 
     def result(self) -> dict[str, dict[str, list]]:
         return {k: self._finish(a) for k, a in self.acc.items()}
@@ -583,15 +671,31 @@ def _tasks_table(tasks: list[str]):
     pa, _ = _pa()
     pandas_meta = {
         "index_columns": ["task"],
-        "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object",
-                            "metadata": {"encoding": "UTF-8"}}],
-        "columns": [{"name": "task_index", "field_name": "task_index", "pandas_type": "int64",
-                     "numpy_type": "int64", "metadata": None},
-                    {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object",
-                     "metadata": None}],
-        "creator": {"library": "pyarrow", "version": pa.__version__}, "pandas_version": "2.2.0"}
-    schema = pa.schema([("task_index", pa.int64()), ("task", pa.string())],
-                       metadata={b"pandas": json.dumps(pandas_meta).encode()})
+        "column_indexes": [
+            {
+                "name": None,
+                "field_name": None,
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": {"encoding": "UTF-8"},
+            }
+        ],
+        "columns": [
+            {
+                "name": "task_index",
+                "field_name": "task_index",
+                "pandas_type": "int64",
+                "numpy_type": "int64",
+                "metadata": None,
+            },
+            {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object", "metadata": None},
+        ],
+        "creator": {"library": "pyarrow", "version": pa.__version__},
+        "pandas_version": "2.2.0",
+    }
+    schema = pa.schema(
+        [("task_index", pa.int64()), ("task", pa.string())], metadata={b"pandas": json.dumps(pandas_meta).encode()}
+    )
     return pa.table({"task_index": list(range(len(tasks))), "task": tasks}, schema=schema)
 
 
@@ -599,10 +703,17 @@ def _vector_feature(dim: int, dtype: str, prefix: str) -> dict:
     return {"dtype": dtype, "shape": [dim], "names": [f"{prefix}_{i}" for i in range(dim)]}
 
 
-def export_lerobot(store_path: str | os.PathLike, out_dir: str | os.PathLike, fps: float | None = None,
-                   camera: str | Iterable[str] | None = None, episodes: Iterable[int | str] | None = None,
-                   actions: bool = True, episodes_per_file: int = 500, overwrite: bool = False,
-                   progress: bool = True) -> LeRobotExportSummary:
+def export_lerobot(
+    store_path: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    fps: float | None = None,
+    camera: str | Iterable[str] | None = None,
+    episodes: Iterable[int | str] | None = None,
+    actions: bool = True,
+    episodes_per_file: int = 500,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> LeRobotExportSummary:
     """Write a store's episodes as a LeRobot v3.0 folder (parquet + one mp4 per camera per file).
 
     ``camera``: cameras to write (default: every camera of the first episode; all episodes need
@@ -614,8 +725,9 @@ def export_lerobot(store_path: str | os.PathLike, out_dir: str | os.PathLike, fp
     pa, pq = _pa()
     out = Path(out_dir)
     if out.exists() and not overwrite and (not out.is_dir() or any(out.iterdir())):
-        raise GcrError(f"{out} already exists; pass --overwrite (overwrite=True) to replace it, "
-                       "or choose another --out")
+        raise GcrError(
+            f"{out} already exists; pass --overwrite (overwrite=True) to replace it, or choose another --out"
+        )
     if episodes_per_file < 1:
         raise GcrError(f"episodes_per_file must be at least 1, got {episodes_per_file}")
     with Dataset(store_path) as ds:
@@ -624,19 +736,25 @@ def export_lerobot(store_path: str | os.PathLike, out_dir: str | os.PathLike, fp
         has_actions = actions and all(v.actions is not None for v in views)
         if actions and not has_actions and any(v.actions is not None for v in views):
             passive = [v.name for v in views if v.actions is None]
-            raise GcrError(f"{ds.path}: {len(passive)} of {len(views)} episodes have no actions "
-                           f"({', '.join(passive[:5])}{' ...' if len(passive) > 5 else ''}); "
-                           "a LeRobot dataset has actions for all or none - "
-                           "export frames only with --no-actions, or pick episodes with --episodes")
+            raise GcrError(
+                f"{ds.path}: {len(passive)} of {len(views)} episodes have no actions "
+                f"({', '.join(passive[:5])}{' ...' if len(passive) > 5 else ''}); "
+                "a LeRobot dataset has actions for all or none - "
+                "export frames only with --no-actions, or pick episodes with --episodes"
+            )
         rate = _export_fps(ds, views, fps)
         hw = views[0].image_size()
         if any(v.image_size() != hw for v in views):
             sizes = sorted({f"{s[0]}x{s[1]}" for v in views if (s := v.image_size())})
-            raise GcrError(f"{ds.path}: episodes have different image sizes ({', '.join(sizes)}); a LeRobot dataset "
-                           "has one size per camera - export them separately with --episodes")
+            raise GcrError(
+                f"{ds.path}: episodes have different image sizes ({', '.join(sizes)}); a LeRobot dataset "
+                "has one size per camera - export them separately with --episodes"
+            )
         if hw[0] % 2 or hw[1] % 2:
-            raise GcrError(f"{ds.path}: frames are {hw[0]}x{hw[1]}; H.264 (yuv420p) needs even sizes - re-import or "
-                           "re-collect at an even --size")
+            raise GcrError(
+                f"{ds.path}: frames are {hw[0]}x{hw[1]}; H.264 (yuv420p) needs even sizes - re-import or "
+                "re-collect at an even --size"
+            )
         dims, dropped = {}, []
         for key, attr in ((_STATE, "proprio"), (_ENV_STATE, "privileged"), ("action", "actions")):
             if key == "action" and not has_actions:
@@ -647,17 +765,30 @@ def export_lerobot(store_path: str | os.PathLike, out_dir: str | os.PathLike, fp
             elif found:  # a LeRobot feature has one shape in every row
                 dropped.append((attr, key))
         if dropped:
-            warnings.warn(f"{ds.path}: {' and '.join(a for a, _ in dropped)} missing from some episodes or of "
-                          f"different sizes; not exported ({', '.join(k for _, k in dropped)})", stacklevel=2)
+            warnings.warn(
+                f"{ds.path}: {' and '.join(a for a, _ in dropped)} missing from some episodes or of "
+                f"different sizes; not exported ({', '.join(k for _, k in dropped)})",
+                stacklevel=2,
+            )
         with_rewards = has_actions and any(v.rewards is not None for v in views)
         tasks = list(dict.fromkeys(v.task for v in views))
         features: dict[str, dict] = {}
         for cam in cams:
             features[f"observation.images.{cam}"] = {
-                "dtype": "video", "shape": [hw[0], hw[1], 3], "names": ["height", "width", "channels"],
-                "info": {"video.height": hw[0], "video.width": hw[1], "video.codec": "h264",
-                         "video.pix_fmt": "yuv420p", "video.is_depth_map": False, "video.fps": rate,
-                         "video.channels": 3, "has_audio": False}}
+                "dtype": "video",
+                "shape": [hw[0], hw[1], 3],
+                "names": ["height", "width", "channels"],
+                "info": {
+                    "video.height": hw[0],
+                    "video.width": hw[1],
+                    "video.codec": "h264",
+                    "video.pix_fmt": "yuv420p",
+                    "video.is_depth_map": False,
+                    "video.fps": rate,
+                    "video.channels": 3,
+                    "has_audio": False,
+                },
+            }
         for key, dim in dims.items():
             features[key] = _vector_feature(dim, "float32", camera_name(key) if key != "action" else "action")
         if with_rewards:
@@ -681,15 +812,30 @@ def export_lerobot(store_path: str | os.PathLike, out_dir: str | os.PathLike, fp
             for i, v in enumerate(tqdm(views, desc="export lerobot", unit="episode", disable=not progress)):
                 chunk, file = divmod(file_index, CHUNKS_SIZE)
                 if not videos:
-                    videos = {cam: _VideoFile(tmp / VIDEO_PATH.format(video_key=f"observation.images.{cam}",
-                                                                      chunk_index=chunk, file_index=file), rate, hw)
-                              for cam in cams}
+                    videos = {
+                        cam: _VideoFile(
+                            tmp
+                            / VIDEO_PATH.format(
+                                video_key=f"observation.images.{cam}", chunk_index=chunk, file_index=file
+                            ),
+                            rate,
+                            hw,
+                        )
+                        for cam in cams
+                    }
                 ep_stats = _Stats()
-                table, n, final_obs = _episode_rows(v, cams, i, total, tasks, dims, with_rewards, has_actions,
-                                                    rate, ep_stats)
-                row = {"episode_index": i, "tasks": [v.task], "length": n,
-                       "data/chunk_index": chunk, "data/file_index": file,
-                       "dataset_from_index": total, "dataset_to_index": total + n}
+                table, n, final_obs = _episode_rows(
+                    v, cams, i, total, tasks, dims, with_rewards, has_actions, rate, ep_stats
+                )
+                row = {
+                    "episode_index": i,
+                    "tasks": [v.task],
+                    "length": n,
+                    "data/chunk_index": chunk,
+                    "data/file_index": file,
+                    "dataset_from_index": total,
+                    "dataset_to_index": total + n,
+                }
                 for cam in cams:
                     key = f"observation.images.{cam}"
                     start = videos[cam].frames / rate
@@ -697,16 +843,28 @@ def export_lerobot(store_path: str | os.PathLike, out_dir: str | os.PathLike, fp
                         batch = v.frames(cam, s, min(s + 64, n))
                         videos[cam].add(batch)
                         ep_stats.add(key, batch, image=True)
-                    row.update({f"videos/{key}/chunk_index": chunk, f"videos/{key}/file_index": file,
-                                f"videos/{key}/from_timestamp": start,
-                                f"videos/{key}/to_timestamp": videos[cam].frames / rate})
+                    row.update(
+                        {
+                            f"videos/{key}/chunk_index": chunk,
+                            f"videos/{key}/file_index": file,
+                            f"videos/{key}/from_timestamp": start,
+                            f"videos/{key}/to_timestamp": videos[cam].frames / rate,
+                        }
+                    )
                 stats.absorb(ep_stats)
                 for key, st in ep_stats.result().items():
                     for name, value in st.items():
                         row[f"stats/{key}/{name}"] = value
-                row.update({f"{_MARK}success": bool(v.success), f"{_MARK}kind": v.kind,
-                            f"{_MARK}embodiment": v.embodiment, f"{_MARK}final_observation": final_obs,
-                            "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
+                row.update(
+                    {
+                        f"{_MARK}success": bool(v.success),
+                        f"{_MARK}kind": v.kind,
+                        f"{_MARK}embodiment": v.embodiment,
+                        f"{_MARK}final_observation": final_obs,
+                        "meta/episodes/chunk_index": 0,
+                        "meta/episodes/file_index": 0,
+                    }
+                )
                 ep_rows.append(row)
                 rows.append(table)
                 total += n
@@ -718,11 +876,21 @@ def export_lerobot(store_path: str | os.PathLike, out_dir: str | os.PathLike, fp
             path.parent.mkdir(parents=True, exist_ok=True)
             pq.write_table(pa.Table.from_pylist(ep_rows), path, compression="snappy")
             pq.write_table(_tasks_table(tasks), tmp / "meta" / "tasks.parquet")
-            info = {"codebase_version": WRITE_VERSION, "robot_type": _robot_type(views),
-                    "total_episodes": len(views), "total_frames": total, "total_tasks": len(tasks),
-                    "chunks_size": CHUNKS_SIZE, "data_files_size_in_mb": DATA_FILES_MB,
-                    "video_files_size_in_mb": VIDEO_FILES_MB, "fps": rate, "splits": {"train": f"0:{len(views)}"},
-                    "data_path": DATA_PATH, "video_path": VIDEO_PATH if cams else None, "features": features}
+            info = {
+                "codebase_version": WRITE_VERSION,
+                "robot_type": _robot_type(views),
+                "total_episodes": len(views),
+                "total_frames": total,
+                "total_tasks": len(tasks),
+                "chunks_size": CHUNKS_SIZE,
+                "data_files_size_in_mb": DATA_FILES_MB,
+                "video_files_size_in_mb": VIDEO_FILES_MB,
+                "fps": rate,
+                "splits": {"train": f"0:{len(views)}"},
+                "data_path": DATA_PATH,
+                "video_path": VIDEO_PATH if cams else None,
+                "features": features,
+            }
             (tmp / "meta" / "info.json").write_text(json.dumps(info, indent=4))
             (tmp / "meta" / "stats.json").write_text(json.dumps(stats.result(), indent=4))
             files += [path, tmp / "meta" / "tasks.parquet", tmp / "meta" / "info.json", tmp / "meta" / "stats.json"]
@@ -733,8 +901,14 @@ def export_lerobot(store_path: str | os.PathLike, out_dir: str | os.PathLike, fp
                     vf.container.close()
             shutil.rmtree(tmp, ignore_errors=True)
             raise
-    return LeRobotExportSummary(out_dir=out, episodes=len(views), frames=total, cameras=cams,
-                                has_actions=has_actions, files=[out / p.relative_to(tmp) for p in files])
+    return LeRobotExportSummary(
+        out_dir=out,
+        episodes=len(views),
+        frames=total,
+        cameras=cams,
+        has_actions=has_actions,
+        files=[out / p.relative_to(tmp) for p in files],
+    )
 
 
 def _store_cameras(ds: Dataset, views: list[EpisodeView], camera: str | Iterable[str] | None) -> list[str]:
@@ -747,20 +921,25 @@ def _store_cameras(ds: Dataset, views: list[EpisodeView], camera: str | Iterable
     for v in views:
         for cam in wanted:
             if cam not in v.cameras:
-                raise GcrError(f"{ds.path}: episode {v.name} has no camera {cam!r}; it has "
-                               f"{', '.join(v.cameras) or 'none'} - pick cameras every episode has with --camera")
+                raise GcrError(
+                    f"{ds.path}: episode {v.name} has no camera {cam!r}; it has "
+                    f"{', '.join(v.cameras) or 'none'} - pick cameras every episode has with --camera"
+                )
     return wanted
 
 
 def _export_fps(ds: Dataset, views: list[EpisodeView], fps: float | None) -> int:
     rates = {v.control_hz for v in views} if fps is None else {float(fps)}
     if len(rates) > 1:
-        raise GcrError(f"{ds.path}: episodes have different control rates ({', '.join(f'{r:g}' for r in sorted(rates))}"
-                       " Hz); a LeRobot dataset has one fps - pass --fps")
+        raise GcrError(
+            f"{ds.path}: episodes have different control rates ({', '.join(f'{r:g}' for r in sorted(rates))}"
+            " Hz); a LeRobot dataset has one fps - pass --fps"
+        )
     rate = next(iter(rates)) or 10.0
     if rate <= 0 or not math.isclose(rate, round(rate)):
-        raise GcrError(f"{ds.path}: frame rate {rate:g} is not a positive whole number, which LeRobot's fps must be; "
-                       "pass --fps")
+        raise GcrError(
+            f"{ds.path}: frame rate {rate:g} is not a positive whole number, which LeRobot's fps must be; pass --fps"
+        )
     return round(rate)
 
 
@@ -769,16 +948,29 @@ def _robot_type(views: list[EpisodeView]) -> str | None:
     return kinds.pop() if len(kinds) == 1 else None
 
 
-def _episode_rows(v: EpisodeView, cams: list[str], ep_index: int, offset: int, tasks: list[str],
-                  dims: dict[str, int], with_rewards: bool, has_actions: bool, fps: int, stats: _Stats):
+def _episode_rows(
+    v: EpisodeView,
+    cams: list[str],
+    ep_index: int,
+    offset: int,
+    tasks: list[str],
+    dims: dict[str, int],
+    with_rewards: bool,
+    has_actions: bool,
+    fps: int,
+    stats: _Stats,
+):
     """The episode's parquet rows (stats added to ``stats``); with actions, one more row for the final observation.
 
     Returns (table, rows, whether the last row is the observation after the final action).
     """
     pa, _ = _pa()
     frames = min(v.num_frames(c) for c in cams)
-    lowdim = {key: np.asarray(getattr(v, attr), np.float32) for key, attr in
-              ((_STATE, "proprio"), (_ENV_STATE, "privileged")) if key in dims}
+    lowdim = {
+        key: np.asarray(getattr(v, attr), np.float32)
+        for key, attr in ((_STATE, "proprio"), (_ENV_STATE, "privileged"))
+        if key in dims
+    }
     n = min([frames, *(len(a) for a in lowdim.values())])
     acts = v.actions if has_actions else None
     if acts is not None:  # a robomimic file without next_obs has no frame after the last action: drop that one
@@ -789,13 +981,13 @@ def _episode_rows(v: EpisodeView, cams: list[str], ep_index: int, offset: int, t
     if acts is not None:
         cols["action"] = np.concatenate([acts, acts[-1:]])  # the final-observation row repeats the last action
     if acts is not None and steps is not None and len(steps) >= n - 1 and n > 1:
-        success = np.concatenate([steps[:n - 1], steps[n - 2:n - 1]]).astype(bool)
+        success = np.concatenate([steps[: n - 1], steps[n - 2 : n - 1]]).astype(bool)
     else:  # no per-step flags: only the last frame is known to show the outcome
         success = np.zeros(n, bool)
         success[-1] = bool(v.success)
     if with_rewards:
         r = v.rewards
-        r = np.asarray(r[:n - 1], np.float32) if r is not None and len(r) >= n - 1 else success[:-1].astype(np.float32)
+        r = np.asarray(r[: n - 1], np.float32) if r is not None and len(r) >= n - 1 else success[:-1].astype(np.float32)
         cols["next.reward"] = np.concatenate([r, r[-1:]]) if len(r) else np.zeros(n, np.float32)
     cols["next.success"] = success
     cols["next.done"] = np.arange(n) == n - 1

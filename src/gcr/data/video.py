@@ -55,7 +55,7 @@ def resize_frame(frame: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
     else:
         ch, cw = h, round(h * tw / th)
     y, x = (h - ch) // 2, (w - cw) // 2
-    frame = frame[y:y + ch, x:x + cw]
+    frame = frame[y : y + ch, x : x + cw]
     if frame.shape[:2] == hw:
         return np.ascontiguousarray(frame)
     t = torch.from_numpy(np.ascontiguousarray(frame)).permute(2, 0, 1)[None].float()
@@ -70,8 +70,12 @@ def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
     return np.stack([resize_frame(f, (size, size)) for f in frames])
 
 
-def read_video(path: str | os.PathLike, size: int | tuple[int, int] | None = None,
-               max_frames: int | None = None, fps: float | None = None) -> tuple[np.ndarray, float]:
+def read_video(
+    path: str | os.PathLike,
+    size: int | tuple[int, int] | None = None,
+    max_frames: int | None = None,
+    fps: float | None = None,
+) -> tuple[np.ndarray, float]:
     """Decode a video to uint8 (N, H, W, 3) RGB frames and its frame rate.
 
     ``size`` (int = square, or (H, W)) resizes each frame as it is decoded so a long, large video
@@ -87,9 +91,11 @@ def read_video(path: str | os.PathLike, size: int | tuple[int, int] | None = Non
     try:
         container = av.open(str(path))
     except (av.FFmpegError, OSError) as e:
-        raise GcrError(f"{path}: cannot read as a video ({getattr(e, 'strerror', None) or e}; corrupt, "
-                       "truncated or not a video file); "
-                       "re-export or re-copy it") from e
+        raise GcrError(
+            f"{path}: cannot read as a video ({getattr(e, 'strerror', None) or e}; corrupt, "
+            "truncated or not a video file); "
+            "re-export or re-copy it"
+        ) from e
     with container:
         if not container.streams.video:
             raise GcrError(f"{path}: no video stream in this file (no frames); re-export it with video")
@@ -118,12 +124,16 @@ def read_video(path: str | os.PathLike, size: int | tuple[int, int] | None = Non
     stopped_early = max_frames is not None and len(frames) >= max_frames
     if not frames:
         why = f"decoding failed ({error})" if error else "it contains no video frames"
-        raise GcrError(f"{path}: no frames could be read, {why}; the file is empty, corrupt or truncated - "
-                       "re-export or re-copy it")
+        raise GcrError(
+            f"{path}: no frames could be read, {why}; the file is empty, corrupt or truncated - re-export or re-copy it"
+        )
     if error is not None or (declared and decoded < declared and not stopped_early):
-        warnings.warn(f"{path}: decoded only {decoded} of {declared or '?'} frames "
-                      f"({error or 'stream ended early'}); the file looks truncated, keeping the "
-                      f"{len(frames)} frames read", stacklevel=2)
+        warnings.warn(
+            f"{path}: decoded only {decoded} of {declared or '?'} frames "
+            f"({error or 'stream ended early'}); the file looks truncated, keeping the "
+            f"{len(frames)} frames read",
+            stacklevel=2,
+        )
     return np.stack(frames), (min(fps, src_fps) if fps else src_fps)
 
 
@@ -135,8 +145,9 @@ def write_video(path: str | os.PathLike, frames: np.ndarray | Iterable[np.ndarra
     """
     path = Path(path)
     if path.suffix.lower() not in _ENCODERS:
-        raise GcrError(f"{path}: cannot write {path.suffix or 'extension-less'} videos; "
-                       f"use one of {', '.join(_ENCODERS)}")
+        raise GcrError(
+            f"{path}: cannot write {path.suffix or 'extension-less'} videos; use one of {', '.join(_ENCODERS)}"
+        )
     if not fps or fps <= 0:
         raise GcrError(f"{path}: frame rate must be positive, got {fps!r}; pass --fps")
     codec, options = _ENCODERS[path.suffix.lower()]
@@ -199,8 +210,10 @@ def read_labels(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
         if isinstance(raw, dict):
             raw = [{"file": k, **(v if isinstance(v, dict) else {"success": v})} for k, v in raw.items()]
         if not isinstance(raw, list) or not all(isinstance(r, dict) for r in raw):
-            raise GcrError(f"{path}: expected a list of {{file, success, embodiment}} objects or "
-                           "{file: {success, embodiment}}; fix the labels file")
+            raise GcrError(
+                f"{path}: expected a list of {{file, success, embodiment}} objects or "
+                "{file: {success, embodiment}}; fix the labels file"
+            )
         rows = [(f"{path} entry {i} ({r.get('file')!r})", r) for i, r in enumerate(raw)]
     else:
         with path.open(newline="") as fh:
@@ -218,8 +231,10 @@ def read_labels(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
             raise GcrError(f"{where}: missing file name; every row needs a 'file'")
         if name in labels:
             raise GcrError(f"{where}: {name} is listed twice; keep one row per file")
-        labels[name] = {"success": _parse_success(r.get("success"), where),
-                        "embodiment": str(r.get("embodiment") or "").strip() or None}
+        labels[name] = {
+            "success": _parse_success(r.get("success"), where),
+            "embodiment": str(r.get("embodiment") or "").strip() or None,
+        }
     return labels
 
 
@@ -233,18 +248,29 @@ class ImportSummary:
     successes: int = 0
 
     def __str__(self) -> str:
-        lines = [f"Imported {len(self.imported)} videos ({self.frames} frames, {self.successes} successful) "
-                 f"into {self.out_path}"]
+        lines = [
+            f"Imported {len(self.imported)} videos ({self.frames} frames, {self.successes} successful) "
+            f"into {self.out_path}"
+        ]
         lines += [f"  skipped {f}: {why}" for f, why in self.skipped]
         lines += [f"  warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 
 
-def import_videos(src_dir: str | os.PathLike, out_path: str | os.PathLike, task: str,
-                  size: int | tuple[int, int] | None = 84, camera: str = "front",
-                  success: bool | None = None, embodiment: str | None = None,
-                  sidecar: str | os.PathLike | None = None, overwrite: bool = False,
-                  fps: float | None = None, skip_bad: bool = False, progress: bool = True) -> ImportSummary:
+def import_videos(
+    src_dir: str | os.PathLike,
+    out_path: str | os.PathLike,
+    task: str,
+    size: int | tuple[int, int] | None = 84,
+    camera: str = "front",
+    success: bool | None = None,
+    embodiment: str | None = None,
+    sidecar: str | os.PathLike | None = None,
+    overwrite: bool = False,
+    fps: float | None = None,
+    skip_bad: bool = False,
+    progress: bool = True,
+) -> ImportSummary:
     """Turn every video in a folder into one passive (``kind="video"``) episode of a new store.
 
     Labels come from the sidecar (default: ``labels.csv``/``labels.json`` in the folder); ``success``
@@ -256,11 +282,12 @@ def import_videos(src_dir: str | os.PathLike, out_path: str | os.PathLike, task:
     src, out = Path(src_dir), Path(out_path)
     if not src.is_dir():
         raise GcrError(f"{src}: not a directory; pass the folder that holds the videos")
-    files = sorted((p for p in src.iterdir() if p.is_file() and p.suffix.lower() in VIDEO_EXTENSIONS),
-                   key=lambda p: _natural_key(p.name))
+    files = sorted(
+        (p for p in src.iterdir() if p.is_file() and p.suffix.lower() in VIDEO_EXTENSIONS),
+        key=lambda p: _natural_key(p.name),
+    )
     if not files:
-        raise GcrError(f"{src}: no video files found (looked for {', '.join(VIDEO_EXTENSIONS)}); "
-                       "check the folder")
+        raise GcrError(f"{src}: no video files found (looked for {', '.join(VIDEO_EXTENSIONS)}); check the folder")
     if sidecar is None:
         sidecar = next((src / n for n in ("labels.csv", "labels.json") if (src / n).is_file()), None)
     labels = read_labels(sidecar) if sidecar is not None else {}
@@ -279,11 +306,16 @@ def import_videos(src_dir: str | os.PathLike, out_path: str | os.PathLike, task:
     unlabelled = [p.name for p, ok, _ in plan if ok is None]
     if unlabelled:
         shown = ", ".join(unlabelled[:5]) + (f" and {len(unlabelled) - 5} more" if len(unlabelled) > 5 else "")
-        raise GcrError(f"{src}: no success label for {len(unlabelled)} videos ({shown}); pass --success "
-                       "(they show the task done) or --failed, or list them in labels.csv "
-                       "(columns file,success,embodiment)")
-    env_args = {"env_name": task, "type": "video",
-                "env_kwargs": {"source_dir": str(src), "size": size, "fps": fps, "camera": camera}}
+        raise GcrError(
+            f"{src}: no success label for {len(unlabelled)} videos ({shown}); pass --success "
+            "(they show the task done) or --failed, or list them in labels.csv "
+            "(columns file,success,embodiment)"
+        )
+    env_args = {
+        "env_name": task,
+        "type": "video",
+        "env_kwargs": {"source_dir": str(src), "size": size, "fps": fps, "camera": camera},
+    }
     writer = DatasetWriter(out, task, env_args=env_args, overwrite=overwrite)
     try:
         with writer:
@@ -294,15 +326,25 @@ def import_videos(src_dir: str | os.PathLike, out_path: str | os.PathLike, task:
                         frames, video_fps = read_video(p, size=size, fps=fps)
                 except GcrError as e:
                     if not skip_bad:
-                        raise GcrError(f"{e}, or pass --skip-bad (skip_bad=True) to skip unreadable "
-                                       "videos and import the rest") from e
+                        raise GcrError(
+                            f"{e}, or pass --skip-bad (skip_bad=True) to skip unreadable videos and import the rest"
+                        ) from e
                     summary.skipped.append((p.name, str(e)))
                     continue
                 for w in caught:
                     summary.warnings.append(str(w.message))
                     warnings.warn(w.message, stacklevel=2)
-                writer.add(Episode(images={camera: frames}, task=task, embodiment=emb, kind="video",
-                                   success=bool(ok), control_hz=video_fps, meta={"source_file": p.name}))
+                writer.add(
+                    Episode(
+                        images={camera: frames},
+                        task=task,
+                        embodiment=emb,
+                        kind="video",
+                        success=bool(ok),
+                        control_hz=video_fps,
+                        meta={"source_file": p.name},
+                    )
+                )
                 summary.imported.append(p.name)
                 summary.frames += len(frames)
                 summary.successes += bool(ok)
@@ -335,10 +377,17 @@ def _stream_frames(view: EpisodeView, camera: str, chunk: int = 64) -> Iterator[
         yield from view.frames(camera, start, min(start + chunk, n))
 
 
-def export_videos(dataset_path: str | os.PathLike, out_dir: str | os.PathLike, camera: str = "front",
-                  episodes: Iterable[int | str] | None = None, fps: float | None = None,
-                  contact_sheet: bool = True, overwrite: bool = False, progress: bool = True,
-                  max_sheet_rows: int = 50) -> ExportSummary:
+def export_videos(
+    dataset_path: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    camera: str = "front",
+    episodes: Iterable[int | str] | None = None,
+    fps: float | None = None,
+    contact_sheet: bool = True,
+    overwrite: bool = False,
+    progress: bool = True,
+    max_sheet_rows: int = 50,
+) -> ExportSummary:
     """One mp4 per episode (``demo_3_success.mp4``), for eyeballing what a dataset contains."""
     from tqdm import tqdm
 
@@ -352,15 +401,19 @@ def export_videos(dataset_path: str | os.PathLike, out_dir: str | os.PathLike, c
         existing = [p for p in [t for _, t in targets] + [sheet] if p is not None and p.exists()]
         if existing and not overwrite:
             shown = ", ".join(p.name for p in existing[:3]) + (" ..." if len(existing) > 3 else "")
-            raise GcrError(f"{out}: {len(existing)} output files already exist ({shown}); pass --overwrite "
-                           "or choose another --out")
+            raise GcrError(
+                f"{out}: {len(existing)} output files already exist ({shown}); pass --overwrite or choose another --out"
+            )
         out.mkdir(parents=True, exist_ok=True)
         for v, target in tqdm(targets, desc="export", unit="video", disable=not progress):
             write_video(target, _stream_frames(v, camera), fps or v.control_hz or 10.0)
         if sheet is not None:
             if len(views) > max_sheet_rows:
-                warnings.warn(f"contact sheet shows the first {max_sheet_rows} of {len(views)} episodes; "
-                              "select episodes with --episodes to see others", stacklevel=2)
+                warnings.warn(
+                    f"contact sheet shows the first {max_sheet_rows} of {len(views)} episodes; "
+                    "select episodes with --episodes to see others",
+                    stacklevel=2,
+                )
             _contact_sheet(views[:max_sheet_rows], camera, sheet)
     return ExportSummary(videos=[t for _, t in targets], contact_sheet=sheet)
 
@@ -382,8 +435,13 @@ def _contact_sheet(views: list[EpisodeView], camera: str, path: Path, cols: int 
         ax.imshow(strip, interpolation="nearest")
         ax.set_xticks([])
         ax.set_yticks([])
-        ax.set_ylabel(f"{v.name}\n{v.kind}\n{'success' if v.success else 'failed'}",
-                      rotation=0, ha="right", va="center", fontsize=8,
-                      color="green" if v.success else "red")
+        ax.set_ylabel(
+            f"{v.name}\n{v.kind}\n{'success' if v.success else 'failed'}",
+            rotation=0,
+            ha="right",
+            va="center",
+            fontsize=8,
+            color="green" if v.success else "red",
+        )
     fig.subplots_adjust(left=0.14, right=0.99, top=0.99, bottom=0.01, hspace=0.08)
     fig.savefig(path)

@@ -43,7 +43,7 @@ class EnvConfig:
     control_hz: float | None = None
     seed: int | None = None
 
-    def validate(self, task: "TaskSpec") -> None:
+    def validate(self, task: TaskSpec) -> None:
         unknown = [c for c in self.cameras if c not in CAMERAS]
         if unknown:
             raise GcrError(f"unknown camera(s) {unknown} for task {task.name!r}; choose from {list(CAMERAS)}")
@@ -90,8 +90,10 @@ class GcrEnv(gym.Env, ABC):
     def __init__(self, spec: TaskSpec, config: EnvConfig):
         config.validate(spec)
         if config.cameras and (problem := gl_problem()):
-            raise GcrError(f"task {spec.name!r} renders cameras {list(config.cameras)} but {problem}; "
-                           "or pass cameras=() for physics only")
+            raise GcrError(
+                f"task {spec.name!r} renders cameras {list(config.cameras)} but {problem}; "
+                "or pass cameras=() for physics only"
+            )
         self.task = spec
         self.config = config
         self.episode_length = config.episode_length or spec.episode_length
@@ -115,32 +117,25 @@ class GcrEnv(gym.Env, ABC):
 
     # --- hooks for subclasses -------------------------------------------------------------
     @abstractmethod
-    def _build_sim(self) -> None:
-        ...
+    def _build_sim(self) -> None: ...
 
     @abstractmethod
-    def _sim_state_dims(self) -> tuple[int, int]:
-        ...
+    def _sim_state_dims(self) -> tuple[int, int]: ...
 
     @abstractmethod
-    def _sim_reset(self, rng: np.random.Generator) -> None:
-        ...
+    def _sim_reset(self, rng: np.random.Generator) -> None: ...
 
     @abstractmethod
-    def _sim_step(self, action: np.ndarray) -> None:
-        ...
+    def _sim_step(self, action: np.ndarray) -> None: ...
 
     @abstractmethod
-    def _sim_render(self, camera: str) -> np.ndarray:
-        ...
+    def _sim_render(self, camera: str) -> np.ndarray: ...
 
     @abstractmethod
-    def _sim_proprio(self) -> np.ndarray:
-        ...
+    def _sim_proprio(self) -> np.ndarray: ...
 
     @abstractmethod
-    def _sim_privileged(self) -> np.ndarray:
-        ...
+    def _sim_privileged(self) -> np.ndarray: ...
 
     @abstractmethod
     def sim_success(self) -> bool:
@@ -197,4 +192,3 @@ class GcrEnv(gym.Env, ABC):
     @property
     def t(self) -> int:
         return self._t
-

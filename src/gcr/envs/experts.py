@@ -45,11 +45,27 @@ PLANS = {
     # Can's success region is a whole quarter of the bin and the can is wide: a near-miss must
     # land outside the one (towards the bin's other quarters, which the arm can reach) and
     # close the fingers well clear of the other.
-    "can": TaskPlan("Can_pos", 0.0, 0.16, True, place_dz=0.09, miss_place=(0.2, 0.26), miss_grasp=(0.1, 0.13),
-                    miss_place_angle=-np.pi / 2),
+    "can": TaskPlan(
+        "Can_pos",
+        0.0,
+        0.16,
+        True,
+        place_dz=0.09,
+        miss_place=(0.2, 0.26),
+        miss_grasp=(0.1, 0.13),
+        miss_place_angle=-np.pi / 2,
+    ),
     "stack": TaskPlan("cubeA_pos", 0.0, 0.1, True, place_dz=0.05, yaw_period=np.pi / 2, quat_key="cubeA_quat"),
-    "square": TaskPlan("handle_pos", 0.0, 0.12, True, place_dz=0.03, yaw_period=2 * np.pi, quat_key="SquareNut_quat",
-                         carry_key="SquareNut_pos"),
+    "square": TaskPlan(
+        "handle_pos",
+        0.0,
+        0.12,
+        True,
+        place_dz=0.03,
+        yaw_period=2 * np.pi,
+        quat_key="SquareNut_quat",
+        carry_key="SquareNut_pos",
+    ),
 }
 
 
@@ -94,7 +110,9 @@ class ScriptedPolicy:
             angle = rng.uniform(0, 2 * np.pi)
             if self.mode == "miss_place" and self.plan.miss_place_angle is not None:
                 angle = self.plan.miss_place_angle + rng.uniform(-0.3, 0.3)
-            dist = rng.uniform(*self.plan.miss_grasp) if self.mode == "miss_grasp" else rng.uniform(*self.plan.miss_place)
+            dist = (
+                rng.uniform(*self.plan.miss_grasp) if self.mode == "miss_grasp" else rng.uniform(*self.plan.miss_place)
+            )
             self.miss = dist * np.array([np.cos(angle), np.sin(angle), 0.0])
         self.grasp_pos = None
         self.reach_shift = np.zeros(3)

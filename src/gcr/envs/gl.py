@@ -15,7 +15,7 @@ from gcr.errors import GcrError
 
 _PROBE = (
     "import mujoco\n"
-    "m = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom type=\"sphere\" size=\".1\"/></worldbody></mujoco>')\n"
+    'm = mujoco.MjModel.from_xml_string(\'<mujoco><worldbody><geom type="sphere" size=".1"/></worldbody></mujoco>\')\n'
     "r = mujoco.Renderer(m, 8, 8)\n"
     "r.update_scene(mujoco.MjData(m)); r.render()\n"
 )
@@ -74,9 +74,11 @@ def setup_gl(required: bool = False) -> str | None:
 def gl_problem() -> str | None:
     """Why cameras cannot render here, or None when they can."""
     if _imported_too_early:
-        return ("mujoco was imported before gcr.envs with MUJOCO_GL unset, so it chose a windowed backend "
-                "that needs a display; import gcr.envs before mujoco/robosuite, or export MUJOCO_GL=egl "
-                "(or osmesa) before starting Python")
+        return (
+            "mujoco was imported before gcr.envs with MUJOCO_GL unset, so it chose a windowed backend "
+            "that needs a display; import gcr.envs before mujoco/robosuite, or export MUJOCO_GL=egl "
+            "(or osmesa) before starting Python"
+        )
     if os.environ.get("MUJOCO_GL", "").lower() in ("disable", "disabled", "off", "false", "0"):
         return f"no OpenGL backend works here: {INSTALL_HINT}"
     return None

@@ -201,7 +201,9 @@ class RobosuiteEnv(GcrEnv):
 
     def _sim_render(self, camera: str) -> np.ndarray:
         if camera not in self._cams:
-            raise GcrError(f"camera {camera!r} is not rendered by this env; create it with cameras including {camera!r}")
+            raise GcrError(
+                f"camera {camera!r} is not rendered by this env; create it with cameras including {camera!r}"
+            )
         # robosuite renders in OpenGL convention (bottom row first): flip to upright.
         return np.ascontiguousarray(self._raw[self._cams[camera] + "_image"][::-1])
 

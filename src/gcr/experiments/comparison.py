@@ -24,11 +24,17 @@ import numpy as np
 from gcr.errors import GcrError
 
 #: The paper's Table I (mean return ± std over 4 seeds; sparse + RLPD, GCR + RLPD), by (task, demos).
-PAPER_TABLE1 = {("pick_cube", 1): ((0.0, 0.0), (28.3, 7.3)), ("pick_cube", 5): ((54.6, 6.2), (53.4, 2.1)),
-                ("lift", 1): ((28.2, 42.0), (306.8, 11.1)), ("lift", 5): ((271.7, 16.1), (287.1, 21.7)),
-                ("can", 20): ((0.0, 0.0), (89.3, 28.9)), ("can", 100): ((0.0, 0.0), (91.2, 22.9)),
-                ("square", 110): ((0.0, 0.0), (22.6, 27.0)), ("stack", 20): ((0.0, 0.0), (107.6, 21.7)),
-                ("stack", 100): ((0.0, 0.0), (100.1, 28.9))}
+PAPER_TABLE1 = {
+    ("pick_cube", 1): ((0.0, 0.0), (28.3, 7.3)),
+    ("pick_cube", 5): ((54.6, 6.2), (53.4, 2.1)),
+    ("lift", 1): ((28.2, 42.0), (306.8, 11.1)),
+    ("lift", 5): ((271.7, 16.1), (287.1, 21.7)),
+    ("can", 20): ((0.0, 0.0), (89.3, 28.9)),
+    ("can", 100): ((0.0, 0.0), (91.2, 22.9)),
+    ("square", 110): ((0.0, 0.0), (22.6, 27.0)),
+    ("stack", 20): ((0.0, 0.0), (107.6, 21.7)),
+    ("stack", 100): ((0.0, 0.0), (100.1, 28.9)),
+}
 
 
 def _read_episodes(path: Path) -> list[dict]:
@@ -49,13 +55,20 @@ def cell_metrics(rdir: Path, rec: dict) -> dict:
     succ = np.array([float(r["success"]) for r in train])
     tail = max(1, len(train) // 5)
     first = next((int(s) for s, ok in zip(steps, succ) if ok), None)
-    return {"episodes": len(train), "env_steps": int(steps.max()) if len(steps) else 0,
-            "cumulative_return": float(ret.sum()), "mean_return": float(ret.mean()) if len(ret) else math.nan,
-            "final_return": float(ret[-tail:].mean()) if len(ret) else math.nan,
-            "success_rate": float(succ.mean()) if len(succ) else math.nan,
-            "final_success_rate": float(succ[-tail:].mean()) if len(succ) else math.nan,
-            "eval_success_last3": float(np.mean([float(r["success"]) for r in evals[-3:]])) if evals else math.nan,
-            "first_success_env_step": first, "_steps": steps, "_return": ret, "_success": succ}
+    return {
+        "episodes": len(train),
+        "env_steps": int(steps.max()) if len(steps) else 0,
+        "cumulative_return": float(ret.sum()),
+        "mean_return": float(ret.mean()) if len(ret) else math.nan,
+        "final_return": float(ret[-tail:].mean()) if len(ret) else math.nan,
+        "success_rate": float(succ.mean()) if len(succ) else math.nan,
+        "final_success_rate": float(succ[-tail:].mean()) if len(succ) else math.nan,
+        "eval_success_last3": float(np.mean([float(r["success"]) for r in evals[-3:]])) if evals else math.nan,
+        "first_success_env_step": first,
+        "_steps": steps,
+        "_return": ret,
+        "_success": succ,
+    }
 
 
 def load_results(results: Path) -> tuple[list[dict], list[dict]]:
@@ -73,8 +86,10 @@ def load_results(results: Path) -> tuple[list[dict], list[dict]]:
         else:
             other.append(rec)
     if not done and not other:
-        raise GcrError(f"{results}: no cells (no cell.json files). Pass the results folder: the spec's `results` "
-                       "(e.g. benchmarks/results/paper_cpu) or EXPERIMENT_DIR/results, after `gcr experiment run SPEC`")
+        raise GcrError(
+            f"{results}: no cells (no cell.json files). Pass the results folder: the spec's `results` "
+            "(e.g. benchmarks/results/paper_cpu) or EXPERIMENT_DIR/results, after `gcr experiment run SPEC`"
+        )
     return done, other
 
 
@@ -99,8 +114,12 @@ def _binned(cells: list[dict], key: str, edges: np.ndarray) -> np.ndarray:
     out = []
     for c in cells:
         s, v = c["_steps"], c[key]
-        out.append([v[(s > lo) & (s <= hi)].mean() if ((s > lo) & (s <= hi)).any() else np.nan
-                    for lo, hi in zip(edges[:-1], edges[1:])])
+        out.append(
+            [
+                v[(s > lo) & (s <= hi)].mean() if ((s > lo) & (s <= hi)).any() else np.nan
+                for lo, hi in zip(edges[:-1], edges[1:])
+            ]
+        )
     return np.array(out, float)
 
 
@@ -115,13 +134,17 @@ def write_report(results: str | Path, out: str | Path | None = None) -> Path:
     out = Path(out) if out else results / "report"
     out.mkdir(parents=True, exist_ok=True)
     done, other = load_results(results)
-    md = [f"# Experiment report: {results}", "",
-          "Values from the training episodes (the stochastic policy) of each finished cell, mean ± std over "
-          "seeds (population std; n = seeds). *Return* is the sparse return of an episode (1 per step while the "
-          "goal holds). *Mean return* averages all training episodes of a run (Table I); *cumulative return* "
-          "sums them and is normalised by the best run of the task in the grid (Fig. 5). Bold: within one std "
-          "of the best (best − mean ≤ std of the best). A difference is called clear only where the ranges "
-          "mean ± std do not overlap.", ""]
+    md = [
+        f"# Experiment report: {results}",
+        "",
+        "Values from the training episodes (the stochastic policy) of each finished cell, mean ± std over "
+        "seeds (population std; n = seeds). *Return* is the sparse return of an episode (1 per step while the "
+        "goal holds). *Mean return* averages all training episodes of a run (Table I); *cumulative return* "
+        "sums them and is normalised by the best run of the task in the grid (Fig. 5). Bold: within one std "
+        "of the best (best − mean ≤ std of the best). A difference is called clear only where the ranges "
+        "mean ± std do not overlap.",
+        "",
+    ]
     csv_rows, curve_rows = [], []
     for grid, rows in sorted(_group(done).items()):
         labels = sorted({lab for r in rows.values() for lab in r}, key=lambda s: (s.split(" ")[0] != "gcr", s))
@@ -166,14 +189,20 @@ def _table(rows: dict, labels: list[str]) -> list[str]:
     md += [""] + verdicts + [""]
     paper = [(k, v) for k, v in PAPER_TABLE1.items() if k in rows]
     if paper and {"gcr", "sparse"} <= set(labels):
-        md += ["Next to the paper's Table I (DrQ-based RLPD on two 84×84 cameras, 4 seeds, far longer budgets; "
-               "ours: state RLPD at CPU scale):", "", "| task | ours sparse | ours GCR | paper sparse | paper GCR |",
-               "|---|---|---|---|---|"]
+        md += [
+            "Next to the paper's Table I (DrQ-based RLPD on two 84×84 cameras, 4 seeds, far longer budgets; "
+            "ours: state RLPD at CPU scale):",
+            "",
+            "| task | ours sparse | ours GCR | paper sparse | paper GCR |",
+            "|---|---|---|---|---|",
+        ]
         for (task, demos), ((ps, pss), (pg, pgs)) in paper:
             by = rows[(task, demos)]
             o_s, o_g = (_ms([c["mean_return"] for c in by.get(lab, [])]) for lab in ("sparse", "gcr"))
-            md.append(f"| {_row_name(task, demos)} | {o_s[0]:.1f} ± {o_s[1]:.1f} | {o_g[0]:.1f} ± {o_g[1]:.1f} | "
-                      f"{ps} ± {pss} | {pg} ± {pgs} |")
+            md.append(
+                f"| {_row_name(task, demos)} | {o_s[0]:.1f} ± {o_s[1]:.1f} | {o_g[0]:.1f} ± {o_g[1]:.1f} | "
+                f"{ps} ± {pss} | {pg} ± {pgs} |"
+            )
         md.append("")
     return md
 
@@ -190,11 +219,15 @@ def _bars(rows: dict, labels: list[str], path: Path) -> None:
         best = _best_cumulative(by)
         xs = [lab for lab in labels if by.get(lab)]
         ms = [_ms([c["cumulative_return"] / best for c in by[lab]]) for lab in xs]
-        ax.bar(range(len(xs)), [m for m, _ in ms], yerr=[s for _, s in ms], capsize=4,
-               color=["tab:blue" if x.startswith("gcr") else "tab:gray" for x in xs])
+        ax.bar(
+            range(len(xs)),
+            [m for m, _ in ms],
+            yerr=[s for _, s in ms],
+            capsize=4,
+            color=["tab:blue" if x.startswith("gcr") else "tab:gray" for x in xs],
+        )
         for i, lab in enumerate(xs):
-            ax.scatter([i] * len(by[lab]), [c["cumulative_return"] / best for c in by[lab]], color="k", s=10,
-                       zorder=3)
+            ax.scatter([i] * len(by[lab]), [c["cumulative_return"] / best for c in by[lab]], color="k", s=10, zorder=3)
         ax.set_xticks(range(len(xs)), xs, rotation=35, ha="right")
         ax.set_ylim(0, 1.1)
         ax.set_title(_row_name(*key))
@@ -228,9 +261,19 @@ def _curves(grid: str, rows: dict, labels: list[str], path: Path) -> list[dict]:
                 axes[i, j].fill_between(edges[1:], m - s, m + s, alpha=0.2)
                 axes[i, j].set_ylabel(f"{name} of training episodes")
                 for e, mm, ss in zip(edges[1:], m, s):
-                    curve_rows.append({"grid": grid, "task": key[0], "demos": key[1], "label": lab, "metric": name,
-                                       "env_steps_bin_end": int(e), "mean": _r(mm), "std": _r(ss),
-                                       "seeds": len(by[lab])})
+                    curve_rows.append(
+                        {
+                            "grid": grid,
+                            "task": key[0],
+                            "demos": key[1],
+                            "label": lab,
+                            "metric": name,
+                            "env_steps_bin_end": int(e),
+                            "mean": _r(mm),
+                            "std": _r(ss),
+                            "seeds": len(by[lab]),
+                        }
+                    )
         axes[0, j].set_title(_row_name(*key))
         for i in range(2):
             axes[i, j].set_xlabel("env steps")
@@ -248,10 +291,18 @@ def _cell_rows(rows: dict) -> list[dict]:
         best = _best_cumulative(by)
         for lab, cs in by.items():
             for c in cs:
-                out.append({k: (_r(v) if isinstance(v, float) else v) for k, v in c.items()
-                            if not k.startswith("_") and k != "inspection"} |
-                           {"label": lab, "normalised_cumulative_return": _r(c["cumulative_return"] / best),
-                            **_insp_cols(c.get("inspection"))})
+                out.append(
+                    {
+                        k: (_r(v) if isinstance(v, float) else v)
+                        for k, v in c.items()
+                        if not k.startswith("_") and k != "inspection"
+                    }
+                    | {
+                        "label": lab,
+                        "normalised_cumulative_return": _r(c["cumulative_return"] / best),
+                        **_insp_cols(c.get("inspection")),
+                    }
+                )
     return out
 
 
@@ -271,11 +322,20 @@ def _rise(ins: list[dict]) -> float:
 
 def _insp_cols(insp: dict | None) -> dict:
     if not insp or "error" in insp:
-        return {"inspected_failed": None, "hacked": None, "final_phi_failed": None, "final_phi_success": None,
-                "phi_rise_success": None}
-    return {"inspected_failed": insp["failed_episodes"], "hacked": insp["hacked"],
-            "final_phi_failed": _r(insp["final_failed_mean"]), "final_phi_success": _r(insp["final_success_mean"]),
-            "phi_rise_success": _r(_rise([insp]))}
+        return {
+            "inspected_failed": None,
+            "hacked": None,
+            "final_phi_failed": None,
+            "final_phi_success": None,
+            "phi_rise_success": None,
+        }
+    return {
+        "inspected_failed": insp["failed_episodes"],
+        "hacked": insp["hacked"],
+        "final_phi_failed": _r(insp["final_failed_mean"]),
+        "final_phi_success": _r(insp["final_success_mean"]),
+        "phi_rise_success": _r(_rise([insp])),
+    }
 
 
 def _write_csv(path: Path, rows: list[dict]) -> None:
@@ -300,51 +360,76 @@ def _verdicts(task: str, demos: int, stats: dict, by: dict) -> list[str]:
             how = "sparse above GCR, clearly (ranges do not overlap)"
         else:
             how = "no clear difference between GCR and sparse (ranges overlap)"
-        seeds = "seeds " + ", ".join(f"{c['seed']}: {c['mean_return']:.1f}" for c in sorted(by["gcr"], key=lambda c: c["seed"]))
-        sseeds = ", ".join(f"{c['seed']}: {c['mean_return']:.1f}" for c in sorted(by["sparse"], key=lambda c: c["seed"]))
-        out.append(f"- {_row_name(task, demos)}: {how}; GCR {g:.1f} ± {gs:.1f} ({seeds}), sparse {s:.1f} ± {ss:.1f} "
-                   f"(seeds {sseeds}).")
+        seeds = "seeds " + ", ".join(
+            f"{c['seed']}: {c['mean_return']:.1f}" for c in sorted(by["gcr"], key=lambda c: c["seed"])
+        )
+        sseeds = ", ".join(
+            f"{c['seed']}: {c['mean_return']:.1f}" for c in sorted(by["sparse"], key=lambda c: c["seed"])
+        )
+        out.append(
+            f"- {_row_name(task, demos)}: {how}; GCR {g:.1f} ± {gs:.1f} ({seeds}), sparse {s:.1f} ± {ss:.1f} "
+            f"(seeds {sseeds})."
+        )
     others = [lab for lab in stats if lab not in ("gcr", "sparse") and by.get(lab)]
     if others and len(by.get("gcr", [])) >= 2:
         g, gs = stats["gcr"]
         others = [lab for lab in others if len(by[lab]) >= 2]
         above = [lab for lab in others if g - gs > stats[lab][0] + stats[lab][1]]
         below = [lab for lab in others if stats[lab][0] - stats[lab][1] > g + gs]
-        out.append(f"- {_row_name(task, demos)}: GCR clearly above {', '.join(above) or 'none'}; clearly below "
-                   f"{', '.join(below) or 'none'}; the rest overlap.")
+        out.append(
+            f"- {_row_name(task, demos)}: GCR clearly above {', '.join(above) or 'none'}; clearly below "
+            f"{', '.join(below) or 'none'}; the rest overlap."
+        )
     return out
 
 
 def _inspection(grid: str, rows: dict, labels: list[str], out: Path) -> list[str]:
     from matplotlib.figure import Figure
 
-    items = [(key, lab, c) for key, by in sorted(rows.items()) for lab in labels for c in by.get(lab, [])
-             if c.get("inspection") and "error" not in c["inspection"]]
-    errors = [(c["name"], c["inspection"]["error"]) for by in rows.values() for cs in by.values() for c in cs
-              if c.get("inspection") and "error" in c["inspection"]]
+    items = [
+        (key, lab, c)
+        for key, by in sorted(rows.items())
+        for lab in labels
+        for c in by.get(lab, [])
+        if c.get("inspection") and "error" not in c["inspection"]
+    ]
+    errors = [
+        (c["name"], c["inspection"]["error"])
+        for by in rows.values()
+        for cs in by.values()
+        for c in cs
+        if c.get("inspection") and "error" in c["inspection"]
+    ]
     if not items and not errors:
         return []
-    md = ["### Did the agent hack the learned reward?", "",
-          "The last failed training episodes of each run (kept by the actor), scored with the run's final reward "
-          "checkpoint next to the successful videos it learned from. *Goal-like* failures end at or above the "
-          "score a successful video has where the task first holds (the lowest over the videos): the reward "
-          "takes them for the goal. The videos' final frames are the goals themselves, so their final score is a "
-          "ceiling.", "",
-          "*Rise* is the score's last minus first value along the successful videos: the most the shaping "
-          "term 10·(Φ(s′) − Φ(s)) can add up to over a successful episode is 10 × rise, against 10 per step of "
-          "sparse success.", "",
-          "| task | reward | runs | failed episodes | goal-like failures | final score, failed | final score, "
-          "successful videos | rise along successful videos | AUC success vs failed |",
-          "|---|---|---|---|---|---|---|---|---|"]
+    md = [
+        "### Did the agent hack the learned reward?",
+        "",
+        "The last failed training episodes of each run (kept by the actor), scored with the run's final reward "
+        "checkpoint next to the successful videos it learned from. *Goal-like* failures end at or above the "
+        "score a successful video has where the task first holds (the lowest over the videos): the reward "
+        "takes them for the goal. The videos' final frames are the goals themselves, so their final score is a "
+        "ceiling.",
+        "",
+        "*Rise* is the score's last minus first value along the successful videos: the most the shaping "
+        "term 10·(Φ(s′) − Φ(s)) can add up to over a successful episode is 10 × rise, against 10 per step of "
+        "sparse success.",
+        "",
+        "| task | reward | runs | failed episodes | goal-like failures | final score, failed | final score, "
+        "successful videos | rise along successful videos | AUC success vs failed |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     by_label: dict = defaultdict(list)
     for key, lab, c in items:
         by_label[(key, lab)].append(c["inspection"])
     for (key, lab), ins in by_label.items():
         nf = sum(i["failed_episodes"] for i in ins)
-        md.append(f"| {_row_name(*key)} | {lab} | {len(ins)} | {nf} | {sum(i['hacked'] for i in ins)} | "
-                  f"{np.mean([i['final_failed_mean'] for i in ins]):.3f} | "
-                  f"{np.mean([i['final_success_mean'] for i in ins]):.3f} | {_rise(ins):.3f} | "
-                  f"{np.nanmean([i['auc_success_vs_failed'] for i in ins]):.2f} |")
+        md.append(
+            f"| {_row_name(*key)} | {lab} | {len(ins)} | {nf} | {sum(i['hacked'] for i in ins)} | "
+            f"{np.mean([i['final_failed_mean'] for i in ins]):.3f} | "
+            f"{np.mean([i['final_success_mean'] for i in ins]):.3f} | {_rise(ins):.3f} | "
+            f"{np.nanmean([i['auc_success_vs_failed'] for i in ins]):.2f} |"
+        )
     for name, err in errors:
         md.append(f"\nInspection of {name} failed: {err}")
     if by_label:

@@ -22,20 +22,31 @@ def latest_agent(run_dir: Path) -> Path:
 
     folder = CheckpointDir(run_dir / "learner").latest()
     if folder is None:
-        raise GcrError(f"{run_dir} has no learner checkpoint yet (learner/LATEST is missing); train longer, or wait for "
-                       "the first checkpoint (learner.checkpoint_every_s)")
+        raise GcrError(
+            f"{run_dir} has no learner checkpoint yet (learner/LATEST is missing); train longer, or wait for "
+            "the first checkpoint (learner.checkpoint_every_s)"
+        )
     path = folder / "agent.safetensors"
     if not path.exists():
         raise GcrError(f"{path} is missing; the run folder is damaged")
     return path
 
 
-def evaluate(run_dir: str | os.PathLike, *, episodes: int = 10, videos: int = 3, out: str | os.PathLike | None = None,
-             seed: int = 10_000, stochastic: bool = False, video_camera: str = "front", progress: bool = True) -> dict:
+def evaluate(
+    run_dir: str | os.PathLike,
+    *,
+    episodes: int = 10,
+    videos: int = 3,
+    out: str | os.PathLike | None = None,
+    seed: int = 10_000,
+    stochastic: bool = False,
+    video_camera: str = "front",
+    progress: bool = True,
+) -> dict:
     from gcr.agents import SACAgent
+    from gcr.config import TrainConfig
     from gcr.data.video import write_video
     from gcr.envs import make
-    from gcr.experiments.train import TrainConfig
 
     run_dir = Path(run_dir)
     cfg = TrainConfig.load(run_dir)
@@ -47,8 +58,9 @@ def evaluate(run_dir: str | os.PathLike, *, episodes: int = 10, videos: int = 3,
     cams = list(agent.spec.cameras)
     if videos and video_camera not in cams:
         cams.append(video_camera)
-    env = make(cfg.task, image_size=cfg.env.image_size, cameras=tuple(cams), seed=seed,
-               episode_length=cfg.env.episode_length)
+    env = make(
+        cfg.task, image_size=cfg.env.image_size, cameras=tuple(cams), seed=seed, episode_length=cfg.env.episode_length
+    )
     results = []
     t0 = time.time()
     try:
@@ -73,23 +85,40 @@ def evaluate(run_dir: str | os.PathLike, *, episodes: int = 10, videos: int = 3,
                 row["video"] = path.name
             results.append(row)
             if progress:
-                print(f"eval episode {i + 1}/{episodes}: {'success' if success else 'failure'}, return {ret:.1f}",
-                      flush=True)
+                print(
+                    f"eval episode {i + 1}/{episodes}: {'success' if success else 'failure'}, return {ret:.1f}",
+                    flush=True,
+                )
     finally:
         env.close()
-    summary = {"run": str(run_dir), "checkpoint": str(ckpt), "env_steps": meta.get("env_steps"),
-               "updates": meta.get("updates"), "episodes": episodes, "deterministic": not stochastic,
-               "success_rate": float(np.mean([r["success"] for r in results])) if results else 0.0,
-               "return_mean": float(np.mean([r["return"] for r in results])) if results else 0.0,
-               "seconds": time.time() - t0, "results": results}
+    summary = {
+        "run": str(run_dir),
+        "checkpoint": str(ckpt),
+        "env_steps": meta.get("env_steps"),
+        "updates": meta.get("updates"),
+        "episodes": episodes,
+        "deterministic": not stochastic,
+        "success_rate": float(np.mean([r["success"] for r in results])) if results else 0.0,
+        "return_mean": float(np.mean([r["return"] for r in results])) if results else 0.0,
+        "seconds": time.time() - t0,
+        "results": results,
+    }
     (out / "eval.json").write_text(json.dumps(summary, indent=1))
-    lines = [f"# Evaluation of {run_dir.name}", "",
-             f"Checkpoint `{ckpt.parent.name}` ({meta.get('env_steps')} env steps, {meta.get('updates')} updates), "
-             f"{episodes} episodes, {'deterministic' if not stochastic else 'stochastic'} policy.", "",
-             f"**Success rate {100 * summary['success_rate']:.0f}%**, mean return {summary['return_mean']:.1f}.", "",
-             "| episode | seed | success | return | first success step | video |", "|---|---|---|---|---|---|"]
+    lines = [
+        f"# Evaluation of {run_dir.name}",
+        "",
+        f"Checkpoint `{ckpt.parent.name}` ({meta.get('env_steps')} env steps, {meta.get('updates')} updates), "
+        f"{episodes} episodes, {'deterministic' if not stochastic else 'stochastic'} policy.",
+        "",
+        f"**Success rate {100 * summary['success_rate']:.0f}%**, mean return {summary['return_mean']:.1f}.",
+        "",
+        "| episode | seed | success | return | first success step | video |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in results:
-        lines.append(f"| {r['episode']} | {r['seed']} | {'yes' if r['success'] else 'no'} | {r['return']:.1f} | "
-                     f"{r['first_success_step'] if r['first_success_step'] is not None else '–'} | {r.get('video', '')} |")
+        lines.append(
+            f"| {r['episode']} | {r['seed']} | {'yes' if r['success'] else 'no'} | {r['return']:.1f} | "
+            f"{r['first_success_step'] if r['first_success_step'] is not None else '–'} | {r.get('video', '')} |"
+        )
     (out / "eval.md").write_text("\n".join(lines) + "\n")
     return summary

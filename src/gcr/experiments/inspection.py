@@ -36,10 +36,10 @@ def _curve_points(curve: np.ndarray, n: int = 50) -> list[float]:
 
 def inspect_failures(run_dir: str | Path, max_videos: int = 8) -> dict | None:
     """Score the kept failed episodes; None for runs without a learned reward or failed episodes."""
-    from gcr.reward.inspect import evaluate
-    from gcr.reward.model import load_reward_model
     from gcr.data.hdf5 import Dataset
     from gcr.data.video import resize_frames
+    from gcr.reward.diagnostics import evaluate
+    from gcr.reward.model import load_reward_model
 
     run_dir = Path(run_dir)
     cfg = json.loads((run_dir / "config.json").read_text())
@@ -55,8 +55,15 @@ def inspect_failures(run_dir: str | Path, max_videos: int = 8) -> dict | None:
     episodes = []
     for f in failed:
         with np.load(f) as z:
-            episodes.append({"frames": resize_frames(z["frames"], size), "success": False, "kind": "agent_failed",
-                             "env_steps": int(z["env_steps"]), "embodiment": "agent"})
+            episodes.append(
+                {
+                    "frames": resize_frames(z["frames"], size),
+                    "success": False,
+                    "kind": "agent_failed",
+                    "env_steps": int(z["env_steps"]),
+                    "embodiment": "agent",
+                }
+            )
     firsts = []  # per successful video: the frame where the task first holds
     with_first = 0
     for path in cfg.get("videos") or [cfg["demos"]]:
@@ -68,12 +75,16 @@ def inspect_failures(run_dir: str | Path, max_videos: int = 8) -> dict | None:
                     continue
                 steps = ep.step_success
                 frames = resize_frames(ep.frames(camera), size)
-                first = int(np.argmax(steps)) + 1 if steps is not None and len(steps) and steps.any() else \
-                    int(0.95 * (len(frames) - 1))
+                first = (
+                    int(np.argmax(steps)) + 1
+                    if steps is not None and len(steps) and steps.any()
+                    else int(0.95 * (len(frames) - 1))
+                )
                 firsts.append(min(first, len(frames) - 1))
                 with_first += 1
-                episodes.append({"frames": frames, "success": True, "kind": "video_success",
-                                 "embodiment": ep.embodiment})
+                episodes.append(
+                    {"frames": frames, "success": True, "kind": "video_success", "embodiment": ep.embodiment}
+                )
     if not any(e["success"] for e in episodes):
         raise GcrError(f"{run_dir}: the reward's videos have no successful episode to compare the failures with")
     res = evaluate(model, episodes)

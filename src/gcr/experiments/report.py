@@ -94,10 +94,16 @@ def summarize(run_dir: str | os.PathLike) -> dict:
     steps = _col(train, "env_steps")
     window = 10
     out = {
-        "task": cfg.get("task"), "reward": cfg.get("reward"), "agent": cfg.get("agent"), "seed": cfg.get("seed"),
-        "episodes": len(episodes), "env_steps": int(steps[-1]) if len(steps) else 0,
-        "elapsed_s": state.get("elapsed_s", _last(metrics, "time_s")), "status": state.get("status"),
-        "stop_reason": state.get("stop_reason"), "restarts": state.get("restarts", {}),
+        "task": cfg.get("task"),
+        "reward": cfg.get("reward"),
+        "agent": cfg.get("agent"),
+        "seed": cfg.get("seed"),
+        "episodes": len(episodes),
+        "env_steps": int(steps[-1]) if len(steps) else 0,
+        "elapsed_s": state.get("elapsed_s", _last(metrics, "time_s")),
+        "status": state.get("status"),
+        "stop_reason": state.get("stop_reason"),
+        "restarts": state.get("restarts", {}),
         "success_rate_all": float(np.nanmean(succ)) if len(succ) else None,
         f"success_rate_last{window}": float(np.nanmean(succ[-window:])) if len(succ) else None,
         "best_success_rate": float(np.nanmax(moving(succ, window))) if len(succ) else None,
@@ -111,14 +117,33 @@ def summarize(run_dir: str | os.PathLike) -> dict:
     rate = _intervention_rate(episodes)
     if _has_interventions(cfg, episodes):
         steps_int = _col(episodes, "intervened_steps")
-        out.update(intervention_steps=int(np.nansum(steps_int)) if rate is not None else 0,
-                   intervened_episodes=int(np.nansum(steps_int > 0)) if rate is not None else 0,
-                   intervention_rate_all=float(np.mean(rate)) if rate is not None else None,
-                   intervention_rate_last10=float(np.mean(rate[-window:])) if rate is not None else None)
-    for key in ("updates", "updates_per_s", "actor_steps_per_s", "phi_lag_mean", "phi_lag_max", "phi_used_lag_mean",
-                "phi_labelled_frac", "reward_step", "reward_loss", "negatives", "predictor_ms_per_frame",
-                "reward_ckpt_age_s", "actor_dropped", "rx_lost_by_sender", "rx_duplicates", "phi_discarded",
-                "reward_disc_loss", "reward_rank_loss", "agent_frames"):
+        out.update(
+            intervention_steps=int(np.nansum(steps_int)) if rate is not None else 0,
+            intervened_episodes=int(np.nansum(steps_int > 0)) if rate is not None else 0,
+            intervention_rate_all=float(np.mean(rate)) if rate is not None else None,
+            intervention_rate_last10=float(np.mean(rate[-window:])) if rate is not None else None,
+        )
+    for key in (
+        "updates",
+        "updates_per_s",
+        "actor_steps_per_s",
+        "phi_lag_mean",
+        "phi_lag_max",
+        "phi_used_lag_mean",
+        "phi_labelled_frac",
+        "reward_step",
+        "reward_loss",
+        "negatives",
+        "predictor_ms_per_frame",
+        "reward_ckpt_age_s",
+        "actor_dropped",
+        "rx_lost_by_sender",
+        "rx_duplicates",
+        "phi_discarded",
+        "reward_disc_loss",
+        "reward_rank_loss",
+        "agent_frames",
+    ):
         out[key] = _last(metrics, key)
     if metrics:
         for key in ("actor_steps_per_s", "updates_per_s", "phi_lag_mean", "reward_ckpt_age_s"):
@@ -157,8 +182,12 @@ def plot_curves(run_dir: Path, out: Path) -> list[Path]:
     episodes, evals = _split_eval(episodes)
     steps = _col(episodes, "env_steps")
     if evals:
-        axes[0, 0].plot(_col(evals, "env_steps"), moving(_col(evals, "success"), 5), "o-",
-                        label="deterministic policy (last 5 eval episodes)")
+        axes[0, 0].plot(
+            _col(evals, "env_steps"),
+            moving(_col(evals, "success"), 5),
+            "o-",
+            label="deterministic policy (last 5 eval episodes)",
+        )
     if len(steps):
         axes[0, 0].plot(steps, moving(_col(episodes, "success"), 10), label="training episodes (last 10)")
         axes[0, 0].set_ylim(-0.05, 1.05)
@@ -233,36 +262,59 @@ def write_report(run_dir: str | os.PathLike) -> Path:
     out.mkdir(exist_ok=True)
     s = summarize(run_dir)
     plot_curves(run_dir, out)
-    lines = [f"# {run_dir.name}: {s['task']}, reward {s['reward']}, agent {s['agent']}, seed {s['seed']}", "",
-             f"Status: {s['status'] or 'unknown'} ({s['stop_reason'] or '–'}); "
-             f"{_fmt(s['env_steps'])} env steps, {s['episodes']} episodes in {_fmt((s['elapsed_s'] or 0) / 60)} min.",
-             "", "| metric | value |", "|---|---|"]
+    lines = [
+        f"# {run_dir.name}: {s['task']}, reward {s['reward']}, agent {s['agent']}, seed {s['seed']}",
+        "",
+        f"Status: {s['status'] or 'unknown'} ({s['stop_reason'] or '–'}); "
+        f"{_fmt(s['env_steps'])} env steps, {s['episodes']} episodes in {_fmt((s['elapsed_s'] or 0) / 60)} min.",
+        "",
+        "| metric | value |",
+        "|---|---|",
+    ]
     labels = {
-        "success_rate_all": "success rate, all episodes", "success_rate_last10": "success rate, last 10 episodes",
-        "best_success_rate": "best success rate over 10 episodes", "return_mean_last10": "return, last 10 episodes",
-        "first_success_env_step": "env steps to the first success", "updates": "learner updates",
-        "eval_episodes": "deterministic (eval) episodes", "eval_success_rate_all": "eval success rate, all",
+        "success_rate_all": "success rate, all episodes",
+        "success_rate_last10": "success rate, last 10 episodes",
+        "best_success_rate": "best success rate over 10 episodes",
+        "return_mean_last10": "return, last 10 episodes",
+        "first_success_env_step": "env steps to the first success",
+        "updates": "learner updates",
+        "eval_episodes": "deterministic (eval) episodes",
+        "eval_success_rate_all": "eval success rate, all",
         "eval_success_rate_last5": "eval success rate, last 5",
-        "actor_steps_per_s_median": "actor env steps/s (median)", "updates_per_s_median": "learner updates/s (median)",
-        "phi_labelled_frac": "stored frames with a Φ label", "phi_lag_mean_median": "Φ label lag, mean (checkpoints)",
-        "phi_lag_max_overall": "Φ label lag, max (checkpoints)", "phi_used_lag_mean": "Φ lag of labels used in updates",
-        "phi_discarded": "Φ labels discarded as too stale", "reward_step": "reward-model steps",
-        "reward_loss": "reward loss (EMA)", "negatives": "negative-buffer frames",
-        "reward_disc_loss": "baseline discriminator loss (EMA)", "reward_rank_loss": "Rank2Reward ranking loss (EMA)",
+        "actor_steps_per_s_median": "actor env steps/s (median)",
+        "updates_per_s_median": "learner updates/s (median)",
+        "phi_labelled_frac": "stored frames with a Φ label",
+        "phi_lag_mean_median": "Φ label lag, mean (checkpoints)",
+        "phi_lag_max_overall": "Φ label lag, max (checkpoints)",
+        "phi_used_lag_mean": "Φ lag of labels used in updates",
+        "phi_discarded": "Φ labels discarded as too stale",
+        "reward_step": "reward-model steps",
+        "reward_loss": "reward loss (EMA)",
+        "negatives": "negative-buffer frames",
+        "reward_disc_loss": "baseline discriminator loss (EMA)",
+        "reward_rank_loss": "Rank2Reward ranking loss (EMA)",
         "agent_frames": "agent frames held for the discriminator",
-        "predictor_ms_per_frame": "reward predictor ms/frame", "reward_ckpt_age_s_median": "reward checkpoint age at labelling, s",
-        "actor_dropped": "transitions dropped by the actor's outbox", "rx_lost_by_sender": "transitions reported lost",
-        "rx_duplicates": "duplicate deliveries dropped", "restarts": "role restarts",
-        "intervention_steps": "operator (intervention) steps", "intervened_episodes": "episodes with an intervention",
+        "predictor_ms_per_frame": "reward predictor ms/frame",
+        "reward_ckpt_age_s_median": "reward checkpoint age at labelling, s",
+        "actor_dropped": "transitions dropped by the actor's outbox",
+        "rx_lost_by_sender": "transitions reported lost",
+        "rx_duplicates": "duplicate deliveries dropped",
+        "restarts": "role restarts",
+        "intervention_steps": "operator (intervention) steps",
+        "intervened_episodes": "episodes with an intervention",
         "intervention_rate_all": "intervention rate, all episodes",
         "intervention_rate_last10": "intervention rate, last 10 episodes",
     }
     for key, label in labels.items():
         if key in s and s[key] is not None:
             lines.append(f"| {label} | {_fmt(s[key])} |")
-    lines += ["", "Curves: `curves.png` (success, return, Φ, reward losses), `runtime.png` (rates, staleness, drops).",
-              f"Data: `{run_dir / 'episodes.csv'}`, `{run_dir / 'metrics.csv'}`; "
-              f"TensorBoard: `tensorboard --logdir {run_dir / 'events'}`.", ""]
+    lines += [
+        "",
+        "Curves: `curves.png` (success, return, Φ, reward losses), `runtime.png` (rates, staleness, drops).",
+        f"Data: `{run_dir / 'episodes.csv'}`, `{run_dir / 'metrics.csv'}`; "
+        f"TensorBoard: `tensorboard --logdir {run_dir / 'events'}`.",
+        "",
+    ]
     (out / "summary.md").write_text("\n".join(lines))
     (out / "summary.json").write_text(json.dumps(s, indent=1, default=str))
     return out

@@ -33,9 +33,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from gcr.checkpoint_io import write_json
 from gcr.errors import GcrError
 from gcr.experiments.spec import Cell, ExperimentSpec, diff, settings, settings_hash, train_config
-from gcr.runtime.roles.common import write_json
 
 MAX_CRASHES = 3
 #: Files of a run folder copied into the results (all small).
@@ -43,7 +43,7 @@ RESULT_FILES = ("episodes.csv", "metrics.csv", "report/summary.json", "report/su
 
 
 def _read_json(path: Path) -> dict | None:
-    """Unlike roles.common.read_json, a corrupt file reads as absent: the cell is then planned anew."""
+    """Unlike gcr.checkpoint_io.read_json, a corrupt file reads as absent: the cell is then planned anew."""
     try:
         return json.loads(path.read_text())
     except (OSError, ValueError):
@@ -68,7 +68,7 @@ def execute_cell(config: dict, run_dir: str, log_path: str, env_steps: int, minu
     Returns the outcome and, when it finished, the compact result files as bytes (so that a Ray
     worker can hand them back to the driver). Runs in a thread or a Ray task.
     """
-    from gcr.experiments.train import TrainConfig
+    from gcr.config import TrainConfig
     from gcr.runtime.run import create_run
 
     run = Path(run_dir)
@@ -96,8 +96,14 @@ def execute_cell(config: dict, run_dir: str, log_path: str, env_steps: int, minu
                 proc.kill()
             raise
     state = _read_json(run / "run_state.json") or {}
-    out = {"rc": rc, "status": state.get("status", "unknown"), "wall_s": time.time() - t0,
-           "elapsed_s": float(state.get("elapsed_s", 0.0)), "env_steps": env_steps_of(run), "files": {}}
+    out = {
+        "rc": rc,
+        "status": state.get("status", "unknown"),
+        "wall_s": time.time() - t0,
+        "elapsed_s": float(state.get("elapsed_s", 0.0)),
+        "env_steps": env_steps_of(run),
+        "files": {},
+    }
     if out["status"] != "finished":
         out["log_tail"] = _role_errors(run) + _tail(Path(log_path))
         return out
@@ -134,8 +140,11 @@ def _role_errors(run: Path) -> str:
     """The last error line of each role log (what a crash report should lead with)."""
     out = []
     for log in sorted((run / "logs").glob("*.log")):
-        lines = [ln for ln in log.read_text(errors="replace").splitlines()
-                 if "Error" in ln or "Exception" in ln or "error:" in ln]
+        lines = [
+            ln
+            for ln in log.read_text(errors="replace").splitlines()
+            if "Error" in ln or "Exception" in ln or "error:" in ln
+        ]
         if lines:
             out.append(f"{log.stem}: {lines[-1].strip()[:400]}")
     return "\n".join(out) + ("\n" if out else "")
@@ -213,14 +222,17 @@ class Experiment:
             if rec and rec.get("hash") != p.hash:
                 changed = diff(rec.get("settings", {}), p.settings)
                 p.action = "conflict"
-                p.why = (f"its settings changed since it ran ({'; '.join(changed[:4]) or 'hash differs'}); results "
-                         f"of two settings would mix in {self.result_dir(cell)}. Give the change a variant name, or "
-                         f"delete that folder and {self.run_dir(cell)} to redo the cell")
+                p.why = (
+                    f"its settings changed since it ran ({'; '.join(changed[:4]) or 'hash differs'}); results "
+                    f"of two settings would mix in {self.result_dir(cell)}. Give the change a variant name, or "
+                    f"delete that folder and {self.run_dir(cell)} to redo the cell"
+                )
             elif rec.get("status") == "failed" and rec.get("crashes", 0) >= MAX_CRASHES and not retry_failed:
                 p.action, p.why = "failed", rec.get("error", "crashed") + " (--retry-failed tries it again)"
             elif rec.get("status") == "finished":
                 more = cell.env_steps > int(rec.get("env_steps_target", 0)) or (
-                    (cell.minutes or 0) > (rec.get("minutes_target") or 0) and rec.get("stopped_by") == "minutes")
+                    (cell.minutes or 0) > (rec.get("minutes_target") or 0) and rec.get("stopped_by") == "minutes"
+                )
                 p.action = "extend" if more else "skip"
                 if more and not (self.run_dir(cell) / "config.json").exists():
                     p.why = "its run folder is gone: the extension starts it over"
@@ -249,17 +261,29 @@ class Experiment:
                 continue
             if not ds.collected:
                 for p in users:
-                    p.action, p.why = "failed", (f"data file {path} ({name}) is missing; put it there or fix its "
-                                                 "path in the spec")
+                    p.action, p.why = (
+                        "failed",
+                        (f"data file {path} ({name}) is missing; put it there or fix its path in the spec"),
+                    )
                 continue
             self.data_dir.mkdir(parents=True, exist_ok=True)
             partial = path.with_name(path.stem + ".partial.hdf5")
-            say(f"collecting {name}: {ds.expert} expert, {ds.near_miss} near-miss, {ds.random} random episodes of "
-                f"{ds.task} ({ds.embodiment}, {ds.image_size}px {','.join(ds.cameras)}) -> {path}")
-            cfg = CollectConfig(task=ds.task, expert=ds.expert, near_miss=ds.near_miss, random=ds.random, seed=ds.seed,
-                                action_noise=ds.action_noise, post_success_steps=ds.post_success_steps,
-                                env=EnvConfig(image_size=ds.image_size, cameras=tuple(ds.cameras),
-                                              embodiment=ds.embodiment, seed=ds.seed))
+            say(
+                f"collecting {name}: {ds.expert} expert, {ds.near_miss} near-miss, {ds.random} random episodes of "
+                f"{ds.task} ({ds.embodiment}, {ds.image_size}px {','.join(ds.cameras)}) -> {path}"
+            )
+            cfg = CollectConfig(
+                task=ds.task,
+                expert=ds.expert,
+                near_miss=ds.near_miss,
+                random=ds.random,
+                seed=ds.seed,
+                action_noise=ds.action_noise,
+                post_success_steps=ds.post_success_steps,
+                env=EnvConfig(
+                    image_size=ds.image_size, cameras=tuple(ds.cameras), embodiment=ds.embodiment, seed=ds.seed
+                ),
+            )
             try:
                 summary = collect(cfg, str(partial), overwrite=True, progress=False)
             except GcrError as e:
@@ -271,8 +295,15 @@ class Experiment:
             os.replace(partial, path)
 
     # --- running ---------------------------------------------------------------------------
-    def run(self, grids: list[str] | None = None, jobs: int | None = None, ray_address: str | None = None,
-            progress_every_s: float = 60.0, stream=None, retry_failed: bool = False) -> dict:
+    def run(
+        self,
+        grids: list[str] | None = None,
+        jobs: int | None = None,
+        ray_address: str | None = None,
+        progress_every_s: float = 60.0,
+        stream=None,
+        retry_failed: bool = False,
+    ) -> dict:
         stream = stream or sys.stderr
 
         def say(text: str) -> None:
@@ -281,8 +312,11 @@ class Experiment:
         plans = self.plan(grids, retry_failed=retry_failed)
         conflicts = [p for p in plans if p.action == "conflict"]
         if conflicts:
-            raise GcrError("refusing to run: " + " | ".join(f"cell {p.cell.name}: {p.why}" for p in conflicts[:5])
-                           + (f" (and {len(conflicts) - 5} more)" if len(conflicts) > 5 else ""))
+            raise GcrError(
+                "refusing to run: "
+                + " | ".join(f"cell {p.cell.name}: {p.why}" for p in conflicts[:5])
+                + (f" (and {len(conflicts) - 5} more)" if len(conflicts) > 5 else "")
+            )
         jobs = jobs or default_jobs()
         self.print_plan(plans, jobs, say)
         self.ensure_data(plans, say)
@@ -309,15 +343,21 @@ class Experiment:
 
     def _start_record(self, p: CellPlan) -> dict:
         rec = dict(p.record)
-        rec.update(name=p.cell.name, cell=p.cell.describe(), hash=p.hash, settings=p.settings, status="running",
-                   crashes=int(rec.get("crashes", 0)) if rec.get("status") != "finished" else 0,
-                   env_steps_target=p.cell.env_steps, minutes_target=p.cell.minutes)
+        rec.update(
+            name=p.cell.name,
+            cell=p.cell.describe(),
+            hash=p.hash,
+            settings=p.settings,
+            status="running",
+            crashes=int(rec.get("crashes", 0)) if rec.get("status") != "finished" else 0,
+            env_steps_target=p.cell.env_steps,
+            minutes_target=p.cell.minutes,
+        )
         self._save_record(p.cell, rec)
         return rec
 
     def _args(self, p: CellPlan) -> tuple:
-        return (p.config, str(self.run_dir(p.cell)), str(self.log_path(p.cell)), p.cell.env_steps,
-                p.cell.minutes)
+        return (p.config, str(self.run_dir(p.cell)), str(self.log_path(p.cell)), p.cell.env_steps, p.cell.minutes)
 
     def _finish(self, p: CellPlan, rec: dict, out: dict, tracker: Progress) -> None:
         rec["env_steps_done"] = out.get("env_steps", 0)
@@ -339,15 +379,17 @@ class Experiment:
             rec["crashes"] = int(rec.get("crashes", 0)) + 1
             tail = out.get("log_tail", "")
             rec["error"] = f"gcr train exited {out['rc']} (run status {out['status']}): " + (
-                tail if len(tail) < 2500 else tail[:1200] + " … " + tail[-1200:])
+                tail if len(tail) < 2500 else tail[:1200] + " … " + tail[-1200:]
+            )
             rec["status"] = "failed" if rec["crashes"] >= MAX_CRASHES else "crashed"
             tracker.crashed(p, rec)
         self._save_record(p.cell, rec)
 
     def _mark_failed(self, p: CellPlan) -> None:
         rec = dict(p.record)
-        rec.update(name=p.cell.name, cell=p.cell.describe(), status="failed", error=p.why,
-                   crashes=int(rec.get("crashes", 0)))
+        rec.update(
+            name=p.cell.name, cell=p.cell.describe(), status="failed", error=p.why, crashes=int(rec.get("crashes", 0))
+        )
         if p.hash:
             rec.update(hash=p.hash, settings=p.settings)
         self._save_record(p.cell, rec)
@@ -357,8 +399,13 @@ class Experiment:
         are this cell's too (e.g. the cross-embodiment grid's panda-only row is Table I's GCR row)."""
         for f in self.results.glob("**/cell.json"):
             rec = _read_json(f) or {}
-            if (rec.get("hash") == p.hash and rec.get("name") != p.cell.name and rec.get("status") == "finished"
-                    and int(rec.get("env_steps_target", 0)) == p.cell.env_steps and not rec.get("copied_from")):
+            if (
+                rec.get("hash") == p.hash
+                and rec.get("name") != p.cell.name
+                and rec.get("status") == "finished"
+                and int(rec.get("env_steps_target", 0)) == p.cell.env_steps
+                and not rec.get("copied_from")
+            ):
                 return f.parent
         return None
 
@@ -423,8 +470,12 @@ class Experiment:
             raise GcrError("--ray needs Ray: pip install 'gcr[ray]' (or pip install ray)") from None
         started_here = not ray.is_initialized()
         if started_here:
-            ray.init(address=None if address in ("local", "") else address, include_dashboard=False,
-                     log_to_driver=False, ignore_reinit_error=True)
+            ray.init(
+                address=None if address in ("local", "") else address,
+                include_dashboard=False,
+                log_to_driver=False,
+                ignore_reinit_error=True,
+            )
         try:
             remote = ray.remote(max_retries=0)(execute_cell)
             pending: dict = {}
@@ -460,16 +511,20 @@ class Experiment:
         est = {p.cell.name: self.spec.estimate_s(p.cell) for p in plans}
         todo = [p for p in plans if p.action in ("run", "resume", "extend")]
         left = sum(est[p.cell.name] * _left_frac(p, self) for p in todo)
-        say(f"{len(plans)} cells: {sum(p.action == 'skip' for p in plans)} finished, "
+        say(
+            f"{len(plans)} cells: {sum(p.action == 'skip' for p in plans)} finished, "
             f"{sum(p.action == 'resume' for p in plans)} to resume, {sum(p.action == 'extend' for p in plans)} to "
             f"extend, {sum(p.action == 'run' for p in plans)} to start, {sum(p.action == 'failed' for p in plans)} "
-            f"failed; expected wall time {_fmt_s(left / max(1, jobs))} with {jobs} job(s)")
+            f"failed; expected wall time {_fmt_s(left / max(1, jobs))} with {jobs} job(s)"
+        )
         for p in plans:
             if p.action == "skip":
                 continue
             extra = f" ({p.why})" if p.why else ""
-            say(f"  {p.action:<7} {p.cell.name}: {p.cell.env_steps:,} env steps, about "
-                f"{_fmt_s(est[p.cell.name] * _left_frac(p, self))}{extra}")
+            say(
+                f"  {p.action:<7} {p.cell.name}: {p.cell.env_steps:,} env steps, about "
+                f"{_fmt_s(est[p.cell.name] * _left_frac(p, self))}{extra}"
+            )
         say(f"run folders under {self.root / 'cells'}; compact results under {self.results}")
 
 
@@ -500,13 +555,22 @@ class Progress:
         self._lock = threading.Lock()
 
     def counts(self) -> dict:
-        return {"cells": self.total, "finished": len(self.finished), "failed": dict(self.failed),
-                "stopped": sorted(self.stopped_cells), "left": len(self.left) + len(self.running)}
+        return {
+            "cells": self.total,
+            "finished": len(self.finished),
+            "failed": dict(self.failed),
+            "stopped": sorted(self.stopped_cells),
+            "left": len(self.left) + len(self.running),
+        }
 
     def started(self, p: CellPlan) -> None:
         with self._lock:
             self.left.pop(p.cell.name, None)
-            self.running[p.cell.name] = (p, time.monotonic(), self.exp.spec.estimate_s(p.cell) * _left_frac(p, self.exp))
+            self.running[p.cell.name] = (
+                p,
+                time.monotonic(),
+                self.exp.spec.estimate_s(p.cell) * _left_frac(p, self.exp),
+            )
         self.say(f"start {p.cell.name} ({p.action}; {p.cell.env_steps:,} env steps)")
 
     def _end(self, p: CellPlan) -> tuple[CellPlan, float, float] | None:
@@ -517,13 +581,16 @@ class Progress:
         got = self._end(p)
         self.finished.add(p.cell.name)
         if copied:
-            self.say(f"finished {p.cell.name}: the same settings as the finished {copied}; results copied. "
-                     + self.line())
+            self.say(
+                f"finished {p.cell.name}: the same settings as the finished {copied}; results copied. " + self.line()
+            )
             return
         if got and out.get("wall_s"):  # measured against the estimate made at its start, not after it ran
             self.ratio.append(out["wall_s"] / max(1.0, got[2]))
-        self.say(f"finished {p.cell.name}: {out.get('env_steps', 0):,} env steps in {_fmt_s(out.get('wall_s', 0))}. "
-                 + self.line())
+        self.say(
+            f"finished {p.cell.name}: {out.get('env_steps', 0):,} env steps in {_fmt_s(out.get('wall_s', 0))}. "
+            + self.line()
+        )
 
     def stopped(self, p: CellPlan) -> None:
         self._end(p)
@@ -534,18 +601,23 @@ class Progress:
         self._end(p)
         if rec["status"] == "failed":
             self.failed[p.cell.name] = rec["error"]
-            self.say(f"FAILED {p.cell.name} after {rec['crashes']} crashes; the others go on. Last error: "
-                     f"{rec['error'][:600]}")
+            self.say(
+                f"FAILED {p.cell.name} after {rec['crashes']} crashes; the others go on. Last error: "
+                f"{rec['error'][:600]}"
+            )
         else:
-            self.say(f"crash {rec['crashes']}/{MAX_CRASHES} of {p.cell.name}; retrying from its checkpoint. "
-                     f"{rec['error'][:400]}")
+            self.say(
+                f"crash {rec['crashes']}/{MAX_CRASHES} of {p.cell.name}; retrying from its checkpoint. "
+                f"{rec['error'][:400]}"
+            )
 
     def eta_s(self) -> float:
         scale = sum(self.ratio) / len(self.ratio) if self.ratio else 1.0
         rest = sum(self.exp.spec.estimate_s(p.cell) * _left_frac(p, self.exp) for p in self.left.values())
         for p, _, _ in list(self.running.values()):
-            rest += self.exp.spec.estimate_s(p.cell) * max(0.0, 1 - env_steps_of(self.exp.run_dir(p.cell))
-                                                           / max(1, p.cell.env_steps))
+            rest += self.exp.spec.estimate_s(p.cell) * max(
+                0.0, 1 - env_steps_of(self.exp.run_dir(p.cell)) / max(1, p.cell.env_steps)
+            )
         return scale * rest / max(1, self.jobs)
 
     def line(self, final: bool = False) -> str:
@@ -558,8 +630,10 @@ class Progress:
             parts.append(f"{len(self.stopped_cells)} stopped")
         text = ", ".join(parts)
         for p, t, _ in running:
-            text += (f"; {p.cell.name} at {env_steps_of(self.exp.run_dir(p.cell)):,}/{p.cell.env_steps:,} env steps "
-                     f"({_fmt_s(time.monotonic() - t)})")
+            text += (
+                f"; {p.cell.name} at {env_steps_of(self.exp.run_dir(p.cell)):,}/{p.cell.env_steps:,} env steps "
+                f"({_fmt_s(time.monotonic() - t)})"
+            )
         if not final and (running or self.left):
             text += f"; ETA {_fmt_s(self.eta_s())}"
         return text

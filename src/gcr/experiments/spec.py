@@ -47,16 +47,56 @@ from pathlib import Path
 from gcr.errors import GcrError
 
 #: Keys a grid (or the spec's top level, as defaults for every grid) may hold.
-GRID_KEYS = {"name", "tasks", "rewards", "agents", "demos", "seeds", "env_steps", "minutes", "demo_data",
-             "video_data", "set", "variants", "cpu", "lockstep", "image_size", "cpus", "gpus", "description"}
+GRID_KEYS = {
+    "name",
+    "tasks",
+    "rewards",
+    "agents",
+    "demos",
+    "seeds",
+    "env_steps",
+    "minutes",
+    "demo_data",
+    "video_data",
+    "set",
+    "variants",
+    "cpu",
+    "lockstep",
+    "image_size",
+    "cpus",
+    "gpus",
+    "description",
+}
 #: ``gcr collect`` options a ``[data.NAME]`` table may hold.
-DATA_KEYS = {"task", "expert", "near_miss", "random", "embodiment", "seed", "image_size", "cameras", "path",
-             "action_noise", "post_success_steps"}
+DATA_KEYS = {
+    "task",
+    "expert",
+    "near_miss",
+    "random",
+    "embodiment",
+    "seed",
+    "image_size",
+    "cameras",
+    "path",
+    "action_noise",
+    "post_success_steps",
+}
 TOP_KEYS = GRID_KEYS | {"estimate", "data", "grid", "startup_s", "results"}
 #: Settings that do not change what a cell computes (the budget, what a machine picks).
-_VOLATILE = (("budget",), ("runtime", "base_port"), ("runtime", "host"), ("runtime", "bind_host"),
-             ("runtime", "keys_dir"), ("runtime", "remote_actor"), ("dims",), ("demos",), ("videos",),
-             ("reward_model", "init"), ("runtime", "log_every_s"), ("runtime", "stop_on_failed_role"))
+_VOLATILE = (
+    ("budget",),
+    ("runtime", "base_port"),
+    ("runtime", "host"),
+    ("runtime", "bind_host"),
+    ("runtime", "keys_dir"),
+    ("runtime", "remote_actor"),
+    ("dims",),
+    ("demos",),
+    ("videos",),
+    ("reward_model", "init"),
+    ("runtime", "log_every_s"),
+    ("runtime", "stop_on_failed_role"),
+)
 
 
 @dataclass(frozen=True)
@@ -154,8 +194,10 @@ class ExperimentSpec:
     def load(cls, path: str | os.PathLike) -> ExperimentSpec:
         path = Path(path)
         if not path.exists():
-            raise GcrError(f"{path}: no such experiment spec (the shipped ones are experiments/paper_cpu.toml and "
-                           "experiments/paper_gpu.toml)")
+            raise GcrError(
+                f"{path}: no such experiment spec (the shipped ones are experiments/paper_cpu.toml and "
+                "experiments/paper_gpu.toml)"
+            )
         try:
             raw = tomllib.loads(path.read_text())
         except tomllib.TOMLDecodeError as e:
@@ -175,8 +217,10 @@ class ExperimentSpec:
         for i, g in enumerate(grids):
             bad = set(g) - GRID_KEYS
             if bad:
-                raise GcrError(f"{path}: grid {g.get('name', i)} has unknown key(s) {sorted(bad)}; a grid holds "
-                               f"{', '.join(sorted(GRID_KEYS))}")
+                raise GcrError(
+                    f"{path}: grid {g.get('name', i)} has unknown key(s) {sorted(bad)}; a grid holds "
+                    f"{', '.join(sorted(GRID_KEYS))}"
+                )
             m = {**copy.deepcopy(defaults), **g}
             m["set"] = list(defaults.get("set", [])) + list(g.get("set", []))  # the grid's add to the defaults
             name = m.get("name") or f"grid{i}"
@@ -194,53 +238,74 @@ class ExperimentSpec:
         for dname, d in (raw.get("data") or {}).items():
             bad = set(d) - DATA_KEYS
             if bad:
-                raise GcrError(f"{path}: data {dname} has unknown key(s) {sorted(bad)}; it holds "
-                               f"{', '.join(sorted(DATA_KEYS))}")
+                raise GcrError(
+                    f"{path}: data {dname} has unknown key(s) {sorted(bad)}; it holds {', '.join(sorted(DATA_KEYS))}"
+                )
             if not d.get("path") and not d.get("task"):
                 raise GcrError(f"{path}: data {dname} needs a task (to collect it) or a path (a file you have)")
             d = dict(d)
             if "cameras" in d:
                 d["cameras"] = tuple(d["cameras"])
             data[dname] = DataSpec(name=dname, **d)
-        return cls(name=str(raw.get("name") or path.stem), path=path, grids=merged, data=data,
-                   estimate={k: float(v) for k, v in (raw.get("estimate") or {}).items()},
-                   startup_s=float(raw.get("startup_s", 120.0)), description=str(raw.get("description", "")),
-                   results=(path.parent / raw["results"]).resolve() if raw.get("results") else None)
+        return cls(
+            name=str(raw.get("name") or path.stem),
+            path=path,
+            grids=merged,
+            data=data,
+            estimate={k: float(v) for k, v in (raw.get("estimate") or {}).items()},
+            startup_s=float(raw.get("startup_s", 120.0)),
+            description=str(raw.get("description", "")),
+            results=(path.parent / raw["results"]).resolve() if raw.get("results") else None,
+        )
 
     # --- cells ------------------------------------------------------------------------------
     def cells(self, grids: list[str] | None = None) -> list[Cell]:
+        from gcr.config import AGENTS, REWARDS
         from gcr.envs import TASKS
-        from gcr.experiments.train import AGENTS, REWARDS
 
         if grids:
             missing = set(grids) - {g["name"] for g in self.grids}
             if missing:
-                raise GcrError(f"{self.path}: no grid(s) {sorted(missing)}; it has "
-                               f"{', '.join(g['name'] for g in self.grids)}")
+                raise GcrError(
+                    f"{self.path}: no grid(s) {sorted(missing)}; it has {', '.join(g['name'] for g in self.grids)}"
+                )
         out = []
         for g in self.grids:
             if grids and g["name"] not in grids:
                 continue
             variants = g.get("variants") or {"": {}}
             for task, reward, agent, demos, (vname, v), seed in itertools.product(
-                    g["tasks"], g["rewards"], g.get("agents", ["rlpd"]), g.get("demos", [0]), variants.items(),
-                    g["seeds"]):
+                g["tasks"], g["rewards"], g.get("agents", ["rlpd"]), g.get("demos", [0]), variants.items(), g["seeds"]
+            ):
                 v = v or {}
                 bad = set(v) - {"set", "video_data", "demo_data", "env_steps"}
                 if bad:
-                    raise GcrError(f"{self.path}: variant {vname} of grid {g['name']} has unknown key(s) "
-                                   f"{sorted(bad)}; a variant holds set, video_data, demo_data, env_steps")
+                    raise GcrError(
+                        f"{self.path}: variant {vname} of grid {g['name']} has unknown key(s) "
+                        f"{sorted(bad)}; a variant holds set, video_data, demo_data, env_steps"
+                    )
                 fill = {"task": task, "demos": demos, "reward": reward, "agent": agent}
                 demo_data = v.get("demo_data", g.get("demo_data"))
                 video_data = v.get("video_data", g.get("video_data", []))
-                cell = Cell(grid=g["name"], task=task, reward=reward, agent=agent, demos=int(demos), variant=vname,
-                            seed=int(seed), env_steps=int(v.get("env_steps", g["env_steps"])),
-                            minutes=g.get("minutes"),
-                            demo_data=demo_data.format(**fill) if demo_data and (agent == "rlpd" or demos) else None,
-                            video_data=tuple(x.format(**fill) for x in video_data) if reward != "sparse" else (),
-                            sets=tuple(g.get("set", [])) + tuple(v.get("set", [])), cpu=bool(g.get("cpu", True)),
-                            lockstep=g.get("lockstep"), image_size=g.get("image_size"),
-                            cpus=float(g.get("cpus", 2.0)), gpus=float(g.get("gpus", 0.0)))
+                cell = Cell(
+                    grid=g["name"],
+                    task=task,
+                    reward=reward,
+                    agent=agent,
+                    demos=int(demos),
+                    variant=vname,
+                    seed=int(seed),
+                    env_steps=int(v.get("env_steps", g["env_steps"])),
+                    minutes=g.get("minutes"),
+                    demo_data=demo_data.format(**fill) if demo_data and (agent == "rlpd" or demos) else None,
+                    video_data=tuple(x.format(**fill) for x in video_data) if reward != "sparse" else (),
+                    sets=tuple(g.get("set", [])) + tuple(v.get("set", [])),
+                    cpu=bool(g.get("cpu", True)),
+                    lockstep=g.get("lockstep"),
+                    image_size=g.get("image_size"),
+                    cpus=float(g.get("cpus", 2.0)),
+                    gpus=float(g.get("gpus", 0.0)),
+                )
                 problems = []
                 if task not in TASKS:
                     problems.append(f"unknown task {task!r} (known: {', '.join(TASKS)})")
@@ -271,15 +336,19 @@ class ExperimentSpec:
 
     def estimate_s(self, cell: Cell) -> float:
         """Expected wall seconds of a cell (start-up plus env steps at the spec's rate for its task)."""
-        keys = (f"{cell.task}.{cell.agent}.{cell.reward}", f"{cell.task}.{cell.reward}", f"{cell.task}.{cell.agent}",
-                cell.task)
+        keys = (
+            f"{cell.task}.{cell.agent}.{cell.reward}",
+            f"{cell.task}.{cell.reward}",
+            f"{cell.task}.{cell.agent}",
+            cell.task,
+        )
         rate = next((self.estimate[k] for k in keys if k in self.estimate), 10.0)
         return self.startup_s + cell.env_steps / max(rate, 1e-6)
 
 
 def train_config(spec: ExperimentSpec, cell: Cell, data_dir: Path):
     """The TrainConfig of a cell (files resolved under ``data_dir``)."""
-    from gcr.experiments.train import TrainConfig
+    from gcr.config import TrainConfig
 
     changes: dict = {"reward": cell.reward, "agent": cell.agent, "seed": cell.seed}
     if cell.demo_data:
@@ -311,10 +380,14 @@ def settings(spec: ExperimentSpec, cell: Cell, data_dir: Path, cfg=None) -> dict
     # Settings added after cells were recorded are left out while off, so those cells keep their hash.
     if (d.get("interventions") or {}).get("device") is None:
         d.pop("interventions", None)
+    for key in [k for k in d.get("runtime", {}) if k.startswith("wandb")]:
+        d["runtime"].pop(key)  # where the metrics are also sent changes nothing the cell computes
     if d.get("env", {}).get("robot") is None:
         d.get("env", {}).pop("robot", None)  # the in-process simulator
-    d["data"] = {"demos": _data_identity(spec, cell.demo_data), "videos": [_data_identity(spec, v)
-                                                                           for v in cell.video_data]}
+    d["data"] = {
+        "demos": _data_identity(spec, cell.demo_data),
+        "videos": [_data_identity(spec, v) for v in cell.video_data],
+    }
     return d
 
 

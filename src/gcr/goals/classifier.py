@@ -29,8 +29,18 @@ from gcr.errors import GcrError
 from gcr.goals.common import PluginBase, options_to_config
 from gcr.reward.encoders import SmallConv, encoder_from_spec
 
-__all__ = ["GoalTrainConfig", "LabelledEpisode", "LearnedGoal", "LearnedGoalConfig", "SuccessNet",
-           "load_labelled", "load_success_net", "metrics", "split_episodes", "train_success_classifier"]
+__all__ = [
+    "GoalTrainConfig",
+    "LabelledEpisode",
+    "LearnedGoal",
+    "LearnedGoalConfig",
+    "SuccessNet",
+    "load_labelled",
+    "load_success_net",
+    "metrics",
+    "split_episodes",
+    "train_success_classifier",
+]
 
 CHECKPOINT = "goal_classifier.safetensors"
 FORMAT = "gcr-goal-classifier"
@@ -84,20 +94,23 @@ def load_labelled(paths: list[str | Path], camera: str) -> list[LabelledEpisode]
                 if flags is None:
                     if ep.kind == "video":
                         continue  # a passive video has no per-step labels
-                    raise GcrError(f"{path}: episode {ep.name} has neither step_success nor rewards to label its "
-                                   "frames; collect with `gcr collect` or add per-step success flags")
+                    raise GcrError(
+                        f"{path}: episode {ep.name} has neither step_success nor rewards to label its "
+                        "frames; collect with `gcr collect` or add per-step success flags"
+                    )
                 frames = ep.frames(camera)
                 n = min(len(flags), len(frames) - 1)
                 if n <= 0:
                     continue
-                out.append(LabelledEpisode(str(path), ep.name, frames[1:n + 1], np.asarray(flags[:n], bool)))
+                out.append(LabelledEpisode(str(path), ep.name, frames[1 : n + 1], np.asarray(flags[:n], bool)))
     if not out:
         raise GcrError(f"{[str(p) for p in paths]} hold no labelled episodes with camera {camera!r}")
     return out
 
 
-def split_episodes(episodes: list[LabelledEpisode], val_fraction: float,
-                   seed: int) -> tuple[list[LabelledEpisode], list[LabelledEpisode]]:
+def split_episodes(
+    episodes: list[LabelledEpisode], val_fraction: float, seed: int
+) -> tuple[list[LabelledEpisode], list[LabelledEpisode]]:
     """Hold out whole episodes, the same fraction of those with and without a success (at least one each
     when a group has two or more), so both splits see both outcomes."""
     if not 0.0 <= val_fraction < 1.0:
@@ -121,10 +134,17 @@ def metrics(pred: np.ndarray, labels: np.ndarray) -> dict:
     fp, fn = int((pred & ~labels).sum()), int((~pred & labels).sum())
     n = len(labels)
     recalls = [r for r in (tp / (tp + fn) if tp + fn else None, tn / (tn + fp) if tn + fp else None) if r is not None]
-    return {"frames": n, "positives": int(labels.sum()), "accuracy": (tp + tn) / n if n else None,
-            "balanced_accuracy": float(np.mean(recalls)) if recalls else None,
-            "majority_baseline": max(labels.mean(), 1 - labels.mean()) if n else None,
-            "tp": tp, "fp": fp, "tn": tn, "fn": fn}
+    return {
+        "frames": n,
+        "positives": int(labels.sum()),
+        "accuracy": (tp + tn) / n if n else None,
+        "balanced_accuracy": float(np.mean(recalls)) if recalls else None,
+        "majority_baseline": max(labels.mean(), 1 - labels.mean()) if n else None,
+        "tp": tp,
+        "fp": fp,
+        "tn": tn,
+        "fn": fn,
+    }
 
 
 class SuccessNet(nn.Module):
@@ -154,8 +174,9 @@ class SuccessNet(nn.Module):
     def probabilities(self, frames: np.ndarray, chunk: int = 256) -> np.ndarray:
         was = self.training
         self.eval()
-        out = [torch.sigmoid(self(self.prepare(frames[i:i + chunk]))).cpu().numpy()
-               for i in range(0, len(frames), chunk)]
+        out = [
+            torch.sigmoid(self(self.prepare(frames[i : i + chunk]))).cpu().numpy() for i in range(0, len(frames), chunk)
+        ]
         self.train(was)
         return np.concatenate(out) if out else np.zeros(0, np.float32)
 
@@ -168,7 +189,7 @@ def _shift(x: torch.Tensor, pad: int, gen: torch.Generator) -> torch.Tensor:
     padded = F.pad(x, (pad, pad, pad, pad), mode="replicate")
     ox = torch.randint(0, 2 * pad + 1, (n,), generator=gen)
     oy = torch.randint(0, 2 * pad + 1, (n,), generator=gen)
-    return torch.stack([padded[i, :, oy[i]:oy[i] + h, ox[i]:ox[i] + w] for i in range(n)])
+    return torch.stack([padded[i, :, oy[i] : oy[i] + h, ox[i] : ox[i] + w] for i in range(n)])
 
 
 def _stack(episodes: list[LabelledEpisode]) -> tuple[np.ndarray, np.ndarray]:
@@ -177,8 +198,9 @@ def _stack(episodes: list[LabelledEpisode]) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate([e.frames for e in episodes]), np.concatenate([e.labels for e in episodes])
 
 
-def train_success_classifier(data: list[str | Path], out: str | Path, cfg: GoalTrainConfig | None = None,
-                             progress: bool = False) -> dict:
+def train_success_classifier(
+    data: list[str | Path], out: str | Path, cfg: GoalTrainConfig | None = None, progress: bool = False
+) -> dict:
     """Train, evaluate on held-out episodes and write the checkpoint + summary to ``out``; returns the summary."""
     from gcr.checkpoint_io import write_safetensors_and_json
 
@@ -191,18 +213,24 @@ def train_success_classifier(data: list[str | Path], out: str | Path, cfg: GoalT
     episodes = load_labelled(data, cfg.camera)
     sizes = {e.frames.shape[1:3] for e in episodes}
     if cfg.image_size is None and len(sizes) > 1:
-        raise GcrError(f"the datasets' {cfg.camera!r} frames have different sizes {sorted(sizes)}; pass "
-                       "--image-size N to resize them all to N×N")
+        raise GcrError(
+            f"the datasets' {cfg.camera!r} frames have different sizes {sorted(sizes)}; pass "
+            "--image-size N to resize them all to N×N"
+        )
     h, w = next(iter(sizes))
     size = cfg.image_size or max(h, w)
     train_eps, val_eps = split_episodes(episodes, cfg.val_fraction, cfg.seed)
     x_train, y_train = _stack(train_eps)
     if not len(y_train):
-        raise GcrError(f"no training episodes left after holding out val_fraction={cfg.val_fraction} of "
-                       f"{len(episodes)}; lower --val-fraction or add episodes")
+        raise GcrError(
+            f"no training episodes left after holding out val_fraction={cfg.val_fraction} of "
+            f"{len(episodes)}; lower --val-fraction or add episodes"
+        )
     if y_train.all() or not y_train.any():
-        raise GcrError(f"the training frames are all {'successes' if y_train.any() else 'failures'}: a success "
-                       "classifier needs both; add failed episodes (`gcr collect --near-miss N`) or successes")
+        raise GcrError(
+            f"the training frames are all {'successes' if y_train.any() else 'failures'}: a success "
+            "classifier needs both; add failed episodes (`gcr collect --near-miss N`) or successes"
+        )
     net = SuccessNet(SmallConv(cfg.embed_dim, size, tuple(cfg.channels), tuple(cfg.strides)))
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed)
@@ -216,7 +244,7 @@ def train_success_classifier(data: list[str | Path], out: str | Path, cfg: GoalT
 
         bar = tqdm(total=cfg.steps, desc="goal classifier", unit="step")
     net.train()
-    for step in range(cfg.steps):
+    for _step in range(cfg.steps):
         # Class-balanced batches: success frames are a small minority of most episodes.
         idx = np.concatenate([rng.choice(pos, half), rng.choice(neg, cfg.batch_size - half)])
         x = _shift(net.prepare(x_train[idx]), cfg.augment_shift, gen)  # frames stay uint8 until batched
@@ -233,19 +261,32 @@ def train_success_classifier(data: list[str | Path], out: str | Path, cfg: GoalT
         bar.close()
     x_val, y_val = _stack(val_eps)
     summary = {
-        "format": FORMAT, "version": VERSION, "camera": cfg.camera, "image_size": size, "threshold": cfg.threshold,
-        "data": [str(p) for p in data], "config": asdict(cfg),
-        "episodes": {"train": len(train_eps), "val": len(val_eps),
-                     "val_names": [f"{Path(e.source).name}:{e.name}" for e in val_eps]},
+        "format": FORMAT,
+        "version": VERSION,
+        "camera": cfg.camera,
+        "image_size": size,
+        "threshold": cfg.threshold,
+        "data": [str(p) for p in data],
+        "config": asdict(cfg),
+        "episodes": {
+            "train": len(train_eps),
+            "val": len(val_eps),
+            "val_names": [f"{Path(e.source).name}:{e.name}" for e in val_eps],
+        },
         "train": metrics(net.probabilities(x_train) >= cfg.threshold, y_train),
         "val": metrics(net.probabilities(x_val) >= cfg.threshold, y_val) if len(y_val) else None,
-        "final_loss": float(np.mean(losses[-20:])), "seconds": round(time.time() - t0, 1),
+        "final_loss": float(np.mean(losses[-20:])),
+        "seconds": round(time.time() - t0, 1),
     }
     out = Path(out)
-    meta = {**{k: summary[k] for k in ("format", "version", "camera", "image_size", "threshold")},
-            "encoder": net.encoder.spec(), "summary": "summary.json"}
-    write_safetensors_and_json(out / CHECKPOINT, {k: v.detach().contiguous() for k, v in net.state_dict().items()},
-                               meta)
+    meta = {
+        **{k: summary[k] for k in ("format", "version", "camera", "image_size", "threshold")},
+        "encoder": net.encoder.spec(),
+        "summary": "summary.json",
+    }
+    write_safetensors_and_json(
+        out / CHECKPOINT, {k: v.detach().contiguous() for k, v in net.state_dict().items()}, meta
+    )
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     (out / "summary.md").write_text(summary_markdown(summary))
     return summary
@@ -255,24 +296,31 @@ def summary_markdown(s: dict) -> str:
     def row(name, m):
         if m is None:
             return f"| {name} | – | – | – | – | – | – |"
-        return (f"| {name} | {m['frames']} ({m['positives']} success) | {m['accuracy']:.3f} | "
-                f"{m['balanced_accuracy']:.3f} | {m['majority_baseline']:.3f} | {m['tp']} / {m['fn']} | "
-                f"{m['tn']} / {m['fp']} |")
+        return (
+            f"| {name} | {m['frames']} ({m['positives']} success) | {m['accuracy']:.3f} | "
+            f"{m['balanced_accuracy']:.3f} | {m['majority_baseline']:.3f} | {m['tp']} / {m['fn']} | "
+            f"{m['tn']} / {m['fp']} |"
+        )
 
     lines = [
-        "# Goal (success) classifier", "",
+        "# Goal (success) classifier",
+        "",
         f"Camera `{s['camera']}` at {s['image_size']}×{s['image_size']} px, {s['config']['steps']} steps "
         f"({s['seconds']} s), threshold {s['threshold']}; data: {', '.join(s['data'])}.",
         f"Held out: {s['episodes']['val']} of {s['episodes']['train'] + s['episodes']['val']} episodes "
         f"({', '.join(s['episodes']['val_names']) or 'none'}); whole episodes, so no frame of a held-out "
-        "episode was seen in training.", "",
+        "episode was seen in training.",
+        "",
         "| split | frames | accuracy | balanced acc. | majority baseline | TP / FN | TN / FP |",
         "|---|---|---|---|---|---|---|",
-        row("train", s["train"]), row("held-out", s["val"]), "",
+        row("train", s["train"]),
+        row("held-out", s["val"]),
+        "",
     ]
     if s["val"] is None:
-        lines.append("No held-out episodes (val_fraction 0 or too few episodes): the accuracy above is on training "
-                     "frames only.")
+        lines.append(
+            "No held-out episodes (val_fraction 0 or too few episodes): the accuracy above is on training frames only."
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -284,23 +332,28 @@ def load_success_net(path: str | Path, device: str = "cpu") -> tuple[SuccessNet,
     file = path / CHECKPOINT if path.is_dir() else path
     meta_file = file.with_suffix(".json")
     if not file.is_file() or not meta_file.is_file():
-        raise GcrError(f"{path}: no goal classifier checkpoint (expected {CHECKPOINT} and "
-                       f"{Path(CHECKPOINT).with_suffix('.json')}); train one with `gcr goal train --out DIR`")
+        raise GcrError(
+            f"{path}: no goal classifier checkpoint (expected {CHECKPOINT} and "
+            f"{Path(CHECKPOINT).with_suffix('.json')}); train one with `gcr goal train --out DIR`"
+        )
     try:
         meta = json.loads(meta_file.read_text())
     except ValueError as e:
         raise GcrError(f"{meta_file}: not valid JSON ({e}); re-run `gcr goal train`") from None
     if meta.get("format") != FORMAT:
-        raise GcrError(f"{file}: not a goal classifier checkpoint (format {meta.get('format')!r}); a reward model "
-                       "checkpoint goes to --reward, not --goal-classifier classifier")
+        raise GcrError(
+            f"{file}: not a goal classifier checkpoint (format {meta.get('format')!r}); a reward model "
+            "checkpoint goes to --reward, not --goal-classifier classifier"
+        )
     if meta.get("version", 0) > VERSION:
         raise GcrError(f"{file}: written by a newer gcr (version {meta['version']} > {VERSION}); upgrade gcr")
     net = SuccessNet(encoder_from_spec(meta["encoder"]))
     try:
         net.load_state_dict(load_file(str(file)))
     except (RuntimeError, OSError) as e:
-        raise GcrError(f"{file}: weights do not match the architecture in its .json ({e}); re-run `gcr goal train`") \
-            from None
+        raise GcrError(
+            f"{file}: weights do not match the architecture in its .json ({e}); re-run `gcr goal train`"
+        ) from None
     return net.to(device).eval(), meta
 
 
@@ -323,8 +376,10 @@ class LearnedGoal(PluginBase):
     def setup(self, task: str, **options: Any) -> None:
         cfg = options_to_config(LearnedGoalConfig, options, self.name)
         if not cfg.path:
-            raise GcrError("the classifier goal classifier needs --goal-option path=DIR (a folder written by "
-                           "`gcr goal train --out DIR`)")
+            raise GcrError(
+                "the classifier goal classifier needs --goal-option path=DIR (a folder written by "
+                "`gcr goal train --out DIR`)"
+            )
         self.net, self.meta = load_success_net(cfg.path, cfg.device)
         cfg.threshold = float(self.meta.get("threshold", 0.5) if cfg.threshold is None else cfg.threshold)
         if not 0.0 <= cfg.threshold <= 1.0:

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from gcr.errors import GcrError
-from gcr.runtime.queues import RateLimitedLog
+from gcr.messaging.queues import RateLimitedLog
 from gcr.runtime.roles.goal_classifier import GoalClassifier
 
 __all__ = ["PluginBase", "options_to_config", "parse_fractions"]
@@ -68,8 +68,7 @@ def options_to_config(cls: type, options: dict, plugin: str):
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(options) - set(fields))
     if unknown:
-        raise GcrError(f"{plugin} goal classifier: unknown option(s) {', '.join(unknown)}; "
-                       f"known: {', '.join(fields)}")
+        raise GcrError(f"{plugin} goal classifier: unknown option(s) {', '.join(unknown)}; known: {', '.join(fields)}")
     hints = typing.get_type_hints(cls)
     kwargs = {k: _coerce(v, hints[k], k, plugin) for k, v in options.items()}
     return cls(**kwargs)
@@ -93,8 +92,21 @@ class PluginBase(GoalClassifier):
         self.log = logging.getLogger(f"gcr.goals.{self.name}")
         self._warn = RateLimitedLog(self.log)
         self._lock = threading.Lock()
-        self.counters = dict.fromkeys(("queries", "positives", "bad_input", "errors", "cached", "sim_tp", "sim_fp",
-                                       "sim_fn", "sim_tn", *self.extra_counters), 0)
+        self.counters = dict.fromkeys(
+            (
+                "queries",
+                "positives",
+                "bad_input",
+                "errors",
+                "cached",
+                "sim_tp",
+                "sim_fp",
+                "sim_fn",
+                "sim_tn",
+                *self.extra_counters,
+            ),
+            0,
+        )
         self._answers: collections.OrderedDict[tuple, bool] = collections.OrderedDict()
 
     def count(self, key: str, n: int = 1) -> None:
@@ -115,14 +127,17 @@ class PluginBase(GoalClassifier):
         img = images.get(camera) if isinstance(images, dict) else None
         if img is None:
             have = sorted(images) if isinstance(images, dict) else []
-            self._bad(f"query (episode {_get(step, 'episode')}, t {_get(step, 't')}) has no {camera!r} image "
-                      f"(it has {have or 'none'}); the actor sends the cameras in describe()['cameras'] - check "
-                      f"that the task renders camera {camera!r}")
+            self._bad(
+                f"query (episode {_get(step, 'episode')}, t {_get(step, 't')}) has no {camera!r} image "
+                f"(it has {have or 'none'}); the actor sends the cameras in describe()['cameras'] - check "
+                f"that the task renders camera {camera!r}"
+            )
             return None
         arr = np.asarray(img)
         if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[-1] != 3 or min(arr.shape[:2]) < 1:
-            self._bad(f"camera {camera!r} image has shape {arr.shape} and dtype {arr.dtype}; expected uint8 "
-                      "(H, W, 3) RGB")
+            self._bad(
+                f"camera {camera!r} image has shape {arr.shape} and dtype {arr.dtype}; expected uint8 (H, W, 3) RGB"
+            )
             return None
         return arr
 
@@ -150,14 +165,24 @@ class PluginBase(GoalClassifier):
 
     def _bad(self, message: str) -> None:
         self.count("bad_input")
-        self._warn("%s goal classifier: %s; labelled as not reached (bad_input %d)", self.name, message,
-                   self.counters["bad_input"])
+        self._warn(
+            "%s goal classifier: %s; labelled as not reached (bad_input %d)",
+            self.name,
+            message,
+            self.counters["bad_input"],
+        )
 
     def failed(self, what: str, error: BaseException) -> None:
         """A model or service failure inside classify: counted and logged, the steps labelled False."""
         self.count("errors")
-        self._warn("%s goal classifier: %s failed (%s: %s); labelled as not reached (errors %d)", self.name, what,
-                   type(error).__name__, error, self.counters["errors"])
+        self._warn(
+            "%s goal classifier: %s failed (%s: %s); labelled as not reached (errors %d)",
+            self.name,
+            what,
+            type(error).__name__,
+            error,
+            self.counters["errors"],
+        )
 
     def finish(self, labels: Sequence[bool], steps: Sequence[dict] = ()) -> list[bool]:
         """Count the labels; where a query carries the simulator's flag (a plug-in tried in

@@ -61,8 +61,13 @@ class MaskVerdict:
     inside: float  # mask pixels inside the region / mask pixels (0 for an empty mask)
 
 
-def mask_rule(mask: np.ndarray, region: tuple[float, float, float, float], min_area: float = 0.0,
-              max_area: float = 1.0, min_inside: float = 0.5) -> MaskVerdict:
+def mask_rule(
+    mask: np.ndarray,
+    region: tuple[float, float, float, float],
+    min_area: float = 0.0,
+    max_area: float = 1.0,
+    min_inside: float = 0.5,
+) -> MaskVerdict:
     """Is a boolean (H, W) mask of the right size and mostly inside ``region`` (x0, y0, x1, y1 fractions)?
 
     An empty mask never passes, whatever the bounds: no object seen is no goal reached.
@@ -88,7 +93,7 @@ def box_mask(box: Any, shape: tuple[int, int]) -> np.ndarray:
     h, w = shape
     x0, y0, x1, y1 = (float(v) for v in box)
     m = np.zeros((h, w), bool)
-    m[max(0, int(np.floor(y0))):min(h, int(np.ceil(y1))), max(0, int(np.floor(x0))):min(w, int(np.ceil(x1)))] = True
+    m[max(0, int(np.floor(y0))) : min(h, int(np.ceil(y1))), max(0, int(np.floor(x0))) : min(w, int(np.ceil(x1)))] = True
     return m
 
 
@@ -155,23 +160,32 @@ class DetectorGoal(PluginBase):
         if not prompt:
             raise GcrError("detector option prompt is empty; name the object, e.g. prompt='a plushie'")
         self.text = prompt if prompt.endswith(".") else prompt + "."
-        gd = check_model_folder(cfg.detector_path, "detector_path", "grounding-dino", True,
-                                "IDEA-Research/grounding-dino-tiny")
-        sam = None if cfg.sam_path is None else check_model_folder(cfg.sam_path, "sam_path", "sam", False,
-                                                                   "facebook/sam-vit-base")
+        gd = check_model_folder(
+            cfg.detector_path, "detector_path", "grounding-dino", True, "IDEA-Research/grounding-dino-tiny"
+        )
+        sam = (
+            None
+            if cfg.sam_path is None
+            else check_model_folder(cfg.sam_path, "sam_path", "sam", False, "facebook/sam-vit-base")
+        )
         import torch
 
         try:
             from transformers import AutoProcessor, GroundingDinoForObjectDetection, SamModel, SamProcessor
         except ImportError as e:
-            raise GcrError(f"the detector goal classifier needs Hugging Face transformers ({e}); install it with "
-                           "pip install 'gcr[detector]'") from None
+            raise GcrError(
+                f"the detector goal classifier needs Hugging Face transformers ({e}); install it with "
+                "pip install 'gcr[detector]'"
+            ) from None
 
         self.torch = torch
         self.device = torch.device(cfg.device)
         self.det_processor = _load(AutoProcessor.from_pretrained, gd, "Grounding DINO processor")
-        self.detector = _load(GroundingDinoForObjectDetection.from_pretrained, gd, "Grounding DINO model",
-                              use_safetensors=True).to(self.device).eval()
+        self.detector = (
+            _load(GroundingDinoForObjectDetection.from_pretrained, gd, "Grounding DINO model", use_safetensors=True)
+            .to(self.device)
+            .eval()
+        )
         self.sam = self.sam_processor = None
         if sam is not None:
             self.sam_processor = _load(SamProcessor.from_pretrained, sam, "SAM processor")
@@ -186,15 +200,21 @@ class DetectorGoal(PluginBase):
         from PIL import Image
 
         torch = self.torch
-        inputs = self.det_processor(images=[Image.fromarray(im) for im in images], text=[self.text] * len(images),
-                                    return_tensors="pt").to(self.device)
+        inputs = self.det_processor(
+            images=[Image.fromarray(im) for im in images], text=[self.text] * len(images), return_tensors="pt"
+        ).to(self.device)
         with torch.inference_mode():
             outputs = self.detector(**inputs)
         post = self.det_processor.post_process_grounded_object_detection
         # transformers < 4.51 names the box threshold box_threshold, later versions threshold.
         key = "threshold" if "threshold" in inspect.signature(post).parameters else "box_threshold"
-        results = post(outputs, inputs["input_ids"], text_threshold=self.cfg.text_threshold,
-                       target_sizes=[im.shape[:2] for im in images], **{key: self.cfg.box_threshold})
+        results = post(
+            outputs,
+            inputs["input_ids"],
+            text_threshold=self.cfg.text_threshold,
+            target_sizes=[im.shape[:2] for im in images],
+            **{key: self.cfg.box_threshold},
+        )
         out = []
         for r in results:
             scores = r["scores"].float().cpu().numpy()
@@ -209,12 +229,14 @@ class DetectorGoal(PluginBase):
         from PIL import Image
 
         torch = self.torch
-        inputs = self.sam_processor(images=Image.fromarray(image), input_boxes=[[[float(v) for v in b] for b in boxes]],
-                                    return_tensors="pt").to(self.device)
+        inputs = self.sam_processor(
+            images=Image.fromarray(image), input_boxes=[[[float(v) for v in b] for b in boxes]], return_tensors="pt"
+        ).to(self.device)
         with torch.inference_mode():
             outputs = self.sam(**inputs, multimask_output=False)
         masks = self.sam_processor.image_processor.post_process_masks(
-            outputs.pred_masks.cpu(), inputs["original_sizes"].cpu(), inputs["reshaped_input_sizes"].cpu())[0]
+            outputs.pred_masks.cpu(), inputs["original_sizes"].cpu(), inputs["reshaped_input_sizes"].cpu()
+        )[0]
         return [m[0].numpy().astype(bool) for m in masks]  # (boxes, 1, H, W) → one (H, W) per box
 
     # -- the plug-in interface ----------------------------------------------------------------
@@ -224,8 +246,10 @@ class DetectorGoal(PluginBase):
         boxes, _ = self.detect([image])[0]
         if not len(boxes):
             return []
-        return [mask_rule(m, self.region, self.cfg.min_area, self.cfg.max_area, self.cfg.min_inside)
-                for m in self.segment(image, boxes)]
+        return [
+            mask_rule(m, self.region, self.cfg.min_area, self.cfg.max_area, self.cfg.min_inside)
+            for m in self.segment(image, boxes)
+        ]
 
     def classify(self, steps) -> list[bool]:
         labels = [False] * len(steps)
@@ -245,8 +269,10 @@ class DetectorGoal(PluginBase):
                     if not len(boxes):
                         self.count("no_detection")
                     else:
-                        labels[i] = any(mask_rule(m, self.region, self.cfg.min_area, self.cfg.max_area,
-                                                  self.cfg.min_inside).success for m in self.segment(image, boxes))
+                        labels[i] = any(
+                            mask_rule(m, self.region, self.cfg.min_area, self.cfg.max_area, self.cfg.min_inside).success
+                            for m in self.segment(image, boxes)
+                        )
                     self.remember(key, labels[i])
             except Exception as e:  # noqa: BLE001 - one bad batch must not stop the role (labels stay False)
                 self.failed(f"detection on {len(group)} frame(s)", e)

@@ -12,15 +12,36 @@ from pathlib import Path
 
 __all__ = ["StubChatServer", "save_tiny_grounding_dino", "save_tiny_sam"]
 
-WORDS = ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]", ".", "a", "an", "plushie", "drawer", "kettle", "object",
-         "cube", "red", "the"]
+WORDS = [
+    "[PAD]",
+    "[UNK]",
+    "[CLS]",
+    "[SEP]",
+    "[MASK]",
+    ".",
+    "a",
+    "an",
+    "plushie",
+    "drawer",
+    "kettle",
+    "object",
+    "cube",
+    "red",
+    "the",
+]
 
 
 def save_tiny_grounding_dino(folder: str | Path) -> Path:
     """A ~130k-parameter random Grounding DINO (Swin + BERT) with its processor and a 15-word tokenizer."""
     import transformers
-    from transformers import (BertConfig, BertTokenizer, GroundingDinoConfig, GroundingDinoForObjectDetection,
-                              GroundingDinoProcessor, SwinConfig)
+    from transformers import (
+        BertConfig,
+        BertTokenizer,
+        GroundingDinoConfig,
+        GroundingDinoForObjectDetection,
+        GroundingDinoProcessor,
+        SwinConfig,
+    )
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -28,17 +49,44 @@ def save_tiny_grounding_dino(folder: str | Path) -> Path:
     vocab.write_text("\n".join(WORDS) + "\n")
     # transformers 5 has PIL-only image processors (no torchvision needed); 4.x the classic ones.
     image_processor = getattr(transformers, "GroundingDinoImageProcessorPil", transformers.GroundingDinoImageProcessor)
-    processor = GroundingDinoProcessor(image_processor=image_processor(size={"shortest_edge": 64, "longest_edge": 64}),
-                                       tokenizer=BertTokenizer(str(vocab)))
-    swin = SwinConfig(image_size=64, patch_size=4, embed_dim=8, depths=[1, 1, 1, 1], num_heads=[1, 1, 1, 1],
-                      window_size=2, out_features=["stage2", "stage3", "stage4"])
-    bert = BertConfig(vocab_size=len(WORDS), hidden_size=16, num_hidden_layers=1, num_attention_heads=2,
-                      intermediate_size=16, max_position_embeddings=32)
+    processor = GroundingDinoProcessor(
+        image_processor=image_processor(size={"shortest_edge": 64, "longest_edge": 64}),
+        tokenizer=BertTokenizer(str(vocab)),
+    )
+    swin = SwinConfig(
+        image_size=64,
+        patch_size=4,
+        embed_dim=8,
+        depths=[1, 1, 1, 1],
+        num_heads=[1, 1, 1, 1],
+        window_size=2,
+        out_features=["stage2", "stage3", "stage4"],
+    )
+    bert = BertConfig(
+        vocab_size=len(WORDS),
+        hidden_size=16,
+        num_hidden_layers=1,
+        num_attention_heads=2,
+        intermediate_size=16,
+        max_position_embeddings=32,
+    )
     # d_model must be a multiple of 32 (GroupNorm(32)); two decoder layers (their box heads are tied).
-    cfg = GroundingDinoConfig(backbone_config=swin, text_config=bert, d_model=32, encoder_layers=1, decoder_layers=2,
-                              encoder_ffn_dim=16, decoder_ffn_dim=16, encoder_attention_heads=2,
-                              decoder_attention_heads=2, num_queries=10, num_feature_levels=3, encoder_n_points=1,
-                              decoder_n_points=1, max_text_len=32)
+    cfg = GroundingDinoConfig(
+        backbone_config=swin,
+        text_config=bert,
+        d_model=32,
+        encoder_layers=1,
+        decoder_layers=2,
+        encoder_ffn_dim=16,
+        decoder_ffn_dim=16,
+        encoder_attention_heads=2,
+        decoder_attention_heads=2,
+        num_queries=10,
+        num_feature_levels=3,
+        encoder_n_points=1,
+        decoder_n_points=1,
+        max_text_len=32,
+    )
     GroundingDinoForObjectDetection(cfg).save_pretrained(str(folder))
     processor.save_pretrained(str(folder))
     return folder
@@ -47,22 +95,44 @@ def save_tiny_grounding_dino(folder: str | Path) -> Path:
 def save_tiny_sam(folder: str | Path) -> Path:
     """A tiny random SAM (64-px input) with its processor."""
     import transformers
-    from transformers import (SamConfig, SamMaskDecoderConfig, SamModel, SamProcessor, SamPromptEncoderConfig,
-                              SamVisionConfig)
+    from transformers import (
+        SamConfig,
+        SamMaskDecoderConfig,
+        SamModel,
+        SamProcessor,
+        SamPromptEncoderConfig,
+        SamVisionConfig,
+    )
 
     folder = Path(folder)
     image_processor = getattr(transformers, "SamImageProcessorPil", transformers.SamImageProcessor)
-    vision = SamVisionConfig(hidden_size=16, num_hidden_layers=1, num_attention_heads=2, mlp_dim=16,
-                             output_channels=16, image_size=64, patch_size=8, window_size=2, global_attn_indexes=[0],
-                             num_pos_feats=8)
+    vision = SamVisionConfig(
+        hidden_size=16,
+        num_hidden_layers=1,
+        num_attention_heads=2,
+        mlp_dim=16,
+        output_channels=16,
+        image_size=64,
+        patch_size=8,
+        window_size=2,
+        global_attn_indexes=[0],
+        num_pos_feats=8,
+    )
     prompt = SamPromptEncoderConfig(hidden_size=16, image_size=64, patch_size=8, mask_input_channels=4)
-    decoder = SamMaskDecoderConfig(hidden_size=16, num_hidden_layers=1, num_attention_heads=2, mlp_dim=16,
-                                   iou_head_hidden_dim=16)
-    SamModel(SamConfig(vision_config=vision, prompt_encoder_config=prompt, mask_decoder_config=decoder)).save_pretrained(
-        str(folder))
-    SamProcessor(image_processor=image_processor(
-        size={"longest_edge": 64}, pad_size={"height": 64, "width": 64}, mask_size={"longest_edge": 16},
-        mask_pad_size={"height": 16, "width": 16})).save_pretrained(str(folder))
+    decoder = SamMaskDecoderConfig(
+        hidden_size=16, num_hidden_layers=1, num_attention_heads=2, mlp_dim=16, iou_head_hidden_dim=16
+    )
+    SamModel(
+        SamConfig(vision_config=vision, prompt_encoder_config=prompt, mask_decoder_config=decoder)
+    ).save_pretrained(str(folder))
+    SamProcessor(
+        image_processor=image_processor(
+            size={"longest_edge": 64},
+            pad_size={"height": 64, "width": 64},
+            mask_size={"longest_edge": 16},
+            mask_pad_size={"height": 16, "width": 16},
+        )
+    ).save_pretrained(str(folder))
     return folder
 
 
@@ -76,8 +146,9 @@ class _Handler(BaseHTTPRequestHandler):
         mode = self.path.strip("/").split("/")[0]
         stub: StubChatServer = self.server.stub
         with stub.lock:
-            stub.requests.append({"t": time.monotonic(), "mode": mode, "body": body,
-                                  "auth": self.headers.get("Authorization")})
+            stub.requests.append(
+                {"t": time.monotonic(), "mode": mode, "body": body, "auth": self.headers.get("Authorization")}
+            )
             n = sum(r["mode"] == mode for r in stub.requests)
         if mode == "slow":
             time.sleep(stub.slow_s)

@@ -128,12 +128,16 @@ class VLMGoal(PluginBase):
 
     def setup(self, task: str, **options: Any) -> None:
         if "api_key" in options:
-            raise GcrError("vlm goal classifier: never put the API key in the config; export it in an environment "
-                           "variable and pass its name, e.g. --goal-option api_key_env=OPENAI_API_KEY")
+            raise GcrError(
+                "vlm goal classifier: never put the API key in the config; export it in an environment "
+                "variable and pass its name, e.g. --goal-option api_key_env=OPENAI_API_KEY"
+            )
         cfg = options_to_config(VLMConfig, options, self.name)
         if not cfg.url:
-            raise GcrError("the vlm goal classifier needs --goal-option url=http://HOST:PORT/v1 "
-                           "(an OpenAI-compatible chat completions server)")
+            raise GcrError(
+                "the vlm goal classifier needs --goal-option url=http://HOST:PORT/v1 "
+                "(an OpenAI-compatible chat completions server)"
+            )
         if not re.match(r"https?://", cfg.url):
             raise GcrError(f"vlm option url={cfg.url!r} must start with http:// or https://")
         url = cfg.url.rstrip("/")
@@ -141,17 +145,21 @@ class VLMGoal(PluginBase):
         if cfg.image_format not in ("png", "jpeg", "jpg"):
             raise GcrError(f"vlm option image_format={cfg.image_format!r}: use png or jpeg")
         if not cfg.timeout_s > 0 or cfg.retries < 0 or cfg.max_calls_per_s < 0 or cfg.retry_backoff_s < 0:
-            raise GcrError(f"vlm options need timeout_s > 0, retries >= 0, max_calls_per_s >= 0 and "
-                           f"retry_backoff_s >= 0; got {cfg.timeout_s}, {cfg.retries}, {cfg.max_calls_per_s}, "
-                           f"{cfg.retry_backoff_s}")
+            raise GcrError(
+                f"vlm options need timeout_s > 0, retries >= 0, max_calls_per_s >= 0 and "
+                f"retry_backoff_s >= 0; got {cfg.timeout_s}, {cfg.retries}, {cfg.max_calls_per_s}, "
+                f"{cfg.retry_backoff_s}"
+            )
         if not cfg.question.strip():
             raise GcrError("vlm option question is empty; ask a yes/no question about the goal")
         self.headers = {"Content-Type": "application/json"}
         if cfg.api_key_env:
             key = os.environ.get(cfg.api_key_env)
             if not key:
-                raise GcrError(f"vlm option api_key_env={cfg.api_key_env}: that environment variable is not set "
-                               "(or empty) in the goal classifier's environment; export it before `gcr train`")
+                raise GcrError(
+                    f"vlm option api_key_env={cfg.api_key_env}: that environment variable is not set "
+                    "(or empty) in the goal classifier's environment; export it before `gcr train`"
+                )
             self.headers["Authorization"] = f"Bearer {key}"
         try:
             import requests
@@ -166,11 +174,23 @@ class VLMGoal(PluginBase):
 
     def payload(self, image: np.ndarray) -> dict:
         cfg = self.cfg
-        return {"model": cfg.model, "max_tokens": cfg.max_tokens, "temperature": cfg.temperature,
-                "messages": [{"role": "user", "content": [
-                    {"type": "text", "text": cfg.question},
-                    {"type": "image_url", "image_url": {"url": encode_image(image, cfg.image_format),
-                                                        "detail": cfg.detail}}]}]}
+        return {
+            "model": cfg.model,
+            "max_tokens": cfg.max_tokens,
+            "temperature": cfg.temperature,
+            "messages": [
+                {
+                    "role": "user",
+                    "content": [
+                        {"type": "text", "text": cfg.question},
+                        {
+                            "type": "image_url",
+                            "image_url": {"url": encode_image(image, cfg.image_format), "detail": cfg.detail},
+                        },
+                    ],
+                }
+            ],
+        }
 
     def ask(self, image: np.ndarray) -> bool | None:
         """The model's answer for one image; None when it gave none (counted) after the tries allowed."""
@@ -196,8 +216,13 @@ class VLMGoal(PluginBase):
                 continue
             if r.status_code != 200:  # a bad request or key: retrying will not help
                 self.count("http_errors")
-                self._warn("vlm goal classifier: %s answered HTTP %d: %s (http_errors %d)", self.endpoint,
-                           r.status_code, r.text[:200], self.counters["http_errors"])
+                self._warn(
+                    "vlm goal classifier: %s answered HTTP %d: %s (http_errors %d)",
+                    self.endpoint,
+                    r.status_code,
+                    r.text[:200],
+                    self.counters["http_errors"],
+                )
                 return None
             try:
                 text = r.json()["choices"][0]["message"]["content"]
@@ -206,12 +231,20 @@ class VLMGoal(PluginBase):
             answer = parse_yes_no(text, cfg.strict)
             if answer is None:
                 self.count("unparsed")
-                self._warn("vlm goal classifier: answer %r is neither yes nor no; labelled as not reached "
-                           "(unparsed %d)", (text if text is not None else r.text)[:200], self.counters["unparsed"])
+                self._warn(
+                    "vlm goal classifier: answer %r is neither yes nor no; labelled as not reached (unparsed %d)",
+                    (text if text is not None else r.text)[:200],
+                    self.counters["unparsed"],
+                )
             return answer
         self.count("timeouts" if timed_out else "http_errors")
-        self._warn("vlm goal classifier: %s after %d tries; labelled as not reached (timeouts %d, http_errors %d)",
-                   why, cfg.retries + 1, self.counters["timeouts"], self.counters["http_errors"])
+        self._warn(
+            "vlm goal classifier: %s after %d tries; labelled as not reached (timeouts %d, http_errors %d)",
+            why,
+            cfg.retries + 1,
+            self.counters["timeouts"],
+            self.counters["http_errors"],
+        )
         return None
 
     def classify(self, steps) -> list[bool]:

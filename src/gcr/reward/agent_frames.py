@@ -33,7 +33,9 @@ class AgentFrameBuffer(NegativeBuffer):
         with self._lock:
             starts = np.flatnonzero(self._linked[: self._size] if self._size < self.capacity else self._linked)
             if len(starts) == 0:
-                raise GcrError("the agent-frame buffer holds no consecutive frames yet: AIRL's discriminator needs "
-                               "whole agent episodes (at least two frames each)")
+                raise GcrError(
+                    "the agent-frame buffer holds no consecutive frames yet: AIRL's discriminator needs "
+                    "whole agent episodes (at least two frames each)"
+                )
             i = starts[rng.integers(0, len(starts), n)]
             return self._frames[i].copy(), self._frames[(i + 1) % self.capacity].copy()

@@ -43,8 +43,16 @@ from gcr import __version__
 from gcr.errors import GcrError
 from gcr.reward.model import CheckpointFiles, RewardModelConfig, frames_fit
 
-__all__ = ["BASELINES", "FORMAT", "BaselineConfig", "BaselineRewardModel", "BaselineTrainer", "airl_f",
-           "bce_with_mixup", "paper_batch_size"]
+__all__ = [
+    "BASELINES",
+    "FORMAT",
+    "BaselineConfig",
+    "BaselineRewardModel",
+    "BaselineTrainer",
+    "airl_f",
+    "bce_with_mixup",
+    "paper_batch_size",
+]
 
 BASELINES = ("r2r", "gail", "vice", "airl")
 FORMAT = "gcr-irl-1"
@@ -77,8 +85,10 @@ class BaselineConfig:
         if self.method not in BASELINES:
             raise GcrError(f"unknown baseline {self.method!r}; choose from {', '.join(BASELINES)}")
         if self.mixup_alpha <= 0 or self.state_noise < 0 or self.hidden < 1:
-            raise GcrError(f"baseline settings out of range: mixup_alpha {self.mixup_alpha} (> 0), state_noise "
-                           f"{self.state_noise} (>= 0), hidden {self.hidden} (>= 1)")
+            raise GcrError(
+                f"baseline settings out of range: mixup_alpha {self.mixup_alpha} (> 0), state_noise "
+                f"{self.state_noise} (>= 0), hidden {self.hidden} (>= 1)"
+            )
         if not 0.0 < self.gamma <= 1.0:
             raise GcrError(f"AIRL's gamma must be in (0, 1], got {self.gamma}")
 
@@ -99,7 +109,9 @@ def paper_batch_size(encoder: str, frozen: bool) -> int:
 # --- losses ------------------------------------------------------------------------------------
 
 
-def bce_with_mixup(logits_of, inputs: list[torch.Tensor], targets: torch.Tensor, mix: tuple[float, torch.Tensor] | None):
+def bce_with_mixup(
+    logits_of, inputs: list[torch.Tensor], targets: torch.Tensor, mix: tuple[float, torch.Tensor] | None
+):
     """Binary cross-entropy of ``logits_of(*inputs)`` against ``targets``; with ``mix = (λ, perm)``
     the inputs and the targets are mixed with their permutation: λ·BCE(y) + (1 − λ)·BCE(y[perm])."""
     if mix is None:
@@ -107,8 +119,9 @@ def bce_with_mixup(logits_of, inputs: list[torch.Tensor], targets: torch.Tensor,
     lam, perm = mix
     mixed = [lam * x + (1.0 - lam) * x[perm] for x in inputs]
     logits = logits_of(*mixed)
-    loss = lam * F.binary_cross_entropy_with_logits(logits, targets) + \
-        (1.0 - lam) * F.binary_cross_entropy_with_logits(logits, targets[perm])
+    loss = lam * F.binary_cross_entropy_with_logits(logits, targets) + (1.0 - lam) * F.binary_cross_entropy_with_logits(
+        logits, targets[perm]
+    )
     return loss, lam * targets + (1.0 - lam) * targets[perm]
 
 
@@ -135,16 +148,22 @@ class BaselineRewardModel(CheckpointFiles, nn.Module):
     FORMAT = FORMAT
     KIND = "gcr baseline reward"
 
-    def __init__(self, config: RewardModelConfig = RewardModelConfig(), baseline: BaselineConfig = BaselineConfig(),
-                 encoder: nn.Module | None = None, rank_encoder: nn.Module | None = None):
+    def __init__(
+        self,
+        config: RewardModelConfig = RewardModelConfig(),  # noqa: B008  (frozen: safe to share)
+        baseline: BaselineConfig = BaselineConfig(),
+        encoder: nn.Module | None = None,
+        rank_encoder: nn.Module | None = None,
+    ):
         super().__init__()
         from gcr.reward.encoders import build_encoder
 
         if encoder is not None:
             config = replace(config, encoder=encoder.name, embed_dim=encoder.embed_dim)
         self.config, self.baseline = config, baseline
-        self.encoder = encoder if encoder is not None else build_encoder(config.encoder, config.embed_dim,
-                                                                         config.image_size)
+        self.encoder = (
+            encoder if encoder is not None else build_encoder(config.encoder, config.embed_dim, config.image_size)
+        )
         dim, hidden = self.encoder.embed_dim, baseline.hidden
         if baseline.method == "airl":
             self.g_head, self.h_head = _head(dim, hidden), _head(dim, hidden)
@@ -152,8 +171,11 @@ class BaselineRewardModel(CheckpointFiles, nn.Module):
             self.disc_head = _head(dim, hidden)
         if baseline.method == "r2r":
             if rank_encoder is None:  # a loaded backbone is copied; from scratch, its own initialisation
-                rank_encoder = copy.deepcopy(encoder) if encoder is not None else build_encoder(
-                    config.encoder, config.embed_dim, config.image_size)
+                rank_encoder = (
+                    copy.deepcopy(encoder)
+                    if encoder is not None
+                    else build_encoder(config.encoder, config.embed_dim, config.image_size)
+                )
             self.rank_encoder = rank_encoder
             self.rank_head = _head(dim, hidden)
         if baseline.freeze_encoder:
@@ -182,8 +204,10 @@ class BaselineRewardModel(CheckpointFiles, nn.Module):
         shape = tuple(np.shape(frames))
         if len(shape) != 4 or not self.accepts(shape[1:]):
             size = self.config.image_size
-            raise GcrError(f"reward model {self.config.encoder!r} takes uint8 frames of shape (B, {size}, {size}, 3), "
-                           f"got {shape}; resize the frames (e.g. collect with --image-size {size})")
+            raise GcrError(
+                f"reward model {self.config.encoder!r} takes uint8 frames of shape (B, {size}, {size}, 3), "
+                f"got {shape}; resize the frames (e.g. collect with --image-size {size})"
+            )
         return self.encoder.preprocess(frames, device=next(self.parameters()).device)
 
     def features(self, x: torch.Tensor, encoder: nn.Module | None = None, generator: torch.Generator | None = None):
@@ -245,12 +269,19 @@ class BaselineRewardModel(CheckpointFiles, nn.Module):
     # --- checkpoints ---------------------------------------------------------------------------
     def meta(self) -> dict:
         pre = getattr(self.encoder, "preprocess", None)
-        return {"format": FORMAT, "gcr_version": __version__, "config": asdict(self.config),
-                "baseline": asdict(self.baseline), "step": self.step, "disc_steps": self.disc_steps,
-                "preprocess": asdict(pre) if pre is not None else None, "encoder_spec": self.encoder.spec()}
+        return {
+            "format": FORMAT,
+            "gcr_version": __version__,
+            "config": asdict(self.config),
+            "baseline": asdict(self.baseline),
+            "step": self.step,
+            "disc_steps": self.disc_steps,
+            "preprocess": asdict(pre) if pre is not None else None,
+            "encoder_spec": self.encoder.spec(),
+        }
 
     @classmethod
-    def from_parts(cls, meta: dict, state: dict[str, torch.Tensor], where: str = "checkpoint") -> "BaselineRewardModel":
+    def from_parts(cls, meta: dict, state: dict[str, torch.Tensor], where: str = "checkpoint") -> BaselineRewardModel:
         from gcr.reward.encoders import encoder_from_spec
 
         known = {f.name for f in dataclasses.fields(BaselineConfig)}
@@ -261,8 +292,10 @@ class BaselineRewardModel(CheckpointFiles, nn.Module):
         model = cls(RewardModelConfig(**meta["config"]), baseline, encoder=encoder, rank_encoder=rank)
         missing, unexpected = model.load_state_dict(dict(state), strict=False)
         if missing or unexpected:
-            raise GcrError(f"{where}: weights do not match a {baseline.method} model on {spec.get('kind')!r}: "
-                           f"missing {missing[:10]}, unexpected {unexpected[:10]}")
+            raise GcrError(
+                f"{where}: weights do not match a {baseline.method} model on {spec.get('kind')!r}: "
+                f"missing {missing[:10]}, unexpected {unexpected[:10]}"
+            )
         model.step, model.disc_steps = int(meta.get("step", 0)), int(meta.get("disc_steps", 0))
         return model.eval()
 
@@ -301,8 +334,10 @@ class BaselineTrainer(_trainer_base()):
             name = cfg.model.encoder if cfg.model.encoder != "small_conv" else None
             encoder = load_pretrained(name, cfg.pretrained, cfg.pretrained_kind)
         elif self.bcfg.freeze_encoder:
-            raise GcrError("a frozen encoder needs pretrained weights (--pretrained FILE): a frozen random encoder "
-                           "gives the discriminator random features")
+            raise GcrError(
+                "a frozen encoder needs pretrained weights (--pretrained FILE): a frozen random encoder "
+                "gives the discriminator random features"
+            )
         return BaselineRewardModel(cfg.model, self.bcfg, encoder=encoder)
 
     def _rngs(self) -> dict[str, np.random.Generator]:
@@ -318,8 +353,9 @@ class BaselineTrainer(_trainer_base()):
     def _mix(self, n: int):
         if not self.bcfg.mixup:
             return None
-        return float(self.mix_rng.beta(self.bcfg.mixup_alpha, self.bcfg.mixup_alpha)), \
-            torch.randperm(n, generator=self.gen)
+        return float(self.mix_rng.beta(self.bcfg.mixup_alpha, self.bcfg.mixup_alpha)), torch.randperm(
+            n, generator=self.gen
+        )
 
     def _labels(self, n_pos: int, n_neg: int) -> torch.Tensor:
         return torch.cat([torch.ones(n_pos), torch.zeros(n_neg)])
@@ -351,7 +387,10 @@ class BaselineTrainer(_trainer_base()):
                     neg = np.concatenate([self.sampler.sample_frames(b // 2), agent.sample(b - b // 2, self.neg_rng)])
                 else:
                     neg = agent.sample(b, self.neg_rng)
-                logits_of, inputs = (lambda x: model.disc_logits(x, self.gen)), [model.preprocess(np.concatenate([pos, neg]))]
+                logits_of, inputs = (
+                    (lambda x: model.disc_logits(x, self.gen)),
+                    [model.preprocess(np.concatenate([pos, neg]))],
+                )
             loss, _ = bce_with_mixup(logits_of, inputs, self._labels(b, b), self._mix(2 * b))
             losses.append(loss)
             stats["disc/loss"] = loss
@@ -370,6 +409,8 @@ class BaselineTrainer(_trainer_base()):
 
     def missing_data(self) -> str | None:
         if self.bcfg.method != "r2r" and len(self.agent_frames or ()) == 0:
-            return (f"{self.bcfg.method} learns from agent frames and has none: pass failed episodes as agent "
-                    "frames (--negatives FILE with near-misses or random episodes)")
+            return (
+                f"{self.bcfg.method} learns from agent frames and has none: pass failed episodes as agent "
+                "frames (--negatives FILE with near-misses or random episodes)"
+            )
         return None

@@ -71,7 +71,9 @@ def load_pretrained(encoder_or_name: Encoder | str | None, path: str | os.PathLi
     elif encoder_or_name is None or isinstance(encoder_or_name, str):
         encoder = _build(kind, state, encoder_or_name, path, prefix)
     else:
-        raise GcrError(f"load_pretrained takes an Encoder, an encoder name or None, got {type(encoder_or_name).__name__}")
+        raise GcrError(
+            f"load_pretrained takes an Encoder, an encoder name or None, got {type(encoder_or_name).__name__}"
+        )
     _load_exact(encoder, state, path, prefix)
     encoder.preprocess = _preprocess_for(kind, encoder)
     return encoder.eval()
@@ -83,7 +85,9 @@ def read_checkpoint(path: str | os.PathLike) -> object:
     if not path.exists():
         raise GcrError(f"checkpoint {path} does not exist; check the path (VIP/LIV/R3M downloads are named model.pt)")
     if path.is_dir():
-        raise GcrError(f"checkpoint {path} is a directory; pass the checkpoint file inside it (e.g. {path / 'model.pt'})")
+        raise GcrError(
+            f"checkpoint {path} is a directory; pass the checkpoint file inside it (e.g. {path / 'model.pt'})"
+        )
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as e:
@@ -102,12 +106,14 @@ def read_checkpoint(path: str | os.PathLike) -> object:
 
 def _corrupt(path: Path, e: Exception) -> GcrError:
     detail = (str(e).strip().splitlines() or [""])[0][:160]
-    return GcrError(f"{path} is not a readable PyTorch checkpoint ({type(e).__name__}: {detail or 'no detail'}); "
-                    "it may be truncated or not a torch file at all: download or copy it again")
+    return GcrError(
+        f"{path} is not a readable PyTorch checkpoint ({type(e).__name__}: {detail or 'no detail'}); "
+        "it may be truncated or not a torch file at all: download or copy it again"
+    )
 
 
 def _strip_module(keys) -> list[str]:
-    return [k[len("module."):] if k.startswith("module.") else k for k in keys]
+    return [k[len("module.") :] if k.startswith("module.") else k for k in keys]
 
 
 def _preview(keys, n: int = _PREVIEW) -> str:
@@ -119,8 +125,10 @@ def _preview(keys, n: int = _PREVIEW) -> str:
 def detect_kind(obj: object, path: str | os.PathLike = "checkpoint") -> str:
     """'vip' / 'liv' / 'r3m' from the snapshot's top-level key, else 'torchvision' for a ResNet state dict."""
     if not isinstance(obj, Mapping):
-        raise GcrError(f"{path} holds a {type(obj).__name__}, not a dict of weights; expected a VIP/LIV/R3M snapshot "
-                       "(a dict with key 'vip', 'liv' or 'r3m') or a torchvision ResNet state dict")
+        raise GcrError(
+            f"{path} holds a {type(obj).__name__}, not a dict of weights; expected a VIP/LIV/R3M snapshot "
+            "(a dict with key 'vip', 'liv' or 'r3m') or a torchvision ResNet state dict"
+        )
     found = [k for k in _SNAPSHOT_KEYS if k in obj]
     if len(found) > 1:
         raise GcrError(f"{path} has several encoder keys {found}; pass kind= one of them")
@@ -129,9 +137,11 @@ def detect_kind(obj: object, path: str | os.PathLike = "checkpoint") -> str:
     keys = set(_strip_module(obj))
     if "conv1.weight" in keys and not any(k.startswith("attnpool.") for k in keys):
         return "torchvision"
-    raise GcrError(f"{path}: cannot tell what this checkpoint is; found top-level keys [{_preview(list(obj))}], "
-                   "expected 'vip', 'liv' or 'r3m' (a VIP/LIV/R3M snapshot) or a torchvision ResNet state dict "
-                   "(keys like 'conv1.weight'); pass kind= if you know the format")
+    raise GcrError(
+        f"{path}: cannot tell what this checkpoint is; found top-level keys [{_preview(list(obj))}], "
+        "expected 'vip', 'liv' or 'r3m' (a VIP/LIV/R3M snapshot) or a torchvision ResNet state dict "
+        "(keys like 'conv1.weight'); pass kind= if you know the format"
+    )
 
 
 def _encoder_state(obj: object, kind: str, path: Path) -> tuple[dict[str, torch.Tensor], str]:
@@ -141,20 +151,24 @@ def _encoder_state(obj: object, kind: str, path: Path) -> tuple[dict[str, torch.
         raise GcrError(f"{path} holds a {type(obj).__name__}, not a dict of weights as a {kind} checkpoint does")
     if top is not None:
         if top not in obj:
-            raise GcrError(f"{path} is not a {kind} snapshot: found top-level keys [{_preview(list(obj))}], "
-                           f"expected {top!r}; pass kind=None to detect the format")
+            raise GcrError(
+                f"{path} is not a {kind} snapshot: found top-level keys [{_preview(list(obj))}], "
+                f"expected {top!r}; pass kind=None to detect the format"
+            )
         obj = obj[top]
         if not isinstance(obj, Mapping):
             raise GcrError(f"{path}: {top!r} holds a {type(obj).__name__}, expected a state dict of tensors")
     stripped = dict(zip(_strip_module(obj), obj.values()))
     for prefix in prefixes:
-        state = {k[len(prefix):]: v for k, v in stripped.items() if k.startswith(prefix)}
+        state = {k[len(prefix) :]: v for k, v in stripped.items() if k.startswith(prefix)}
         if state:
             break
     else:
         where = f"under {top!r}" if top else "at the top level"
-        raise GcrError(f"{path}: no encoder weights {where}: expected keys starting with "
-                       f"{' or '.join(repr('module.' + p) for p in prefixes)}, found [{_preview(list(obj))}]")
+        raise GcrError(
+            f"{path}: no encoder weights {where}: expected keys starting with "
+            f"{' or '.join(repr('module.' + p) for p in prefixes)}, found [{_preview(list(obj))}]"
+        )
     bad = [k for k, v in state.items() if not isinstance(v, torch.Tensor)]
     if bad:
         raise GcrError(f"{path}: {len(bad)} entries are not tensors ({_preview(bad)}); expected a state dict")
@@ -172,8 +186,10 @@ def _blocks(state: Mapping[str, torch.Tensor]) -> tuple[int, ...]:
 
 def _need(state: Mapping[str, torch.Tensor], key: str, path: Path, prefix: str) -> torch.Tensor:
     if key not in state:
-        raise GcrError(f"{path}: key {prefix + key!r} is missing, so the architecture cannot be read from the file; "
-                       "the file is incomplete or of another kind (pass kind=)")
+        raise GcrError(
+            f"{path}: key {prefix + key!r} is missing, so the architecture cannot be read from the file; "
+            "the file is incomplete or of another kind (pass kind=)"
+        )
     return state[key]
 
 
@@ -197,13 +213,17 @@ def _build(kind: str, state: dict[str, torch.Tensor], name: str | None, path: Pa
     bottleneck = "layer1.0.conv3.weight" in state
     depth = next((d for d, (b, n) in RESNET_DEPTHS.items() if n == blocks and (b is Bottleneck) == bottleneck), None)
     if depth is None:
-        raise GcrError(f"{path}: a ResNet with {'bottleneck' if bottleneck else 'basic'} blocks {blocks} per stage "
-                       f"is not supported; supported: {sorted(RESNET_DEPTHS)} (torchvision's layouts)")
+        raise GcrError(
+            f"{path}: a ResNet with {'bottleneck' if bottleneck else 'basic'} blocks {blocks} per stage "
+            f"is not supported; supported: {sorted(RESNET_DEPTHS)} (torchvision's layouts)"
+        )
     arch = f"resnet{depth}"
     if name is not None and name != arch:
         why = "layer1.0.conv3.weight present" if bottleneck else "no layer1.0.conv3.weight"
-        raise GcrError(f"{path} holds a ResNet-{depth} ({why}, blocks {blocks}), but encoder {name!r} was asked "
-                       f"for; pass {arch!r} or None")
+        raise GcrError(
+            f"{path} holds a ResNet-{depth} ({why}, blocks {blocks}), but encoder {name!r} was asked "
+            f"for; pass {arch!r} or None"
+        )
     fc = state["fc.weight"].shape[0] if "fc.weight" in state else None
     return ResNet(depth, fc_out=fc)
 
@@ -219,15 +239,21 @@ def _load_exact(encoder: Encoder, state: dict[str, torch.Tensor], path: Path, pr
             parts.append(f"{len(missing)} missing [{_preview(missing)}]")
         if unexpected:
             parts.append(f"{len(unexpected)} unexpected [{_preview(unexpected)}]")
-        raise GcrError(f"{path}: the weights do not fit encoder {encoder.name!r}: {'; '.join(parts)} "
-                       f"(names after removing {prefix!r}); the file is incomplete or made for another architecture: "
-                       "pass None as the encoder to build the one the file describes")
-    wrong = [(k, tuple(state[k].shape), tuple(v.shape)) for k, v in own.items() if k in state and state[k].shape != v.shape]
+        raise GcrError(
+            f"{path}: the weights do not fit encoder {encoder.name!r}: {'; '.join(parts)} "
+            f"(names after removing {prefix!r}); the file is incomplete or made for another architecture: "
+            "pass None as the encoder to build the one the file describes"
+        )
+    wrong = [
+        (k, tuple(state[k].shape), tuple(v.shape)) for k, v in own.items() if k in state and state[k].shape != v.shape
+    ]
     if wrong:
         shown = "; ".join(f"{k}: file {a} vs model {b}" for k, a, b in wrong[:_PREVIEW])
         more = f" … and {len(wrong) - _PREVIEW} more" if len(wrong) > _PREVIEW else ""
-        raise GcrError(f"{path}: {len(wrong)} tensors have the wrong shape for encoder {encoder.name!r}: {shown}{more}; "
-                       "pass None as the encoder to build the shapes the file describes")
+        raise GcrError(
+            f"{path}: {len(wrong)} tensors have the wrong shape for encoder {encoder.name!r}: {shown}{more}; "
+            "pass None as the encoder to build the shapes the file describes"
+        )
     # copy_ casts, so fp16 weights (CLIP's GPU checkpoints) land in the fp32 model.
     encoder.load_state_dict(state, strict=False)
 

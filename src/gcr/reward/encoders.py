@@ -76,7 +76,9 @@ class Preprocess:
             if v is not None and (not isinstance(v, int) or v < 1):
                 raise GcrError(f"Preprocess.{field} must be a positive int or None, got {v!r}")
         if len(self.mean) != 3 or len(self.std) != 3 or min(self.std) <= 0:
-            raise GcrError(f"Preprocess mean/std must be three numbers (RGB), std > 0; got mean={self.mean}, std={self.std}")
+            raise GcrError(
+                f"Preprocess mean/std must be three numbers (RGB), std > 0; got mean={self.mean}, std={self.std}"
+            )
         # Tuples, so the dataclass stays hashable and JSON-friendly whatever the caller passed.
         object.__setattr__(self, "mean", tuple(float(m) for m in self.mean))
         object.__setattr__(self, "std", tuple(float(s) for s in self.std))
@@ -111,22 +113,30 @@ def _uint8_batch(frames) -> torch.Tensor:
     elif isinstance(frames, torch.Tensor):
         arr = frames
     else:
-        raise GcrError(f"expected {_LAYOUT} as a NumPy array or torch tensor, got {type(frames).__name__}; "
-                       "stack frames with np.stack(frames)")
+        raise GcrError(
+            f"expected {_LAYOUT} as a NumPy array or torch tensor, got {type(frames).__name__}; "
+            "stack frames with np.stack(frames)"
+        )
     shape, dtype = tuple(arr.shape), arr.dtype
     if dtype not in (np.uint8, torch.uint8):
-        raise GcrError(f"expected {_LAYOUT}, got dtype {dtype}; pass the camera's raw uint8 frames "
-                       "(floats in [0, 1] convert with (x * 255).round().astype(np.uint8))")
+        raise GcrError(
+            f"expected {_LAYOUT}, got dtype {dtype}; pass the camera's raw uint8 frames "
+            "(floats in [0, 1] convert with (x * 255).round().astype(np.uint8))"
+        )
     if len(shape) == 3 and shape[-1] == 3:
         raise GcrError(f"expected {_LAYOUT}, got one frame of shape {shape}; add a batch axis: frames[None]")
     if len(shape) != 4:
         raise GcrError(f"expected {_LAYOUT}, got shape {shape}")
     if shape[-1] != 3:
         if shape[1] == 3:
-            raise GcrError(f"expected {_LAYOUT}, got channels-first {shape}; "
-                           "transpose with frames.transpose(0, 2, 3, 1) (NumPy) or frames.permute(0, 2, 3, 1) (torch)")
-        raise GcrError(f"expected {_LAYOUT}, got {shape[-1]} channels in shape {shape}; "
-                       "drop alpha with frames[..., :3], or repeat a grey channel 3 times")
+            raise GcrError(
+                f"expected {_LAYOUT}, got channels-first {shape}; "
+                "transpose with frames.transpose(0, 2, 3, 1) (NumPy) or frames.permute(0, 2, 3, 1) (torch)"
+            )
+        raise GcrError(
+            f"expected {_LAYOUT}, got {shape[-1]} channels in shape {shape}; "
+            "drop alpha with frames[..., :3], or repeat a grey channel 3 times"
+        )
     if isinstance(arr, np.ndarray):
         # Flipped camera images (frames[:, ::-1]) have negative strides, which torch rejects.
         arr = torch.from_numpy(np.ascontiguousarray(arr))
@@ -145,8 +155,10 @@ def _resize_shorter(x: torch.Tensor, size: int) -> torch.Tensor:
 def _center_crop(x: torch.Tensor, size: int) -> torch.Tensor:
     h, w = x.shape[-2:]
     if h < size or w < size:
-        raise GcrError(f"cannot center-crop {h}×{w} frames to {size}×{size}; "
-                       "set Preprocess.resize to at least the crop size, or feed larger frames")
+        raise GcrError(
+            f"cannot center-crop {h}×{w} frames to {size}×{size}; "
+            "set Preprocess.resize to at least the crop size, or feed larger frames"
+        )
     top, left = int(round((h - size) / 2.0)), int(round((w - size) / 2.0))
     return x[..., top : top + size, left : left + size]
 
@@ -177,8 +189,10 @@ class Encoder(nn.Module):
         A reward checkpoint stores this, so a backbone that came from a VIP/LIV file (whose shapes
         were read from that file) loads again without it.
         """
-        raise GcrError(f"encoder {type(self).__name__} cannot be saved in a reward checkpoint: it has no spec(); "
-                       "give it a spec() returning its constructor arguments and a case in encoder_from_spec")
+        raise GcrError(
+            f"encoder {type(self).__name__} cannot be saved in a reward checkpoint: it has no spec(); "
+            "give it a spec() returning its constructor arguments and a case in encoder_from_spec"
+        )
 
 
 def channels_last(encoder: Encoder) -> Encoder:
@@ -216,8 +230,14 @@ class SmallConv(Encoder):
     average away. Frames of another size are pooled to the grid of ``image_size``.
     """
 
-    def __init__(self, embed_dim: int = 128, image_size: int = 84, channels: tuple[int, ...] = (32, 32, 64, 64),
-                 strides: tuple[int, ...] = (2, 2, 2, 1), preprocess: Preprocess = SMALL):
+    def __init__(
+        self,
+        embed_dim: int = 128,
+        image_size: int = 84,
+        channels: tuple[int, ...] = (32, 32, 64, 64),
+        strides: tuple[int, ...] = (2, 2, 2, 1),
+        preprocess: Preprocess = SMALL,
+    ):
         super().__init__("small_conv", embed_dim, preprocess)
         if len(channels) != len(strides):
             raise GcrError(f"SmallConv needs one stride per conv layer, got channels={channels}, strides={strides}")
@@ -229,8 +249,12 @@ class SmallConv(Encoder):
         self.grid = grid
         self.head = nn.Linear(c_in * grid * grid, embed_dim)
         self.norm = nn.LayerNorm(embed_dim)
-        self._args = {"embed_dim": embed_dim, "image_size": image_size, "channels": list(channels),
-                      "strides": list(strides)}
+        self._args = {
+            "embed_dim": embed_dim,
+            "image_size": image_size,
+            "channels": list(channels),
+            "strides": list(strides),
+        }
         _init_convs(self)
 
     def spec(self) -> dict:
@@ -308,8 +332,9 @@ class ResNet(Encoder):
     an int makes it Linear(features → fc_out) (VIP: ResNet-50 with fc_out 1024).
     """
 
-    def __init__(self, depth: int = 18, fc_out: int | None = None, preprocess: Preprocess = IMAGENET,
-                 name: str | None = None):
+    def __init__(
+        self, depth: int = 18, fc_out: int | None = None, preprocess: Preprocess = IMAGENET, name: str | None = None
+    ):
         if depth not in RESNET_DEPTHS:
             raise GcrError(f"ResNet depth must be one of {sorted(RESNET_DEPTHS)}, got {depth}")
         block, blocks = RESNET_DEPTHS[depth]
@@ -399,9 +424,11 @@ class AttentionPool2d(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, c, h, w = x.shape
         if h * w + 1 != self.positional_embedding.shape[0]:
-            raise GcrError(f"CLIP's attention pool was built for a {self.spatial}×{self.spatial} feature map "
-                           f"({self.spatial * 32}×{self.spatial * 32} input), got {h}×{w}; "
-                           "feed frames through encoder.preprocess (or encoder.embed)")
+            raise GcrError(
+                f"CLIP's attention pool was built for a {self.spatial}×{self.spatial} feature map "
+                f"({self.spatial * 32}×{self.spatial * 32} input), got {h}×{w}; "
+                "feed frames through encoder.preprocess (or encoder.embed)"
+            )
         x = x.flatten(2).transpose(1, 2)  # (B, HW, C)
         x = torch.cat([x.mean(dim=1, keepdim=True), x], dim=1) + self.positional_embedding.to(x.dtype)
         d = c // self.num_heads
@@ -419,8 +446,15 @@ class CLIPResNet50(Encoder):
     input. ``width`` / ``layers`` / ``input_resolution`` build small variants for tests.
     """
 
-    def __init__(self, width: int = 64, layers: tuple[int, int, int, int] = (3, 4, 6, 3), output_dim: int = 1024,
-                 heads: int | None = None, input_resolution: int = 224, preprocess: Preprocess | None = None):
+    def __init__(
+        self,
+        width: int = 64,
+        layers: tuple[int, int, int, int] = (3, 4, 6, 3),
+        output_dim: int = 1024,
+        heads: int | None = None,
+        input_resolution: int = 224,
+        preprocess: Preprocess | None = None,
+    ):
         spatial = _clip_grid(input_resolution)
         if spatial < 1:
             raise GcrError(f"CLIP RN50 input_resolution {input_resolution} is too small (needs >= 32)")
@@ -448,8 +482,13 @@ class CLIPResNet50(Encoder):
             setattr(self, f"layer{i + 1}", nn.Sequential(*stage))
         embed = width * 32
         self.attnpool = AttentionPool2d(spatial, embed, heads or embed // 64, output_dim)
-        self._args = {"width": width, "layers": list(layers), "output_dim": output_dim,
-                      "heads": heads or embed // 64, "input_resolution": input_resolution}
+        self._args = {
+            "width": width,
+            "layers": list(layers),
+            "output_dim": output_dim,
+            "heads": heads or embed // 64,
+            "input_resolution": input_resolution,
+        }
         _init_convs(self)
 
     def spec(self) -> dict:
@@ -519,7 +558,6 @@ def build_encoder(name: str, embed_dim: int | None = 128, image_size: int = 84) 
     return ENCODERS[name](embed_dim, image_size)
 
 
-
 def encoder_from_spec(spec: dict, preprocess: Preprocess | dict | None = None) -> Encoder:
     """The architecture :meth:`Encoder.spec` describes, freshly initialised, with ``preprocess``."""
     spec = dict(spec)
@@ -531,11 +569,14 @@ def encoder_from_spec(spec: dict, preprocess: Preprocess | dict | None = None) -
     elif kind == "resnet":
         enc = ResNet(spec["depth"], fc_out=spec.get("fc_out"), name=spec.get("name"))
     elif kind == "clip_rn50":
-        enc = CLIPResNet50(spec["width"], tuple(spec["layers"]), spec["output_dim"], spec.get("heads"),
-                           spec["input_resolution"])
+        enc = CLIPResNet50(
+            spec["width"], tuple(spec["layers"]), spec["output_dim"], spec.get("heads"), spec["input_resolution"]
+        )
     else:
-        raise GcrError(f"unknown encoder kind {kind!r} in a checkpoint spec; expected small_conv, resnet or clip_rn50 "
-                       "(the checkpoint was written by a newer gcr?)")
+        raise GcrError(
+            f"unknown encoder kind {kind!r} in a checkpoint spec; expected small_conv, resnet or clip_rn50 "
+            "(the checkpoint was written by a newer gcr?)"
+        )
     if preprocess is not None:
         enc.preprocess = preprocess
     return enc

@@ -96,8 +96,17 @@ class PhiLabeller:
     are the store's frames of this camera.
     """
 
-    def __init__(self, tables: dict[str, tuple[LabelTable, PhiStore]], *, batch: int, inflight: int, max_lag: int,
-                 request_timeout_s: float = 30.0, camera: str = "front", log: logging.Logger | None = None):
+    def __init__(
+        self,
+        tables: dict[str, tuple[LabelTable, PhiStore]],
+        *,
+        batch: int,
+        inflight: int,
+        max_lag: int,
+        request_timeout_s: float = 30.0,
+        camera: str = "front",
+        log: logging.Logger | None = None,
+    ):
         self.tables = tables
         self.batch, self.inflight, self.max_lag = batch, inflight, max_lag
         self.request_timeout_s, self.camera = request_timeout_s, camera
@@ -124,8 +133,11 @@ class PhiLabeller:
             if picked is None:
                 break
             name, table, store, ids = picked
-            frames = table.frames[ids % table.capacity].copy() if table.frames is not None \
+            frames = (
+                table.frames[ids % table.capacity].copy()
+                if table.frames is not None
                 else store.frames(ids, self.camera)
+            )
             table.inflight[ids % table.capacity] = now
             room -= len(ids)
             self.requests += 1
@@ -147,7 +159,7 @@ class PhiLabeller:
                 else:
                     continue
                 if len(cand):
-                    return name, table, store, np.sort(table.slot_id[cand[order[:self.batch]]])
+                    return name, table, store, np.sort(table.slot_id[cand[order[: self.batch]]])
         return None
 
     # --- answers -------------------------------------------------------------------------------------
@@ -163,9 +175,14 @@ class PhiLabeller:
             version = int(b["version"])
             if phi.shape != (len(ids), *table.phi.shape[1:]):
                 self.rejected += 1
-                self.log.error("reward predictor sent labels of shape %s for %d frames; this run's reward needs %s "
-                               "per frame (rejected %d answers): is the predictor running another run's model?",
-                               phi.shape, len(ids), table.phi.shape[1:] or "one value", self.rejected)
+                self.log.error(
+                    "reward predictor sent labels of shape %s for %d frames; this run's reward needs %s "
+                    "per frame (rejected %d answers): is the predictor running another run's model?",
+                    phi.shape,
+                    len(ids),
+                    table.phi.shape[1:] or "one value",
+                    self.rejected,
+                )
                 continue
             slots = ids % table.capacity
             alive = table.alive(ids)
@@ -179,7 +196,7 @@ class PhiLabeller:
                 self.latency_ms.append(1000 * (time.time() - float(b["sent_at"])))
                 del self.latency_ms[:-200]
             if version not in self.versions:
-                self.versions = sorted([*self.versions, version])[-(self.max_lag + 50):]
+                self.versions = sorted([*self.versions, version])[-(self.max_lag + 50) :]
         self.enforce_staleness()
 
     def enforce_staleness(self) -> None:
@@ -218,15 +235,27 @@ class PhiLabeller:
         t, _ = self.tables["online"]
         alive = t.slot_id >= 0
         labelled = alive & (t.version >= 0)
-        out = {"phi_frames": int(alive.sum()), "phi_labelled_frac": float(labelled.sum() / max(1, alive.sum())),
-               "phi_version": self.versions[-1] if self.versions else -1, "phi_discarded": self.discarded,
-               "phi_requests": self.requests, "phi_answers": self.answers, "phi_rejected": self.rejected}
+        out = {
+            "phi_frames": int(alive.sum()),
+            "phi_labelled_frac": float(labelled.sum() / max(1, alive.sum())),
+            "phi_version": self.versions[-1] if self.versions else -1,
+            "phi_discarded": self.discarded,
+            "phi_requests": self.requests,
+            "phi_answers": self.answers,
+            "phi_rejected": self.rejected,
+        }
         if labelled.any():
             phis = t.phi[labelled]
             lag = self.lag(t.version[labelled])
-            out.update(phi_mean=float(phis.mean()), phi_std=float(phis.std()), phi_min=float(phis.min()),
-                       phi_max=float(phis.max()), phi_lag_mean=float(lag.mean()), phi_lag_max=int(lag.max()),
-                       phi_stale_frac=float((lag > 0).mean()))
+            out.update(
+                phi_mean=float(phis.mean()),
+                phi_std=float(phis.std()),
+                phi_min=float(phis.min()),
+                phi_max=float(phis.max()),
+                phi_lag_mean=float(lag.mean()),
+                phi_lag_max=int(lag.max()),
+                phi_stale_frac=float((lag > 0).mean()),
+            )
         if self.used_lag:
             out["phi_used_lag_mean"] = float(np.mean(self.used_lag))
             out["phi_used_lag_max"] = float(np.max(self.used_lag))

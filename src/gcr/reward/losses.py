@@ -118,7 +118,8 @@ def vip_loss(
     """
     if not (e_init.shape == e_goal.shape == e_t.shape == e_next.shape) or e_init.ndim != 2:
         raise ValueError(
-            f"vip_loss takes four (B, D) tensors of one shape, got {[tuple(x.shape) for x in (e_init, e_goal, e_t, e_next)]}"
+            "vip_loss takes four (B, D) tensors of one shape, got "
+            f"{[tuple(x.shape) for x in (e_init, e_goal, e_t, e_next)]}"
         )
     k = value_scale(gamma, scale)
     init_term = -(1.0 - gamma) * k * cosine(e_init, e_goal).mean()  # (1 − γ)·E[−V(o_0; g)]; −E[S] at LIV's k
@@ -142,7 +143,9 @@ def _negatives(g: torch.Tensor, g_neg: torch.Tensor) -> torch.Tensor:
         return cosine(g.unsqueeze(1), g_neg.unsqueeze(0))
     if g_neg.ndim == 3 and g_neg.shape[0] == g.shape[0]:
         return cosine(g.unsqueeze(1), g_neg)
-    raise ValueError(f"negatives must be (B, D), (B, K, D) or (K, D) for goals {tuple(g.shape)}, got {tuple(g_neg.shape)}")
+    raise ValueError(
+        f"negatives must be (B, D), (B, K, D) or (K, D) for goals {tuple(g.shape)}, got {tuple(g_neg.shape)}"
+    )
 
 
 def goal_contrastive_sc(g, g_pos, g_neg, omega1: float = 1.0, omega2: float = 1.0, scale: float = 1.0) -> torch.Tensor:

@@ -80,8 +80,11 @@ class RewardModel(CheckpointFiles, torch.nn.Module):
         if encoder is not None:  # e.g. a VIP/LIV backbone: the config follows what was loaded
             config = replace(config, encoder=encoder.name, embed_dim=encoder.embed_dim)
         self.config = config
-        self.encoder = encoder if encoder is not None else build_encoder(
-            config.encoder, embed_dim=config.embed_dim, image_size=config.image_size)
+        self.encoder = (
+            encoder
+            if encoder is not None
+            else build_encoder(config.encoder, embed_dim=config.embed_dim, image_size=config.image_size)
+        )
         self.register_buffer("goals", torch.zeros(0, self.encoder.embed_dim))
         self.step = 0
 
@@ -94,8 +97,10 @@ class RewardModel(CheckpointFiles, torch.nn.Module):
         shape = tuple(np.shape(frames))
         size = self.config.image_size
         if len(shape) != 4 or not self.accepts(shape[1:]):
-            raise GcrError(f"reward model {self.config.encoder!r} takes uint8 frames of shape (B, {size}, {size}, 3), "
-                           f"got {shape}; resize the frames (e.g. collect with --image-size {size})")
+            raise GcrError(
+                f"reward model {self.config.encoder!r} takes uint8 frames of shape (B, {size}, {size}, 3), "
+                f"got {shape}; resize the frames (e.g. collect with --image-size {size})"
+            )
         return F.normalize(self.encoder.embed(frames).float(), dim=-1)
 
     @torch.no_grad()
@@ -122,7 +127,9 @@ class RewardModel(CheckpointFiles, torch.nn.Module):
     def potential(self, frames, batch: int = 256) -> np.ndarray:
         """Φ(s) ∈ [0, 1] for uint8 frames, as float32 NumPy (what the predictor sends)."""
         self.eval()
-        out = [(self.similarity_to_goal(self.embed(frames[i : i + batch])) + 1) / 2 for i in range(0, len(frames), batch)]
+        out = [
+            (self.similarity_to_goal(self.embed(frames[i : i + batch])) + 1) / 2 for i in range(0, len(frames), batch)
+        ]
         return torch.cat(out).cpu().numpy().astype(np.float32)
 
     # --- what the predictor sends -------------------------------------------------------------
@@ -141,11 +148,17 @@ class RewardModel(CheckpointFiles, torch.nn.Module):
     def meta(self) -> dict:
         """The JSON beside the weights: everything needed to rebuild the model."""
         pre = getattr(self.encoder, "preprocess", None)
-        return {"format": FORMAT, "gcr_version": __version__, "config": asdict(self.config), "step": self.step,
-                "preprocess": asdict(pre) if pre is not None else None, "encoder_spec": self.encoder.spec()}
+        return {
+            "format": FORMAT,
+            "gcr_version": __version__,
+            "config": asdict(self.config),
+            "step": self.step,
+            "preprocess": asdict(pre) if pre is not None else None,
+            "encoder_spec": self.encoder.spec(),
+        }
 
     @classmethod
-    def from_parts(cls, meta: dict, state: dict[str, torch.Tensor], where: str = "checkpoint") -> "RewardModel":
+    def from_parts(cls, meta: dict, state: dict[str, torch.Tensor], where: str = "checkpoint") -> RewardModel:
         from gcr.reward.encoders import encoder_from_spec
 
         config = RewardModelConfig(**meta["config"])
@@ -157,8 +170,10 @@ class RewardModel(CheckpointFiles, torch.nn.Module):
         model.goals = state.pop("goals")
         missing, unexpected = model.load_state_dict({**state, "goals": model.goals}, strict=False)
         if missing or unexpected:
-            raise GcrError(f"{where}: weights do not match encoder {meta['config']['encoder']!r}: "
-                           f"missing {missing[:10]}, unexpected {unexpected[:10]}")
+            raise GcrError(
+                f"{where}: weights do not match encoder {meta['config']['encoder']!r}: "
+                f"missing {missing[:10]}, unexpected {unexpected[:10]}"
+            )
         model.step = int(meta.get("step", 0))
         return model.eval()
 
@@ -185,7 +200,8 @@ def read_checkpoint_files(path: str | os.PathLike) -> tuple[dict, dict[str, torc
 
 def reward_model_from_parts(meta: dict, state: dict, where: str = "checkpoint"):
     """A GCR/VIP :class:`RewardModel` or a baseline's model, whichever the metadata's format names."""
-    from gcr.reward.baselines import FORMAT as BASELINE_FORMAT, BaselineRewardModel
+    from gcr.reward.baselines import FORMAT as BASELINE_FORMAT
+    from gcr.reward.baselines import BaselineRewardModel
 
     fmt = meta.get("format")
     if fmt == FORMAT:

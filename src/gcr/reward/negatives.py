@@ -100,17 +100,25 @@ class NegativeBuffer:
         from safetensors.numpy import save_file
 
         path = Path(path)
-        meta = {"capacity": self.capacity, "frame_shape": list(self.frame_shape), "alpha": self.alpha,
-                "total_added": self._added, "format": "gcr-negatives-1"}
+        meta = {
+            "capacity": self.capacity,
+            "frame_shape": list(self.frame_shape),
+            "alpha": self.alpha,
+            "total_added": self._added,
+            "format": "gcr-negatives-1",
+        }
         with self._lock:
-            order = (self._next + np.arange(self._size)) % self.capacity if self._size == self.capacity \
+            order = (
+                (self._next + np.arange(self._size)) % self.capacity
+                if self._size == self.capacity
                 else np.arange(self._size)
+            )
             tensors = {"frames": np.ascontiguousarray(self._frames[order]), "linked": self._linked[order].copy()}
         with atomic_path(path) as tmp:
             save_file(tensors, str(tmp), metadata={"gcr": json.dumps(meta)})
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "NegativeBuffer":
+    def load(cls, path: str | os.PathLike) -> NegativeBuffer:
         from safetensors import safe_open
 
         path = Path(path)
@@ -122,7 +130,9 @@ class NegativeBuffer:
                 frames = f.get_tensor("frames")
                 linked = f.get_tensor("linked") if "linked" in f.keys() else np.zeros(len(frames), bool)
         except Exception as e:  # safetensors raises several types for a bad file
-            raise GcrError(f"{path}: not a gcr negative-buffer file ({e}); pass a file written by NegativeBuffer.save") from e
+            raise GcrError(
+                f"{path}: not a gcr negative-buffer file ({e}); pass a file written by NegativeBuffer.save"
+            ) from e
         buf = cls(meta["capacity"], tuple(meta["frame_shape"]), meta["alpha"])
         buf.add_frames(frames)
         buf._linked[: len(linked)] = linked  # loaded oldest first into slots 0..n-1

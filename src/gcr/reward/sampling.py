@@ -38,30 +38,39 @@ def load_videos(paths: Iterable[str], camera: str = "front") -> list[Video]:
         with Dataset(path) as ds:
             for ep in ds:
                 if camera not in ep.cameras:
-                    raise GcrError(f"{path}: episode {ep.name} has no camera {camera!r} (it has {ep.cameras}); "
-                                   "pass --camera with one it has")
+                    raise GcrError(
+                        f"{path}: episode {ep.name} has no camera {camera!r} (it has {ep.cameras}); "
+                        "pass --camera with one it has"
+                    )
                 steps = ep.step_success
                 if ep.success and steps is not None and len(steps) and not steps[-1]:
                     lost.append(f"{path}:{ep.name}")
                 videos.append(Video(ep.frames(camera), bool(ep.success), ep.embodiment, f"{path}:{ep.name}"))
     if lost:
         # Goals come from a video's last frames: these show the task undone (a dropped object).
-        log.warning("%d successful video(s) no longer succeed at their last step, so their goal frames show a "
-                    "failure: %s%s. Re-collect or trim them after their last successful step.", len(lost),
-                    ", ".join(lost[:5]), " …" if len(lost) > 5 else "")
+        log.warning(
+            "%d successful video(s) no longer succeed at their last step, so their goal frames show a "
+            "failure: %s%s. Re-collect or trim them after their last successful step.",
+            len(lost),
+            ", ".join(lost[:5]),
+            " …" if len(lost) > 5 else "",
+        )
     return videos
 
 
 class VideoSampler:
     """Draws VIP tuples and goal pairs from the successful videos; returns uint8 frames."""
 
-    def __init__(self, videos: list[Video], target_embodiment: str = "panda", alpha: float = 0.95,
-                 seed: int | None = None):
+    def __init__(
+        self, videos: list[Video], target_embodiment: str = "panda", alpha: float = 0.95, seed: int | None = None
+    ):
         self.videos = [v for v in videos if v.success and len(v.frames) >= 2]
         if not self.videos:
-            raise GcrError("no successful video with at least 2 frames: the reward model learns what success looks "
-                           "like from successful demonstrations; add some (e.g. `gcr collect --expert N`) or label "
-                           "imported videos with --success")
+            raise GcrError(
+                "no successful video with at least 2 frames: the reward model learns what success looks "
+                "like from successful demonstrations; add some (e.g. `gcr collect --expert N`) or label "
+                "imported videos with --success"
+            )
         shapes = {v.frames.shape[1:] for v in self.videos}
         if len(shapes) > 1:
             raise GcrError(f"videos have different frame sizes {sorted(shapes)}; import them with one --size")
@@ -140,8 +149,10 @@ class VideoSampler:
         emb = embodiment or self.target
         frames = [v.frames[tail_indices(len(v.frames), self.alpha)] for v in self.videos if v.embodiment == emb]
         if not frames:
-            raise GcrError(f"no successful {emb!r} video to take reward goals from (embodiments here: "
-                           f"{sorted({v.embodiment for v in self.videos})}); goals must come from the target robot")
+            raise GcrError(
+                f"no successful {emb!r} video to take reward goals from (embodiments here: "
+                f"{sorted({v.embodiment for v in self.videos})}); goals must come from the target robot"
+            )
         return np.concatenate(frames)
 
 

@@ -55,8 +55,10 @@ def shaped_reward(reward, phi, phi_next, config: ShapingConfig = ShapingConfig()
         reward, phi, phi_next = (np.asarray(x, dtype=np.float32) for x in (reward, phi, phi_next))
     want = (*reward.shape, 2) if config.variant == "airl" else reward.shape
     if phi.shape != want or phi_next.shape != want:
-        raise ValueError(f"{config.variant} shaping needs phi and phi_next of shape {want} for rewards {reward.shape}, "
-                         f"got {phi.shape}, {phi_next.shape}")
+        raise ValueError(
+            f"{config.variant} shaping needs phi and phi_next of shape {want} for rewards {reward.shape}, "
+            f"got {phi.shape}, {phi_next.shape}"
+        )
     if config.variant == "airl":
         intrinsic = phi[..., 0] + config.gamma * phi_next[..., 1] - phi[..., 1]
     else:

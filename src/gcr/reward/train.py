@@ -91,8 +91,14 @@ class RewardTrainConfig:
 class RewardTrainer:
     """GCR / VIP training; :class:`gcr.reward.baselines.BaselineTrainer` reuses its loop and checkpoints."""
 
-    def __init__(self, cfg: RewardTrainConfig, videos: list[Video], negatives: NegativeBuffer | None,
-                 out_dir: str | os.PathLike, model: RewardModel | None = None):
+    def __init__(
+        self,
+        cfg: RewardTrainConfig,
+        videos: list[Video],
+        negatives: NegativeBuffer | None,
+        out_dir: str | os.PathLike,
+        model: RewardModel | None = None,
+    ):
         torch.set_num_threads(max(1, cfg.threads))
         torch.manual_seed(cfg.seed)
         self.cfg, self.out = cfg, Path(out_dir)
@@ -101,8 +107,10 @@ class RewardTrainer:
         frame_shape = self.sampler.videos[0].frames.shape[1:]
         size = cfg.model.image_size
         if not self.model.accepts(frame_shape):
-            raise GcrError(f"videos are {frame_shape[0]}x{frame_shape[1]} but the encoder is set for {size}x{size}; "
-                           f"pass --image-size {frame_shape[0]} or re-import the videos with --size {size}")
+            raise GcrError(
+                f"videos are {frame_shape[0]}x{frame_shape[1]} but the encoder is set for {size}x{size}; "
+                f"pass --image-size {frame_shape[0]} or re-import the videos with --size {size}"
+            )
         self.negatives = negatives
         trainable = [p for p in self.model.parameters() if p.requires_grad]
         self.opt = torch.optim.AdamW(trainable, lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
@@ -168,7 +176,9 @@ class RewardTrainer:
 
         pad = self.cfg.augment_shift
         offsets = self.aug_rng.integers(0, 2 * pad + 1, size=(2, len(frames))).T
-        return random_shift(torch.from_numpy(frames), pad, shift=torch.from_numpy(np.ascontiguousarray(offsets))).numpy()
+        return random_shift(
+            torch.from_numpy(frames), pad, shift=torch.from_numpy(np.ascontiguousarray(offsets))
+        ).numpy()
 
     # --- checkpoints -----------------------------------------------------------------------
     def _rngs(self) -> dict[str, np.random.Generator]:
@@ -207,8 +217,11 @@ class RewardTrainer:
         hist = self.out / "reward_history.csv"
         if hist.exists():
             with open(hist) as f:
-                self.history = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)
-                                if float(row["step"]) <= self.model.step]
+                self.history = [
+                    {k: float(v) for k, v in row.items()}
+                    for row in csv.DictReader(f)
+                    if float(row["step"]) <= self.model.step
+                ]
 
     # --- the loop --------------------------------------------------------------------------
     def train(self, progress: bool = True) -> dict:
@@ -230,7 +243,8 @@ class RewardTrainer:
                     self._finish()
                     raise GcrError(
                         f"the reward loss became NaN/inf at step {self.model.step + 1}; stopped. The last good "
-                        f"checkpoint is {self.out / 'reward_latest.safetensors'}; lower --lr and --resume") from None
+                        f"checkpoint is {self.out / 'reward_latest.safetensors'}; lower --lr and --resume"
+                    ) from None
                 if row["step"] % self.cfg.log_every == 0 or row["step"] == self.cfg.steps:
                     self.history.append(row)
                 if bar is not None:
@@ -244,8 +258,12 @@ class RewardTrainer:
         self._goals_and_save()
         self._finish()
         steps = self.model.step - start
-        return {"steps": steps, "seconds": time.time() - t0, "final_loss": self.history[-1]["loss"] if self.history else None,
-                "checkpoint": str(self.out / "reward_latest.safetensors")}
+        return {
+            "steps": steps,
+            "seconds": time.time() - t0,
+            "final_loss": self.history[-1]["loss"] if self.history else None,
+            "checkpoint": str(self.out / "reward_latest.safetensors"),
+        }
 
     def _goals_and_save(self) -> None:
         self.refresh()
@@ -283,8 +301,14 @@ def _jsonable(d):
     return json.loads(json.dumps(d, default=str))
 
 
-def make_trainer(cfg: RewardTrainConfig, videos: list[Video], out_dir, negatives: NegativeBuffer | None = None,
-                 agent_frames=None, model=None) -> RewardTrainer:
+def make_trainer(
+    cfg: RewardTrainConfig,
+    videos: list[Video],
+    out_dir,
+    negatives: NegativeBuffer | None = None,
+    agent_frames=None,
+    model=None,
+) -> RewardTrainer:
     """The trainer of ``cfg.method``: GCR / VIP on negatives, or a baseline on agent frames."""
     if cfg.method == "gcr":
         return RewardTrainer(cfg, videos, negatives, out_dir, model)

@@ -19,10 +19,32 @@ Camera drivers for such a backend (OpenCV, RealSense, a video file) are in ``gcr
 
 from gcr.robots.backend import RobotBackend, SimBackend
 from gcr.robots.client import RobotClient, RobotClientConfig, RobotEnv, make_env, robot_dims
-from gcr.robots.protocol import (DEFAULT_ADDRESS, EStopped, RobotError, RobotSpec, RobotUnreachable, SafetyFilter,
-                                 SafetyLimits)
+from gcr.robots.protocol import (
+    DEFAULT_ADDRESS,
+    EStopped,
+    RobotError,
+    RobotSpec,
+    RobotUnreachable,
+    SafetyFilter,
+    SafetyLimits,
+)
 from gcr.robots.server import RobotServer, ServerConfig
 
-__all__ = ["DEFAULT_ADDRESS", "EStopped", "RobotBackend", "RobotClient", "RobotClientConfig", "RobotEnv",
-           "RobotError", "RobotServer", "RobotSpec", "RobotUnreachable", "SafetyFilter", "SafetyLimits",
-           "ServerConfig", "SimBackend", "make_env", "robot_dims"]
+__all__ = [
+    "DEFAULT_ADDRESS",
+    "EStopped",
+    "RobotBackend",
+    "RobotClient",
+    "RobotClientConfig",
+    "RobotEnv",
+    "RobotError",
+    "RobotServer",
+    "RobotSpec",
+    "RobotUnreachable",
+    "SafetyFilter",
+    "SafetyLimits",
+    "ServerConfig",
+    "SimBackend",
+    "make_env",
+    "robot_dims",
+]

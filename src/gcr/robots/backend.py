@@ -65,20 +65,34 @@ class RobotBackend(ABC):
         """The simulator's own success check; None on a real robot (a goal classifier decides)."""
         return None
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027  (optional: most backends have nothing to release)
         """Release the hardware or simulator."""
 
 
 class SimBackend(RobotBackend):
     """A gcr simulator task (``gcr.envs.make``) behind the robot protocol."""
 
-    def __init__(self, task: str, *, image_size: int = 84, cameras: tuple[str, ...] = ("front", "wrist"),
-                 seed: int | None = None, episode_length: int | None = None, **env_options):
+    def __init__(
+        self,
+        task: str,
+        *,
+        image_size: int = 84,
+        cameras: tuple[str, ...] = ("front", "wrist"),
+        seed: int | None = None,
+        episode_length: int | None = None,
+        **env_options,
+    ):
         from gcr.envs import get_spec, make
 
         self.spec_task = get_spec(task)
-        self.env = make(task, image_size=image_size, cameras=tuple(cameras), seed=seed,
-                        episode_length=_UNBOUNDED_EPISODE, **env_options)
+        self.env = make(
+            task,
+            image_size=image_size,
+            cameras=tuple(cameras),
+            seed=seed,
+            episode_length=_UNBOUNDED_EPISODE,
+            **env_options,
+        )
         self.episode_length = episode_length or self.spec_task.episode_length
         self._obs: dict | None = None
         self._success = False
@@ -86,11 +100,18 @@ class SimBackend(RobotBackend):
 
     def describe(self) -> RobotSpec:
         space = self.env.observation_space
-        return RobotSpec(task=self.spec_task.name, action_names=self.spec_task.action_names,
-                         cameras=tuple(self.env.config.cameras), image_size=self.env.config.image_size,
-                         proprio_dim=int(space["proprio"].shape[0]), privileged_dim=int(space["privileged"].shape[0]),
-                         control_hz=float(self.env.control_hz), episode_length=int(self.episode_length),
-                         simulator=True, action_scale_m=_SIM_ACTION_SCALE.get(self.spec_task.simulator))
+        return RobotSpec(
+            task=self.spec_task.name,
+            action_names=self.spec_task.action_names,
+            cameras=tuple(self.env.config.cameras),
+            image_size=self.env.config.image_size,
+            proprio_dim=int(space["proprio"].shape[0]),
+            privileged_dim=int(space["privileged"].shape[0]),
+            control_hz=float(self.env.control_hz),
+            episode_length=int(self.episode_length),
+            simulator=True,
+            action_scale_m=_SIM_ACTION_SCALE.get(self.spec_task.simulator),
+        )
 
     def observe(self) -> dict[str, Any]:
         if self._obs is None:

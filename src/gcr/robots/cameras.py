@@ -45,7 +45,7 @@ def square_resize(image: np.ndarray, size: int | None) -> np.ndarray:
     h, w = image.shape[:2]
     side = min(h, w)
     y, x = (h - side) // 2, (w - side) // 2
-    image = image[y:y + side, x:x + side]
+    image = image[y : y + side, x : x + side]
     if size is not None and side != size:
         import cv2
 
@@ -131,8 +131,9 @@ class Camera:
                 continue
             if image.ndim == 2:
                 image = np.repeat(image[..., None], 3, axis=2)
-            frame = Frame(square_resize(np.asarray(image, np.uint8), self.size), time.monotonic(),
-                          self.counters["delivered"])
+            frame = Frame(
+                square_resize(np.asarray(image, np.uint8), self.size), time.monotonic(), self.counters["delivered"]
+            )
             with self._cond:
                 if self._latest is not None and self._latest.index > self._last_read:
                     self.counters["dropped"] += 1
@@ -159,11 +160,14 @@ class Camera:
                     self.counters["stale"] += 1
                     break
                 if self._error is not None:
-                    raise GcrError(f"camera {self.name} failed: {self._error}; check its connection and open "
-                                   "it again") from self._error
+                    raise GcrError(
+                        f"camera {self.name} failed: {self._error}; check its connection and open it again"
+                    ) from self._error
                 if self._ended:
-                    raise GcrError(f"camera {self.name}: the stream ended after {self.counters['delivered']} "
-                                   "frames (end of the video file; pass loop=True to replay it)")
+                    raise GcrError(
+                        f"camera {self.name}: the stream ended after {self.counters['delivered']} "
+                        "frames (end of the video file; pass loop=True to replay it)"
+                    )
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     self._raise_stopped(timeout)
@@ -172,10 +176,12 @@ class Camera:
             return f
 
     def _raise_stopped(self, timeout: float) -> None:
-        raise GcrError(f"camera {self.name} stopped delivering: no new frame for {timeout:g} s "
-                       f"({self.counters['delivered']} delivered, {self.counters['grab_failures']} failed grabs); "
-                       "check the cable and USB bandwidth (one camera per USB controller at high resolution), "
-                       "or raise timeout_s")
+        raise GcrError(
+            f"camera {self.name} stopped delivering: no new frame for {timeout:g} s "
+            f"({self.counters['delivered']} delivered, {self.counters['grab_failures']} failed grabs); "
+            "check the cable and USB bandwidth (one camera per USB controller at high resolution), "
+            "or raise timeout_s"
+        )
 
     def close(self) -> None:
         self._closing.set()
@@ -198,9 +204,16 @@ class OpenCVCamera(Camera):
     paced at its own frame rate when ``realtime`` (as a camera would deliver it) and ends there.
     """
 
-    def __init__(self, source: int | str = 0, size: int | None = 128, timeout_s: float = 2.0,
-                 width: int | None = None, height: int | None = None, fps: float | None = None,
-                 realtime: bool = True):
+    def __init__(
+        self,
+        source: int | str = 0,
+        size: int | None = 128,
+        timeout_s: float = 2.0,
+        width: int | None = None,
+        height: int | None = None,
+        fps: float | None = None,
+        realtime: bool = True,
+    ):
         super().__init__(f"opencv:{source}", size, timeout_s)
         if isinstance(source, str) and source.isdigit():
             source = int(source)
@@ -219,13 +232,20 @@ class OpenCVCamera(Camera):
         if not cap.isOpened():
             cap.release()
             if isinstance(self.source, int):
-                raise GcrError(f"camera index {self.source} not found (no /dev/video{self.source} that OpenCV can "
-                               "open): list cameras with `ls /dev/video*` or `v4l2-ctl --list-devices`, check "
-                               "that your user is in the video group, and pass the right index")
-            raise GcrError(f"camera {self.name}: OpenCV cannot open {self.source!r} (missing device, unsupported "
-                           "codec or unreachable stream)")
-        for prop, value in ((cv2.CAP_PROP_FRAME_WIDTH, self.width), (cv2.CAP_PROP_FRAME_HEIGHT, self.height),
-                            (cv2.CAP_PROP_FPS, self.fps)):
+                raise GcrError(
+                    f"camera index {self.source} not found (no /dev/video{self.source} that OpenCV can "
+                    "open): list cameras with `ls /dev/video*` or `v4l2-ctl --list-devices`, check "
+                    "that your user is in the video group, and pass the right index"
+                )
+            raise GcrError(
+                f"camera {self.name}: OpenCV cannot open {self.source!r} (missing device, unsupported "
+                "codec or unreachable stream)"
+            )
+        for prop, value in (
+            (cv2.CAP_PROP_FRAME_WIDTH, self.width),
+            (cv2.CAP_PROP_FRAME_HEIGHT, self.height),
+            (cv2.CAP_PROP_FPS, self.fps),
+        ):
             if value:
                 cap.set(prop, value)
         if self.is_file and self.realtime:
@@ -252,8 +272,14 @@ class OpenCVCamera(Camera):
 class VideoFileCamera(Camera):
     """A video file decoded with PyAV, played at its own frame rate: a camera for replays and tests."""
 
-    def __init__(self, path: str | os.PathLike, size: int | None = 128, timeout_s: float = 2.0,
-                 realtime: bool = True, loop: bool = False):
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        size: int | None = 128,
+        timeout_s: float = 2.0,
+        realtime: bool = True,
+        loop: bool = False,
+    ):
         super().__init__(f"file:{path}", size, timeout_s)
         self.path, self.realtime, self.loop = Path(path), realtime, loop
         self._container = None
@@ -299,16 +325,25 @@ def _realsense():
     try:
         import pyrealsense2 as rs
     except ImportError as e:
-        raise GcrError("RealSense cameras need Intel's pyrealsense2: pip install pyrealsense2 (Linux x86_64, "
-                       "Windows; other platforms build librealsense from source)") from e
+        raise GcrError(
+            "RealSense cameras need Intel's pyrealsense2: pip install pyrealsense2 (Linux x86_64, "
+            "Windows; other platforms build librealsense from source)"
+        ) from e
     return rs
 
 
 class RealSenseCamera(Camera):
     """An Intel RealSense colour stream (``pyrealsense2``, imported only when a RealSense is opened)."""
 
-    def __init__(self, serial: str | None = None, size: int | None = 128, timeout_s: float = 2.0,
-                 width: int = 640, height: int = 480, fps: int = 30):
+    def __init__(
+        self,
+        serial: str | None = None,
+        size: int | None = 128,
+        timeout_s: float = 2.0,
+        width: int = 640,
+        height: int = 480,
+        fps: int = 30,
+    ):
         super().__init__(f"realsense:{serial or 'first'}", size, timeout_s)
         self.serial, self.width, self.height, self.fps = serial, width, height, fps
         self._pipeline = None
@@ -317,8 +352,10 @@ class RealSenseCamera(Camera):
         rs = _realsense()
         serials = [d.get_info(rs.camera_info.serial_number) for d in rs.context().query_devices()]
         if not serials:
-            raise GcrError("no RealSense camera connected: plug it into a USB 3 port and check it in "
-                           "`rs-enumerate-devices` (librealsense's udev rules must be installed)")
+            raise GcrError(
+                "no RealSense camera connected: plug it into a USB 3 port and check it in "
+                "`rs-enumerate-devices` (librealsense's udev rules must be installed)"
+            )
         serial = self.serial or serials[0]
         if serial not in serials:
             raise GcrError(f"RealSense serial {serial!r} not found; connected: {', '.join(serials)}")
@@ -329,8 +366,10 @@ class RealSenseCamera(Camera):
         try:
             pipeline.start(config)
         except RuntimeError as e:
-            raise GcrError(f"RealSense {serial}: cannot start {self.width}x{self.height} colour at {self.fps} fps "
-                           f"({e}); pick a mode `rs-enumerate-devices` lists") from e
+            raise GcrError(
+                f"RealSense {serial}: cannot start {self.width}x{self.height} colour at {self.fps} fps "
+                f"({e}); pick a mode `rs-enumerate-devices` lists"
+            ) from e
         self._pipeline = pipeline
         self.name = f"realsense:{serial}"
 

@@ -26,11 +26,11 @@ import numpy as np
 from gymnasium import spaces
 
 from gcr.errors import GcrError
+from gcr.messaging.errors import PeerTimeout, RemoteError
+from gcr.messaging.queues import Counters, RateLimitedLog
+from gcr.messaging.reqrep import RequestClient
+from gcr.messaging.transport import Transport
 from gcr.robots.protocol import EStopped, RobotError, RobotSpec, RobotUnreachable, SafetyFilter, SafetyLimits
-from gcr.runtime.errors import PeerTimeout, RemoteError
-from gcr.runtime.queues import Counters, RateLimitedLog
-from gcr.runtime.reqrep import RequestClient
-from gcr.runtime.transport import Transport
 
 __all__ = ["RobotClient", "RobotClientConfig", "RobotEnv", "make_env", "robot_dims"]
 
@@ -38,8 +38,10 @@ log = logging.getLogger(__name__)
 
 
 def _start_hint(address: str) -> str:
-    return (f"Start one with `gcr robot serve --sim TASK --bind {address}` (or your real arm's server), "
-            "and check the address and, off this machine, the CURVE keys (`gcr keys`)")
+    return (
+        f"Start one with `gcr robot serve --sim TASK --bind {address}` (or your real arm's server), "
+        "and check the address and, off this machine, the CURVE keys (`gcr keys`)"
+    )
 
 
 class RobotClient:
@@ -56,8 +58,10 @@ class RobotClient:
             if self._client.counters["replies"] == 0:
                 hint = _start_hint(self.address)
                 raise RobotUnreachable(f"no robot server answered at {self.address}: {e} {hint}.") from None
-            raise RobotError(f"the robot server at {self.address} stopped answering{what}: {e} Did it die? Restart "
-                             f"it; the data collected so far is kept. {_start_hint(self.address)}.") from None
+            raise RobotError(
+                f"the robot server at {self.address} stopped answering{what}: {e} Did it die? Restart "
+                f"it; the data collected so far is kept. {_start_hint(self.address)}."
+            ) from None
         except RemoteError as e:
             raise RobotError(f"the robot server at {self.address} failed{what}: {e}") from None
 
@@ -102,10 +106,19 @@ class RobotEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"]}
 
-    def __init__(self, address: str, *, task: str | None = None, image_size: int | None = None,
-                 cameras: tuple[str, ...] | None = None, seed: int | None = None, episode_length: int | None = None,
-                 config: RobotClientConfig | None = None, transport: Transport | None = None,
-                 should_stop: Callable[[], bool] | None = None):
+    def __init__(
+        self,
+        address: str,
+        *,
+        task: str | None = None,
+        image_size: int | None = None,
+        cameras: tuple[str, ...] | None = None,
+        seed: int | None = None,
+        episode_length: int | None = None,
+        config: RobotClientConfig | None = None,
+        transport: Transport | None = None,
+        should_stop: Callable[[], bool] | None = None,
+    ):
         self.address = address
         self.cfg = config or RobotClientConfig()
         if self.cfg.on_estop not in ("wait", "raise"):
@@ -122,31 +135,43 @@ class RobotEnv(gym.Env):
         if task is not None and task != r.task:
             problems.append(f"it serves task {r.task!r}, not {task!r}")
         if image_size is not None and image_size != r.image_size:
-            problems.append(f"it renders {r.image_size} px images, not {image_size} (start it with --image-size "
-                            f"{image_size})")
+            problems.append(
+                f"it renders {r.image_size} px images, not {image_size} (start it with --image-size {image_size})"
+            )
         self.cameras = tuple(r.cameras if cameras is None else cameras)
         missing = [c for c in self.cameras if c not in r.cameras]
         if missing:
-            problems.append(f"it renders cameras {list(r.cameras)}, not {missing} (start it with --cameras "
-                            f"{','.join(self.cameras)})")
+            problems.append(
+                f"it renders cameras {list(r.cameras)}, not {missing} (start it with --cameras "
+                f"{','.join(self.cameras)})"
+            )
         if problems:
             self.client.close()
             raise GcrError(f"the robot server at {address} does not fit this run: {'; '.join(problems)}")
         from gcr.envs import TASKS, TaskSpec
 
-        self.task = TASKS.get(r.task) or TaskSpec(name=r.task, description="a robot server's task", simulator="robot",
-                                                  episode_length=r.episode_length, control_hz=r.control_hz,
-                                                  action_names=r.action_names, rotation="fixed", has_expert=False)
+        self.task = TASKS.get(r.task) or TaskSpec(
+            name=r.task,
+            description="a robot server's task",
+            simulator="robot",
+            episode_length=r.episode_length,
+            control_hz=r.control_hz,
+            action_names=r.action_names,
+            rotation="fixed",
+            has_expert=False,
+        )
         self.episode_length = int(episode_length or r.episode_length)
         self.control_hz = float(r.control_hz)
         self.render_mode = "rgb_array"
         s = r.image_size
         img = spaces.Box(0, 255, (s, s, 3), dtype=np.uint8)
-        self.observation_space = spaces.Dict({
-            "images": spaces.Dict({c: img for c in self.cameras}),
-            "proprio": spaces.Box(-np.inf, np.inf, (r.proprio_dim,), dtype=np.float32),
-            "privileged": spaces.Box(-np.inf, np.inf, (r.privileged_dim,), dtype=np.float32),
-        })
+        self.observation_space = spaces.Dict(
+            {
+                "images": spaces.Dict({c: img for c in self.cameras}),
+                "proprio": spaces.Box(-np.inf, np.inf, (r.proprio_dim,), dtype=np.float32),
+                "privileged": spaces.Box(-np.inf, np.inf, (r.privileged_dim,), dtype=np.float32),
+            }
+        )
         self.action_space = spaces.Box(-1.0, 1.0, (len(r.action_names),), dtype=np.float32)
         self.safety = SafetyFilter(self.cfg.safety, r.action_names, r.action_scale_m)
         self.counters = Counters(("steps", "resets", "late", "estop_waits"))
@@ -163,8 +188,14 @@ class RobotEnv(gym.Env):
         super().reset(seed=seed)
         if seed is None:
             seed, self._seed = self._seed, None  # the constructor's seed seeds the first episode only
-        body = {"seed": seed, "mode": self.cfg.reset_mode, "offset_m": self.cfg.reset_offset_m,
-                "ttl_s": self.cfg.reset_timeout_s, "ee": self.safety.limits.has_box, **(options or {})}
+        body = {
+            "seed": seed,
+            "mode": self.cfg.reset_mode,
+            "offset_m": self.cfg.reset_offset_m,
+            "ttl_s": self.cfg.reset_timeout_s,
+            "ee": self.safety.limits.has_box,
+            **(options or {}),
+        }
         reply = self._call("reset", body, what=" during a reset", timeout=self.cfg.reset_timeout_s)
         self._t, self._needs_reset = 0, False
         self.counters.inc("resets")
@@ -176,24 +207,35 @@ class RobotEnv(gym.Env):
             raise GcrError("step() called before reset() or after the episode ended; call env.reset() first")
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (self.task.action_dim,):
-            raise GcrError(f"task {self.task.name!r} takes actions of shape ({self.task.action_dim},) "
-                           f"[{', '.join(self.task.action_names)}], got {action.shape}")
+            raise GcrError(
+                f"task {self.task.name!r} takes actions of shape ({self.task.action_dim},) "
+                f"[{', '.join(self.task.action_names)}], got {action.shape}"
+            )
         if not np.all(np.isfinite(action)):
             raise GcrError(f"action contains NaN/inf: {action}")
         safe = self.safety(action, self._ee_pos)
         period = 1.0 / self.control_hz
         deadline = self.cfg.deadline_periods * period
         t0 = time.monotonic()
-        body = {"action": safe, "period_s": period, "deadline_s": deadline, "ttl_s": self.cfg.timeout_s,
-                "ee": self.safety.limits.has_box}
-        reply = self._call("act", body,
-                           what=f" mid-episode (step {self._t + 1} of {self.episode_length})")
+        body = {
+            "action": safe,
+            "period_s": period,
+            "deadline_s": deadline,
+            "ttl_s": self.cfg.timeout_s,
+            "ee": self.safety.limits.has_box,
+        }
+        reply = self._call("act", body, what=f" mid-episode (step {self._t + 1} of {self.episode_length})")
         elapsed = time.monotonic() - t0
         late = elapsed > deadline or bool(reply.get("late"))
         if late:
             n = self.counters.inc("late")
-            self._late_log("robot server at %s answered an act after %.3f s, past its %.3f s deadline (%d late so far)",
-                           self.address, elapsed, deadline, n)
+            self._late_log(
+                "robot server at %s answered an act after %.3f s, past its %.3f s deadline (%d late so far)",
+                self.address,
+                elapsed,
+                deadline,
+                n,
+            )
         self._t += 1
         self.counters.inc("steps")
         obs = self._take(reply)
@@ -242,17 +284,21 @@ class RobotEnv(gym.Env):
             if not reply.get("estopped"):
                 return reply
             if self.cfg.on_estop == "raise":
-                raise EStopped(f"the robot server at {self.address} is e-stopped: nothing moved{what}. Resume with "
-                               f"`gcr robot resume {self.address}` (or env.resume()), then call {kind} again; the "
-                               "episode so far is intact")
+                raise EStopped(
+                    f"the robot server at {self.address} is e-stopped: nothing moved{what}. Resume with "
+                    f"`gcr robot resume {self.address}` (or env.resume()), then call {kind} again; the "
+                    "episode so far is intact"
+                )
             self.wait_resume()
 
     def _take(self, reply: dict) -> dict:
         try:
             raw = reply["obs"]
-            obs = {"images": {c: np.array(raw["images"][c]) for c in self.cameras},
-                   "proprio": np.array(raw["proprio"], dtype=np.float32),
-                   "privileged": np.array(raw["privileged"], dtype=np.float32)}
+            obs = {
+                "images": {c: np.array(raw["images"][c]) for c in self.cameras},
+                "proprio": np.array(raw["proprio"], dtype=np.float32),
+                "privileged": np.array(raw["privileged"], dtype=np.float32),
+            }
         except (KeyError, TypeError) as e:
             raise RobotError(f"the robot server at {self.address} sent an observation without {e}") from None
         ee = reply.get("ee_pos")
@@ -263,9 +309,17 @@ class RobotEnv(gym.Env):
     def _info(self, reply: dict, *, late: bool) -> dict:
         sim = reply.get("success")
         sim = None if sim is None else bool(sim)
-        return {"success": bool(sim), "t": self._t, "sim_success": sim, "late": late,
-                "safety": {**self.safety.counters.snapshot(), "late": self.counters["late"],
-                           "estop_waits": self.counters["estop_waits"]}}
+        return {
+            "success": bool(sim),
+            "t": self._t,
+            "sim_success": sim,
+            "late": late,
+            "safety": {
+                **self.safety.counters.snapshot(),
+                "late": self.counters["late"],
+                "estop_waits": self.counters["estop_waits"],
+            },
+        }
 
     @property
     def t(self) -> int:
@@ -291,14 +345,31 @@ def robot_dims(address: str, task: str, *, keys_dir: str | None = None, timeout_
     return {"action": len(spec.action_names), "proprio": spec.proprio_dim, "privileged": spec.privileged_dim}
 
 
-def make_env(task: str, *, robot: str | None = None, image_size: int = 84,
-             cameras: tuple[str, ...] = ("front", "wrist"), seed: int | None = None,
-             episode_length: int | None = None, transport: Transport | None = None,
-             should_stop: Callable[[], bool] | None = None, config: RobotClientConfig | None = None):
+def make_env(
+    task: str,
+    *,
+    robot: str | None = None,
+    image_size: int = 84,
+    cameras: tuple[str, ...] = ("front", "wrist"),
+    seed: int | None = None,
+    episode_length: int | None = None,
+    transport: Transport | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    config: RobotClientConfig | None = None,
+):
     """The actor's env: the in-process simulator (``robot=None``) or a robot server at ``robot``."""
     if robot is None:
         from gcr.envs import make
 
         return make(task, image_size=image_size, cameras=cameras, seed=seed, episode_length=episode_length)
-    return RobotEnv(robot, task=task, image_size=image_size, cameras=tuple(cameras), seed=seed,
-                    episode_length=episode_length, transport=transport, should_stop=should_stop, config=config)
+    return RobotEnv(
+        robot,
+        task=task,
+        image_size=image_size,
+        cameras=tuple(cameras),
+        seed=seed,
+        episode_length=episode_length,
+        transport=transport,
+        should_stop=should_stop,
+        config=config,
+    )

@@ -1,7 +1,7 @@
 """What robot server and client agree on: the task description, the safety limits, the errors.
 
-Messages travel as :mod:`gcr.runtime.messages` (msgpack header + raw array frames) over
-:mod:`gcr.runtime.reqrep`; this module only fixes the request kinds and the bodies' fields.
+Messages travel as :mod:`gcr.messaging.messages` (msgpack header + raw array frames) over
+:mod:`gcr.messaging.reqrep`; this module only fixes the request kinds and the bodies' fields.
 Requests: ``describe``, ``observe``, ``act``, ``reset``, ``stop``, ``estop``, ``resume``, ``status``.
 """
 
@@ -14,10 +14,18 @@ from typing import Any
 import numpy as np
 
 from gcr.errors import GcrError
-from gcr.runtime.queues import Counters
+from gcr.messaging.queues import Counters
 
-__all__ = ["DEFAULT_ADDRESS", "KINDS", "EStopped", "RobotError", "RobotSpec", "RobotUnreachable",
-           "SafetyFilter", "SafetyLimits"]
+__all__ = [
+    "DEFAULT_ADDRESS",
+    "KINDS",
+    "EStopped",
+    "RobotError",
+    "RobotSpec",
+    "RobotUnreachable",
+    "SafetyFilter",
+    "SafetyLimits",
+]
 
 #: Where ``gcr robot serve`` binds unless told otherwise (loopback: no CURVE keys needed).
 DEFAULT_ADDRESS = "tcp://127.0.0.1:5710"
@@ -109,9 +117,11 @@ class SafetyLimits:
         return self.workspace_low is not None
 
     def to_dict(self) -> dict:
-        return {"max_action": self.max_action,
-                "workspace_low": list(self.workspace_low) if self.workspace_low is not None else None,
-                "workspace_high": list(self.workspace_high) if self.workspace_high is not None else None}
+        return {
+            "max_action": self.max_action,
+            "workspace_low": list(self.workspace_low) if self.workspace_low is not None else None,
+            "workspace_high": list(self.workspace_high) if self.workspace_high is not None else None,
+        }
 
     @classmethod
     def parse_box(cls, text: str | None) -> tuple[tuple[float, ...], tuple[float, ...]] | tuple[None, None]:
@@ -142,11 +152,15 @@ class SafetyFilter:
         self._free = np.array([n != "gripper" for n in self.action_names])
         if limits.has_box:
             if self.action_names[:3] != _POS:
-                raise GcrError(f"a workspace box needs actions that start with {list(_POS)}, this task has "
-                               f"{list(self.action_names)}")
+                raise GcrError(
+                    f"a workspace box needs actions that start with {list(_POS)}, this task has "
+                    f"{list(self.action_names)}"
+                )
             if not self.scale:
-                raise GcrError("a workspace box needs the backend's action scale (metres per action unit); "
-                               "this backend does not report one")
+                raise GcrError(
+                    "a workspace box needs the backend's action scale (metres per action unit); "
+                    "this backend does not report one"
+                )
             self._lo = np.asarray(limits.workspace_low, float)
             self._hi = np.asarray(limits.workspace_high, float)
 

@@ -65,9 +65,18 @@ class MyArm(RobotBackend):
         self._next_tick = time.monotonic()
 
     def describe(self) -> RobotSpec:
-        return RobotSpec(task="my_task", action_names=("dx", "dy", "dz", "gripper"), cameras=CAMERAS,
-                         image_size=IMAGE_SIZE, proprio_dim=4, privileged_dim=0, control_hz=CONTROL_HZ,
-                         episode_length=100, simulator=False, action_scale_m=ACTION_SCALE_M)
+        return RobotSpec(
+            task="my_task",
+            action_names=("dx", "dy", "dz", "gripper"),
+            cameras=CAMERAS,
+            image_size=IMAGE_SIZE,
+            proprio_dim=4,
+            privileged_dim=0,
+            control_hz=CONTROL_HZ,
+            episode_length=100,
+            simulator=False,
+            action_scale_m=ACTION_SCALE_M,
+        )
 
     def observe(self) -> dict[str, Any]:
         # TODO: grab the latest frame of each camera, centre-crop and resize to IMAGE_SIZE (uint8 HxWx3,

@@ -24,12 +24,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gcr.errors import GcrError
+from gcr.messaging.messages import Message
+from gcr.messaging.queues import Counters, RateLimitedLog
+from gcr.messaging.reqrep import ReplyServer
+from gcr.messaging.transport import Transport
 from gcr.robots.backend import RobotBackend
 from gcr.robots.protocol import DEFAULT_ADDRESS, KINDS, RESET_MODES, RobotSpec, SafetyFilter, SafetyLimits
-from gcr.runtime.messages import Message
-from gcr.runtime.queues import Counters, RateLimitedLog
-from gcr.runtime.reqrep import ReplyServer
-from gcr.runtime.transport import Transport
 
 __all__ = ["RobotServer", "ServerConfig"]
 
@@ -75,8 +75,13 @@ class _WorkerReplyServer(ReplyServer):
             waited = time.monotonic() - received
             if isinstance(ttl, (int, float)) and waited > ttl:
                 self.counters.inc("expired")
-                self._reject_log("%s: dropped a %r request that waited %.2f s, past its %.2f s ttl (the client had "
-                                 "given up on it)", self.name, request.kind, waited, ttl)
+                self._reject_log(
+                    "%s: dropped a %r request that waited %.2f s, past its %.2f s ttl (the client had given up on it)",
+                    self.name,
+                    request.kind,
+                    waited,
+                    ttl,
+                )
                 continue
             self._done.append((ident, self._reply_frames(request)))  # never raises: errors become replies
             self._wake()
@@ -102,15 +107,29 @@ class ServerConfig:
 class RobotServer:
     """Serves ``backend`` on ``config.bind``; :attr:`address` is the bound endpoint (port 0 picks one)."""
 
-    def __init__(self, backend: RobotBackend, config: ServerConfig | None = None, *,
-                 transport: Transport | None = None):
+    def __init__(
+        self, backend: RobotBackend, config: ServerConfig | None = None, *, transport: Transport | None = None
+    ):
         self.backend = backend
         self.config = config or ServerConfig()
         self.spec: RobotSpec = backend.describe()
         self.spec = dataclasses.replace(self.spec, safety=self.config.safety.to_dict())
         self.safety = SafetyFilter(self.config.safety, self.spec.action_names, self.spec.action_scale_m)
-        self.counters = Counters(("acts", "observes", "resets", "stops", "estops", "resumes", "watchdog_stops",
-                                  "late", "refused_estopped", "backend_errors", "bad_requests"))
+        self.counters = Counters(
+            (
+                "acts",
+                "observes",
+                "resets",
+                "stops",
+                "estops",
+                "resumes",
+                "watchdog_stops",
+                "late",
+                "refused_estopped",
+                "backend_errors",
+                "bad_requests",
+            )
+        )
         self._late_log = RateLimitedLog(log)
         self.estopped = False
         self._moving = False  # an act was applied since the last stop/reset: the watchdog is armed
@@ -149,8 +168,12 @@ class RobotServer:
 
     def _reply_obs(self, body: dict) -> dict:
         """The observation; the end-effector position too when the client asks (``ee``: its own box)."""
-        return {"obs": self.backend.observe(), "success": self.backend.success(),
-                "ee_pos": self.backend.ee_position() if body.get("ee") else None, "estopped": False}
+        return {
+            "obs": self.backend.observe(),
+            "success": self.backend.success(),
+            "ee_pos": self.backend.ee_position() if body.get("ee") else None,
+            "estopped": False,
+        }
 
     def _on_observe(self, body: dict) -> dict:
         self.counters.inc("observes")
@@ -163,14 +186,18 @@ class RobotServer:
             return {"estopped": True}
         action = np.asarray(body.get("action"), dtype=np.float64)
         if action.shape != (len(self.spec.action_names),) or not np.all(np.isfinite(action)):
-            raise _BadRequest(f"act needs a finite action of shape ({len(self.spec.action_names)},) "
-                           f"[{', '.join(self.spec.action_names)}], got {action!r:.200}")
+            raise _BadRequest(
+                f"act needs a finite action of shape ({len(self.spec.action_names)},) "
+                f"[{', '.join(self.spec.action_names)}], got {action!r:.200}"
+            )
         try:
             period = float(body.get("period_s") or self.spec.control_period_s)
             deadline = None if body.get("deadline_s") is None else float(body["deadline_s"])
         except (TypeError, ValueError):
-            raise _BadRequest(f"act's period_s/deadline_s must be numbers, got {body.get('period_s')!r:.50}, "
-                              f"{body.get('deadline_s')!r:.50}") from None
+            raise _BadRequest(
+                f"act's period_s/deadline_s must be numbers, got {body.get('period_s')!r:.50}, "
+                f"{body.get('deadline_s')!r:.50}"
+            ) from None
         safe = self.safety(action, self.backend.ee_position() if self.safety.limits.has_box else None)
         self._last_act, self._moving = time.monotonic(), True
         self.backend.act(safe, period)
@@ -183,8 +210,9 @@ class RobotServer:
         late = deadline is not None and elapsed > deadline
         if late:
             n = self.counters.inc("late")
-            self._late_log("robot server: an act took %.3f s, past its %.3f s deadline (%d late so far)",
-                           elapsed, deadline, n)
+            self._late_log(
+                "robot server: an act took %.3f s, past its %.3f s deadline (%d late so far)", elapsed, deadline, n
+            )
         reply.update(applied=safe, late=late, elapsed_s=elapsed)
         return reply
 
@@ -214,8 +242,11 @@ class RobotServer:
     def _on_estop(self, body: dict) -> dict:
         self.estopped = True
         self._halt("estops")
-        log.warning("robot server: E-STOP (%s); the arm stays halted until `gcr robot resume %s`",
-                    body.get("reason") or "no reason given", self.address)
+        log.warning(
+            "robot server: E-STOP (%s); the arm stays halted until `gcr robot resume %s`",
+            body.get("reason") or "no reason given",
+            self.address,
+        )
         return {"estopped": True}
 
     def _on_resume(self, body: dict) -> dict:
@@ -250,10 +281,18 @@ class RobotServer:
                 log.warning("robot server: no act for %.2f s (or one hung that long): watchdog halted the arm", w)
 
     def status(self) -> dict:
-        return {"address": self.address, "task": self.spec.task, "estopped": self.estopped, "moving": self._moving,
-                "watchdog_s": self.config.watchdog_s, **self.counters.snapshot(),
-                **self.safety.counters.snapshot(), "requests": self._reply.counters["requests"],
-                "rejected": self._reply.counters["rejected"], "expired": self._reply.counters["expired"]}
+        return {
+            "address": self.address,
+            "task": self.spec.task,
+            "estopped": self.estopped,
+            "moving": self._moving,
+            "watchdog_s": self.config.watchdog_s,
+            **self.counters.snapshot(),
+            **self.safety.counters.snapshot(),
+            "requests": self._reply.counters["requests"],
+            "rejected": self._reply.counters["rejected"],
+            "expired": self._reply.counters["expired"],
+        }
 
     # --- lifetime -----------------------------------------------------------------------------
     def close(self) -> None:

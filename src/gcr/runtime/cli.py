@@ -17,7 +17,7 @@ _FMT = argparse.RawDescriptionHelpFormatter
 
 
 def build_config(args: argparse.Namespace):
-    from gcr.experiments.train import TrainConfig
+    from gcr.config import TrainConfig
 
     cpu = args.cpu if args.cpu is not None else not _has_cuda()
     changes: dict = {"reward": args.reward, "agent": args.agent, "seed": args.seed}
@@ -72,8 +72,16 @@ def build_config(args: argparse.Namespace):
         hil["device"] = device
     if args.intervene_option:
         hil["options"] = parse_options(args.intervene_option, "--intervene-option")
-    sections = {"env": env, "budget": budget, "reward_model": reward, "learner": learner, "runtime": runtime,
-                "actor": actor, "goal": goal, "interventions": hil}
+    sections = {
+        "env": env,
+        "budget": budget,
+        "reward_model": reward,
+        "learner": learner,
+        "runtime": runtime,
+        "actor": actor,
+        "goal": goal,
+        "interventions": hil,
+    }
     cfg.update(**{k: v for k, v in sections.items() if v})
     cfg.apply_overrides(args.set)
     return cfg
@@ -96,7 +104,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         if not (run_dir / "config.json").exists():
             raise GcrError(f"{run_dir} is not a run folder (no config.json); start one with `gcr train --run DIR ...`")
         if args.set:
-            from gcr.experiments.train import TrainConfig
+            from gcr.config import TrainConfig
 
             cfg = TrainConfig.load(run_dir)
             cfg.apply_overrides(args.set)
@@ -108,21 +116,34 @@ def cmd_train(args: argparse.Namespace) -> int:
         if args.print_config:
             print(json.dumps(cfg.to_dict(), indent=2))
             return 0
-        run_dir = Path(args.run) if args.run else Path("runs") / (
-            f"{cfg.task}-{cfg.reward}-{cfg.agent}-s{cfg.seed}-{time.strftime('%Y%m%d-%H%M%S')}")
+        run_dir = (
+            Path(args.run)
+            if args.run
+            else Path("runs") / (f"{cfg.task}-{cfg.reward}-{cfg.agent}-s{cfg.seed}-{time.strftime('%Y%m%d-%H%M%S')}")
+        )
         create_run(run_dir, cfg, overwrite=args.overwrite)
         b = cfg.budget
-        budget = " and ".join(x for x in (f"{b.env_steps:,} env steps" if b.env_steps else "",
-                                          f"{b.minutes:g} minutes" if b.minutes else "") if x)
-        print(f"gcr train: {cfg.task}, reward {cfg.reward}, agent {cfg.agent}, seed {cfg.seed}, preset "
-              f"{cfg.preset_name}; budget {budget}; run folder {run_dir}", file=sys.stderr, flush=True)
+        budget = " and ".join(
+            x
+            for x in (
+                f"{b.env_steps:,} env steps" if b.env_steps else "",
+                f"{b.minutes:g} minutes" if b.minutes else "",
+            )
+            if x
+        )
+        print(
+            f"gcr train: {cfg.task}, reward {cfg.reward}, agent {cfg.agent}, seed {cfg.seed}, preset "
+            f"{cfg.preset_name}; budget {budget}; run folder {run_dir}",
+            file=sys.stderr,
+            flush=True,
+        )
     run = TrainingRun(run_dir, progress=not args.quiet)
     why = run.run()
     return 0 if why and ("budget" in why or "interrupted" in why or "signal" in why) else 1
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from gcr.experiments.train import ROLES, TrainConfig
+    from gcr.config import ROLES, TrainConfig
     from gcr.runtime.roles.common import KEY_ENV, ROLE_TARGETS, addresses_for
     from gcr.runtime.supervisor import RoleContext, thread_env
 
@@ -143,8 +164,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
     state = run_dir / args.role
     has_state = state.exists() and any(p.name in ("LATEST", "state.json", "wal") for p in state.iterdir())
     if has_state and not args.rejoin:
-        raise GcrError(f"{state} holds this role's state from a running or earlier run; pass --rejoin to continue "
-                       "from it (nothing it stored is lost)")
+        raise GcrError(
+            f"{state} holds this role's state from a running or earlier run; pass --rejoin to continue "
+            "from it (nothing it stored is lost)"
+        )
     addresses = addresses_for(cfg)
     if args.print_addresses:
         print(json.dumps(addresses.to_dict(), indent=2))
@@ -158,25 +181,33 @@ def cmd_serve(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: ctx.stop_event.set())
     import logging
 
-    logging.basicConfig(level=os.environ.get("GCR_LOG_LEVEL", "INFO"),
-                        format=f"%(asctime)s {args.role}[%(process)d] %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=os.environ.get("GCR_LOG_LEVEL", "INFO"),
+        format=f"%(asctime)s {args.role}[%(process)d] %(levelname)s %(name)s: %(message)s",
+    )
     from gcr.runtime.launch import resolve
 
-    print(f"gcr serve: {args.role} of {run_dir} ({'rejoining' if args.rejoin else 'fresh'}); channels on "
-          f"{cfg.runtime.host}:{cfg.runtime.base_port}..; Ctrl-C stops it", file=sys.stderr, flush=True)
+    print(
+        f"gcr serve: {args.role} of {run_dir} ({'rejoining' if args.rejoin else 'fresh'}); channels on "
+        f"{cfg.runtime.host}:{cfg.runtime.base_port}..; Ctrl-C stops it",
+        file=sys.stderr,
+        flush=True,
+    )
     fn = resolve(ROLE_TARGETS[args.role])
     return int(fn(ctx, run_dir=str(run_dir), addresses=addresses.to_dict()) or 0)
 
 
 def cmd_keys(args: argparse.Namespace) -> int:
-    from gcr.runtime.keys import generate_keys
+    from gcr.messaging.keys import generate_keys
 
     clients = [c.strip() for c in args.clients.split(",") if c.strip()]
     ring = generate_keys(args.dir, clients=clients, overwrite=args.overwrite)
-    print(f"CURVE keys in {ring.directory}: server.key(+_secret), client key pairs {', '.join(clients)}, "
-          f"{ring.authorized_dir.name}/ (the clients the server admits).\nCopy the folder to every host and pass "
-          f"--keys {ring.directory} to `gcr train` and `gcr serve` (and --key-name NAME for a client other than "
-          f"'client').")
+    print(
+        f"CURVE keys in {ring.directory}: server.key(+_secret), client key pairs {', '.join(clients)}, "
+        f"{ring.authorized_dir.name}/ (the clients the server admits).\nCopy the folder to every host and pass "
+        f"--keys {ring.directory} to `gcr train` and `gcr serve` (and --key-name NAME for a client other than "
+        f"'client')."
+    )
     return 0
 
 
@@ -192,47 +223,60 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_eval(args: argparse.Namespace) -> int:
     from gcr.experiments.evaluate import evaluate
 
-    s = evaluate(args.run, episodes=args.episodes, videos=args.videos, out=args.out, seed=args.seed,
-                 stochastic=args.stochastic, progress=not args.quiet)
+    s = evaluate(
+        args.run,
+        episodes=args.episodes,
+        videos=args.videos,
+        out=args.out,
+        seed=args.seed,
+        stochastic=args.stochastic,
+        progress=not args.quiet,
+    )
     out = Path(args.out) if args.out else Path(args.run) / "eval"
-    from gcr.runtime.loggers import log_eval_to_wandb
+    from gcr.loggers import log_eval_to_wandb
 
     log_eval_to_wandb(args.run, s, out)  # a run trained with --wandb gets its eval videos as media
-    print(f"success rate {100 * s['success_rate']:.0f}% over {s['episodes']} episodes (checkpoint at "
-          f"{s['env_steps']} env steps); {out / 'eval.md'}, videos in {out}")
+    print(
+        f"success rate {100 * s['success_rate']:.0f}% over {s['episodes']} episodes (checkpoint at "
+        f"{s['env_steps']} env steps); {out / 'eval.md'}, videos in {out}"
+    )
     return 0
 
 
 def _add_address_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("addresses (robot PC + GPU server)")
-    g.add_argument("--host", help="host the roles connect to (default 127.0.0.1; the GPU server's address for a "
-                                  "remote actor)")
+    g.add_argument(
+        "--host", help="host the roles connect to (default 127.0.0.1; the GPU server's address for a remote actor)"
+    )
     g.add_argument("--bind-host", help="interface to bind, e.g. 0.0.0.0 (non-loopback needs --keys)")
     g.add_argument("--base-port", type=int, help="first of 8 consecutive ports (default: 5555, or a free range)")
     g.add_argument("--keys", type=Path, help="CURVE keys folder from `gcr keys DIR` (required off loopback)")
 
 
 def add_runtime_commands(sub) -> None:
-    from gcr.experiments.train import AGENTS, REWARDS, ROLES
+    from gcr.config import AGENTS, REWARDS, ROLES
 
     p = sub.add_parser(
-        "train", help="online RL with a learned reward: five processes, one command", formatter_class=_FMT,
+        "train",
+        help="online RL with a learned reward: five processes, one command",
+        formatter_class=_FMT,
         description="Run the actor, the RL learner, the reward learner, the reward predictor and the goal "
-                    "classifier as supervised processes on this machine (ZeroMQ on loopback), and write a run "
-                    "folder: config.json, metrics.csv, episodes.csv, TensorBoard events, logs, checkpoints and, "
-                    "at the end, report/curves.png and report/summary.md. Ctrl-C stops cleanly; "
-                    "`gcr train --resume RUN` continues, also after kill -9.",
+        "classifier as supervised processes on this machine (ZeroMQ on loopback), and write a run "
+        "folder: config.json, metrics.csv, episodes.csv, TensorBoard events, logs, checkpoints and, "
+        "at the end, report/curves.png and report/summary.md. Ctrl-C stops cleanly; "
+        "`gcr train --resume RUN` continues, also after kill -9.",
         epilog="examples:\n"
-               "  gcr train --task pick_cube --reward gcr --agent rlpd --demos demos.hdf5 --videos demos.hdf5\n"
-               "  gcr train --task pick_cube --reward sparse --agent rlpd --demos demos.hdf5 --env-steps 5000\n"
-               "  gcr train --resume runs/pick_cube-gcr-rlpd-s0-20250101-120000\n"
-               "  gcr train ... --realtime --intervene spacemouse        (a human in the loop, HIL-SERL)\n"
-               "  gcr train ... --bind-host 0.0.0.0 --host 10.0.0.5 --keys keys/ --remote-actor   (GPU server)\n"
-               "  gcr serve actor --run RUN --host 10.0.0.5 --keys keys/                             (robot PC)\n"
-               "rewards: sparse (the task's 0/1), vip-frozen, vip-online, gcr (SC), gcr-abs (absolute "
-               "shaping), gcr-ic (InfoNCE);\n  baselines from the same videos, trained online on the agent's "
-               "frames: r2r (Rank2Reward), gail, vice, airl\n  (R' = 10·R + r(s'), set the scale with --set "
-               "reward_model.irl_reward_scale=C)\nagents: sac (state), drq (pixels), rlpd (state + demos)")
+        "  gcr train --task pick_cube --reward gcr --agent rlpd --demos demos.hdf5 --videos demos.hdf5\n"
+        "  gcr train --task pick_cube --reward sparse --agent rlpd --demos demos.hdf5 --env-steps 5000\n"
+        "  gcr train --resume runs/pick_cube-gcr-rlpd-s0-20250101-120000\n"
+        "  gcr train ... --realtime --intervene spacemouse        (a human in the loop, HIL-SERL)\n"
+        "  gcr train ... --bind-host 0.0.0.0 --host 10.0.0.5 --keys keys/ --remote-actor   (GPU server)\n"
+        "  gcr serve actor --run RUN --host 10.0.0.5 --keys keys/                             (robot PC)\n"
+        "rewards: sparse (the task's 0/1), vip-frozen, vip-online, gcr (SC), gcr-abs (absolute "
+        "shaping), gcr-ic (InfoNCE);\n  baselines from the same videos, trained online on the agent's "
+        "frames: r2r (Rank2Reward), gail, vice, airl\n  (R' = 10·R + r(s'), set the scale with --set "
+        "reward_model.irl_reward_scale=C)\nagents: sac (state), drq (pixels), rlpd (state + demos)",
+    )
     p.add_argument("--task", default="pick_cube", help="task (see `gcr tasks`; default pick_cube)")
     p.add_argument("--reward", choices=REWARDS, default="gcr")
     p.add_argument("--agent", choices=AGENTS, default="rlpd")
@@ -242,46 +286,80 @@ def add_runtime_commands(sub) -> None:
     p.add_argument("--resume", metavar="RUN", help="continue the run in this folder where it stopped")
     p.add_argument("--seed", type=int, default=0)
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--cpu", dest="cpu", action="store_true", default=None,
-                   help="the two-core CPU preset (default when there is no CUDA): 48x48 images, 10 critics at batch 128, ...")
+    g.add_argument(
+        "--cpu",
+        dest="cpu",
+        action="store_true",
+        default=None,
+        help="the two-core CPU preset (default when there is no CUDA): 48x48 images, 10 critics at batch 128, ...",
+    )
     g.add_argument("--paper", dest="cpu", action="store_false", help="the paper's settings (GPU)")
     p.add_argument("--env-steps", type=int, help="budget in env steps (default: the preset's)")
     p.add_argument("--minutes", type=float, help="budget in wall minutes (with --env-steps: whichever comes first)")
     p.add_argument("--num-demos", type=int, help="use at most N successful demos (RLPD)")
     p.add_argument("--image-size", type=int, help="camera size (CPU preset 48, paper 84)")
-    p.add_argument("--reward-init", type=Path, metavar="CKPT",
-                   help="start the reward model from a `gcr reward train` checkpoint instead of pre-training")
+    p.add_argument(
+        "--reward-init",
+        type=Path,
+        metavar="CKPT",
+        help="start the reward model from a `gcr reward train` checkpoint instead of pre-training",
+    )
     p.add_argument("--pretrain-steps", type=int, help="reward pre-training steps when no --reward-init")
     p.add_argument("--realtime", action="store_true", help="pace the actor at the task's control rate")
-    p.add_argument("--lockstep", type=float, metavar="STEPS_PER_UPDATE",
-                   help="simulation only: the actor waits while more than this many env steps per learner update "
-                        "ahead (benchmarks on a loaded CPU); default: never waits")
-    p.add_argument("--goal-classifier", metavar="SPEC",
-                   help="sim (default); detector, vlm or classifier (gcr.goals, options via --goal-option; see "
-                        "`gcr goal --help`); or a plug-in module:Class / file.py:Class")
+    p.add_argument(
+        "--lockstep",
+        type=float,
+        metavar="STEPS_PER_UPDATE",
+        help="simulation only: the actor waits while more than this many env steps per learner update "
+        "ahead (benchmarks on a loaded CPU); default: never waits",
+    )
+    p.add_argument(
+        "--goal-classifier",
+        metavar="SPEC",
+        help="sim (default); detector, vlm or classifier (gcr.goals, options via --goal-option; see "
+        "`gcr goal --help`); or a plug-in module:Class / file.py:Class",
+    )
     p.add_argument("--goal-option", action="append", metavar="KEY=VALUE", help="option for the goal classifier")
-    p.add_argument("--intervene", metavar="DEVICE",
-                   help="a human in the loop (HIL-SERL): while the operator takes over on DEVICE the robot executes "
-                        "their action, flagged 'intervened' (RLPD: also drawn on the demo side); the stop key "
-                        "pauses the actor. DEVICE: keyboard, spacemouse, gamepad (gcr.teleop drivers), "
-                        "scripted:FILE.json or module:function; see the interventions section of --print-config")
+    p.add_argument(
+        "--intervene",
+        metavar="DEVICE",
+        help="a human in the loop (HIL-SERL): while the operator takes over on DEVICE the robot executes "
+        "their action, flagged 'intervened' (RLPD: also drawn on the demo side); the stop key "
+        "pauses the actor. DEVICE: keyboard, spacemouse, gamepad (gcr.teleop drivers), "
+        "scripted:FILE.json or module:function; see the interventions section of --print-config",
+    )
     p.add_argument("--intervene-option", action="append", metavar="KEY=VALUE", help="option for the --intervene device")
-    p.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE",
-                   help="any config field, e.g. sac.num_critics=10, learner.phi_max_lag=2, env.realtime=yes, "
-                        "runtime.threads.learner=2 (typed from the config; lists comma-separated); see "
-                        "--print-config")
-    p.add_argument("--remote-actor", action="store_true", help="do not start the actor here: wait for `gcr serve actor`")
-    p.add_argument("--no-auto-restart", action="store_true",
-                   help="report a dead role but do not restart it (restart it with `gcr serve ROLE --rejoin`)")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="SECTION.FIELD=VALUE",
+        help="any config field, e.g. sac.num_critics=10, learner.phi_max_lag=2, env.realtime=yes, "
+        "runtime.threads.learner=2 (typed from the config; lists comma-separated); see "
+        "--print-config",
+    )
+    p.add_argument(
+        "--remote-actor", action="store_true", help="do not start the actor here: wait for `gcr serve actor`"
+    )
+    p.add_argument(
+        "--no-auto-restart",
+        action="store_true",
+        help="report a dead role but do not restart it (restart it with `gcr serve ROLE --rejoin`)",
+    )
     p.add_argument("--overwrite", action="store_true", help="reuse a --run folder that holds a config")
     g = p.add_argument_group("Weights & Biases (pip install 'gcr[wandb]')")
-    g.add_argument("--wandb", action="store_true",
-                   help="also log the metrics.csv scalars, the config and the kept failed episodes' videos to W&B "
-                        "(runtime.wandb); --resume continues the same W&B run")
+    g.add_argument(
+        "--wandb",
+        action="store_true",
+        help="also log the metrics.csv scalars, the config and the kept failed episodes' videos to W&B "
+        "(runtime.wandb); --resume continues the same W&B run",
+    )
     g.add_argument("--wandb-project", metavar="PROJECT", help="W&B project (default gcr)")
     g.add_argument("--wandb-name", metavar="NAME", help="W&B run name (default: the run folder's name)")
-    g.add_argument("--wandb-mode", choices=("online", "offline", "disabled"),
-                   help="default: online when WANDB_API_KEY is set, else offline (upload later with `wandb sync`)")
+    g.add_argument(
+        "--wandb-mode",
+        choices=("online", "offline", "disabled"),
+        help="default: online when WANDB_API_KEY is set, else offline (upload later with `wandb sync`)",
+    )
     g.add_argument("--wandb-dir", type=Path, metavar="DIR", help="where W&B writes its files (default: the run folder)")
     p.add_argument("--print-config", action="store_true", help="print the resolved config as JSON and exit")
     p.add_argument("--quiet", action="store_true", help="no progress line")
@@ -289,12 +367,15 @@ def add_runtime_commands(sub) -> None:
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser(
-        "serve", help="run one role of a run by itself (e.g. the actor on a robot PC)", formatter_class=_FMT,
+        "serve",
+        help="run one role of a run by itself (e.g. the actor on a robot PC)",
+        formatter_class=_FMT,
         description="Start one role in the foreground with the run's config. Use it to put the actor on a robot PC "
-                    "and the rest on a GPU server, or to restart a role that died (--rejoin: it continues from its "
-                    "state in the run folder, and nothing it had stored is lost).",
+        "and the rest on a GPU server, or to restart a role that died (--rejoin: it continues from its "
+        "state in the run folder, and nothing it had stored is lost).",
         epilog="examples:\n  gcr serve reward_learner --run runs/x --rejoin\n"
-               "  gcr serve actor --run runs/x --host 10.0.0.5 --keys keys/   (config.json copied from the server)")
+        "  gcr serve actor --run runs/x --host 10.0.0.5 --keys keys/   (config.json copied from the server)",
+    )
     p.add_argument("role", choices=ROLES)
     p.add_argument("--run", required=True, help="run folder with config.json")
     p.add_argument("--rejoin", action="store_true", help="continue from the role's saved state in the run folder")
@@ -303,25 +384,39 @@ def add_runtime_commands(sub) -> None:
     _add_address_options(p)
     p.set_defaults(func=cmd_serve)
 
-    p = sub.add_parser("keys", help="create CURVE keys for runs across machines", formatter_class=_FMT,
-                       description="Create a server key pair and client key pairs (ZeroMQ CURVE). Any socket bound "
-                                   "off loopback requires them: a client without an authorized key cannot inject "
-                                   "transitions or weights.",
-                       epilog="example:\n  gcr keys keys/ && scp -r keys/ robot-pc:gcr/keys/")
+    p = sub.add_parser(
+        "keys",
+        help="create CURVE keys for runs across machines",
+        formatter_class=_FMT,
+        description="Create a server key pair and client key pairs (ZeroMQ CURVE). Any socket bound "
+        "off loopback requires them: a client without an authorized key cannot inject "
+        "transitions or weights.",
+        epilog="example:\n  gcr keys keys/ && scp -r keys/ robot-pc:gcr/keys/",
+    )
     p.add_argument("dir", type=Path)
     p.add_argument("--clients", default="client", help="comma-separated client names (default: client)")
-    p.add_argument("--overwrite", action="store_true", help="replace existing key pairs (every host needs the new ones)")
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace existing key pairs (every host needs the new ones)"
+    )
     p.set_defaults(func=cmd_keys)
 
-    p = sub.add_parser("report", help="learning curves and a summary of a run", formatter_class=_FMT,
-                       description="Write RUN/report/curves.png, runtime.png and summary.md from the run's CSVs "
-                                   "(also done when `gcr train` ends).")
+    p = sub.add_parser(
+        "report",
+        help="learning curves and a summary of a run",
+        formatter_class=_FMT,
+        description="Write RUN/report/curves.png, runtime.png and summary.md from the run's CSVs "
+        "(also done when `gcr train` ends).",
+    )
     p.add_argument("run", type=Path)
     p.set_defaults(func=cmd_report)
 
-    p = sub.add_parser("eval", help="roll out a run's latest policy: success rate and videos", formatter_class=_FMT,
-                       description="Load the learner's latest checkpoint, run deterministic episodes on fresh seeds, "
-                                   "and write eval.json, eval.md and mp4 videos (RUN/eval by default).")
+    p = sub.add_parser(
+        "eval",
+        help="roll out a run's latest policy: success rate and videos",
+        formatter_class=_FMT,
+        description="Load the learner's latest checkpoint, run deterministic episodes on fresh seeds, "
+        "and write eval.json, eval.md and mp4 videos (RUN/eval by default).",
+    )
     p.add_argument("run", type=Path)
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--videos", type=int, default=3, help="save the first N episodes as mp4")

@@ -55,16 +55,19 @@ def _watch_parent(parent: int, ctx: RoleContext) -> None:
 def main(argv: list[str] | None = None) -> int:
     raw = os.environ.get(SPEC_ENV)
     if not raw:
-        print(f"gcr.runtime.launch: ${SPEC_ENV} is not set; roles are started by gcr.runtime.Supervisor",
-              file=sys.stderr)
+        print(
+            f"gcr.runtime.launch: ${SPEC_ENV} is not set; roles are started by gcr.runtime.Supervisor", file=sys.stderr
+        )
         return 2
     spec = json.loads(raw)
     threads = int(spec["threads"])
     for var, value in thread_env(threads).items():
         os.environ.setdefault(var, value)
     ctx = RoleContext(spec["name"], int(spec["incarnation"]), threads)
-    logging.basicConfig(level=os.environ.get("GCR_LOG_LEVEL", "INFO"),
-                        format=f"%(asctime)s {ctx.name}[%(process)d] %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=os.environ.get("GCR_LOG_LEVEL", "INFO"),
+        format=f"%(asctime)s {ctx.name}[%(process)d] %(levelname)s %(name)s: %(message)s",
+    )
     signal.signal(signal.SIGTERM, lambda *_: ctx.stop_event.set())
     parent = int(spec.get("supervisor_pid") or 0)
     if parent and os.getppid() == parent:

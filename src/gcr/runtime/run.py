@@ -3,7 +3,7 @@
 :class:`TrainingRun` creates (or resumes) a run folder, starts the roles of the run as
 supervised subprocesses (one torch thread each, background roles niced), listens to their
 heartbeats, and every ``runtime.log_every_s`` writes a metrics row (``metrics.csv``, TensorBoard
-events under ``events/`` and, with ``runtime.wandb``, Weights & Biases: gcr.runtime.loggers) and a
+events under ``events/`` and, with ``runtime.wandb``, Weights & Biases: gcr.loggers) and a
 progress line. A role that exits unexpectedly
 or stops beating is reported with its log file; it is restarted (``runtime.auto_restart``
 times) and picks up its state from the run folder, or you restart it yourself with ``gcr
@@ -38,45 +38,70 @@ import sys
 import time
 from pathlib import Path
 
+from gcr.checkpoint_io import read_json, write_json
+from gcr.config import TrainConfig
 from gcr.errors import GcrError
-from gcr.experiments.train import TrainConfig
-from gcr.runtime.heartbeat import HeartbeatMonitor, PeerEvent
-from gcr.runtime.loggers import TensorBoardSink, WandbSink, import_wandb
-from gcr.runtime.roles.common import ROLE_TARGETS, addresses_for, read_json, write_json
+from gcr.loggers import TensorBoardSink, WandbSink, import_wandb
+from gcr.messaging.heartbeat import HeartbeatMonitor, PeerEvent
+from gcr.messaging.transport import Transport
+from gcr.runtime.roles.common import ROLE_TARGETS, addresses_for
 from gcr.runtime.supervisor import RoleExit, RoleSpec, Supervisor
-from gcr.runtime.transport import Transport
 
 log = logging.getLogger(__name__)
 
 #: metrics.csv columns: (column, role, status key)
 METRICS: tuple[tuple[str, str | None, str | None], ...] = (
-    ("time_s", None, None), ("env_steps", "learner", "env_steps"), ("episodes", "learner", "episodes"),
-    ("return_mean", "learner", "recent_return"), ("success_rate", "learner", "recent_success"),
+    ("time_s", None, None),
+    ("env_steps", "learner", "env_steps"),
+    ("episodes", "learner", "episodes"),
+    ("return_mean", "learner", "recent_return"),
+    ("success_rate", "learner", "recent_success"),
     ("eval_success_rate", "learner", "recent_eval_success"),
-    ("actor_steps_per_s", "actor", "steps_per_s"), ("actor_steps", "actor", "steps"),
-    ("learner_env_steps_per_s", "learner", "env_steps_per_s"), ("updates", "learner", "updates"),
-    ("updates_per_s", "learner", "updates_per_s"), ("steps_per_update", None, None),
-    ("critic_loss", "learner", "agent_critic_loss"), ("actor_loss", "learner", "agent_actor_loss"),
-    ("temperature", "learner", "agent_temperature"), ("q_mean", "learner", "agent_q_mean"),
-    ("phi_mean", "learner", "phi_mean"), ("phi_std", "learner", "phi_std"),
-    ("phi_labelled_frac", "learner", "phi_labelled_frac"), ("phi_version", "learner", "phi_version"),
-    ("phi_lag_mean", "learner", "phi_lag_mean"), ("phi_lag_max", "learner", "phi_lag_max"),
-    ("phi_stale_frac", "learner", "phi_stale_frac"), ("phi_used_lag_mean", "learner", "phi_used_lag_mean"),
-    ("phi_latency_ms", "learner", "phi_latency_ms"), ("phi_discarded", "learner", "phi_discarded"),
+    ("actor_steps_per_s", "actor", "steps_per_s"),
+    ("actor_steps", "actor", "steps"),
+    ("learner_env_steps_per_s", "learner", "env_steps_per_s"),
+    ("updates", "learner", "updates"),
+    ("updates_per_s", "learner", "updates_per_s"),
+    ("steps_per_update", None, None),
+    ("critic_loss", "learner", "agent_critic_loss"),
+    ("actor_loss", "learner", "agent_actor_loss"),
+    ("temperature", "learner", "agent_temperature"),
+    ("q_mean", "learner", "agent_q_mean"),
+    ("phi_mean", "learner", "phi_mean"),
+    ("phi_std", "learner", "phi_std"),
+    ("phi_labelled_frac", "learner", "phi_labelled_frac"),
+    ("phi_version", "learner", "phi_version"),
+    ("phi_lag_mean", "learner", "phi_lag_mean"),
+    ("phi_lag_max", "learner", "phi_lag_max"),
+    ("phi_stale_frac", "learner", "phi_stale_frac"),
+    ("phi_used_lag_mean", "learner", "phi_used_lag_mean"),
+    ("phi_latency_ms", "learner", "phi_latency_ms"),
+    ("phi_discarded", "learner", "phi_discarded"),
     ("phi_waits", "learner", "phi_waits"),
-    ("reward_step", "reward_learner", "step"), ("reward_version", "reward_learner", "version"),
-    ("reward_loss", "reward_learner", "loss_loss"), ("reward_vip_td", "reward_learner", "loss_vip_td"),
-    ("reward_gcr_sc", "reward_learner", "loss_gcr_sc"), ("reward_gcr_ic", "reward_learner", "loss_gcr_ic"),
-    ("reward_pos_sim", "reward_learner", "loss_gcr_pos_sim"), ("reward_neg_sim", "reward_learner", "loss_gcr_neg_sim"),
-    ("reward_steps_per_s", "reward_learner", "steps_per_s"), ("negatives", "reward_learner", "negatives"),
-    ("predictor_version", "reward_predictor", "version"), ("predictor_ms_per_frame", "reward_predictor", "ms_per_frame"),
+    ("reward_step", "reward_learner", "step"),
+    ("reward_version", "reward_learner", "version"),
+    ("reward_loss", "reward_learner", "loss_loss"),
+    ("reward_vip_td", "reward_learner", "loss_vip_td"),
+    ("reward_gcr_sc", "reward_learner", "loss_gcr_sc"),
+    ("reward_gcr_ic", "reward_learner", "loss_gcr_ic"),
+    ("reward_pos_sim", "reward_learner", "loss_gcr_pos_sim"),
+    ("reward_neg_sim", "reward_learner", "loss_gcr_neg_sim"),
+    ("reward_steps_per_s", "reward_learner", "steps_per_s"),
+    ("negatives", "reward_learner", "negatives"),
+    ("predictor_version", "reward_predictor", "version"),
+    ("predictor_ms_per_frame", "reward_predictor", "ms_per_frame"),
     ("reward_ckpt_age_s", "reward_predictor", "checkpoint_age_at_label_s"),
-    ("actor_unacked", "actor", "unacked"), ("actor_dropped", "actor", "dropped"),
-    ("goal_pending", "actor", "goal_pending"), ("goal_fallbacks", "actor", "goal_fallbacks"),
-    ("rx_duplicates", "learner", "rx_duplicates"), ("rx_lost_by_sender", "learner", "rx_lost_by_sender"),
-    ("restarts", None, None), ("roles_alive", None, None),
+    ("actor_unacked", "actor", "unacked"),
+    ("actor_dropped", "actor", "dropped"),
+    ("goal_pending", "actor", "goal_pending"),
+    ("goal_fallbacks", "actor", "goal_fallbacks"),
+    ("rx_duplicates", "learner", "rx_duplicates"),
+    ("rx_lost_by_sender", "learner", "rx_lost_by_sender"),
+    ("restarts", None, None),
+    ("roles_alive", None, None),
     # the baselines (r2r, gail, vice, airl): discriminator / ranking losses and the agent frames they see
-    ("reward_disc_loss", "reward_learner", "loss_disc_loss"), ("reward_rank_loss", "reward_learner", "loss_r2r_rank"),
+    ("reward_disc_loss", "reward_learner", "loss_disc_loss"),
+    ("reward_rank_loss", "reward_learner", "loss_r2r_rank"),
     ("agent_frames", "reward_learner", "agent_frames"),
 )
 METRIC_COLUMNS = tuple(m[0] for m in METRICS)
@@ -108,15 +133,17 @@ def create_run(run_dir: str | os.PathLike, cfg: TrainConfig, *, overwrite: bool 
     """Validate ``cfg`` and write a new run folder's config.json; returns the folder."""
     run_dir = Path(run_dir)
     if (run_dir / "config.json").exists() and not overwrite:
-        raise GcrError(f"{run_dir} already holds a run; continue it with `gcr train --resume {run_dir}` or choose "
-                       "another --run folder")
+        raise GcrError(
+            f"{run_dir} already holds a run; continue it with `gcr train --resume {run_dir}` or choose "
+            "another --run folder"
+        )
     cfg.validate()
     if not cfg.dims and cfg.env.robot:  # the arm's own sizes; fails now if no robot server answers
         from gcr.robots import robot_dims
 
         cfg.dims = robot_dims(cfg.env.robot, cfg.task, keys_dir=cfg.runtime.keys_dir)
     if not cfg.dims:
-        from gcr.experiments.train import task_dims
+        from gcr.config import task_dims
 
         cfg.dims = task_dims(cfg.task)
     for attr in ("demos",):
@@ -157,8 +184,9 @@ class TrainingRun:
         self.state_path = self.run_dir / "run_state.json"
         self.state = read_json(self.state_path, {"elapsed_s": 0.0, "restarts": {}, "segments": 0, "status": "new"})
         if self.state.get("status") == "running":  # the last start ended without stop(): kill -9, power loss
-            self.state["elapsed_s"] = max(float(self.state.get("elapsed_s", 0.0)),
-                                          float(self.state.get("elapsed_s_live", 0.0)))
+            self.state["elapsed_s"] = max(
+                float(self.state.get("elapsed_s", 0.0)), float(self.state.get("elapsed_s_live", 0.0))
+            )
             self.state["unclean_stops"] = int(self.state.get("unclean_stops", 0)) + 1
         self.addresses = addresses_for(self.cfg)
         self.monitor: HeartbeatMonitor | None = None
@@ -191,8 +219,10 @@ class TrainingRun:
             if alive:
                 time.sleep(0.2)
         if alive:
-            raise GcrError(f"role processes {alive} of an earlier start of {self.run_dir} still run; stop them "
-                           f"(kill {' '.join(map(str, alive))}) and resume again")
+            raise GcrError(
+                f"role processes {alive} of an earlier start of {self.run_dir} still run; stop them "
+                f"(kill {' '.join(map(str, alive))}) and resume again"
+            )
 
     def start(self) -> None:
         self._wait_for_old_roles()
@@ -201,21 +231,32 @@ class TrainingRun:
         host = rt.bind_host or rt.host
         if not all(_port_free(host, self.cfg.runtime.base_port + i) for i in range(8)):
             if rt.remote_actor:
-                raise GcrError(f"ports {rt.base_port}..{rt.base_port + 7} on {host} are busy; free them (the remote "
-                               "actor connects there)")
+                raise GcrError(
+                    f"ports {rt.base_port}..{rt.base_port + 7} on {host} are busy; free them (the remote "
+                    "actor connects there)"
+                )
             self.cfg.runtime.base_port = pick_base_port(host)
             self.cfg.save(self.run_dir / "config.json")
             self.addresses = addresses_for(self.cfg)
             log.info("ports were busy; this start uses %d..%d", rt.base_port, rt.base_port + 7)
         keys = self.addresses.keys_dir
         self.transport = Transport(Path(keys) if keys else None)
-        self.monitor = HeartbeatMonitor(self.addresses.bind_address("heartbeats"), missed=rt.missed_beats,
-                                        transport=self.transport, on_event=self._on_peer_event)
+        self.monitor = HeartbeatMonitor(
+            self.addresses.bind_address("heartbeats"),
+            missed=rt.missed_beats,
+            transport=self.transport,
+            on_event=self._on_peer_event,
+        )
         specs = []
         for role in self.local_roles:
-            specs.append(RoleSpec(role, ROLE_TARGETS[role],
-                                  {"run_dir": str(self.run_dir), "addresses": self.addresses.to_dict()},
-                                  threads=int(rt.threads.get(role, 1))))
+            specs.append(
+                RoleSpec(
+                    role,
+                    ROLE_TARGETS[role],
+                    {"run_dir": str(self.run_dir), "addresses": self.addresses.to_dict()},
+                    threads=int(rt.threads.get(role, 1)),
+                )
+            )
         self.supervisor = Supervisor(specs, log_dir=self.run_dir / "logs", grace_s=20.0, on_exit=self._on_exit)
         self.state["segments"] = int(self.state.get("segments", 0)) + 1
         self.state["status"] = "running"
@@ -224,9 +265,11 @@ class TrainingRun:
         self.state["pids"] = {r: self.supervisor.pid(r) for r in self.local_roles}
         self._save_state()
         what = ", ".join(self.local_roles)
-        self._say(f"gcr train: {self.run_dir.name}: started {what}"
-                  + (" (waiting for the remote actor)" if rt.remote_actor else "")
-                  + f"; logs in {self.run_dir / 'logs'}")
+        self._say(
+            f"gcr train: {self.run_dir.name}: started {what}"
+            + (" (waiting for the remote actor)" if rt.remote_actor else "")
+            + f"; logs in {self.run_dir / 'logs'}"
+        )
 
     def _on_peer_event(self, ev: PeerEvent) -> None:
         if self.stop_reason is not None:
@@ -250,15 +293,21 @@ class TrainingRun:
             self._restarts[ex.name] = n + 1
             pid = self.supervisor.rejoin(ex.name)
             self.state.setdefault("pids", {})[ex.name] = pid
-            self._say(f"gcr train: restarted {ex.name} (pid {pid}, restart {n + 1} of {self.cfg.runtime.auto_restart}); "
-                      "it resumes from its state in the run folder")
+            self._say(
+                f"gcr train: restarted {ex.name} (pid {pid}, restart {n + 1} of {self.cfg.runtime.auto_restart}); "
+                "it resumes from its state in the run folder"
+            )
         elif self.stop_reason is None and self.cfg.runtime.stop_on_failed_role:
-            self._gave_up = (f"{ex.name} died {n + 1} times (see {self.run_dir / 'logs' / (ex.name + '.log')}); "
-                             "stopping the run (runtime.stop_on_failed_role)")
+            self._gave_up = (
+                f"{ex.name} died {n + 1} times (see {self.run_dir / 'logs' / (ex.name + '.log')}); "
+                "stopping the run (runtime.stop_on_failed_role)"
+            )
             self._say(f"gcr train: {self._gave_up}")
         elif self.stop_reason is None:
-            self._say(f"gcr train: {ex.name} died {n + 1} times; not restarting it. Fix the cause (see its log) and "
-                      f"run `gcr serve {ex.name} --run {self.run_dir} --rejoin`, or stop with Ctrl-C")
+            self._say(
+                f"gcr train: {ex.name} died {n + 1} times; not restarting it. Fix the cause (see its log) and "
+                f"run `gcr serve {ex.name} --run {self.run_dir} --rejoin`, or stop with Ctrl-C"
+            )
         self.state["restarts"] = self._restarts
         self._save_state()
 
@@ -277,7 +326,9 @@ class TrainingRun:
         return {name: (p.status or {}) for name, p in peers.items()}
 
     def elapsed_s(self) -> float:
-        return float(self.state.get("elapsed_s", 0.0)) + (time.monotonic() - self.started_at if self.started_at else 0.0)
+        return float(self.state.get("elapsed_s", 0.0)) + (
+            time.monotonic() - self.started_at if self.started_at else 0.0
+        )
 
     def env_steps(self) -> int:
         return int(self.statuses().get("learner", {}).get("env_steps") or 0)
@@ -346,21 +397,29 @@ class TrainingRun:
         b = self.cfg.budget
         t = int(row["time_s"])
         budget = f"/{b.env_steps:,}" if b.env_steps else ""
-        parts = [f"[{t // 3600:d}:{t // 60 % 60:02d}:{t % 60:02d}]",
-                 f"env {_fmt_num(row.get('env_steps') or 0)}{budget} ({_fmt_num(row.get('actor_steps_per_s'), 1)}/s)",
-                 f"ep {_fmt_num(row.get('episodes') or 0)} succ "
-                 + (f"{100 * row['success_rate']:.0f}%" if row.get("success_rate") is not None else "-")
-                 + f" ret {_fmt_num(row.get('return_mean'), 1)}",
-                 f"upd {_fmt_num(row.get('updates') or 0)} ({_fmt_num(row.get('updates_per_s'), 1)}/s)"]
+        parts = [
+            f"[{t // 3600:d}:{t // 60 % 60:02d}:{t % 60:02d}]",
+            f"env {_fmt_num(row.get('env_steps') or 0)}{budget} ({_fmt_num(row.get('actor_steps_per_s'), 1)}/s)",
+            f"ep {_fmt_num(row.get('episodes') or 0)} succ "
+            + (f"{100 * row['success_rate']:.0f}%" if row.get("success_rate") is not None else "-")
+            + f" ret {_fmt_num(row.get('return_mean'), 1)}",
+            f"upd {_fmt_num(row.get('updates') or 0)} ({_fmt_num(row.get('updates_per_s'), 1)}/s)",
+        ]
         if self.cfg.uses_reward_model:
-            parts.append(f"Φ v{_fmt_num(row.get('phi_version'))} lbl {_fmt_num(row.get('phi_labelled_frac'))} "
-                         f"lag {_fmt_num(row.get('phi_lag_mean'), 1)}")
-            parts.append(f"rwd step {_fmt_num(row.get('reward_step'))} loss {_fmt_num(row.get('reward_loss'))} "
-                         f"neg {_fmt_num(row.get('negatives'))}")
+            parts.append(
+                f"Φ v{_fmt_num(row.get('phi_version'))} lbl {_fmt_num(row.get('phi_labelled_frac'))} "
+                f"lag {_fmt_num(row.get('phi_lag_mean'), 1)}"
+            )
+            parts.append(
+                f"rwd step {_fmt_num(row.get('reward_step'))} loss {_fmt_num(row.get('reward_loss'))} "
+                f"neg {_fmt_num(row.get('negatives'))}"
+            )
         if self.cfg.interventions.device is not None:  # the operator sees their share, and a pause
             a = self.statuses().get("actor", {})
-            parts.append(f"operator {_fmt_num(a.get('intervention_steps') or 0)} steps"
-                         + (" PAUSED (stop)" if a.get("paused") else ""))
+            parts.append(
+                f"operator {_fmt_num(a.get('intervention_steps') or 0)} steps"
+                + (" PAUSED (stop)" if a.get("paused") else "")
+            )
         parts.append(f"roles {row['roles_alive']}/{len(self.cfg.roles)}")
         if row.get("actor_dropped"):
             parts.append(f"DROPPED {row['actor_dropped']}")
@@ -424,7 +483,7 @@ class TrainingRun:
     def stop(self, why: str | None = "stopped") -> None:
         """Actor first (it flushes its outbox), then the learners checkpoint; then the report."""
         self.stop_reason = why or "stopped"
-        logging.getLogger("gcr.runtime.heartbeat").setLevel(logging.ERROR)  # roles going silent now is expected
+        logging.getLogger("gcr.messaging.heartbeat").setLevel(logging.ERROR)  # roles going silent now is expected
         if self.supervisor is not None:
             if "actor" in self.local_roles:
                 self.supervisor.stop("actor", grace_s=25.0)
@@ -472,11 +531,23 @@ class TrainingRun:
 
 
 def _group(col: str) -> str:
-    for prefix, group in (("phi", "phi"), ("reward", "reward"), ("predictor", "reward"), ("negatives", "reward"),
-                          ("actor", "runtime"), ("goal", "runtime"), ("rx", "runtime"), ("restarts", "runtime"),
-                          ("roles", "runtime"), ("updates", "learner"), ("critic", "learner"),
-                          ("q_mean", "learner"), ("temperature", "learner"), ("learner", "learner"),
-                          ("steps_per", "runtime")):
+    for prefix, group in (
+        ("phi", "phi"),
+        ("reward", "reward"),
+        ("predictor", "reward"),
+        ("negatives", "reward"),
+        ("actor", "runtime"),
+        ("goal", "runtime"),
+        ("rx", "runtime"),
+        ("restarts", "runtime"),
+        ("roles", "runtime"),
+        ("updates", "learner"),
+        ("critic", "learner"),
+        ("q_mean", "learner"),
+        ("temperature", "learner"),
+        ("learner", "learner"),
+        ("steps_per", "runtime"),
+    ):
         if col.startswith(prefix):
             return group
     return "train"

@@ -29,8 +29,14 @@ __all__ = ["RoleContext", "RoleExit", "RoleSpec", "Supervisor", "thread_env"]
 log = logging.getLogger(__name__)
 
 SPEC_ENV = "GCR_ROLE_SPEC"
-THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS",
-               "VECLIB_MAXIMUM_THREADS", "GCR_TORCH_THREADS")
+THREAD_VARS = (
+    "OMP_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "NUMEXPR_NUM_THREADS",
+    "VECLIB_MAXIMUM_THREADS",
+    "GCR_TORCH_THREADS",
+)
 
 
 def thread_env(threads: int) -> dict[str, str]:
@@ -81,15 +87,18 @@ class RoleSpec:
             raise GcrError(f"bad role name {self.name!r}: use letters, digits, '-' and '_'")
         module, sep, fn = self.target.rpartition(":")
         if not sep or not module or not fn.isidentifier():
-            raise GcrError(f"role {self.name!r}: target {self.target!r} must be 'package.module:function' "
-                           "or 'path/to/file.py:function'")
+            raise GcrError(
+                f"role {self.name!r}: target {self.target!r} must be 'package.module:function' "
+                "or 'path/to/file.py:function'"
+            )
         if self.threads < 1:
             raise GcrError(f"role {self.name!r}: threads must be >= 1, got {self.threads}")
         try:
             json.dumps(dict(self.kwargs))
         except (TypeError, ValueError) as e:
-            raise GcrError(f"role {self.name!r}: kwargs must be JSON-serializable ({e}); pass paths and numbers, "
-                           "not objects") from None
+            raise GcrError(
+                f"role {self.name!r}: kwargs must be JSON-serializable ({e}); pass paths and numbers, not objects"
+            ) from None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,10 +114,14 @@ class RoleExit:
     expected: bool  # True when it ended because stop() asked it to
 
     def describe(self) -> str:
-        how = (f"was killed by signal {-self.returncode} ({signal.Signals(-self.returncode).name})"
-               if self.returncode < 0 else f"exited with code {self.returncode}")
+        how = (
+            f"was killed by signal {-self.returncode} ({signal.Signals(-self.returncode).name})"
+            if self.returncode < 0
+            else f"exited with code {self.returncode}"
+        )
         where = f"; log: {self.log_path}" if self.log_path else ""
-        return f"role {self.name!r} (pid {self.pid}, incarnation {self.incarnation}) {how} after {self.runtime_s:.1f} s{where}"
+        who = f"role {self.name!r} (pid {self.pid}, incarnation {self.incarnation})"
+        return f"{who} {how} after {self.runtime_s:.1f} s{where}"
 
 
 @dataclasses.dataclass
@@ -130,9 +143,15 @@ class Supervisor:
     Thread-safe. Use as a context manager so that roles stop with the supervisor.
     """
 
-    def __init__(self, roles: Iterable[RoleSpec] = (), *, log_dir: str | os.PathLike | None = None,
-                 grace_s: float = 5.0, on_exit: Callable[[RoleExit], None] | None = None,
-                 python: str = sys.executable):
+    def __init__(
+        self,
+        roles: Iterable[RoleSpec] = (),
+        *,
+        log_dir: str | os.PathLike | None = None,
+        grace_s: float = 5.0,
+        on_exit: Callable[[RoleExit], None] | None = None,
+        python: str = sys.executable,
+    ):
         self.log_dir = Path(log_dir) if log_dir is not None else None
         self.grace_s, self.on_exit, self.python = grace_s, on_exit, python
         self._procs: dict[str, _Proc] = {}
@@ -163,37 +182,62 @@ class Supervisor:
                 proc = self._get(name)
                 if proc.popen is not None and proc.popen.poll() is None:
                     if names:
-                        raise GcrError(f"role {name!r} is already running (pid {proc.popen.pid}); use rejoin() to restart it")
+                        raise GcrError(
+                            f"role {name!r} is already running (pid {proc.popen.pid}); use rejoin() to restart it"
+                        )
                     continue
                 self._spawn(proc)
 
     def _spawn(self, proc: _Proc) -> None:
         spec = proc.spec
         proc.incarnation += 1
-        env = {**os.environ, **thread_env(spec.threads), **spec.env,
-               SPEC_ENV: json.dumps({"name": spec.name, "target": spec.target, "kwargs": dict(spec.kwargs),
-                                     "threads": spec.threads, "incarnation": proc.incarnation,
-                                     "supervisor_pid": os.getpid()})}
+        env = {
+            **os.environ,
+            **thread_env(spec.threads),
+            **spec.env,
+            SPEC_ENV: json.dumps(
+                {
+                    "name": spec.name,
+                    "target": spec.target,
+                    "kwargs": dict(spec.kwargs),
+                    "threads": spec.threads,
+                    "incarnation": proc.incarnation,
+                    "supervisor_pid": os.getpid(),
+                }
+            ),
+        }
         out = None
         log_path = None
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             log_path = self.log_dir / f"{spec.name}.log"
             out = open(log_path, "ab")  # noqa: SIM115 - the child inherits it; closed right after the fork
-            out.write(f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} start {spec.name} incarnation "
-                      f"{proc.incarnation}\n".encode())
+            out.write(
+                f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} start {spec.name} incarnation "
+                f"{proc.incarnation}\n".encode()
+            )
             out.flush()
         try:
             # A new session: Ctrl-C in the terminal reaches the supervisor, which stops roles in order.
-            proc.popen = subprocess.Popen([self.python, "-m", "gcr.runtime.launch", spec.name], env=env,
-                                          stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT if out else None,
-                                          start_new_session=True)
+            proc.popen = subprocess.Popen(
+                [self.python, "-m", "gcr.runtime.launch", spec.name],
+                env=env,
+                stdin=subprocess.DEVNULL,
+                stdout=out,
+                stderr=subprocess.STDOUT if out else None,
+                start_new_session=True,
+            )
         finally:
             if out is not None:
                 out.close()
         proc.started_at, proc.stopping, proc.reported, proc.last_exit = time.monotonic(), False, False, None
-        log.info("started role %r (pid %d, incarnation %d, %d thread(s))", spec.name, proc.popen.pid,
-                 proc.incarnation, spec.threads)
+        log.info(
+            "started role %r (pid %d, incarnation %d, %d thread(s))",
+            spec.name,
+            proc.popen.pid,
+            proc.incarnation,
+            spec.threads,
+        )
 
     def _exit_of(self, proc: _Proc) -> RoleExit | None:
         if proc.popen is None or proc.reported:
@@ -203,8 +247,15 @@ class Supervisor:
             return None
         proc.reported = True
         log_path = self.log_dir / f"{proc.spec.name}.log" if self.log_dir is not None else None
-        proc.last_exit = RoleExit(proc.spec.name, rc, proc.popen.pid, proc.incarnation,
-                                  time.monotonic() - proc.started_at, log_path, proc.stopping)
+        proc.last_exit = RoleExit(
+            proc.spec.name,
+            rc,
+            proc.popen.pid,
+            proc.incarnation,
+            time.monotonic() - proc.started_at,
+            log_path,
+            proc.stopping,
+        )
         return proc.last_exit
 
     def poll(self) -> list[RoleExit]:
@@ -301,9 +352,13 @@ class Supervisor:
             out = {}
             for name, proc in self._procs.items():
                 rc = proc.popen.poll() if proc.popen is not None else None
-                out[name] = {"running": proc.popen is not None and rc is None,
-                             "pid": proc.popen.pid if proc.popen else None, "incarnation": proc.incarnation,
-                             "returncode": rc, "uptime_s": time.monotonic() - proc.started_at if proc.popen else 0.0}
+                out[name] = {
+                    "running": proc.popen is not None and rc is None,
+                    "pid": proc.popen.pid if proc.popen else None,
+                    "incarnation": proc.incarnation,
+                    "returncode": rc,
+                    "uptime_s": time.monotonic() - proc.started_at if proc.popen else 0.0,
+                }
             return out
 
     def close(self) -> None:

@@ -28,8 +28,10 @@ def action_indices(action_names: Sequence[str]) -> list[int]:
     """Where each task action dimension sits in :data:`CANONICAL`; unknown names are an error."""
     unknown = [n for n in action_names if n not in CANONICAL]
     if unknown:
-        raise GcrError(f"teleop devices drive {list(CANONICAL)}; the task's action dimension(s) {unknown} "
-                       "have no device axis: record this task with a scripted expert instead")
+        raise GcrError(
+            f"teleop devices drive {list(CANONICAL)}; the task's action dimension(s) {unknown} "
+            "have no device axis: record this task with a scripted expert instead"
+        )
     return [CANONICAL.index(n) for n in action_names]
 
 
@@ -84,11 +86,18 @@ class EventDevice:
 
     def poll(self) -> TeleopState:
         if self.error is not None:
-            raise GcrError(f"{type(self).__name__}: the device's event thread stopped ({self.error}); "
-                           "check the device connection and open it again")
+            raise GcrError(
+                f"{type(self).__name__}: the device's event thread stopped ({self.error}); "
+                "check the device connection and open it again"
+            )
         with self._lock:
-            state = TeleopState(action=self.action(), intervening=self.intervening, success=self._success,
-                                stop=self._stop, stamp=self.stamp)
+            state = TeleopState(
+                action=self.action(),
+                intervening=self.intervening,
+                success=self._success,
+                stop=self._stop,
+                stamp=self.stamp,
+            )
             self._success = False
         return state
 

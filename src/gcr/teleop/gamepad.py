@@ -51,9 +51,15 @@ def _pygame():
 
 
 class GamepadDevice(EventDevice):
-    def __init__(self, action_names: Sequence[str] = DEFAULT_ACTION_NAMES, speed: float = 1.0,
-                 mapping: GamepadMap | None = None, dead_zone: float = 0.1, joystick=None,
-                 poll_hz: float = 100.0):
+    def __init__(
+        self,
+        action_names: Sequence[str] = DEFAULT_ACTION_NAMES,
+        speed: float = 1.0,
+        mapping: GamepadMap | None = None,
+        dead_zone: float = 0.1,
+        joystick=None,
+        poll_hz: float = 100.0,
+    ):
         super().__init__(action_names, speed)
         self.mapping = mapping or GamepadMap()
         if len(self.mapping.axes) != 6:
@@ -117,9 +123,11 @@ def open_gamepad(index: int = 0, **options) -> GamepadDevice:
     pygame.joystick.init()
     count = pygame.joystick.get_count()
     if index >= count:
-        raise GcrError(f"gamepad {index} not found ({count} joystick(s) connected): plug the pad in (wireless: "
-                       "pair it first), check `ls /dev/input/js*` and that your user may read /dev/input "
-                       "(the input group), or pass index=N")
+        raise GcrError(
+            f"gamepad {index} not found ({count} joystick(s) connected): plug the pad in (wireless: "
+            "pair it first), check `ls /dev/input/js*` and that your user may read /dev/input "
+            "(the input group), or pass index=N"
+        )
     joystick = pygame.joystick.Joystick(index)
     joystick.init()
     return GamepadDevice(joystick=joystick, **options)

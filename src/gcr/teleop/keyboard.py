@@ -77,19 +77,30 @@ def key_name(key: object) -> str | None:
 
 def display_problem() -> str | None:
     """Why pynput cannot listen here, or None (the check pynput's own import error would make, said plainly)."""
-    if not sys.platform.startswith("linux") or os.environ.get("PYNPUT_BACKEND") or os.environ.get(
-            "PYNPUT_BACKEND_KEYBOARD"):
+    if (
+        not sys.platform.startswith("linux")
+        or os.environ.get("PYNPUT_BACKEND")
+        or os.environ.get("PYNPUT_BACKEND_KEYBOARD")
+    ):
         return None
     if os.environ.get("DISPLAY"):
         return None
-    return ("the keyboard device listens through pynput, which needs an X display and DISPLAY is not set: run "
-            "in a desktop session (or `ssh -X`, or export DISPLAY=:0 for the local screen), or run as root with "
-            "PYNPUT_BACKEND=uinput to read /dev/input directly; or use --teleop spacemouse/gamepad")
+    return (
+        "the keyboard device listens through pynput, which needs an X display and DISPLAY is not set: run "
+        "in a desktop session (or `ssh -X`, or export DISPLAY=:0 for the local screen), or run as root with "
+        "PYNPUT_BACKEND=uinput to read /dev/input directly; or use --teleop spacemouse/gamepad"
+    )
 
 
 class KeyboardDevice(EventDevice):
-    def __init__(self, action_names: Sequence[str] = DEFAULT_ACTION_NAMES, speed: float = 1.0,
-                 keymap: KeyMap | None = None, toggle_debounce_s: float = 0.3, listen: bool = False):
+    def __init__(
+        self,
+        action_names: Sequence[str] = DEFAULT_ACTION_NAMES,
+        speed: float = 1.0,
+        keymap: KeyMap | None = None,
+        toggle_debounce_s: float = 0.3,
+        listen: bool = False,
+    ):
         super().__init__(action_names, speed)
         self.keymap = keymap or KeyMap()
         #: X11 auto-repeat sends a held key as repeated presses: a toggle ignores repeats this close.
@@ -98,8 +109,14 @@ class KeyboardDevice(EventDevice):
         self._last_toggle = -1e9
         self._listener = None
         m = self.keymap
-        self._axes = [(m.x_plus, m.x_minus), (m.y_plus, m.y_minus), (m.z_plus, m.z_minus),
-                      (m.roll_plus, m.roll_minus), (m.pitch_plus, m.pitch_minus), (m.yaw_plus, m.yaw_minus)]
+        self._axes = [
+            (m.x_plus, m.x_minus),
+            (m.y_plus, m.y_minus),
+            (m.z_plus, m.z_minus),
+            (m.roll_plus, m.roll_minus),
+            (m.pitch_plus, m.pitch_minus),
+            (m.yaw_plus, m.yaw_minus),
+        ]
         if listen:
             self.start()
 
@@ -112,8 +129,10 @@ class KeyboardDevice(EventDevice):
         try:
             from pynput import keyboard
         except ImportError as e:  # pynput raises ImportError when its backend cannot start
-            raise GcrError(f"pynput cannot listen to the keyboard here ({str(e).splitlines()[0]}); run in a "
-                           "desktop session with DISPLAY set, or with PYNPUT_BACKEND=uinput as root") from e
+            raise GcrError(
+                f"pynput cannot listen to the keyboard here ({str(e).splitlines()[0]}); run in a "
+                "desktop session with DISPLAY set, or with PYNPUT_BACKEND=uinput as root"
+            ) from e
         self._listener = keyboard.Listener(on_press=self.on_press, on_release=self.on_release)
         self._listener.start()
 

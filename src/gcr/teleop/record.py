@@ -50,8 +50,13 @@ def _hold(action_dim: int, last: np.ndarray | None) -> np.ndarray:
     return a
 
 
-def record_episode(env, device: TeleopDevice, seed: int, cfg: RecordConfig,
-                   on_step: Callable[[dict, TeleopState, int], None] | None = None) -> tuple[Episode | None, dict]:
+def record_episode(
+    env,
+    device: TeleopDevice,
+    seed: int,
+    cfg: RecordConfig,
+    on_step: Callable[[dict, TeleopState, int], None] | None = None,
+) -> tuple[Episode | None, dict]:
     """One operator episode; ``(None, info)`` when the operator stopped it (info says why)."""
     obs, info = env.reset(seed=seed)
     dim = env.task.action_dim
@@ -79,9 +84,11 @@ def record_episode(env, device: TeleopDevice, seed: int, cfg: RecordConfig,
         else:
             action = np.asarray(state.action, np.float32)
             if action.shape != (dim,):
-                raise GcrError(f"the teleop device gave an action of shape {action.shape}, task {env.task.name!r} "
-                               f"takes ({dim},) [{', '.join(env.task.action_names)}]: open the device with "
-                               "action_names=task.action_names")
+                raise GcrError(
+                    f"the teleop device gave an action of shape {action.shape}, task {env.task.name!r} "
+                    f"takes ({dim},) [{', '.join(env.task.action_names)}]: open the device with "
+                    "action_names=task.action_names"
+                )
             action = np.clip(action, -1.0, 1.0)
         last = action
         intervening += int(state.intervening)
@@ -110,24 +117,43 @@ def record_episode(env, device: TeleopDevice, seed: int, cfg: RecordConfig,
     step_success = np.zeros(n, bool)
     if marked is not None:
         step_success[marked:] = True
-    meta = {"seed": seed, "device": type(device).__name__, "operator_success_step": -1 if marked is None else marked,
-            "intervening_steps": intervening, "late_steps": late}
+    meta = {
+        "seed": seed,
+        "device": type(device).__name__,
+        "operator_success_step": -1 if marked is None else marked,
+        "intervening_steps": intervening,
+        "late_steps": late,
+    }
     if all(f is not None for f in sim_flags):
         sim = np.asarray(sim_flags, bool)
         meta["sim_success"] = bool(sim.any())
         meta["sim_first_success_step"] = int(np.argmax(sim)) if sim.any() else -1
         meta["sim_step_success"] = sim.astype(np.uint8).tolist()
-    ep = Episode(images={c: np.stack(v) for c, v in frames.items()}, task=env.task.name,
-                 embodiment=getattr(env.config, "embodiment", "panda"), kind="teleop", success=marked is not None,
-                 proprio=np.stack(proprio), privileged=np.stack(privileged), actions=np.stack(actions),
-                 rewards=step_success.astype(np.float32), step_success=step_success, control_hz=1.0 / period,
-                 meta=meta)
+    ep = Episode(
+        images={c: np.stack(v) for c, v in frames.items()},
+        task=env.task.name,
+        embodiment=getattr(env.config, "embodiment", "panda"),
+        kind="teleop",
+        success=marked is not None,
+        proprio=np.stack(proprio),
+        privileged=np.stack(privileged),
+        actions=np.stack(actions),
+        rewards=step_success.astype(np.float32),
+        step_success=step_success,
+        control_hz=1.0 / period,
+        meta=meta,
+    )
     return ep, {"stopped": False, "late_steps": late}
 
 
-def record_demos(env, device: TeleopDevice, writer, cfg: RecordConfig | None = None,
-                 on_step: Callable[[dict, TeleopState, int], None] | None = None,
-                 log: Callable[[str], None] = print) -> dict:
+def record_demos(
+    env,
+    device: TeleopDevice,
+    writer,
+    cfg: RecordConfig | None = None,
+    on_step: Callable[[dict, TeleopState, int], None] | None = None,
+    log: Callable[[str], None] = print,
+) -> dict:
     """Record ``cfg.episodes`` operator episodes into ``writer`` (a DatasetWriter); returns a summary."""
     cfg = cfg or RecordConfig()
     st = {"episodes": 0, "success": 0, "sim_success": 0, "steps": 0, "late_steps": 0}
@@ -138,8 +164,10 @@ def record_demos(env, device: TeleopDevice, writer, cfg: RecordConfig | None = N
             ep, info = record_episode(env, device, cfg.seed + i, cfg, on_step)
             if ep is None:
                 stopped = True
-                log(f"e-stop at step {info['step']} of episode {i + 1}: discarded it, kept the {st['episodes']} "
-                    f"episode(s) already written to {writer.path}")
+                log(
+                    f"e-stop at step {info['step']} of episode {i + 1}: discarded it, kept the {st['episodes']} "
+                    f"episode(s) already written to {writer.path}"
+                )
                 break
             name = writer.add(ep)
             st["episodes"] += 1
@@ -147,20 +175,33 @@ def record_demos(env, device: TeleopDevice, writer, cfg: RecordConfig | None = N
             st["sim_success"] += int(bool(ep.meta.get("sim_success")))
             st["steps"] += ep.num_steps
             st["late_steps"] += info["late_steps"]
-            sim = f", simulator: {'success' if ep.meta['sim_success'] else 'failure'}" if "sim_success" in ep.meta \
+            sim = (
+                f", simulator: {'success' if ep.meta['sim_success'] else 'failure'}" if "sim_success" in ep.meta else ""
+            )
+            late = (
+                f"; {info['late_steps']} ticks late (the task steps slower than its control rate)"
+                if info["late_steps"]
                 else ""
-            late = (f"; {info['late_steps']} ticks late (the task steps slower than its control rate)"
-                    if info["late_steps"] else "")
-            log(f"episode {i + 1}/{cfg.episodes} -> {name}: {ep.num_steps} steps, operator: "
-                f"{'success' if ep.success else 'failure'}{sim}{late}")
+            )
+            log(
+                f"episode {i + 1}/{cfg.episodes} -> {name}: {ep.num_steps} steps, operator: "
+                f"{'success' if ep.success else 'failure'}{sim}{late}"
+            )
     except KeyboardInterrupt:
         interrupted = True
         log(f"interrupted: discarded the episode in progress, kept the {st['episodes']} episode(s) written")
     seconds = time.time() - t0
-    return {"out": str(writer.path), "task": env.task.name, "per_kind": {"teleop": st},
-            "episodes": st["episodes"], "steps": st["steps"], "seconds": seconds,
-            "steps_per_s": st["steps"] / seconds if seconds else 0.0, "stopped": stopped,
-            "interrupted": interrupted}
+    return {
+        "out": str(writer.path),
+        "task": env.task.name,
+        "per_kind": {"teleop": st},
+        "episodes": st["episodes"],
+        "steps": st["steps"],
+        "seconds": seconds,
+        "steps_per_s": st["steps"] / seconds if seconds else 0.0,
+        "stopped": stopped,
+        "interrupted": interrupted,
+    }
 
 
 class Viewer:
@@ -193,9 +234,17 @@ class Viewer:
                 pass
 
 
-def collect_teleop(device: str | TeleopDevice, out: str, task: str, env_config=None, cfg: RecordConfig | None = None,
-                   overwrite: bool = False, append: bool = False, view: bool = True,
-                   device_options: dict | None = None) -> dict:
+def collect_teleop(
+    device: str | TeleopDevice,
+    out: str,
+    task: str,
+    env_config=None,
+    cfg: RecordConfig | None = None,
+    overwrite: bool = False,
+    append: bool = False,
+    view: bool = True,
+    device_options: dict | None = None,
+) -> dict:
     """``gcr collect --teleop``: open the task and the device, record, close both; returns the summary."""
     from gcr.data.collect import env_args
     from gcr.data.hdf5 import DatasetWriter, check_output
@@ -207,8 +256,11 @@ def collect_teleop(device: str | TeleopDevice, out: str, task: str, env_config=N
     viewer = Viewer() if view else None
     dev = None
     try:
-        dev = open_device(device, action_names=env.task.action_names, **(device_options or {})) \
-            if isinstance(device, str) else device
+        dev = (
+            open_device(device, action_names=env.task.action_names, **(device_options or {}))
+            if isinstance(device, str)
+            else device
+        )
         with DatasetWriter(out, task=task, env_args=env_args(env), overwrite=overwrite, append=append) as writer:
             return record_demos(env, dev, writer, cfg, on_step=viewer)
     finally:

@@ -33,11 +33,16 @@ from gcr.teleop.common import DEFAULT_ACTION_NAMES, EventDevice
 
 #: (vendor id, product id) of 3Dconnexion devices known to use the report layout above.
 KNOWN_DEVICES = {
-    (0x046D, 0xC626): "SpaceNavigator", (0x046D, 0xC628): "SpaceNavigator for Notebooks",
-    (0x046D, 0xC627): "SpaceExplorer", (0x046D, 0xC62B): "SpaceMouse Pro",
-    (0x256F, 0xC62E): "SpaceMouse Wireless (cabled)", (0x256F, 0xC62F): "SpaceMouse Wireless receiver",
-    (0x256F, 0xC631): "SpaceMouse Pro Wireless (cabled)", (0x256F, 0xC632): "SpaceMouse Pro Wireless receiver",
-    (0x256F, 0xC633): "SpaceMouse Enterprise", (0x256F, 0xC635): "SpaceMouse Compact",
+    (0x046D, 0xC626): "SpaceNavigator",
+    (0x046D, 0xC628): "SpaceNavigator for Notebooks",
+    (0x046D, 0xC627): "SpaceExplorer",
+    (0x046D, 0xC62B): "SpaceMouse Pro",
+    (0x256F, 0xC62E): "SpaceMouse Wireless (cabled)",
+    (0x256F, 0xC62F): "SpaceMouse Wireless receiver",
+    (0x256F, 0xC631): "SpaceMouse Pro Wireless (cabled)",
+    (0x256F, 0xC632): "SpaceMouse Pro Wireless receiver",
+    (0x256F, 0xC633): "SpaceMouse Enterprise",
+    (0x256F, 0xC635): "SpaceMouse Compact",
     (0x256F, 0xC652): "3Dconnexion Universal Receiver",
 }
 #: Robot axis (dx dy dz droll dpitch dyaw) <- (device axis tx ty tz rx ry rz, sign).
@@ -53,10 +58,17 @@ class ButtonMap:
 
 
 class SpaceMouseDevice(EventDevice):
-    def __init__(self, action_names: Sequence[str] = DEFAULT_ACTION_NAMES, speed: float = 1.0,
-                 full_scale: float = 350.0, dead_zone: float = 0.1,
-                 axis_map: Sequence[tuple[int, float]] = DEFAULT_AXIS_MAP, buttons: ButtonMap | None = None,
-                 hid_device=None, read_timeout_ms: int = 50):
+    def __init__(
+        self,
+        action_names: Sequence[str] = DEFAULT_ACTION_NAMES,
+        speed: float = 1.0,
+        full_scale: float = 350.0,
+        dead_zone: float = 0.1,
+        axis_map: Sequence[tuple[int, float]] = DEFAULT_AXIS_MAP,
+        buttons: ButtonMap | None = None,
+        hid_device=None,
+        read_timeout_ms: int = 50,
+    ):
         super().__init__(action_names, speed)
         if not 0.0 <= dead_zone < 1.0:
             raise GcrError(f"spacemouse dead_zone is a fraction of full scale in [0, 1), got {dead_zone}")
@@ -146,20 +158,28 @@ def find_spacemouse(path: str | None = None):
     except ImportError as e:
         raise GcrError("the spacemouse device needs hidapi: pip install hidapi") from e
     if path is None:
-        found = [d for d in hid.enumerate() if (d["vendor_id"], d["product_id"]) in KNOWN_DEVICES
-                 or (d["vendor_id"] in (0x046D, 0x256F) and "space" in (d.get("product_string") or "").lower())]
+        found = [
+            d
+            for d in hid.enumerate()
+            if (d["vendor_id"], d["product_id"]) in KNOWN_DEVICES
+            or (d["vendor_id"] in (0x046D, 0x256F) and "space" in (d.get("product_string") or "").lower())
+        ]
         if not found:
-            raise GcrError("no 3Dconnexion SpaceMouse found over HID: plug it in (wireless: the receiver), stop "
-                           "spacenavd if it holds the device, and on Linux give the hidraw node read access with "
-                           'a udev rule KERNEL=="hidraw*", ATTRS{idVendor}=="256f", MODE="0666" (046d for older '
-                           "models); or pass path=/dev/hidrawN")
+            raise GcrError(
+                "no 3Dconnexion SpaceMouse found over HID: plug it in (wireless: the receiver), stop "
+                "spacenavd if it holds the device, and on Linux give the hidraw node read access with "
+                'a udev rule KERNEL=="hidraw*", ATTRS{idVendor}=="256f", MODE="0666" (046d for older '
+                "models); or pass path=/dev/hidrawN"
+            )
         path = found[0]["path"]
     dev = hid.device()
     try:
         dev.open_path(path if isinstance(path, bytes) else str(path).encode())
     except OSError as e:
-        raise GcrError(f"cannot open the SpaceMouse at {path!r} ({e}): check its permissions (udev rule, see "
-                       "gcr.teleop.spacemouse) and that no other program (spacenavd) holds it") from e
+        raise GcrError(
+            f"cannot open the SpaceMouse at {path!r} ({e}): check its permissions (udev rule, see "
+            "gcr.teleop.spacemouse) and that no other program (spacenavd) holds it"
+        ) from e
     return dev
 
 

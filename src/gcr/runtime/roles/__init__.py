@@ -21,7 +21,7 @@ again, oldest label first; a label more than ``learner.phi_max_lag`` checkpoints
 discarded, so the staleness of any Φ used in an update is bounded (and reported in the CSV);
 :mod:`gcr.reward.labelling` holds that logic.
 
-Every role reads the run's ``config.json`` (:class:`gcr.experiments.train.TrainConfig`),
+Every role reads the run's ``config.json`` (:class:`gcr.config.TrainConfig`),
 beats to the orchestrator's heartbeat monitor with its counters as status, and keeps what it
 must not lose under ``RUN/<role>/``. Start one alone with ``gcr serve ROLE --run RUN``.
 """

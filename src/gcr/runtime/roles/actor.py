@@ -13,7 +13,7 @@ paper's setting).
 The only opt-in wait is simulation lock-step (``actor.max_steps_per_update``), for benchmarks
 whose learner speed depends on machine load; a robot never uses it.
 
-A human in the loop (``interventions.device``, HIL-SERL style; :mod:`gcr.runtime.interventions`):
+A human in the loop (``interventions.device``, HIL-SERL style; :mod:`gcr.teleop.operator`):
 the device is polled every step; while the operator intervenes the env executes their action
 and the transition carries it with ``intervened: true`` (a key sent only when a device is
 configured, so runs without one send what they always did); the device's ``stop`` pauses
@@ -30,12 +30,12 @@ import time
 import numpy as np
 
 from gcr.checkpoint_io import atomic_path
+from gcr.messaging.errors import PeerTimeout, RemoteError
+from gcr.messaging.pubsub import Subscriber
+from gcr.messaging.queues import Counters, RateLimitedLog
+from gcr.messaging.reliable import ReliableSender
+from gcr.messaging.reqrep import RequestClient
 from gcr.robots.protocol import EStopped
-from gcr.runtime.errors import PeerTimeout, RemoteError
-from gcr.runtime.pubsub import Subscriber
-from gcr.runtime.queues import Counters, RateLimitedLog
-from gcr.runtime.reliable import ReliableSender
-from gcr.runtime.reqrep import RequestClient
 from gcr.runtime.roles.common import RateMeter, RoleBase
 
 
@@ -81,9 +81,14 @@ class GoalClient:
             else:
                 self.counters.inc("unlabelled")
                 self._done.append((k, False))
-            self._warn("goal classifier is %d steps behind: labelled step %d without it (%s); fallbacks %d, "
-                       "unlabelled %d", self.max_pending, k, "simulator flag" if flag is not None else "as failure",
-                       self.counters["fallbacks"], self.counters["unlabelled"])
+            self._warn(
+                "goal classifier is %d steps behind: labelled step %d without it (%s); fallbacks %d, unlabelled %d",
+                self.max_pending,
+                k,
+                "simulator flag" if flag is not None else "as failure",
+                self.counters["fallbacks"],
+                self.counters["unlabelled"],
+            )
 
     def results(self) -> list[tuple[int, bool]]:
         out = []
@@ -102,7 +107,7 @@ class GoalClient:
                 self._cond.wait_for(lambda: self._pending or self._stop.is_set(), 0.5)
                 if self._stop.is_set():
                     return
-                batch = list(self._pending.items())[:self.batch]
+                batch = list(self._pending.items())[: self.batch]
             if not batch:
                 continue
             try:
@@ -110,9 +115,16 @@ class GoalClient:
                     self.info = self.client.request("describe").body
                     self.log.info("goal classifier: %s", self.info)
                 cams = self.info.get("cameras", [])
-                steps = [{"images": {c: q["obs"]["images"][c] for c in cams if c in q["obs"]["images"]},
-                          "proprio": q["obs"]["proprio"], "sim_success": q.get("sim_success"),
-                          "episode": q["episode"], "t": q["t"]} for _, q in batch]
+                steps = [
+                    {
+                        "images": {c: q["obs"]["images"][c] for c in cams if c in q["obs"]["images"]},
+                        "proprio": q["obs"]["proprio"],
+                        "sim_success": q.get("sim_success"),
+                        "episode": q["episode"],
+                        "t": q["t"],
+                    }
+                    for _, q in batch
+                ]
                 self.counters.inc("queries")
                 t0 = time.monotonic()
                 labels = self.client.request("classify", {"steps": steps}).body["success"]
@@ -147,8 +159,11 @@ class GoalClient:
 
 
 def _obs_msg(obs: dict, cameras: tuple[str, ...]) -> dict:
-    return {"proprio": obs["proprio"], "privileged": obs["privileged"],
-            "images": {c: obs["images"][c] for c in cameras}}
+    return {
+        "proprio": obs["proprio"],
+        "privileged": obs["privileged"],
+        "images": {c: obs["images"][c] for c in cameras},
+    }
 
 
 class Actor(RoleBase):
@@ -163,24 +178,60 @@ class Actor(RoleBase):
         self.cameras = cfg.env_cameras()
         self.seed_base = cfg.seed * 1_000_003 + ctx.incarnation * 100_003
         # env.robot set: the arm is behind a robot server (gcr.robots), else the simulator runs here.
-        self.env = make_env(cfg.task, robot=cfg.env.robot, image_size=cfg.env.image_size, cameras=self.cameras,
-                            seed=self.seed_base, episode_length=cfg.env.episode_length, transport=self.transport,
-                            should_stop=ctx.should_stop)
+        self.env = make_env(
+            cfg.task,
+            robot=cfg.env.robot,
+            image_size=cfg.env.image_size,
+            cameras=self.cameras,
+            seed=self.seed_base,
+            episode_length=cfg.env.episode_length,
+            transport=self.transport,
+            should_stop=ctx.should_stop,
+        )
         self.spec, self.sac = cfg.obs_spec(), cfg.sac_config()
         self.agent = SACAgent(self.spec, self.sac, device="cpu", seed=cfg.seed + 7919 * (ctx.incarnation + 1))
-        self.tx = ReliableSender(self.address("transitions"), sender_id="actor", transport=self.transport,
-                                 outbox_size=cfg.actor.outbox_size, peer="RL learner")
+        self.tx = ReliableSender(
+            self.address("transitions"),
+            sender_id="actor",
+            transport=self.transport,
+            outbox_size=cfg.actor.outbox_size,
+            peer="RL learner",
+        )
         self.neg_tx = None
         if cfg.sends_negatives or cfg.sends_videos or cfg.sends_agent_frames:
             # Whole episodes of frames are large (lift at 84 px: 8.5 MB): bound the outbox by bytes too.
-            self.neg_tx = ReliableSender(self.address("negatives"), sender_id="actor", transport=self.transport,
-                                         outbox_size=5000, outbox_bytes=512 << 20, peer="reward learner")
-        self.weights = Subscriber(self.address("actor_weights"), "actor_weights", transport=self.transport,
-                                  peer="RL learner")
-        self.goal = GoalClient(self.address("goal_classifier"), self.transport, timeout=cfg.actor.goal_timeout_s,
-                               max_pending=cfg.actor.goal_pending_max, log=self.log)
-        self.counters = Counters(("steps", "episodes", "successes", "transitions", "random_steps", "negatives_sent",
-                                  "negative_frames_sent", "videos_sent", "agent_frames_sent", "weights_loaded"))
+            self.neg_tx = ReliableSender(
+                self.address("negatives"),
+                sender_id="actor",
+                transport=self.transport,
+                outbox_size=5000,
+                outbox_bytes=512 << 20,
+                peer="reward learner",
+            )
+        self.weights = Subscriber(
+            self.address("actor_weights"), "actor_weights", transport=self.transport, peer="RL learner"
+        )
+        self.goal = GoalClient(
+            self.address("goal_classifier"),
+            self.transport,
+            timeout=cfg.actor.goal_timeout_s,
+            max_pending=cfg.actor.goal_pending_max,
+            log=self.log,
+        )
+        self.counters = Counters(
+            (
+                "steps",
+                "episodes",
+                "successes",
+                "transitions",
+                "random_steps",
+                "negatives_sent",
+                "negative_frames_sent",
+                "videos_sent",
+                "agent_frames_sent",
+                "weights_loaded",
+            )
+        )
         self.policy_version = 0
         self.learner_steps = 0  # env steps the learner had stored when it sent the last weights
         self.learner_updates = 0
@@ -192,7 +243,7 @@ class Actor(RoleBase):
         self.meter = RateMeter()
         self.operator = None
         if cfg.interventions.device is not None:
-            from gcr.runtime.interventions import Operator, open_operator_device
+            from gcr.teleop.operator import Operator, open_operator_device
 
             device = open_operator_device(cfg.interventions.device, cfg.interventions.options)
             self.operator = Operator(device, self.spec.action_dim, cfg.interventions.device)
@@ -275,8 +326,11 @@ class Actor(RoleBase):
                 t0 = time.perf_counter()
                 evaluating = bool(cfg.actor.eval_every) and episode % cfg.actor.eval_every == cfg.actor.eval_every - 1
                 intervened = operator is not None and operator.intervening
-                random_action = not evaluating and not intervened and (
-                    self.policy_version == 0 or self.env_step_estimate < self.sac.random_steps)
+                random_action = (
+                    not evaluating
+                    and not intervened
+                    and (self.policy_version == 0 or self.env_step_estimate < self.sac.random_steps)
+                )
                 if intervened:
                     action = self.operator.action(operator, self.last_action)
                     self.hil.inc("intervention_steps")
@@ -295,21 +349,31 @@ class Actor(RoleBase):
                 self.env_s += t2 - t1
                 self.counters.inc("steps")
                 self.last_action = action
-                step = {"key": key, "obs": obs, "next_obs": next_obs, "action": action, "episode": episode,
-                        "t": info["t"] - 1, "terminated": bool(terminated), "truncated": bool(truncated),
-                        "policy_version": self.policy_version, "random": random_action, "eval": evaluating,
-                        "intervened": intervened}
+                step = {
+                    "key": key,
+                    "obs": obs,
+                    "next_obs": next_obs,
+                    "action": action,
+                    "episode": episode,
+                    "t": info["t"] - 1,
+                    "terminated": bool(terminated),
+                    "truncated": bool(truncated),
+                    "policy_version": self.policy_version,
+                    "random": random_action,
+                    "eval": evaluating,
+                    "intervened": intervened,
+                }
                 pending.append(step)
                 sim_success = info.get("sim_success", bool(info["success"]))  # a real robot's: None
-                self.goal.submit(key, {"obs": next_obs, "sim_success": sim_success,
-                                       "episode": episode, "t": info["t"]})
+                self.goal.submit(key, {"obs": next_obs, "sim_success": sim_success, "episode": episode, "t": info["t"]})
                 key += 1
                 if rc in next_obs["images"]:
                     ep_frames.append(next_obs["images"][rc])
                 obs = next_obs
                 if terminated or truncated:
-                    finished.append({"episode": episode, "last_key": key - 1, "frames": ep_frames,
-                                     "first_key": key - info["t"]})
+                    finished.append(
+                        {"episode": episode, "last_key": key - 1, "frames": ep_frames, "first_key": key - info["t"]}
+                    )
                     if ep_intervened:
                         self.hil.inc("intervened_episodes")
                     ep_intervened = 0
@@ -338,10 +402,20 @@ class Actor(RoleBase):
             s = pending.popleft()
             success = labels[s["key"]]
             s["success"] = success
-            body = {"obs": _obs_msg(s["obs"], self.cameras), "next_obs": _obs_msg(s["next_obs"], self.cameras),
-                    "action": s["action"], "reward": 1.0 if success else 0.0, "success": success,
-                    "terminated": s["terminated"], "truncated": s["truncated"], "episode": s["episode"],
-                    "t": s["t"], "policy_version": s["policy_version"], "random": s["random"], "eval": s["eval"]}
+            body = {
+                "obs": _obs_msg(s["obs"], self.cameras),
+                "next_obs": _obs_msg(s["next_obs"], self.cameras),
+                "action": s["action"],
+                "reward": 1.0 if success else 0.0,
+                "success": success,
+                "terminated": s["terminated"],
+                "truncated": s["truncated"],
+                "episode": s["episode"],
+                "t": s["t"],
+                "policy_version": s["policy_version"],
+                "random": s["random"],
+                "eval": s["eval"],
+            }
             if self.operator is not None:
                 body["intervened"] = bool(s["intervened"])
             self.tx.send(body, copy=False)
@@ -368,8 +442,11 @@ class Actor(RoleBase):
         if self.neg_tx is None or not frames:
             return
         if self.cfg.sends_agent_frames:  # a discriminator baseline: the agent's state distribution, all of it
-            self.neg_tx.send({"frames": np.stack(frames), "episode": ep["episode"], "success": success},
-                             kind="agent_frames", copy=False)
+            self.neg_tx.send(
+                {"frames": np.stack(frames), "episode": ep["episode"], "success": success},
+                kind="agent_frames",
+                copy=False,
+            )
             self.counters.inc("agent_frames_sent", len(frames))
         if not success and self.cfg.sends_negatives:
             tail = np.stack([frames[i] for i in tail_indices(len(frames), self.cfg.reward_model.alpha)])
@@ -412,8 +489,12 @@ class Actor(RoleBase):
         if self.operator is None:
             return {}
         h = self.hil.snapshot()
-        return {**h, "paused": self.paused_since is not None, "paused_s": self._paused_total(now),
-                "intervention_frac": h["intervention_steps"] / max(1, self.counters["steps"])}
+        return {
+            **h,
+            "paused": self.paused_since is not None,
+            "paused_s": self._paused_total(now),
+            "intervention_frac": h["intervention_steps"] / max(1, self.counters["steps"]),
+        }
 
     def _update_status(self, t_start: float) -> None:
         c = self.counters.snapshot()
@@ -421,21 +502,36 @@ class Actor(RoleBase):
         n = max(1, c["steps"])
         tx = self.tx.stats()
         self.set_status(
-            phase="paused" if self.paused_since is not None else "acting", steps=c["steps"], episodes=c["episodes"],
-            successes=c["successes"], transitions=c["transitions"], random_steps=c["random_steps"],
+            phase="paused" if self.paused_since is not None else "acting",
+            steps=c["steps"],
+            episodes=c["episodes"],
+            successes=c["successes"],
+            transitions=c["transitions"],
+            random_steps=c["random_steps"],
             steps_per_s=self.meter.rate(c["steps"], now),
             steps_per_s_total=c["steps"] / max(1e-9, now - t_start - self.wait_s - self._paused_total(now)),
             lockstep_wait_s=self.wait_s,
-            ms_act=1000 * self.act_s / n, ms_env=1000 * self.env_s / n, policy_version=self.policy_version,
-            weights_age_s=(now - self.weights_at) if self.weights_at else -1.0, epoch=self.tx.epoch,
-            unacked=tx["unacked"], dropped=tx["dropped"], resent=tx["resent"], connected=tx["connected"],
-            goal_pending=self.goal.pending, goal_timeouts=self.goal.counters["timeouts"],
-            goal_fallbacks=self.goal.counters["fallbacks"], goal_unlabelled=self.goal.counters["unlabelled"],
-            negatives_sent=c["negatives_sent"], negative_frames_sent=c["negative_frames_sent"],
+            ms_act=1000 * self.act_s / n,
+            ms_env=1000 * self.env_s / n,
+            policy_version=self.policy_version,
+            weights_age_s=(now - self.weights_at) if self.weights_at else -1.0,
+            epoch=self.tx.epoch,
+            unacked=tx["unacked"],
+            dropped=tx["dropped"],
+            resent=tx["resent"],
+            connected=tx["connected"],
+            goal_pending=self.goal.pending,
+            goal_timeouts=self.goal.counters["timeouts"],
+            goal_fallbacks=self.goal.counters["fallbacks"],
+            goal_unlabelled=self.goal.counters["unlabelled"],
+            negatives_sent=c["negatives_sent"],
+            negative_frames_sent=c["negative_frames_sent"],
             agent_frames_sent=c["agent_frames_sent"],
             negatives_unacked=self.neg_tx.unacked if self.neg_tx else 0,
-            negatives_dropped=self.neg_tx.counters["dropped"] if self.neg_tx else 0, **self._hil_status(now),
-            **self._robot_status())
+            negatives_dropped=self.neg_tx.counters["dropped"] if self.neg_tx else 0,
+            **self._hil_status(now),
+            **self._robot_status(),
+        )
 
     def _robot_status(self) -> dict:
         """The robot client's counters when the arm is behind a robot server (nothing for a simulator)."""
@@ -457,11 +553,17 @@ class Actor(RoleBase):
             except PeerTimeout as e:
                 self.log.warning("at exit: %s", e)
         self._update_status(t_start)
-        stats = {"epoch": self.tx.epoch, "negatives_epoch": self.neg_tx.epoch if self.neg_tx else None,
-                 "incarnation": self.ctx.incarnation, **self.counters.snapshot(),
-                 "unsent_pending": len(pending), "tx": self.tx.stats(),
-                 "neg_tx": self.neg_tx.stats() if self.neg_tx else None, **self._hil_status(time.monotonic()),
-                 **self._robot_status()}
+        stats = {
+            "epoch": self.tx.epoch,
+            "negatives_epoch": self.neg_tx.epoch if self.neg_tx else None,
+            "incarnation": self.ctx.incarnation,
+            **self.counters.snapshot(),
+            "unsent_pending": len(pending),
+            "tx": self.tx.stats(),
+            "neg_tx": self.neg_tx.stats() if self.neg_tx else None,
+            **self._hil_status(time.monotonic()),
+            **self._robot_status(),
+        }
         try:
             with open(self.state_dir / "stats.jsonl", "a") as f:
                 f.write(json.dumps(stats, default=str) + "\n")

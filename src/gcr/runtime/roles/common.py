@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import threading
@@ -10,13 +9,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-from gcr.checkpoint_io import write_text_atomic
-from gcr.errors import GcrError
-from gcr.experiments.train import TrainConfig
-from gcr.runtime.config import RuntimeAddresses
-from gcr.runtime.heartbeat import HeartbeatSender
+from gcr.config import TrainConfig
+from gcr.messaging.addresses import RuntimeAddresses
+from gcr.messaging.heartbeat import HeartbeatSender
+from gcr.messaging.transport import Transport
 from gcr.runtime.supervisor import set_torch_threads
-from gcr.runtime.transport import Transport
 
 ROLE_TARGETS = {
     "actor": "gcr.runtime.roles.actor:run",
@@ -69,9 +66,13 @@ class RoleBase:
         self.started = time.monotonic()
         self._status: dict[str, Any] = {"phase": "starting"}
         self._status_lock = threading.Lock()
-        self.heartbeat = HeartbeatSender(self.addresses.connect_address("heartbeats"), role,
-                                         interval=self.cfg.runtime.heartbeat_s, transport=self.transport,
-                                         status=self.status)
+        self.heartbeat = HeartbeatSender(
+            self.addresses.connect_address("heartbeats"),
+            role,
+            interval=self.cfg.runtime.heartbeat_s,
+            transport=self.transport,
+            status=self.status,
+        )
 
     def address(self, channel: str, bind: bool = False) -> str:
         return self.addresses.bind_address(channel) if bind else self.addresses.connect_address(channel)
@@ -82,8 +83,11 @@ class RoleBase:
 
     def status(self) -> dict:
         with self._status_lock:
-            return {**self._status, "uptime_s": round(time.monotonic() - self.started, 1),
-                    "incarnation": self.ctx.incarnation}
+            return {
+                **self._status,
+                "uptime_s": round(time.monotonic() - self.started, 1),
+                "incarnation": self.ctx.incarnation,
+            }
 
     def close(self, *components) -> None:
         for c in components:
@@ -95,30 +99,6 @@ class RoleBase:
                 self.log.debug("closing %r failed", c, exc_info=True)
         self.heartbeat.close()
         self.transport.close(timeout=2.0)
-
-
-def write_json(path: Path, data: Any) -> None:
-    """Atomically (:func:`gcr.checkpoint_io.atomic_path`): a reader never sees half a state file."""
-    write_text_atomic(path, json.dumps(data, indent=1, default=_default))
-
-
-def read_json(path: Path, default: Any = None) -> Any:
-    if not path.exists():
-        return default
-    try:
-        return json.loads(path.read_text())
-    except ValueError as e:
-        raise GcrError(f"{path}: unreadable state file ({e}); the run folder is damaged") from None
-
-
-def _default(o):
-    import numpy as np
-
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON: {type(o).__name__}")
 
 
 class RateMeter:
@@ -135,4 +115,3 @@ class RateMeter:
             self._marks.pop(0)
         t0, c0 = self._marks[0]
         return (count - c0) / (now - t0) if now > t0 else 0.0
-

@@ -28,7 +28,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from gcr.errors import GcrError
-from gcr.runtime.reqrep import ReplyServer
+from gcr.messaging.reqrep import ReplyServer
 from gcr.runtime.roles.common import RoleBase
 
 __all__ = ["GoalClassifier", "SimSuccess", "load_classifier", "run"]
@@ -47,12 +47,17 @@ class GoalClassifier:
 
     def classify(self, steps: Sequence[dict]) -> list[bool]:
         """One success flag per step (see the module docstring); every plug-in must define it."""
-        raise GcrError(f"goal classifier {type(self).__name__} does not define classify(steps) -> list[bool]; "
-                       "add it to the plug-in class")
+        raise GcrError(
+            f"goal classifier {type(self).__name__} does not define classify(steps) -> list[bool]; "
+            "add it to the plug-in class"
+        )
 
     def describe(self) -> dict:
-        return {"name": type(self).__name__, "cameras": list(self.cameras),
-                "needs_sim_success": bool(self.needs_sim_success)}
+        return {
+            "name": type(self).__name__,
+            "cameras": list(self.cameras),
+            "needs_sim_success": bool(self.needs_sim_success),
+        }
 
 
 class SimSuccess(GoalClassifier):
@@ -65,8 +70,10 @@ class SimSuccess(GoalClassifier):
         for s in steps:
             flag = s.get("sim_success")
             if flag is None:
-                raise GcrError("the 'sim' goal classifier needs the simulator's success flag, but the actor sent "
-                               "none (a real robot?): configure a detector or VLM plug-in as goal.classifier")
+                raise GcrError(
+                    "the 'sim' goal classifier needs the simulator's success flag, but the actor sent "
+                    "none (a real robot?): configure a detector or VLM plug-in as goal.classifier"
+                )
             out.append(bool(flag))
         return out
 
@@ -81,13 +88,17 @@ def load_classifier(spec: str, task: str, options: dict | None = None) -> GoalCl
         from gcr.runtime.launch import resolve
 
         if spec not in PLUGINS and ":" not in spec:
-            raise GcrError(f"unknown goal classifier {spec!r}; use sim, {', '.join(PLUGINS)}, "
-                           "or a plug-in as package.module:Class / path/to/file.py:Class")
+            raise GcrError(
+                f"unknown goal classifier {spec!r}; use sim, {', '.join(PLUGINS)}, "
+                "or a plug-in as package.module:Class / path/to/file.py:Class"
+            )
         cls = resolve(PLUGINS.get(spec, spec))
         clf = cls()
         if not hasattr(clf, "classify"):
-            raise GcrError(f"goal classifier {spec!r} has no classify(steps) method; subclass "
-                           "gcr.runtime.roles.goal_classifier.GoalClassifier")
+            raise GcrError(
+                f"goal classifier {spec!r} has no classify(steps) method; subclass "
+                "gcr.runtime.roles.goal_classifier.GoalClassifier"
+            )
     clf.setup(task, **(options or {}))
     return clf
 
@@ -95,8 +106,11 @@ def load_classifier(spec: str, task: str, options: dict | None = None) -> GoalCl
 def describe(clf: GoalClassifier) -> dict:
     if hasattr(clf, "describe"):
         return clf.describe()
-    return {"name": type(clf).__name__, "cameras": list(getattr(clf, "cameras", ())),
-            "needs_sim_success": bool(getattr(clf, "needs_sim_success", False))}
+    return {
+        "name": type(clf).__name__,
+        "cameras": list(getattr(clf, "cameras", ())),
+        "needs_sim_success": bool(getattr(clf, "needs_sim_success", False)),
+    }
 
 
 class GoalClassifierRole(RoleBase):
@@ -105,8 +119,9 @@ class GoalClassifierRole(RoleBase):
         self.clf = load_classifier(self.cfg.goal.classifier, self.cfg.task, self.cfg.goal.options)
         self.queries = self.positives = 0
         self.busy_s = 0.0
-        self.server = ReplyServer(self.address("goal_classifier", bind=True), self.handle, name="goal-classifier",
-                                  transport=self.transport)
+        self.server = ReplyServer(
+            self.address("goal_classifier", bind=True), self.handle, name="goal-classifier", transport=self.transport
+        )
 
     def handle(self, msg):
         if msg.kind == "describe":
@@ -129,11 +144,14 @@ class GoalClassifierRole(RoleBase):
         self.set_status(phase="serving", classifier=describe(self.clf)["name"])
         try:
             while not self.ctx.wait(0.5):
-                self.set_status(queries=self.queries, positives=self.positives,
-                                ms_per_query=1000 * self.busy_s / max(1, self.queries),
-                                rejected=self.server.counters["rejected"],
-                                handler_errors=self.server.counters["handler_errors"],
-                                **({"classifier_stats": self.clf.stats()} if hasattr(self.clf, "stats") else {}))
+                self.set_status(
+                    queries=self.queries,
+                    positives=self.positives,
+                    ms_per_query=1000 * self.busy_s / max(1, self.queries),
+                    rejected=self.server.counters["rejected"],
+                    handler_errors=self.server.counters["handler_errors"],
+                    **({"classifier_stats": self.clf.stats()} if hasattr(self.clf, "stats") else {}),
+                )
         finally:
             self.close(self.server)
         return 0

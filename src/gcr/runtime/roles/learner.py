@@ -32,16 +32,28 @@ from pathlib import Path
 
 import numpy as np
 
-from gcr.checkpoint_io import CheckpointDir, atomic_path
+from gcr.checkpoint_io import CheckpointDir, atomic_path, read_json, write_json
 from gcr.errors import GcrError
+from gcr.messaging.pubsub import Publisher
+from gcr.messaging.reliable import ReliableReceiver, ReliableSender
+from gcr.messaging.wal import WriteAheadLog
 from gcr.reward.labelling import LabelTable, PhiLabeller
-from gcr.runtime.pubsub import Publisher
-from gcr.runtime.reliable import ReliableReceiver, ReliableSender
-from gcr.runtime.roles.common import RateMeter, RoleBase, read_json, write_json
-from gcr.runtime.wal import WriteAheadLog
+from gcr.runtime.roles.common import RateMeter, RoleBase
 
-EPISODE_FIELDS = ("env_steps", "episode", "actor_epoch", "return", "success", "length", "policy_version",
-                  "random_frac", "eval", "time_s", "intervened_steps", "intervened_frac")
+EPISODE_FIELDS = (
+    "env_steps",
+    "episode",
+    "actor_epoch",
+    "return",
+    "success",
+    "length",
+    "policy_version",
+    "random_frac",
+    "eval",
+    "time_s",
+    "intervened_steps",
+    "intervened_frac",
+)
 #: Columns added after the first runs: an older episodes.csv gains them (0: no operator then).
 _NEW_EPISODE_FIELDS = {"intervened_steps": 0, "intervened_frac": 0}
 
@@ -90,19 +102,26 @@ class Learner(RoleBase):
             self.last_nid = state["last_nid"]
             self.ckpt_index, self.train_time_s = state["ckpt_index"], state.get("train_time_s", 0.0)
             wal_from = state["wal_from"]
-            self.log.info("restored checkpoint %s: %d transitions, %d updates", latest.name, self.buffer.total_added,
-                          self.updates)
+            self.log.info(
+                "restored checkpoint %s: %d transitions, %d updates", latest.name, self.buffer.total_added, self.updates
+            )
         else:
             self.agent = SACAgent(self.spec, self.sac, device=self.lcfg.device, seed=cfg.seed)
-            self.buffer = ReplayBuffer(self.spec, capacity=self.sac.buffer_capacity, seed=cfg.seed + 1,
-                                       phi_dim=cfg.label_dim)
+            self.buffer = ReplayBuffer(
+                self.spec, capacity=self.sac.buffer_capacity, seed=cfg.seed + 1, phi_dim=cfg.label_dim
+            )
             self.labels = LabelTable(self.buffer.capacity, self.frame_shape if self.own_frames else None, cfg.label_dim)
         self.sampler = None
         if self.demos is not None:
             from gcr.agents import MixedSampler
 
-            self.sampler = MixedSampler(self.buffer, self.demos, self.sac.demo_fraction,
-                                        interventions_to_demos=cfg.interventions.to_demos, seed=cfg.seed + 3)
+            self.sampler = MixedSampler(
+                self.buffer,
+                self.demos,
+                self.sac.demo_fraction,
+                interventions_to_demos=cfg.interventions.to_demos,
+                seed=cfg.seed + 3,
+            )
         if cfg.interventions.device is not None:
             if self.sampler is None:
                 where = f"online data only (agent {cfg.agent} has no demo side)"
@@ -123,19 +142,37 @@ class Learner(RoleBase):
         tables = {"online": (self.labels, self.buffer)}
         if self.demo_labels is not None:
             tables["demo"] = (self.demo_labels, self.demos)
-        self.phi = PhiLabeller(tables, batch=self.lcfg.phi_batch, inflight=self.lcfg.phi_inflight,
-                               max_lag=self.lcfg.phi_max_lag, request_timeout_s=self.lcfg.phi_request_timeout_s,
-                               camera=self.rc, log=self.log)
+        self.phi = PhiLabeller(
+            tables,
+            batch=self.lcfg.phi_batch,
+            inflight=self.lcfg.phi_inflight,
+            max_lag=self.lcfg.phi_max_lag,
+            request_timeout_s=self.lcfg.phi_request_timeout_s,
+            camera=self.rc,
+            log=self.log,
+        )
         self.phi.versions = versions
-        self.rx = ReliableReceiver(self.address("transitions", bind=True), transport=self.transport, name="transitions",
-                                   maxsize=4096, auto_ack=False, resume=self.progress)
+        self.rx = ReliableReceiver(
+            self.address("transitions", bind=True),
+            transport=self.transport,
+            name="transitions",
+            maxsize=4096,
+            auto_ack=False,
+            resume=self.progress,
+        )
         self.pub = Publisher(self.address("actor_weights", bind=True), "actor_weights", transport=self.transport)
         self.values_rx = self.frames_tx = None
         if self.shaped:
-            self.values_rx = ReliableReceiver(self.address("reward_values", bind=True), transport=self.transport,
-                                              name="reward-values", maxsize=256)
-            self.frames_tx = ReliableSender(self.address("reward_frames"), sender_id="learner",
-                                            transport=self.transport, outbox_size=256, peer="reward predictor")
+            self.values_rx = ReliableReceiver(
+                self.address("reward_values", bind=True), transport=self.transport, name="reward-values", maxsize=256
+            )
+            self.frames_tx = ReliableSender(
+                self.address("reward_frames"),
+                sender_id="learner",
+                transport=self.transport,
+                outbox_size=256,
+                peer="reward predictor",
+            )
         self.meter = RateMeter()
         self.store_meter = RateMeter()
         self.last_info: dict = {}
@@ -149,8 +186,15 @@ class Learner(RoleBase):
         from gcr.data.video import resize_frames
 
         cfg = self.cfg
-        self.demos = load_demonstrations(cfg.demos, self.spec, successful_only=True, end_on_success=False,
-                                         max_episodes=self.lcfg.num_demos, seed=cfg.seed + 2, phi_dim=cfg.label_dim)
+        self.demos = load_demonstrations(
+            cfg.demos,
+            self.spec,
+            successful_only=True,
+            end_on_success=False,
+            max_episodes=self.lcfg.num_demos,
+            seed=cfg.seed + 2,
+            phi_dim=cfg.label_dim,
+        )
         if not self.shaped:
             return
         with Dataset(cfg.demos) as ds:
@@ -158,8 +202,10 @@ class Learner(RoleBase):
             parts = []
             for ev in episodes:
                 if self.rc not in ev.cameras:
-                    raise GcrError(f"{cfg.demos}: demo {ev.name} has no {self.rc!r} camera, which the reward model "
-                                   f"needs; collect demos with --cameras {self.rc}")
+                    raise GcrError(
+                        f"{cfg.demos}: demo {ev.name} has no {self.rc!r} camera, which the reward model "
+                        f"needs; collect demos with --cameras {self.rc}"
+                    )
                 parts.append(resize_frames(ev.frames(self.rc), cfg.env.image_size))
         frames = np.concatenate(parts)
         n = self.demos.num_frames
@@ -175,10 +221,17 @@ class Learner(RoleBase):
         obs, nobs = body["obs"], body["next_obs"]
         images = {c: obs["images"][c] for c in self.spec.cameras}
         nimages = {c: nobs["images"][c] for c in self.spec.cameras}
-        oid, nid = self.buffer.add({**obs, "images": images}, body["action"], float(body["reward"]),
-                                   {**nobs, "images": nimages}, bool(body["terminated"]), bool(body["truncated"]),
-                                   success=bool(body["success"]), stream=stream,
-                                   intervened=bool(body.get("intervened", False)))
+        oid, nid = self.buffer.add(
+            {**obs, "images": images},
+            body["action"],
+            float(body["reward"]),
+            {**nobs, "images": nimages},
+            bool(body["terminated"]),
+            bool(body["truncated"]),
+            success=bool(body["success"]),
+            stream=stream,
+            intervened=bool(body.get("intervened", False)),
+        )
         if self.shaped:
             if self.last_nid.get(stream) != oid:
                 self.labels.new_frame(oid, obs["images"].get(self.rc))
@@ -196,15 +249,22 @@ class Learner(RoleBase):
             key = f"{epoch}:{int(body['episode'])}"
             if key not in self.episode_keys:
                 self.episode_keys.add(key)
-                self._append_episode({"env_steps": self.buffer.total_added, "episode": int(body["episode"]),
-                                      "actor_epoch": epoch, "return": round(tr["return"], 4),
-                                      "success": int(tr["success"]), "length": tr["length"],
-                                      "policy_version": int(body.get("policy_version", 0)),
-                                      "random_frac": round(tr["random"] / max(1, tr["length"]), 3),
-                                      "eval": int(bool(body.get("eval", False))),
-                                      "time_s": round(self.train_time_s + time.monotonic() - self.started, 1),
-                                      "intervened_steps": tr["intervened"],
-                                      "intervened_frac": round(tr["intervened"] / max(1, tr["length"]), 3)})
+                self._append_episode(
+                    {
+                        "env_steps": self.buffer.total_added,
+                        "episode": int(body["episode"]),
+                        "actor_epoch": epoch,
+                        "return": round(tr["return"], 4),
+                        "success": int(tr["success"]),
+                        "length": tr["length"],
+                        "policy_version": int(body.get("policy_version", 0)),
+                        "random_frac": round(tr["random"] / max(1, tr["length"]), 3),
+                        "eval": int(bool(body.get("eval", False))),
+                        "time_s": round(self.train_time_s + time.monotonic() - self.started, 1),
+                        "intervened_steps": tr["intervened"],
+                        "intervened_frac": round(tr["intervened"] / max(1, tr["length"]), 3),
+                    }
+                )
             del self.trackers[stream]
 
     def _episode_keys(self) -> set[str]:
@@ -225,8 +285,9 @@ class Learner(RoleBase):
             w.writeheader()
             for r in rows:
                 w.writerow({**_NEW_EPISODE_FIELDS, **{k: v for k, v in r.items() if k in EPISODE_FIELDS}})
-        self.log.info("episodes.csv: added the columns %s to %d earlier rows", ", ".join(_NEW_EPISODE_FIELDS),
-                      len(rows))
+        self.log.info(
+            "episodes.csv: added the columns %s to %d earlier rows", ", ".join(_NEW_EPISODE_FIELDS), len(rows)
+        )
 
     def _append_episode(self, row: dict) -> None:
         new = not self.episode_csv.exists() or self.episode_csv.stat().st_size == 0
@@ -291,8 +352,11 @@ class Learner(RoleBase):
     def publish(self) -> None:
         state = {k: v.numpy() for k, v in self.agent.policy_state_dict().items()}
         self.publishes += 1
-        self.pub.publish({"state": state, "env_steps": self.buffer.total_added, "updates": self.updates},
-                         version=self.publishes, copy=False)
+        self.pub.publish(
+            {"state": state, "env_steps": self.buffer.total_added, "updates": self.updates},
+            version=self.publishes,
+            copy=False,
+        )
 
     # --- checkpoints -----------------------------------------------------------------------------------
     def checkpoint(self) -> Path:
@@ -306,18 +370,34 @@ class Learner(RoleBase):
             np.savez(folder / "labels_online.npz", **self.labels.arrays())
             if self.demo_labels is not None:
                 np.savez(folder / "labels_demo.npz", phi=self.demo_labels.phi, version=self.demo_labels.version)
-            write_json(folder / "state.json", {
-                "updates": self.updates, "publishes": self.publishes, "versions": self.phi.versions,
-                "progress": self.progress, "stream_counts": self.stream_counts, "trackers": self.trackers,
-                "last_nid": self.last_nid, "ckpt_index": self.ckpt_index, "wal_from": wal_from,
-                "env_steps": self.buffer.total_added,
-                "train_time_s": self.train_time_s + time.monotonic() - self.started, "time": time.time()})
+            write_json(
+                folder / "state.json",
+                {
+                    "updates": self.updates,
+                    "publishes": self.publishes,
+                    "versions": self.phi.versions,
+                    "progress": self.progress,
+                    "stream_counts": self.stream_counts,
+                    "trackers": self.trackers,
+                    "last_nid": self.last_nid,
+                    "ckpt_index": self.ckpt_index,
+                    "wal_from": wal_from,
+                    "env_steps": self.buffer.total_added,
+                    "train_time_s": self.train_time_s + time.monotonic() - self.started,
+                    "time": time.time(),
+                },
+            )
 
         final = self.checkpoints.write(self.ckpt_index, fill)
         self.wal.prune(wal_from)
         self.last_ckpt_s = time.monotonic() - t0
-        self.log.info("checkpoint %s: %d transitions, %d updates (%.1f s)", final.name, self.buffer.total_added,
-                      self.updates, self.last_ckpt_s)
+        self.log.info(
+            "checkpoint %s: %d transitions, %d updates (%.1f s)",
+            final.name,
+            self.buffer.total_added,
+            self.updates,
+            self.last_ckpt_s,
+        )
         return final
 
     # --- the loop ------------------------------------------------------------------------------------------
@@ -341,8 +421,9 @@ class Learner(RoleBase):
                 updated = can_update and self.update()
                 if not updated and can_update:
                     self.ingest(timeout=0.02)
-                if (self.updates - pubs_at >= lcfg.weights_every
-                        or (now - last_pub > lcfg.weights_every_s and self.updates > pubs_at)):
+                if self.updates - pubs_at >= lcfg.weights_every or (
+                    now - last_pub > lcfg.weights_every_s and self.updates > pubs_at
+                ):
                     self.publish()
                     pubs_at, last_pub = self.updates, now
                 if now - last_ckpt > lcfg.checkpoint_every_s:
@@ -368,19 +449,32 @@ class Learner(RoleBase):
         ev = [r for r in self.recent_episodes if r.get("eval")]
         info = {k: v for k, v in self.last_info.items() if isinstance(v, float) and math.isfinite(v)}
         self.set_status(
-            phase="learning" if self.ready() else "warming up", env_steps=self.buffer.total_added,
-            stored=len(self.buffer), updates=self.updates, updates_per_s=self.meter.rate(self.updates, now),
-            env_steps_per_s=self.store_meter.rate(self.buffer.total_added, now), publishes=self.publishes,
-            episodes=len(self.episode_keys), recent_return=float(np.mean([r["return"] for r in rec])) if rec else None,
+            phase="learning" if self.ready() else "warming up",
+            env_steps=self.buffer.total_added,
+            stored=len(self.buffer),
+            updates=self.updates,
+            updates_per_s=self.meter.rate(self.updates, now),
+            env_steps_per_s=self.store_meter.rate(self.buffer.total_added, now),
+            publishes=self.publishes,
+            episodes=len(self.episode_keys),
+            recent_return=float(np.mean([r["return"] for r in rec])) if rec else None,
             recent_success=float(np.mean([r["success"] for r in rec])) if rec else None,
             recent_eval_success=float(np.mean([r["success"] for r in ev])) if ev else None,
-            demos=self.demos.num_frames if self.demos is not None else 0, streams=dict(self.stream_counts),
-            rx_delivered=rx["delivered"], rx_duplicates=rx["duplicates"], rx_lost_by_sender=rx["lost_by_sender"],
-            rx_rejected=rx["rejected"], rx_queue=rx["queue"]["depth"], wal_records=self.wal.records_written,
-            checkpoints=self.ckpt_index, checkpoint_s=self.last_ckpt_s,
+            demos=self.demos.num_frames if self.demos is not None else 0,
+            streams=dict(self.stream_counts),
+            rx_delivered=rx["delivered"],
+            rx_duplicates=rx["duplicates"],
+            rx_lost_by_sender=rx["lost_by_sender"],
+            rx_rejected=rx["rejected"],
+            rx_queue=rx["queue"]["depth"],
+            wal_records=self.wal.records_written,
+            checkpoints=self.ckpt_index,
+            checkpoint_s=self.last_ckpt_s,
             **({"intervened_stored": self.buffer.num_intervened} if self.cfg.interventions.device is not None else {}),
             frames_unacked=self.frames_tx.unacked if self.frames_tx else 0,
-            **{f"agent_{k}": v for k, v in info.items()}, **(self.phi_stats() if self.shaped else {}))
+            **{f"agent_{k}": v for k, v in info.items()},
+            **(self.phi_stats() if self.shaped else {}),
+        )
 
 
 def run(ctx, run_dir: str, addresses: dict | None = None) -> int:

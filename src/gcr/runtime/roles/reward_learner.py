@@ -33,12 +33,12 @@ import time
 
 import numpy as np
 
-from gcr.checkpoint_io import CheckpointDir, atomic_path
+from gcr.checkpoint_io import CheckpointDir, atomic_path, read_json, write_json
 from gcr.errors import GcrError
-from gcr.runtime.pubsub import Publisher
-from gcr.runtime.reliable import ReliableReceiver
-from gcr.runtime.roles.common import RateMeter, RoleBase, read_json, write_json
-from gcr.runtime.wal import WriteAheadLog
+from gcr.messaging.pubsub import Publisher
+from gcr.messaging.reliable import ReliableReceiver
+from gcr.messaging.wal import WriteAheadLog
+from gcr.runtime.roles.common import RateMeter, RoleBase
 
 
 def model_message(model) -> dict:
@@ -69,12 +69,16 @@ class RewardLearner(RoleBase):
         size = cfg.env.image_size
         self.rcfg = cfg.reward_train_config()
         self.set_status(phase="loading videos")
-        self.videos = _resize_videos(load_videos(cfg.reward_videos(), camera=cfg.env.reward_camera), size) \
-            if cfg.reward_videos() else []
+        self.videos = (
+            _resize_videos(load_videos(cfg.reward_videos(), camera=cfg.env.reward_camera), size)
+            if cfg.reward_videos()
+            else []
+        )
         self.online_videos: list = []
         self.negatives = NegativeBuffer(r.negative_capacity, (size, size, 3), r.alpha)
-        self.agent_frames = AgentFrameBuffer(r.agent_frames_capacity, (size, size, 3), r.alpha) \
-            if cfg.sends_agent_frames else None
+        self.agent_frames = (
+            AgentFrameBuffer(r.agent_frames_capacity, (size, size, 3), r.alpha) if cfg.sends_agent_frames else None
+        )
         self.agent_frames_in = 0
         self.rejected = 0  # stream items refused (wrong frame shape ...), logged
         self.wal = WriteAheadLog(self.state_dir / "wal")
@@ -92,12 +96,20 @@ class RewardLearner(RoleBase):
         if resumed:
             if (self.state_dir / "negatives.safetensors").exists() and state.get("negatives_saved"):
                 self.negatives = NegativeBuffer.load(self.state_dir / "negatives.safetensors")
-            if self.agent_frames is not None and (self.state_dir / "agent_frames.safetensors").exists() \
-                    and state.get("negatives_saved"):
+            if (
+                self.agent_frames is not None
+                and (self.state_dir / "agent_frames.safetensors").exists()
+                and state.get("negatives_saved")
+            ):
                 self.agent_frames = AgentFrameBuffer.load(self.state_dir / "agent_frames.safetensors")
             self._load_online_videos()
-            self.trainer = make_trainer(self.rcfg, self.videos + self.online_videos, latest, negatives=self.negatives,
-                                        agent_frames=self.agent_frames)
+            self.trainer = make_trainer(
+                self.rcfg,
+                self.videos + self.online_videos,
+                latest,
+                negatives=self.negatives,
+                agent_frames=self.agent_frames,
+            )
             self.trainer.resume("latest")
             self.ckpt_index = CheckpointDir.index(latest)
             self.progress = {k: (v[0], int(v[1])) for k, v in state["progress"].items()}
@@ -110,12 +122,20 @@ class RewardLearner(RoleBase):
         else:
             model = load_reward_model(r.init) if r.init else None
             if model is not None and (getattr(model, "baseline", None) is None) == cfg.is_baseline:
-                raise GcrError(f"reward_model.init {r.init} is a {type(model).__name__} checkpoint, which reward "
-                               f"{cfg.reward!r} cannot fine-tune; pass a checkpoint trained for {cfg.reward}")
+                raise GcrError(
+                    f"reward_model.init {r.init} is a {type(model).__name__} checkpoint, which reward "
+                    f"{cfg.reward!r} cannot fine-tune; pass a checkpoint trained for {cfg.reward}"
+                )
             if not self.videos:
                 raise GcrError("the reward learner needs passive videos (--videos) to fine-tune on")
-            self.trainer = make_trainer(self.rcfg, self.videos, self.state_dir / "staging", negatives=self.negatives,
-                                        agent_frames=self.agent_frames, model=model)
+            self.trainer = make_trainer(
+                self.rcfg,
+                self.videos,
+                self.state_dir / "staging",
+                negatives=self.negatives,
+                agent_frames=self.agent_frames,
+                model=model,
+            )
             for v in self.videos:  # failed episodes in the video files: the first negatives / agent frames
                 if v.success:
                     continue
@@ -124,10 +144,17 @@ class RewardLearner(RoleBase):
                 if self.agent_frames is not None:
                     self.agent_frames.add_episode(v.frames)
         self.model = self.trainer.model
-        self.pub = Publisher(self.address("reward_checkpoints", bind=True), "reward_checkpoints",
-                             transport=self.transport)
-        self.rx = ReliableReceiver(self.address("negatives", bind=True), transport=self.transport, name="negatives",
-                                   maxsize=256, auto_ack=False, resume=self.progress)
+        self.pub = Publisher(
+            self.address("reward_checkpoints", bind=True), "reward_checkpoints", transport=self.transport
+        )
+        self.rx = ReliableReceiver(
+            self.address("negatives", bind=True),
+            transport=self.transport,
+            name="negatives",
+            maxsize=256,
+            auto_ack=False,
+            resume=self.progress,
+        )
         self.meter = RateMeter()
         self.ema: dict[str, float] = {}
         self.publishes = 0
@@ -154,9 +181,10 @@ class RewardLearner(RoleBase):
         elif kind == "video":
             from gcr.reward.sampling import Video, VideoSampler
 
-            self.online_videos.append(Video(np.array(frames), True, self.cfg.reward_model.target_embodiment,
-                                            f"online:{body.get('episode')}"))
-            del self.online_videos[:-max(1, self.cfg.reward_model.online_videos)]
+            self.online_videos.append(
+                Video(np.array(frames), True, self.cfg.reward_model.target_embodiment, f"online:{body.get('episode')}")
+            )
+            del self.online_videos[: -max(1, self.cfg.reward_model.online_videos)]
             old = self.trainer.sampler
             new = VideoSampler(self.videos + self.online_videos, old.target, old.alpha)
             new.rng = old.rng
@@ -195,10 +223,18 @@ class RewardLearner(RoleBase):
 
     def _write_state(self, wal_from: int, negatives_saved: bool) -> None:
         old = read_json(self.state_path, {})
-        write_json(self.state_path, {"progress": self.progress, "wal_from": wal_from, "step": self.model.step,
-                                     "negatives_saved": negatives_saved or old.get("negatives_saved", False),
-                                     "negatives_in": self.negatives_in, "agent_frames_in": self.agent_frames_in,
-                                     "time": time.time()})
+        write_json(
+            self.state_path,
+            {
+                "progress": self.progress,
+                "wal_from": wal_from,
+                "step": self.model.step,
+                "negatives_saved": negatives_saved or old.get("negatives_saved", False),
+                "negatives_in": self.negatives_in,
+                "agent_frames_in": self.agent_frames_in,
+                "time": time.time(),
+            },
+        )
 
     # --- training --------------------------------------------------------------------------------
     def train_step(self) -> bool:
@@ -206,8 +242,11 @@ class RewardLearner(RoleBase):
             row = self.trainer.step()
         except FloatingPointError:
             self.nan_restarts += 1
-            self.log.error("reward loss became NaN/inf at step %d; back to the last checkpoint (%d so far)",
-                           self.model.step + 1, self.nan_restarts)
+            self.log.error(
+                "reward loss became NaN/inf at step %d; back to the last checkpoint (%d so far)",
+                self.model.step + 1,
+                self.nan_restarts,
+            )
             latest = self.checkpoints.latest()
             if latest is not None:
                 self.trainer.out = latest
@@ -254,8 +293,13 @@ class RewardLearner(RoleBase):
                 self.ingest(timeout=0.05)
             self.ingest()
             if self.model.step % 10 == 0:
-                self.set_status(phase="pretraining", step=self.model.step, pretrain_steps=steps,
-                                pretrain_s=time.monotonic() - t0, **self._losses())
+                self.set_status(
+                    phase="pretraining",
+                    step=self.model.step,
+                    pretrain_steps=steps,
+                    pretrain_s=time.monotonic() - t0,
+                    **self._losses(),
+                )
 
     def _losses(self) -> dict:
         return {f"loss_{k.replace('/', '_')}": v for k, v in self.ema.items()}
@@ -304,15 +348,25 @@ class RewardLearner(RoleBase):
 
     def _update_status(self, now: float) -> None:
         rx = self.rx.stats()
-        self.set_status(phase="training" if self.cfg.trains_reward_online else "frozen", step=self.model.step,
-                        version=self.pub.version, publishes=self.publishes, steps_per_s=self.meter.rate(self.model.step, now),
-                        negatives=len(self.negatives), negatives_in=self.negatives_in,
-                        negatives_total=self.negatives.total_added, online_videos=len(self.online_videos),
-                        agent_frames=len(self.agent_frames) if self.agent_frames is not None else None,
-                        agent_frames_in=self.agent_frames_in, rejected=self.rejected,
-                        disc_skipped_empty=getattr(self.trainer, "skipped_empty", 0),
-                        rx_delivered=rx["delivered"], rx_duplicates=rx["duplicates"], nan_restarts=self.nan_restarts,
-                        **self._losses())
+        self.set_status(
+            phase="training" if self.cfg.trains_reward_online else "frozen",
+            step=self.model.step,
+            version=self.pub.version,
+            publishes=self.publishes,
+            steps_per_s=self.meter.rate(self.model.step, now),
+            negatives=len(self.negatives),
+            negatives_in=self.negatives_in,
+            negatives_total=self.negatives.total_added,
+            online_videos=len(self.online_videos),
+            agent_frames=len(self.agent_frames) if self.agent_frames is not None else None,
+            agent_frames_in=self.agent_frames_in,
+            rejected=self.rejected,
+            disc_skipped_empty=getattr(self.trainer, "skipped_empty", 0),
+            rx_delivered=rx["delivered"],
+            rx_duplicates=rx["duplicates"],
+            nan_restarts=self.nan_restarts,
+            **self._losses(),
+        )
 
 
 def run(ctx, run_dir: str, addresses: dict | None = None) -> int:

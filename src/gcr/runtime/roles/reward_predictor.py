@@ -15,8 +15,8 @@ import time
 
 import numpy as np
 
-from gcr.runtime.pubsub import Subscriber
-from gcr.runtime.reliable import ReliableReceiver, ReliableSender
+from gcr.messaging.pubsub import Subscriber
+from gcr.messaging.reliable import ReliableReceiver, ReliableSender
 from gcr.runtime.roles.common import RoleBase
 
 
@@ -36,12 +36,19 @@ def model_from_message(body: dict):
 class RewardPredictor(RoleBase):
     def __init__(self, ctx, run_dir, addresses=None):
         super().__init__(ctx, "reward_predictor", run_dir, addresses)
-        self.sub = Subscriber(self.address("reward_checkpoints"), "reward_checkpoints", transport=self.transport,
-                              peer="reward learner")
-        self.rx = ReliableReceiver(self.address("reward_frames", bind=True), transport=self.transport,
-                                   name="reward-frames", maxsize=16)
-        self.tx = ReliableSender(self.address("reward_values"), sender_id="predictor", transport=self.transport,
-                                 outbox_size=1024, peer="RL learner")
+        self.sub = Subscriber(
+            self.address("reward_checkpoints"), "reward_checkpoints", transport=self.transport, peer="reward learner"
+        )
+        self.rx = ReliableReceiver(
+            self.address("reward_frames", bind=True), transport=self.transport, name="reward-frames", maxsize=16
+        )
+        self.tx = ReliableSender(
+            self.address("reward_values"),
+            sender_id="predictor",
+            transport=self.transport,
+            outbox_size=1024,
+            peer="RL learner",
+        )
         self.model = None
         self.version = -1
         self.update = None
@@ -86,8 +93,17 @@ class RewardPredictor(RoleBase):
                     age = time.monotonic() - self.update.received_at
                     self.ages.append(age)
                     del self.ages[:-200]
-                    self.tx.send({"buf": d.body["buf"], "ids": d.body["ids"], "phi": phi, "version": self.version,
-                                  "sent_at": d.body.get("sent_at", time.time()), "ckpt_age_s": age}, kind="phi")
+                    self.tx.send(
+                        {
+                            "buf": d.body["buf"],
+                            "ids": d.body["ids"],
+                            "phi": phi,
+                            "version": self.version,
+                            "sent_at": d.body.get("sent_at", time.time()),
+                            "ckpt_age_s": age,
+                        },
+                        kind="phi",
+                    )
         finally:
             self._update_status()
             try:
@@ -101,12 +117,16 @@ class RewardPredictor(RoleBase):
         upd = self.update
         self.set_status(
             phase="labelling" if self.model is not None else "waiting for a reward checkpoint",
-            version=self.version, checkpoints_loaded=self.loads, frames=self.frames,
+            version=self.version,
+            checkpoints_loaded=self.loads,
+            frames=self.frames,
             ms_per_frame=1000 * self.compute_s / self.frames if self.frames else None,
             checkpoint_age_s=(time.monotonic() - upd.received_at) if upd else None,
             checkpoint_age_at_label_s=float(np.mean(self.ages)) if self.ages else None,
-            checkpoints_skipped=self.sub.counters["skipped"], queue=self.rx.stats()["queue"]["depth"],
-            unacked=self.tx.unacked)
+            checkpoints_skipped=self.sub.counters["skipped"],
+            queue=self.rx.stats()["queue"]["depth"],
+            unacked=self.tx.unacked,
+        )
 
 
 def run(ctx, run_dir: str, addresses: dict | None = None) -> int:

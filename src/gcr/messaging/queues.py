@@ -100,8 +100,13 @@ class BoundedQueue(Generic[T]):
                 self._cond.notify_all()
         if not added:
             total = self.counters.inc("dropped")
-            self._log("queue %r (maxsize %d) dropped an item: still full after %s s; %d dropped so far",
-                      self.name, self.maxsize, timeout, total)
+            self._log(
+                "queue %r (maxsize %d) dropped an item: still full after %s s; %d dropped so far",
+                self.name,
+                self.maxsize,
+                timeout,
+                total,
+            )
             return False
         self.counters.inc("put")
         return True

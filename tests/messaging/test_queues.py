@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from gcr.runtime import BoundedQueue, Counters
+from gcr.messaging import BoundedQueue, Counters
 
 
 def test_block_is_backpressure_with_a_deadline():

@@ -4,8 +4,7 @@ import dataclasses
 
 import pytest
 
-from gcr.errors import GcrError
-from gcr.experiments.train import (
+from gcr.config import (
     BASELINE_REWARDS,
     REWARD_SETTINGS,
     REWARDS,
@@ -13,6 +12,7 @@ from gcr.experiments.train import (
     RewardSettings,
     TrainConfig,
 )
+from gcr.errors import GcrError
 
 
 def test_paper_and_cpu_presets():
@@ -25,10 +25,16 @@ def test_paper_and_cpu_presets():
     assert cpu.runtime.nice["actor"] == 0 and min(cpu.runtime.nice[r] for r in ROLES if r.startswith("reward")) > 0
 
 
-@pytest.mark.parametrize("reward, contrastive, variant, online, negatives", [
-    ("gcr", "sc", "delta", True, True), ("gcr-abs", "sc", "absolute", True, True), ("gcr-ic", "ic", "delta", True, True),
-    ("vip-frozen", "none", "delta", False, False), ("vip-online", "none", "delta", True, False),
-])
+@pytest.mark.parametrize(
+    "reward, contrastive, variant, online, negatives",
+    [
+        ("gcr", "sc", "delta", True, True),
+        ("gcr-abs", "sc", "absolute", True, True),
+        ("gcr-ic", "ic", "delta", True, True),
+        ("vip-frozen", "none", "delta", False, False),
+        ("vip-online", "none", "delta", True, False),
+    ],
+)
 def test_reward_choices(reward, contrastive, variant, online, negatives):
     cfg = TrainConfig.preset("pick_cube", reward=reward)
     assert cfg.reward_train_config().loss.contrastive == contrastive
@@ -57,8 +63,9 @@ def test_sparse_runs_three_roles_and_drq_sees_pixels():
 
 
 def test_json_round_trip_and_update(tmp_path):
-    cfg = TrainConfig.preset("pick_cube", cpu=True, seed=3, videos=("a.hdf5",), sac={"utd": 2},
-                             learner={"phi_max_lag": 1})
+    cfg = TrainConfig.preset(
+        "pick_cube", cpu=True, seed=3, videos=("a.hdf5",), sac={"utd": 2}, learner={"phi_max_lag": 1}
+    )
     cfg.save(tmp_path / "config.json")
     back = TrainConfig.load(tmp_path)
     assert back == cfg and back.videos == ("a.hdf5",) and back.sac_config().utd == 2
@@ -77,10 +84,19 @@ def test_validation_names_the_fix(tmp_path):
         TrainConfig.preset("pick_cube", agent="sac", reward="sparse", budget={"env_steps": None}).validate()
 
 
-@pytest.mark.parametrize("classifier, options, cams", [
-    ("sim", {}, ()), ("human", {}, ()), ("vlm", {}, ("front",)), ("detector", {"camera": "wrist"}, ("wrist",)),
-    ("my_pkg.goal:Drawer", {"camera": "wrist"}, ("wrist",)), ("my_pkg.goal:Drawer", {}, ())])
+@pytest.mark.parametrize(
+    "classifier, options, cams",
+    [
+        ("sim", {}, ()),
+        ("human", {}, ()),
+        ("vlm", {}, ("front",)),
+        ("detector", {"camera": "wrist"}, ("wrist",)),
+        ("my_pkg.goal:Drawer", {"camera": "wrist"}, ("wrist",)),
+        ("my_pkg.goal:Drawer", {}, ()),
+    ],
+)
 def test_the_actor_renders_the_camera_a_vision_goal_classifier_looks_at(classifier, options, cams):
-    cfg = TrainConfig.preset("pick_cube", cpu=True, reward="sparse", agent="sac",
-                             goal={"classifier": classifier, "options": options})
+    cfg = TrainConfig.preset(
+        "pick_cube", cpu=True, reward="sparse", agent="sac", goal={"classifier": classifier, "options": options}
+    )
     assert cfg.env_cameras() == cams  # a state-based sparse run renders nothing else

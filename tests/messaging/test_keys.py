@@ -4,14 +4,21 @@ import stat
 
 import pytest
 
-from gcr.runtime import SecurityError, generate_keys, load_keys
+from gcr.messaging import SecurityError, generate_keys, load_keys
 
 
 def test_generate_and_load(tmp_path):
     ring = generate_keys(tmp_path / "keys", clients=["robot", "gpu"])
     d = tmp_path / "keys"
-    assert {p.name for p in d.iterdir()} >= {"server.key", "server.key_secret", "robot.key", "robot.key_secret",
-                                             "gpu.key", "gpu.key_secret", "authorized_clients"}
+    assert {p.name for p in d.iterdir()} >= {
+        "server.key",
+        "server.key_secret",
+        "robot.key",
+        "robot.key_secret",
+        "gpu.key",
+        "gpu.key_secret",
+        "authorized_clients",
+    }
     assert {p.name for p in (d / "authorized_clients").iterdir()} == {"robot.key", "gpu.key"}
     assert stat.S_IMODE((d / "server.key_secret").stat().st_mode) == 0o600
     assert ring.client_name == "robot" and len(ring.server_public) == 40 and ring.server_secret

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import zmq
 
-from gcr.runtime import Message, PeerTimeout, RemoteError, ReplyServer, RequestClient
+from gcr.messaging import Message, PeerTimeout, RemoteError, ReplyServer, RequestClient
 
 
 def _free_address(transport) -> str:
@@ -38,8 +38,10 @@ def test_late_reply_to_a_timed_out_request_is_not_mistaken_for_the_next(transpor
             time.sleep(0.4)
         return m.body
 
-    with ReplyServer("tcp://127.0.0.1:0", handler, transport=transport) as srv, \
-            RequestClient(srv.address, peer="echo", transport=transport) as client:
+    with (
+        ReplyServer("tcp://127.0.0.1:0", handler, transport=transport) as srv,
+        RequestClient(srv.address, peer="echo", transport=transport) as client,
+    ):
         with pytest.raises(PeerTimeout, match="connected, but no reply"):
             client.request("echo", "slow", timeout=0.15)
         assert client.request("echo", "fast", timeout=5).body == "fast"
@@ -51,8 +53,10 @@ def test_handler_errors_reach_the_client_and_the_server_goes_on(transport):
             raise ValueError("no goal image configured")
         return Message("pong", {"n": m.body + 1})
 
-    with ReplyServer("tcp://127.0.0.1:0", handler, transport=transport) as srv, \
-            RequestClient(srv.address, peer="goal classifier", transport=transport) as client:
+    with (
+        ReplyServer("tcp://127.0.0.1:0", handler, transport=transport) as srv,
+        RequestClient(srv.address, peer="goal classifier", transport=transport) as client,
+    ):
         with pytest.raises(RemoteError, match="goal classifier.*ValueError: no goal image configured"):
             client.request("boom")
         reply = client.request("ping", 1)

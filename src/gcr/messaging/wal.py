@@ -8,7 +8,7 @@ receiver's ``resume`` progress nothing is stored twice.
 
 Format: numbered segment files ``NNNNNNNN.wal``; each record is ``[u32 length][u32 crc32]``
 followed by ``length`` bytes: a msgpack list of the message frames written by
-:func:`gcr.runtime.messages.encode` (arrays as raw buffers, no pickle). A torn last record
+:func:`gcr.messaging.messages.encode` (arrays as raw buffers, no pickle). A torn last record
 (the process died mid-write) fails its length or CRC check and is dropped and truncated away.
 """
 
@@ -26,8 +26,8 @@ from typing import Any
 import msgpack
 
 from gcr.errors import GcrError
-from gcr.runtime.errors import MessageError
-from gcr.runtime.messages import Message, decode, encode
+from gcr.messaging.errors import MessageError
+from gcr.messaging.messages import Message, decode, encode
 
 __all__ = ["WriteAheadLog"]
 
@@ -86,12 +86,17 @@ class WriteAheadLog:
             self._last_sync = now
 
     def append_deliveries(self, kind: str, items: list) -> None:
-        """One record of stream items (:class:`~gcr.runtime.reliable.Delivery`), each with its
+        """One record of stream items (:class:`~gcr.messaging.reliable.Delivery`), each with its
         ``(sender, epoch, seq)`` and kind, so that :meth:`replay_unseen` can skip what a snapshot holds."""
-        self.append(kind, [d.body for d in items], {"items": [[d.sender, d.epoch, d.seq] for d in items],
-                                                     "kinds": [d.kind for d in items]})
+        self.append(
+            kind,
+            [d.body for d in items],
+            {"items": [[d.sender, d.epoch, d.seq] for d in items], "kinds": [d.kind for d in items]},
+        )
 
-    def replay_unseen(self, start: int, progress: dict[str, tuple[str, int]]) -> Iterator[tuple[str, str, int, Any, str]]:
+    def replay_unseen(
+        self, start: int, progress: dict[str, tuple[str, int]]
+    ) -> Iterator[tuple[str, str, int, Any, str]]:
         """``(sender, epoch, seq, body, kind)`` of every logged item that ``progress`` does not cover yet, oldest
         first; ``progress`` (sender → (epoch, last seq stored)) advances past each one.
 
@@ -132,8 +137,10 @@ class WriteAheadLog:
                     frames = msgpack.unpackb(payload, raw=False)
                     yield decode(frames, source=str(self._path(seg)))
                 except (MessageError, ValueError, TypeError, msgpack.UnpackException) as e:
-                    raise GcrError(f"{self._path(seg)}: a record passed its checksum but does not decode ({e}); "
-                                   "the log was written by another gcr version") from None
+                    raise GcrError(
+                        f"{self._path(seg)}: a record passed its checksum but does not decode ({e}); "
+                        "the log was written by another gcr version"
+                    ) from None
 
     @staticmethod
     def _records(path: Path) -> Iterator[bytes]:
@@ -157,7 +164,7 @@ class WriteAheadLog:
         while pos + _HEAD.size <= len(data):
             length, crc = _HEAD.unpack_from(data, pos)
             end = pos + _HEAD.size + length
-            if end > len(data) or zlib.crc32(data[pos + _HEAD.size:end]) != crc:
+            if end > len(data) or zlib.crc32(data[pos + _HEAD.size : end]) != crc:
                 break
             pos = end
         return pos

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from gcr.errors import GcrError
-from gcr.runtime.loggers import (
+from gcr.loggers import (
     STEP_TAG,
     TensorBoardSink,
     WandbSink,
@@ -33,10 +33,10 @@ def read_events(logdir: Path) -> list[tuple[int, str, float]]:
     for path in sorted(Path(logdir).glob("events.out.tfevents.*")):
         data, pos = path.read_bytes(), 0
         while pos < len(data):
-            header = data[pos:pos + 8]
+            header = data[pos : pos + 8]
             (length,) = struct.unpack("<Q", header)
             assert struct.unpack_from("<I", data, pos + 8)[0] == masked_crc32c(header), f"{path}: bad length crc"
-            payload = data[pos + 12:pos + 12 + length]
+            payload = data[pos + 12 : pos + 12 + length]
             assert struct.unpack_from("<I", data, pos + 12 + length)[0] == masked_crc32c(payload), f"{path}: bad crc"
             pos += 16 + length
             event = event_pb2.Event.FromString(payload)
@@ -59,7 +59,7 @@ def read_wandb_records(path: Path) -> list:
         if length == 0 and kind == 0:
             pos += block - pos % block
             continue
-        chunk = data[pos + 7:pos + 7 + length]
+        chunk = data[pos + 7 : pos + 7 + length]
         assert crc == zlib.crc32(bytes([kind]) + chunk), f"{path}: bad checksum at byte {pos}"
         pending += chunk
         pos += 7 + length
@@ -111,7 +111,7 @@ def fake_wandb(monkeypatch):
 
 
 def _sparse_cfg(**runtime):
-    from gcr.experiments.train import TrainConfig
+    from gcr.config import TrainConfig
 
     cfg = TrainConfig.preset("pick_cube", cpu=True, agent="sac", reward="sparse")
     cfg.dims = {"action": 4, "proprio": 18, "privileged": 10}  # no env needed to create the run
@@ -121,9 +121,18 @@ def _sparse_cfg(**runtime):
 
 def _statuses(i: int) -> dict:
     """What the roles' heartbeats would report at row ``i``."""
-    return {"learner": {"env_steps": 100 * i, "episodes": 5 * i, "recent_return": 0.5 * i, "recent_success": 0.25,
-                        "updates": 40 * i, "updates_per_s": 2.0, "agent_critic_loss": 1.0 / (i + 1)},
-            "actor": {"steps_per_s": 8.0, "steps": 100 * i + 3, "unacked": 0, "dropped": 0, "goal_pending": None}}
+    return {
+        "learner": {
+            "env_steps": 100 * i,
+            "episodes": 5 * i,
+            "recent_return": 0.5 * i,
+            "recent_success": 0.25,
+            "updates": 40 * i,
+            "updates_per_s": 2.0,
+            "agent_critic_loss": 1.0 / (i + 1),
+        },
+        "actor": {"steps_per_s": 8.0, "steps": 100 * i + 3, "unacked": 0, "dropped": 0, "goal_pending": None},
+    }
 
 
 def _rows(run_dir: Path) -> list[dict]:
@@ -135,8 +144,12 @@ def _expected(rows: list[dict]) -> list[tuple[int, str, float]]:
     """metrics.csv rows as TensorBoard scalars: every filled column but time_s, tagged group/column."""
     from gcr.runtime.run import _group
 
-    return [(int(r["env_steps"]), f"{_group(k)}/{k}", float(v)) for r in rows for k, v in r.items()
-            if v != "" and k != "time_s"]
+    return [
+        (int(r["env_steps"]), f"{_group(k)}/{k}", float(v))
+        for r in rows
+        for k, v in r.items()
+        if v != "" and k != "time_s"
+    ]
 
 
 def _same(events, expected) -> bool:
@@ -152,12 +165,25 @@ def _same(events, expected) -> bool:
 
 def test_tensorboard_sink_round_trip_skips_what_is_not_a_number(tmp_path):
     sink = TensorBoardSink(tmp_path)
-    sink.log_scalars(10, {"train/success": 0.5, "phi/mean": 0.25, "skip/nan": float("nan"), "skip/none": None,
-                          "skip/bool": True, "train/count": 3})
+    sink.log_scalars(
+        10,
+        {
+            "train/success": 0.5,
+            "phi/mean": 0.25,
+            "skip/nan": float("nan"),
+            "skip/none": None,
+            "skip/bool": True,
+            "train/count": 3,
+        },
+    )
     sink.log_scalars(20, {"train/success": 1.0})
     sink.close()
-    assert read_events(tmp_path) == [(10, "train/success", 0.5), (10, "phi/mean", 0.25), (10, "train/count", 3.0),
-                                     (20, "train/success", 1.0)]
+    assert read_events(tmp_path) == [
+        (10, "train/success", 0.5),
+        (10, "phi/mean", 0.25),
+        (10, "train/count", 3.0),
+        (20, "train/success", 1.0),
+    ]
     assert len(list(tmp_path.glob("events.out.tfevents.*"))) == 1
 
 
@@ -193,8 +219,13 @@ def test_training_run_events_equal_metrics_rows_and_wandb_gets_the_same_scalars(
     # W&B: one run, named after the folder, offline (no API key), files in the run folder, the whole config
     (wb,) = fake_wandb.runs
     kw = wb.kwargs
-    assert (kw["project"], kw["name"], kw["mode"], kw["dir"], kw["resume"]) == ("proj", "run", "offline",
-                                                                                 str(run_dir), "allow")
+    assert (kw["project"], kw["name"], kw["mode"], kw["dir"], kw["resume"]) == (
+        "proj",
+        "run",
+        "offline",
+        str(run_dir),
+        "allow",
+    )
     assert kw["config"] == run.cfg.to_dict() and kw["id"] == json.loads((run_dir / "wandb.json").read_text())["id"]
     assert wb.metrics == [(STEP_TAG, None), ("*", STEP_TAG)] and wb.finished
     scalars, (video,) = wb.logged[:3], wb.logged[3:]
@@ -224,9 +255,15 @@ def test_eval_results_and_videos_go_to_the_runs_wandb_run(tmp_path, fake_wandb):
     run_dir = create_run(tmp_path / "run", _sparse_cfg(wandb=True))
     out = run_dir / "eval"
     write_video(out / "episode_00.mp4", np.zeros((4, 16, 16, 3), np.uint8), fps=5)
-    summary = {"env_steps": 500, "success_rate": 0.5, "return_mean": 2.0,
-               "results": [{"episode": 0, "seed": 7, "success": True, "video": "episode_00.mp4"},
-                           {"episode": 1, "seed": 8, "success": False}]}
+    summary = {
+        "env_steps": 500,
+        "success_rate": 0.5,
+        "return_mean": 2.0,
+        "results": [
+            {"episode": 0, "seed": 7, "success": True, "video": "episode_00.mp4"},
+            {"episode": 1, "seed": 8, "success": False},
+        ],
+    }
     assert log_eval_to_wandb(run_dir, summary, out)
     (wb,) = fake_wandb.runs
     assert wb.kwargs["job_type"] == "eval" and wb.finished
@@ -273,12 +310,37 @@ def test_wandb_mode_defaults_offline_without_an_api_key(monkeypatch):
 def test_train_cli_wandb_options_set_the_runtime_config(tmp_path, capsys):
     from gcr.cli import main
 
-    assert main(["train", "--reward", "sparse", "--agent", "sac", "--cpu", "--wandb", "--wandb-project", "p",
-                 "--wandb-name", "n", "--wandb-mode", "offline", "--wandb-dir", str(tmp_path / "wb"),
-                 "--print-config"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--reward",
+                "sparse",
+                "--agent",
+                "sac",
+                "--cpu",
+                "--wandb",
+                "--wandb-project",
+                "p",
+                "--wandb-name",
+                "n",
+                "--wandb-mode",
+                "offline",
+                "--wandb-dir",
+                str(tmp_path / "wb"),
+                "--print-config",
+            ]
+        )
+        == 0
+    )
     rt = json.loads(capsys.readouterr().out)["runtime"]
     assert (rt["wandb"], rt["wandb_project"], rt["wandb_name"], rt["wandb_mode"], rt["wandb_dir"]) == (
-        True, "p", "n", "offline", str(tmp_path / "wb"))
+        True,
+        "p",
+        "n",
+        "offline",
+        str(tmp_path / "wb"),
+    )
 
 
 # --- the real wandb, offline ------------------------------------------------------------------------
@@ -297,8 +359,9 @@ def test_real_wandb_offline_run_holds_the_scalars_and_resumes_the_same_id(tmp_pa
     cfg = type(_sparse_cfg()).load(run_dir)
     failed = run_dir / "actor" / "failed"
     failed.mkdir(parents=True)
-    np.savez_compressed(failed / "1-e0-episode000002.npz", frames=np.zeros((5, 16, 16, 3), np.uint8), episode=2,
-                        env_steps=150)
+    np.savez_compressed(
+        failed / "1-e0-episode000002.npz", frames=np.zeros((5, 16, 16, 3), np.uint8), episode=2, env_steps=150
+    )
     sink = WandbSink(run_dir, cfg)
     try:
         sink.log_scalars(100, {"train/success_rate": 0.25, "train/return_mean": float("nan")})

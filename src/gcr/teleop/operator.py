@@ -37,11 +37,14 @@ def load_scripted_states(path: str | Path) -> list[TeleopState]:
     try:
         raw = json.loads(path.read_text())
     except OSError as e:
-        raise GcrError(f"{path}: cannot read the scripted device's states ({e}); check the path after "
-                       "'scripted:'") from None
+        raise GcrError(
+            f"{path}: cannot read the scripted device's states ({e}); check the path after 'scripted:'"
+        ) from None
     except ValueError as e:
-        raise GcrError(f"{path}: not JSON ({e}); a scripted device is a JSON list of states like "
-                       '{"intervening": true, "action": [0, 0, 0.5, 1]}') from None
+        raise GcrError(
+            f"{path}: not JSON ({e}); a scripted device is a JSON list of states like "
+            '{"intervening": true, "action": [0, 0, 0.5, 1]}'
+        ) from None
     if not isinstance(raw, list) or not all(isinstance(s, dict) for s in raw):
         raise GcrError(f"{path}: a scripted device is a JSON list of state objects, got {type(raw).__name__}")
     states = []
@@ -56,8 +59,12 @@ def load_scripted_states(path: str | Path) -> list[TeleopState]:
             action = None if s.get("action") is None else np.asarray(s["action"], np.float32).reshape(-1)
         except (TypeError, ValueError):
             raise GcrError(f"{path}: state {i} has action {s['action']!r}; give a list of numbers or null") from None
-        state = TeleopState(action=action, intervening=bool(s.get("intervening", False)),
-                            success=bool(s.get("success", False)), stop=bool(s.get("stop", False)))
+        state = TeleopState(
+            action=action,
+            intervening=bool(s.get("intervening", False)),
+            success=bool(s.get("success", False)),
+            stop=bool(s.get("stop", False)),
+        )
         states += [state] * repeat
     return states
 
@@ -75,20 +82,26 @@ def open_operator_device(spec: str, options: dict | None = None) -> TeleopDevice
         try:
             factory = resolve(spec)
         except (ImportError, OSError) as e:
-            raise GcrError(f"interventions.device {spec!r}: cannot import it ({e}); give package.module:function "
-                           "or path/to/file.py:function") from None
+            raise GcrError(
+                f"interventions.device {spec!r}: cannot import it ({e}); give package.module:function "
+                "or path/to/file.py:function"
+            ) from None
         device = factory(**options)
     else:
         try:
             from gcr.teleop import open_device
         except ImportError:
-            raise GcrError(f"interventions.device {spec!r}: this gcr has no device drivers (gcr.teleop.open_device "
-                           "is missing); install a gcr with the teleop drivers, or use scripted:FILE.json or "
-                           "module:function") from None
+            raise GcrError(
+                f"interventions.device {spec!r}: this gcr has no device drivers (gcr.teleop.open_device "
+                "is missing); install a gcr with the teleop drivers, or use scripted:FILE.json or "
+                "module:function"
+            ) from None
         device = open_device(spec, **options)
     if not callable(getattr(device, "poll", None)):
-        raise GcrError(f"interventions.device {spec!r} gave {type(device).__name__}, which has no poll(); a device "
-                       "returns gcr.teleop.TeleopState from poll() (see gcr.teleop.base.TeleopDevice)")
+        raise GcrError(
+            f"interventions.device {spec!r} gave {type(device).__name__}, which has no poll(); a device "
+            "returns gcr.teleop.TeleopState from poll() (see gcr.teleop.base.TeleopDevice)"
+        )
     return device
 
 
@@ -106,8 +119,10 @@ class Operator:
     def poll(self) -> TeleopState:
         state = self.device.poll()
         if not isinstance(state, TeleopState):
-            raise GcrError(f"intervention device {self.name!r} returned {type(state).__name__} from poll(), not a "
-                           "gcr.teleop.TeleopState")
+            raise GcrError(
+                f"intervention device {self.name!r} returned {type(state).__name__} from poll(), not a "
+                "gcr.teleop.TeleopState"
+            )
         return state
 
     def action(self, state: TeleopState, last_action: np.ndarray | None) -> np.ndarray:
@@ -118,9 +133,11 @@ class Operator:
             return hold
         a = np.asarray(state.action, np.float32).reshape(-1)
         if a.shape != (self.action_dim,):
-            raise GcrError(f"intervention device {self.name!r} gave a {a.size}-d action; this task's actions are "
-                           f"{self.action_dim}-d (end-effector deltas, then the gripper): is it set up for another "
-                           "robot or task?")
+            raise GcrError(
+                f"intervention device {self.name!r} gave a {a.size}-d action; this task's actions are "
+                f"{self.action_dim}-d (end-effector deltas, then the gripper): is it set up for another "
+                "robot or task?"
+            )
         if not np.isfinite(a).all():
             raise GcrError(f"intervention device {self.name!r} gave a non-finite action {a.tolist()}")
         return np.clip(a, -1.0, 1.0)

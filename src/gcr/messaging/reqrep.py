@@ -18,11 +18,11 @@ from typing import Any
 
 import zmq
 
-from gcr.runtime._io import IOComponent
-from gcr.runtime.errors import MessageError, PeerTimeout, RemoteError
-from gcr.runtime.messages import Message, decode, encode
-from gcr.runtime.queues import Counters, RateLimitedLog
-from gcr.runtime.transport import SocketWatch, Transport
+from gcr.messaging.errors import MessageError, PeerTimeout, RemoteError
+from gcr.messaging.io_component import IOComponent
+from gcr.messaging.messages import Message, decode, encode
+from gcr.messaging.queues import Counters, RateLimitedLog
+from gcr.messaging.transport import SocketWatch, Transport
 
 __all__ = ["ReplyServer", "RequestClient"]
 
@@ -67,7 +67,9 @@ class RequestClient:
             self._sock.close(linger=0)
         self._sock = self._watch = None
 
-    def request(self, kind: str, body: Any = None, *, timeout: float | None = None, meta: Mapping | None = None) -> Message:
+    def request(
+        self, kind: str, body: Any = None, *, timeout: float | None = None, meta: Mapping | None = None
+    ) -> Message:
         """The server's reply :class:`Message`.
 
         Raises :class:`PeerTimeout` (naming peer, address and why, e.g. a refused CURVE key)
@@ -111,12 +113,15 @@ class RequestClient:
                 self.counters.inc("replies")
                 return reply
             self._watch.poll()
-            why = self._watch.failure or ("connected, but no reply came" if self._watch.connected
-                                          else "no connection could be established")
+            why = self._watch.failure or (
+                "connected, but no reply came" if self._watch.connected else "no connection could be established"
+            )
             self._discard()  # drop the queued request and any late reply
             self.counters.inc("timeouts")
-        raise PeerTimeout(f"{self.peer} at {self.address} did not answer a {kind!r} request within {timeout:g} s "
-                          f"({why}). Check that the {self.peer} process is running and bound to that address.")
+        raise PeerTimeout(
+            f"{self.peer} at {self.address} did not answer a {kind!r} request within {timeout:g} s "
+            f"({why}). Check that the {self.peer} process is running and bound to that address."
+        )
 
     def close(self) -> None:
         with self._lock:
@@ -137,8 +142,14 @@ class ReplyServer(IOComponent):
     a slow handler delays later requests, not the process.
     """
 
-    def __init__(self, address: str, handler: Callable[[Message], Any], *, name: str = "reply-server",
-                 transport: Transport | None = None):
+    def __init__(
+        self,
+        address: str,
+        handler: Callable[[Message], Any],
+        *,
+        name: str = "reply-server",
+        transport: Transport | None = None,
+    ):
         super().__init__(name)
         self.handler = handler
         self.transport = transport or Transport.default()

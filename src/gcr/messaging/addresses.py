@@ -87,8 +87,10 @@ class RuntimeAddresses:
                 raise GcrError(f"RuntimeAddresses.{name}: port {ep.port} is out of range")
             key = (ep.bind_host or ep.host, ep.port)
             if ep.port and key in seen:
-                raise GcrError(f"RuntimeAddresses: {name} and {seen[key]} both use {ep.bind_address}; give each "
-                               "channel its own port")
+                raise GcrError(
+                    f"RuntimeAddresses: {name} and {seen[key]} both use {ep.bind_address}; give each "
+                    "channel its own port"
+                )
             seen[key] = name
 
     def endpoint(self, channel: str) -> Endpoint:
@@ -107,11 +109,17 @@ class RuntimeAddresses:
         """All channels on ``host`` at consecutive ports from ``base_port`` (two runs side by side)."""
         return cls(**{name: Endpoint(host, base_port + i) for i, name in enumerate(CHANNELS)})
 
-    def with_host(self, host: str, channels: Iterable[str] | None = None, *, bind_host: str | None = None,
-                  keys_dir: str | os.PathLike | None = None) -> RuntimeAddresses:
+    def with_host(
+        self,
+        host: str,
+        channels: Iterable[str] | None = None,
+        *,
+        bind_host: str | None = None,
+        keys_dir: str | os.PathLike | None = None,
+    ) -> RuntimeAddresses:
         """A copy with ``channels`` (default: all) served from ``host`` (e.g. the GPU server)."""
         changes: dict[str, Any] = {}
-        for name in (CHANNELS if channels is None else channels):
+        for name in CHANNELS if channels is None else channels:
             ep = self.endpoint(name)
             changes[name] = Endpoint(host, ep.port, bind_host)
         if keys_dir is not None:
@@ -125,7 +133,9 @@ class RuntimeAddresses:
     def from_dict(cls, data: Mapping) -> RuntimeAddresses:
         unknown = set(data) - set(CHANNELS) - {"keys_dir"}
         if unknown:
-            raise GcrError(f"RuntimeAddresses: unknown fields {sorted(unknown)}; known: {', '.join(CHANNELS)}, keys_dir")
+            raise GcrError(
+                f"RuntimeAddresses: unknown fields {sorted(unknown)}; known: {', '.join(CHANNELS)}, keys_dir"
+            )
         kwargs: dict[str, Any] = {n: Endpoint(**data[n]) for n in CHANNELS if n in data}
         return cls(**kwargs, keys_dir=data.get("keys_dir"))
 
@@ -137,7 +147,7 @@ class RuntimeAddresses:
         return cls.from_dict(json.loads(text))
 
     def transport(self, client: str = "client"):
-        """A :class:`~gcr.runtime.transport.Transport` with this config's keys (None: loopback only)."""
-        from gcr.runtime.transport import Transport
+        """A :class:`~gcr.messaging.transport.Transport` with this config's keys (None: loopback only)."""
+        from gcr.messaging.transport import Transport
 
         return Transport(Path(self.keys_dir) if self.keys_dir else None, client=client)

@@ -70,16 +70,22 @@ def plot_curves(result: dict, episodes: list[dict], path: Path, model_kind=None)
     for curve, ep in zip(result["curves"], episodes):
         kind = ep.get("kind", "unknown") if not ep["success"] or ep.get("kind") != "video" else "video"
         label = f"{kind} ({'success' if ep['success'] else 'failed'})"
-        ax.plot(np.linspace(0, 1, len(curve)), curve, color=colors.get(kind, "tab:purple"), alpha=0.6,
-                label=None if label in seen else label)
+        ax.plot(
+            np.linspace(0, 1, len(curve)),
+            curve,
+            color=colors.get(kind, "tab:purple"),
+            alpha=0.6,
+            label=None if label in seen else label,
+        )
         seen.add(label)
     ax.set_xlabel("episode progress (fraction of its length)")
     potential = getattr(model_kind, "baseline", None) is None
     ax.set_ylabel("Φ (potential)" if potential else f"{model_kind.baseline.method} reward per step")
     if potential:
         ax.set_ylim(-0.02, 1.02)
-    ax.set_title(f"{'Φ' if potential else 'reward'} along episodes — AUC success vs failed "
-                 f"{result['auc_success_vs_failed']:.3f}")
+    ax.set_title(
+        f"{'Φ' if potential else 'reward'} along episodes — AUC success vs failed {result['auc_success_vs_failed']:.3f}"
+    )
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -146,8 +152,15 @@ def episodes_from(paths, camera: str = "front") -> list[dict]:
             for ep in ds:
                 if camera not in ep.cameras:
                     raise GcrError(f"{path}: episode {ep.name} has no camera {camera!r} (it has {ep.cameras})")
-                out.append({"frames": ep.frames(camera), "success": ep.success, "kind": ep.kind,
-                            "embodiment": ep.embodiment, "name": f"{Path(path).name}:{ep.name}"})
+                out.append(
+                    {
+                        "frames": ep.frames(camera),
+                        "success": ep.success,
+                        "kind": ep.kind,
+                        "embodiment": ep.embodiment,
+                        "name": f"{Path(path).name}:{ep.name}",
+                    }
+                )
     return out
 
 

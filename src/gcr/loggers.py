@@ -28,11 +28,19 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from gcr.checkpoint_io import read_json, write_json
 from gcr.errors import GcrError
-from gcr.runtime.roles.common import read_json, write_json
 
-__all__ = ["STEP_TAG", "WANDB_MODES", "TensorBoardSink", "WandbSink", "finite_scalars", "import_wandb",
-           "log_eval_to_wandb", "wandb_mode"]
+__all__ = [
+    "STEP_TAG",
+    "WANDB_MODES",
+    "TensorBoardSink",
+    "WandbSink",
+    "finite_scalars",
+    "import_wandb",
+    "log_eval_to_wandb",
+    "wandb_mode",
+]
 
 log = logging.getLogger(__name__)
 
@@ -46,8 +54,11 @@ _WRITERS = itertools.count()
 
 def finite_scalars(scalars: Mapping[str, Any]) -> dict[str, float]:
     """The real, finite numbers of ``scalars`` (None, NaN, bools and strings are dropped)."""
-    return {k: float(v) for k, v in scalars.items()
-            if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)}
+    return {
+        k: float(v)
+        for k, v in scalars.items()
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    }
 
 
 class TensorBoardSink:
@@ -60,8 +71,7 @@ class TensorBoardSink:
         self.logdir.mkdir(parents=True, exist_ok=True)
         # tensorboardX names files by second and host and truncates an existing one: pid and a counter keep
         # two starts within one second (two processes, or one resuming) in files of their own.
-        self.writer = SummaryWriter(str(self.logdir), flush_secs=30,
-                                    filename_suffix=f".{os.getpid()}.{next(_WRITERS)}")
+        self.writer = SummaryWriter(str(self.logdir), flush_secs=30, filename_suffix=f".{os.getpid()}.{next(_WRITERS)}")
         self._failed = False
 
     def log_scalars(self, step: int, scalars: Mapping[str, Any], wall_time: float | None = None) -> None:
@@ -87,8 +97,10 @@ def import_wandb():
     try:
         import wandb
     except ImportError:
-        raise GcrError("Weights & Biases logging (--wandb, runtime.wandb) needs the wandb package: pip install wandb "
-                       "(or pip install 'gcr[wandb]'); or run without --wandb") from None
+        raise GcrError(
+            "Weights & Biases logging (--wandb, runtime.wandb) needs the wandb package: pip install wandb "
+            "(or pip install 'gcr[wandb]'); or run without --wandb"
+        ) from None
     return wandb
 
 
@@ -109,7 +121,7 @@ def _new_run_id() -> str:
 class WandbSink:
     """One W&B run per run folder: created on the first start, resumed by every later one.
 
-    ``cfg`` is the run's :class:`~gcr.experiments.train.TrainConfig` (``runtime.wandb_*``
+    ``cfg`` is the run's :class:`~gcr.config.TrainConfig` (``runtime.wandb_*``
     fields). The config is sent when the W&B run is created; on a resume it is already there.
     """
 
@@ -127,12 +139,22 @@ class WandbSink:
         wdir.mkdir(parents=True, exist_ok=True)
         # console="off": the orchestrator's progress line and the roles' logs stay as they are.
         try:
-            self.run = self._wandb.init(project=rt.wandb_project, name=rt.wandb_name or self.run_dir.name, id=run_id,
-                                        resume="allow", mode=self.mode, dir=str(wdir), job_type=job_type,
-                                        config=cfg.to_dict() if new else None, settings={"console": "off"})
+            self.run = self._wandb.init(
+                project=rt.wandb_project,
+                name=rt.wandb_name or self.run_dir.name,
+                id=run_id,
+                resume="allow",
+                mode=self.mode,
+                dir=str(wdir),
+                job_type=job_type,
+                config=cfg.to_dict() if new else None,
+                settings={"console": "off"},
+            )
         except Exception as e:  # noqa: BLE001 - wandb raises many kinds (network, auth, settings)
-            raise GcrError(f"W&B could not start run {run_id} in {self.mode} mode ({type(e).__name__}: {e}); check "
-                           "WANDB_API_KEY and the network, or use --wandb-mode offline (runtime.wandb_mode)") from None
+            raise GcrError(
+                f"W&B could not start run {run_id} in {self.mode} mode ({type(e).__name__}: {e}); check "
+                "WANDB_API_KEY and the network, or use --wandb-mode offline (runtime.wandb_mode)"
+            ) from None
         self.run.define_metric(STEP_TAG)
         self.run.define_metric("*", step_metric=STEP_TAG)
         self.state.update(id=run_id, project=rt.wandb_project, mode=self.mode)
@@ -218,7 +240,7 @@ def _control_hz(cfg) -> float:
 
 def log_eval_to_wandb(run_dir: str | os.PathLike, summary: Mapping[str, Any], out: str | os.PathLike) -> bool:
     """After ``gcr eval``: its success rate, return and videos into the run's W&B run (if the run uses W&B)."""
-    from gcr.experiments.train import TrainConfig
+    from gcr.config import TrainConfig
 
     run_dir = Path(run_dir)
     cfg = TrainConfig.load(run_dir)
@@ -231,13 +253,17 @@ def log_eval_to_wandb(run_dir: str | os.PathLike, summary: Mapping[str, Any], ou
         return False
     try:
         step = int(summary.get("env_steps") or 0)
-        sink.log_scalars(step, {"eval/success_rate": summary.get("success_rate"),
-                                "eval/return_mean": summary.get("return_mean")})
+        sink.log_scalars(
+            step, {"eval/success_rate": summary.get("success_rate"), "eval/return_mean": summary.get("return_mean")}
+        )
         for r in summary.get("results", []):
             if r.get("video"):
-                sink.log_video("media/eval_episode", Path(out) / r["video"], step,
-                               f"eval episode {r['episode']} (seed {r['seed']}): "
-                               + ("success" if r["success"] else "failure"))
+                sink.log_video(
+                    "media/eval_episode",
+                    Path(out) / r["video"],
+                    step,
+                    f"eval episode {r['episode']} (seed {r['seed']}): " + ("success" if r["success"] else "failure"),
+                )
     finally:
         sink.close(videos=False)
     return True

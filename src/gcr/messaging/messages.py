@@ -25,7 +25,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from gcr.runtime.errors import MessageError
+from gcr.messaging.errors import MessageError
 
 __all__ = ["SCHEMA_VERSION", "Message", "decode", "encode"]
 
@@ -55,13 +55,15 @@ def _to_numpy(obj: Any) -> np.ndarray | None:
         try:
             return obj.detach().cpu().numpy()
         except TypeError as e:  # bfloat16 and friends have no numpy dtype
-            raise MessageError(f"cannot send a torch tensor of dtype {obj.dtype}: {e}. "
-                               "Convert it first, e.g. tensor.float().") from None
+            raise MessageError(
+                f"cannot send a torch tensor of dtype {obj.dtype}: {e}. Convert it first, e.g. tensor.float()."
+            ) from None
     return None
 
 
-def encode(kind: str, body: Any = None, meta: Mapping | None = None, *, copy: bool = True,
-           inline_max: int = _INLINE_MAX) -> list:
+def encode(
+    kind: str, body: Any = None, meta: Mapping | None = None, *, copy: bool = True, inline_max: int = _INLINE_MAX
+) -> list:
     """Frames for ``(kind, body, meta)``; arrays (numpy or torch CPU/GPU) anywhere in ``body``.
 
     ``copy=False`` sends the caller's array memory itself (zero-copy); only do that for arrays
@@ -92,8 +94,10 @@ def encode(kind: str, body: Any = None, meta: Mapping | None = None, *, copy: bo
     try:
         head = msgpack.packb(header, use_bin_type=True, default=default, datetime=False)
     except (TypeError, ValueError, OverflowError) as e:
-        raise MessageError(f"cannot encode a {kind!r} message: {e}. Send numpy arrays, numbers, strings, "
-                           "bytes, lists and dicts with str/int keys.") from None
+        raise MessageError(
+            f"cannot encode a {kind!r} message: {e}. Send numpy arrays, numbers, strings, "
+            "bytes, lists and dicts with str/int keys."
+        ) from None
     return [head, *buffers]
 
 
@@ -123,15 +127,19 @@ def _decode(frames: Sequence) -> Message:
         raise MessageError("not a gcr message (frame 0 has no schema version)")
     version = header["v"]
     if version != SCHEMA_VERSION:
-        raise MessageError(f"message schema version {version!r}, this gcr speaks version {SCHEMA_VERSION}. "
-                           "Run the same gcr version on every host and in every process.")
+        raise MessageError(
+            f"message schema version {version!r}, this gcr speaks version {SCHEMA_VERSION}. "
+            "Run the same gcr version on every host and in every process."
+        )
     kind, meta = header.get("k"), header.get("m")
     if not isinstance(kind, str) or not isinstance(meta, dict):
         raise MessageError("header lacks a kind (str) or meta (map)")
     used: set[int] = set()
     body = _restore(header.get("b"), frames, used)
     if len(used) != len(frames) - 1:
-        raise MessageError(f"{len(frames) - 1 - len(used)} of {len(frames) - 1} array buffers are not referenced by the body")
+        raise MessageError(
+            f"{len(frames) - 1 - len(used)} of {len(frames) - 1} array buffers are not referenced by the body"
+        )
     return Message(kind, body, meta)
 
 

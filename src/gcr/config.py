@@ -16,8 +16,8 @@ its folder alone. Sections:
 * :class:`InterventionSection`: a human in the loop (HIL-SERL style), off by default.
 
 Presets: :meth:`TrainConfig.preset` (task settings from the paper: episode length and image
-size) and ``cpu=True`` (two cores: small images, the paper's 10 critics at half its batch, a smaller buffer, one torch thread
-per role, background roles niced so the actor keeps the env's rate).
+size) and ``cpu=True`` (two cores: small images, the paper's 10 critics at half its batch, a smaller buffer,
+one torch thread per role, background roles niced so the actor keeps the env's rate).
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ BASELINE_REWARDS = ("r2r", "gail", "vice", "airl")
 REWARDS = ("sparse", "vip-frozen", "vip-online", "gcr", "gcr-abs", "gcr-ic", *BASELINE_REWARDS)
 AGENTS = ("sac", "drq", "rlpd")
 ROLES = ("goal_classifier", "reward_learner", "reward_predictor", "learner", "actor")
+
 
 @dataclass(frozen=True)
 class RewardSettings:
@@ -197,7 +198,7 @@ class InterventionSection:
 
     While the device reports ``intervening`` the actor executes the operator's action instead of
     the policy's and flags the transition ``intervened``; ``stop`` pauses the actor (nothing is
-    lost) until it clears. See :mod:`gcr.runtime.interventions`.
+    lost) until it clears. See :mod:`gcr.teleop.operator`.
     """
 
     #: The operator's device; None: no human in the loop. A driver name for
@@ -225,8 +226,15 @@ class RuntimeSection:
     #: torch / BLAS threads per role (one per role keeps five processes within two cores).
     threads: dict = field(default_factory=lambda: {r: 1 for r in ROLES})
     #: Niceness added per role: background roles yield the CPU to the actor.
-    nice: dict = field(default_factory=lambda: {"actor": 0, "goal_classifier": 0, "learner": 10,
-                                                "reward_predictor": 10, "reward_learner": 15})
+    nice: dict = field(
+        default_factory=lambda: {
+            "actor": 0,
+            "goal_classifier": 0,
+            "learner": 10,
+            "reward_predictor": 10,
+            "reward_learner": 15,
+        }
+    )
     heartbeat_s: float = 1.0
     missed_beats: int = 5
     #: Restart a role that dies (in the one-machine orchestrator), at most this many times.
@@ -239,7 +247,7 @@ class RuntimeSection:
     #: waiting for you to fix and rejoin it: unattended runs (``gcr experiment``) count it a crash.
     stop_on_failed_role: bool = False
     #: Weights & Biases (``pip install 'gcr[wandb]'``): the metrics.csv scalars at env steps, the config
-    #: and the kept failed episodes as videos (gcr.runtime.loggers). Resumes continue the same W&B run.
+    #: and the kept failed episodes as videos (gcr.loggers). Resumes continue the same W&B run.
     wandb: bool = False
     wandb_project: str = "gcr"
     #: None: the run folder's name.
@@ -329,9 +337,11 @@ class TrainConfig:
         from gcr.agents import SACConfig
         from gcr.reward.shaping import ShapingConfig
 
-        shaping = ShapingConfig(variant=self.reward_settings.shaping,
-                                intrinsic_scale=self.reward_model.irl_reward_scale if self.is_baseline else 10.0,
-                                gamma=self.discount)
+        shaping = ShapingConfig(
+            variant=self.reward_settings.shaping,
+            intrinsic_scale=self.reward_model.irl_reward_scale if self.is_baseline else 10.0,
+            gamma=self.discount,
+        )
         changes = {"reward": "shaped" if self.uses_reward_model else "sparse", "shaping": shaping, **self.sac}
         if isinstance(changes.get("shaping"), dict):
             changes["shaping"] = ShapingConfig(**changes["shaping"])
@@ -345,7 +355,8 @@ class TrainConfig:
         if self.uses_reward_model and self.env.reward_camera not in cams:
             cams.append(self.env.reward_camera)
         if self.goal.classifier in ("detector", "vlm", "classifier") or (
-                ":" in self.goal.classifier and "camera" in self.goal.options):
+            ":" in self.goal.classifier and "camera" in self.goal.options
+        ):
             cam = str(self.goal.options.get("camera", "front"))
             if cam not in cams:
                 cams.append(cam)
@@ -357,9 +368,13 @@ class TrainConfig:
 
         dims = self.dims or task_dims(self.task)
         pixels = self.agent == "drq"
-        return ObsSpec(action_dim=dims["action"], proprio_dim=dims["proprio"],
-                       privileged_dim=0 if pixels else dims["privileged"],
-                       cameras=tuple(self.env.agent_cameras) if pixels else (), image_size=self.env.image_size)
+        return ObsSpec(
+            action_dim=dims["action"],
+            proprio_dim=dims["proprio"],
+            privileged_dim=0 if pixels else dims["privileged"],
+            cameras=tuple(self.env.agent_cameras) if pixels else (),
+            image_size=self.env.image_size,
+        )
 
     def reward_videos(self) -> tuple[str, ...]:
         return tuple(self.videos) or ((self.demos,) if self.demos else ())
@@ -371,18 +386,35 @@ class TrainConfig:
         from gcr.reward.train import RewardTrainConfig
 
         r = self.reward_model
-        baseline = BaselineConfig(method=self.reward if self.is_baseline else "gail", lam=r.irl_lambda, mixup=r.mixup,
-                                  state_noise=r.state_noise, gamma=self.discount,
-                                  freeze_encoder=r.freeze_encoder, batch_size=r.irl_batch_size)
+        baseline = BaselineConfig(
+            method=self.reward if self.is_baseline else "gail",
+            lam=r.irl_lambda,
+            mixup=r.mixup,
+            state_noise=r.state_noise,
+            gamma=self.discount,
+            freeze_encoder=r.freeze_encoder,
+            batch_size=r.irl_batch_size,
+        )
         return RewardTrainConfig(
-            model=RewardModelConfig(encoder=r.encoder, embed_dim=r.embed_dim, image_size=self.env.image_size,
-                                    camera=self.env.reward_camera),
+            model=RewardModelConfig(
+                encoder=r.encoder, embed_dim=r.embed_dim, image_size=self.env.image_size, camera=self.env.reward_camera
+            ),
             loss=GCRLossConfig(omega1=r.omega1, omega2=r.omega2, contrastive=self.reward_settings.contrastive),
-            steps=r.pretrain_steps, batch_size=r.batch_size, lr=r.lr, weight_decay=r.weight_decay,
-            checkpoint_every=max(1, r.publish_every), target_embodiment=r.target_embodiment, alpha=r.alpha,
-            augment_shift=r.augment_shift, seed=self.seed, threads=int(self.runtime.threads.get("reward_learner", 1)),
-            pretrained=r.pretrained, pretrained_kind=r.pretrained_kind,
-            method=self.reward if self.is_baseline else "gcr", baseline=baseline)
+            steps=r.pretrain_steps,
+            batch_size=r.batch_size,
+            lr=r.lr,
+            weight_decay=r.weight_decay,
+            checkpoint_every=max(1, r.publish_every),
+            target_embodiment=r.target_embodiment,
+            alpha=r.alpha,
+            augment_shift=r.augment_shift,
+            seed=self.seed,
+            threads=int(self.runtime.threads.get("reward_learner", 1)),
+            pretrained=r.pretrained,
+            pretrained_kind=r.pretrained_kind,
+            method=self.reward if self.is_baseline else "gcr",
+            baseline=baseline,
+        )
 
     # --- validation ------------------------------------------------------------------------------
     def validate(self, check_files: bool = True) -> TrainConfig:
@@ -395,15 +427,19 @@ class TrainConfig:
         if self.agent not in AGENTS:
             problems.append(f"agent {self.agent!r} is not one of {', '.join(AGENTS)}")
         if self.agent == "rlpd" and not self.demos:
-            problems.append("agent rlpd needs demonstrations with actions: pass --demos FILE "
-                            "(e.g. from `gcr collect --task TASK --expert 5 --cameras front`)")
+            problems.append(
+                "agent rlpd needs demonstrations with actions: pass --demos FILE "
+                "(e.g. from `gcr collect --task TASK --expert 5 --cameras front`)"
+            )
         if self.uses_reward_model and not self.reward_videos() and not self.reward_model.init:
             problems.append(f"reward {self.reward} needs passive videos (--videos FILE ...) or demos to learn from")
         if self.env.reward_camera not in CAMERAS:
             problems.append(f"reward camera {self.env.reward_camera!r} is not one of {CAMERAS}")
         if self.env.robot is not None and "://" not in str(self.env.robot):
-            problems.append(f"env.robot {self.env.robot!r} is not a ZeroMQ address; use e.g. tcp://127.0.0.1:5710 "
-                            "(where `gcr robot serve` listens)")
+            problems.append(
+                f"env.robot {self.env.robot!r} is not a ZeroMQ address; use e.g. tcp://127.0.0.1:5710 "
+                "(where `gcr robot serve` listens)"
+            )
         if self.budget.env_steps is None and self.budget.minutes is None:
             problems.append("the budget has neither env_steps nor minutes; give at least one")
         if self.budget.env_steps is not None and self.budget.env_steps < 1:
@@ -412,18 +448,26 @@ class TrainConfig:
         if unknown:
             problems.append(f"runtime.threads names unknown roles {sorted(unknown)}")
         if self.reward_model.freeze_encoder and not self.reward_model.pretrained:
-            problems.append("reward_model.freeze_encoder needs reward_model.pretrained (a VIP/LIV/R3M file): a frozen "
-                            "random encoder gives the discriminator random features")
+            problems.append(
+                "reward_model.freeze_encoder needs reward_model.pretrained (a VIP/LIV/R3M file): a frozen "
+                "random encoder gives the discriminator random features"
+            )
         if self.runtime.wandb_mode not in (None, "online", "offline", "disabled"):
-            problems.append(f"runtime.wandb_mode {self.runtime.wandb_mode!r} is not one of online, offline, disabled "
-                            "(or null: online when WANDB_API_KEY is set, else offline)")
+            problems.append(
+                f"runtime.wandb_mode {self.runtime.wandb_mode!r} is not one of online, offline, disabled "
+                "(or null: online when WANDB_API_KEY is set, else offline)"
+            )
         device = self.interventions.device
         if device is not None and (not isinstance(device, str) or not device.strip()):
-            problems.append(f"interventions.device {device!r} is not a device name; give a driver name (keyboard, "
-                            "spacemouse, gamepad), scripted:FILE.json or module:function, or null for none")
+            problems.append(
+                f"interventions.device {device!r} is not a device name; give a driver name (keyboard, "
+                "spacemouse, gamepad), scripted:FILE.json or module:function, or null for none"
+            )
         elif not isinstance(self.interventions.options, dict):
-            problems.append(f"interventions.options must be a JSON object of keywords for the device, got "
-                            f"{self.interventions.options!r}")
+            problems.append(
+                f"interventions.options must be a JSON object of keywords for the device, got "
+                f"{self.interventions.options!r}"
+            )
         elif device is not None and device.startswith("scripted:") and check_files:
             if not Path(device.removeprefix("scripted:")).exists():
                 problems.append(f"interventions.device {device!r}: the scripted states file does not exist")
@@ -476,16 +520,26 @@ class TrainConfig:
         spec = get_spec(task)
         cfg = cls(task=task, preset_name=f"{task}{'+cpu' if cpu else ''}")
         # Paper: 84x84 cameras, 20k negatives; budgets ~ a few hours of robot time at 5-10 Hz.
-        cfg.budget.env_steps = {"pick_cube": 50_000, "lift": 100_000, "can": 200_000,
-                                "square": 300_000, "stack": 400_000}.get(task, 100_000)
+        cfg.budget.env_steps = {
+            "pick_cube": 50_000,
+            "lift": 100_000,
+            "can": 200_000,
+            "square": 300_000,
+            "stack": 400_000,
+        }.get(task, 100_000)
         if cpu:
             cfg.env.image_size = 48
             cfg.budget.env_steps = 20 * spec.episode_length * 10  # 200 episodes
             # Measured in the full five-process run on two cores (benchmarks/results/runtime*.md): with
             # the fast learner path, 10 critics at batch 128 keep up with the actor (1.08 env steps per
             # UTD-4 update); the paper's batch 256 does not (1.59), and 2 critics left it half idle (0.47).
-            cfg.sac = {"num_critics": 10, "critic_subsample": 2, "batch_size": 128, "buffer_capacity": 30_000,
-                       "random_steps": 500}
+            cfg.sac = {
+                "num_critics": 10,
+                "critic_subsample": 2,
+                "batch_size": 128,
+                "buffer_capacity": 30_000,
+                "random_steps": 500,
+            }
             cfg.reward_model.pretrain_steps = 300
             cfg.reward_model.publish_every = 50
             cfg.reward_model.negative_capacity = 5_000
@@ -558,8 +612,11 @@ def task_dims(task: str) -> dict[str, int]:
         env = make(task, cameras=())
         try:
             space = env.observation_space
-            _DIMS[task] = {"action": int(env.action_space.shape[0]), "proprio": int(space["proprio"].shape[0]),
-                           "privileged": int(space["privileged"].shape[0])}
+            _DIMS[task] = {
+                "action": int(env.action_space.shape[0]),
+                "proprio": int(space["proprio"].shape[0]),
+                "privileged": int(space["privileged"].shape[0]),
+            }
         finally:
             env.close()
     return _DIMS[task]

@@ -30,8 +30,8 @@ from zmq.auth.thread import ThreadAuthenticator
 from zmq.utils.monitor import recv_monitor_message
 
 from gcr.errors import GcrError
-from gcr.runtime.errors import SecurityError
-from gcr.runtime.keys import KeyRing, load_keys
+from gcr.messaging.errors import SecurityError
+from gcr.messaging.keys import KeyRing, load_keys
 
 __all__ = ["SocketWatch", "Transport", "host_of", "is_local_address"]
 
@@ -88,8 +88,14 @@ class Transport:
     on loopback too. Thread-safe; sockets themselves are not (one thread per socket).
     """
 
-    def __init__(self, keys: KeyRing | str | os.PathLike | None = None, *, client: str = "client",
-                 curve: str = "auto", context: zmq.Context | None = None):
+    def __init__(
+        self,
+        keys: KeyRing | str | os.PathLike | None = None,
+        *,
+        client: str = "client",
+        curve: str = "auto",
+        context: zmq.Context | None = None,
+    ):
         if curve not in ("auto", "always"):
             raise ValueError(f"curve must be 'auto' or 'always', got {curve!r}")
         if keys is None and os.environ.get(KEYS_ENV):
@@ -134,8 +140,9 @@ class Transport:
             if self.keys is None:
                 raise SecurityError(
                     f"refusing to bind {address} without CURVE keys: anyone who can reach this port could inject "
-                    "transitions or weights. Create keys with gcr.runtime.generate_keys(DIR), copy DIR to every "
-                    f"host and pass keys=DIR (or set ${KEYS_ENV}); or bind 127.0.0.1 for a one-machine run.")
+                    "transitions or weights. Create keys with gcr.messaging.generate_keys(DIR), copy DIR to every "
+                    f"host and pass keys=DIR (or set ${KEYS_ENV}); or bind 127.0.0.1 for a one-machine run."
+                )
             public, secret = self.keys.require_server()
             self._start_auth()
             sock.curve_secretkey = secret
@@ -152,8 +159,10 @@ class Transport:
                 if e.errno == zmq.EADDRINUSE and time.monotonic() < deadline:
                     time.sleep(0.05)
                     continue
-                raise GcrError(f"cannot bind {address}: {e}. Is another process (an earlier run?) using the "
-                               "port, or is the address not one of this host's interfaces?") from None
+                raise GcrError(
+                    f"cannot bind {address}: {e}. Is another process (an earlier run?) using the "
+                    "port, or is the address not one of this host's interfaces?"
+                ) from None
         return sock.getsockopt_string(zmq.LAST_ENDPOINT)
 
     def connect(self, sock: zmq.Socket, address: str, *, watch: bool = False) -> SocketWatch | None:
@@ -167,7 +176,8 @@ class Transport:
                 raise SecurityError(
                     f"refusing to connect to {address} without CURVE keys: the peer requires them, and traffic "
                     "would be unauthenticated. Copy the keys directory from the peer's host and pass keys=DIR "
-                    f"(or set ${KEYS_ENV}).")
+                    f"(or set ${KEYS_ENV})."
+                )
             public, secret = self.keys.require_client()
             sock.curve_secretkey = secret
             sock.curve_publickey = public
@@ -191,7 +201,7 @@ class Transport:
     def _start_auth(self) -> None:
         with self._lock:
             if self._auth is None:
-                auth = ThreadAuthenticator(self.context, log=logging.getLogger("gcr.runtime.auth"))
+                auth = ThreadAuthenticator(self.context, log=logging.getLogger("gcr.messaging.auth"))
                 auth.start()
                 auth.configure_curve(domain="*", location=str(self.keys.authorized_dir))
                 self._auth = auth
@@ -214,8 +224,10 @@ class Transport:
             t.start()
             t.join(timeout)
             if t.is_alive():
-                log.warning("ZeroMQ context still has open sockets after %.1f s; close every component before "
-                            "the transport", timeout)
+                log.warning(
+                    "ZeroMQ context still has open sockets after %.1f s; close every component before the transport",
+                    timeout,
+                )
 
     def __enter__(self) -> Transport:
         return self
@@ -256,12 +268,16 @@ class SocketWatch:
             elif code == zmq.EVENT_DISCONNECTED:
                 self.connected = False
             elif code == zmq.EVENT_HANDSHAKE_FAILED_AUTH:
-                self.failure = (f"{self.address} refused this client's CURVE key (status {event['value']}): copy this "
-                                "client's .key into the server's authorized_clients/ and restart the server")
+                self.failure = (
+                    f"{self.address} refused this client's CURVE key (status {event['value']}): copy this "
+                    "client's .key into the server's authorized_clients/ and restart the server"
+                )
                 log.warning("%s", self.failure)
             elif code == zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL:
-                self.failure = (f"handshake with {self.address} failed (protocol error {event['value']}): most likely "
-                                "one side uses CURVE and the other does not, or the server key does not match")
+                self.failure = (
+                    f"handshake with {self.address} failed (protocol error {event['value']}): most likely "
+                    "one side uses CURVE and the other does not, or the server key does not match"
+                )
                 log.warning("%s", self.failure)
 
     def close(self) -> None:

@@ -3,7 +3,7 @@
 import pytest
 
 from gcr.errors import GcrError
-from gcr.runtime import CHANNELS, Endpoint, RuntimeAddresses, Transport
+from gcr.messaging import CHANNELS, Endpoint, RuntimeAddresses, Transport
 
 
 def test_defaults_are_loopback_on_distinct_ports():
@@ -15,8 +15,9 @@ def test_defaults_are_loopback_on_distinct_ports():
 
 
 def test_multi_host_override():
-    a = RuntimeAddresses().with_host("gpu-box.lan", ["transitions", "actor_weights"], bind_host="0.0.0.0",
-                                      keys_dir="/etc/gcr/keys")
+    a = RuntimeAddresses().with_host(
+        "gpu-box.lan", ["transitions", "actor_weights"], bind_host="0.0.0.0", keys_dir="/etc/gcr/keys"
+    )
     assert a.connect_address("transitions") == "tcp://gpu-box.lan:5555"
     assert a.bind_address("transitions") == "tcp://0.0.0.0:5555"
     assert a.connect_address("heartbeats") == "tcp://127.0.0.1:5562"

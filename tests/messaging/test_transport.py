@@ -6,18 +6,39 @@ import numpy as np
 import pytest
 import zmq
 
-from gcr.runtime import (
-    KeyRing, PeerTimeout, Publisher, ReliableReceiver, ReliableSender, ReplyServer, RequestClient, SecurityError,
-    Subscriber, Transport, encode, generate_keys, is_local_address,
+from gcr.messaging import (
+    KeyRing,
+    PeerTimeout,
+    Publisher,
+    ReliableReceiver,
+    ReliableSender,
+    ReplyServer,
+    RequestClient,
+    SecurityError,
+    Subscriber,
+    Transport,
+    encode,
+    generate_keys,
+    is_local_address,
 )
 
 
-@pytest.mark.parametrize("address, local", [
-    ("tcp://127.0.0.1:5555", True), ("tcp://127.3.4.5:1", True), ("tcp://localhost:5555", True),
-    ("tcp://[::1]:5555", True), ("ipc:///tmp/gcr.sock", True), ("inproc://x", True),
-    ("tcp://0.0.0.0:5555", False), ("tcp://*:5555", False), ("tcp://192.168.1.20:5555", False),
-    ("tcp://eth0:5555", False), ("tcp://[fd00::2]:5555", False),
-])
+@pytest.mark.parametrize(
+    "address, local",
+    [
+        ("tcp://127.0.0.1:5555", True),
+        ("tcp://127.3.4.5:1", True),
+        ("tcp://localhost:5555", True),
+        ("tcp://[::1]:5555", True),
+        ("ipc:///tmp/gcr.sock", True),
+        ("inproc://x", True),
+        ("tcp://0.0.0.0:5555", False),
+        ("tcp://*:5555", False),
+        ("tcp://192.168.1.20:5555", False),
+        ("tcp://eth0:5555", False),
+        ("tcp://[fd00::2]:5555", False),
+    ],
+)
 def test_which_addresses_are_local(address, local):
     assert is_local_address(address) is local
 
@@ -46,7 +67,11 @@ def keyrings(tmp_path):
 
 def test_curve_admits_known_clients_only(lan_ip, keyrings):
     ours, stranger_keys = keyrings
-    server_t, client_t, stranger_t = Transport(ours), Transport(ours.directory, client="robot"), Transport(stranger_keys)
+    server_t, client_t, stranger_t = (
+        Transport(ours),
+        Transport(ours.directory, client="robot"),
+        Transport(stranger_keys),
+    )
     calls = []
     srv = ReplyServer(f"tcp://{lan_ip}:0", lambda m: calls.append(m.body) or "welcome", transport=server_t)
     try:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import zmq
 
-from gcr.runtime import PeerTimeout, Publisher, Subscriber, encode
+from gcr.messaging import PeerTimeout, Publisher, Subscriber, encode
 
 
 def _eventually(pred, timeout=5.0):
@@ -30,8 +30,10 @@ def test_late_subscriber_gets_the_current_weights(transport):
 
 
 def test_slow_subscriber_skips_to_the_newest_version(transport):
-    with Publisher("tcp://127.0.0.1:0", "reward_ckpt", transport=transport) as pub, \
-            Subscriber(pub.address, "reward_ckpt", transport=transport) as sub:
+    with (
+        Publisher("tcp://127.0.0.1:0", "reward_ckpt", transport=transport) as pub,
+        Subscriber(pub.address, "reward_ckpt", transport=transport) as sub,
+    ):
         pub.publish({"step": 0})
         sub.wait(timeout=5)
         for step in range(1, 51):  # the subscriber does not look while these arrive

@@ -6,15 +6,17 @@ import pytest
 import torch
 import zmq
 
-from gcr.runtime import SCHEMA_VERSION, MessageError, decode, encode
+from gcr.messaging import SCHEMA_VERSION, MessageError, decode, encode
 
 
 def _nested():
     rng = np.random.default_rng(0)
     return {
-        "obs": {"shoulder": rng.integers(0, 255, (3, 64, 64), dtype=np.uint8),
-                "wrist": rng.integers(0, 255, (3, 8, 8), dtype=np.uint8),
-                "state": rng.standard_normal(7).astype(np.float32)},
+        "obs": {
+            "shoulder": rng.integers(0, 255, (3, 64, 64), dtype=np.uint8),
+            "wrist": rng.integers(0, 255, (3, 8, 8), dtype=np.uint8),
+            "state": rng.standard_normal(7).astype(np.float32),
+        },
         "action": rng.standard_normal(4).astype(np.float64),
         "phi": np.float16([0.5, -1.25]),
         "ids": np.arange(3000, dtype=np.int64),
@@ -109,23 +111,35 @@ def _spec(dtype, shape, data, code=1):
     return msgpack.ExtType(code, msgpack.packb([dtype, shape, data], use_bin_type=True))
 
 
-@pytest.mark.parametrize("frames, match", [
-    ([], "empty"),
-    ([b"\xc1garbage"], "malformed"),
-    ([msgpack.packb([1, 2, 3])], "no schema version"),
-    ([msgpack.packb({"k": "x"})], "no schema version"),
-    ([msgpack.packb({"v": SCHEMA_VERSION, "k": 3, "m": {}, "b": None})], "kind"),
-    ([msgpack.packb({"v": SCHEMA_VERSION, "k": "x", "m": {}, "b": _spec("|O", [1], b"\0" * 8, code=2)})],
-     "not allowed"),
-    ([msgpack.packb({"v": SCHEMA_VERSION, "k": "x", "m": {}, "b": _spec("<f4", [3], b"\0" * 8, code=2)})],
-     "needs 12 bytes"),
-    ([msgpack.packb({"v": SCHEMA_VERSION, "k": "x", "m": {}, "b": _spec("<f4", [-1], b"", code=2)})], "shape"),
-    ([msgpack.packb({"v": SCHEMA_VERSION, "k": "x", "m": {}, "b": _spec("<f4", [2], 5)}), b"\0" * 8], "buffer index"),
-    ([msgpack.packb({"v": SCHEMA_VERSION, "k": "x", "m": {}, "b": None}), b"extra"], "not referenced"),
-    ([msgpack.packb({"v": SCHEMA_VERSION, "k": "x", "m": {}, "b": msgpack.ExtType(9, b"")})], "unknown ext"),
-    ([msgpack.packb({"v": SCHEMA_VERSION, "k": "x", "m": {}, "b": _spec("V8", [1], b"\0" * 8, code=2)})],
-     "not allowed"),
-])
+@pytest.mark.parametrize(
+    "frames, match",
+    [
+        ([], "empty"),
+        ([b"\xc1garbage"], "malformed"),
+        ([msgpack.packb([1, 2, 3])], "no schema version"),
+        ([msgpack.packb({"k": "x"})], "no schema version"),
+        ([msgpack.packb({"v": SCHEMA_VERSION, "k": 3, "m": {}, "b": None})], "kind"),
+        (
+            [msgpack.packb({"v": SCHEMA_VERSION, "k": "x", "m": {}, "b": _spec("|O", [1], b"\0" * 8, code=2)})],
+            "not allowed",
+        ),
+        (
+            [msgpack.packb({"v": SCHEMA_VERSION, "k": "x", "m": {}, "b": _spec("<f4", [3], b"\0" * 8, code=2)})],
+            "needs 12 bytes",
+        ),
+        ([msgpack.packb({"v": SCHEMA_VERSION, "k": "x", "m": {}, "b": _spec("<f4", [-1], b"", code=2)})], "shape"),
+        (
+            [msgpack.packb({"v": SCHEMA_VERSION, "k": "x", "m": {}, "b": _spec("<f4", [2], 5)}), b"\0" * 8],
+            "buffer index",
+        ),
+        ([msgpack.packb({"v": SCHEMA_VERSION, "k": "x", "m": {}, "b": None}), b"extra"], "not referenced"),
+        ([msgpack.packb({"v": SCHEMA_VERSION, "k": "x", "m": {}, "b": msgpack.ExtType(9, b"")})], "unknown ext"),
+        (
+            [msgpack.packb({"v": SCHEMA_VERSION, "k": "x", "m": {}, "b": _spec("V8", [1], b"\0" * 8, code=2)})],
+            "not allowed",
+        ),
+    ],
+)
 def test_malformed_messages_raise_message_error(frames, match):
     with pytest.raises(MessageError, match=match):
         decode(frames)

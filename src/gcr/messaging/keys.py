@@ -24,7 +24,7 @@ from pathlib import Path
 import zmq
 import zmq.auth
 
-from gcr.runtime.errors import SecurityError
+from gcr.messaging.errors import SecurityError
 
 __all__ = ["AUTHORIZED_DIR", "KeyRing", "generate_keys", "load_keys"]
 
@@ -52,30 +52,44 @@ class KeyRing:
     def require_server(self) -> tuple[bytes, bytes]:
         """(public, secret) for a binding socket, or a :class:`SecurityError` naming the missing file."""
         if self.server_secret is None:
-            raise SecurityError(f"{self.directory / 'server.key_secret'} is missing: this host cannot bind a "
-                                "network address without the server secret key. Copy it from the host where "
-                                "the keys were generated, or run generate_keys() there.")
+            raise SecurityError(
+                f"{self.directory / 'server.key_secret'} is missing: this host cannot bind a "
+                "network address without the server secret key. Copy it from the host where "
+                "the keys were generated, or run generate_keys() there."
+            )
         if not self.authorized_dir.is_dir() or not any(self.authorized_dir.glob("*.key")):
-            raise SecurityError(f"{self.authorized_dir} holds no client public keys (*.key), so every client would "
-                                "be refused. Run generate_keys(dir, clients=[...]) or copy the clients' .key files there.")
+            raise SecurityError(
+                f"{self.authorized_dir} holds no client public keys (*.key), so every client would "
+                "be refused. Run generate_keys(dir, clients=[...]) or copy the clients' .key files there."
+            )
         return self.server_public, self.server_secret
 
     def require_client(self) -> tuple[bytes, bytes]:
         """(public, secret) for a connecting socket, or a :class:`SecurityError` naming the missing file."""
         if self.client_public is None or self.client_secret is None:
-            raise SecurityError(f"{self.directory / (self.client_name + '.key_secret')} is missing: this host "
-                                f"cannot connect to a network address as client {self.client_name!r}. Run "
-                                f"generate_keys({str(self.directory)!r}, clients=[{self.client_name!r}]) and copy "
-                                "the new authorized_clients/*.key to the binding hosts.")
+            raise SecurityError(
+                f"{self.directory / (self.client_name + '.key_secret')} is missing: this host "
+                f"cannot connect to a network address as client {self.client_name!r}. Run "
+                f"generate_keys({str(self.directory)!r}, clients=[{self.client_name!r}]) and copy "
+                "the new authorized_clients/*.key to the binding hosts."
+            )
         return self.client_public, self.client_secret
 
 
 def _check_name(name: str) -> None:
-    if not name or name == _SERVER or os.sep in name or name.startswith(".") or not name.replace("-", "").replace("_", "").isalnum():
+    if (
+        not name
+        or name == _SERVER
+        or os.sep in name
+        or name.startswith(".")
+        or not name.replace("-", "").replace("_", "").isalnum()
+    ):
         raise SecurityError(f"bad client key name {name!r}: use letters, digits, '-' and '_', and not 'server'")
 
 
-def generate_keys(directory: str | os.PathLike, clients: Iterable[str] = ("client",), *, overwrite: bool = False) -> KeyRing:
+def generate_keys(
+    directory: str | os.PathLike, clients: Iterable[str] = ("client",), *, overwrite: bool = False
+) -> KeyRing:
     """Create the server key pair and one key pair per client name in ``directory``; return its ring.
 
     Existing key pairs are kept (so adding a client never invalidates the others) unless
@@ -109,7 +123,9 @@ def _load(path: Path) -> tuple[bytes | None, bytes | None]:
     try:
         return zmq.auth.load_certificate(str(path))
     except (ValueError, OSError) as e:
-        raise SecurityError(f"cannot read the CURVE key file {path}: {e}. Regenerate it with generate_keys().") from None
+        raise SecurityError(
+            f"cannot read the CURVE key file {path}: {e}. Regenerate it with generate_keys()."
+        ) from None
 
 
 def load_keys(directory: str | os.PathLike, client: str = "client") -> KeyRing:
@@ -120,8 +136,10 @@ def load_keys(directory: str | os.PathLike, client: str = "client") -> KeyRing:
     directory = Path(directory)
     server_public_path = directory / "server.key"
     if not server_public_path.exists():
-        raise SecurityError(f"no CURVE keys in {directory} ({server_public_path.name} is missing). Create them "
-                            f"with gcr.runtime.generate_keys({str(directory)!r}) and copy the directory to every host.")
+        raise SecurityError(
+            f"no CURVE keys in {directory} ({server_public_path.name} is missing). Create them "
+            f"with gcr.messaging.generate_keys({str(directory)!r}) and copy the directory to every host."
+        )
     _check_name(client)
     server_public, _ = _load(server_public_path)
     _, server_secret = _load(directory / "server.key_secret")

@@ -21,11 +21,11 @@ from typing import Any
 
 import zmq
 
-from gcr.runtime._io import IOComponent
-from gcr.runtime.errors import MessageError, PeerTimeout
-from gcr.runtime.messages import decode, encode
-from gcr.runtime.queues import Counters, RateLimitedLog
-from gcr.runtime.transport import Transport
+from gcr.messaging.errors import MessageError, PeerTimeout
+from gcr.messaging.io_component import IOComponent
+from gcr.messaging.messages import decode, encode
+from gcr.messaging.queues import Counters, RateLimitedLog
+from gcr.messaging.transport import Transport
 
 __all__ = ["HeartbeatMonitor", "HeartbeatSender", "PeerEvent", "PeerState"]
 
@@ -42,8 +42,16 @@ class HeartbeatSender(IOComponent):
     they are skipped (counter ``unsent``), since a stale beat would claim liveness.
     """
 
-    def __init__(self, address: str, name: str, *, interval: float = 1.0, transport: Transport | None = None,
-                 status: Callable[[], dict] | None = None, incarnation: str | None = None):
+    def __init__(
+        self,
+        address: str,
+        name: str,
+        *,
+        interval: float = 1.0,
+        transport: Transport | None = None,
+        status: Callable[[], dict] | None = None,
+        incarnation: str | None = None,
+    ):
         super().__init__(f"heartbeat-{name}")
         self.address, self.role, self.interval, self.status = address, name, interval, status
         self.incarnation = incarnation or uuid.uuid4().hex[:12]
@@ -69,8 +77,13 @@ class HeartbeatSender(IOComponent):
                     self.counters.inc("status_errors")
                     status = {"status_error": f"{type(e).__name__}: {e}"}
             self._seq += 1
-            meta = {"name": self.role, "pid": os.getpid(), "incarnation": self.incarnation,
-                    "interval": self.interval, "seq": self._seq}
+            meta = {
+                "name": self.role,
+                "pid": os.getpid(),
+                "incarnation": self.incarnation,
+                "interval": self.interval,
+                "seq": self._seq,
+            }
             try:
                 frames = encode(BEAT, status, meta)
             except MessageError as e:
@@ -124,9 +137,16 @@ class HeartbeatMonitor(IOComponent):
     for :meth:`events`. Thread-safe.
     """
 
-    def __init__(self, address: str, *, missed: int = 3, transport: Transport | None = None,
-                 on_event: Callable[[PeerEvent], None] | None = None, name: str = "heartbeat-monitor",
-                 keep_events: int = 1000):
+    def __init__(
+        self,
+        address: str,
+        *,
+        missed: int = 3,
+        transport: Transport | None = None,
+        on_event: Callable[[PeerEvent], None] | None = None,
+        name: str = "heartbeat-monitor",
+        keep_events: int = 1000,
+    ):
         super().__init__(name)
         self.missed, self.on_event = missed, on_event
         self.transport = transport or Transport.default()
@@ -222,6 +242,7 @@ class HeartbeatMonitor(IOComponent):
 
     def wait_for(self, name: str, *, alive: bool = True, timeout: float = 10.0) -> PeerState:
         """Block until role ``name`` is alive (or dead); :class:`PeerTimeout` after ``timeout`` s."""
+
         def ready() -> bool:
             peer = self._peers.get(name)
             return (peer is not None and peer.alive) if alive else (peer is not None and not peer.alive)

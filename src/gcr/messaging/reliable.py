@@ -37,11 +37,11 @@ from typing import Any
 import zmq
 
 from gcr.errors import GcrError
-from gcr.runtime._io import IOComponent
-from gcr.runtime.errors import MessageError, PeerTimeout
-from gcr.runtime.messages import decode, encode
-from gcr.runtime.queues import BoundedQueue, Counters, RateLimitedLog
-from gcr.runtime.transport import Transport
+from gcr.messaging.errors import MessageError, PeerTimeout
+from gcr.messaging.io_component import IOComponent
+from gcr.messaging.messages import decode, encode
+from gcr.messaging.queues import BoundedQueue, Counters, RateLimitedLog
+from gcr.messaging.transport import Transport
 
 __all__ = ["Delivery", "ReliableReceiver", "ReliableSender"]
 
@@ -74,8 +74,17 @@ class ReliableSender(IOComponent):
     Thread-safe.
     """
 
-    def __init__(self, address: str, *, sender_id: str, transport: Transport | None = None, outbox_size: int = 10_000,
-                 outbox_bytes: int = 1 << 30, resend_after: float = 3.0, peer: str = "receiver"):
+    def __init__(
+        self,
+        address: str,
+        *,
+        sender_id: str,
+        transport: Transport | None = None,
+        outbox_size: int = 10_000,
+        outbox_bytes: int = 1 << 30,
+        resend_after: float = 3.0,
+        peer: str = "receiver",
+    ):
         super().__init__(f"sender-{sender_id}")
         self.address, self.sender_id, self.peer = address, sender_id, peer
         self.outbox_size, self.outbox_bytes = outbox_size, outbox_bytes
@@ -84,7 +93,9 @@ class ReliableSender(IOComponent):
         self.transport = transport or Transport.default()
         self.counters = Counters(("queued", "sent", "resent", "acked", "dropped", "go_backs", "rejected", "errors"))
         self._cond = threading.Condition()
-        self._outbox: collections.OrderedDict[int, tuple[list, int]] = collections.OrderedDict()  # seq → (frames, bytes)
+        self._outbox: collections.OrderedDict[int, tuple[list, int]] = (
+            collections.OrderedDict()
+        )  # seq → (frames, bytes)
         self._bytes = 0
         self._next_seq = 1
         self._next_send = 1
@@ -114,7 +125,9 @@ class ReliableSender(IOComponent):
         dropped = []
 
         def full() -> bool:
-            return bool(self._outbox) and (len(self._outbox) >= self.outbox_size or self._bytes + size > self.outbox_bytes)
+            return bool(self._outbox) and (
+                len(self._outbox) >= self.outbox_size or self._bytes + size > self.outbox_bytes
+            )
 
         with self._cond:
             while full():
@@ -130,9 +143,17 @@ class ReliableSender(IOComponent):
             self._bytes += size
         if dropped:
             n = self.counters.inc("dropped", len(dropped))
-            self._drop_log("%s: outbox full (%d items / %d bytes max; %s at %s silent): dropped items %d..%d; "
-                           "%d dropped so far", self.name, self.outbox_size, self.outbox_bytes, self.peer,
-                           self.address, dropped[0], dropped[-1], n)
+            self._drop_log(
+                "%s: outbox full (%d items / %d bytes max; %s at %s silent): dropped items %d..%d; %d dropped so far",
+                self.name,
+                self.outbox_size,
+                self.outbox_bytes,
+                self.peer,
+                self.address,
+                dropped[0],
+                dropped[-1],
+                n,
+            )
         self.counters.inc("queued")
         self._wake()
         return seq
@@ -143,8 +164,10 @@ class ReliableSender(IOComponent):
             if self._cond.wait_for(lambda: not self._outbox, timeout):
                 return
             n = len(self._outbox)
-        raise PeerTimeout(f"{self.peer} at {self.address} did not acknowledge {n} items within {timeout:g} s "
-                          f"({self._why()}). Is it running and bound to that address?")
+        raise PeerTimeout(
+            f"{self.peer} at {self.address} did not acknowledge {n} items within {timeout:g} s "
+            f"({self._why()}). Is it running and bound to that address?"
+        )
 
     def resend_unacked(self) -> None:
         """Re-send every unacknowledged item now (the receiver drops what it already has).
@@ -163,8 +186,14 @@ class ReliableSender(IOComponent):
     def stats(self) -> dict:
         with self._cond:
             unacked, acked, last, size = len(self._outbox), self._acked, self._heard_at, self._bytes
-        return {**self.counters.snapshot(), "unacked": unacked, "unacked_bytes": size, "acked_seq": acked,
-                "seconds_since_heard": time.monotonic() - last, "connected": self._watch.connected}
+        return {
+            **self.counters.snapshot(),
+            "unacked": unacked,
+            "unacked_bytes": size,
+            "acked_seq": acked,
+            "seconds_since_heard": time.monotonic() - last,
+            "connected": self._watch.connected,
+        }
 
     def _why(self) -> str:
         return self._watch.failure or ("connected" if self._watch.connected else "not connected")
@@ -274,14 +303,33 @@ class ReliableReceiver(IOComponent):
     returned by :meth:`progress` in a previous incarnation. Thread-safe.
     """
 
-    def __init__(self, address: str, *, transport: Transport | None = None, name: str = "receiver",
-                 maxsize: int = 1000, auto_ack: bool = True, resume: Mapping[str, tuple[str, int]] | None = None,
-                 ack_interval: float = 1.0):
+    def __init__(
+        self,
+        address: str,
+        *,
+        transport: Transport | None = None,
+        name: str = "receiver",
+        maxsize: int = 1000,
+        auto_ack: bool = True,
+        resume: Mapping[str, tuple[str, int]] | None = None,
+        ack_interval: float = 1.0,
+    ):
         super().__init__(name)
         self.auto_ack, self.ack_interval = auto_ack, ack_interval
         self.transport = transport or Transport.default()
-        self.counters = Counters(("delivered", "duplicates", "out_of_order", "lost_by_sender", "rejected",
-                                  "acks_sent", "nacks_sent", "unroutable", "errors"))
+        self.counters = Counters(
+            (
+                "delivered",
+                "duplicates",
+                "out_of_order",
+                "lost_by_sender",
+                "rejected",
+                "acks_sent",
+                "nacks_sent",
+                "unroutable",
+                "errors",
+            )
+        )
         self._queue: BoundedQueue[Delivery] = BoundedQueue(maxsize, name=f"{name} deliveries", logger=log)
         self._lock = threading.Lock()
         self._peers: dict[str, _Peer] = {s: _Peer(str(e), int(q) + 1, int(q)) for s, (e, q) in (resume or {}).items()}
@@ -395,10 +443,16 @@ class ReliableReceiver(IOComponent):
             if base > peer.expected:  # the sender no longer holds items we never delivered
                 lost = base - peer.expected
                 total = self.counters.inc("lost_by_sender", lost)
-                self._loss_log("%s: sender %r no longer holds items %d..%d: evicted from its full outbox (see its "
-                               "'dropped' counter) or acknowledged to an earlier incarnation of this receiver whose "
-                               "progress was not passed as resume; %d such items so far",
-                               self.name, sender, peer.expected, base - 1, total)
+                self._loss_log(
+                    "%s: sender %r no longer holds items %d..%d: evicted from its full outbox (see its "
+                    "'dropped' counter) or acknowledged to an earlier incarnation of this receiver whose "
+                    "progress was not passed as resume; %d such items so far",
+                    self.name,
+                    sender,
+                    peer.expected,
+                    base - 1,
+                    total,
+                )
                 peer.expected = base
             if seq < peer.expected:
                 self.counters.inc("duplicates")

@@ -18,7 +18,7 @@ from collections.abc import Callable
 
 import zmq
 
-from gcr.runtime.queues import Counters, RateLimitedLog
+from gcr.messaging.queues import Counters, RateLimitedLog
 
 log = logging.getLogger(__name__)
 
@@ -141,7 +141,9 @@ class IOComponent:
         self._error_log = RateLimitedLog(log)
 
     # -- called from the owning (constructor) thread before start ---------------------------------
-    def _register(self, sock: zmq.Socket, handler: Callable[[], None] | None, closer: Callable[[], None] | None = None) -> None:
+    def _register(
+        self, sock: zmq.Socket, handler: Callable[[], None] | None, closer: Callable[[], None] | None = None
+    ) -> None:
         if handler is not None:
             self._handlers[sock] = handler
         self._sockets.append(closer or sock.close)

@@ -20,11 +20,11 @@ from typing import Any
 import zmq
 
 from gcr.errors import GcrError
-from gcr.runtime._io import IOComponent
-from gcr.runtime.errors import MessageError, PeerTimeout
-from gcr.runtime.messages import decode, encode
-from gcr.runtime.queues import Counters, RateLimitedLog
-from gcr.runtime.transport import Transport
+from gcr.messaging.errors import MessageError, PeerTimeout
+from gcr.messaging.io_component import IOComponent
+from gcr.messaging.messages import decode, encode
+from gcr.messaging.queues import Counters, RateLimitedLog
+from gcr.messaging.transport import Transport
 
 __all__ = ["Publisher", "Subscriber", "Update"]
 
@@ -58,8 +58,9 @@ class Publisher(IOComponent):
     Thread-safe.
     """
 
-    def __init__(self, address: str, topic: str, *, transport: Transport | None = None, name: str | None = None,
-                 hwm: int = 4):
+    def __init__(
+        self, address: str, topic: str, *, transport: Transport | None = None, name: str | None = None, hwm: int = 4
+    ):
         super().__init__(name or f"publisher-{topic}")
         self.topic = topic
         self.transport = transport or Transport.default()
@@ -88,8 +89,12 @@ class Publisher(IOComponent):
             version = self.version + 1 if version is None else int(version)
             if version <= self.version:
                 raise ValueError(f"version must grow: {version} after {self.version}")
-            frames = encode(kind, body, {"topic": self.topic, "version": version, "epoch": self.epoch,
-                                         "time": time.time()}, copy=copy)
+            frames = encode(
+                kind,
+                body,
+                {"topic": self.topic, "version": version, "epoch": self.epoch, "time": time.time()},
+                copy=copy,
+            )
             self._latest = [self.topic.encode(), *frames]
             self.version = version
             self._dirty = True
@@ -126,8 +131,16 @@ class Subscriber(IOComponent):
     older versions), ``rejected`` (malformed). Thread-safe.
     """
 
-    def __init__(self, address: str, topic: str, *, transport: Transport | None = None, name: str | None = None,
-                 hwm: int = 4, peer: str | None = None):
+    def __init__(
+        self,
+        address: str,
+        topic: str,
+        *,
+        transport: Transport | None = None,
+        name: str | None = None,
+        hwm: int = 4,
+        peer: str | None = None,
+    ):
         super().__init__(name or f"subscriber-{topic}")
         self.address, self.topic = address, topic
         self.peer = peer or f"publisher of {topic!r}"
@@ -196,7 +209,10 @@ class Subscriber(IOComponent):
         with self._cond:
             if self._cond.wait_for(lambda: self._latest is not None and self._latest is not self._taken, timeout):
                 return self._take()
-        why = self._watch.failure or ("connected, but nothing was published" if self._watch.connected
-                                      else "no connection could be established")
-        raise PeerTimeout(f"no {self.topic!r} update from the {self.peer} at {self.address} within {timeout:g} s "
-                          f"({why}). Check that the publishing process is running and bound to that address.")
+        why = self._watch.failure or (
+            "connected, but nothing was published" if self._watch.connected else "no connection could be established"
+        )
+        raise PeerTimeout(
+            f"no {self.topic!r} update from the {self.peer} at {self.address} within {timeout:g} s "
+            f"({why}). Check that the publishing process is running and bound to that address."
+        )

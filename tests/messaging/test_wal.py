@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from gcr.runtime.wal import WriteAheadLog
+from gcr.messaging.wal import WriteAheadLog
 
 
 def test_append_rotate_replay_prune_and_torn_tail(tmp_path):
@@ -24,8 +24,9 @@ def test_append_rotate_replay_prune_and_torn_tail(tmp_path):
     w2 = WriteAheadLog(tmp_path / "wal")
     w2.append("transitions", [], {"items": [["actor", "e1", 4]]})
     w2.close()
-    assert [m.meta["items"][0][2] if m.meta["items"] else None for m in WriteAheadLog(tmp_path / "wal").replay(start)] \
-        == [2, 3, 4]
+    assert [
+        m.meta["items"][0][2] if m.meta["items"] else None for m in WriteAheadLog(tmp_path / "wal").replay(start)
+    ] == [2, 3, 4]
     # A flipped byte fails the checksum: the record and everything after it are not trusted.
     raw = bytearray(seg.read_bytes())
     raw[20] ^= 0xFF
@@ -37,17 +38,25 @@ def test_append_rotate_replay_prune_and_torn_tail(tmp_path):
 
 
 def test_replay_unseen_skips_what_the_snapshot_holds_and_reads_records_without_kinds(tmp_path):
-    from gcr.runtime.reliable import Delivery
+    from gcr.messaging.reliable import Delivery
 
     wal = WriteAheadLog(tmp_path / "wal", fsync_every_s=0)
     # A record as the learner wrote them before per-item kinds were logged.
     wal.append("transitions", [{"i": 1}, {"i": 2}], {"items": [["actor", "e1", 1], ["actor", "e1", 2]]})
-    wal.append_deliveries("negatives", [Delivery("actor", "e1", 3, "video", {"i": 3}, {}),
-                                        Delivery("actor", "e2", 1, "negatives", {"i": 4}, {}),
-                                        Delivery("actor", "e2", 1, "negatives", {"i": 4}, {})])  # a duplicate
+    wal.append_deliveries(
+        "negatives",
+        [
+            Delivery("actor", "e1", 3, "video", {"i": 3}, {}),
+            Delivery("actor", "e2", 1, "negatives", {"i": 4}, {}),
+            Delivery("actor", "e2", 1, "negatives", {"i": 4}, {}),
+        ],
+    )  # a duplicate
     wal.close()
     progress = {"actor": ("e1", 1)}  # the snapshot stored item 1 of epoch e1
     got = list(WriteAheadLog(tmp_path / "wal").replay_unseen(0, progress))
-    assert got == [("actor", "e1", 2, {"i": 2}, "transitions"), ("actor", "e1", 3, {"i": 3}, "video"),
-                   ("actor", "e2", 1, {"i": 4}, "negatives")]
+    assert got == [
+        ("actor", "e1", 2, {"i": 2}, "transitions"),
+        ("actor", "e1", 3, {"i": 3}, "video"),
+        ("actor", "e2", 1, {"i": 4}, "negatives"),
+    ]
     assert progress == {"actor": ("e2", 1)}
