@@ -1,6 +1,9 @@
 """Environment steps/s per task and render setting, and the wrapper's overhead over the raw simulator.
 
-    python benchmarks/env_speed.py [--tasks pick_cube,lift] [--steps 20] [--image-size 84]
+    python benchmarks/env_speed.py [--tasks pick_cube,lift,square:iiwa] [--steps 20] [--image-size 84]
+
+A task written ``task:embodiment`` runs on that arm (default: the panda). By default every task
+runs, and Square on the IIWA too.
 
 Ratios are measured in one run, with raw and wrapped stepping interleaved block by block so
 that load from other processes hits both alike. Writes benchmarks/results/env_speed.{md,csv}
@@ -21,6 +24,7 @@ from gcr.envs.pick_cube import ACTION_SCALE
 from machine import LoadGuard, add_force_arg
 
 OUT = Path(__file__).parent / "results"
+DEFAULT_TASKS = ",".join([*E.TASKS, "square:iiwa"])
 CONFIGS = {
     "fast, 2 cameras": {},
     "fast, 1 camera": {"cameras": ("front",)},
@@ -103,7 +107,7 @@ def geometry_sheet(size: int) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--tasks", default=",".join(E.TASKS))
+    ap.add_argument("--tasks", default=DEFAULT_TASKS)
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--image-size", type=int, default=84)
@@ -112,10 +116,11 @@ def main() -> None:
     guard = LoadGuard("env_speed", threads=1, force=args.force)
     OUT.mkdir(exist_ok=True)
     rows = []
-    for task in args.tasks.split(","):
-        row = {"task": task}
+    for item in args.tasks.split(","):
+        task, _, embodiment = item.partition(":")
+        row = {"task": item}
         for label, opts in CONFIGS.items():
-            env = E.make(task, image_size=args.image_size, **opts)
+            env = E.make(task, image_size=args.image_size, embodiment=embodiment or "panda", **opts)
             n = max(5, args.steps // 3) if not env.config.fast_render else args.steps
             row[label] = steps_per_s(env, n)
             if label == "fast, 2 cameras":

@@ -40,7 +40,7 @@ def _add_env_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--image-size", type=int, default=84, help="square image size in pixels (default 84)")
     g.add_argument("--cameras", type=_cameras, default=("front", "wrist"),
                    help="comma-separated cameras to render: front,wrist (default), front, or none")
-    g.add_argument("--embodiment", default="panda", help="robot arm: panda (default) or iiwa (lift, can)")
+    g.add_argument("--embodiment", default="panda", help="robot arm: panda (default) or iiwa (lift, can, square)")
     g.add_argument("--stock-render", action="store_true",
                    help="keep the simulator's slow stock render settings (shadows, multisampling, reflections)")
     g.add_argument("--geometry", choices=("visual", "collision"), default="visual",

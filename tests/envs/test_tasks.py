@@ -11,7 +11,7 @@ import gcr.envs as E
 from gcr.envs.experts import ScriptedPolicy
 from gcr.errors import GcrError
 
-ALL_TASKS = ["pick_cube", "lift", "can", "square", "stack"]
+ALL_TASKS = ["pick_cube", "lift", "can", "square", "stack", "coffee"]
 
 
 @pytest.fixture(scope="module", params=ALL_TASKS)
@@ -25,7 +25,7 @@ def test_registry_lists_the_paper_tasks():
     assert set(ALL_TASKS) <= set(E.TASKS)
     assert E.TASKS["pick_cube"].episode_length == 100
     assert {E.TASKS[t].episode_length for t in ("lift", "can", "square")} == {400}
-    assert E.TASKS["stack"].episode_length == 800
+    assert E.TASKS["stack"].episode_length == E.TASKS["coffee"].episode_length == 800
     assert E.TASKS["can"].rotation == "fixed" and E.TASKS["lift"].rotation == "free"
     assert E.TASKS["square"].rotation == "yaw"
 
@@ -133,8 +133,9 @@ def test_collision_geometry_and_stock_render_differ_from_fast_visual():
     assert np.abs(frames["fast"] - frames["stock"]).mean() < 40
 
 
-def test_iiwa_embodiment():
-    env = E.make("lift", embodiment="iiwa", cameras=(), seed=0)
+@pytest.mark.parametrize("task", ["lift", "square"])
+def test_iiwa_embodiment(task):
+    env = E.make(task, embodiment="iiwa", cameras=(), seed=0)
     obs, _ = env.reset(seed=0)
     assert env.observation_space.contains(obs)
     assert "IIWA" in type(env.env.robots[0].robot_model).__name__.upper()

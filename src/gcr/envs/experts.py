@@ -1,7 +1,7 @@
 """Scripted policies: noisy experts, near-miss failures and random motion.
 
 Experts read ground truth through ``env.expert_state()`` and move through waypoints
-(approach, descend, grasp, lift, carry, lower, release). Per-episode noise (waypoint offsets,
+(approach, descend, grasp, lift, carry, lower, release; on coffee then push the lid shut). Per-episode noise (waypoint offsets,
 speed, pauses, action noise) makes every demo different. ``near_miss`` episodes end with the arm
 at the goal pose *without* the task done: the grasp misses the object, or the object is put
 down beside its target. They are the reward hack of the paper's Figure 1 and the negatives GCR
@@ -37,6 +37,13 @@ class TaskPlan:
     miss_place: tuple[float, float] = (0.1, 0.16)  # near-miss: metres beside the target the object goes
     miss_grasp: tuple[float, float] = (0.06, 0.09)  # near-miss: metres beside the object the fingers close
     miss_place_angle: float | None = None  # direction of a misplacement (None: any); one the arm can reach
+    place_noise: float = 0.004  # std (metres) of the per-episode offset from the place target
+    lid: bool = False  # after placing, close a hinged lid (coffee): see ScriptedPolicy._lid
+    # Minimum steps to let go: fingers squeezing an object start opening only ~2 steps after the
+    # command and then look "settled" while creeping open; a pod in a tight cup needs them clear.
+    release_steps: int = 0
+    #: Grasp height for other embodiments' grippers, as (embodiment, dz) pairs; others use grasp_dz.
+    grasp_dz_for: tuple[tuple[str, float], ...] = ()
 
 
 PLANS = {
@@ -48,9 +55,21 @@ PLANS = {
     "can": TaskPlan("Can_pos", 0.0, 0.16, True, place_dz=0.09, miss_place=(0.2, 0.26), miss_grasp=(0.1, 0.13),
                     miss_place_angle=-np.pi / 2),
     "stack": TaskPlan("cubeA_pos", 0.0, 0.1, True, place_dz=0.05, yaw_period=np.pi / 2, quat_key="cubeA_quat"),
+    # The IIWA's Robotiq pads sit well above its eef site: grasp the handle deeper between them.
     "square": TaskPlan("handle_pos", 0.0, 0.12, True, place_dz=0.03, yaw_period=2 * np.pi, quat_key="SquareNut_quat",
-                         carry_key="SquareNut_pos"),
+                         carry_key="SquareNut_pos", grasp_dz_for=(("iiwa", -0.015),)),
+    # The cup leaves 5 mm around the pod and the fingers must stay above its rim: grasp the pod
+    # at its middle (held higher, it pivots between the pads and wedges tilted on the rim), carry
+    # it (not the hand) over the cup with little noise, let go with its bottom 9 mm inside the
+    # cup once centred, then push the lid over and down.
+    "coffee": TaskPlan("pod_pos", 0.0, 0.12, True, place_dz=0.04, carry_key="pod_pos", place_noise=0.0012,
+                       miss_place=(0.085, 0.11), miss_place_angle=-np.pi / 2, lid=True, release_steps=7),
 }
+
+#: Coffee lid push (hinge frame, metres): the fingertips follow an arc of this radius about the
+#: hinge, this many radians ahead of the lid, from this start point on the robot's side of the
+#: open lid; the eef site is this far above the fingertips.
+LID_RADIUS, LID_LEAD, LID_START, FINGER_DEPTH = 0.05, 0.15, np.array([-0.07, 0.0, 0.035]), 0.011
 
 
 def _yaw_from_quat_xyzw(q: np.ndarray) -> float:
@@ -78,6 +97,8 @@ class ScriptedPolicy:
         self.rng = rng
         self.dim = env.action_space.shape[0]
         self.rotation = env.task.rotation
+        self.embodiment = env.config.embodiment
+        self.grasp_dz = dict(self.plan.grasp_dz_for).get(self.embodiment, self.plan.grasp_dz) if self.plan else 0.0
         self.phase = "approach"
         self.phase_t = 0
         self.pause = 0
@@ -86,15 +107,22 @@ class ScriptedPolicy:
         self.hover = rng.uniform(0.05, 0.09)
         self.grasp_offset = np.array([*rng.normal(0.0, 0.003, 2), rng.uniform(-0.004, 0.004)])
         self.lift_extra = rng.uniform(0.0, 0.05)
-        self.place_offset = np.array([*rng.normal(0.0, 0.004, 2), 0.0])
+        self.place_offset = np.array([*rng.normal(0.0, self.plan.place_noise, 2), 0.0])
         self.miss = None
         self.mode = None
+        self.lid_phi = 0.0
         if self.kind == "near_miss":
-            self.mode = "miss_grasp" if (not self.plan.place or rng.random() < 0.5) else "miss_place"
+            if self.plan.lid:
+                # Coffee's two near-misses: the pod beside the cup under a closed lid, or in the cup
+                # with the lid left open.
+                self.mode = "lid_open" if rng.random() < 0.5 else "miss_place"
+            else:
+                self.mode = "miss_grasp" if (not self.plan.place or rng.random() < 0.5) else "miss_place"
             angle = rng.uniform(0, 2 * np.pi)
             if self.mode == "miss_place" and self.plan.miss_place_angle is not None:
                 angle = self.plan.miss_place_angle + rng.uniform(-0.3, 0.3)
-            dist = rng.uniform(*self.plan.miss_grasp) if self.mode == "miss_grasp" else rng.uniform(*self.plan.miss_place)
+            span = self.plan.miss_grasp if self.mode == "miss_grasp" else self.plan.miss_place
+            dist = rng.uniform(*span)
             self.miss = dist * np.array([np.cos(angle), np.sin(angle), 0.0])
         self.grasp_pos = None
         self.reach_shift = np.zeros(3)
@@ -182,7 +210,7 @@ class ScriptedPolicy:
             g = closed if self.phase in HOLDING_PHASES else opened
             return self._goto(s, eef, g)
         miss = self.miss if self.mode == "miss_grasp" else np.zeros(3)
-        grasp = obj + miss + self.grasp_offset + self.reach_shift + np.array([0, 0, p.grasp_dz])
+        grasp = obj + miss + self.grasp_offset + self.reach_shift + np.array([0, 0, self.grasp_dz])
         if self.phase == "approach":
             target = grasp + np.array([0, 0, self.hover])
             err = target - eef
@@ -221,6 +249,12 @@ class ScriptedPolicy:
         if self.phase in ("carry", "lower"):
             # Bring the object (not the hand) over the target: the grasp point is off its centre.
             carried = s[p.carry_key] if p.carry_key else obj
+            if self.task == "square" and self.embodiment != "panda":
+                # Hold the hand's yaw rather than chase the handle's: the IIWA's Robotiq fingers let
+                # the nut slip, so the offset between them never closes and the hand turns without
+                # end. (The nut's hole takes the peg at any yaw; the panda keeps the behaviour its
+                # table row measured.)
+                yaw = None
             place = s["place_pos"] + self.place_offset + (self.miss if self.mode == "miss_place" else 0.0)
             target = place + (eef - carried)
             if self.phase == "carry":
@@ -229,20 +263,68 @@ class ScriptedPolicy:
                     self._next("lower")
             else:
                 target[2] += p.place_dz
-                if abs(target[2] - eef[2]) < 0.01 or self.phase_t > 25:
+                # (A pod let go off the cup's axis tilts and wedges in it: coffee waits until centred.)
+                centred = not p.lid or np.linalg.norm((target - eef)[:2]) < 0.003
+                if (abs(target[2] - eef[2]) < 0.01 and centred) or self.phase_t > 25:
                     self._next("release", pause=False)
             return self._goto(s, target, closed, yaw)
         if self.phase == "release":
-            if self._gripper_settled(s):
+            if self._gripper_settled(s) and self.phase_t >= p.release_steps:
                 self.release_pos = eef.copy()
-                self._next("retreat", pause=False)
+                self._next("clear" if p.lid and self.mode != "lid_open" else "retreat", pause=False)
             return self._goto(s, eef, opened)
+        if self.phase in ("clear", "lid_start", "lid_down", "lid_push"):
+            return self._lid(s)
         if self.phase == "retreat":
             if self.kind == "expert" and self.phase_t > 8 and not self._succeeded:
                 # The object missed its target (a nut resting on the peg's top, a can on the bin
-                # rim): pick it up again and retry instead of waiting out the episode.
-                self.grasp_pos, self.reach_shift = None, np.zeros(3)
-                self._next("approach", pause=False)
+                # rim): pick it up again and retry instead of waiting out the episode. (Coffee:
+                # a pod in its cup under a lid still open gets the lid pushed again.)
+                if p.lid and s["pod_in_holder"][0] and s["lid_angle"][0] > 0.1:
+                    self._next("clear", pause=False)
+                else:
+                    self.grasp_pos, self.reach_shift = None, np.zeros(3)
+                    self._next("approach", pause=False)
             return self._goto(s, self.release_pos + np.array([0, 0, 0.08]), opened)
         # hold: keep the object at the top of the lift
         return self._goto(s, np.array([hold[0], hold[1], top_z]), closed)
+
+    def _lid(self, s) -> np.ndarray:
+        """Coffee: lift the hand out of the cup, go round to the robot's side of the open lid, and
+        sweep the closed fingers along an arc about the hinge that pushes the lid over and down
+        (past vertical its weight closes it; the sweep follows it onto the cup)."""
+        eef, hinge, closed = s["eef_pos"], s["hinge_pos"], 1.0
+        up = np.array([0.0, 0.0, FINGER_DEPTH])
+        safe_z = hinge[2] + 0.14
+        if self.phase == "clear":
+            if self.kind == "expert" and self.mode is None and not s["pod_in_holder"][0] and self.phase_t > 3:
+                self.grasp_pos, self.reach_shift = None, np.zeros(3)  # the pod missed the cup: pick it again
+                self._next("approach", pause=False)
+                return self._goto(s, eef + np.array([0.0, 0.0, 0.03]), -1.0)
+            target = np.array([eef[0], eef[1], safe_z])
+            if eef[2] > safe_z - 0.02:
+                self._next("lid_start")
+            # Open until well clear of the pod: closing at once picked a pod still settling up again.
+            return self._goto(s, target, closed if eef[2] > hinge[2] + 0.08 else -1.0)
+        start = hinge + LID_START + up
+        if self.phase == "lid_start":
+            target = np.array([start[0], start[1], safe_z])
+            if np.linalg.norm((target - eef)[:2]) < 0.01:
+                self._next("lid_down")
+            return self._goto(s, target, closed)
+        if self.phase == "lid_down":
+            if np.linalg.norm(start - eef) < 0.01 or self.phase_t > 15:
+                self.lid_phi = float(np.arctan2(eef[2] - up[2] - hinge[2], eef[0] - hinge[0]))
+                self._next("lid_push", pause=False)
+            return self._goto(s, start, closed)
+        # lid_push: a target a little inside the lid (it leads the lid, which the arm then pushes)
+        lid = float(s["lid_angle"][0])
+        self.lid_phi = max(min(self.lid_phi - 0.15, lid - LID_LEAD), -0.25)
+        phi = self.lid_phi
+        target = hinge + LID_RADIUS * np.array([np.cos(phi), 0.0, np.sin(phi)]) + up
+        if phi <= -0.2 and lid < 0.05 and self.phase_t > 3:
+            self.release_pos = eef.copy()
+            self._next("retreat", pause=False)
+        elif self.phase_t > 40:
+            self._next("clear", pause=False)
+        return self._goto(s, target, closed)

@@ -1,4 +1,4 @@
-"""RoboMimic Lift / Can / Square and MimicGen-style Stack on robosuite 1.5.2, at ~5 Hz.
+"""RoboMimic Lift / Can / Square, MimicGen-style Stack and Coffee (``gcr.envs.coffee``) on robosuite 1.5.2, at ~5 Hz.
 
 The arm runs robosuite's OSC_POSE controller in delta mode. Tasks whose end-effector rotation
 is fixed (Can) or yaw-only (Square, Stack) keep a target orientation here and send the rotation
@@ -7,6 +7,7 @@ delta that steers the hand back to it, so roll/pitch never drift however long th
 
 from __future__ import annotations
 
+import importlib
 import logging
 import os
 
@@ -53,6 +54,7 @@ SPECS = {
         control_hz=5.0,
         action_names=_POS + ("dyaw", "gripper"),
         rotation="yaw",
+        embodiments=("panda", "iiwa"),
         extra={"env_name": "NutAssemblySquare", "object_key": "SquareNut"},
     ),
     "stack": TaskSpec(
@@ -64,6 +66,18 @@ SPECS = {
         action_names=_POS + ("dyaw", "gripper"),
         rotation="yaw",
         extra={"env_name": "Stack", "object_key": "cubeA"},
+    ),
+    "coffee": TaskSpec(
+        name="coffee",
+        description="Put the pod in the coffee machine's holder and close the lid (MimicGen Coffee D0 start "
+                    "distribution; gcr's own MJCF); yaw-only",
+        simulator="robosuite",
+        episode_length=800,
+        control_hz=5.0,
+        action_names=_POS + ("dyaw", "gripper"),
+        rotation="yaw",
+        # Registers the environment class with robosuite when imported.
+        extra={"env_name": "GcrCoffee", "object_key": "pod", "module": "gcr.envs.coffee"},
     ),
 }
 
@@ -96,6 +110,8 @@ class RobosuiteEnv(GcrEnv):
         from robosuite.controllers import load_composite_controller_config
 
         _quiet_robosuite()
+        if "module" in self.task.extra:
+            importlib.import_module(self.task.extra["module"])
         robot = _ROBOTS[self.config.embodiment]
         cams = [_CAMERAS[c] for c in self.config.cameras]
         s = self.config.image_size
@@ -199,6 +215,13 @@ class RobosuiteEnv(GcrEnv):
         self._make_current()
         self._raw, self.sim_reward, _, _ = self.env.step(full)
 
+    def observe(self) -> dict:
+        """The observation of the current simulator state, read again: after the state was set
+        directly (``env.env.sim``), the last step's observation is stale."""
+        self._make_current()
+        self._raw = self.env._get_observations(force_update=True)
+        return self._observation()
+
     def _sim_render(self, camera: str) -> np.ndarray:
         if camera not in self._cams:
             raise GcrError(f"camera {camera!r} is not rendered by this env; create it with cameras including {camera!r}")
@@ -237,6 +260,12 @@ class RobosuiteEnv(GcrEnv):
             out["place_pos"] = np.array(data.body_xpos[e.peg1_body_id])
         elif name == "stack":
             out["place_pos"] = np.array(r["cubeB_pos"])
+        elif name == "coffee":
+            out["place_pos"] = e.seated_pod_pos()
+            out["rim_pos"] = e.holder_rim
+            out["hinge_pos"] = np.array(data.site_xpos[e.hinge_site])
+            out["lid_angle"] = np.array([e.lid_angle])
+            out["pod_in_holder"] = np.array([float(e.pod_in_holder())])
         return out
 
     def close(self) -> None:
