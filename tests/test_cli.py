@@ -27,7 +27,10 @@ def test_every_command_has_help(cmd, capsys):
 def test_tasks_json(capsys):
     assert main(["tasks", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
-    assert {r["task"] for r in rows} >= {"pick_cube", "lift", "can", "square", "stack"}
+    assert {r["task"] for r in rows} >= {"pick_cube", "lift", "can", "square", "stack", "coffee"}
+    by_task = {r["task"]: r for r in rows}
+    assert by_task["coffee"]["steps"] == 800 and by_task["coffee"]["expert"]
+    assert by_task["square"]["embodiments"] == "panda,iiwa"
 
 
 def test_unknown_task_is_one_clear_line(tmp_path):
