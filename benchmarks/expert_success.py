@@ -3,7 +3,9 @@
 "held" counts episodes still successful at their last step, 10 steps after the first success
 (how demos are recorded): a demo that drops its object there has failure frames for goals.
 
-    python benchmarks/expert_success.py --seeds 20 [--tasks lift,can] [--kinds expert,near_miss]
+    python benchmarks/expert_success.py --seeds 20 [--tasks lift,can,square:iiwa] [--kinds expert,near_miss]
+
+A task written ``task:embodiment`` runs on that arm (default: ``--embodiment``).
 
 Writes benchmarks/results/expert_success.{md,csv}.
 """
@@ -23,12 +25,14 @@ from gcr.envs.experts import PLANS, ScriptedPolicy
 from machine import LoadGuard
 
 OUT = Path(__file__).parent / "results"
+#: Every scripted task on the panda, and Square on the IIWA (Lift and Can on it: pass lift:iiwa,can:iiwa).
+DEFAULT_TASKS = ",".join([*PLANS, "square:iiwa"])
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, default=20)
-    ap.add_argument("--tasks", default=",".join(PLANS))
+    ap.add_argument("--tasks", default=DEFAULT_TASKS)
     ap.add_argument("--kinds", default="expert,near_miss")
     ap.add_argument("--embodiment", default="panda")
     ap.add_argument("--tag", default="")
@@ -36,8 +40,10 @@ def main() -> None:
     guard = LoadGuard("expert_success", threads=1, enforce=False)  # success rates do not depend on load
     OUT.mkdir(exist_ok=True)
     rows = []
-    for task in args.tasks.split(","):
-        env = make(task, EnvConfig(cameras=(), embodiment=args.embodiment))
+    for item in args.tasks.split(","):
+        task, _, embodiment = item.partition(":")
+        embodiment = embodiment or args.embodiment
+        env = make(task, EnvConfig(cameras=(), embodiment=embodiment))
         for kind in args.kinds.split(","):
             policy = ScriptedPolicy(task, kind)
             t0, ok, held, lengths = time.time(), 0, 0, []
@@ -49,7 +55,7 @@ def main() -> None:
                 lengths.append(first + 1 if first >= 0 else ep.num_steps)
             row = {
                 "task": task,
-                "embodiment": args.embodiment,
+                "embodiment": embodiment,
                 "policy": kind,
                 "seeds": args.seeds,
                 "success": ok,
@@ -76,7 +82,7 @@ def main() -> None:
         for r in rows
     ]
     cmd = f"python benchmarks/expert_success.py --seeds {args.seeds}" + (
-        f" --tasks {args.tasks}" if args.tasks != ",".join(PLANS) else ""
+        f" --tasks {args.tasks}" if args.tasks != DEFAULT_TASKS else ""
     )
     lines += [
         "",

@@ -44,7 +44,7 @@ def _add_env_options(p: argparse.ArgumentParser) -> None:
         default=("front", "wrist"),
         help="comma-separated cameras to render: front,wrist (default), front, or none",
     )
-    g.add_argument("--embodiment", default="panda", help="robot arm: panda (default) or iiwa (lift, can)")
+    g.add_argument("--embodiment", default="panda", help="robot arm: panda (default) or iiwa (lift, can, square)")
     g.add_argument(
         "--stock-render",
         action="store_true",
