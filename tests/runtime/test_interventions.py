@@ -240,20 +240,7 @@ def fake_actor(tmp_path, states, steps: int):
     a.spec, a.sac = ObsSpec(action_dim=4, proprio_dim=3, privileged_dim=2), a.cfg.sac_config()
     a.cameras, a.seed_base, a.state_dir, a.log = (), 0, tmp_path, logging.getLogger("test.actor")
     a.weights, a.heartbeat, a.transport = Nothing(), Nothing(), Nothing()
-    a.counters = Counters(
-        (
-            "steps",
-            "episodes",
-            "successes",
-            "transitions",
-            "random_steps",
-            "negatives_sent",
-            "negative_frames_sent",
-            "videos_sent",
-            "agent_frames_sent",
-            "weights_loaded",
-        )
-    )
+    a.counters = Counters(Actor.COUNTERS)
     a.policy_version, a.learner_steps, a.learner_updates, a.steps_at_weights = 1, 0, 0, 0
     a.weights_at, a.wait_s, a.act_s, a.env_s = None, 0.0, 0.0, 0.0
     a.started, a._status, a._status_lock = 0.0, {}, threading.Lock()

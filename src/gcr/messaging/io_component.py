@@ -10,6 +10,7 @@ they do not compete for a few cores with a thread each; it ends when the last co
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import threading
@@ -46,10 +47,8 @@ class _Loop:
     def wake(self) -> None:
         if not self.wake_pending:
             self.wake_pending = True
-            try:
+            with contextlib.suppress(OSError):  # the pipe is full or closed: the loop is awake or gone anyway
                 os.write(self.wake_w, b"x")
-            except (BlockingIOError, OSError):
-                pass  # the pipe is full or closed: the loop is awake or gone anyway
 
     def attach(self, c: IOComponent) -> None:
         for sock in c._handlers:
@@ -62,10 +61,8 @@ class _Loop:
             return
         for sock in c._handlers:
             self.owner.pop(sock, None)
-            try:
+            with contextlib.suppress(KeyError):  # never registered, or already gone
                 self.poller.unregister(sock)
-            except KeyError:
-                pass
         self.components.remove(c)
         c._close_sockets()
         c._closed.set()
@@ -101,11 +98,9 @@ class _Loop:
                     continue
                 for sock, _ in events:
                     if sock == self.wake_r:
-                        try:
+                        with contextlib.suppress(OSError):  # BlockingIOError: drained
                             while os.read(self.wake_r, 4096):
-                                pass
-                        except (BlockingIOError, OSError):
-                            pass
+                                continue
                         # Drain, then clear, then _service: a wake() after the clear writes a new byte,
                         # one before it is covered by the _service calls that follow.
                         self.wake_pending = False
@@ -117,10 +112,8 @@ class _Loop:
             for c in list(self.components):
                 self.detach(c)
             for fd in (self.wake_r, self.wake_w):
-                try:
+                with contextlib.suppress(OSError):
                     os.close(fd)
-                except OSError:
-                    pass
 
 
 class IOComponent:

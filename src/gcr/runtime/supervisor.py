@@ -9,6 +9,7 @@ its ``threads`` budget, so five processes on a few cores do not each spawn a thr
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
@@ -49,10 +50,8 @@ def set_torch_threads(threads: int) -> None:
     import torch
 
     torch.set_num_threads(max(1, int(threads)))
-    try:
+    with contextlib.suppress(RuntimeError):  # already fixed by earlier parallel work
         torch.set_num_interop_threads(1)
-    except RuntimeError:
-        pass  # already fixed by earlier parallel work
 
 
 @dataclasses.dataclass

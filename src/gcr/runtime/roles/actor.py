@@ -167,6 +167,20 @@ def _obs_msg(obs: dict, cameras: tuple[str, ...]) -> dict:
 
 
 class Actor(RoleBase):
+    #: What the actor counts (status and stats.jsonl).
+    COUNTERS = (
+        "steps",
+        "episodes",
+        "successes",
+        "transitions",
+        "random_steps",
+        "negatives_sent",
+        "negative_frames_sent",
+        "videos_sent",
+        "agent_frames_sent",
+        "weights_loaded",
+    )
+
     def __init__(self, ctx, run_dir, addresses=None):
         super().__init__(ctx, "actor", run_dir, addresses)
         import torch  # noqa: F401 - thread budget set by RoleBase
@@ -218,20 +232,7 @@ class Actor(RoleBase):
             max_pending=cfg.actor.goal_pending_max,
             log=self.log,
         )
-        self.counters = Counters(
-            (
-                "steps",
-                "episodes",
-                "successes",
-                "transitions",
-                "random_steps",
-                "negatives_sent",
-                "negative_frames_sent",
-                "videos_sent",
-                "agent_frames_sent",
-                "weights_loaded",
-            )
-        )
+        self.counters = Counters(self.COUNTERS)
         self.policy_version = 0
         self.learner_steps = 0  # env steps the learner had stored when it sent the last weights
         self.learner_updates = 0
