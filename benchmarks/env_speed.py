@@ -111,6 +111,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--image-size", type=int, default=84)
+    ap.add_argument("--tag", default="", help="write env_speed_TAG.{md,csv} (rows for some tasks) instead")
     add_force_arg(ap)
     args = ap.parse_args()
     guard = LoadGuard("env_speed", threads=1, force=args.force)
@@ -137,9 +138,11 @@ def main() -> None:
         rows.append(row)
         print(row, flush=True)
     header = guard.header()  # exits here, before any file is written, if other jobs loaded the machine
-    geometry_sheet(args.image_size)
+    tag = f"_{args.tag}" if args.tag else ""
+    if not tag:
+        geometry_sheet(args.image_size)
     cols = list(rows[0])
-    with open(OUT / "env_speed.csv", "w", newline="") as f:
+    with open(OUT / f"env_speed{tag}.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=cols)
         w.writeheader()
         w.writerows(rows)
@@ -154,13 +157,15 @@ def main() -> None:
         return f"{v:.1f}"
 
     lines = header + [
-        f"Steps/s at {args.image_size}x{args.image_size}, `python benchmarks/env_speed.py`.",
+        f"Steps/s at {args.image_size}x{args.image_size}, `python benchmarks/env_speed.py"
+        + (f" --tasks {args.tasks} --tag {args.tag}" if tag else "")
+        + "`.",
         "",
         "| " + " | ".join(cols) + " |",
         "|" + "---|" * len(cols),
     ]
     lines += ["| " + " | ".join(fmt(c, r[c]) for c in cols) + " |" for r in rows]
-    (OUT / "env_speed.md").write_text("\n".join(lines) + "\n")
+    (OUT / f"env_speed{tag}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

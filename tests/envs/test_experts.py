@@ -23,6 +23,21 @@ def test_expert_succeeds(task, seeds):
 
 
 @pytest.mark.slow
+def test_iiwa_square_expert_puts_the_nut_on_the_peg_without_running_off():
+    # Seed 1001 lowered the nut onto the peg's top, where it stuck: the hand then chased a
+    # hand-to-nut offset that kept changing and walked 0.8 m away. Seed 1008's carry turn drove
+    # the last wrist joint to its limit, where the arm stopped following the controller.
+    env = E.make("square", embodiment="iiwa", cameras=())
+    policy = ScriptedPolicy("square", "expert")
+    eps = [rollout(env, policy, seed, CollectConfig(task="square", post_success_steps=0)) for seed in (1001, 1008)]
+    env.close()
+    for ep in eps:
+        assert ep.success, ep.meta
+        hand = ep.proprio[:, :3]
+        assert np.abs(hand[:, 1]).max() < 0.35 and hand[:, 0].max() < 0.35  # over the table throughout
+
+
+@pytest.mark.slow
 def test_pick_cube_expert_still_holds_the_cube_when_the_episode_ends():
     # Seeds 202 and 206 pause at the top of the lift; the expert used to open the hand there and
     # drop the cube ten steps after success, so the demo's last frames showed a failure.

@@ -99,6 +99,13 @@ PLANS = {
 #: hinge, this many radians ahead of the lid, from this start point on the robot's side of the
 #: open lid; the eef site is this far above the fingertips.
 LID_RADIUS, LID_LEAD, LID_START, FINGER_DEPTH = 0.05, 0.15, np.array([-0.07, 0.0, 0.035]), 0.011
+#: Square: the peg's top above its body position, and the gap the nut (centre, 1 cm thick) keeps
+#: above it while carried.
+PEG_TOP, NUT_CLEARANCE = 0.1, 0.035
+#: Square on the IIWA: the hand's position relative to a nut carried turned (its handle to the robot).
+HELD_NUT = np.array([-0.06, 0.0, 0.01])
+#: The IIWA's last joint turns within +-3.05 rad; a carry turn keeps this far inside it.
+WRIST_LIMIT = 2.75
 
 
 def _yaw_from_quat_xyzw(q: np.ndarray) -> float:
@@ -108,6 +115,20 @@ def _yaw_from_quat_xyzw(q: np.ndarray) -> float:
 
 def _wrap(angle: float, period: float) -> float:
     return float((angle + period / 2) % period - period / 2)
+
+
+def _carry_turn(handle_dir: float, wrist: float) -> float:
+    """The hand turn (yaw, radians) that hangs a held nut on the far side of the hand, or else
+    sideways (still square with the peg): the shorter one the last wrist joint can make without
+    reaching its limit (the joint turns against the hand's yaw). At its limit the arm no longer
+    follows the controller and the carry stalls. Turns stay under half a circle: the yaw control
+    takes the short way round."""
+    for directions in ((np.pi,), (np.pi / 2, -np.pi / 2)):
+        turns = [_wrap(h - handle_dir, 2 * np.pi) for h in directions]
+        feasible = [t for t in turns if abs(wrist - t) < WRIST_LIMIT and abs(t) < np.pi - 0.1]
+        if feasible:
+            return min(feasible, key=abs)
+    return 0.0
 
 
 class ScriptedPolicy:
@@ -155,6 +176,13 @@ class ScriptedPolicy:
             self.miss = dist * np.array([np.cos(angle), np.sin(angle), 0.0])
         self.grasp_pos = None
         self.reach_shift = np.zeros(3)
+        # Square on the IIWA turns the nut to the far side for the carry (see _turned_carry); the
+        # panda keeps the behaviour its table row measured.
+        self.turn_carry = self.task == "square" and self.embodiment != "panda"
+        self.carry_yaw = self.lower_offset = self._last_nut = None
+        self.descending = False
+        if self.turn_carry:  # the nut's hole leaves under 7 mm around the peg
+            self.place_offset[:2] = rng.normal(0.0, 0.001, 2)
         self._succeeded = False
         self._last_fingers = None
 
@@ -186,6 +214,71 @@ class ScriptedPolicy:
             return yaw
         return yaw
 
+    def _nut_carry(self, s, top_z: float) -> np.ndarray:
+        """Square on the IIWA: carry the nut over the peg and lower it on.
+
+        The Robotiq fingers hold the handle loosely: the nut hangs 5 cm off the hand, swings and
+        slips. Hung on the robot's side, the hand must reach past the peg and stalls at the edge
+        of the workspace, so the hand turns once so that the nut hangs on the far side, which also
+        squares the nut with the peg (a fixed target: chasing the handle's yaw while the nut slips
+        turns the hand without end). The carry clears the peg's top, lowering starts only with
+        the nut (not the hand) on the peg's axis, and a nut that comes down off the axis (or turned
+        against the peg) is lifted clear and centred again. Lowering follows the nut only within 15 mm of the offset it
+        started with: a nut caught on the peg no longer follows the hand, and a free offset then
+        walks the hand away without end.
+        """
+        p, eef, closed = self.plan, s["eef_pos"], 1.0
+        nut, handle = s["SquareNut_pos"], s["handle_pos"]
+        if self.mode == "miss_grasp":  # nothing in the hand: carry where a held nut would hang
+            nut, handle_dir = eef - HELD_NUT, np.pi
+        elif np.linalg.norm(handle - eef) > 0.05:  # the nut left the hand: pick it up again
+            self.grasp_pos, self.reach_shift = None, np.zeros(3)
+            self._next("approach", pause=False)
+            return self._goto(s, eef + np.array([0, 0, 0.03]), -1.0)
+        else:
+            d = handle[:2] - nut[:2]
+            handle_dir = float(np.arctan2(d[1], d[0]))  # nut centre to handle
+        hand_yaw = float(s["eef_yaw"][0])
+        if self.carry_yaw is None:
+            self.carry_yaw = hand_yaw + _carry_turn(handle_dir, float(s["joint_pos"][-1]))
+        place = s["place_pos"] + self.place_offset + (self.miss if self.mode == "miss_place" else 0.0)
+        offset = eef - nut
+        clear_z = place[2] + PEG_TOP + NUT_CLEARANCE + offset[2]  # hand height with the nut above the peg
+        off_axis = np.linalg.norm((nut - place)[:2])
+        swinging = self._last_nut is not None and np.linalg.norm(nut - self._last_nut) > 0.004
+        self._last_nut = nut.copy()
+        if self.phase == "carry":
+            target = place + offset
+            target[2] = max(top_z, clear_z)
+            turned = abs(_wrap(self.carry_yaw - hand_yaw, 2 * np.pi)) < 0.1
+            ready = off_axis < 0.005 and not swinging and turned and abs(target[2] - eef[2]) < 0.02
+            if ready or self.phase_t > 60:
+                self.lower_offset, self.descending = offset.copy(), False
+                self._next("lower")
+            return self._goto(s, target, closed, self.carry_yaw)
+        live = self.lower_offset + np.clip(offset - self.lower_offset, -0.015, 0.015)
+        target = place + live
+        # Square the nut with the peg: its hole fits the peg at any multiple of 90 degrees.
+        yaw = self.carry_yaw + np.clip(
+            _wrap(hand_yaw + _wrap(np.pi - handle_dir, np.pi / 2) - self.carry_yaw, 2 * np.pi), -0.4, 0.4
+        )
+        above_peg = nut[2] > place[2] + PEG_TOP
+        squared = abs(_wrap(np.pi - handle_dir, np.pi / 2)) < 0.15
+        caught = above_peg and offset[2] < self.lower_offset[2] - 0.012  # the hand went on down, the nut did not
+        if not self.descending:
+            self.descending = (off_axis < 0.006 and not swinging and squared) or self.phase_t > 50
+        elif caught and self.phase_t <= 50:
+            self.descending = False  # resting on the peg's top: lift it clear and centre it again
+        if not self.descending:
+            target[2] = clear_z
+        else:
+            target[2] += p.place_dz
+            if nut[2] < place[2] + PEG_TOP + 0.04:  # near the peg's top: 1 cm a step, the nut follows
+                target[2] = max(target[2], eef[2] - 0.01)
+            if abs(target[2] - eef[2]) < 0.01 or self.phase_t > 70:
+                self._next("release", pause=False)
+        return self._goto(s, target, closed, yaw)
+
     def _gripper_settled(self, s) -> bool:
         """The fingers stopped moving (closed on the object, or fully open): grasping takes
         several control steps at 5 Hz, and lifting before contact drops the object."""
@@ -197,6 +290,8 @@ class ScriptedPolicy:
     def _next(self, phase: str, pause: bool = True) -> None:
         self._last_fingers = None
         self.phase, self.phase_t = phase, 0
+        if phase == "approach":
+            self.carry_yaw = self.lower_offset = self._last_nut = None
         if pause and self.rng.random() < 0.3:
             self.pause = int(self.rng.integers(1, 4))
 
@@ -213,7 +308,10 @@ class ScriptedPolicy:
         a = self._scripted(env.expert_state())
         self.phase_t += 1
         if self.action_noise:
-            a[:-1] += self.rng.normal(0, self.action_noise, self.dim - 1) * (np.abs(a[:-1]) > 0).astype(float)
+            # Square on the IIWA lowers into a 7 mm gap with the nut swinging: a steadier hand there.
+            scale = 0.3 if self.turn_carry and self.phase == "lower" else 1.0
+            noise = self.rng.normal(0, self.action_noise, self.dim - 1) * scale
+            a[:-1] += noise * (np.abs(a[:-1]) > 0).astype(float)
         return np.clip(a, -1.0, 1.0)
 
     def _random(self) -> np.ndarray:
@@ -278,12 +376,8 @@ class ScriptedPolicy:
         if self.phase in ("carry", "lower"):
             # Bring the object (not the hand) over the target: the grasp point is off its centre.
             carried = s[p.carry_key] if p.carry_key else obj
-            if self.task == "square" and self.embodiment != "panda":
-                # Hold the hand's yaw rather than chase the handle's: the IIWA's Robotiq fingers let
-                # the nut slip, so the offset between them never closes and the hand turns without
-                # end. (The nut's hole takes the peg at any yaw; the panda keeps the behaviour its
-                # table row measured.)
-                yaw = None
+            if self.turn_carry:
+                return self._nut_carry(s, top_z)
             place = s["place_pos"] + self.place_offset + (self.miss if self.mode == "miss_place" else 0.0)
             target = place + (eef - carried)
             if self.phase == "carry":

@@ -247,6 +247,7 @@ class RobosuiteEnv(GcrEnv):
             "eef_pos": np.array(r["robot0_eef_pos"]),
             "eef_yaw": np.array([_yaw_of(self._eef_ori_base())]),
             "gripper_qpos": np.array(r["robot0_gripper_qpos"]),
+            "joint_pos": np.array(r["robot0_joint_pos"]),
         }
         for key, val in r.items():
             if key.endswith("_pos") or key.endswith("_quat"):
