@@ -176,7 +176,7 @@ class ScriptedPolicy:
             self.miss = dist * np.array([np.cos(angle), np.sin(angle), 0.0])
         self.grasp_pos = None
         self.reach_shift = np.zeros(3)
-        # Square on the IIWA turns the nut to the far side for the carry (see _turned_carry); the
+        # Square on the IIWA turns the nut to the far side for the carry (see _nut_carry); the
         # panda keeps the behaviour its table row measured.
         self.turn_carry = self.task == "square" and self.embodiment != "panda"
         self.carry_yaw = self.lower_offset = self._last_nut = None
@@ -218,14 +218,16 @@ class ScriptedPolicy:
         """Square on the IIWA: carry the nut over the peg and lower it on.
 
         The Robotiq fingers hold the handle loosely: the nut hangs 5 cm off the hand, swings and
-        slips. Hung on the robot's side, the hand must reach past the peg and stalls at the edge
-        of the workspace, so the hand turns once so that the nut hangs on the far side, which also
-        squares the nut with the peg (a fixed target: chasing the handle's yaw while the nut slips
-        turns the hand without end). The carry clears the peg's top, lowering starts only with
-        the nut (not the hand) on the peg's axis, and a nut that comes down off the axis (or turned
-        against the peg) is lifted clear and centred again. Lowering follows the nut only within 15 mm of the offset it
-        started with: a nut caught on the peg no longer follows the hand, and a free offset then
-        walks the hand away without end.
+        slips, and its hole leaves under 7 mm around the peg.
+        - Hung on the robot's side, the nut makes the hand reach past the peg, where it stalls, so
+          the hand turns once (see _carry_turn) to hang it on the far side, or sideways; either
+          squares it with the peg. The target is fixed: chasing the handle's yaw while the nut
+          slips turns the hand without end.
+        - The carry clears the peg's top. Descent starts only with the nut (not the hand) still,
+          on the peg's axis and square with it, and slows near the top; a nut caught on the top
+          is lifted clear and centred again.
+        - Lowering follows the nut only within 15 mm of the offset it started with: a caught nut
+          no longer follows the hand, and a free offset walks the hand away without end.
         """
         p, eef, closed = self.plan, s["eef_pos"], 1.0
         nut, handle = s["SquareNut_pos"], s["handle_pos"]
