@@ -214,6 +214,12 @@ class ScriptedPolicy:
             return yaw
         return yaw
 
+    def _pick_again(self, s) -> np.ndarray:
+        """Start over from the approach (the object is not where the plan needs it), hand open and rising."""
+        self.grasp_pos, self.reach_shift = None, np.zeros(3)
+        self._next("approach", pause=False)
+        return self._goto(s, s["eef_pos"] + np.array([0.0, 0.0, 0.03]), -1.0)
+
     def _nut_carry(self, s, top_z: float) -> np.ndarray:
         """Square on the IIWA: carry the nut over the peg and lower it on.
 
@@ -233,10 +239,8 @@ class ScriptedPolicy:
         nut, handle = s["SquareNut_pos"], s["handle_pos"]
         if self.mode == "miss_grasp":  # nothing in the hand: carry where a held nut would hang
             nut, handle_dir = eef - HELD_NUT, np.pi
-        elif np.linalg.norm(handle - eef) > 0.05:  # the nut left the hand: pick it up again
-            self.grasp_pos, self.reach_shift = None, np.zeros(3)
-            self._next("approach", pause=False)
-            return self._goto(s, eef + np.array([0, 0, 0.03]), -1.0)
+        elif np.linalg.norm(handle - eef) > 0.05:  # the nut left the hand
+            return self._pick_again(s)
         else:
             d = handle[:2] - nut[:2]
             handle_dir = float(np.arctan2(d[1], d[0]))  # nut centre to handle
@@ -261,11 +265,10 @@ class ScriptedPolicy:
         live = self.lower_offset + np.clip(offset - self.lower_offset, -0.015, 0.015)
         target = place + live
         # Square the nut with the peg: its hole fits the peg at any multiple of 90 degrees.
-        yaw = self.carry_yaw + np.clip(
-            _wrap(hand_yaw + _wrap(np.pi - handle_dir, np.pi / 2) - self.carry_yaw, 2 * np.pi), -0.4, 0.4
-        )
+        unsquare = _wrap(np.pi - handle_dir, np.pi / 2)
+        yaw = self.carry_yaw + np.clip(_wrap(hand_yaw + unsquare - self.carry_yaw, 2 * np.pi), -0.4, 0.4)
         above_peg = nut[2] > place[2] + PEG_TOP
-        squared = abs(_wrap(np.pi - handle_dir, np.pi / 2)) < 0.15
+        squared = abs(unsquare) < 0.15
         caught = above_peg and offset[2] < self.lower_offset[2] - 0.012  # the hand went on down, the nut did not
         if not self.descending:
             self.descending = (off_axis < 0.006 and not swinging and squared) or self.phase_t > 50
@@ -423,9 +426,7 @@ class ScriptedPolicy:
         safe_z = hinge[2] + 0.14
         if self.phase == "clear":
             if self.kind == "expert" and self.mode is None and not s["pod_in_holder"][0] and self.phase_t > 3:
-                self.grasp_pos, self.reach_shift = None, np.zeros(3)  # the pod missed the cup: pick it again
-                self._next("approach", pause=False)
-                return self._goto(s, eef + np.array([0.0, 0.0, 0.03]), -1.0)
+                return self._pick_again(s)  # the pod missed the cup
             target = np.array([eef[0], eef[1], safe_z])
             if eef[2] > safe_z - 0.02:
                 self._next("lid_start")
