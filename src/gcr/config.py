@@ -116,6 +116,11 @@ class RewardSection:
     publish_every: int = 100
     #: Cap on online reward-model steps per second (None: as fast as the CPU allows).
     max_steps_per_s: float | None = None
+    #: Pace the online reward model by the agent's env steps instead: at most this many steps per
+    #: env step (counted at each episode's end), with no wall-clock cap. With the actor in lock-step
+    #: (``actor.max_steps_per_update``) a run's reward-step count then no longer depends on machine
+    #: load, which a wall-clock cap does. None: ``max_steps_per_s`` alone.
+    steps_per_env_step: float | None = None
     #: Snapshot the negative buffer this often (a write-ahead log covers what comes between).
     negatives_snapshot_s: float = 300.0
     #: vip-online: successful agent episodes join the passive videos (at most this many kept).

@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from gcr.errors import GcrError
+from gcr.experiments.runner import machine_info
 from gcr.experiments.spec import ExperimentSpec, settings, settings_hash
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "runtime"))
@@ -185,6 +186,7 @@ def test_run_finishes_cells_and_marks_the_broken_ones_failed(ran):
     for reward in ("gcr", "sparse"):
         rec = json.loads((results / f"t1/pick_cube-{reward}-rlpd-d2-s0/cell.json").read_text())
         assert rec["status"] == "finished" and rec["env_steps_done"] >= 60, rec
+        assert rec["machines"] == [machine_info()]  # where it ran, bf16 or fp32 included
         for f in ("episodes.csv", "metrics.csv", "summary.json", "config.json"):
             assert (results / f"t1/pick_cube-{reward}-rlpd-d2-s0" / f).stat().st_size > 0
     insp = json.loads((results / "t1/pick_cube-gcr-rlpd-d2-s0/inspection.json").read_text())
@@ -361,7 +363,9 @@ def test_a_twin_cell_copies_results_instead_of_running(tmp_path, demos):
     assert isinstance(p1, CellPlan)
 
 
-def _fake_cell(results: Path, reward: str, seed: int, returns: list[float], grid: str = "g") -> None:
+def _fake_cell(
+    results: Path, reward: str, seed: int, returns: list[float], grid: str = "g", machines: list | None = None
+) -> None:
     rdir = results / grid / f"pick_cube-{reward}-rlpd-d1-s{seed}"
     rdir.mkdir(parents=True)
     rows = ["episode,env_steps,return,success,eval"] + [
@@ -380,7 +384,13 @@ def _fake_cell(results: Path, reward: str, seed: int, returns: list[float], grid
     }
     (rdir / "cell.json").write_text(
         json.dumps(
-            {"name": f"{grid}/{rdir.name}", "status": "finished", "cell": cell, "env_steps_target": cell["env_steps"]}
+            {
+                "name": f"{grid}/{rdir.name}",
+                "status": "finished",
+                "cell": cell,
+                "env_steps_target": cell["env_steps"],
+                **({"machines": machines} if machines is not None else {}),
+            }
         )
     )
 
@@ -403,6 +413,25 @@ def test_report_numbers_equal_a_hand_computation(tmp_path):
     assert float(rows[("sparse", "0")]["normalised_cumulative_return"]) == pytest.approx(8 / 80)
     assert float(rows[("gcr", "1")]["final_return"]) == pytest.approx(30.0)  # the last 20% (one episode)
     assert rows[("gcr", "0")]["first_success_env_step"] == "200"
+
+
+def test_report_names_the_machines_when_cells_ran_on_unlike_ones(tmp_path):
+    from gcr.experiments.comparison import write_report
+
+    amx = {"cpu": "Intel Xeon", "cores": 2, "gpu": None, "torch": "2.13.0+cpu", "bf16": True}
+    epyc = {"cpu": "AMD EPYC", "cores": 2, "gpu": None, "torch": "2.13.0+cpu", "bf16": False}
+    res = tmp_path / "results"
+    _fake_cell(res, "gcr", 0, [0, 10], machines=[amx])
+    _fake_cell(res, "sparse", 0, [0, 0], machines=[amx])
+    _fake_cell(res, "gcr", 1, [0, 10], grid="h", machines=[amx])
+    _fake_cell(res, "sparse", 1, [0, 0], grid="h", machines=[epyc, amx])  # resumed on another machine
+    _fake_cell(res, "vice", 1, [0, 0], grid="h")  # recorded before machines were
+    md = write_report(res).read_text()
+    g, h = md.split("## g")[1].split("## h")
+    assert "more than one kind of machine" not in g  # one kind: nothing to say
+    assert "- Intel Xeon (bf16): h/pick_cube-gcr-rlpd-d1-s1" in h
+    assert "- AMD EPYC (fp32) + Intel Xeon (bf16): h/pick_cube-sparse-rlpd-d1-s1" in h
+    assert "- not recorded: h/pick_cube-vice-rlpd-d1-s1" in h
 
 
 def test_report_makes_no_claim_from_one_seed(tmp_path):
@@ -477,7 +506,14 @@ def test_ctrl_c_stops_the_running_cell_at_a_checkpoint_and_marks_it_stopped(tmp_
     assert "stopped t1/pick_cube-sparse-rlpd-d2-s0" in err
 
 
-@pytest.mark.parametrize("key, value", [("interventions.device", "keyboard"), ("env.robot", "tcp://127.0.0.1:5710")])
+@pytest.mark.parametrize(
+    "key, value",
+    [
+        ("interventions.device", "keyboard"),
+        ("env.robot", "tcp://127.0.0.1:5710"),
+        ("reward_model.steps_per_env_step", 0.2),
+    ],
+)
 def test_settings_added_later_enter_a_cells_hash_only_when_on(tmp_path, demos, key, value):
     spec = ExperimentSpec.load(toy_spec(tmp_path / "s.toml", demos, grids=GRID))
     cell = spec.cells()[0]

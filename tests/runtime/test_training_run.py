@@ -8,10 +8,14 @@ import pytest
 
 from gcr.runtime.run import TrainingRun, create_run
 
+PACE = 0.2  # reward steps per env step: 4 an episode, one publish
+
 
 @pytest.fixture(scope="module")
 def live_run(tmp_path_factory, synthetic_demos, tiny_config, rt):
-    run_dir = create_run(tmp_path_factory.mktemp("runs") / "run", tiny_config(synthetic_demos))
+    # The reward learner paced by env steps (PACE per env step), not by the wall clock.
+    cfg = tiny_config(synthetic_demos, reward_model={"steps_per_env_step": PACE})
+    run_dir = create_run(tmp_path_factory.mktemp("runs") / "run", cfg)
     run = TrainingRun(run_dir, progress=False)
     run.start()
     driver = rt.Driver(run)
@@ -126,6 +130,13 @@ def test_killed_reward_learner_and_learner_rejoin_and_no_transition_is_lost(live
     assert all(int(e["length"]) == 20 for e in eps)
     # Every negative the actor sent reached the negative buffer once.
     rl_state = json.loads((run.run_dir / "reward_learner" / "state.json").read_text())
-    assert rl_state["progress"]["actor"] == [actor["negatives_epoch"], actor["negatives_sent"]], (rl_state, actor)
+    sent = actor["negatives_sent"] + actor["env_steps_sent"]
+    assert rl_state["progress"]["actor"] == [actor["negatives_epoch"], sent], (rl_state, actor)
     assert rl_state["negatives_in"] == actor["negative_frames_sent"]
+    # The reward learner kept to its pace through its own death: never more reward steps than the
+    # env steps allow, and at least half of them.
+    assert actor["env_steps_sent"] == actor["episodes"] and rl_state["env_steps"] == 20 * actor["episodes"]
+    allowed = rl_state["online_from"] + int(PACE * rl_state["env_steps"])
+    assert rl_state["online_from"] == run.cfg.reward_model.pretrain_steps
+    assert allowed - allowed // 2 <= rl_state["step"] <= allowed, rl_state
     assert (run.run_dir / "report" / "summary.md").exists()

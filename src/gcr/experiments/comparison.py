@@ -82,7 +82,7 @@ def load_results(results: Path) -> tuple[list[dict], list[dict]]:
             m = cell_metrics(f.parent, rec)
             insp = f.parent / "inspection.json"
             m["inspection"] = json.loads(insp.read_text()) if insp.exists() else None
-            done.append({**rec["cell"], "name": rec["name"], **m})
+            done.append({**rec["cell"], "name": rec["name"], "machines": rec.get("machines") or [], **m})
         else:
             other.append(rec)
     if not done and not other:
@@ -148,7 +148,7 @@ def write_report(results: str | Path, out: str | Path | None = None) -> Path:
     csv_rows, curve_rows = [], []
     for grid, rows in sorted(_group(done).items()):
         labels = sorted({lab for r in rows.values() for lab in r}, key=lambda s: (s.split(" ")[0] != "gcr", s))
-        md += [f"## {grid}", ""] + _table(rows, labels)  # (c)
+        md += [f"## {grid}", ""] + _table(rows, labels) + _machines(rows)  # (c)
         _bars(rows, labels, out / f"{grid}_bars.png")  # (a)
         curve_rows += _curves(grid, rows, labels, out / f"{grid}_curves.png")  # (b)
         md += [f"![bars]({grid}_bars.png)", "", f"![curves]({grid}_curves.png)", ""]
@@ -166,6 +166,26 @@ def write_report(results: str | Path, out: str | Path | None = None) -> Path:
     path = out / "report.md"
     path.write_text("\n".join(md))
     return path
+
+
+def _machine_name(m: dict) -> str:
+    gpu = f", {m['gpu']}" if m.get("gpu") else ""
+    return f"{m['cpu']}{gpu} ({'bf16' if m['bf16'] else 'fp32'})"
+
+
+def _machines(rows: dict) -> list[str]:
+    """Which machines the grid's cells ran on, when more than one kind did (bf16 or fp32 included)."""
+    count: dict[str, list[str]] = defaultdict(list)
+    for by in rows.values():
+        for cells in by.values():
+            for c in cells:
+                key = " + ".join(_machine_name(m) for m in c.get("machines") or []) or "not recorded"
+                count[key].append(c["name"])
+    if len(count) < 2:
+        return []
+    md = ["Cells ran on more than one kind of machine (a learner without bf16 units computes in fp32):", ""]
+    md += [f"- {key}: {', '.join(sorted(names))}" for key, names in sorted(count.items())]
+    return md + [""]
 
 
 def _table(rows: dict, labels: list[str]) -> list[str]:

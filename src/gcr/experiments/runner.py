@@ -61,6 +61,24 @@ def _fmt_s(s: float) -> str:
     return f"{s / 3600:.1f} h" if s >= 5400 else f"{s / 60:.0f} min"
 
 
+def machine_info() -> dict:
+    """Where a cell ran. ``sac.bf16 = None`` resolves by the hardware, so the same settings compute
+    in bf16 on a CPU with AMX / AVX-512-BF16 and in fp32 elsewhere; the record tells such cells apart."""
+    import platform
+
+    import torch
+
+    from gcr.agents.speed import bf16_support
+
+    cpu = platform.processor() or platform.machine()
+    with contextlib.suppress(OSError), open("/proc/cpuinfo") as f:
+        cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    device = torch.device("cuda" if gpu else "cpu")
+    bf16 = bf16_support(device)[0]
+    return {"cpu": cpu, "cores": os.cpu_count(), "gpu": gpu, "torch": torch.__version__, "bf16": bf16}
+
+
 # --- one cell ------------------------------------------------------------------------------------
 def execute_cell(config: dict, run_dir: str, log_path: str, env_steps: int, minutes: float | None) -> dict:
     """Run (or resume / extend) one cell's ``gcr train`` to its budget in a child process.
@@ -97,6 +115,7 @@ def execute_cell(config: dict, run_dir: str, log_path: str, env_steps: int, minu
             raise
     state = _read_json(run / "run_state.json") or {}
     out = {
+        "machine": machine_info(),
         "rc": rc,
         "status": state.get("status", "unknown"),
         "wall_s": time.time() - t0,
@@ -364,6 +383,9 @@ class Experiment:
         rec["last_exit"] = {"rc": out.get("rc"), "run_status": out.get("status")}
         rec["wall_s"] = round(float(rec.get("wall_s", 0.0)) + out.get("wall_s", 0.0), 1)
         rec["elapsed_s"] = out.get("elapsed_s")
+        machines = rec.setdefault("machines", [])  # one entry per kind of machine the cell's attempts ran on
+        if out.get("machine") and out["machine"] not in machines:
+            machines.append(out["machine"])
         if out["status"] == "finished":
             rdir = self.result_dir(p.cell)
             for name, data in out["files"].items():

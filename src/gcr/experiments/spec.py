@@ -368,6 +368,13 @@ def train_config(spec: ExperimentSpec, cell: Cell, data_dir: Path):
     return cfg
 
 
+#: Fields that are left out of a cell's settings while None (added after cells were recorded).
+_ADDED_LATER = (
+    ("env", "robot"),  # None: the in-process simulator
+    ("reward_model", "steps_per_env_step"),  # None: the wall-clock cap alone
+)
+
+
 def settings(spec: ExperimentSpec, cell: Cell, data_dir: Path, cfg=None) -> dict:
     """What the cell computes: its TrainConfig (``cfg``, built when not given) less the budget and
     machine choices, data by recipe."""
@@ -382,8 +389,9 @@ def settings(spec: ExperimentSpec, cell: Cell, data_dir: Path, cfg=None) -> dict
         d.pop("interventions", None)
     for key in [k for k in d.get("runtime", {}) if k.startswith("wandb")]:
         d["runtime"].pop(key)  # where the metrics are also sent changes nothing the cell computes
-    if d.get("env", {}).get("robot") is None:
-        d.get("env", {}).pop("robot", None)  # the in-process simulator
+    for section, key in _ADDED_LATER:
+        if d.get(section, {}).get(key) is None:
+            d.get(section, {}).pop(key, None)
     d["data"] = {
         "demos": _data_identity(spec, cell.demo_data),
         "videos": [_data_identity(spec, v) for v in cell.video_data],

@@ -178,6 +178,7 @@ class Actor(RoleBase):
         "negative_frames_sent",
         "videos_sent",
         "agent_frames_sent",
+        "env_steps_sent",
         "weights_loaded",
     )
 
@@ -373,7 +374,13 @@ class Actor(RoleBase):
                 obs = next_obs
                 if terminated or truncated:
                     finished.append(
-                        {"episode": episode, "last_key": key - 1, "frames": ep_frames, "first_key": key - info["t"]}
+                        {
+                            "episode": episode,
+                            "last_key": key - 1,
+                            "frames": ep_frames,
+                            "first_key": key - info["t"],
+                            "env_steps": self.env_step_estimate,
+                        }
                     )
                     if ep_intervened:
                         self.hil.inc("intervened_episodes")
@@ -440,7 +447,12 @@ class Actor(RoleBase):
         frames = ep["frames"]
         if frames and not success and self.cfg.actor.keep_failed_episodes > 0:
             self._keep_failed(np.stack(frames), ep["episode"])
-        if self.neg_tx is None or not frames:
+        if self.neg_tx is None:
+            return
+        if self.cfg.reward_model.steps_per_env_step is not None:  # the reward learner's pace
+            self.neg_tx.send({"env_steps": ep["env_steps"], "episode": ep["episode"]}, kind="env_steps")
+            self.counters.inc("env_steps_sent")
+        if not frames:
             return
         if self.cfg.sends_agent_frames:  # a discriminator baseline: the agent's state distribution, all of it
             self.neg_tx.send(

@@ -7,9 +7,12 @@ videos (failed episodes in the video files seed the negative buffer). Then, whil
 * failed episodes' final frames arrive from the actor (reliable stream) and are appended to a
   write-ahead log before they are acknowledged and added to the negative buffer;
 * one GCR step at a time (``reward.train.RewardTrainer``), at most
-  ``reward_model.max_steps_per_s``; every ``reward_model.publish_every`` steps the goal
-  embedding is refreshed, the model is checkpointed, then published (version = training step),
-  so a restarted learner never publishes a version number twice;
+  ``reward_model.max_steps_per_s``, or, with ``reward_model.steps_per_env_step``, as many as the
+  env steps reported at the actor's episode ends allow (kind ``env_steps``), so that a lock-step
+  run's reward steps follow its env steps rather than the machine's load; every
+  ``reward_model.publish_every`` steps the goal embedding is refreshed, the model is
+  checkpointed, then published (version = training step), so a restarted learner never
+  publishes a version number twice;
 * every ``reward_model.negatives_snapshot_s`` the negative buffer is saved with the stream
   progress and the log restarts: kill -9 loses no negative.
 
@@ -88,6 +91,8 @@ class RewardLearner(RoleBase):
         self.nan_restarts = 0
         self.history: list[dict] = []
         self.negatives_in = 0
+        self.env_steps = 0  # the actor's env steps at its last reported episode end
+        self.online_from: int | None = None  # reward step at which RL began (the pace's zero)
         wal_from = 0
         self.ckpt_index = 0
         self.checkpoints = CheckpointDir(self.state_dir, required=("reward_latest.safetensors", "optim_latest.json"))
@@ -115,6 +120,8 @@ class RewardLearner(RoleBase):
             self.progress = {k: (v[0], int(v[1])) for k, v in state["progress"].items()}
             self.negatives_in = state.get("negatives_in", 0)
             self.agent_frames_in = state.get("agent_frames_in", 0)
+            self.env_steps = state.get("env_steps", 0)
+            self.online_from = state.get("online_from")
             wal_from = state["wal_from"]
             for _, _, _, body, kind in self.wal.replay_unseen(wal_from, self.progress):
                 self._add(kind, body)
@@ -169,6 +176,9 @@ class RewardLearner(RoleBase):
             self.log.error("refused a %s item from the actor (%d so far): %s", kind, self.rejected, e)
 
     def _add_unchecked(self, kind: str, body: dict) -> None:
+        if kind == "env_steps":
+            self.env_steps = max(self.env_steps, int(body["env_steps"]))
+            return
         frames = np.asarray(body["frames"])
         if kind == "negatives":
             self.negatives.add_frames(frames)
@@ -232,6 +242,8 @@ class RewardLearner(RoleBase):
                 "negatives_saved": negatives_saved or old.get("negatives_saved", False),
                 "negatives_in": self.negatives_in,
                 "agent_frames_in": self.agent_frames_in,
+                "env_steps": self.env_steps,
+                "online_from": self.online_from,
                 "time": time.time(),
             },
         )
@@ -311,6 +323,8 @@ class RewardLearner(RoleBase):
             if not self.resumed and not r.init:
                 self.pretrain()
             self.trainer.online = True  # RL starts: Rank2Reward's ranking stays as pre-trained
+            if self.online_from is None:
+                self.online_from = self.model.step
             self.publish()
             if not self.resumed:
                 self.snapshot_negatives()  # the seeded negatives and the stream position, before any step
@@ -319,15 +333,16 @@ class RewardLearner(RoleBase):
             while not self.ctx.should_stop():
                 now = time.monotonic()
                 trained = False
-                if online and now >= next_step_at:
+                paced = r.steps_per_env_step is not None
+                if online and now >= next_step_at and (not paced or self.paced_steps_left() > 0):
                     trained = self.train_step()
-                    if r.max_steps_per_s:
+                    if r.max_steps_per_s and not paced:
                         next_step_at = max(next_step_at + 1.0 / r.max_steps_per_s, now)
                     if trained and self.model.step % max(1, r.publish_every) == 0:
                         self.publish()
                 wait = min(0.05, max(0.0, next_step_at - now)) if online else 0.2
                 if online and not trained and now >= next_step_at:
-                    wait = 0.05  # nothing to learn from yet (or a NaN restart): do not spin
+                    wait = 0.05  # nothing to learn from yet, ahead of the env steps, or a NaN restart
                 self.ingest(timeout=0.0 if trained else wait)
                 if now - last_snap > r.negatives_snapshot_s:
                     self.snapshot_negatives()
@@ -346,8 +361,14 @@ class RewardLearner(RoleBase):
             self.close(self.pub, self.rx)
         return 0
 
+    def paced_steps_left(self) -> int:
+        """Reward steps the reported env steps still allow (``reward_model.steps_per_env_step``)."""
+        allowed = int(self.cfg.reward_model.steps_per_env_step * self.env_steps)
+        return (self.online_from or 0) + allowed - self.model.step
+
     def _update_status(self, now: float) -> None:
         rx = self.rx.stats()
+        paced = self.cfg.reward_model.steps_per_env_step is not None
         self.set_status(
             phase="training" if self.cfg.trains_reward_online else "frozen",
             step=self.model.step,
@@ -365,6 +386,9 @@ class RewardLearner(RoleBase):
             rx_delivered=rx["delivered"],
             rx_duplicates=rx["duplicates"],
             nan_restarts=self.nan_restarts,
+            env_steps=self.env_steps,
+            online_from=self.online_from,
+            paced_steps_left=self.paced_steps_left() if paced else None,
             **self._losses(),
         )
 
