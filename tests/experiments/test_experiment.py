@@ -415,6 +415,22 @@ def test_report_numbers_equal_a_hand_computation(tmp_path):
     assert rows[("gcr", "0")]["first_success_env_step"] == "200"
 
 
+def test_report_ranks_gcr_against_the_other_rewards_only_with_two_seeds(tmp_path):
+    from gcr.experiments.comparison import write_report
+
+    res = tmp_path / "results"
+    for seed, (g, v, a) in enumerate([(10, 0, 4), (12, 1, 12)]):
+        _fake_cell(res, "gcr", seed, [0, g])
+        _fake_cell(res, "vice", seed, [0, v])  # 0.25 ± 0.25 against GCR's 5.5 ± 0.5: clearly below
+        _fake_cell(res, "airl", seed, [0, a])  # 4 ± 2: overlaps
+    _fake_cell(res, "gail", 0, [0, 50])  # one seed: no claim, however high
+    md = write_report(res).read_text()
+    assert (
+        "GCR against the other rewards with two seeds or more: clearly above vice; clearly below none; "
+        "ranges overlap: airl (one seed so far, no claim: gail)." in md
+    )
+
+
 def test_report_names_the_machines_when_cells_ran_on_unlike_ones(tmp_path):
     from gcr.experiments.comparison import write_report
 

@@ -396,9 +396,12 @@ def _verdicts(task: str, demos: int, stats: dict, by: dict) -> list[str]:
         others = [lab for lab in others if len(by[lab]) >= 2]
         above = [lab for lab in others if g - gs > stats[lab][0] + stats[lab][1]]
         below = [lab for lab in others if stats[lab][0] - stats[lab][1] > g + gs]
+        overlap = [lab for lab in others if lab not in above + below]
+        few = [lab for lab in stats if lab not in ("gcr", "sparse", *others) and by.get(lab)]
         out.append(
-            f"- {_row_name(task, demos)}: GCR clearly above {', '.join(above) or 'none'}; clearly below "
-            f"{', '.join(below) or 'none'}; the rest overlap."
+            f"- {_row_name(task, demos)}, GCR against the other rewards with two seeds or more: clearly above "
+            f"{', '.join(above) or 'none'}; clearly below {', '.join(below) or 'none'}; ranges overlap: "
+            f"{', '.join(overlap) or 'none'}" + (f" (one seed so far, no claim: {', '.join(few)})." if few else ".")
         )
     return out
 
