@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -145,7 +147,8 @@ def test_pretrained_backbone_trains_at_the_paper_lr(tmp_path, toy_videos):
 
     torch.save({"r3m": {f"module.convnet.{k}": v for k, v in ResNet(18).state_dict().items()}}, tmp_path / "r3m.pt")
     good, bad = toy_videos
-    cfg = _cfg(2, pretrained=str(tmp_path / "r3m.pt"))
+    # Batch 2: R3M's preprocessing feeds the ResNet 224x224 frames, which at batch 16 took a minute on two cores.
+    cfg = dataclasses.replace(_cfg(2, pretrained=str(tmp_path / "r3m.pt")), batch_size=2)
     assert cfg.learning_rate == LR_PRETRAINED
     trainer = RewardTrainer(cfg, good, _negatives(bad), tmp_path / "run")
     assert trainer.model.config.encoder == "resnet18" and trainer.model.config.embed_dim == 512

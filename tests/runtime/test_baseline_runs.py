@@ -1,4 +1,9 @@
-"""Each reward baseline (r2r, gail, vice, airl) in a real five-role run at toy size, surviving kill -9."""
+"""The reward baselines in a real five-role run at toy size, surviving kill -9.
+
+The runtime treats the four alike except where r2r (a ranking pre-trained, then frozen, beside its
+discriminator) and airl (two outputs per frame, (g, h)) differ; gail and vice differ from them only
+in their labels, which tests/reward/test_baselines.py checks per method, as it checks that each one
+learns. So two live runs here, not four (each is about 25 s on two cores)."""
 
 import json
 
@@ -9,7 +14,7 @@ from gcr.runtime.run import TrainingRun, create_run
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("reward", ["r2r", "gail", "vice", "airl"])
+@pytest.mark.parametrize("reward", ["r2r", "airl"])
 def test_a_baseline_trains_online_on_agent_frames_and_loses_none_to_kill_9(
     reward, tmp_path, synthetic_demos, tiny_config, rt
 ):
