@@ -330,10 +330,10 @@ class RewardLearner(RoleBase):
                 self.snapshot_negatives()  # the seeded negatives and the stream position, before any step
             last_snap = last_status = time.monotonic()
             next_step_at = time.monotonic()
+            paced = r.steps_per_env_step is not None
             while not self.ctx.should_stop():
                 now = time.monotonic()
                 trained = False
-                paced = r.steps_per_env_step is not None
                 if online and now >= next_step_at and (not paced or self.paced_steps_left() > 0):
                     trained = self.train_step()
                     if r.max_steps_per_s and not paced:
@@ -361,14 +361,15 @@ class RewardLearner(RoleBase):
             self.close(self.pub, self.rx)
         return 0
 
-    def paced_steps_left(self) -> int:
-        """Reward steps the reported env steps still allow (``reward_model.steps_per_env_step``)."""
-        allowed = int(self.cfg.reward_model.steps_per_env_step * self.env_steps)
-        return (self.online_from or 0) + allowed - self.model.step
+    def paced_steps_left(self) -> int | None:
+        """Reward steps the reported env steps still allow (``reward_model.steps_per_env_step``; None: unpaced)."""
+        ratio = self.cfg.reward_model.steps_per_env_step
+        if ratio is None:
+            return None
+        return (self.online_from or 0) + int(ratio * self.env_steps) - self.model.step
 
     def _update_status(self, now: float) -> None:
         rx = self.rx.stats()
-        paced = self.cfg.reward_model.steps_per_env_step is not None
         self.set_status(
             phase="training" if self.cfg.trains_reward_online else "frozen",
             step=self.model.step,
@@ -388,7 +389,7 @@ class RewardLearner(RoleBase):
             nan_restarts=self.nan_restarts,
             env_steps=self.env_steps,
             online_from=self.online_from,
-            paced_steps_left=self.paced_steps_left() if paced else None,
+            paced_steps_left=self.paced_steps_left(),
             **self._losses(),
         )
 
