@@ -44,6 +44,8 @@ def test_receiver_killed_mid_stream_loses_nothing_and_duplicates_nothing(tmp_pat
                 tx.send({"obs": np.full((3, 16, 16), i % 251, np.uint8), "action": np.float32([i, -i]), "i": i})
                 if i % 100 == 99:
                     time.sleep(0.005)  # an actor produces at a finite rate, faster than this learner stores
+                if not killed and i == n - 500:  # a slow receiver: hold the last 500 items for after the kill
+                    _wait_for(lambda: len(_lines(out)) >= 600, timeout=30, what="the receiver to store 600 items")
                 if not killed and len(_lines(out)) >= 600 and tx.unacked >= 100:  # items in flight
                     sup.kill("learner")  # SIGKILL: no chance to flush or say goodbye
                     [ex] = sup.poll()
