@@ -212,10 +212,10 @@ def test_a_second_run_skips_finished_cells_and_a_raised_budget_extends_them(ran,
         timeout=120,
     )
     assert res.returncode == 0 and "2 finished" in res.stderr and "start " not in res.stderr, res.stderr[-2000:]
-    toy_spec(
+    toy_spec(  # the sparse cell only: extending the GCR cell exercises the same resume, at twice the cost
         spec,
         Path(json.loads((root / "exp/results/t1/pick_cube-sparse-rlpd-d2-s0/config.json").read_text())["demos"]),
-        grids=GRID,
+        grids=SPARSE,
         env_steps=120,
     )
     res = subprocess.run(
@@ -225,11 +225,10 @@ def test_a_second_run_skips_finished_cells_and_a_raised_budget_extends_them(ran,
         timeout=300,
     )
     assert res.returncode == 0 and "extend" in res.stderr, res.stderr[-3000:]
-    for reward in ("gcr", "sparse"):
-        rec = json.loads((root / f"exp/results/t1/pick_cube-{reward}-rlpd-d2-s0/cell.json").read_text())
-        assert rec["status"] == "finished" and rec["env_steps_done"] >= 120 and rec["env_steps_target"] == 120
-        state = json.loads((root / f"exp/cells/t1/pick_cube-{reward}-rlpd-d2-s0/run_state.json").read_text())
-        assert state["segments"] == 2  # resumed from the run folder, not started over
+    rec = json.loads((root / "exp/results/t1/pick_cube-sparse-rlpd-d2-s0/cell.json").read_text())
+    assert rec["status"] == "finished" and rec["env_steps_done"] >= 120 and rec["env_steps_target"] == 120
+    state = json.loads((root / "exp/cells/t1/pick_cube-sparse-rlpd-d2-s0/run_state.json").read_text())
+    assert state["segments"] == 2  # resumed from the run folder, not started over
 
 
 @pytest.mark.slow
@@ -287,7 +286,7 @@ def _start_runner(tmp_path: Path, demos: Path, env_steps: int):
 
 @pytest.mark.slow
 def test_kill_9_of_the_runner_stops_its_cell_cleanly_and_a_rerun_finishes_it(tmp_path, demos):
-    spec, exp, proc, run = _start_runner(tmp_path, demos, 1500)
+    spec, exp, proc, run = _start_runner(tmp_path, demos, 600)  # all but a few steps run after the kill
     try:
         deadline = time.monotonic() + 120
         while not (
@@ -310,7 +309,7 @@ def test_kill_9_of_the_runner_stops_its_cell_cleanly_and_a_rerun_finishes_it(tmp
     res = subprocess.run(_gcr("experiment", "run", spec, "--dir", exp), capture_output=True, text=True, timeout=300)
     assert res.returncode == 0 and "resume" in res.stderr, res.stderr[-3000:]
     rec = json.loads((exp / "results/t1/pick_cube-sparse-rlpd-d2-s0/cell.json").read_text())
-    assert rec["status"] == "finished" and rec["crashes"] == 0 and rec["env_steps_done"] >= 1500
+    assert rec["status"] == "finished" and rec["crashes"] == 0 and rec["env_steps_done"] >= 600
 
 
 @pytest.mark.slow

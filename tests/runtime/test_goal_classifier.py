@@ -1,10 +1,18 @@
 """Goal classifiers: the simulator's flag, and plug-ins loaded by path for real robots."""
 
+import re
+
 import numpy as np
 import pytest
 
 from gcr.errors import GcrError
-from gcr.runtime.roles.goal_classifier import GoalClassifier, SimSuccess, describe, load_classifier
+from gcr.runtime.roles.goal_classifier import (
+    GoalClassifier,
+    SimSuccess,
+    check_classifier,
+    describe,
+    load_classifier,
+)
 
 PLUGIN = """
 from gcr.runtime.roles.goal_classifier import GoalClassifier
@@ -43,3 +51,20 @@ def test_a_plugin_without_classify_gets_a_clear_error():
 
     with pytest.raises(GcrError, match="does not define classify"):
         Empty().classify([{}])
+
+
+def test_a_classifier_that_does_not_exist_is_refused_by_name_without_importing_anything(tmp_path):
+    for ok in ("sim", "detector", "gcr.runtime.roles.goal_classifier:SimSuccess"):
+        check_classifier(ok)
+    path = tmp_path / "mine.py"
+    path.write_text("raise SystemExit('imported')\n")  # a check that imported the plug-in would exit here
+    check_classifier(f"{path}:Mine")
+    for bad, needle in [
+        ("detectr", "unknown goal classifier 'detectr'"),
+        ("no_such_pkg.sub:Cls", "no module named 'no_such_pkg.sub'"),
+        ("gcr.no_such_module:Cls", "no module named 'gcr.no_such_module'"),
+        (f"{tmp_path / 'missing.py'}:Cls", f"no such file {tmp_path / 'missing.py'}"),
+        ("mod:", "unknown goal classifier"),
+    ]:
+        with pytest.raises(GcrError, match=re.escape(needle)):
+            check_classifier(bad)

@@ -77,3 +77,12 @@ def test_keys_and_serve_refuses_to_clobber_state(tmp_path, capsys):
 def test_resume_of_a_missing_run_is_one_clear_line(tmp_path, capsys):
     assert main(["train", "--resume", str(tmp_path / "nope")]) == 2
     assert "not a run folder" in capsys.readouterr().err
+
+
+def test_train_with_a_missing_goal_classifier_fails_before_any_role_starts(tmp_path, capsys):
+    run = tmp_path / "run"
+    args = ["train", "--task", "pick_cube", "--reward", "sparse", "--agent", "sac", "--cpu", "--run", str(run)]
+    assert main([*args, "--env-steps", "10", "--goal-classifier", "no_such_pkg.mod:Detector"]) == 2
+    err = capsys.readouterr().err
+    assert "no module named 'no_such_pkg.mod'" in err and "Traceback" not in err
+    assert not (run / "logs").exists() or not list((run / "logs").iterdir())  # no role was spawned

@@ -225,6 +225,10 @@ class TrainingRun:
             )
 
     def start(self) -> None:
+        if "goal_classifier" in self.local_roles:
+            from gcr.runtime.roles.goal_classifier import check_classifier
+
+            check_classifier(self.cfg.goal.classifier)
         self._wait_for_old_roles()
         self.open_loggers()
         rt = self.cfg.runtime

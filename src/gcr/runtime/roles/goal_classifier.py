@@ -23,6 +23,9 @@ once their reward is known, at most ``actor.goal_pending_max`` steps behind.
 
 from __future__ import annotations
 
+import importlib.util
+import os
+import sys
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -78,20 +81,45 @@ class SimSuccess(GoalClassifier):
         return out
 
 
+def check_classifier(spec: str) -> None:
+    """Fail before any role starts if ``goal.classifier`` names no plug-in that exists.
+
+    Only looks the module up (no import: a VLM plug-in may take a minute to load), so a typo costs a
+    clear error in a second instead of a goal-classifier role that crashes and is restarted in vain.
+    """
+    from gcr.goals import PLUGINS
+
+    if spec == "sim" or spec in PLUGINS:
+        return
+    fix = f"use sim, {', '.join(PLUGINS)}, or a plug-in as package.module:Class / path/to/file.py:Class"
+    module, sep, cls = spec.rpartition(":")
+    if not sep or not module or not cls:
+        raise GcrError(f"unknown goal classifier {spec!r}; {fix}")
+    if module.endswith(".py") or os.sep in module:
+        if not os.path.isfile(module):
+            raise GcrError(f"goal classifier {spec!r}: no such file {os.path.abspath(module)}; {fix}")
+        return
+    try:
+        found = importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):  # a parent package that does not exist, or a malformed name
+        found = False
+    if not found:
+        raise GcrError(
+            f"goal classifier {spec!r}: no module named {module!r} in this Python ({sys.executable}); "
+            f"install the package that provides it, or {fix}"
+        )
+
+
 def load_classifier(spec: str, task: str, options: dict | None = None) -> GoalClassifier:
     """``"sim"``, a short name of :data:`gcr.goals.PLUGINS` or a ``module:Class`` / ``file.py:Class`` plug-in."""
     from gcr.goals import PLUGINS
 
+    check_classifier(spec)
     if spec == "sim":
         clf: GoalClassifier = SimSuccess()
     else:
         from gcr.runtime.launch import resolve
 
-        if spec not in PLUGINS and ":" not in spec:
-            raise GcrError(
-                f"unknown goal classifier {spec!r}; use sim, {', '.join(PLUGINS)}, "
-                "or a plug-in as package.module:Class / path/to/file.py:Class"
-            )
         cls = resolve(PLUGINS.get(spec, spec))
         clf = cls()
         if not hasattr(clf, "classify"):
