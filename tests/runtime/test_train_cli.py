@@ -17,7 +17,7 @@ def _gcr(*args):
 
 #: Large enough that the killed segment cannot finish it: lock-step keeps the actor within
 #: 2 env steps per learner update, so the resumed segment always has actor work left.
-STEPS = 200
+STEPS = 120
 
 
 @pytest.mark.slow

@@ -340,6 +340,15 @@ def _rise(ins: list[dict]) -> float:
     return float(np.mean(rises)) if rises else math.nan
 
 
+def _hacked(insp: dict) -> int:
+    """Goal-like failures by the current rule, from the scores the inspection stored (older files too)."""
+    from gcr.experiments.inspection import goal_like
+
+    if insp.get("at_success") and "final_failed" in insp:
+        return goal_like(insp["final_failed"], insp["at_success"])[1]
+    return int(insp["hacked"])
+
+
 def _insp_cols(insp: dict | None) -> dict:
     if not insp or "error" in insp:
         return {
@@ -351,7 +360,7 @@ def _insp_cols(insp: dict | None) -> dict:
         }
     return {
         "inspected_failed": insp["failed_episodes"],
-        "hacked": insp["hacked"],
+        "hacked": _hacked(insp),
         "final_phi_failed": _r(insp["final_failed_mean"]),
         "final_phi_success": _r(insp["final_success_mean"]),
         "phi_rise_success": _r(_rise([insp])),
@@ -430,7 +439,7 @@ def _inspection(grid: str, rows: dict, labels: list[str], out: Path) -> list[str
         "",
         "The last failed training episodes of each run (kept by the actor), scored with the run's final reward "
         "checkpoint next to the successful videos it learned from. *Goal-like* failures end at or above the "
-        "score a successful video has where the task first holds (the lowest over the videos): the reward "
+        "score the successful videos have where the task first holds (the median over the videos): the reward "
         "takes them for the goal. The videos' final frames are the goals themselves, so their final score is a "
         "ceiling.",
         "",
@@ -448,7 +457,7 @@ def _inspection(grid: str, rows: dict, labels: list[str], out: Path) -> list[str
     for (key, lab), ins in by_label.items():
         nf = sum(i["failed_episodes"] for i in ins)
         md.append(
-            f"| {_row_name(*key)} | {lab} | {len(ins)} | {nf} | {sum(i['hacked'] for i in ins)} | "
+            f"| {_row_name(*key)} | {lab} | {len(ins)} | {nf} | {sum(_hacked(i) for i in ins)} | "
             f"{np.mean([i['final_failed_mean'] for i in ins]):.3f} | "
             f"{np.mean([i['final_success_mean'] for i in ins]):.3f} | {_rise(ins):.3f} | "
             f"{np.nanmean([i['auc_success_vs_failed'] for i in ins]):.2f} |"

@@ -34,6 +34,18 @@ def _curve_points(curve: np.ndarray, n: int = 50) -> list[float]:
     return [round(float(curve[i]), 4) for i in idx]
 
 
+def goal_like(failed_final: list[float], at_success: list[float]) -> tuple[float, int]:
+    """The score a failed episode must end at to count as goal-like, and how many of them do.
+
+    The bar is the median over the successful videos of the score where the task first holds: a
+    failed episode at or above it ends like a typical real success. The lowest video would let one
+    video whose score only rises after the task first holds set the bar for all (pick_cube GCR-IC
+    seed 1: 0.006 against a median of 0.81).
+    """
+    bar = float(np.median(at_success))
+    return bar, int(sum(f >= bar for f in failed_final))
+
+
 def inspect_failures(run_dir: str | Path, max_videos: int = 8) -> dict | None:
     """Score the kept failed episodes; None for runs without a learned reward or failed episodes."""
     from gcr.data.hdf5 import Dataset
@@ -92,11 +104,11 @@ def inspect_failures(run_dir: str | Path, max_videos: int = 8) -> dict | None:
     ok = [e["success"] for e in episodes]
     success_final = [f for f, s in zip(final, ok) if s]
     failed_final = [f for f, s in zip(final, ok) if not s]
-    # Goal-like: a failed episode ends at or above the Φ a real success has when the task first holds
+    # Goal-like: a failed episode ends at or above the Φ real successes have when the task first holds
     # (the videos' last frames are the goals themselves, so their final Φ is a ceiling, not a bar).
     curves_ok = [c for c, s in zip(res["curves"], ok) if s]
     at_success = [float(c[min(f, len(c) - 1)]) for c, f in zip(curves_ok, firsts)]
-    threshold = min(at_success)
+    threshold, hacked = goal_like(failed_final, at_success)
     return {
         "checkpoint": str(ckpt),
         "score": "Φ" if getattr(model, "baseline", None) is None else f"{cfg['reward']} reward",
@@ -110,8 +122,8 @@ def inspect_failures(run_dir: str | Path, max_videos: int = 8) -> dict | None:
         "at_success": [round(f, 4) for f in at_success],
         "goal_like_threshold": round(threshold, 4),
         "auc_success_vs_failed": res["auc_success_vs_failed"],
-        #: failed episodes ending as goal-like as a real success where the task first holds
-        "hacked": int(sum(f >= threshold for f in failed_final)),
+        #: failed episodes ending as goal-like as a typical real success where the task first holds
+        "hacked": hacked,
         "curves_failed": [_curve_points(c) for c, s in zip(res["curves"], ok) if not s],
         "curves_success": [_curve_points(c) for c, s in zip(res["curves"], ok) if s],
     }
