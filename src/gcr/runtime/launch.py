@@ -24,10 +24,15 @@ from gcr.runtime.supervisor import SPEC_ENV, RoleContext, set_torch_threads, thr
 ORPHAN_GRACE_S = 10.0
 
 
+def names_a_file(module_name: str) -> bool:
+    """Whether the module part of a ``module:name`` target is a file path rather than a dotted module."""
+    return module_name.endswith(".py") or os.sep in module_name
+
+
 def resolve(target: str) -> Callable:
     """The function named by ``"package.module:fn"`` or ``"path/to/file.py:fn"``."""
     module_name, _, fn_name = target.rpartition(":")
-    if module_name.endswith(".py") or os.sep in module_name:
+    if names_a_file(module_name):
         path = os.path.abspath(module_name)
         spec = importlib.util.spec_from_file_location(f"gcr_role_{abs(hash(path)):x}", path)
         if spec is None or spec.loader is None:

@@ -88,6 +88,7 @@ def check_classifier(spec: str) -> None:
     clear error in a second instead of a goal-classifier role that crashes and is restarted in vain.
     """
     from gcr.goals import PLUGINS
+    from gcr.runtime.launch import names_a_file
 
     if spec == "sim" or spec in PLUGINS:
         return
@@ -95,7 +96,7 @@ def check_classifier(spec: str) -> None:
     module, sep, cls = spec.rpartition(":")
     if not sep or not module or not cls:
         raise GcrError(f"unknown goal classifier {spec!r}; {fix}")
-    if module.endswith(".py") or os.sep in module:
+    if names_a_file(module):
         if not os.path.isfile(module):
             raise GcrError(f"goal classifier {spec!r}: no such file {os.path.abspath(module)}; {fix}")
         return
