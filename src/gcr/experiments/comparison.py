@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from gcr.errors import GcrError
+from gcr.experiments.inspection import goal_like
 
 #: The paper's Table I (mean return ± std over 4 seeds; sparse + RLPD, GCR + RLPD), by (task, demos).
 PAPER_TABLE1 = {
@@ -342,8 +343,6 @@ def _rise(ins: list[dict]) -> float:
 
 def _hacked(insp: dict) -> int:
     """Goal-like failures by the current rule, from the scores the inspection stored (older files too)."""
-    from gcr.experiments.inspection import goal_like
-
     if insp.get("at_success") and "final_failed" in insp:
         return goal_like(insp["final_failed"], insp["at_success"])[1]
     return int(insp["hacked"])
