@@ -221,6 +221,18 @@ class InterventionSection:
 
 @dataclass
 class RuntimeSection:
+    #: Where the roles run (gcr.runtime.inprocess): ``inprocess`` (one process, a schedule counted in
+    #: env steps: deterministic), ``processes`` (five processes over ZeroMQ: a robot PC + a GPU server),
+    #: or ``auto``: in-process unless a robot, another host, a goal-classifier service or an
+    #: intervention device needs the processes.
+    placement: str = "auto"
+    #: In-process: env steps between checkpoints (taken at the next episode end); at most these are redone.
+    checkpoint_every_env_steps: int = 2000
+    #: In-process: env steps between metrics rows (CSV, TensorBoard, W&B).
+    log_every_env_steps: int = 500
+    #: In-process: the actor acts with a policy copy refreshed every this many env steps (and at each
+    #: episode end) while the learner side works on the buffer as it was at the refresh.
+    sync_every_env_steps: int = 10
     #: First of 8 consecutive ports (one per channel); None picks a free range on loopback.
     base_port: int | None = None
     #: Host peers connect to; non-loopback needs ``keys_dir`` (CURVE).

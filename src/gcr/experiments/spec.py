@@ -389,6 +389,16 @@ def settings(spec: ExperimentSpec, cell: Cell, data_dir: Path, cfg=None) -> dict
         d.pop("interventions", None)
     for key in [k for k in d.get("runtime", {}) if k.startswith("wandb")]:
         d["runtime"].pop(key)  # where the metrics are also sent changes nothing the cell computes
+    # The placement (added later): cells that ran as processes keep their hash; in-process cells record
+    # it with its schedule settings, which only they use.
+    from gcr.runtime.inprocess import INPROCESS_SETTINGS, resolve_placement
+
+    rt = d.get("runtime", {})
+    if resolve_placement(cfg or train_config(spec, cell, data_dir)) == "processes":
+        for key in ("placement", *INPROCESS_SETTINGS):
+            rt.pop(key, None)
+    else:
+        rt["placement"] = "inprocess"
     for section, key in _ADDED_LATER:
         if d.get(section, {}).get(key) is None:
             d.get(section, {}).pop(key, None)

@@ -105,6 +105,7 @@ class NegativeBuffer:
             "frame_shape": list(self.frame_shape),
             "alpha": self.alpha,
             "total_added": self._added,
+            "next": self._next,
             "format": "gcr-negatives-1",
         }
         with self._lock:
@@ -136,5 +137,9 @@ class NegativeBuffer:
         buf = cls(meta["capacity"], tuple(meta["frame_shape"]), meta["alpha"])
         buf.add_frames(frames)
         buf._linked[: len(linked)] = linked  # loaded oldest first into slots 0..n-1
+        k = int(meta.get("next", 0))
+        if buf._size == buf.capacity and k:  # a full ring: back to its slots, so a resumed run samples alike
+            buf._frames, buf._linked = np.roll(buf._frames, k, axis=0), np.roll(buf._linked, k)
+            buf._next = k
         buf._added = int(meta["total_added"])
         return buf

@@ -52,6 +52,8 @@ def build_config(args: argparse.Namespace):
         runtime["keys_dir"] = str(args.keys)
     if args.remote_actor:
         runtime["remote_actor"] = True
+    if args.placement:
+        runtime["placement"] = args.placement
     if args.no_auto_restart:
         runtime["auto_restart"] = 0
     if args.wandb:
@@ -96,8 +98,19 @@ def _has_cuda() -> bool:
         return False
 
 
+def open_run(run_dir, *, progress: bool = True, stream=None):
+    """The run folder's placement: an :class:`~gcr.runtime.inprocess.InProcessRun` or a
+    :class:`~gcr.runtime.run.TrainingRun` (five processes)."""
+    from gcr.config import TrainConfig
+    from gcr.runtime.inprocess import InProcessRun, resolve_placement
+    from gcr.runtime.run import TrainingRun
+
+    cls = InProcessRun if resolve_placement(TrainConfig.load(run_dir)) == "inprocess" else TrainingRun
+    return cls(run_dir, progress=progress, stream=stream)
+
+
 def cmd_train(args: argparse.Namespace) -> int:
-    from gcr.runtime.run import TrainingRun, create_run
+    from gcr.runtime.run import create_run
 
     if args.resume:
         run_dir = Path(args.resume)
@@ -137,8 +150,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             file=sys.stderr,
             flush=True,
         )
-    run = TrainingRun(run_dir, progress=not args.quiet)
-    why = run.run()
+    why = open_run(run_dir, progress=not args.quiet).run()
     return 0 if why and ("budget" in why or "interrupted" in why or "signal" in why) else 1
 
 
@@ -336,6 +348,13 @@ def add_runtime_commands(sub) -> None:
         help="any config field, e.g. sac.num_critics=10, learner.phi_max_lag=2, env.realtime=yes, "
         "runtime.threads.learner=2 (typed from the config; lists comma-separated); see "
         "--print-config",
+    )
+    p.add_argument(
+        "--placement",
+        choices=("auto", "inprocess", "processes"),
+        help="where the roles run: inprocess (one process, deterministic: the default for a simulator on this "
+        "host), processes (five over ZeroMQ: the default with --set env.robot=..., --remote-actor, another "
+        "host, a goal-classifier service or --intervene)",
     )
     p.add_argument(
         "--remote-actor", action="store_true", help="do not start the actor here: wait for `gcr serve actor`"

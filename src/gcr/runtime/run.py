@@ -138,6 +138,9 @@ def create_run(run_dir: str | os.PathLike, cfg: TrainConfig, *, overwrite: bool 
             "another --run folder"
         )
     cfg.validate()
+    from gcr.runtime.inprocess import resolve_placement
+
+    resolve_placement(cfg)  # a forced in-process run that needs processes is refused now
     if not cfg.dims and cfg.env.robot:  # the arm's own sizes; fails now if no robot server answers
         from gcr.robots import robot_dims
 

@@ -1,0 +1,640 @@
+"""The in-process placement: all five roles in one process, on a schedule counted in env steps.
+
+The default for simulated tasks on one host (``runtime.placement``; :func:`resolve_placement`).
+The run advances in *windows* of at most ``runtime.sync_every_env_steps`` env steps, cut short
+at an episode's end. During a window the actor steps the env with a frozen copy of the policy
+while a worker thread does the learner side's scheduled work on the state of the window's
+start: reward-learner steps (``reward_model.steps_per_env_step`` per env step), Φ labels of
+stored frames with the newest published reward checkpoint (:class:`gcr.reward.labelling.PhiLabeller`,
+staleness counted in checkpoint versions) and agent updates (one per
+``actor.max_steps_per_update`` env steps after ``learner.start_after``; lock-step 1.0 by default).
+At the window's end the actor's transitions are stored, finished episodes go to the CSV and
+the reward learner, and the actor takes the new weights. The two threads touch disjoint state
+between those points, so no result depends on the machine: the same settings and seed give
+the same ``episodes.csv`` and ``metrics.csv`` (all but the wall-clock columns, :data:`WALL_COLUMNS`).
+
+Every ``runtime.checkpoint_every_env_steps`` (at an episode's end, where the env needs no saving)
+the whole state is written to ``RUN/learner/ckpt-N`` (agent, replay, labels, RNGs, schedule;
+the reward learner under ``reward_learner/``). ``gcr train --resume`` after kill -9 restarts
+from it, drops the CSV rows written after it, and redoes the same steps: the result equals an
+uninterrupted run's. At most the work since the last checkpoint is lost.
+
+A budget in env steps stops the run at the first episode end at or past it (the episode in
+flight is finished), so a run stores at most its budget plus that episode.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import os
+import signal
+import sys
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from gcr.checkpoint_io import CheckpointDir, read_json, write_json
+from gcr.config import TrainConfig
+from gcr.errors import GcrError
+from gcr.runtime.loops import ActorLoop, Finished, LearnerLoop, RewardLoop, sim_goal
+from gcr.runtime.loops.learner import deterministic_sac
+
+log = logging.getLogger(__name__)
+
+PLACEMENTS = ("auto", "inprocess", "processes")
+#: runtime settings that only the in-process schedule reads (part of an in-process cell's settings hash).
+INPROCESS_SETTINGS = ("checkpoint_every_env_steps", "log_every_env_steps", "sync_every_env_steps")
+#: metrics.csv columns that measure the machine, not the run (left out of determinism checks).
+WALL_COLUMNS = (
+    "time_s",
+    "actor_steps_per_s",
+    "learner_env_steps_per_s",
+    "updates_per_s",
+    "reward_steps_per_s",
+    "predictor_ms_per_frame",
+    "reward_ckpt_age_s",
+    "phi_latency_ms",
+)
+#: episodes.csv columns of the same kind.
+WALL_EPISODE_COLUMNS = ("time_s",)
+
+
+def processes_needed(cfg: TrainConfig) -> list[str]:
+    """Why ``cfg`` needs the process placement (empty: it can run in-process)."""
+    why = []
+    if cfg.env.robot:
+        why.append(f"env.robot is set ({cfg.env.robot}): the arm is behind a robot server")
+    if cfg.runtime.remote_actor:
+        why.append("runtime.remote_actor: the actor runs on another host")
+    if cfg.runtime.bind_host:
+        why.append(f"runtime.bind_host {cfg.runtime.bind_host}: roles are reached from other hosts")
+    if cfg.goal.classifier != "sim":
+        why.append(f"goal classifier {cfg.goal.classifier!r} runs as its own service")
+    if cfg.interventions.device is not None:
+        why.append(f"interventions from {cfg.interventions.device!r} come through the actor process")
+    return why
+
+
+def resolve_placement(cfg: TrainConfig) -> str:
+    """``runtime.placement``, with ``auto`` made concrete; a forced in-process run that cannot be is refused."""
+    p = cfg.runtime.placement
+    if p not in PLACEMENTS:
+        raise GcrError(f"runtime.placement {p!r} is not one of {', '.join(PLACEMENTS)}")
+    why = processes_needed(cfg)
+    if p == "auto":
+        return "processes" if why else "inprocess"
+    if p == "inprocess" and why:
+        raise GcrError(
+            "this run cannot run in one process: " + "; ".join(why) + ". Use --placement processes (or leave "
+            "--placement out: it is chosen for you)"
+        )
+    return p
+
+
+def _fmt(v, digits: int = 2) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}"
+    return f"{v:,}" if isinstance(v, int) else str(v)
+
+
+class _Worker:
+    """One background thread that runs one job at a time; ``join`` returns its result or re-raises."""
+
+    def __init__(self, threads: int):
+        self.threads = threads
+        self._job = self._result = self._error = None
+        self._go, self._done = threading.Event(), threading.Event()
+        self._done.set()
+        self._thread = threading.Thread(target=self._loop, name="gcr-learner-side", daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        import torch
+
+        torch.set_num_threads(self.threads)
+        while True:
+            self._go.wait()
+            self._go.clear()
+            job = self._job
+            if job is None:
+                return
+            try:
+                self._result, self._error = job(), None
+            except BaseException as e:  # noqa: BLE001 - handed to the main thread in join()
+                self._result, self._error = None, e
+            self._done.set()
+
+    def submit(self, job) -> None:
+        self._done.wait()
+        self._done.clear()
+        self._job = job
+        self._go.set()
+
+    def join(self):
+        self._done.wait()
+        if self._error is not None:
+            e, self._error = self._error, None
+            raise e
+        return self._result
+
+    def close(self) -> None:
+        self._done.wait()
+        self._job = None
+        self._go.set()
+        self._thread.join(5)
+
+
+class InProcessRun:
+    """Create or resume the state of one run folder and drive it to its budget (see the module docstring)."""
+
+    def __init__(self, run_dir: str | os.PathLike, *, progress: bool = True, stream=None):
+        self.run_dir = Path(run_dir).resolve()
+        self.cfg = TrainConfig.load(self.run_dir)
+        self.progress, self.stream = progress, stream or sys.stderr
+        self.state_path = self.run_dir / "run_state.json"
+        self.state = read_json(self.state_path, {"elapsed_s": 0.0, "segments": 0, "status": "new"})
+        self.checkpoints = CheckpointDir(self.run_dir / "learner", required=("engine.json",))
+        self.episode_csv, self.metrics_csv = self.run_dir / "episodes.csv", self.run_dir / "metrics.csv"
+        self.stop_reason: str | None = None
+        self._signals = 0
+
+    # --- building -------------------------------------------------------------------------------
+    def _build(self) -> None:
+        from gcr.agents import SACAgent
+        from gcr.runtime.supervisor import set_torch_threads
+
+        cfg = self.cfg
+        self.threads = int(cfg.runtime.threads.get("learner", 1))
+        set_torch_threads(int(cfg.runtime.threads.get("actor", 1)))
+        latest = self.checkpoints.latest()
+        self._say_phase("loading" if latest is None else f"resuming from {latest.name}")
+        self.reward: RewardLoop | None = None
+        if latest is None:
+            self.learner = LearnerLoop.create(cfg)
+            if cfg.uses_reward_model:
+                self.reward = RewardLoop.create(cfg, self.run_dir / "reward_learner" / "staging")
+        else:
+            self.learner = LearnerLoop.load(cfg, latest)
+            if cfg.uses_reward_model:
+                self.reward = RewardLoop.load(cfg, latest / "reward_learner")
+        from gcr.envs import make
+
+        self.env = make(
+            cfg.task,
+            image_size=cfg.env.image_size,
+            cameras=cfg.env_cameras(),
+            seed=cfg.seed * 1_000_003,
+            episode_length=cfg.env.episode_length,
+        )
+        spec, sac = cfg.obs_spec(), deterministic_sac(cfg)
+        self.policy_agent = SACAgent(spec, sac, device="cpu", seed=cfg.seed + 7919)
+        self.actor = ActorLoop(
+            self.env,
+            action_dim=spec.action_dim,
+            seed_base=cfg.seed * 1_000_003,
+            random_steps=sac.random_steps,
+            eval_every=cfg.actor.eval_every,
+            reward_camera=cfg.env.reward_camera if cfg.env.reward_camera in cfg.env_cameras() else None,
+            goal=sim_goal,
+            seed=cfg.seed * 1_000_003 + 17,
+        )
+        self.recent: deque[dict] = deque(maxlen=30)
+        self.sched = {"last_ckpt": 0, "last_row": 0, "row_updates": 0, "row_env_steps": 0, "ckpt_index": 0}
+        if latest is not None:
+            import torch
+
+            st = read_json(latest / "engine.json")
+            self.actor.load_state_dict(st["actor"])
+            self.policy_agent.generator.set_state(torch.tensor(st["policy_generator"], dtype=torch.uint8))
+            self.sched = st["schedule"]
+            self.recent.extend(st["recent"])
+            torch.set_rng_state(torch.tensor(st["torch_rng"], dtype=torch.uint8))
+            self._truncate_csvs(int(st["env_steps"]), int(st["actor"]["episode"]))
+            self.train_time_s = float(st["train_time_s"])
+        else:
+            self.train_time_s = 0.0
+        self._sync_policy()
+
+    def _truncate_csvs(self, env_steps: int, episodes: int) -> None:
+        """Rows written after the checkpoint are redone by the resumed run: drop them (and their failed frames)."""
+        for path in (self.episode_csv, self.metrics_csv):
+            if not path.exists():
+                continue
+            with open(path, newline="") as f:
+                reader = csv.DictReader(f)
+                rows, fields = list(reader), reader.fieldnames
+            keep = [r for r in rows if int(float(r["env_steps"] or 0)) <= env_steps]
+            if len(keep) != len(rows):
+                from gcr.checkpoint_io import atomic_path
+
+                with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+                    w = csv.DictWriter(f, fieldnames=fields)
+                    w.writeheader()
+                    w.writerows(keep)
+                log.info("%s: dropped %d rows written after the checkpoint", path.name, len(rows) - len(keep))
+        for f in (self.run_dir / "actor" / "failed").glob("[0-9]*.npz"):
+            if f.stem.isdigit() and int(f.stem) >= episodes:
+                f.unlink()
+
+    def _sync_policy(self) -> None:
+        self.policy_agent.load_policy_state_dict(self.learner.agent.policy_state_dict())
+
+    def _policy(self, obs: dict, deterministic: bool) -> np.ndarray:
+        return self.policy_agent.act(obs, deterministic=deterministic)
+
+    # --- the schedule ---------------------------------------------------------------------------
+    def _updates_due(self, env_steps: int) -> int:
+        lr = self.learner
+        if not lr.ready():
+            return 0
+        ratio = self.cfg.actor.max_steps_per_update or 1.0
+        return max(0, int(max(0, env_steps - self.cfg.learner.start_after) / ratio) - lr.updates)
+
+    def _learner_side(self, env_steps: int) -> dict:
+        """The worker's job for one window: reward steps, Φ labels, agent updates (in this order)."""
+        t0 = time.perf_counter()
+        out = {"reward_steps": 0, "labelled": 0, "updates": 0, "label_s": 0.0}
+        rw = self.reward
+        if rw is not None:
+            for _ in range(rw.steps_due(env_steps)):
+                if not rw.train_step():
+                    break
+                out["reward_steps"] += 1
+            t1 = time.perf_counter()
+            out["labelled"] = self.learner.label(rw.predictor, now=float(env_steps + 1))
+            out["label_s"] = time.perf_counter() - t1
+        for _ in range(self._updates_due(env_steps)):
+            if not self.learner.update():
+                break
+            out["updates"] += 1
+        out["s"] = time.perf_counter() - t0
+        return out
+
+    def _window(self, worker: _Worker) -> list[Finished]:
+        """Act for one window while the worker learns; then store, hand over episodes, sync the policy."""
+        env_steps = self.learner.env_steps
+        worker.submit(lambda: self._learner_side(env_steps))
+        staged, finished = [], []
+        t0 = time.perf_counter()
+        for _ in range(max(1, self.cfg.runtime.sync_every_env_steps)):
+            t, done = self.actor.step(self._policy)
+            staged.append(t)
+            if done is not None:
+                finished.append(done)
+                break
+        self._act_s += time.perf_counter() - t0
+        t1 = time.perf_counter()
+        out = worker.join()
+        self._wait_s += time.perf_counter() - t1
+        self._label_s += out["label_s"]
+        self._labelled += out["labelled"]
+        for t in staged:
+            self.learner.store(t)
+        for ep in finished:
+            self._finish_episode(ep)
+        self._sync_policy()
+        return finished
+
+    def _finish_episode(self, ep: Finished) -> None:
+        row = {
+            "env_steps": self.learner.env_steps,
+            "episode": ep.episode,
+            "actor_epoch": "inprocess",
+            "return": round(ep.ret, 4),
+            "success": int(ep.success),
+            "length": ep.length,
+            "policy_version": self.learner.updates,
+            "random_frac": round(ep.random_steps / max(1, ep.length), 3),
+            "eval": int(ep.eval),
+            "time_s": round(self.train_time_s + time.monotonic() - self._t0, 1),
+            "intervened_steps": 0,
+            "intervened_frac": 0,
+        }
+        _append_csv(self.episode_csv, row, _episode_fields())
+        self.recent.append({k: row[k] for k in ("return", "success", "eval")})
+        if self.reward is not None:
+            self.reward.add_episode(ep.frames, ep.success, ep.episode)
+        keep = self.cfg.actor.keep_failed_episodes
+        if ep.frames is not None and not ep.success and keep > 0:
+            self._keep_failed(ep)
+
+    def _keep_failed(self, ep: Finished) -> None:
+        """The reward camera's frames of the last few failed episodes (``gcr experiment report``'s hack check)."""
+        from gcr.checkpoint_io import atomic_path
+
+        folder = self.run_dir / "actor" / "failed"
+        folder.mkdir(parents=True, exist_ok=True)
+        with atomic_path(folder / f"{ep.episode:09d}.npz") as tmp:  # names sort by episode
+            np.savez_compressed(tmp, frames=ep.frames, episode=ep.episode, env_steps=ep.env_steps)
+        kept = sorted(folder.glob("[0-9]*.npz"))
+        for old in kept[: max(0, len(kept) - self.cfg.actor.keep_failed_episodes)]:
+            old.unlink(missing_ok=True)
+
+    # --- checkpoints ------------------------------------------------------------------------------
+    def checkpoint(self) -> Path:
+        import torch
+
+        t0 = time.monotonic()
+        self.sched["ckpt_index"] += 1
+        self.sched["last_ckpt"] = self.learner.env_steps
+
+        def fill(folder: Path) -> None:
+            self.learner.save(folder)
+            if self.reward is not None:
+                self.reward.save(folder / "reward_learner")
+            write_json(
+                folder / "engine.json",
+                {
+                    "env_steps": self.learner.env_steps,
+                    "updates": self.learner.updates,
+                    "actor": self.actor.state_dict(),
+                    "policy_generator": self.policy_agent.generator.get_state().tolist(),
+                    "torch_rng": torch.get_rng_state().tolist(),
+                    "schedule": self.sched,
+                    "recent": list(self.recent),
+                    "train_time_s": self.train_time_s + time.monotonic() - self._t0,
+                    "time": time.time(),
+                },
+            )
+            write_json(folder / "state.json", {"env_steps": self.learner.env_steps, "updates": self.learner.updates})
+
+        final = self.checkpoints.write(self.sched["ckpt_index"], fill)
+        log.info("checkpoint %s at %d env steps (%.1f s)", final.name, self.learner.env_steps, time.monotonic() - t0)
+        return final
+
+    # --- metrics ------------------------------------------------------------------------------------
+    def metrics_row(self) -> dict:
+        from gcr.runtime.run import METRIC_COLUMNS
+
+        lr, now = self.learner, time.monotonic()
+        st = lr.stats()
+        rec = [r for r in self.recent if not r["eval"]]
+        ev = [r for r in self.recent if r["eval"]]
+        dt = max(1e-9, now - self._row_t)
+        d_env = lr.env_steps - self.sched["row_env_steps"]
+        d_upd = lr.updates - self.sched["row_updates"]
+        row: dict = dict.fromkeys(METRIC_COLUMNS)
+        row.update(
+            time_s=round(self.elapsed_s(), 1),
+            env_steps=lr.env_steps,
+            episodes=self.actor.episode,
+            return_mean=float(np.mean([r["return"] for r in rec])) if rec else None,
+            success_rate=float(np.mean([r["success"] for r in rec])) if rec else None,
+            eval_success_rate=float(np.mean([r["success"] for r in ev])) if ev else None,
+            actor_steps=self.actor.steps,
+            actor_steps_per_s=d_env / dt,
+            learner_env_steps_per_s=d_env / dt,
+            updates=lr.updates,
+            updates_per_s=d_upd / dt,
+            steps_per_update=d_env / d_upd if d_upd else None,
+            critic_loss=st.get("agent_critic_loss"),
+            actor_loss=st.get("agent_actor_loss"),
+            temperature=st.get("agent_temperature"),
+            q_mean=st.get("agent_q_mean"),
+            restarts=0,
+            roles_alive=len(self.cfg.roles),
+            actor_unacked=0,
+            actor_dropped=0,
+            goal_pending=0,
+            goal_fallbacks=0,
+            rx_duplicates=0,
+            rx_lost_by_sender=0,
+        )
+        for k in (
+            "phi_mean",
+            "phi_std",
+            "phi_labelled_frac",
+            "phi_version",
+            "phi_lag_mean",
+            "phi_lag_max",
+            "phi_stale_frac",
+            "phi_used_lag_mean",
+            "phi_discarded",
+            "phi_waits",
+        ):
+            row[k] = st.get(k)
+        if self.reward is not None:
+            rs = self.reward.stats()
+            row.update(
+                reward_step=rs["step"],
+                reward_version=rs["version"],
+                predictor_version=rs["version"],
+                negatives=rs["negatives"],
+                agent_frames=rs["agent_frames"],
+                reward_steps_per_s=(rs["step"] - self._row_reward_step) / dt,
+                predictor_ms_per_frame=1000 * self._label_s / self._labelled if self._labelled else None,
+            )
+            for col, key in (
+                ("reward_loss", "loss_loss"),
+                ("reward_vip_td", "loss_vip_td"),
+                ("reward_gcr_sc", "loss_gcr_sc"),
+                ("reward_gcr_ic", "loss_gcr_ic"),
+                ("reward_pos_sim", "loss_gcr_pos_sim"),
+                ("reward_neg_sim", "loss_gcr_neg_sim"),
+                ("reward_disc_loss", "loss_disc_loss"),
+                ("reward_rank_loss", "loss_r2r_rank"),
+            ):
+                row[col] = rs.get(key)
+        return row
+
+    def write_row(self) -> dict:
+        from gcr.runtime.run import METRIC_COLUMNS
+
+        row = self.metrics_row()
+        clean = {k: ("" if v is None else (round(v, 6) if isinstance(v, float) else v)) for k, v in row.items()}
+        _append_csv(self.metrics_csv, clean, METRIC_COLUMNS)
+        scalars = {k: v for k, v in row.items() if isinstance(v, (int, float)) and v is not None and k != "time_s"}
+        for sink in self.loggers:
+            sink.log_scalars(int(row["env_steps"]), scalars)
+        self.sched.update(
+            last_row=self.learner.env_steps, row_env_steps=self.learner.env_steps, row_updates=self.learner.updates
+        )
+        self._row_t = time.monotonic()
+        self._row_reward_step = self.reward.model.step if self.reward is not None else 0
+        return row
+
+    def progress_line(self, row: dict) -> str:
+        b, t = self.cfg.budget, int(row["time_s"])
+        parts = [
+            f"[{t // 3600:d}:{t // 60 % 60:02d}:{t % 60:02d}]",
+            f"env {_fmt(row['env_steps'])}{f'/{b.env_steps:,}' if b.env_steps else ''} "
+            f"({_fmt(row['actor_steps_per_s'], 1)}/s)",
+            f"ep {_fmt(row['episodes'])} succ "
+            + (f"{100 * row['success_rate']:.0f}%" if row.get("success_rate") is not None else "-")
+            + f" ret {_fmt(row.get('return_mean'), 1)}",
+            f"upd {_fmt(row['updates'])}",
+        ]
+        if self.reward is not None:
+            parts.append(
+                f"Φ v{_fmt(row.get('phi_version'))} lbl {_fmt(row.get('phi_labelled_frac'))} "
+                f"rwd step {_fmt(row.get('reward_step'))} loss {_fmt(row.get('reward_loss'))} "
+                f"neg {_fmt(row.get('negatives'))}"
+            )
+        return " | ".join(parts)
+
+    def _say(self, text: str) -> None:
+        if self.progress:
+            print(text, file=self.stream, flush=True)
+
+    def _say_phase(self, what: str) -> None:
+        self._say(f"gcr train: {self.run_dir.name}: {what} (in-process)")
+
+    # --- the run ------------------------------------------------------------------------------------
+    def elapsed_s(self) -> float:
+        return float(self.state.get("elapsed_s", 0.0)) + (time.monotonic() - self._t0)
+
+    def budget_spent(self) -> str | None:
+        b = self.cfg.budget
+        if b.env_steps is not None and self.learner.env_steps >= b.env_steps:
+            return f"budget of {b.env_steps:,} env steps reached"
+        if b.minutes is not None and self.elapsed_s() >= 60 * b.minutes:
+            return f"budget of {b.minutes:g} minutes reached"
+        return None
+
+    def _on_signal(self, signum, frame) -> None:
+        self._signals += 1
+        if self._signals > 1:
+            raise KeyboardInterrupt  # a second signal: stop now, the last checkpoint stands
+        name = signal.Signals(signum).name
+        self.stop_reason = "interrupted (Ctrl-C)" if signum == signal.SIGINT else f"stopped by signal {name}"
+        self._say(f"\ngcr train: {name}: finishing the episode in flight, then a checkpoint (again: stop now)")
+
+    def _save_state(self, **changes) -> None:
+        self.state.update(changes)
+        write_json(self.state_path, self.state)
+
+    def run(self, *, max_wall_s: float | None = None) -> str:
+        """Build or resume, run to the budget (or a signal), checkpoint, report; returns why it stopped."""
+        from gcr.loggers import TensorBoardSink, WandbSink
+
+        self._t0 = self._row_t = time.monotonic()
+        if self.state.get("status") == "running" and _pid_alive(int(self.state.get("pid") or 0)):
+            raise GcrError(f"{self.run_dir} is being trained by process {self.state['pid']}; stop it first")
+        if self.state.get("status") == "running":  # the last start ended without a clean stop: kill -9
+            self.state["unclean_stops"] = int(self.state.get("unclean_stops", 0)) + 1
+            self.state["elapsed_s"] = float(self.state.get("elapsed_s_live", self.state.get("elapsed_s", 0.0)))
+        main = threading.current_thread() is threading.main_thread()
+        old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)} if main else {}
+        self._act_s = self._wait_s = self._label_s = 0.0
+        self._labelled = 0
+        try:
+            self._build()
+            self._row_reward_step = self.reward.model.step if self.reward is not None else 0
+            self.loggers = [TensorBoardSink(self.run_dir / "events")]
+            if self.cfg.runtime.wandb:
+                self.loggers.append(WandbSink(self.run_dir, self.cfg))
+            self._save_state(
+                status="running", placement="inprocess", pid=os.getpid(), segments=int(self.state["segments"]) + 1
+            )
+            return self._drive(max_wall_s)
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+
+    def _drive(self, max_wall_s: float | None) -> str:
+        cfg, rw = self.cfg, self.reward
+        if rw is not None and rw.online_from is None:
+            self._say_phase(f"pre-training the reward model ({cfg.reward_model.pretrain_steps} steps)")
+            rw.pretrain(on_step=self._pretrain_progress)
+            rw.go_online()
+        if self.learner.env_steps == 0 and self.checkpoints.latest() is None:
+            self.checkpoint()  # the start: a kill before the first periodic checkpoint redoes only the steps
+        self._say_phase(f"training ({', '.join(cfg.roles)} as step loops)")
+        worker = _Worker(self.threads)
+        every_ckpt = max(1, cfg.runtime.checkpoint_every_env_steps)
+        every_row = max(1, cfg.runtime.log_every_env_steps)
+        last_line = 0.0
+        why = None
+        try:
+            while True:
+                if self.actor.between_episodes:
+                    why = self.budget_spent() or self.stop_reason
+                    if why is None and max_wall_s is not None and time.monotonic() - self._t0 > max_wall_s:
+                        why = f"stopped after {max_wall_s:g} s (max_wall_s)"
+                    if why:
+                        break
+                self._window(worker)
+                steps = self.learner.env_steps
+                if steps - self.sched["last_row"] >= every_row:
+                    row = self.write_row()
+                    self._save_state(elapsed_s_live=round(self.elapsed_s(), 1))
+                    if self.progress and time.monotonic() - last_line > 1.0:
+                        self._say(self.progress_line(row))
+                        last_line = time.monotonic()
+                if self.actor.between_episodes and steps - self.sched["last_ckpt"] >= every_ckpt:
+                    self.checkpoint()
+        except KeyboardInterrupt:
+            why = "interrupted twice: stopped without a final checkpoint (the last one stands)"
+        finally:
+            try:
+                worker.close()
+            except Exception:  # noqa: BLE001 - the worker's own error was raised already
+                pass
+        clean = self.actor.between_episodes and "twice" not in why
+        if clean:
+            if self.learner.env_steps != self.sched["last_row"]:
+                self.write_row()
+            self.checkpoint()
+        self._finish(why)
+        return why
+
+    def _pretrain_progress(self, step: int) -> None:
+        if self.progress and step % 50 == 0:
+            self._say(f"gcr train: reward pre-training step {step}/{self.cfg.reward_model.pretrain_steps}")
+        if self.stop_reason:
+            raise KeyboardInterrupt
+
+    def _finish(self, why: str) -> None:
+        for sink in self.loggers:
+            try:
+                sink.close()
+            except Exception as e:  # noqa: BLE001 - the run's own files are complete
+                log.warning("closing %s failed: %s", type(sink).__name__, e)
+        self.env.close()
+        status = "finished" if "budget" in why else "stopped"
+        self._save_state(
+            status=status, stop_reason=why, elapsed_s=round(self.elapsed_s(), 1), pid=None, placement="inprocess"
+        )
+        n = self.learner.env_steps
+        busy = self._act_s + self._wait_s
+        self._say(
+            f"\ngcr train: {why}; {n:,} env steps stored"
+            + (f" (actor waited for the learner {100 * self._wait_s / busy:.0f}% of the time)" if busy else "")
+        )
+        try:
+            from gcr.experiments.report import write_report
+
+            out = write_report(self.run_dir)
+            self._say(f"gcr train: report in {out}")
+        except Exception as e:  # noqa: BLE001 - a broken plot must not hide a finished run
+            log.warning("report failed: %s", e)
+
+
+def _episode_fields() -> tuple[str, ...]:
+    from gcr.runtime.roles.learner import EPISODE_FIELDS
+
+    return EPISODE_FIELDS
+
+
+def _append_csv(path: Path, row: dict, fields) -> None:
+    new = not path.exists() or path.stat().st_size == 0
+    with open(path, "a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(fields))
+        if new:
+            w.writeheader()
+        w.writerow(row)
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid <= 0 or pid == os.getpid():
+        return False
+    from gcr.runtime.run import _pid_alive as alive
+
+    return alive(pid)

@@ -1,0 +1,145 @@
+"""The actor as a step loop: one env step per :meth:`ActorLoop.step`, whole episodes reported when they end.
+
+The env, the policy and the goal function are passed in, so the same loop steps a simulator
+in-process or a robot behind a server. Episode ``k`` starts from ``env.reset(seed=seed_base + k)``,
+so a loop restored at an episode boundary (:meth:`state_dict` / :meth:`load_state_dict`) steps
+exactly what the uninterrupted loop would have. The first ``random_steps`` env steps of the run
+act uniformly at random (SAC's warm-up); every ``eval_every``-th episode acts deterministically
+and is marked ``eval``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+#: ``policy(obs, deterministic) -> action``
+Policy = Callable[[dict, bool], np.ndarray]
+#: ``goal(next_obs, info) -> bool``: did the task hold after this step?
+Goal = Callable[[dict, dict], bool]
+
+
+def sim_goal(next_obs: dict, info: dict) -> bool:
+    """The simulator's own success flag as the goal classifier (the paper's simulated setting)."""
+    return bool(info.get("sim_success", info["success"]))
+
+
+@dataclass
+class Finished:
+    """An episode that just ended: what the learner's CSV row and the reward learner need."""
+
+    episode: int
+    success: bool
+    ret: float
+    length: int
+    random_steps: int
+    eval: bool
+    frames: np.ndarray | None  # the reward camera's frames, obs 0 .. T (None without a reward camera)
+    env_steps: int  # the actor's env steps when it ended
+
+
+class ActorLoop:
+    """Steps ``env`` with ``policy``; labels each step with ``goal``; hands transitions back to the caller."""
+
+    def __init__(
+        self,
+        env,
+        *,
+        action_dim: int,
+        seed_base: int,
+        random_steps: int,
+        eval_every: int = 0,
+        reward_camera: str | None = None,
+        goal: Goal = sim_goal,
+        seed: int = 0,
+    ):
+        self.env, self.action_dim, self.seed_base = env, action_dim, seed_base
+        self.random_steps, self.eval_every, self.reward_camera, self.goal = random_steps, eval_every, reward_camera, goal
+        self.rng = np.random.default_rng(seed)
+        self.steps = 0  # env steps of the run
+        self.episode = 0  # the episode in flight (or the next one)
+        self.random_taken = 0
+        self.successes = 0
+        self._obs: dict | None = None  # None: between episodes (a checkpoint may be taken)
+
+    # --- state -------------------------------------------------------------------------------
+    @property
+    def between_episodes(self) -> bool:
+        return self._obs is None
+
+    def state_dict(self) -> dict:
+        if not self.between_episodes:
+            raise RuntimeError("the actor's state can be saved only between episodes (the env's state is not)")
+        return {
+            "steps": self.steps,
+            "episode": self.episode,
+            "random_taken": self.random_taken,
+            "successes": self.successes,
+            "rng": self.rng.bit_generator.state,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.steps, self.episode = int(state["steps"]), int(state["episode"])
+        self.random_taken, self.successes = int(state["random_taken"]), int(state["successes"])
+        self.rng.bit_generator.state = state["rng"]
+        self._obs = None
+
+    # --- stepping ----------------------------------------------------------------------------
+    @property
+    def evaluating(self) -> bool:
+        e = self.eval_every
+        return bool(e) and self.episode % e == e - 1
+
+    def _begin(self) -> None:
+        self._obs, _ = self.env.reset(seed=self.seed_base + self.episode)
+        self._frames = [self._frame(self._obs)]
+        self._ret, self._len, self._random, self._success = 0.0, 0, 0, False
+
+    def _frame(self, obs: dict):
+        rc = self.reward_camera
+        return obs["images"][rc] if rc is not None and rc in obs["images"] else None
+
+    def step(self, policy: Policy) -> tuple[dict, Finished | None]:
+        """One env step: ``(transition, finished episode or None)``."""
+        if self._obs is None:
+            self._begin()
+        obs, evaluating = self._obs, self.evaluating
+        random = not evaluating and self.steps < self.random_steps
+        if random:
+            action = self.rng.uniform(-1.0, 1.0, self.action_dim).astype(np.float32)
+            self.random_taken += 1
+            self._random += 1
+        else:
+            action = policy(obs, evaluating)
+        next_obs, _, terminated, truncated, info = self.env.step(action)
+        success = self.goal(next_obs, info)
+        self.steps += 1
+        self._len += 1
+        self._ret += float(success)
+        self._success = self._success or success
+        self._frames.append(self._frame(next_obs))
+        transition = {
+            "obs": obs,
+            "action": action,
+            "reward": 1.0 if success else 0.0,
+            "next_obs": next_obs,
+            "terminated": bool(terminated),
+            "truncated": bool(truncated),
+            "success": success,
+            "episode": self.episode,
+            "random": random,
+            "eval": evaluating,
+        }
+        self._obs = next_obs
+        if not (terminated or truncated):
+            return transition, None
+        frames = None if self._frames[0] is None else np.stack(self._frames)
+        done = Finished(
+            self.episode, self._success, self._ret, self._len, self._random, evaluating, frames, self.steps
+        )
+        self.successes += int(self._success)
+        self.episode += 1
+        self._obs = None
+        return transition, done

@@ -1,0 +1,243 @@
+"""The RL learner as a step loop: store transitions, keep Φ labels fresh, update SAC/DrQ/RLPD.
+
+:meth:`LearnerLoop.store` takes the actor's transitions, :meth:`update` takes one agent update
+(UTD × batch) when the buffer allows it, and :attr:`phi` (a :class:`gcr.reward.labelling.PhiLabeller`)
+says which stored frames want a label from the newest reward checkpoint within the staleness
+bound. :meth:`save` / :meth:`load` write and restore everything a resumed run needs to make the
+same draws: agent (weights, optimizers, RNG), replay buffer (RNG included), label tables, the
+RLPD sampler's RNG and the labeller's versions.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from gcr.checkpoint_io import read_json, write_json
+from gcr.errors import GcrError
+from gcr.reward.labelling import LabelTable, PhiLabeller
+
+STREAM = "actor"
+
+
+def load_demo_side(cfg, spec, shaped: bool):
+    """RLPD's demonstrations as a replay buffer, and (shaped rewards) a label table of their reward-camera frames."""
+    from gcr.agents import load_demonstrations
+    from gcr.data.hdf5 import Dataset
+    from gcr.data.video import resize_frames
+
+    lcfg, rc = cfg.learner, cfg.env.reward_camera
+    demos = load_demonstrations(
+        cfg.demos,
+        spec,
+        successful_only=True,
+        end_on_success=False,
+        max_episodes=lcfg.num_demos,
+        seed=cfg.seed + 2,
+        phi_dim=cfg.label_dim,
+    )
+    if not shaped:
+        return demos, None
+    with Dataset(cfg.demos) as ds:
+        episodes = ds.successful()[: lcfg.num_demos] if lcfg.num_demos else ds.successful()
+        parts = []
+        for ev in episodes:
+            if rc not in ev.cameras:
+                raise GcrError(
+                    f"{cfg.demos}: demo {ev.name} has no {rc!r} camera, which the reward model "
+                    f"needs; collect demos with --cameras {rc}"
+                )
+            parts.append(resize_frames(ev.frames(rc), cfg.env.image_size))
+    frames = np.concatenate(parts)
+    if len(frames) != demos.num_frames:
+        raise GcrError(
+            f"{cfg.demos}: {len(frames)} {rc} frames for {demos.num_frames} demo frames; the file is inconsistent"
+        )
+    size = cfg.env.image_size
+    table = LabelTable(demos.capacity, (size, size, 3), cfg.label_dim)
+    for i, f in enumerate(frames):
+        table.new_frame(i, f)
+    return demos, table
+
+
+def deterministic_sac(cfg):
+    """The run's SACConfig with torch.compile off unless asked for (``sac.compile``): compiled losses
+    gave runs that differ in the last digits when the actor steps in another thread, and a cold
+    compile cache keeps the first update waiting for over a minute on a slow CPU."""
+    import dataclasses
+
+    sac = cfg.sac_config()
+    return dataclasses.replace(sac, compile=False) if sac.compile is None else sac
+
+
+class LearnerLoop:
+    """Agent, replay buffer, optional RLPD demo side and the Φ labeller of one run (see the module docstring)."""
+
+    def __init__(self, cfg, agent, buffer, labels: LabelTable, demos=None, demo_labels: LabelTable | None = None):
+        from gcr.agents import MixedSampler
+
+        self.cfg, self.agent, self.buffer, self.labels = cfg, agent, buffer, labels
+        self.sac = agent.config
+        self.shaped = self.sac.reward == "shaped"
+        self.rc = cfg.env.reward_camera
+        self.own_frames = labels.frames is not None
+        self.demos, self.demo_labels = demos, demo_labels
+        self.sampler = (
+            MixedSampler(
+                buffer,
+                demos,
+                self.sac.demo_fraction,
+                interventions_to_demos=cfg.interventions.to_demos,
+                seed=cfg.seed + 3,
+            )
+            if demos is not None
+            else None
+        )
+        tables = {"online": (labels, buffer)}
+        if demo_labels is not None:
+            tables["demo"] = (demo_labels, demos)
+        lc = cfg.learner
+        self.phi = PhiLabeller(
+            tables,
+            batch=lc.phi_batch,
+            inflight=lc.phi_inflight,
+            max_lag=lc.phi_max_lag,
+            request_timeout_s=float("inf"),  # answers come back in the same call
+            camera=self.rc,
+        )
+        self.updates = 0
+        self.phi_waits = 0
+        self.last_info: dict = {}
+        self._last_nid: int | None = None
+
+    @classmethod
+    def create(cls, cfg, device: str = "cpu") -> LearnerLoop:
+        """A fresh learner for ``cfg`` (reads the demo file for RLPD)."""
+        from gcr.agents import ReplayBuffer, SACAgent
+
+        spec, sac = cfg.obs_spec(), deterministic_sac(cfg)
+        shaped = sac.reward == "shaped"
+        demos, demo_labels = load_demo_side(cfg, spec, shaped) if cfg.agent == "rlpd" else (None, None)
+        agent = SACAgent(spec, sac, device=device, seed=cfg.seed)
+        buffer = ReplayBuffer(spec, capacity=sac.buffer_capacity, seed=cfg.seed + 1, phi_dim=cfg.label_dim)
+        size = cfg.env.image_size
+        own = shaped and cfg.env.reward_camera not in spec.cameras
+        labels = LabelTable(buffer.capacity, (size, size, 3) if own else None, cfg.label_dim)
+        return cls(cfg, agent, buffer, labels, demos, demo_labels)
+
+    # --- storing -------------------------------------------------------------------------------
+    def store(self, t: dict) -> None:
+        """Add one transition (the actor's dict); its reward-camera frames become unlabelled label slots."""
+        cams = self.agent.spec.cameras
+        obs, nobs = t["obs"], t["next_obs"]
+        oid, nid = self.buffer.add(
+            {**obs, "images": {c: obs["images"][c] for c in cams}},
+            t["action"],
+            float(t["reward"]),
+            {**nobs, "images": {c: nobs["images"][c] for c in cams}},
+            t["terminated"],
+            t["truncated"],
+            success=t["success"],
+            stream=STREAM,
+        )
+        if self.shaped:
+            if self._last_nid != oid:
+                self.labels.new_frame(oid, obs["images"].get(self.rc))
+            self.labels.new_frame(nid, nobs["images"].get(self.rc))
+        self._last_nid = nid if not (t["terminated"] or t["truncated"]) else None
+
+    @property
+    def env_steps(self) -> int:
+        return self.buffer.total_added
+
+    # --- learning ------------------------------------------------------------------------------
+    def ready(self) -> bool:
+        return len(self.buffer) >= max(1, self.cfg.learner.start_after)
+
+    def update(self) -> bool:
+        """One agent update; False when no batch can be drawn yet (too few Φ-labelled transitions)."""
+        sac = self.sac
+        try:
+            if self.sampler is not None:
+                batch = self.sampler.sample(sac.batch_size, sac.utd, require_phi=self.shaped)
+            else:
+                batch = self.buffer.sample(self.agent.sample_size, require_phi=self.shaped)
+        except GcrError:
+            self.phi_waits += 1
+            return False
+        if self.shaped:
+            ids = batch["ids"]
+            demo = batch.get("demo", np.zeros(len(ids), bool)) & ~batch.get("intervened", np.zeros(len(ids), bool))
+            self.phi.note_used(ids, demo)
+        self.last_info = self.agent.update(batch)
+        self.updates += 1
+        return True
+
+    def label(self, predictor, now: float) -> int:
+        """Answer the labeller's requests with ``predictor`` (a :class:`~gcr.runtime.loops.PhiPredictor`);
+        returns frames labelled. ``now`` is the schedule's clock (env steps), not the wall clock."""
+        if not self.shaped or predictor is None:
+            return 0
+        n = 0
+        for req in self.phi.next_requests(now=now):
+            phi = predictor.label(req["frames"])
+            self.phi.apply([{"buf": req["buf"], "ids": req["ids"], "phi": phi, "version": predictor.version}])
+            n += len(req["ids"])
+        return n
+
+    # --- checkpoints ---------------------------------------------------------------------------
+    def save(self, folder: Path) -> None:
+        self.agent.save(folder / "agent", extra={"env_steps": self.env_steps, "updates": self.updates})
+        self.buffer.save(folder / "replay.h5", compression=None)
+        np.savez(folder / "labels_online.npz", **self.labels.arrays())
+        if self.demo_labels is not None:
+            np.savez(folder / "labels_demo.npz", phi=self.demo_labels.phi, version=self.demo_labels.version)
+        p = self.phi
+        write_json(
+            folder / "learner.json",
+            {
+                "updates": self.updates,
+                "phi_waits": self.phi_waits,
+                "last_nid": self._last_nid,
+                "sampler_rng": self.sampler._rng.bit_generator.state if self.sampler is not None else None,
+                "demos_rng": self.demos._rng.bit_generator.state if self.demos is not None else None,
+                "phi": {
+                    "versions": p.versions,
+                    "requests": p.requests,
+                    "answers": p.answers,
+                    "discarded": p.discarded,
+                    "used_lag": p.used_lag,
+                },
+            },
+        )
+
+    @classmethod
+    def load(cls, cfg, folder: Path, device: str = "cpu") -> LearnerLoop:
+        from gcr.agents import ReplayBuffer, SACAgent
+
+        spec, sac = cfg.obs_spec(), cfg.sac_config()
+        shaped = sac.reward == "shaped"
+        demos, demo_labels = load_demo_side(cfg, spec, shaped) if cfg.agent == "rlpd" else (None, None)
+        agent = SACAgent.load(folder / "agent", device=device)
+        buffer = ReplayBuffer.load(folder / "replay.h5")
+        labels = LabelTable.load(folder / "labels_online.npz", buffer.capacity)
+        if demo_labels is not None and (folder / "labels_demo.npz").exists():
+            demo_labels.restore_labels(folder / "labels_demo.npz", demos)
+        self = cls(cfg, agent, buffer, labels, demos, demo_labels)
+        st = read_json(folder / "learner.json")
+        self.updates, self.phi_waits, self._last_nid = st["updates"], st["phi_waits"], st["last_nid"]
+        if self.sampler is not None:
+            self.sampler._rng.bit_generator.state = st["sampler_rng"]
+            self.demos._rng.bit_generator.state = st["demos_rng"]
+        for k, v in st["phi"].items():
+            setattr(self.phi, k, v)
+        return self
+
+    # --- what it reports -----------------------------------------------------------------------
+    def stats(self) -> dict:
+        info = {f"agent_{k}": float(v) for k, v in self.last_info.items() if np.isfinite(v)}
+        out = {"env_steps": self.env_steps, "updates": self.updates, "phi_waits": self.phi_waits, **info}
+        if self.shaped:
+            out.update(self.phi.stats())
+        return out
