@@ -189,7 +189,7 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
         f"of pick_cube ({size}x{size} front camera) into {demos}, with mp4s; (2) pre-train the GCR reward model for "
         f"{args.pretrain_steps} steps on them (near-misses as negatives); (3) train state-based RLPD with {args.demos} "
         f"demos and the GCR reward online: actor, learner, reward learner, reward predictor and goal classifier "
-        f"as five processes, for {args.env_steps:,} env steps (at most {args.minutes:g} min); (4) write learning "
+        f"{'as five processes' if args.placement == 'processes' else 'in one process'}, for {args.env_steps:,} env steps (at most {args.minutes:g} min); (4) write learning "
         f"curves, a summary and {args.eval_episodes} evaluation episodes to {run_dir}. Expect about "
         f"{total:.0f} minutes on a 2-core CPU (the short budget shows the system working; learning pick_cube "
         "takes far more steps).",
@@ -243,7 +243,8 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
 
     print(f"[3/4] online RL with GCR ({args.env_steps:,} env steps, at most {args.minutes:g} min)", flush=True)
     from gcr.config import TrainConfig
-    from gcr.runtime.run import TrainingRun, create_run
+    from gcr.runtime.cli import open_run
+    from gcr.runtime.run import create_run
 
     tcfg = TrainConfig.preset(
         "pick_cube",
@@ -257,14 +258,14 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
         budget={"env_steps": args.env_steps, "minutes": args.minutes},
         reward_model={"init": str(reward_dir / "reward_latest.safetensors")},
         learner={"num_demos": args.demos, "checkpoint_every_s": 60.0},
-        runtime={"log_every_s": 15.0},
+        runtime={"log_every_s": 15.0, "placement": args.placement, "log_every_env_steps": 250},
     )
     if run_dir.exists() and args.overwrite:
         import shutil
 
         shutil.rmtree(run_dir)
     create_run(run_dir, tcfg)
-    why = TrainingRun(run_dir).run()
+    why = open_run(run_dir).run()
     print(f"training: {why}", flush=True)
 
     print(f"[4/4] evaluating the policy ({args.eval_episodes} episodes)", flush=True)
@@ -296,7 +297,7 @@ def build_parser() -> argparse.ArgumentParser:
         "self-correcting reward for robot RL.",
         epilog="start here:\n"
         "  gcr quickstart            demos, GCR pre-training, online RL with GCR, report (~15 min)\n"
-        "  gcr train --help          the five-process training run\n"
+        "  gcr train --help          a training run (its roles in one process, or five for a robot)\n"
         "  gcr experiment --help     the paper's comparisons as one resumable command\n"
         "  gcr tasks                 list the simulated tasks\n"
         "  gcr COMMAND --help        details of one command",
@@ -365,8 +366,8 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=_FMT,
         description="On pick_cube: collect scripted demos (plus near-miss and random failures) with mp4s, pre-train "
         "the GCR reward model on them, train state-based RLPD with the GCR reward for a short budget with "
-        "all five runtime processes, then write learning curves, a summary and evaluation videos. "
-        "About 15 minutes on a 2-core CPU; it prints its plan and estimate first.",
+        "all five roles (in one process; --placement processes: as five), then write learning curves, a "
+        "summary and evaluation videos. A few minutes on a 2-core CPU; it prints its plan and estimate first.",
     )
     p.add_argument("--out", default="outputs/quickstart", help="output folder (default outputs/quickstart)")
     p.add_argument("--expert", type=int, default=8, help="scripted expert demos to collect (default 8)")
@@ -379,6 +380,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--minutes", type=float, default=6.0, help="online budget cap in minutes (default 6)")
     p.add_argument("--eval-episodes", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--placement",
+        choices=("inprocess", "processes"),
+        default="inprocess",
+        help="the roles in one process (default) or as five over ZeroMQ",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace outputs of an earlier run")
     p.set_defaults(func=cmd_quickstart)
 

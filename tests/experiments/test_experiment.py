@@ -291,8 +291,8 @@ def test_kill_9_of_the_runner_stops_its_cell_cleanly_and_a_rerun_finishes_it(tmp
         deadline = time.monotonic() + 120
         while not (
             (run / "learner/LATEST").exists()
-            and (run / "metrics.csv").exists()
-            and (run / "metrics.csv").read_text().count("\n") >= 3
+            and (run / "episodes.csv").exists()
+            and (run / "episodes.csv").read_text().count("\n") >= 3
         ):
             assert time.monotonic() < deadline and proc.poll() is None, "the cell did not start"
             time.sleep(0.3)

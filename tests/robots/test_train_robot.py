@@ -104,5 +104,6 @@ def test_gcr_train_runs_all_five_roles_through_a_robot_server(tmp_path, sim_serv
     learner = json.loads((run / "learner" / (run / "learner" / "LATEST").read_text() / "state.json").read_text())
     assert learner["env_steps"] == actor["transitions"]  # the e-stop lost no transition
     # Every env step of the run went through the server; the actor's exit halted the arm.
-    assert status["acts"] == actor["steps"] and status["resets"] >= actor["episodes"] + 1
+    # (each episode began with a reset; none followed the last: the budget was taken)
+    assert status["acts"] == actor["steps"] and status["resets"] >= actor["episodes"]
     assert status["stops"] >= 1 and proc.poll() is None

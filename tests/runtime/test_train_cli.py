@@ -54,6 +54,8 @@ def test_train_is_killed_with_sigkill_and_resume_finishes_the_run(tmp_path, synt
         synthetic_demos,
         "--run",
         run,
+        "--placement",
+        "processes",  # kill -9 of the orchestrator whose roles go on: what processes alone can show
         "--cpu",
         "--image-size",
         32,

@@ -24,6 +24,9 @@ def reward_checkpoint(run_dir: Path) -> Path | None:
     latest = CheckpointDir(run_dir / "reward_learner", required=("reward_latest.safetensors",)).latest()
     if latest is not None:
         return latest / "reward_latest.safetensors"
+    run = CheckpointDir(run_dir / "learner", required=("reward_learner/reward_latest.safetensors",)).latest()
+    if run is not None:  # an in-process run keeps the reward learner inside its one checkpoint
+        return run / "reward_learner" / "reward_latest.safetensors"
     cfg = json.loads((run_dir / "config.json").read_text())
     init = (cfg.get("reward_model") or {}).get("init")
     return Path(init) if init and Path(init).exists() else None

@@ -56,7 +56,8 @@ class ActorLoop:
         seed: int = 0,
     ):
         self.env, self.action_dim, self.seed_base = env, action_dim, seed_base
-        self.random_steps, self.eval_every, self.reward_camera, self.goal = random_steps, eval_every, reward_camera, goal
+        self.random_steps, self.eval_every = random_steps, eval_every
+        self.reward_camera, self.goal = reward_camera, goal
         self.rng = np.random.default_rng(seed)
         self.steps = 0  # env steps of the run
         self.episode = 0  # the episode in flight (or the next one)
@@ -136,9 +137,7 @@ class ActorLoop:
         if not (terminated or truncated):
             return transition, None
         frames = None if self._frames[0] is None else np.stack(self._frames)
-        done = Finished(
-            self.episode, self._success, self._ret, self._len, self._random, evaluating, frames, self.steps
-        )
+        done = Finished(self.episode, self._success, self._ret, self._len, self._random, evaluating, frames, self.steps)
         self.successes += int(self._success)
         self.episode += 1
         self._obs = None

@@ -243,6 +243,9 @@ class Actor(RoleBase):
         self.act_s = 0.0
         self.env_s = 0.0
         self.meter = RateMeter()
+        #: Set at the first episode end at or past ``budget.env_steps``: a run stores at most its budget
+        #: plus the episode in flight, however slow the learner is to store (a cold compile cache).
+        self.budget_reached = False
         self.operator = None
         if cfg.interventions.device is not None:
             from gcr.teleop.operator import Operator, open_operator_device
@@ -313,6 +316,11 @@ class Actor(RoleBase):
                 for k, v in self.goal.results():
                     labels[k] = v
                 self._send_ready(pending, labels, finished)
+                if self.budget_reached:  # the run's env steps are taken: no step more, the rest still goes out
+                    self.set_status(phase="budget reached")
+                    self.ctx.wait(0.05)
+                    self._update_status(t_start)
+                    continue
                 if self.lockstep_wait():
                     t0 = time.monotonic()
                     self.ctx.wait(0.005)
@@ -387,6 +395,11 @@ class Actor(RoleBase):
                     ep_intervened = 0
                     self.last_action = None
                     episode += 1
+                    budget = cfg.budget.env_steps
+                    if budget is not None and self.env_step_estimate >= budget:
+                        self.budget_reached = True
+                        self.log.info("the budget of %d env steps is taken; acting stops", budget)
+                        continue
                     obs, info = self.env.reset(seed=self.seed_base + episode)
                     ep_frames = [obs["images"][rc]] if rc in obs["images"] else []
                 if cfg.env.realtime:

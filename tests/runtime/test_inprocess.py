@@ -1,0 +1,248 @@
+"""The in-process placement: same seed → same CSVs, kill -9 + resume → the uninterrupted result, budgets hold."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from gcr.errors import GcrError
+from gcr.runtime.inprocess import WALL_COLUMNS, WALL_EPISODE_COLUMNS, InProcessRun, resolve_placement
+from gcr.runtime.run import create_run
+
+BUDGET = 160  # 8 episodes of 20 steps: checkpoints at 60 and 120 (each at an episode end)
+
+
+def _cfg(tiny_config, demos, **changes):
+    rt = {"checkpoint_every_env_steps": 60, "log_every_env_steps": 40, **changes.pop("runtime", {})}
+    budget = changes.pop("budget", {"env_steps": BUDGET})
+    return tiny_config(demos, budget=budget, runtime=rt, **changes)
+
+
+def _rows(run, name):
+    with open(run / name, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _same(a, b):
+    """episodes.csv and metrics.csv agree in every column but the wall-clock ones."""
+    for name, wall in (("episodes.csv", WALL_EPISODE_COLUMNS), ("metrics.csv", WALL_COLUMNS)):
+        ra, rb = _rows(a, name), _rows(b, name)
+        assert len(ra) == len(rb), f"{name}: {len(ra)} rows against {len(rb)}"
+        for i, (x, y) in enumerate(zip(ra, rb)):
+            diff = {k: (x[k], y[k]) for k in x if k not in wall and x[k] != y[k]}
+            assert not diff, f"{name} row {i} differs: {diff}"
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory, synthetic_demos, tiny_config):
+    run = create_run(tmp_path_factory.mktemp("ref") / "run", _cfg(tiny_config, synthetic_demos))
+    why = InProcessRun(run, progress=False).run()
+    assert "budget" in why
+    return run
+
+
+def test_a_run_reaches_its_budget_with_all_roles_at_work(reference):
+    ep = _rows(reference, "episodes.csv")
+    m = _rows(reference, "metrics.csv")
+    assert len(ep) == BUDGET // 20 and int(ep[-1]["env_steps"]) == BUDGET
+    last = m[-1]
+    assert int(last["env_steps"]) == BUDGET and int(last["updates"]) > 0
+    assert int(last["reward_step"]) > 4 and int(last["negatives"]) > 0  # pre-training + paced online steps
+    assert float(last["phi_labelled_frac"]) > 0.5 and int(float(last["phi_lag_max"])) <= 3
+    state = json.loads((reference / "run_state.json").read_text())
+    assert state["status"] == "finished" and state["placement"] == "inprocess"
+    assert (reference / "report" / "summary.md").exists()
+
+
+def test_the_same_settings_and_seed_give_the_same_csvs(reference, tmp_path, synthetic_demos, tiny_config):
+    again = create_run(tmp_path / "again", _cfg(tiny_config, synthetic_demos))
+    InProcessRun(again, progress=False).run()
+    _same(reference, again)
+
+
+def test_another_seed_gives_another_run(reference, tmp_path, synthetic_demos, tiny_config):
+    other = create_run(tmp_path / "other", _cfg(tiny_config, synthetic_demos, seed=1))
+    InProcessRun(other, progress=False).run()
+    a, b = _rows(reference, "metrics.csv"), _rows(other, "metrics.csv")
+    assert [r["critic_loss"] for r in a] != [r["critic_loss"] for r in b]
+
+
+@pytest.mark.slow
+def test_kill_9_then_resume_gives_the_uninterrupted_result(reference, tmp_path, synthetic_demos, tiny_config):
+    run = create_run(tmp_path / "killed", _cfg(tiny_config, synthetic_demos))
+    cmd = [sys.executable, "-m", "gcr.cli", "train", "--resume", str(run), "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    latest = run / "learner" / "LATEST"
+
+    def ckpt_steps():
+        try:
+            return json.loads((run / "learner" / latest.read_text().strip() / "state.json").read_text())["env_steps"]
+        except (OSError, ValueError, KeyError):
+            return 0
+
+    deadline = time.monotonic() + 300
+    while ckpt_steps() < 60 and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert json.loads((run / "run_state.json").read_text())["status"] == "running"  # it did not stop cleanly
+    out = subprocess.run([*cmd[:-1]], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "resuming from ckpt-" in out.stderr
+    _same(reference, run)
+    state = json.loads((run / "run_state.json").read_text())
+    assert state["status"] == "finished" and state["unclean_stops"] == 1
+
+
+def test_the_budget_holds_and_at_most_the_episode_in_flight_runs_past_it(tmp_path, synthetic_demos, tiny_config):
+    cfg = _cfg(tiny_config, synthetic_demos, reward="sparse", budget={"env_steps": 50})
+    run = create_run(tmp_path / "run", cfg)
+    InProcessRun(run, progress=False).run()
+    ep = _rows(run, "episodes.csv")
+    assert int(ep[-1]["env_steps"]) == 60  # 50 is mid-episode 3: it is finished, no step more
+    assert len(ep) == 3
+
+
+def test_a_raised_budget_continues_the_run(tmp_path, synthetic_demos, tiny_config):
+    from gcr.config import TrainConfig
+
+    run = create_run(tmp_path / "run", _cfg(tiny_config, synthetic_demos, reward="sparse", budget={"env_steps": 40}))
+    InProcessRun(run, progress=False).run()
+    cfg = TrainConfig.load(run)
+    cfg.update(budget={"env_steps": 80})
+    cfg.save(run / "config.json")
+    InProcessRun(run, progress=False).run()
+    ep = _rows(run, "episodes.csv")
+    assert [int(r["episode"]) for r in ep] == [0, 1, 2, 3]  # episode numbers run on across starts
+    assert int(ep[-1]["env_steps"]) == 80
+
+
+def test_sigterm_finishes_the_episode_then_checkpoints(tmp_path, synthetic_demos, tiny_config):
+    cfg = _cfg(tiny_config, synthetic_demos, reward="sparse", budget={"env_steps": 100_000})
+    run = create_run(tmp_path / "run", cfg)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gcr.cli", "train", "--resume", str(run), "--quiet"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 300
+    while not (run / "episodes.csv").exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err[-2000:]
+    state = json.loads((run / "run_state.json").read_text())
+    assert state["status"] == "stopped" and "SIGTERM" in state["stop_reason"]
+    ep = _rows(run, "episodes.csv")
+    saved = json.loads((run / "learner" / (run / "learner" / "LATEST").read_text().strip() / "state.json").read_text())
+    assert saved["env_steps"] == int(ep[-1]["env_steps"]) and saved["env_steps"] % 20 == 0  # at an episode end
+
+
+# --- placement --------------------------------------------------------------------------------------
+
+
+def test_auto_placement_is_in_process_unless_something_needs_processes(synthetic_demos, tiny_config):
+    cfg = tiny_config(synthetic_demos)
+    assert resolve_placement(cfg) == "inprocess"
+    robot = tiny_config(synthetic_demos, env={"robot": "tcp://127.0.0.1:5710"})
+    assert resolve_placement(robot) == "processes"
+    vlm = tiny_config(synthetic_demos, goal={"classifier": "vlm"})
+    assert resolve_placement(vlm) == "processes"
+    forced = tiny_config(synthetic_demos, goal={"classifier": "vlm"}, runtime={"placement": "inprocess"})
+    with pytest.raises(GcrError, match="--placement processes"):
+        resolve_placement(forced)
+    with pytest.raises(GcrError, match="not one of"):
+        resolve_placement(tiny_config(synthetic_demos, runtime={"placement": "gpu"}))
+
+
+def test_a_forced_in_process_run_with_a_robot_is_refused_before_its_folder_exists(
+    tmp_path, synthetic_demos, tiny_config
+):
+    cfg = tiny_config(synthetic_demos, env={"robot": "tcp://127.0.0.1:5710"}, runtime={"placement": "inprocess"})
+    with pytest.raises(GcrError, match="cannot run in one process.*env.robot"):
+        create_run(tmp_path / "run", cfg)
+    assert not (tmp_path / "run" / "config.json").exists()
+
+
+# --- the loops alone ----------------------------------------------------------------------------------
+
+
+class _CountingEnv:
+    """A 5-step env whose observation is the reset seed and the step: what the actor does is visible."""
+
+    episode_length = 5
+
+    def reset(self, seed=None):
+        self.seed, self.t = seed, 0
+        return self._obs(), {"success": False, "t": 0}
+
+    def _obs(self):
+        return {
+            "proprio": np.array([self.seed, self.t], np.float32),
+            "privileged": np.zeros(1, np.float32),
+            "images": {"front": np.full((2, 2, 3), self.t, np.uint8)},
+        }
+
+    def step(self, action):
+        self.t += 1
+        return self._obs(), 0.0, False, self.t == 5, {"success": self.t >= 4, "t": self.t}
+
+
+def test_the_actor_loop_restored_between_episodes_steps_what_it_would_have():
+    from gcr.runtime.loops import ActorLoop
+
+    def make():
+        return ActorLoop(_CountingEnv(), action_dim=2, seed_base=100, random_steps=7, reward_camera="front", seed=3)
+
+    def policy(obs, deterministic):
+        return np.array([obs["proprio"][1], 1.0], np.float32)
+
+    a = make()
+    for _ in range(5):
+        a.step(policy)
+    b = make()
+    b.load_state_dict(json.loads(json.dumps(a.state_dict())))
+    rest_a = [a.step(policy) for _ in range(10)]
+    rest_b = [b.step(policy) for _ in range(10)]
+    for (ta, fa), (tb, fb) in zip(rest_a, rest_b):
+        np.testing.assert_array_equal(ta["action"], tb["action"])
+        assert ta["obs"]["proprio"][0] == tb["obs"]["proprio"][0]
+        assert (fa is None) == (fb is None)
+    first = rest_a[0][0]
+    assert first["obs"]["proprio"][0] == 101 and first["episode"] == 1  # episode k resets with seed_base + k
+    assert [t["random"] for t, _ in rest_a[:3]] == [True, True, False]  # the run's first 7 steps are random
+    done = rest_a[4][1]
+    assert done.success and done.ret == 2.0 and done.length == 5 and done.frames.shape == (6, 2, 2, 3)
+    a.step(policy)
+    with pytest.raises(RuntimeError, match="between episodes"):
+        a.state_dict()
+
+
+def test_the_reward_loop_is_paced_by_env_steps(synthetic_demos, tiny_config, tmp_path):
+    from gcr.runtime.loops import RewardLoop
+
+    cfg = tiny_config(synthetic_demos, reward_model={"steps_per_env_step": 0.25, "publish_every": 2})
+    rw = RewardLoop.create(cfg, tmp_path / "staging")
+    rw.pretrain()
+    assert rw.model.step == cfg.reward_model.pretrain_steps
+    rw.go_online()
+    assert rw.predictor.version == rw.model.step
+    assert rw.steps_due(0) == 0 and rw.steps_due(20) == 5 and rw.steps_due(22) == 5
+    for _ in range(rw.steps_due(20)):
+        rw.train_step()
+    assert rw.steps_due(20) == 0 and rw.predictor.version == rw.model.step - 1  # published every 2 steps
+    frames = np.zeros((20, 32, 32, 3), np.uint8)
+    rw.add_episode(frames, success=False, episode=0)
+    assert rw.negatives_in == 1  # the last 5% of 20 frames
+    rw.save(tmp_path / "ckpt")
+    again = RewardLoop.load(cfg, tmp_path / "ckpt")
+    assert again.model.step == rw.model.step and again.predictor.version == rw.predictor.version
+    np.testing.assert_allclose(again.predictor.label(frames[:4]), rw.predictor.label(frames[:4]), rtol=1e-6)
