@@ -1,6 +1,6 @@
 """The README's picture of the two placements: the paper's five roles, one box each, and who talks to whom.
 
-    python benchmarks/placement_diagram.py     # writes benchmarks/results/placements.png
+python benchmarks/placement_diagram.py     # writes benchmarks/results/placements.png
 """
 
 from __future__ import annotations
@@ -42,9 +42,7 @@ def _panel(ax, title: str, groups: list[tuple[str, list[str], str]]) -> None:
         x0, x1 = min(xs) - BOX_W / 2 - 0.25, max(xs) + BOX_W / 2 + 0.25
         y0, y1 = min(ys) - BOX_H / 2 - 0.3, max(ys) + BOX_H / 2 + 0.45
         ax.add_patch(
-            FancyBboxPatch(
-                (x0, y0), x1 - x0, y1 - y0, boxstyle="round,pad=0.05", fill=False, ls="--", ec=color, lw=1.4
-            )
+            FancyBboxPatch((x0, y0), x1 - x0, y1 - y0, boxstyle="round,pad=0.05", fill=False, ls="--", ec=color, lw=1.4)
         )
         ax.text(x0 + 0.1, y1 - 0.25, label, fontsize=8.5, color=color, va="center")
     for name, (x, y) in ROLES.items():
@@ -72,9 +70,7 @@ def _panel(ax, title: str, groups: list[tuple[str, list[str], str]]) -> None:
         dx, dy = yb - ya, xa - xb  # perpendicular, toward the arc's bulge
         norm = max(1e-9, (dx * dx + dy * dy) ** 0.5)
         off = 0.55 * bend / 0.2 if bend else 0.18
-        ax.text(
-            mx + dx / norm * off, my + dy / norm * off, label, fontsize=7.5, ha="center", va="center", color="#333"
-        )
+        ax.text(mx + dx / norm * off, my + dy / norm * off, label, fontsize=7.5, ha="center", va="center", color="#333")
 
 
 def main() -> None:

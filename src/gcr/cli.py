@@ -189,7 +189,8 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
         f"of pick_cube ({size}x{size} front camera) into {demos}, with mp4s; (2) pre-train the GCR reward model for "
         f"{args.pretrain_steps} steps on them (near-misses as negatives); (3) train state-based RLPD with {args.demos} "
         f"demos and the GCR reward online: actor, learner, reward learner, reward predictor and goal classifier "
-        f"{'as five processes' if args.placement == 'processes' else 'in one process'}, for {args.env_steps:,} env steps (at most {args.minutes:g} min); (4) write learning "
+        f"{'as five processes' if args.placement == 'processes' else 'in one process'}, for "
+        f"{args.env_steps:,} env steps (at most {args.minutes:g} min); (4) write learning "
         f"curves, a summary and {args.eval_episodes} evaluation episodes to {run_dir}. Expect about "
         f"{total:.0f} minutes on a 2-core CPU (the short budget shows the system working; learning pick_cube "
         "takes far more steps).",
