@@ -3,18 +3,37 @@
 The runtime treats the four alike except where r2r (a ranking pre-trained, then frozen, beside its
 discriminator) and airl (two outputs per frame, (g, h)) differ; gail and vice differ from them only
 in their labels, which tests/reward/test_baselines.py checks per method, as it checks that each one
-learns. So two live runs here, not four (each is about 25 s on two cores)."""
+learns. So the kill -9 run here (about 25 s on two cores) is airl's; r2r and airl also run in-process."""
 
 import json
 
 import numpy as np
 import pytest
 
+from gcr.runtime.inprocess import InProcessRun
 from gcr.runtime.run import TrainingRun, create_run
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("reward", ["r2r", "airl"])
+def test_a_baseline_trains_online_on_agent_frames_in_process(reward, tmp_path, synthetic_demos, tiny_config):
+    cfg = tiny_config(
+        synthetic_demos, reward=reward, budget={"env_steps": 60}, reward_model={"steps_per_env_step": 0.3}
+    )
+    run = create_run(tmp_path / "run", cfg)
+    assert "budget" in InProcessRun(run, progress=False).run()
+    latest = run / "learner" / (run / "learner" / "LATEST").read_text()
+    loop = json.loads((latest / "reward_learner" / "reward_loop.json").read_text())
+    assert loop["agent_frames_in"] == 3 * 21  # every frame of the 3 episodes, once
+    with np.load(latest / "labels_online.npz") as z:
+        phi, labelled = z["phi"], z["version"] >= 0
+    assert phi.shape[1:] == ((2,) if reward == "airl" else ())  # AIRL labels each frame with (g, h)
+    assert labelled.any() and np.isfinite(phi[labelled]).all()
+    assert loop["ema"] and json.loads((latest / "engine.json").read_text())["env_steps"] == 60
+    assert (latest / "reward_learner" / "reward_latest.safetensors").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("reward", ["airl"])
 def test_a_baseline_trains_online_on_agent_frames_and_loses_none_to_kill_9(
     reward, tmp_path, synthetic_demos, tiny_config, rt
 ):

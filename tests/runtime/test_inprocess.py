@@ -15,11 +15,11 @@ from gcr.errors import GcrError
 from gcr.runtime.inprocess import WALL_COLUMNS, WALL_EPISODE_COLUMNS, InProcessRun, resolve_placement
 from gcr.runtime.run import create_run
 
-BUDGET = 160  # 8 episodes of 20 steps: checkpoints at 60 and 120 (each at an episode end)
+BUDGET = 120  # 6 episodes of 20 steps: checkpoints at 40 and 80 (each at an episode end)
 
 
 def _cfg(tiny_config, demos, **changes):
-    rt = {"checkpoint_every_env_steps": 60, "log_every_env_steps": 40, **changes.pop("runtime", {})}
+    rt = {"checkpoint_every_env_steps": 40, "log_every_env_steps": 40, **changes.pop("runtime", {})}
     budget = changes.pop("budget", {"env_steps": BUDGET})
     return tiny_config(demos, budget=budget, runtime=rt, **changes)
 
@@ -67,10 +67,10 @@ def test_the_same_settings_and_seed_give_the_same_csvs(reference, tmp_path, synt
 
 
 def test_another_seed_gives_another_run(reference, tmp_path, synthetic_demos, tiny_config):
-    other = create_run(tmp_path / "other", _cfg(tiny_config, synthetic_demos, seed=1))
+    other = create_run(tmp_path / "other", _cfg(tiny_config, synthetic_demos, seed=1, budget={"env_steps": 40}))
     InProcessRun(other, progress=False).run()
-    a, b = _rows(reference, "metrics.csv"), _rows(other, "metrics.csv")
-    assert [r["critic_loss"] for r in a] != [r["critic_loss"] for r in b]
+    a, b = _rows(reference, "metrics.csv")[0], _rows(other, "metrics.csv")[0]  # the rows at 40 env steps
+    assert a["env_steps"] == b["env_steps"] and a["critic_loss"] != b["critic_loss"]
 
 
 @pytest.mark.slow
@@ -87,7 +87,7 @@ def test_kill_9_then_resume_gives_the_uninterrupted_result(reference, tmp_path, 
             return 0
 
     deadline = time.monotonic() + 300
-    while ckpt_steps() < 60 and proc.poll() is None and time.monotonic() < deadline:
+    while ckpt_steps() < 40 and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.1)
     assert proc.poll() is None, "the run ended before it could be killed"
     os.kill(proc.pid, signal.SIGKILL)

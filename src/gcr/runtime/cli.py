@@ -270,12 +270,14 @@ def add_runtime_commands(sub) -> None:
 
     p = sub.add_parser(
         "train",
-        help="online RL with a learned reward: five processes, one command",
+        help="online RL with a learned reward: five roles, in one process or five, one command",
         formatter_class=_FMT,
         description="Run the actor, the RL learner, the reward learner, the reward predictor and the goal "
-        "classifier as supervised processes on this machine (ZeroMQ on loopback), and write a run "
-        "folder: config.json, metrics.csv, episodes.csv, TensorBoard events, logs, checkpoints and, "
-        "at the end, report/curves.png and report/summary.md. Ctrl-C stops cleanly; "
+        "classifier, and write a run folder: config.json, metrics.csv, episodes.csv, TensorBoard events, "
+        "checkpoints and, at the end, report/curves.png and report/summary.md. A simulated task on this host "
+        "runs them in one process on a schedule counted in env steps (--placement inprocess: the same seed "
+        "gives the same run); a robot, another host, a goal-classifier service or --intervene runs them as "
+        "supervised processes over ZeroMQ (--placement processes). Ctrl-C stops cleanly; "
         "`gcr train --resume RUN` continues, also after kill -9.",
         epilog="examples:\n"
         "  gcr train --task pick_cube --reward gcr --agent rlpd --demos demos.hdf5 --videos demos.hdf5\n"

@@ -40,7 +40,8 @@ class PhiPredictor:
             return self.model.labels(np.ascontiguousarray(frames), batch=256)
 
 
-def _resize_videos(videos, size: int):
+def resize_videos(videos, size: int):
+    """The videos' frames at the run's image size (in place)."""
     from gcr.data.video import resize_frames
 
     for v in videos:
@@ -75,7 +76,7 @@ class RewardLoop:
 
         r, size = cfg.reward_model, cfg.env.image_size
         paths = cfg.reward_videos()
-        videos = _resize_videos(load_videos(paths, camera=cfg.env.reward_camera), size) if paths else []
+        videos = resize_videos(load_videos(paths, camera=cfg.env.reward_camera), size) if paths else []
         negatives = NegativeBuffer(r.negative_capacity, (size, size, 3), r.alpha)
         agent_frames = AgentFrameBuffer(r.agent_frames_capacity, (size, size, 3), r.alpha) if cfg.is_baseline else None
         return videos, negatives, agent_frames

@@ -167,6 +167,9 @@ def _obs_msg(obs: dict, cameras: tuple[str, ...]) -> dict:
 
 
 class Actor(RoleBase):
+    #: Set at the first episode end at or past ``budget.env_steps``: a run stores at most its budget
+    #: plus the episode in flight, however slow the learner is to store (a cold compile cache).
+    budget_reached = False
     #: What the actor counts (status and stats.jsonl).
     COUNTERS = (
         "steps",
@@ -243,9 +246,6 @@ class Actor(RoleBase):
         self.act_s = 0.0
         self.env_s = 0.0
         self.meter = RateMeter()
-        #: Set at the first episode end at or past ``budget.env_steps``: a run stores at most its budget
-        #: plus the episode in flight, however slow the learner is to store (a cold compile cache).
-        self.budget_reached = False
         self.operator = None
         if cfg.interventions.device is not None:
             from gcr.teleop.operator import Operator, open_operator_device

@@ -33,7 +33,6 @@ from pathlib import Path
 import numpy as np
 
 from gcr.checkpoint_io import CheckpointDir, atomic_path, read_json, write_json
-from gcr.errors import GcrError
 from gcr.messaging.pubsub import Publisher
 from gcr.messaging.reliable import ReliableReceiver, ReliableSender
 from gcr.messaging.wal import WriteAheadLog
@@ -181,39 +180,9 @@ class Learner(RoleBase):
 
     # --- demonstrations --------------------------------------------------------------------------
     def _load_demos(self) -> None:
-        from gcr.agents import load_demonstrations
-        from gcr.data.hdf5 import Dataset
-        from gcr.data.video import resize_frames
+        from gcr.runtime.loops.learner import load_demo_side
 
-        cfg = self.cfg
-        self.demos = load_demonstrations(
-            cfg.demos,
-            self.spec,
-            successful_only=True,
-            end_on_success=False,
-            max_episodes=self.lcfg.num_demos,
-            seed=cfg.seed + 2,
-            phi_dim=cfg.label_dim,
-        )
-        if not self.shaped:
-            return
-        with Dataset(cfg.demos) as ds:
-            episodes = ds.successful()[: self.lcfg.num_demos] if self.lcfg.num_demos else ds.successful()
-            parts = []
-            for ev in episodes:
-                if self.rc not in ev.cameras:
-                    raise GcrError(
-                        f"{cfg.demos}: demo {ev.name} has no {self.rc!r} camera, which the reward model "
-                        f"needs; collect demos with --cameras {self.rc}"
-                    )
-                parts.append(resize_frames(ev.frames(self.rc), cfg.env.image_size))
-        frames = np.concatenate(parts)
-        n = self.demos.num_frames
-        if len(frames) != n:
-            raise GcrError(f"{cfg.demos}: {len(frames)} {self.rc} frames for {n} demo frames; the file is inconsistent")
-        self.demo_labels = LabelTable(self.demos.capacity, self.frame_shape, cfg.label_dim)
-        for i in range(n):
-            self.demo_labels.new_frame(i, frames[i])
+        self.demos, self.demo_labels = load_demo_side(self.cfg, self.spec, self.shaped)
 
     # --- storing -----------------------------------------------------------------------------------
     def _store(self, sender: str, epoch: str, seq: int, body: dict) -> None:

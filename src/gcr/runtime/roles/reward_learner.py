@@ -41,6 +41,7 @@ from gcr.errors import GcrError
 from gcr.messaging.pubsub import Publisher
 from gcr.messaging.reliable import ReliableReceiver
 from gcr.messaging.wal import WriteAheadLog
+from gcr.runtime.loops.reward import resize_videos
 from gcr.runtime.roles.common import RateMeter, RoleBase
 
 
@@ -50,19 +51,10 @@ def model_message(model) -> dict:
     return {"tensors": tensors, "meta": json.dumps(model.meta())}
 
 
-def _resize_videos(videos, size: int):
-    from gcr.data.video import resize_frames
-
-    for v in videos:
-        v.frames = resize_frames(v.frames, size)
-    return videos
-
-
 class RewardLearner(RoleBase):
     def __init__(self, ctx, run_dir, addresses=None):
         super().__init__(ctx, "reward_learner", run_dir, addresses)
         from gcr.reward.agent_frames import AgentFrameBuffer
-        from gcr.reward.model import load_reward_model
         from gcr.reward.negatives import NegativeBuffer
         from gcr.reward.sampling import load_videos
         from gcr.reward.train import make_trainer
@@ -73,7 +65,7 @@ class RewardLearner(RoleBase):
         self.rcfg = cfg.reward_train_config()
         self.set_status(phase="loading videos")
         self.videos = (
-            _resize_videos(load_videos(cfg.reward_videos(), camera=cfg.env.reward_camera), size)
+            resize_videos(load_videos(cfg.reward_videos(), camera=cfg.env.reward_camera), size)
             if cfg.reward_videos()
             else []
         )
@@ -126,30 +118,12 @@ class RewardLearner(RoleBase):
             for _, _, _, body, kind in self.wal.replay_unseen(wal_from, self.progress):
                 self._add(kind, body)
             self.log.info("resumed at reward step %d with %d negatives", self.trainer.model.step, len(self.negatives))
-        else:
-            model = load_reward_model(r.init) if r.init else None
-            if model is not None and (getattr(model, "baseline", None) is None) == cfg.is_baseline:
-                raise GcrError(
-                    f"reward_model.init {r.init} is a {type(model).__name__} checkpoint, which reward "
-                    f"{cfg.reward!r} cannot fine-tune; pass a checkpoint trained for {cfg.reward}"
-                )
-            if not self.videos:
-                raise GcrError("the reward learner needs passive videos (--videos) to fine-tune on")
-            self.trainer = make_trainer(
-                self.rcfg,
-                self.videos,
-                self.state_dir / "staging",
-                negatives=self.negatives,
-                agent_frames=self.agent_frames,
-                model=model,
-            )
-            for v in self.videos:  # failed episodes in the video files: the first negatives / agent frames
-                if v.success:
-                    continue
-                if cfg.sends_negatives or cfg.reward_settings.contrastive != "none":
-                    self.negatives.add_episode(v.frames, False)
-                if self.agent_frames is not None:
-                    self.agent_frames.add_episode(v.frames)
+        else:  # a fresh start: the in-process placement's reward learner builds it the same way
+            from gcr.runtime.loops.reward import RewardLoop
+
+            fresh = RewardLoop.create(cfg, self.state_dir / "staging")
+            self.trainer, self.negatives, self.agent_frames = fresh.trainer, fresh.negatives, fresh.agent_frames
+            self.videos = fresh.videos
         self.model = self.trainer.model
         self.pub = Publisher(
             self.address("reward_checkpoints", bind=True), "reward_checkpoints", transport=self.transport
