@@ -116,9 +116,9 @@ def main(argv=None) -> int:
     add_force_arg(ap)
     args = ap.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
+    guard = LoadGuard("placement", threads=2, force=args.force)  # before the demos: their load is ours
     demos = args.demos or collect_demos(args.work / "pick_cube_48.hdf5", 48)
     extra = [x for s in args.set for x in ("--set", s)]
-    guard = LoadGuard("placement", threads=2, force=args.force)
     rows = []
     for i in range(args.repeats):
         for placement in ("inprocess", "processes") if i % 2 == 0 else ("processes", "inprocess"):

@@ -3,15 +3,18 @@
 The default for simulated tasks on one host (``runtime.placement``; :func:`resolve_placement`).
 The run advances in *windows* of at most ``runtime.sync_every_env_steps`` env steps, cut short
 at an episode's end. During a window the actor steps the env with a frozen copy of the policy
-while a worker thread does the learner side's scheduled work on the state of the window's
-start: reward-learner steps (``reward_model.steps_per_env_step`` per env step), Φ labels of
-stored frames with the newest published reward checkpoint (:class:`gcr.reward.labelling.PhiLabeller`,
-staleness counted in checkpoint versions) and agent updates (one per
-``actor.max_steps_per_update`` env steps after ``learner.start_after``; lock-step 1.0 by default).
-At the window's end the actor's transitions are stored, finished episodes go to the CSV and
-the reward learner, and the actor takes the new weights. The two threads touch disjoint state
-between those points, so no result depends on the machine: the same settings and seed give
-the same ``episodes.csv`` and ``metrics.csv`` (all but the wall-clock columns, :data:`WALL_COLUMNS`).
+(the main thread) while two threads work on the state of the window's start: the learner thread
+labels stored frames with the reward checkpoint published last (:class:`gcr.reward.labelling.PhiLabeller`,
+staleness counted in checkpoint versions), then takes one agent update per
+``actor.max_steps_per_update`` env steps (lock-step 1.0 by default) past the warm-up
+(``sac.random_steps`` and ``learner.start_after``); the reward thread takes
+``reward_model.steps_per_env_step`` reward steps per env step and publishes every
+``reward_model.publish_every``. The reward model's pre-training runs in the reward thread while
+the actor takes its first, random, steps; the first update waits for it. At the window's end the
+actor's transitions are stored, finished episodes go to the CSV and the reward learner, and the
+actor takes the new weights. The threads touch disjoint state between those points, so no result
+depends on the machine: the same settings and seed give the same ``episodes.csv`` and
+``metrics.csv`` (all but the wall-clock columns, :data:`WALL_COLUMNS`).
 
 Every ``runtime.checkpoint_every_env_steps`` (at an episode's end, where the env needs no saving)
 the whole state is written to ``RUN/learner/ckpt-N`` (agent, replay, labels, RNGs, schedule;
@@ -25,6 +28,7 @@ flight is finished), so a run stores at most its budget plus that episode.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import logging
 import math
@@ -107,12 +111,12 @@ def _fmt(v, digits: int = 2) -> str:
 class _Worker:
     """One background thread that runs one job at a time; ``join`` returns its result or re-raises."""
 
-    def __init__(self, threads: int):
+    def __init__(self, threads: int, name: str):
         self.threads = threads
         self._job = self._result = self._error = None
         self._go, self._done = threading.Event(), threading.Event()
         self._done.set()
-        self._thread = threading.Thread(target=self._loop, name="gcr-learner-side", daemon=True)
+        self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
         self._thread.start()
 
     def _loop(self) -> None:
@@ -177,6 +181,7 @@ class InProcessRun:
         self._say_phase("loading" if latest is None else f"resuming from {latest.name}")
         self.reward: RewardLoop | None = None
         if latest is None:
+            self._truncate_csvs(0, 0)  # rows of a start killed before its first checkpoint are redone
             self.learner = LearnerLoop.create(cfg)
             if cfg.uses_reward_model:
                 self.reward = RewardLoop.create(cfg, self.run_dir / "reward_learner" / "staging")
@@ -250,37 +255,65 @@ class InProcessRun:
         return self.policy_agent.act(obs, deterministic=deterministic)
 
     # --- the schedule ---------------------------------------------------------------------------
+    @property
+    def warmup(self) -> int:
+        """Env steps before the first agent update: SAC's random steps and ``learner.start_after``, as the
+        process placement's lock-step counts them."""
+        return max(self.learner.sac.random_steps, self.cfg.learner.start_after)
+
     def _updates_due(self, env_steps: int) -> int:
         lr = self.learner
-        if not lr.ready():
+        if env_steps < self.warmup or not lr.ready():
             return 0
         ratio = self.cfg.actor.max_steps_per_update or 1.0
-        return max(0, int(max(0, env_steps - self.cfg.learner.start_after) / ratio) - lr.updates)
+        return max(0, int((env_steps - self.warmup) / ratio) - lr.updates)
 
-    def _learner_side(self, env_steps: int) -> dict:
-        """The worker's job for one window: reward steps, Φ labels, agent updates (in this order)."""
-        t0 = time.perf_counter()
-        out = {"reward_steps": 0, "labelled": 0, "updates": 0, "label_s": 0.0}
-        rw = self.reward
-        if rw is not None:
-            for _ in range(rw.steps_due(env_steps)):
-                if not rw.train_step():
-                    break
-                out["reward_steps"] += 1
-            t1 = time.perf_counter()
-            out["labelled"] = self.learner.label(rw.predictor, now=float(env_steps + 1))
-            out["label_s"] = time.perf_counter() - t1
+    def _learner_job(self, env_steps: int, predictor) -> dict:
+        """The learner thread's work for one window: Φ labels with the predictor of the window's start,
+        then the agent updates the env steps allow."""
+        out = {"labelled": 0, "updates": 0, "label_s": 0.0}
+        if predictor is not None:
+            t0 = time.perf_counter()
+            out["labelled"] = self.learner.label(predictor, now=float(env_steps + 1))
+            out["label_s"] = time.perf_counter() - t0
         for _ in range(self._updates_due(env_steps)):
             if not self.learner.update():
                 break
             out["updates"] += 1
-        out["s"] = time.perf_counter() - t0
         return out
 
-    def _window(self, worker: _Worker) -> list[Finished]:
-        """Act for one window while the worker learns; then store, hand over episodes, sync the policy."""
-        env_steps = self.learner.env_steps
-        worker.submit(lambda: self._learner_side(env_steps))
+    def _reward_job(self, env_steps: int) -> int:
+        """The reward thread's work for one window: the reward steps the env steps allow (it may publish)."""
+        n = 0
+        for _ in range(self.reward.steps_due(env_steps)):
+            if not self.reward.train_step():
+                break
+            n += 1
+        return n
+
+    def _pretrain_job(self) -> None:
+        self.reward.pretrain(on_step=self._pretrain_progress)
+        self.reward.go_online()
+
+    def _end_pretraining(self) -> None:
+        """Wait for the reward model's pre-training, then hand it the episodes that ended meanwhile."""
+        self._rw.join()
+        self._pretraining = False
+        for ep in self._inbox:
+            self.reward.add_episode(ep.frames, ep.success, ep.episode)
+        self._inbox = []
+
+    def _window(self) -> list[Finished]:
+        """Act for one window while the learner and reward threads learn; then store, hand over episodes,
+        sync the policy. The threads see the state of the window's start, so timing changes nothing."""
+        env_steps, rw = self.learner.env_steps, self.reward
+        if self._pretraining and env_steps >= self.warmup:
+            self._end_pretraining()  # updates start here: they need Φ from the pre-trained model
+        online = rw is not None and not self._pretraining
+        predictor = rw.predictor if online else None
+        self._lw.submit(lambda: self._learner_job(env_steps, predictor))
+        if online and rw.online:
+            self._rw.submit(lambda: self._reward_job(env_steps))
         staged, finished = [], []
         t0 = time.perf_counter()
         for _ in range(max(1, self.cfg.runtime.sync_every_env_steps)):
@@ -291,7 +324,9 @@ class InProcessRun:
                 break
         self._act_s += time.perf_counter() - t0
         t1 = time.perf_counter()
-        out = worker.join()
+        out = self._lw.join()
+        if online and rw.online:
+            self._rw.join()
         self._wait_s += time.perf_counter() - t1
         self._label_s += out["label_s"]
         self._labelled += out["labelled"]
@@ -319,7 +354,9 @@ class InProcessRun:
         }
         _append_csv(self.episode_csv, row, _episode_fields())
         self.recent.append({k: row[k] for k in ("return", "success", "eval")})
-        if self.reward is not None:
+        if self.reward is not None and self._pretraining:
+            self._inbox.append(ep)  # the reward thread is busy pre-training: these wait for it
+        elif self.reward is not None:
             self.reward.add_episode(ep.frames, ep.success, ep.episode)
         keep = self.cfg.actor.keep_failed_episodes
         if ep.frames is not None and not ep.success and keep > 0:
@@ -534,20 +571,23 @@ class InProcessRun:
                 status="running", placement="inprocess", pid=os.getpid(), segments=int(self.state["segments"]) + 1
             )
             return self._drive(max_wall_s)
+        except BaseException as e:
+            self._save_state(status="failed", stop_reason=f"{type(e).__name__}: {e}", pid=None)
+            raise
         finally:
             for s, h in old.items():
                 signal.signal(s, h)
 
     def _drive(self, max_wall_s: float | None) -> str:
         cfg, rw = self.cfg, self.reward
-        if rw is not None and rw.online_from is None:
-            self._say_phase(f"pre-training the reward model ({cfg.reward_model.pretrain_steps} steps)")
-            rw.pretrain(on_step=self._pretrain_progress)
-            rw.go_online()
-        if self.learner.env_steps == 0 and self.checkpoints.latest() is None:
-            self.checkpoint()  # the start: a kill before the first periodic checkpoint redoes only the steps
+        self._lw = _Worker(self.threads, "gcr-learner")
+        self._rw = _Worker(self.threads, "gcr-reward-learner") if rw is not None else None
+        self._pretraining, self._inbox = False, []
+        if rw is not None and rw.online_from is None:  # pre-training overlaps the actor's first random steps
+            self._say_phase(f"pre-training the reward model ({cfg.reward_model.pretrain_steps} steps) while acting")
+            self._rw.submit(self._pretrain_job)
+            self._pretraining = True
         self._say_phase(f"training ({', '.join(cfg.roles)} as step loops)")
-        worker = _Worker(self.threads)
         every_ckpt = max(1, cfg.runtime.checkpoint_every_env_steps)
         every_row = max(1, cfg.runtime.log_every_env_steps)
         last_line = 0.0
@@ -560,7 +600,7 @@ class InProcessRun:
                         why = f"stopped after {max_wall_s:g} s (max_wall_s)"
                     if why:
                         break
-                self._window(worker)
+                self._window()
                 steps = self.learner.env_steps
                 if steps - self.sched["last_row"] >= every_row:
                     row = self.write_row()
@@ -568,16 +608,19 @@ class InProcessRun:
                     if self.progress and time.monotonic() - last_line > 1.0:
                         self._say(self.progress_line(row))
                         last_line = time.monotonic()
-                if self.actor.between_episodes and steps - self.sched["last_ckpt"] >= every_ckpt:
+                due = steps - self.sched["last_ckpt"] >= every_ckpt
+                if due and self.actor.between_episodes and not self._pretraining:
                     self.checkpoint()
+            if self._pretraining and "budget" in why:
+                self._end_pretraining()  # a budget inside the warm-up: the run still ends with its reward model
         except KeyboardInterrupt:
             why = "interrupted twice: stopped without a final checkpoint (the last one stands)"
         finally:
-            try:
-                worker.close()
-            except Exception:  # noqa: BLE001 - the worker's own error was raised already
-                pass
-        clean = self.actor.between_episodes and "twice" not in why
+            for w in (self._lw, self._rw):
+                if w is not None:
+                    with contextlib.suppress(BaseException):  # a worker's own error was raised already
+                        w.close()
+        clean = self.actor.between_episodes and "twice" not in why and not self._pretraining
         if clean:
             if self.learner.env_steps != self.sched["last_row"]:
                 self.write_row()
