@@ -116,7 +116,7 @@ def main(argv=None) -> int:
     add_force_arg(ap)
     args = ap.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
-    guard = LoadGuard("placement", threads=2, force=args.force)  # before the demos: their load is ours
+    guard = LoadGuard("placement", threads=3, force=args.force)  # 3: the in-process threads, or 5 processes on 2 cores
     demos = args.demos or collect_demos(args.work / "pick_cube_48.hdf5", 48)
     extra = [x for s in args.set for x in ("--set", s)]
     rows = []
@@ -150,8 +150,9 @@ def main(argv=None) -> int:
         )
     lines += [
         "",
-        f"In-process against processes: **{speedup:.2f}x the env steps/s** in training, {wall:.2f}x less wall "
-        "time for the whole command (start-up, pre-training, training, the final checkpoint and report).",
+        f"In-process against processes: **{speedup:.2f}x the env steps/s** in training; the whole command "
+        f"(start-up, pre-training, training, the final checkpoint and report) took {1 / wall:.2f}x the "
+        "processes' wall time.",
         "",
     ]
     (RESULTS / f"{args.out_name}.md").write_text("\n".join(lines))
