@@ -536,12 +536,16 @@ class InProcessRun:
         return None
 
     def _on_signal(self, signum, frame) -> None:
-        self._signals += 1
-        if self._signals > 1:
-            raise KeyboardInterrupt  # a second signal: stop now, the last checkpoint stands
+        if signum == signal.SIGINT:
+            self._signals += 1
+            if self._signals > 1:
+                raise KeyboardInterrupt  # Ctrl-C twice: stop now, the last checkpoint stands
+        if self.stop_reason is not None:
+            return  # SIGTERM after Ctrl-C (a runner passing the stop on): the same request
         name = signal.Signals(signum).name
         self.stop_reason = "interrupted (Ctrl-C)" if signum == signal.SIGINT else f"stopped by signal {name}"
-        self._say(f"\ngcr train: {name}: finishing the episode in flight, then a checkpoint (again: stop now)")
+        again = " (Ctrl-C again: stop now)" if signum == signal.SIGINT else ""
+        self._say(f"\ngcr train: {name}: finishing the episode in flight, then a checkpoint{again}")
 
     def _save_state(self, **changes) -> None:
         self.state.update(changes)
@@ -608,7 +612,8 @@ class InProcessRun:
                     if self.progress and time.monotonic() - last_line > 1.0:
                         self._say(self.progress_line(row))
                         last_line = time.monotonic()
-                due = steps - self.sched["last_ckpt"] >= every_ckpt
+                # the first checkpoint at the first episode end with the reward model online, then periodic
+                due = steps - self.sched["last_ckpt"] >= every_ckpt or self.sched["ckpt_index"] == 0
                 if due and self.actor.between_episodes and not self._pretraining:
                     self.checkpoint()
             if self._pretraining and "budget" in why:
