@@ -176,13 +176,13 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
                     f"{p} exists from an earlier quickstart; pass --overwrite to start over, or continue "
                     f"that run with `gcr train --resume {run_dir}`"
                 )
-    # Rough costs on a shared 2-core CPU (measured 3.9 min in all at load 3.5): ~10 env steps/s with
-    # one camera, ~0.25 s per reward step, ~15 env steps/s in the full five-process run after ~60 s
-    # of start-up (the learner compiles its losses on its first update).
-    collect_s = 20 + (45 * (n_exp + n_miss) + 100 * n_rand) / 10
-    pretrain_s = 10 + 0.25 * args.pretrain_steps
-    train_s = min(args.env_steps / 15 + 60, 60 * args.minutes + 60)
-    eval_s = 10 + args.eval_episodes * 100 / 10
+    # Costs measured on the slower 2-core kind (AMD EPYC, fp32), alone: 13 episodes collected and exported
+    # in ~35 s, 300 reward steps in 43-48 s, 1,500 env steps in-process in 140 s (one update per two env
+    # steps), 3 evaluation episodes and the report in ~20 s: 4.0 min in all.
+    collect_s = 15 + (45 * (n_exp + n_miss) + 100 * n_rand) / 20
+    pretrain_s = 5 + 0.14 * args.pretrain_steps
+    train_s = min(args.env_steps / 11 + 15, 60 * args.minutes + 30)
+    eval_s = 10 + args.eval_episodes * 100 / 20
     total = (collect_s + pretrain_s + train_s + eval_s) / 60
     print(
         f"gcr quickstart: (1) collect {n_exp} scripted expert demos, {n_miss} near-miss and {n_rand} random failures "
@@ -259,6 +259,8 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
         budget={"env_steps": args.env_steps, "minutes": args.minutes},
         reward_model={"init": str(reward_dir / "reward_latest.safetensors")},
         learner={"num_demos": args.demos, "checkpoint_every_s": 60.0},
+        # One UTD-4 update per two env steps: the demo's learner keeps pace with its actor on two cores.
+        actor={"max_steps_per_update": 2.0},
         runtime={"log_every_s": 15.0, "placement": args.placement, "log_every_env_steps": 250},
     )
     if run_dir.exists() and args.overwrite:
@@ -377,7 +379,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--demos", type=int, default=5, help="demos RLPD uses (default 5)")
     p.add_argument("--image-size", type=int, default=48)
     p.add_argument("--pretrain-steps", type=int, default=300, help="GCR pre-training steps (default 300)")
-    p.add_argument("--env-steps", type=int, default=2000, help="online budget in env steps (default 2000)")
+    p.add_argument("--env-steps", type=int, default=1500, help="online budget in env steps (default 1500)")
     p.add_argument("--minutes", type=float, default=6.0, help="online budget cap in minutes (default 6)")
     p.add_argument("--eval-episodes", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)

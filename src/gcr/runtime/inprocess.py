@@ -588,7 +588,8 @@ class InProcessRun:
         self._rw = _Worker(self.threads, "gcr-reward-learner") if rw is not None else None
         self._pretraining, self._inbox = False, []
         if rw is not None and rw.online_from is None:  # pre-training overlaps the actor's first random steps
-            self._say_phase(f"pre-training the reward model ({cfg.reward_model.pretrain_steps} steps) while acting")
+            if not cfg.reward_model.init:
+                self._say_phase(f"pre-training the reward model ({cfg.reward_model.pretrain_steps} steps) while acting")
             self._rw.submit(self._pretrain_job)
             self._pretraining = True
         self._say_phase(f"training ({', '.join(cfg.roles)} as step loops)")
