@@ -31,7 +31,6 @@ from __future__ import annotations
 import contextlib
 import csv
 import logging
-import math
 import os
 import signal
 import sys
@@ -47,6 +46,8 @@ from gcr.config import TrainConfig
 from gcr.errors import GcrError
 from gcr.runtime.loops import ActorLoop, Finished, LearnerLoop, RewardLoop, sim_goal
 from gcr.runtime.loops.learner import deterministic_sac
+from gcr.runtime.run import METRIC_COLUMNS
+from gcr.runtime.run import fmt_num as _fmt
 
 log = logging.getLogger(__name__)
 
@@ -98,14 +99,6 @@ def resolve_placement(cfg: TrainConfig) -> str:
             "--placement out: it is chosen for you)"
         )
     return p
-
-
-def _fmt(v, digits: int = 2) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.{digits}f}"
-    return f"{v:,}" if isinstance(v, int) else str(v)
 
 
 class _Worker:
@@ -408,8 +401,6 @@ class InProcessRun:
 
     # --- metrics ------------------------------------------------------------------------------------
     def metrics_row(self) -> dict:
-        from gcr.runtime.run import METRIC_COLUMNS
-
         lr, now = self.learner, time.monotonic()
         st = lr.stats()
         rec = [r for r in self.recent if not r["eval"]]
@@ -482,8 +473,6 @@ class InProcessRun:
         return row
 
     def write_row(self) -> dict:
-        from gcr.runtime.run import METRIC_COLUMNS
-
         row = self.metrics_row()
         clean = {k: ("" if v is None else (round(v, 6) if isinstance(v, float) else v)) for k, v in row.items()}
         _append_csv(self.metrics_csv, clean, METRIC_COLUMNS)

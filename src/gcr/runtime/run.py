@@ -168,7 +168,7 @@ def create_run(run_dir: str | os.PathLike, cfg: TrainConfig, *, overwrite: bool 
     return run_dir
 
 
-def _fmt_num(v, digits: int = 2) -> str:
+def fmt_num(v, digits: int = 2) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
     if isinstance(v, float):
@@ -406,25 +406,25 @@ class TrainingRun:
         budget = f"/{b.env_steps:,}" if b.env_steps else ""
         parts = [
             f"[{t // 3600:d}:{t // 60 % 60:02d}:{t % 60:02d}]",
-            f"env {_fmt_num(row.get('env_steps') or 0)}{budget} ({_fmt_num(row.get('actor_steps_per_s'), 1)}/s)",
-            f"ep {_fmt_num(row.get('episodes') or 0)} succ "
+            f"env {fmt_num(row.get('env_steps') or 0)}{budget} ({fmt_num(row.get('actor_steps_per_s'), 1)}/s)",
+            f"ep {fmt_num(row.get('episodes') or 0)} succ "
             + (f"{100 * row['success_rate']:.0f}%" if row.get("success_rate") is not None else "-")
-            + f" ret {_fmt_num(row.get('return_mean'), 1)}",
-            f"upd {_fmt_num(row.get('updates') or 0)} ({_fmt_num(row.get('updates_per_s'), 1)}/s)",
+            + f" ret {fmt_num(row.get('return_mean'), 1)}",
+            f"upd {fmt_num(row.get('updates') or 0)} ({fmt_num(row.get('updates_per_s'), 1)}/s)",
         ]
         if self.cfg.uses_reward_model:
             parts.append(
-                f"Φ v{_fmt_num(row.get('phi_version'))} lbl {_fmt_num(row.get('phi_labelled_frac'))} "
-                f"lag {_fmt_num(row.get('phi_lag_mean'), 1)}"
+                f"Φ v{fmt_num(row.get('phi_version'))} lbl {fmt_num(row.get('phi_labelled_frac'))} "
+                f"lag {fmt_num(row.get('phi_lag_mean'), 1)}"
             )
             parts.append(
-                f"rwd step {_fmt_num(row.get('reward_step'))} loss {_fmt_num(row.get('reward_loss'))} "
-                f"neg {_fmt_num(row.get('negatives'))}"
+                f"rwd step {fmt_num(row.get('reward_step'))} loss {fmt_num(row.get('reward_loss'))} "
+                f"neg {fmt_num(row.get('negatives'))}"
             )
         if self.cfg.interventions.device is not None:  # the operator sees their share, and a pause
             a = self.statuses().get("actor", {})
             parts.append(
-                f"operator {_fmt_num(a.get('intervention_steps') or 0)} steps"
+                f"operator {fmt_num(a.get('intervention_steps') or 0)} steps"
                 + (" PAUSED (stop)" if a.get("paused") else "")
             )
         parts.append(f"roles {row['roles_alive']}/{len(self.cfg.roles)}")

@@ -61,6 +61,25 @@ def load_demo_side(cfg, spec, shaped: bool):
     return demos, table
 
 
+def update_once(agent, buffer, sampler=None, phi: PhiLabeller | None = None) -> dict | None:
+    """One agent update on a batch from ``buffer`` (or RLPD's mixed ``sampler``); with ``phi`` (a shaped
+    reward) only Φ-labelled transitions are drawn and their label lag is noted. None: no batch yet."""
+    sac = agent.config
+    try:
+        if sampler is not None:
+            batch = sampler.sample(sac.batch_size, sac.utd, require_phi=phi is not None)
+        else:
+            batch = buffer.sample(agent.sample_size, require_phi=phi is not None)
+    except GcrError:
+        return None
+    if phi is not None:
+        ids = batch["ids"]
+        # Demo-side rows that are intervened transitions come from the online buffer.
+        demo = batch.get("demo", np.zeros(len(ids), bool)) & ~batch.get("intervened", np.zeros(len(ids), bool))
+        phi.note_used(ids, demo)
+    return agent.update(batch)
+
+
 def deterministic_sac(cfg):
     """The run's SACConfig with torch.compile off unless asked for (``sac.compile``): compiled losses
     gave runs that differ in the last digits when the actor steps in another thread, and a cold
@@ -157,20 +176,11 @@ class LearnerLoop:
 
     def update(self) -> bool:
         """One agent update; False when no batch can be drawn yet (too few Φ-labelled transitions)."""
-        sac = self.sac
-        try:
-            if self.sampler is not None:
-                batch = self.sampler.sample(sac.batch_size, sac.utd, require_phi=self.shaped)
-            else:
-                batch = self.buffer.sample(self.agent.sample_size, require_phi=self.shaped)
-        except GcrError:
+        info = update_once(self.agent, self.buffer, self.sampler, self.phi if self.shaped else None)
+        if info is None:
             self.phi_waits += 1
             return False
-        if self.shaped:
-            ids = batch["ids"]
-            demo = batch.get("demo", np.zeros(len(ids), bool)) & ~batch.get("intervened", np.zeros(len(ids), bool))
-            self.phi.note_used(ids, demo)
-        self.last_info = self.agent.update(batch)
+        self.last_info = info
         self.updates += 1
         return True
 

@@ -297,23 +297,12 @@ class Learner(RoleBase):
         return len(self.buffer) >= max(1, self.lcfg.start_after)
 
     def update(self) -> bool:
-        from gcr.errors import GcrError as _E
+        from gcr.runtime.loops.learner import update_once
 
-        cfg = self.sac
-        try:
-            if self.sampler is not None:
-                batch = self.sampler.sample(cfg.batch_size, cfg.utd, require_phi=self.shaped)
-            else:
-                batch = self.buffer.sample(self.agent.sample_size, require_phi=self.shaped)
-        except _E:
+        info = update_once(self.agent, self.buffer, self.sampler, self.phi if self.shaped else None)
+        if info is None:
             self.phi_waits += 1
             return False
-        if self.shaped:
-            ids = batch["ids"]
-            # Demo-side rows that are intervened transitions come from the online buffer.
-            demo = batch.get("demo", np.zeros(len(ids), bool)) & ~batch.get("intervened", np.zeros(len(ids), bool))
-            self.phi.note_used(ids, demo)
-        info = self.agent.update(batch)
         self.updates += 1
         self.last_info = info
         return True
