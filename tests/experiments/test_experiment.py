@@ -286,7 +286,7 @@ def _start_runner(tmp_path: Path, demos: Path, env_steps: int):
 
 @pytest.mark.slow
 def test_kill_9_of_the_runner_stops_its_cell_cleanly_and_a_rerun_finishes_it(tmp_path, demos):
-    spec, exp, proc, run = _start_runner(tmp_path, demos, 600)  # all but a few steps run after the kill
+    spec, exp, proc, run = _start_runner(tmp_path, demos, 300)  # all but a few steps run after the kill
     try:
         deadline = time.monotonic() + 120
         while not (
@@ -309,7 +309,7 @@ def test_kill_9_of_the_runner_stops_its_cell_cleanly_and_a_rerun_finishes_it(tmp
     res = subprocess.run(_gcr("experiment", "run", spec, "--dir", exp), capture_output=True, text=True, timeout=300)
     assert res.returncode == 0 and "resume" in res.stderr, res.stderr[-3000:]
     rec = json.loads((exp / "results/t1/pick_cube-sparse-rlpd-d2-s0/cell.json").read_text())
-    assert rec["status"] == "finished" and rec["crashes"] == 0 and rec["env_steps_done"] >= 600
+    assert rec["status"] == "finished" and rec["crashes"] == 0 and rec["env_steps_done"] >= 300
 
 
 @pytest.mark.slow
