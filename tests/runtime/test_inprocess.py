@@ -246,3 +246,14 @@ def test_the_reward_loop_is_paced_by_env_steps(synthetic_demos, tiny_config, tmp
     again = RewardLoop.load(cfg, tmp_path / "ckpt")
     assert again.model.step == rw.model.step and again.predictor.version == rw.predictor.version
     np.testing.assert_allclose(again.predictor.label(frames[:4]), rw.predictor.label(frames[:4]), rtol=1e-6)
+
+
+def test_a_resume_that_would_change_the_placement_is_refused(tmp_path, synthetic_demos, tiny_config, capsys):
+    from gcr.cli import main
+
+    cfg = _cfg(tiny_config, synthetic_demos, reward="sparse", budget={"env_steps": 20})
+    run = create_run(tmp_path / "run", cfg)
+    InProcessRun(run, progress=False).run()
+    assert main(["train", "--resume", str(run), "--set", "runtime.placement=processes"]) == 2
+    assert "keeps its placement" in capsys.readouterr().err
+    assert json.loads((run / "config.json").read_text())["runtime"]["placement"] == "auto"  # unchanged

@@ -118,10 +118,17 @@ def cmd_train(args: argparse.Namespace) -> int:
             raise GcrError(f"{run_dir} is not a run folder (no config.json); start one with `gcr train --run DIR ...`")
         if args.set:
             from gcr.config import TrainConfig
+            from gcr.runtime.inprocess import resolve_placement
 
             cfg = TrainConfig.load(run_dir)
+            before = resolve_placement(cfg)
             cfg.apply_overrides(args.set)
             cfg.validate()
+            if resolve_placement(cfg) != before:
+                raise GcrError(
+                    f"{run_dir} was trained {'in one process' if before == 'inprocess' else 'as five processes'}; "
+                    f"a run keeps its placement (their checkpoints differ). Start a new run for the other one"
+                )
             cfg.save(run_dir / "config.json")
         print(f"gcr train: resuming {run_dir}", file=sys.stderr, flush=True)
     else:
