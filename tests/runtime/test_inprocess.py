@@ -257,3 +257,20 @@ def test_a_resume_that_would_change_the_placement_is_refused(tmp_path, synthetic
     assert main(["train", "--resume", str(run), "--set", "runtime.placement=processes"]) == 2
     assert "keeps its placement" in capsys.readouterr().err
     assert json.loads((run / "config.json").read_text())["runtime"]["placement"] == "auto"  # unchanged
+
+
+def test_an_error_in_the_learner_thread_stops_the_run_and_says_failed(
+    tmp_path, synthetic_demos, tiny_config, monkeypatch
+):
+    from gcr.runtime.loops import LearnerLoop
+
+    def broken(self):
+        raise GcrError("the learner broke (test)")
+
+    monkeypatch.setattr(LearnerLoop, "update", broken)
+    run = create_run(tmp_path / "run", _cfg(tiny_config, synthetic_demos, reward="sparse", budget={"env_steps": 60}))
+    with pytest.raises(GcrError, match="the learner broke"):
+        InProcessRun(run, progress=False).run()
+    state = json.loads((run / "run_state.json").read_text())
+    assert state["status"] == "failed" and "the learner broke" in state["stop_reason"] and state["pid"] is None
+    assert len(_rows(run, "episodes.csv")) >= 1  # what ran before the error is kept
