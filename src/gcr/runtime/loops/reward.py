@@ -69,7 +69,8 @@ class RewardLoop:
 
     # --- building ------------------------------------------------------------------------------
     @staticmethod
-    def _parts(cfg):
+    def parts(cfg):
+        """The run's videos (at its image size) and empty negative / agent-frame buffers."""
         from gcr.reward.agent_frames import AgentFrameBuffer
         from gcr.reward.negatives import NegativeBuffer
         from gcr.reward.sampling import load_videos
@@ -82,13 +83,14 @@ class RewardLoop:
         return videos, negatives, agent_frames
 
     @classmethod
-    def create(cls, cfg, staging: Path) -> RewardLoop:
-        """From ``reward_model.init`` or a fresh model; failed episodes in the video files seed the buffers."""
+    def create(cls, cfg, staging: Path, parts=None) -> RewardLoop:
+        """From ``reward_model.init`` or a fresh model; failed episodes in the video files seed the buffers.
+        ``parts``: :meth:`parts` already made by the caller."""
         from gcr.reward.model import load_reward_model
         from gcr.reward.train import make_trainer
 
         r = cfg.reward_model
-        videos, negatives, agent_frames = cls._parts(cfg)
+        videos, negatives, agent_frames = parts or cls.parts(cfg)
         model = load_reward_model(r.init) if r.init else None
         if model is not None and (getattr(model, "baseline", None) is None) == cfg.is_baseline:
             raise GcrError(
@@ -221,7 +223,7 @@ class RewardLoop:
         from gcr.reward.negatives import NegativeBuffer
         from gcr.reward.train import make_trainer
 
-        videos, _, agent_frames = cls._parts(cfg)
+        videos, _, agent_frames = cls.parts(cfg)
         negatives = NegativeBuffer.load(folder / "negatives.safetensors")
         if agent_frames is not None:
             agent_frames = AgentFrameBuffer.load(folder / "agent_frames.safetensors")

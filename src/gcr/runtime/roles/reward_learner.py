@@ -41,7 +41,7 @@ from gcr.errors import GcrError
 from gcr.messaging.pubsub import Publisher
 from gcr.messaging.reliable import ReliableReceiver
 from gcr.messaging.wal import WriteAheadLog
-from gcr.runtime.loops.reward import resize_videos
+from gcr.runtime.loops.reward import RewardLoop
 from gcr.runtime.roles.common import RateMeter, RoleBase
 
 
@@ -56,24 +56,13 @@ class RewardLearner(RoleBase):
         super().__init__(ctx, "reward_learner", run_dir, addresses)
         from gcr.reward.agent_frames import AgentFrameBuffer
         from gcr.reward.negatives import NegativeBuffer
-        from gcr.reward.sampling import load_videos
         from gcr.reward.train import make_trainer
 
         cfg = self.cfg
-        r = cfg.reward_model
-        size = cfg.env.image_size
         self.rcfg = cfg.reward_train_config()
         self.set_status(phase="loading videos")
-        self.videos = (
-            resize_videos(load_videos(cfg.reward_videos(), camera=cfg.env.reward_camera), size)
-            if cfg.reward_videos()
-            else []
-        )
+        self.videos, self.negatives, self.agent_frames = RewardLoop.parts(cfg)
         self.online_videos: list = []
-        self.negatives = NegativeBuffer(r.negative_capacity, (size, size, 3), r.alpha)
-        self.agent_frames = (
-            AgentFrameBuffer(r.agent_frames_capacity, (size, size, 3), r.alpha) if cfg.sends_agent_frames else None
-        )
         self.agent_frames_in = 0
         self.rejected = 0  # stream items refused (wrong frame shape ...), logged
         self.wal = WriteAheadLog(self.state_dir / "wal")
@@ -119,11 +108,8 @@ class RewardLearner(RoleBase):
                 self._add(kind, body)
             self.log.info("resumed at reward step %d with %d negatives", self.trainer.model.step, len(self.negatives))
         else:  # a fresh start: the in-process placement's reward learner builds it the same way
-            from gcr.runtime.loops.reward import RewardLoop
-
-            fresh = RewardLoop.create(cfg, self.state_dir / "staging")
-            self.trainer, self.negatives, self.agent_frames = fresh.trainer, fresh.negatives, fresh.agent_frames
-            self.videos = fresh.videos
+            parts = (self.videos, self.negatives, self.agent_frames)
+            self.trainer = RewardLoop.create(cfg, self.state_dir / "staging", parts).trainer
         self.model = self.trainer.model
         self.pub = Publisher(
             self.address("reward_checkpoints", bind=True), "reward_checkpoints", transport=self.transport
