@@ -204,7 +204,7 @@ class InProcessRun:
             seed=cfg.seed * 1_000_003 + 17,
         )
         self.recent: deque[dict] = deque(maxlen=30)
-        self.sched = {"last_ckpt": 0, "last_row": 0, "row_updates": 0, "row_env_steps": 0, "ckpt_index": 0}
+        self.sched = {"last_ckpt": 0, "last_row": 0, "row_updates": 0, "ckpt_index": 0}
         if latest is not None:
             import torch
 
@@ -406,7 +406,7 @@ class InProcessRun:
         rec = [r for r in self.recent if not r["eval"]]
         ev = [r for r in self.recent if r["eval"]]
         dt = max(1e-9, now - self._row_t)
-        d_env = lr.env_steps - self.sched["row_env_steps"]
+        d_env = lr.env_steps - self.sched["last_row"]
         d_upd = lr.updates - self.sched["row_updates"]
         row: dict = dict.fromkeys(METRIC_COLUMNS)
         row.update(
@@ -479,9 +479,7 @@ class InProcessRun:
         scalars = {k: v for k, v in row.items() if isinstance(v, (int, float)) and v is not None and k != "time_s"}
         for sink in self.loggers:
             sink.log_scalars(int(row["env_steps"]), scalars)
-        self.sched.update(
-            last_row=self.learner.env_steps, row_env_steps=self.learner.env_steps, row_updates=self.learner.updates
-        )
+        self.sched.update(last_row=self.learner.env_steps, row_updates=self.learner.updates)
         self._row_t = time.monotonic()
         self._row_reward_step = self.reward.model.step if self.reward is not None else 0
         return row

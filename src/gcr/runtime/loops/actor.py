@@ -61,8 +61,6 @@ class ActorLoop:
         self.rng = np.random.default_rng(seed)
         self.steps = 0  # env steps of the run
         self.episode = 0  # the episode in flight (or the next one)
-        self.random_taken = 0
-        self.successes = 0
         self._obs: dict | None = None  # None: between episodes (a checkpoint may be taken)
 
     # --- state -------------------------------------------------------------------------------
@@ -76,14 +74,11 @@ class ActorLoop:
         return {
             "steps": self.steps,
             "episode": self.episode,
-            "random_taken": self.random_taken,
-            "successes": self.successes,
             "rng": self.rng.bit_generator.state,
         }
 
     def load_state_dict(self, state: dict) -> None:
         self.steps, self.episode = int(state["steps"]), int(state["episode"])
-        self.random_taken, self.successes = int(state["random_taken"]), int(state["successes"])
         self.rng.bit_generator.state = state["rng"]
         self._obs = None
 
@@ -110,7 +105,6 @@ class ActorLoop:
         random = not evaluating and self.steps < self.random_steps
         if random:
             action = self.rng.uniform(-1.0, 1.0, self.action_dim).astype(np.float32)
-            self.random_taken += 1
             self._random += 1
         else:
             action = policy(obs, evaluating)
@@ -138,7 +132,6 @@ class ActorLoop:
             return transition, None
         frames = None if self._frames[0] is None else np.stack(self._frames)
         done = Finished(self.episode, self._success, self._ret, self._len, self._random, evaluating, frames, self.steps)
-        self.successes += int(self._success)
         self.episode += 1
         self._obs = None
         return transition, done
