@@ -31,9 +31,9 @@ ROOT = Path(__file__).resolve().parent
 RESULTS = ROOT / "results"
 
 
-def one_run(placement: str, demos: Path, work: Path, env_steps: int, seed: int, extra: list[str]) -> dict:
-    run = work / f"{placement}-{int(time.time())}"
-    cmd = [
+def train_cmd(placement: str, demos: Path, run: Path, env_steps: int, seed: int, extra: list[str]) -> list[str]:
+    """The ``gcr train`` command line of one benchmark run (also used by ``engine_work.py``)."""
+    return [
         sys.executable,
         "-m",
         "gcr.cli",
@@ -68,6 +68,11 @@ def one_run(placement: str, demos: Path, work: Path, env_steps: int, seed: int, 
         "runtime.log_every_env_steps=50",
         *extra,
     ]
+
+
+def one_run(placement: str, demos: Path, work: Path, env_steps: int, seed: int, extra: list[str]) -> dict:
+    run = work / f"{placement}-{int(time.time())}"
+    cmd = train_cmd(placement, demos, run, env_steps, seed, extra)
     t0 = time.monotonic()
     res = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.monotonic() - t0

@@ -3,7 +3,15 @@ import math
 import numpy as np
 import torch
 
-from gcr.agents.networks import EnsembleCritic, LoopCritic, TanhGaussianActor, random_shift
+from gcr.agents.networks import (
+    EnsembleCritic,
+    EnsembleLayerNorm,
+    EnsembleLinear,
+    LoopCritic,
+    TanhGaussianActor,
+    _NormTanh,
+    random_shift,
+)
 
 
 def test_batched_ensemble_equals_a_loop_of_modules_forward_and_backward():
@@ -20,6 +28,56 @@ def test_batched_ensemble_equals_a_loop_of_modules_forward_and_backward():
     assert lin0.weight.grad[2].abs().sum() > 0 and lin0.weight.grad[[0, 1, 3, 4]].abs().sum() == 0
     q_loop[2].sum().backward()
     torch.testing.assert_close(lin0.weight.grad[2].T, loop.nets[2][0].weight.grad, rtol=1e-4, atol=1e-6)
+
+
+def test_fused_norm_tanh_has_the_exact_gradient_of_layer_norm_affine_tanh():
+    """The eager critic's fused LayerNorm → affine → tanh node against autograd's finite differences."""
+    torch.manual_seed(1)
+    norm = EnsembleLayerNorm(3, 6).double()
+    with torch.no_grad():
+        norm.weight.uniform_(0.5, 1.5)
+        norm.bias.uniform_(-0.5, 0.5)
+    h = torch.randn(3, 4, 6, dtype=torch.float64, requires_grad=True)
+    w, b = norm.weight, norm.bias
+    assert torch.autograd.gradcheck(lambda h, w, b: _NormTanh.apply(h, w, b, 1e-5), (h, w, b))
+    torch.testing.assert_close(norm.tanh(h), torch.tanh(norm(h)))
+    members = torch.tensor([2, 0])  # a subset of members (the target critics) picks their own γ, β
+    torch.testing.assert_close(norm.tanh(h[:2], members), torch.tanh(norm(h[:2], members)))
+
+
+def test_fused_norm_tanh_normalises_bf16_input_in_fp32_like_autocast():
+    norm = EnsembleLayerNorm(2, 8)
+    h = torch.randn(2, 4, 8).bfloat16().requires_grad_(True)
+    y = norm.tanh(h)
+    assert y.dtype == torch.float32  # autocast runs layer_norm in fp32 too
+    torch.testing.assert_close(y, torch.tanh(norm(h.float())))
+    y.sum().backward()
+    assert h.grad.dtype == torch.bfloat16
+
+
+def test_ensemble_gradients_equal_the_loop_for_every_parameter():
+    torch.manual_seed(2)
+    ens = EnsembleCritic(3, 5, (16, 16))
+    with torch.no_grad():  # LayerNorm gains away from 1 so that their gradients matter
+        for m in ens.net:
+            if isinstance(m, EnsembleLayerNorm):
+                m.weight.uniform_(0.5, 1.5)
+                m.bias.uniform_(-0.5, 0.5)
+    loop = LoopCritic.from_ensemble(ens)
+    x, a = torch.randn(8, 3), torch.randn(8, 2, requires_grad=True)
+    g = torch.randn(3, 8)
+    (ens(x, a) * g).sum().backward()
+    ga = a.grad.clone()
+    a.grad = None
+    (loop(x, a) * g).sum().backward()
+    torch.testing.assert_close(ga, a.grad, rtol=1e-4, atol=1e-6)
+    ens_params = [m for m in ens.net if isinstance(m, (EnsembleLinear, EnsembleLayerNorm))]
+    for i, net in enumerate(loop.nets):
+        mods = [m for m in net if isinstance(m, (torch.nn.Linear, torch.nn.LayerNorm))]
+        for e, m in zip(ens_params, mods):
+            gw = e.weight.grad[i].T if isinstance(m, torch.nn.Linear) else e.weight.grad[i, 0]
+            torch.testing.assert_close(gw, m.weight.grad, rtol=1e-4, atol=1e-6)
+            torch.testing.assert_close(e.bias.grad[i].reshape(-1), m.bias.grad, rtol=1e-4, atol=1e-6)
 
 
 def test_members_start_different():

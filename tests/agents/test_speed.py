@@ -38,7 +38,12 @@ def _rel(a, b, atol=1e-3):
 def test_tanh_inside_compiled_code_is_tanh():
     x = torch.linspace(-12, 12, 2001)
     torch.testing.assert_close(2.0 * torch.sigmoid(2.0 * x) - 1.0, torch.tanh(x), rtol=0, atol=2e-7)
-    assert isinstance(Tanh(), torch.nn.Tanh) and torch.equal(Tanh()(x), torch.tanh(x))  # eager: tanh itself
+    assert isinstance(Tanh(), torch.nn.Tanh)
+    xg = x.clone().requires_grad_(True)
+    y = Tanh()(xg)  # eager: the same formula in place, with tanh's backward
+    torch.testing.assert_close(y, torch.tanh(x), rtol=0, atol=2e-7)
+    (g,) = torch.autograd.grad(y, xg, torch.ones_like(x))
+    torch.testing.assert_close(g, 1 - torch.tanh(x) ** 2, rtol=0, atol=5e-7)
 
 
 @pytest.mark.skipif(not speed.bf16_support(torch.device("cpu"))[0], reason="this CPU has no bf16 units")

@@ -23,14 +23,67 @@ LOG2 = math.log(2.0)
 # --- plain MLP (actor) -------------------------------------------------------------------------
 
 
+def _sigmoid_tanh_(z2: torch.Tensor) -> torch.Tensor:
+    """tanh(z) from z2 = 2z, in place: 2·σ(2z) − 1 is the same function, and ATen's CPU σ is ~3.5×
+    faster than its tanh on AVX2 (and inductor's tanh ~6× slower than its σ): measured in
+    ``benchmarks/agents.py``."""
+    return z2.sigmoid_().mul_(2.0).sub_(1.0)
+
+
+class _FastTanh(torch.autograd.Function):
+    """tanh as 2·σ(2x) − 1 in eager mode, with tanh's own backward g·(1 − y²)."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
+        y = _sigmoid_tanh_(x * 2.0)
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx, g: torch.Tensor) -> torch.Tensor:
+        (y,) = ctx.saved_tensors
+        return torch.ops.aten.tanh_backward(g, y)
+
+
+class _NormTanh(torch.autograd.Function):
+    """tanh(γ ⊙ LN(h) + β) for an ensemble ((E, B, H) h, (E, 1, H) γ and β) in five passes over h
+    instead of autograd's nine: the affine writes 2z directly, σ and the rescale run in place, and
+    the backward reuses the saved output. LayerNorm runs in fp32 for a bf16/fp16 h, as autocast does."""
+
+    @staticmethod
+    def forward(ctx, h: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor, eps: float) -> torch.Tensor:
+        in_dtype = h.dtype
+        if h.dtype in (torch.bfloat16, torch.float16):
+            h = h.float()
+        n, mean, rstd = torch.native_layer_norm(h, (h.shape[-1],), None, None, eps)
+        y = _sigmoid_tanh_(torch.addcmul(beta * 2.0, n, gamma * 2.0))
+        ctx.in_dtype = in_dtype
+        ctx.save_for_backward(h, mean, rstd, n, gamma, y)
+        return y
+
+    @staticmethod
+    def backward(ctx, g: torch.Tensor):
+        h, mean, rstd, n, gamma, y = ctx.saved_tensors
+        gz = torch.ops.aten.tanh_backward(g.to(y.dtype), y)  # ∂L/∂z = g·(1 − y²)
+        need_h, need_gamma, need_beta = ctx.needs_input_grad[:3]
+        g_gamma = (gz * n).sum_to_size(gamma.shape) if need_gamma else None
+        g_beta = gz.sum_to_size(gamma.shape) if need_beta else None
+        g_h = None
+        if need_h:
+            g_h = torch.ops.aten.native_layer_norm_backward(
+                gz.mul_(gamma), h, (h.shape[-1],), mean, rstd, None, None, [True, False, False]
+            )[0].to(ctx.in_dtype)
+        return g_h, g_gamma, g_beta, None
+
+
 class Tanh(nn.Tanh):
-    """tanh; inside torch.compile written as 2·σ(2x) − 1, the same function, because inductor's CPU
-    tanh kernel is ~6× slower than ATen's while its sigmoid is fast (benchmarks/agents.py)."""
+    """tanh, computed as 2·σ(2x) − 1 (the same function, see :func:`_sigmoid_tanh_`): eagerly by
+    :class:`_FastTanh`, inside torch.compile as plain ops that inductor fuses."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if torch.compiler.is_compiling():
             return 2.0 * torch.sigmoid(2.0 * x) - 1.0
-        return torch.tanh(x)
+        return _FastTanh.apply(x)
 
 
 def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int | None = None) -> nn.Sequential:
@@ -64,6 +117,8 @@ class EnsembleLinear(nn.Module):
         computed): the target needs 2 of 10 critics.
         """
         w, b = (self.weight, self.bias) if members is None else (self.weight[members], self.bias[members])
+        if self.out_features == 1:  # Q's head: a batched GEMV is ~10× slower in MKL than a multiply-sum
+            return torch.sum(x * w.transpose(1, 2), dim=-1, keepdim=True) + b
         if x.dim() == 2:
             return torch.baddbmm(b, x.expand(w.shape[0], *x.shape), w)
         return torch.baddbmm(b, x, w)
@@ -72,13 +127,21 @@ class EnsembleLinear(nn.Module):
 class EnsembleLayerNorm(nn.Module):
     def __init__(self, members: int, features: int):
         super().__init__()
-        self.features = features
+        self.features, self.eps = features, 1e-5  # F.layer_norm's default
         self.weight = nn.Parameter(torch.ones(members, 1, features))
         self.bias = nn.Parameter(torch.zeros(members, 1, features))
 
     def forward(self, x: torch.Tensor, members: torch.Tensor | None = None) -> torch.Tensor:
         w, b = (self.weight, self.bias) if members is None else (self.weight[members], self.bias[members])
         return torch.addcmul(b, F.layer_norm(x, (self.features,)), w)  # one pass for the affine
+
+    def tanh(self, x: torch.Tensor, members: torch.Tensor | None = None) -> torch.Tensor:
+        """tanh(forward(x)): one fused autograd node eagerly (:class:`_NormTanh`); plain ops when
+        compiling, so that inductor fuses them itself."""
+        if torch.compiler.is_compiling():
+            return Tanh()(self(x, members))
+        w, b = (self.weight, self.bias) if members is None else (self.weight[members], self.bias[members])
+        return _NormTanh.apply(x, w, b, self.eps)
 
 
 class EnsembleCritic(nn.Module):
@@ -103,8 +166,8 @@ class EnsembleCritic(nn.Module):
         runs in fp32 so that Q-values, and so the TD targets, keep fp32 precision.
         """
         x = torch.cat([features, action], dim=-1)
-        for layer in self.net[:-1]:
-            x = layer(x) if isinstance(layer, nn.Tanh) else layer(x, members)
+        for i in range(0, len(self.net) - 1, 3):  # (EnsembleLinear, EnsembleLayerNorm, Tanh) per hidden layer
+            x = self.net[i + 1].tanh(self.net[i](x, members), members)
         with torch.autocast(x.device.type, enabled=False):
             return self.net[-1](x.float(), members).squeeze(-1)
 
