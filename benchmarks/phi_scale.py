@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from gcr.reward.diagnostics import episodes_from, roc_auc
-from gcr.reward.model import load_reward_model
+from gcr.reward.methods import load_reward_model
 
 HERE = Path(__file__).resolve().parent
 SETTINGS = [(48, 300, 0), (48, 1500, 0), (84, 300, 0), (84, 1500, 0), (48, 300, 1), (48, 1500, 1)]

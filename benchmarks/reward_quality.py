@@ -34,10 +34,11 @@ from gcr.envs import EnvConfig
 from gcr.reward.agent_frames import AgentFrameBuffer
 from gcr.reward.diagnostics import episodes_from, evaluate
 from gcr.reward.losses import GCRLossConfig
-from gcr.reward.model import RewardModelConfig, load_reward_model
+from gcr.reward.methods import load_reward_model, make_trainer
+from gcr.reward.model import RewardModelConfig
 from gcr.reward.negatives import NegativeBuffer
 from gcr.reward.sampling import load_videos
-from gcr.reward.train import LR_SCRATCH, RewardTrainConfig, make_trainer
+from gcr.reward.train import LR_SCRATCH, RewardTrainConfig
 from machine import LoadGuard
 
 OUT = Path(__file__).parent / "results"

@@ -17,9 +17,10 @@ from gcr.reward.baselines import (
     paper_batch_size,
 )
 from gcr.reward.diagnostics import roc_auc, spearman
-from gcr.reward.model import RewardModelConfig, load_reward_model
+from gcr.reward.methods import load_reward_model, make_trainer
+from gcr.reward.model import RewardModelConfig
 from gcr.reward.sampling import Video
-from gcr.reward.train import RewardTrainConfig, make_trainer
+from gcr.reward.train import RewardTrainConfig
 
 SMALL = RewardModelConfig(embed_dim=16, image_size=32)
 

@@ -54,7 +54,7 @@ def inspect_failures(run_dir: str | Path, max_videos: int = 8) -> dict | None:
     from gcr.data.hdf5 import Dataset
     from gcr.data.video import resize_frames
     from gcr.reward.diagnostics import evaluate
-    from gcr.reward.model import load_reward_model
+    from gcr.reward.methods import load_reward_model
 
     run_dir = Path(run_dir)
     cfg = json.loads((run_dir / "config.json").read_text())

@@ -13,10 +13,11 @@ def cmd_train(args: argparse.Namespace) -> int:
     from gcr.reward.agent_frames import AgentFrameBuffer
     from gcr.reward.baselines import BaselineConfig
     from gcr.reward.losses import GCRLossConfig
+    from gcr.reward.methods import make_trainer
     from gcr.reward.model import RewardModelConfig
     from gcr.reward.negatives import NegativeBuffer
     from gcr.reward.sampling import load_videos
-    from gcr.reward.train import RewardTrainConfig, make_trainer
+    from gcr.reward.train import RewardTrainConfig
 
     videos = load_videos(args.data, camera=args.camera)
     negatives = agent_frames = None

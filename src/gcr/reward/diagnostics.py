@@ -166,7 +166,7 @@ def episodes_from(paths, camera: str = "front") -> list[dict]:
 
 def inspect_checkpoint(checkpoint, data, out_dir, camera: str = "front") -> dict:
     """Write phi_curves.png, embedding.png and summary.md to ``out_dir``; returns the metrics."""
-    from gcr.reward.model import load_reward_model
+    from gcr.reward.methods import load_reward_model
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

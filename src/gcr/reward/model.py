@@ -17,7 +17,9 @@ import torch
 import torch.nn.functional as F
 
 from gcr import __version__
+from gcr.checkpoint_io import write_safetensors_and_json
 from gcr.errors import GcrError
+from gcr.reward.encoders import build_encoder, encoder_from_spec
 
 GOAL_MODES = ("mean", "max", "single")
 
@@ -57,8 +59,6 @@ class CheckpointFiles:
 
     def save(self, path: str | os.PathLike, extra: dict | None = None) -> Path:
         """Write ``path`` (.safetensors) and ``path`` with .json; both atomically."""
-        from gcr.checkpoint_io import write_safetensors_and_json
-
         tensors = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}
         return write_safetensors_and_json(path, tensors, {**self.meta(), **(extra or {})})
 
@@ -75,8 +75,6 @@ class RewardModel(CheckpointFiles, torch.nn.Module):
 
     def __init__(self, config: RewardModelConfig = RewardModelConfig(), encoder: torch.nn.Module | None = None):
         super().__init__()
-        from gcr.reward.encoders import build_encoder
-
         if encoder is not None:  # e.g. a VIP/LIV backbone: the config follows what was loaded
             config = replace(config, encoder=encoder.name, embed_dim=encoder.embed_dim)
         self.config = config
@@ -159,8 +157,6 @@ class RewardModel(CheckpointFiles, torch.nn.Module):
 
     @classmethod
     def from_parts(cls, meta: dict, state: dict[str, torch.Tensor], where: str = "checkpoint") -> RewardModel:
-        from gcr.reward.encoders import encoder_from_spec
-
         config = RewardModelConfig(**meta["config"])
         encoder = None
         if meta.get("encoder_spec"):
@@ -196,22 +192,3 @@ def read_checkpoint_files(path: str | os.PathLike) -> tuple[dict, dict[str, torc
     except Exception as e:  # corrupt JSON or safetensors
         raise GcrError(f"{path}: unreadable reward checkpoint ({e}); use another checkpoint") from e
     return meta, state, path
-
-
-def reward_model_from_parts(meta: dict, state: dict, where: str = "checkpoint"):
-    """A GCR/VIP :class:`RewardModel` or a baseline's model, whichever the metadata's format names."""
-    from gcr.reward.baselines import FORMAT as BASELINE_FORMAT
-    from gcr.reward.baselines import BaselineRewardModel
-
-    fmt = meta.get("format")
-    if fmt == FORMAT:
-        return RewardModel.from_parts(meta, state, where)
-    if fmt == BASELINE_FORMAT:
-        return BaselineRewardModel.from_parts(meta, state, where)
-    raise GcrError(f"{where}: not a gcr reward checkpoint (format {fmt!r}; expected {FORMAT} or {BASELINE_FORMAT})")
-
-
-def load_reward_model(path: str | os.PathLike):
-    """Load any reward checkpoint gcr writes (GCR, VIP, or a baseline's: Rank2Reward, GAIL, VICE, AIRL)."""
-    meta, state, path = read_checkpoint_files(path)
-    return reward_model_from_parts(meta, state, str(path))

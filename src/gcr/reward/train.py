@@ -14,20 +14,18 @@ import os
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from gcr.checkpoint_io import load_optimizer, optimizer_tensors, write_safetensors_and_json
 from gcr.errors import GcrError
+from gcr.reward.baselines import BASELINES, LR_BASELINE, BaselineConfig
+from gcr.reward.checkpoints import load_pretrained
 from gcr.reward.losses import GCRLossConfig, gcr_loss
 from gcr.reward.model import RewardModel, RewardModelConfig
 from gcr.reward.negatives import NegativeBuffer
 from gcr.reward.sampling import Video, VideoSampler
-
-if TYPE_CHECKING:
-    from gcr.reward.baselines import BaselineConfig
 
 #: The paper's learning rate is for a pretrained backbone; an encoder trained from scratch on a
 #: few demos needs a far larger one to move at all in a CPU-sized budget. 3e-4 made GCR (SC)
@@ -35,13 +33,7 @@ if TYPE_CHECKING:
 #: 0.98 at 600 steps (benchmarks/results/reward_quality_pick_cube.md).
 LR_PRETRAINED = 1e-6
 LR_SCRATCH = 1e-4
-METHODS = ("gcr", "r2r", "gail", "vice", "airl")
-
-
-def _baseline_config():
-    from gcr.reward.baselines import BaselineConfig
-
-    return BaselineConfig()
+METHODS = ("gcr", *BASELINES)  # the trainers of gcr.reward.methods
 
 
 @dataclass
@@ -69,7 +61,7 @@ class RewardTrainConfig:
     #: "gcr": the GCR / VIP losses of ``loss``; or a baseline (r2r, gail, vice, airl) whose settings
     #: are ``baseline`` (:mod:`gcr.reward.baselines`).
     method: str = "gcr"
-    baseline: BaselineConfig = field(default_factory=_baseline_config)
+    baseline: BaselineConfig = field(default_factory=BaselineConfig)
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -82,14 +74,12 @@ class RewardTrainConfig:
         if self.lr is not None:
             return self.lr
         if self.method != "gcr":
-            from gcr.reward.baselines import LR_BASELINE
-
             return LR_BASELINE  # the paper's 1e-4 for the baselines, pretrained backbone or not
         return LR_PRETRAINED if self.pretrained else LR_SCRATCH
 
 
 class RewardTrainer:
-    """GCR / VIP training; :class:`gcr.reward.baselines.BaselineTrainer` reuses its loop and checkpoints."""
+    """GCR / VIP training; :class:`gcr.reward.baseline_trainer.BaselineTrainer` reuses its loop and checkpoints."""
 
     def __init__(
         self,
@@ -122,8 +112,6 @@ class RewardTrainer:
     def build_model(self) -> RewardModel:
         cfg = self.cfg
         if cfg.pretrained:
-            from gcr.reward.checkpoints import load_pretrained
-
             name = cfg.model.encoder if cfg.model.encoder != "small_conv" else None
             return RewardModel(cfg.model, encoder=load_pretrained(name, cfg.pretrained, cfg.pretrained_kind))
         return RewardModel(cfg.model)
@@ -299,19 +287,3 @@ def plot_history(history: list[dict], path: Path) -> None:
 
 def _jsonable(d):
     return json.loads(json.dumps(d, default=str))
-
-
-def make_trainer(
-    cfg: RewardTrainConfig,
-    videos: list[Video],
-    out_dir,
-    negatives: NegativeBuffer | None = None,
-    agent_frames=None,
-    model=None,
-) -> RewardTrainer:
-    """The trainer of ``cfg.method``: GCR / VIP on negatives, or a baseline on agent frames."""
-    if cfg.method == "gcr":
-        return RewardTrainer(cfg, videos, negatives, out_dir, model)
-    from gcr.reward.baselines import BaselineTrainer
-
-    return BaselineTrainer(cfg, videos, agent_frames, out_dir, model)

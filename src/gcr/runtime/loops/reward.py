@@ -86,8 +86,7 @@ class RewardLoop:
     def create(cls, cfg, staging: Path, parts=None) -> RewardLoop:
         """From ``reward_model.init`` or a fresh model; failed episodes in the video files seed the buffers.
         ``parts``: :meth:`parts` already made by the caller."""
-        from gcr.reward.model import load_reward_model
-        from gcr.reward.train import make_trainer
+        from gcr.reward.methods import load_reward_model, make_trainer
 
         r = cfg.reward_model
         videos, negatives, agent_frames = parts or cls.parts(cfg)
@@ -219,9 +218,8 @@ class RewardLoop:
     @classmethod
     def load(cls, cfg, folder: Path) -> RewardLoop:
         from gcr.reward.agent_frames import AgentFrameBuffer
-        from gcr.reward.model import load_reward_model
+        from gcr.reward.methods import load_reward_model, make_trainer
         from gcr.reward.negatives import NegativeBuffer
-        from gcr.reward.train import make_trainer
 
         videos, _, agent_frames = cls.parts(cfg)
         negatives = NegativeBuffer.load(folder / "negatives.safetensors")

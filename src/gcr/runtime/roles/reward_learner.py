@@ -55,8 +55,8 @@ class RewardLearner(RoleBase):
     def __init__(self, ctx, run_dir, addresses=None):
         super().__init__(ctx, "reward_learner", run_dir, addresses)
         from gcr.reward.agent_frames import AgentFrameBuffer
+        from gcr.reward.methods import make_trainer
         from gcr.reward.negatives import NegativeBuffer
-        from gcr.reward.train import make_trainer
 
         cfg = self.cfg
         self.rcfg = cfg.reward_train_config()

@@ -26,7 +26,7 @@ def model_from_message(body: dict):
 
     import torch
 
-    from gcr.reward.model import reward_model_from_parts
+    from gcr.reward.methods import reward_model_from_parts
 
     meta = json.loads(body["meta"])
     state = {k: torch.tensor(np.asarray(v)) for k, v in body["tensors"].items()}
