@@ -1,137 +1,226 @@
-"""Does Φ rise along held-out successes at the CPU preset's reward scale? 48 vs 84 px, 300 vs 1,500 steps.
+"""Can the CPU-scale reward see the task? Φ along held-out episodes for each recipe tried, with the gates.
 
-    python benchmarks/phi_scale.py            # ~13 min on two cores; trained models are reused
+    python benchmarks/phi_scale.py                 # every setting not yet in results/phi_scale.csv
+    python benchmarks/phi_scale.py --redo          # all of them again
 
-Table I's data at CPU scale: 5 pick_cube expert videos + 3 near-misses (seed 0) to train GCR (SC)
-from scratch (small conv, alpha 0.95 as online), held-out 10 experts + 6 near-misses (seed 7000).
-Reports, on the held-out episodes, mean Φ at the first and last frame of successes, its rise
-(what delta shaping pays over a successful episode, ÷ 10), and ROC AUC of the final Φ, success vs
-near-miss. The online experiment cells pre-train like this and then keep training on the agent's
-failures; this isolates the pre-training. Writes benchmarks/results/phi_scale.{md,csv}.
+Each setting (task, image size, camera crop, training videos, random shift, pre-training steps, seed)
+trains GCR (SC) from scratch (small conv, alpha 0.95, as a run's pre-training does) on expert videos +
+near-misses (seed 0; 5 + 3 unless the row says otherwise)
+and scores held-out episodes: 10 experts + 6 near-misses (seed 7000), collected with the same
+camera settings. Reported on the held-out successes: the median Φ at the first and last frame, the
+median rise (what delta shaping pays over a successful episode, ÷ 10) and the median Spearman(Φ, t);
+and the ROC AUC of the final frame's Φ, successes against near-misses. The gates (issue 24): rise
+≥ 0.3, Spearman ≥ 0.8, AUC ≥ 0.9. A crop is (top, left, height, width) in pixels of a 128 px render
+(gcr.envs.crop), around where the object and the gripper move. Rows are appended to
+results/phi_scale.csv as they finish, so a stopped run resumes at the setting it was on; data and
+models are kept under --work and reused.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import os
+import statistics
 import subprocess
 import time
 from pathlib import Path
 
 import numpy as np
 
-from gcr.reward.diagnostics import episodes_from, roc_auc
+from gcr.reward.diagnostics import episodes_from, roc_auc, spearman
 from gcr.reward.methods import load_reward_model
+from machine import cpu_model
 
 HERE = Path(__file__).resolve().parent
-SETTINGS = [(48, 300, 0), (48, 1500, 0), (84, 300, 0), (84, 1500, 0), (48, 300, 1), (48, 1500, 1)]
+RESULTS = HERE / "results"
+#: Where the object and gripper move in the front camera's 128 px render (measured over 12 expert
+#: episodes each: the pixels that change), as (top, left, height, width).
+CROPS = {"pick_cube": (36, 28, 76, 76), "lift": (16, 28, 64, 64)}
+# (task, image px, cropped, pre-training steps, seed[, training videos "E+N", random-shift px])
+SETTINGS = [
+    ("pick_cube", 48, False, 300, 0),
+    ("pick_cube", 48, False, 1500, 0),
+    ("pick_cube", 48, True, 1500, 0),
+    ("pick_cube", 64, True, 1500, 0),
+    ("pick_cube", 48, True, 3000, 0),
+    # On its 5 + 3 training episodes the 48 px crop model is perfect (Φ 0.1 → 1.0 on successes,
+    # → 0.01 on near-misses) and on held-out ones it is not: it memorises. More videos (Fig. 5 has
+    # 20) and DrQ's random shift are the levers against that.
+    ("pick_cube", 48, True, 1500, 0, "20+5"),
+    ("pick_cube", 48, True, 1500, 0, "5+3", 2),
+    ("pick_cube", 48, True, 3000, 0, "20+5", 2),
+    ("lift", 48, False, 1500, 0),
+    ("lift", 48, True, 1500, 0),
+    ("lift", 64, True, 1500, 0),
+    # The shift makes the final frame a clean detector (AUC 1.0) but flattens Φ along successes at 1;
+    # without it, 64 px with the crop rose most (0.42). 64 px with more videos:
+    ("pick_cube", 64, True, 1500, 0, "20+5"),
+]
+GATES = {"rise": 0.3, "spearman": 0.8, "auc": 0.9}
+FIELDS = [
+    "task",
+    "image_px",
+    "crop",
+    "steps",
+    "seed",
+    "train_videos",
+    "shift_px",
+    "phi_start_success",
+    "phi_end_success",
+    "rise_success",
+    "spearman_success",
+    "rise_near_miss",
+    "phi_end_near_miss",
+    "auc_success_vs_near_miss",
+    "passes",
+    "train_s",
+    "machine",
+]
 
 
 def _sh(*args) -> None:
     subprocess.run([str(a) for a in args], check=True, stdout=subprocess.DEVNULL)
 
 
+def _key(task, px, crop, steps, seed, train="5+3", shift=0) -> tuple:
+    return (task, int(px), str(crop), int(steps), int(seed), str(train or "5+3"), int(shift or 0))
+
+
+def camera_args(task: str, cropped: bool) -> list:
+    if not cropped:
+        return []
+    return ["--render-size", 128, "--crop", "front=" + ",".join(map(str, CROPS[task]))]
+
+
+def crop_label(task: str, cropped: bool) -> str:
+    return " ".join(map(str, CROPS[task])) if cropped else "none"
+
+
+def data(root: Path, task: str, px: int, cropped: bool, train: str) -> tuple[Path, Path]:
+    files = []
+    n_exp, n_near = (int(x) for x in train.split("+"))
+    for name, seed, expert, near in (("train", 0, n_exp, n_near), ("held", 7000, 10, 6)):
+        size = "" if name == "held" or train == "5+3" else f"_{n_exp}e{n_near}n"
+        f = root / f"{task}_{name}{size}_{px}{'_crop' if cropped else ''}.hdf5"
+        if not f.exists():
+            _sh("gcr", "collect", "--task", task, "--out", f, "--expert", expert, "--near-miss", near, "--seed", seed,
+                "--image-size", px, "--cameras", "front", "--quiet", *camera_args(task, cropped))  # fmt: skip
+        files.append(f)
+    return files[0], files[1]
+
+
+def measure(
+    root: Path, task: str, px: int, cropped: bool, steps: int, seed: int, train_set: str, shift: int, threads: int
+) -> dict:
+    train, held = data(root, task, px, cropped, train_set)
+    extra = ("" if train_set == "5+3" else f"_{train_set.replace('+', 'e')}n") + (f"_shift{shift}" if shift else "")
+    out = root / f"m_{task}_{px}{'_crop' if cropped else ''}_{steps}_s{seed}{extra}"
+    if not (out / "reward_latest.safetensors").exists():
+        t = time.time()
+        _sh("gcr", "reward", "train", "--data", train, "--negatives", train, "--out", out, "--steps", steps,
+            "--image-size", px, "--alpha", 0.95, "--threads", threads, "--seed", seed, "--augment-shift", shift,
+            "--quiet")  # fmt: skip
+        (out / "train_s.txt").write_text(f"{time.time() - t:.0f}\n")  # kept for a rerun that reuses it
+    model = load_reward_model(out / "reward_latest.safetensors")
+    eps = episodes_from([held], "front")
+    curves = [np.asarray(model.score_curve(ep["frames"]), float) for ep in eps]
+    ok = np.array([bool(ep["success"]) for ep in eps])
+    start, end = np.array([c[0] for c in curves]), np.array([c[-1] for c in curves])
+    rho = [spearman(c) for c, s in zip(curves, ok) if s]
+    row = {
+        "task": task,
+        "image_px": px,
+        "crop": crop_label(task, cropped),
+        "steps": steps,
+        "seed": seed,
+        "train_videos": train_set,
+        "shift_px": shift,
+        "phi_start_success": float(np.median(start[ok])),
+        "phi_end_success": float(np.median(end[ok])),
+        "rise_success": float(np.median((end - start)[ok])),
+        "spearman_success": float(statistics.median([r for r in rho if r == r] or [float("nan")])),
+        "rise_near_miss": float(np.median((end - start)[~ok])),
+        "phi_end_near_miss": float(np.median(end[~ok])),
+        "auc_success_vs_near_miss": roc_auc(end[ok], end[~ok]),
+        "train_s": int((out / "train_s.txt").read_text()),
+        "machine": f"{cpu_model()}, {os.cpu_count()} cores",
+    }
+    passed = [
+        row["rise_success"] >= GATES["rise"],
+        row["spearman_success"] >= GATES["spearman"],
+        row["auc_success_vs_near_miss"] >= GATES["auc"],
+    ]
+    row["passes"] = f"{sum(passed)}/3" + (" all" if all(passed) else "")
+    return row
+
+
+def read_rows() -> list[dict]:
+    path = RESULTS / "phi_scale.csv"
+    if not path.exists():
+        return []
+    rows = list(csv.DictReader(open(path)))
+    rows = [r for r in rows if "spearman_success" in r and r.get("task")]  # rows of the first table lack these
+    for r in rows:  # rows from before these columns: the first training set, no shift
+        r["train_videos"] = r.get("train_videos") or "5+3"
+        r["shift_px"] = r.get("shift_px") or 0
+    return rows
+
+
+def write(rows: list[dict]) -> None:
+    with open(RESULTS / "phi_scale.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=FIELDS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: round(float(v), 3) if isinstance(v, float | np.floating) else v for k, v in r.items()})
+    md = [
+        "`python benchmarks/phi_scale.py`: GCR (SC) trained from scratch on its row's training videos "
+        "(experts + near-misses, seed 0), scored on held-out 10 experts + 6 near-misses (seed 7000) collected with the same camera "
+        "settings. Medians over the held-out successes; AUC: final-frame Φ, successes against near-misses. "
+        f"Gates: rise ≥ {GATES['rise']}, Spearman(Φ, t) ≥ {GATES['spearman']}, AUC ≥ {GATES['auc']}. "
+        "Crop: top left height width of a 128 px render.",
+        "",
+        "| task | image | crop | training videos (experts + near-misses) | random shift | pre-training steps | seed "
+        "| Φ start → end, successes | rise | Spearman(Φ, t) | rise, near-misses | final Φ near-misses | AUC "
+        "| gates passed | training s | machine |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        f = {
+            k: (float(r[k]) if k not in ("task", "crop", "passes", "machine", "train_videos") else r[k]) for k in FIELDS
+        }
+        md.append(
+            f"| {f['task']} | {int(f['image_px'])} px | {f['crop']} | {f['train_videos']} | {int(f['shift_px'])} px | "
+            f"{int(f['steps']):,} | {int(f['seed'])} | "
+            f"{f['phi_start_success']:.2f} → {f['phi_end_success']:.2f} | {f['rise_success']:+.2f} | "
+            f"{f['spearman_success']:.2f} | {f['rise_near_miss']:+.2f} | {f['phi_end_near_miss']:.2f} | "
+            f"{f['auc_success_vs_near_miss']:.2f} | {f['passes']} | {int(f['train_s'])} | {f['machine']} |"
+        )
+    (RESULTS / "phi_scale.md").write_text("\n".join(md) + "\n")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--work", type=Path, default=Path("outputs/phi_scale"), help="data and models (reused)")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--redo", action="store_true", help="measure every setting again")
+    ap.add_argument("--only", help="comma-separated tasks to measure (default: all)")
     args = ap.parse_args()
-    root = args.work
-    root.mkdir(parents=True, exist_ok=True)
-    for px in (48, 84):
-        for name, seed, expert, near in (("train", 0, 5, 3), ("held", 7000, 10, 6)):
-            f = root / f"{name}_{px}.hdf5"
-            if not f.exists():
-                _sh(
-                    "gcr",
-                    "collect",
-                    "--task",
-                    "pick_cube",
-                    "--out",
-                    f,
-                    "--expert",
-                    expert,
-                    "--near-miss",
-                    near,
-                    "--seed",
-                    seed,
-                    "--image-size",
-                    px,
-                    "--cameras",
-                    "front",
-                    "--quiet",
-                )
-    rows = []
-    for px, steps, seed in SETTINGS:
-        out = root / f"m{px}_{steps}_s{seed}"
-        if not (out / "reward_latest.safetensors").exists():
-            t = time.time()
-            train = root / f"train_{px}.hdf5"
-            _sh(
-                "gcr",
-                "reward",
-                "train",
-                "--data",
-                train,
-                "--negatives",
-                train,
-                "--out",
-                out,
-                "--steps",
-                steps,
-                "--image-size",
-                px,
-                "--alpha",
-                0.95,
-                "--threads",
-                args.threads,
-                "--seed",
-                seed,
-                "--quiet",
-            )
-            (out / "train_s.txt").write_text(f"{time.time() - t:.0f}\n")  # kept for a rerun that reuses it
-        model = load_reward_model(out / "reward_latest.safetensors")
-        eps = episodes_from([root / f"held_{px}.hdf5"], "front")
-        curves = [np.asarray(model.score_curve(ep["frames"]), float) for ep in eps]
-        ok = np.array([bool(ep["success"]) for ep in eps])
-        start, end = np.array([c[0] for c in curves]), np.array([c[-1] for c in curves])
-        rows.append(
-            {
-                "image_px": px,
-                "steps": steps,
-                "seed": seed,
-                "train_s": int((out / "train_s.txt").read_text()),
-                "phi_start_success": start[ok].mean(),
-                "phi_end_success": end[ok].mean(),
-                "rise_success": (end - start)[ok].mean(),
-                "phi_end_near_miss": end[~ok].mean(),
-                "rise_near_miss": (end - start)[~ok].mean(),
-                "auc_success_vs_near_miss": roc_auc(end[ok], end[~ok]),
-            }
-        )
-        print(rows[-1], flush=True)
-    res = HERE / "results"
-    with open(res / "phi_scale.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(
-            {k: round(float(v), 3) if isinstance(v, float | np.floating) else v for k, v in r.items()} for r in rows
-        )
-    md = [
-        "`python benchmarks/phi_scale.py`: GCR (SC) from scratch on 5 pick_cube expert videos + 3 near-misses, "
-        "held-out 10 experts + 6 near-misses; mean Φ on the held-out episodes.",
-        "",
-        "| image | pre-training steps | seed | Φ start → end, successes | rise, successes | rise, near-misses "
-        "| final Φ near-misses | ROC AUC success vs near-miss | training s |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        md.append(
-            f"| {r['image_px']} px | {r['steps']:,} | {r['seed']} | {r['phi_start_success']:.2f} → "
-            f"{r['phi_end_success']:.2f} | {r['rise_success']:+.2f} | {r['rise_near_miss']:+.2f} | "
-            f"{r['phi_end_near_miss']:.2f} | {r['auc_success_vs_near_miss']:.2f} | {r['train_s']} |"
-        )
-    (res / "phi_scale.md").write_text("\n".join(md) + "\n")
+    args.work.mkdir(parents=True, exist_ok=True)
+    rows = [] if args.redo else read_rows()
+    done = {
+        _key(r["task"], r["image_px"], r["crop"], r["steps"], r["seed"], r["train_videos"], r["shift_px"]) for r in rows
+    }
+    for task, px, cropped, steps, seed, *rest in SETTINGS:
+        train_set, shift = (rest + ["5+3", 0][len(rest) :])[:2]
+        if args.only and task not in args.only.split(","):
+            continue
+        if _key(task, px, crop_label(task, cropped), steps, seed, train_set, shift) in done:
+            continue
+        row = measure(args.work, task, px, cropped, steps, seed, train_set, shift, args.threads)
+        print(row, flush=True)
+        rows.append(row)
+        write(rows)
 
 
 if __name__ == "__main__":

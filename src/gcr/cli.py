@@ -32,7 +32,25 @@ def _env_config(args: argparse.Namespace):
         embodiment=args.embodiment,
         episode_length=args.episode_length,
         seed=args.seed,
+        render_size=args.render_size,
+        crops=dict(args.crop or ()),
     )
+
+
+def _crop_arg(text: str) -> tuple[str, tuple[int, ...]]:
+    """``front=36,28,76,76`` (camera=top,left,height,width) → ("front", (36, 28, 76, 76))."""
+    camera, sep, box = text.partition("=")
+    if not sep:
+        camera, box = "front", text
+    try:
+        values = tuple(int(v) for v in box.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 4:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: give CAMERA=TOP,LEFT,HEIGHT,WIDTH in pixels of the rendered frame, e.g. front=36,28,76,76"
+        )
+    return camera.strip(), values
 
 
 def _add_env_options(p: argparse.ArgumentParser) -> None:
@@ -57,6 +75,19 @@ def _add_env_options(p: argparse.ArgumentParser) -> None:
         help="draw visual meshes (default) or the cheaper low-poly collision geoms",
     )
     g.add_argument("--hard-reset", action="store_true", help="reload the model at every reset (robosuite; slow)")
+    g.add_argument(
+        "--render-size",
+        type=int,
+        help="square size in pixels the cameras render before --crop (default: --image-size)",
+    )
+    g.add_argument(
+        "--crop",
+        type=_crop_arg,
+        action="append",
+        metavar="CAMERA=TOP,LEFT,HEIGHT,WIDTH",
+        help="crop a camera to the workspace (pixels of the --render-size frame), then resize it to "
+        "--image-size; repeat per camera. Train on the videos with the same env.crop",
+    )
     g.add_argument("--episode-length", type=int, help="override the task's fixed episode length")
 
 

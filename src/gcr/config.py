@@ -4,8 +4,8 @@ A run's ``config.json`` is this dataclass as JSON; every role process reads it, 
 processes agree on one configuration and a run can be resumed (or one role restarted) from
 its folder alone. Sections:
 
-* top level: task, reward (``sparse``, ``vip-frozen``, ``vip-online``, ``gcr``, ``gcr-abs``,
-  ``gcr-ic``, and the baselines ``r2r``, ``gail``, ``vice``, ``airl``), agent (``sac`` state,
+* top level: task, reward (``sparse``, the ``oracle`` control, ``vip-frozen``, ``vip-online``, ``gcr``,
+  ``gcr-abs``, ``gcr-ic``, and the baselines ``r2r``, ``gail``, ``vice``, ``airl``), agent (``sac`` state,
   ``drq`` pixels, ``rlpd`` state + demos), data files, seed;
 * :class:`EnvSection`: image size, reward camera, real-time pacing;
 * :class:`BudgetSection`: env steps and/or wall minutes;
@@ -32,7 +32,9 @@ from typing import Any
 from gcr.errors import GcrError
 
 BASELINE_REWARDS = ("r2r", "gail", "vice", "airl")
-REWARDS = ("sparse", "vip-frozen", "vip-online", "gcr", "gcr-abs", "gcr-ic", *BASELINE_REWARDS)
+#: Rewards without a reward model (no videos, no reward roles): the sparse floor and the oracle ceiling.
+NO_MODEL_REWARDS = ("sparse", "oracle")
+REWARDS = ("sparse", "oracle", "vip-frozen", "vip-online", "gcr", "gcr-abs", "gcr-ic", *BASELINE_REWARDS)
 AGENTS = ("sac", "drq", "rlpd")
 ROLES = ("goal_classifier", "reward_learner", "reward_predictor", "learner", "actor")
 
@@ -53,8 +55,10 @@ class RewardSettings:
     negatives: bool = False
 
 
-#: reward choice → what it trains (``sparse`` uses no reward model: the defaults).
+#: reward choice → what it trains (``sparse`` uses no reward model: the defaults). ``oracle`` trains
+#: nothing either: its Φ comes from the simulator's state (gcr.reward.oracle), shaped as GCR's is.
 REWARD_SETTINGS: dict[str, RewardSettings] = {
+    "oracle": RewardSettings("none", "delta", online=False, negatives=False),
     "vip-frozen": RewardSettings("none", "delta", online=False, negatives=False),
     "vip-online": RewardSettings("none", "delta", online=True, negatives=False),
     "gcr": RewardSettings("sc", "delta", online=True, negatives=True),
@@ -72,6 +76,12 @@ AGENT_PRESETS = {"sac": "state", "drq": "drq", "rlpd": "rlpd"}
 @dataclass
 class EnvSection:
     image_size: int = 84
+    #: Pixels (square) the simulator's cameras render before ``crop``; None: ``image_size``.
+    render_size: int | None = None
+    #: Per camera, [top, left, height, width] in pixels of the rendered frame: the workspace window
+    #: that is resized to ``image_size`` (SERL's per-camera crop; gcr.envs.crop). Videos must be
+    #: collected with the same crop (``gcr collect --crop``); the run checks their recorded one.
+    crop: dict[str, list[int]] = field(default_factory=dict)
     #: The camera the reward model sees (the paper: the shoulder camera only).
     reward_camera: str = "front"
     #: Cameras a pixel (DrQ) agent sees; state agents use proprio + object state.
@@ -304,7 +314,17 @@ class TrainConfig:
     # --- derived ---------------------------------------------------------------------------------
     @property
     def uses_reward_model(self) -> bool:
-        return self.reward != "sparse"
+        return self.reward not in NO_MODEL_REWARDS
+
+    @property
+    def uses_oracle(self) -> bool:
+        """The control: Φ of each stored frame from the simulator's state (gcr.reward.oracle)."""
+        return self.reward == "oracle"
+
+    @property
+    def shapes_reward(self) -> bool:
+        """The agent learns from R' = shaped(R, Φ(s), Φ(s′)): a learned reward or the oracle."""
+        return self.uses_reward_model or self.uses_oracle
 
     @property
     def reward_settings(self) -> RewardSettings:
@@ -359,7 +379,7 @@ class TrainConfig:
             intrinsic_scale=self.reward_model.irl_reward_scale if self.is_baseline else 10.0,
             gamma=self.discount,
         )
-        changes = {"reward": "shaped" if self.uses_reward_model else "sparse", "shaping": shaping, **self.sac}
+        changes = {"reward": "shaped" if self.shapes_reward else "sparse", "shaping": shaping, **self.sac}
         if isinstance(changes.get("shaping"), dict):
             changes["shaping"] = ShapingConfig(**changes["shaping"])
         return SACConfig.preset(AGENT_PRESETS[self.agent], **changes)
@@ -392,6 +412,53 @@ class TrainConfig:
             cameras=tuple(self.env.agent_cameras) if pixels else (),
             image_size=self.env.image_size,
         )
+
+    def env_options(self) -> dict:
+        """The keyword options of ``gcr.envs.make`` this run's env section sets (cameras and seed aside)."""
+        return {
+            "image_size": self.env.image_size,
+            "render_size": self.env.render_size,
+            "crops": self.env.crop,
+            "episode_length": self.env.episode_length,
+        }
+
+    def _crop_problems(self, check_files: bool) -> list[str]:
+        """A crop inside the rendered frame, and videos collected with the same crop and render size."""
+        from gcr.data.hdf5 import Dataset
+        from gcr.envs import EnvConfig, get_spec
+
+        try:
+            env = EnvConfig(image_size=self.env.image_size, render_size=self.env.render_size, crops=self.env.crop)
+            env.validate(get_spec(self.task))
+        except GcrError as e:
+            return [str(e)]
+        if not check_files:
+            return []
+        problems = []
+        want = env.crop_of(self.env.reward_camera)
+        for path in self.reward_videos():
+            if not str(path).endswith((".hdf5", ".h5")) or not Path(path).exists():
+                continue
+            try:
+                with Dataset(path) as ds:
+                    args = ds.env_args
+            except GcrError:
+                continue  # an unreadable file is reported where it is loaded
+            if args.get("type") != "gcr" or args.get("env_name") != self.task:
+                continue  # videos from elsewhere (another task, a robot, people): no crop on record
+            kw = args.get("env_kwargs", {})
+            got = dict(EnvConfig(crops=kw.get("crops") or ()).crops).get(self.env.reward_camera)
+            got_px = kw.get("render_size") or kw.get("image_size")
+            if got != want or (want is not None and got_px != env.render_px):
+                fix = f"--crop {','.join(map(str, want))} --render-size {env.render_px}" if want else "no --crop"
+                problems.append(
+                    f"{path}: its {self.env.reward_camera!r} frames were collected with crop "
+                    f"{list(got) if got else 'none'} of a {got_px} px render, but this run crops "
+                    f"{list(want) if want else 'nothing'} of {env.render_px} px; "
+                    f"the reward model would compare two different views. Collect the videos again with the "
+                    f"run's crop (`gcr collect ... {fix}`), or set env.crop to match them"
+                )
+        return problems
 
     def reward_videos(self) -> tuple[str, ...]:
         return tuple(self.videos) or ((self.demos,) if self.demos else ())
@@ -450,8 +517,16 @@ class TrainConfig:
             )
         if self.uses_reward_model and not self.reward_videos() and not self.reward_model.init:
             problems.append(f"reward {self.reward} needs passive videos (--videos FILE ...) or demos to learn from")
+        if self.uses_oracle:
+            problems += self._oracle_problems()
         if self.env.reward_camera not in CAMERAS:
             problems.append(f"reward camera {self.env.reward_camera!r} is not one of {CAMERAS}")
+        problems += self._crop_problems(check_files)
+        if self.env.robot is not None and (self.env.crop or self.env.render_size):
+            problems.append(
+                "env.crop / env.render_size crop the simulator's cameras; a robot server sends its own "
+                "frames: crop them there (or unset env.crop for this run)"
+            )
         if self.env.robot is not None and "://" not in str(self.env.robot):
             problems.append(
                 f"env.robot {self.env.robot!r} is not a ZeroMQ address; use e.g. tcp://127.0.0.1:5710 "
@@ -499,6 +574,23 @@ class TrainConfig:
         except (TypeError, ValueError) as e:
             raise GcrError(f"invalid sac overrides {self.sac}: {e}") from None
         return self
+
+    def _oracle_problems(self) -> list[str]:
+        """The oracle needs a task with a potential and the in-process placement: its labels are made
+        where transitions are stored, which the process learner does not do."""
+        from gcr.reward.oracle import ORACLES, no_oracle_message
+        from gcr.runtime.inprocess import processes_needed
+
+        if self.task not in ORACLES:
+            return [no_oracle_message(self.task)]
+        why = processes_needed(self)
+        if self.runtime.placement == "processes" or why:
+            because = "; ".join(why) or "--placement processes was asked for"
+            return [
+                f"reward oracle runs in one process only (--placement inprocess, the default for a simulator on "
+                f"this host); this run would need the process placement: {because}"
+            ]
+        return []
 
     # --- JSON ------------------------------------------------------------------------------------
     def to_dict(self) -> dict:

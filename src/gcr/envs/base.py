@@ -42,6 +42,24 @@ class EnvConfig:
     episode_length: int | None = None
     control_hz: float | None = None
     seed: int | None = None
+    #: Pixels (square) the cameras render before any crop; None: ``image_size``.
+    render_size: int | None = None
+    #: Per camera, (top, left, height, width) in pixels of the ``render_size`` frame, cropped and
+    #: then resized to ``image_size`` (:mod:`gcr.envs.crop`); a {camera: crop} dict is accepted.
+    crops: tuple[tuple[str, tuple[int, int, int, int]], ...] = ()
+
+    def __post_init__(self):
+        from gcr.envs.crop import normalise_crops
+
+        object.__setattr__(self, "crops", normalise_crops(self.crops))
+
+    @property
+    def render_px(self) -> int:
+        """The size the cameras render at: ``render_size``, or ``image_size`` when unset."""
+        return self.render_size or self.image_size
+
+    def crop_of(self, camera: str) -> tuple[int, int, int, int] | None:
+        return dict(self.crops).get(camera)
 
     def validate(self, task: TaskSpec) -> None:
         unknown = [c for c in self.cameras if c not in CAMERAS]
@@ -59,6 +77,14 @@ class EnvConfig:
             )
         if self.episode_length is not None and self.episode_length < 1:
             raise GcrError(f"episode_length must be >= 1, got {self.episode_length}")
+        if self.render_size is not None and not 16 <= self.render_size <= 2048:
+            raise GcrError(f"render_size {self.render_size} is out of range; use 16..2048 (None: image_size)")
+        from gcr.envs.crop import check_crop
+
+        for camera, crop in self.crops:
+            if camera not in CAMERAS:
+                raise GcrError(f"crop for unknown camera {camera!r}; cameras are {list(CAMERAS)}")
+            check_crop(camera, crop, self.render_px)
 
 
 @dataclass(frozen=True)
@@ -147,6 +173,20 @@ class GcrEnv(gym.Env, ABC):
         """Named ground-truth quantities (positions in metres, world frame) for scripted policies."""
         ...
 
+    def oracle_potential(self) -> float:
+        """Φ_oracle in [0, 1] of the current state, the ``--reward oracle`` control's potential.
+
+        It reads the proprio and privileged vectors the observation carries. So the learner can
+        compute it again from any stored frame, and this equals that value exactly. The tasks'
+        formulas are in :mod:`gcr.reward.oracle`; a task without one raises a GcrError that lists
+        those that have one.
+        """
+        from gcr.reward.oracle import oracle_potential
+
+        proprio = self._sim_proprio().astype(np.float32, copy=False)
+        privileged = self._sim_privileged().astype(np.float32, copy=False)
+        return float(oracle_potential(self.task.name, proprio, privileged))
+
     # --- gymnasium API --------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -182,9 +222,19 @@ class GcrEnv(gym.Env, ABC):
     def render(self):
         return self._sim_render("front")
 
+    def frame(self, camera: str) -> np.ndarray:
+        """``camera``'s observation image: rendered at ``render_size``, cropped, resized to ``image_size``."""
+        from gcr.envs.crop import crop_and_resize
+
+        frame = self._sim_render(camera)
+        crop = self.config.crop_of(camera)
+        if crop is None and frame.shape[0] == self.config.image_size:
+            return frame
+        return crop_and_resize(frame, crop, self.config.image_size)
+
     def _observation(self) -> dict[str, Any]:
         return {
-            "images": {c: self._sim_render(c) for c in self.config.cameras},
+            "images": {c: self.frame(c) for c in self.config.cameras},
             "proprio": self._sim_proprio().astype(np.float32, copy=False),
             "privileged": self._sim_privileged().astype(np.float32, copy=False),
         }

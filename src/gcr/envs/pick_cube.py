@@ -37,7 +37,7 @@ class PickCubeEnv(GcrEnv):
         from gym_hil.envs.panda_pick_gym_env import PandaPickCubeGymEnv
         from gym_hil.mujoco_gym_env import GymRenderingSpec
 
-        s = self.config.image_size
+        s = self.config.render_px
         self.base = PandaPickCubeGymEnv(
             control_dt=1.0 / self.control_hz,
             render_spec=GymRenderingSpec(height=s, width=s),
@@ -61,7 +61,7 @@ class PickCubeEnv(GcrEnv):
 
     def _renderer_for(self) -> mujoco.Renderer:
         if self._renderer is None:
-            s = self.config.image_size
+            s = self.config.render_px
             if self.config.fast_render:
                 apply_fast_model_settings(self.model, s, s)
             self._renderer = mujoco.Renderer(self.model, height=s, width=s)

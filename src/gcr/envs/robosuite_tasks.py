@@ -114,7 +114,7 @@ class RobosuiteEnv(GcrEnv):
             importlib.import_module(self.task.extra["module"])
         robot = _ROBOTS[self.config.embodiment]
         cams = [_CAMERAS[c] for c in self.config.cameras]
-        s = self.config.image_size
+        s = self.config.render_px
         self.env = suite.make(
             self.task.extra["env_name"],
             robots=robot,
@@ -177,7 +177,7 @@ class RobosuiteEnv(GcrEnv):
         ctx = getattr(self.env.sim, "_render_context_offscreen", None)
         if ctx is None or ctx is self._tuned_ctx or not self.config.fast_render:
             return
-        s = self.config.image_size
+        s = self.config.render_px
         apply_fast_model_settings(self.env.sim.model._model, s, s)
         ctx.con.free()
         ctx._set_mujoco_context_and_buffers()

@@ -245,7 +245,7 @@ def _bars(rows: dict, labels: list[str], path: Path) -> None:
             [m for m, _ in ms],
             yerr=[s for _, s in ms],
             capsize=4,
-            color=["tab:blue" if x.startswith("gcr") else "tab:gray" for x in xs],
+            color=[_bar_colour(x) for x in xs],
         )
         for i, lab in enumerate(xs):
             ax.scatter([i] * len(by[lab]), [c["cumulative_return"] / best for c in by[lab]], color="k", s=10, zorder=3)
@@ -256,6 +256,11 @@ def _bars(rows: dict, labels: list[str], path: Path) -> None:
         ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     fig.savefig(path)
+
+
+def _bar_colour(label: str) -> str:
+    """GCR blue, the oracle control (the ceiling) green, the others grey."""
+    return "tab:blue" if label.startswith("gcr") else "tab:green" if label.startswith("oracle") else "tab:gray"
 
 
 def _curves(grid: str, rows: dict, labels: list[str], path: Path) -> list[dict]:

@@ -58,9 +58,7 @@ def evaluate(
     cams = list(agent.spec.cameras)
     if videos and video_camera not in cams:
         cams.append(video_camera)
-    env = make(
-        cfg.task, image_size=cfg.env.image_size, cameras=tuple(cams), seed=seed, episode_length=cfg.env.episode_length
-    )
+    env = make(cfg.task, cameras=tuple(cams), seed=seed, **cfg.env_options())
     results = []
     t0 = time.time()
     try:

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gcr.config import NO_MODEL_REWARDS
 from gcr.errors import GcrError
 
 
@@ -58,7 +59,7 @@ def inspect_failures(run_dir: str | Path, max_videos: int = 8) -> dict | None:
 
     run_dir = Path(run_dir)
     cfg = json.loads((run_dir / "config.json").read_text())
-    if cfg.get("reward") == "sparse":
+    if cfg.get("reward") in NO_MODEL_REWARDS:  # sparse, oracle: no learned reward to hack
         return None
     failed = sorted((run_dir / "actor" / "failed").glob("[0-9]*.npz"))
     ckpt = reward_checkpoint(run_dir)

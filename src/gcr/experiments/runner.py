@@ -300,7 +300,12 @@ class Experiment:
                 action_noise=ds.action_noise,
                 post_success_steps=ds.post_success_steps,
                 env=EnvConfig(
-                    image_size=ds.image_size, cameras=tuple(ds.cameras), embodiment=ds.embodiment, seed=ds.seed
+                    image_size=ds.image_size,
+                    cameras=tuple(ds.cameras),
+                    embodiment=ds.embodiment,
+                    seed=ds.seed,
+                    render_size=ds.render_size,
+                    crops=ds.crop or {},
                 ),
             )
             try:

@@ -80,6 +80,8 @@ DATA_KEYS = {
     "path",
     "action_noise",
     "post_success_steps",
+    "render_size",
+    "crop",
 }
 TOP_KEYS = GRID_KEYS | {"estimate", "data", "grid", "startup_s", "results"}
 #: Settings that do not change what a cell computes (the budget, what a machine picks).
@@ -115,6 +117,10 @@ class DataSpec:
     action_noise: float = 0.1
     post_success_steps: int | None = 10
     path: str | None = None
+    #: The camera crop and render size (gcr.envs.crop) the frames are collected with; a run that
+    #: crops its cameras needs videos collected with the same crop.
+    render_size: int | None = None
+    crop: dict | None = None
 
     def file(self, data_dir: Path) -> Path:
         return Path(self.path) if self.path else data_dir / f"{self.name}.hdf5"
@@ -127,6 +133,9 @@ class DataSpec:
         """What makes the file (for the cell's settings hash: the same name with another recipe differs)."""
         d = dataclasses.asdict(self)
         d.pop("name")
+        for key in ("render_size", "crop"):  # added later: files made without them keep their identity
+            if not d[key]:
+                d.pop(key)
         return d
 
 
@@ -260,8 +269,9 @@ class ExperimentSpec:
 
     # --- cells ------------------------------------------------------------------------------
     def cells(self, grids: list[str] | None = None) -> list[Cell]:
-        from gcr.config import AGENTS, REWARDS
+        from gcr.config import AGENTS, NO_MODEL_REWARDS, REWARDS
         from gcr.envs import TASKS
+        from gcr.reward.oracle import ORACLES, no_oracle_message
 
         if grids:
             missing = set(grids) - {g["name"] for g in self.grids}
@@ -298,7 +308,7 @@ class ExperimentSpec:
                     env_steps=int(v.get("env_steps", g["env_steps"])),
                     minutes=g.get("minutes"),
                     demo_data=demo_data.format(**fill) if demo_data and (agent == "rlpd" or demos) else None,
-                    video_data=tuple(x.format(**fill) for x in video_data) if reward != "sparse" else (),
+                    video_data=tuple(x.format(**fill) for x in video_data) if reward not in NO_MODEL_REWARDS else (),
                     sets=tuple(g.get("set", [])) + tuple(v.get("set", [])),
                     cpu=bool(g.get("cpu", True)),
                     lockstep=g.get("lockstep"),
@@ -311,6 +321,8 @@ class ExperimentSpec:
                     problems.append(f"unknown task {task!r} (known: {', '.join(TASKS)})")
                 if reward not in REWARDS:
                     problems.append(f"unknown reward {reward!r} (known: {', '.join(REWARDS)})")
+                elif reward == "oracle" and task not in ORACLES:
+                    problems.append(no_oracle_message(task))
                 if agent not in AGENTS:
                     problems.append(f"unknown agent {agent!r} (known: {', '.join(AGENTS)})")
                 for d in ([cell.demo_data] if cell.demo_data else []) + list(cell.video_data):
@@ -372,6 +384,8 @@ def train_config(spec: ExperimentSpec, cell: Cell, data_dir: Path):
 _ADDED_LATER = (
     ("env", "robot"),  # None: the in-process simulator
     ("reward_model", "steps_per_env_step"),  # None: the wall-clock cap alone
+    ("env", "render_size"),  # None: the cameras render at image_size
+    ("env", "crop"),  # {}: no camera is cropped
 )
 
 
@@ -400,7 +414,7 @@ def settings(spec: ExperimentSpec, cell: Cell, data_dir: Path, cfg=None) -> dict
     else:
         rt["placement"] = "inprocess"
     for section, key in _ADDED_LATER:
-        if d.get(section, {}).get(key) is None:
+        if d.get(section, {}).get(key) in (None, {}):
             d.get(section, {}).pop(key, None)
     d["data"] = {
         "demos": _data_identity(spec, cell.demo_data),

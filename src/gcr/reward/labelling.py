@@ -49,9 +49,13 @@ class LabelTable:
         self.inflight = np.zeros(capacity, np.float64)  # monotonic time of the open request, 0: none
         self.frames = np.zeros((capacity, *frame_shape), np.uint8) if frame_shape else None
 
-    def new_frame(self, fid: int, frame: np.ndarray | None) -> None:
+    def new_frame(self, fid: int, frame: np.ndarray | None, phi: float | None = None, version: int = 0) -> None:
+        """A stored frame, unlabelled; or labelled already with ``phi`` as ``version`` when its Φ is known
+        as it is stored (``--reward oracle``), which the labeller then never asks for."""
         s = fid % self.capacity
         self.slot_id[s], self.phi[s], self.version[s], self.inflight[s] = fid, np.nan, -1, 0.0
+        if phi is not None:
+            self.phi[s], self.version[s] = phi, version
         if self.frames is not None and frame is not None:
             self.frames[s] = frame
 

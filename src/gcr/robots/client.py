@@ -356,12 +356,25 @@ def make_env(
     transport: Transport | None = None,
     should_stop: Callable[[], bool] | None = None,
     config: RobotClientConfig | None = None,
+    render_size: int | None = None,
+    crops: dict | None = None,
 ):
-    """The actor's env: the in-process simulator (``robot=None``) or a robot server at ``robot``."""
+    """The actor's env: the in-process simulator (``robot=None``) or a robot server at ``robot``.
+
+    ``render_size`` / ``crops`` (:mod:`gcr.envs.crop`) apply to the simulator; a robot server crops
+    its own cameras, so a run with ``env.robot`` refuses them (``TrainConfig.validate``)."""
     if robot is None:
         from gcr.envs import make
 
-        return make(task, image_size=image_size, cameras=cameras, seed=seed, episode_length=episode_length)
+        return make(
+            task,
+            image_size=image_size,
+            cameras=cameras,
+            seed=seed,
+            episode_length=episode_length,
+            render_size=render_size,
+            crops=crops or {},
+        )
     return RobotEnv(
         robot,
         task=task,

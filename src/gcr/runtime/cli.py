@@ -294,12 +294,19 @@ def add_runtime_commands(sub) -> None:
         "  gcr train ... --bind-host 0.0.0.0 --host 10.0.0.5 --keys keys/ --remote-actor   (GPU server)\n"
         "  gcr serve actor --run RUN --host 10.0.0.5 --keys keys/                             (robot PC)\n"
         "rewards: sparse (the task's 0/1), vip-frozen, vip-online, gcr (SC), gcr-abs (absolute "
-        "shaping), gcr-ic (InfoNCE);\n  baselines from the same videos, trained online on the agent's "
+        "shaping), gcr-ic (InfoNCE);\n  oracle (the control: GCR's shaping with a hand-written Φ of the "
+        "simulator's state, the ceiling a learned Φ\n  can reach; pick_cube, lift, can, stack; in-process; "
+        "gcr.reward.oracle);\n  baselines from the same videos, trained online on the agent's "
         "frames: r2r (Rank2Reward), gail, vice, airl\n  (R' = 10·R + r(s'), set the scale with --set "
         "reward_model.irl_reward_scale=C)\nagents: sac (state), drq (pixels), rlpd (state + demos)",
     )
     p.add_argument("--task", default="pick_cube", help="task (see `gcr tasks`; default pick_cube)")
-    p.add_argument("--reward", choices=REWARDS, default="gcr")
+    p.add_argument(
+        "--reward",
+        choices=REWARDS,
+        default="gcr",
+        help="the reward the agent learns from (default gcr; see the list below: oracle is the state-based control)",
+    )
     p.add_argument("--agent", choices=AGENTS, default="rlpd")
     p.add_argument("--demos", type=Path, help="HDF5 demos with actions (RLPD; also the reward's videos by default)")
     p.add_argument("--videos", type=Path, nargs="+", help="HDF5 passive videos for the reward model")

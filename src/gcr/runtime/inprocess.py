@@ -184,13 +184,7 @@ class InProcessRun:
                 self.reward = RewardLoop.load(cfg, latest / "reward_learner")
         from gcr.envs import make
 
-        self.env = make(
-            cfg.task,
-            image_size=cfg.env.image_size,
-            cameras=cfg.env_cameras(),
-            seed=cfg.seed * 1_000_003,
-            episode_length=cfg.env.episode_length,
-        )
+        self.env = make(cfg.task, cameras=cfg.env_cameras(), seed=cfg.seed * 1_000_003, **cfg.env_options())
         spec, sac = cfg.obs_spec(), deterministic_sac(cfg)
         self.policy_agent = SACAgent(spec, sac, device="cpu", seed=cfg.seed + 7919)
         self.actor = ActorLoop(

@@ -6,6 +6,12 @@ says which stored frames want a label from the newest reward checkpoint within t
 bound. :meth:`save` / :meth:`load` write and restore everything a resumed run needs to make the
 same draws: agent (weights, optimizers, RNG), replay buffer (RNG included), label tables, the
 RLPD sampler's RNG and the labeller's versions.
+
+``--reward oracle`` (:mod:`gcr.reward.oracle`) has no reward model: :meth:`LearnerLoop.store` labels
+both frames of a transition with the oracle's Φ of their proprio and privileged state as it stores
+them, and the demos get theirs from the state the file records. The labels carry
+:data:`~gcr.reward.oracle.ORACLE_VERSION` and are never asked for again, so batches use the shaped
+reward path as they would with a learned Φ, and resume restores them with the tables.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ import numpy as np
 from gcr.checkpoint_io import read_json, write_json
 from gcr.errors import GcrError
 from gcr.reward.labelling import LabelTable, PhiLabeller
+from gcr.reward.oracle import ORACLE_VERSION, oracle_potential
 
 STREAM = "actor"
 
@@ -39,6 +46,8 @@ def load_demo_side(cfg, spec, shaped: bool):
     )
     if not shaped:
         return demos, None
+    if cfg.uses_oracle:
+        return demos, _oracle_demo_labels(cfg, demos)
     with Dataset(cfg.demos) as ds:
         episodes = ds.successful()[: lcfg.num_demos] if lcfg.num_demos else ds.successful()
         parts = []
@@ -59,6 +68,35 @@ def load_demo_side(cfg, spec, shaped: bool):
     for i, f in enumerate(frames):
         table.new_frame(i, f)
     return demos, table
+
+
+def _oracle_demo_labels(cfg, demos) -> LabelTable:
+    """The oracle's Φ of every demo frame, from the proprio and privileged state the file records, put
+    into the demo buffer; the table that keeps them (with the versions) for the checkpoints."""
+    from gcr.data.hdf5 import Dataset
+
+    with Dataset(cfg.demos) as ds:
+        n = cfg.learner.num_demos
+        parts = []
+        for ev in ds.successful()[:n] if n else ds.successful():
+            proprio, privileged = ev.proprio, ev.privileged  # the state alone: no frames are read
+            if proprio is None or privileged is None:
+                raise GcrError(
+                    f"{cfg.demos}: demo {ev.name} records no proprio or privileged state, which the oracle "
+                    "potential reads; use demos recorded by `gcr collect`"
+                )
+            t = ev.num_steps + 1
+            parts.append(oracle_potential(cfg.task, proprio[:t], privileged[:t]))
+    phi = np.concatenate(parts)
+    if len(phi) != demos.num_frames:
+        raise GcrError(
+            f"{cfg.demos}: {len(phi)} demo states for {demos.num_frames} demo frames; the file is inconsistent"
+        )
+    demos.set_phi(np.arange(len(phi)), phi)
+    table = LabelTable(demos.capacity, None)
+    for i, v in enumerate(phi):
+        table.new_frame(i, None, phi=float(v), version=ORACLE_VERSION)
+    return table
 
 
 def update_once(agent, buffer, sampler=None, phi: PhiLabeller | None = None) -> dict | None:
@@ -125,6 +163,9 @@ class LearnerLoop:
             request_timeout_s=float("inf"),  # answers come back in the same call
             camera=self.rc,
         )
+        self.oracle = cfg.uses_oracle
+        if self.oracle:
+            self.phi.versions = [ORACLE_VERSION]  # the one "checkpoint" every label comes from
         self.updates = 0
         self.phi_waits = 0
         self.last_info: dict = {}
@@ -141,15 +182,19 @@ class LearnerLoop:
         agent = SACAgent(spec, sac, device=device, seed=cfg.seed)
         buffer = ReplayBuffer(spec, capacity=sac.buffer_capacity, seed=cfg.seed + 1, phi_dim=cfg.label_dim)
         size = cfg.env.image_size
-        own = shaped and cfg.env.reward_camera not in spec.cameras
+        own = cfg.uses_reward_model and cfg.env.reward_camera not in spec.cameras  # frames for the predictor
         labels = LabelTable(buffer.capacity, (size, size, 3) if own else None, cfg.label_dim)
         return cls(cfg, agent, buffer, labels, demos, demo_labels)
 
     # --- storing -------------------------------------------------------------------------------
     def store(self, t: dict) -> None:
-        """Add one transition (the actor's dict); its reward-camera frames become unlabelled label slots."""
+        """Add one transition (the actor's dict); its reward-camera frames become unlabelled label slots
+        (the oracle: slots labelled with Φ of the frames' state)."""
         cams = self.agent.spec.cameras
         obs, nobs = t["obs"], t["next_obs"]
+        phi = phi_next = None
+        if self.oracle:
+            phi, phi_next = (float(oracle_potential(self.cfg.task, o["proprio"], o["privileged"])) for o in (obs, nobs))
         oid, nid = self.buffer.add(
             {**obs, "images": {c: obs["images"][c] for c in cams}},
             t["action"],
@@ -158,12 +203,14 @@ class LearnerLoop:
             t["terminated"],
             t["truncated"],
             success=t["success"],
+            phi=np.nan if phi is None else phi,
+            phi_next=np.nan if phi_next is None else phi_next,
             stream=STREAM,
         )
         if self.shaped:
             if self._last_nid != oid:
-                self.labels.new_frame(oid, obs["images"].get(self.rc))
-            self.labels.new_frame(nid, nobs["images"].get(self.rc))
+                self.labels.new_frame(oid, obs["images"].get(self.rc), phi, ORACLE_VERSION)
+            self.labels.new_frame(nid, nobs["images"].get(self.rc), phi_next, ORACLE_VERSION)
         self._last_nid = nid if not (t["terminated"] or t["truncated"]) else None
 
     @property

@@ -203,6 +203,8 @@ class Actor(RoleBase):
             cameras=self.cameras,
             seed=self.seed_base,
             episode_length=cfg.env.episode_length,
+            render_size=cfg.env.render_size,
+            crops=cfg.env.crop,
             transport=self.transport,
             should_stop=ctx.should_stop,
         )
