@@ -76,12 +76,6 @@ AGENT_PRESETS = {"sac": "state", "drq": "drq", "rlpd": "rlpd"}
 @dataclass
 class EnvSection:
     image_size: int = 84
-    #: Pixels (square) the simulator's cameras render before ``crop``; None: ``image_size``.
-    render_size: int | None = None
-    #: Per camera, [top, left, height, width] in pixels of the rendered frame: the workspace window
-    #: that is resized to ``image_size`` (SERL's per-camera crop; gcr.envs.crop). Videos must be
-    #: collected with the same crop (``gcr collect --crop``); the run checks their recorded one.
-    crop: dict[str, list[int]] = field(default_factory=dict)
     #: The camera the reward model sees (the paper: the shoulder camera only).
     reward_camera: str = "front"
     #: Cameras a pixel (DrQ) agent sees; state agents use proprio + object state.
@@ -93,6 +87,12 @@ class EnvSection:
     #: A robot server's address (`gcr robot serve`, e.g. tcp://127.0.0.1:5710) the actor drives;
     #: None: the in-process simulator.
     robot: str | None = None
+    #: Pixels (square) the simulator's cameras render before ``crop``; None: ``image_size``.
+    render_size: int | None = None
+    #: Per camera, [top, left, height, width] in pixels of the rendered frame: the workspace window
+    #: that is resized to ``image_size`` (SERL's per-camera crop; gcr.envs.crop). Videos must be
+    #: collected with the same crop (``gcr collect --crop``); the run checks their recorded one.
+    crop: dict[str, list[int]] = field(default_factory=dict)
 
 
 @dataclass
