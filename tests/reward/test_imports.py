@@ -65,3 +65,15 @@ def test_one_registry_names_every_reward_method_and_its_checkpoint_format():
 
     assert tuple(METHODS) == TRAINABLE == ("gcr", *BASELINE_REWARDS)
     assert {m.format for m in METHODS.values()} == {FORMAT, BASELINE_FORMAT}
+
+
+def test_an_unknown_method_or_checkpoint_format_names_the_known_ones():
+    import pytest
+
+    from gcr.errors import GcrError
+    from gcr.reward.methods import method, reward_model_from_parts
+
+    with pytest.raises(GcrError, match="unknown reward method 'gial'; choose from gcr, r2r, gail, vice, airl"):
+        method("gial")
+    with pytest.raises(GcrError, match="not a gcr reward checkpoint.*gcr-reward-1.*gcr-irl-1"):
+        reward_model_from_parts({"format": "other"}, {}, "x.safetensors")
