@@ -71,7 +71,9 @@ def test_crop_flag_parses_and_names_the_format():
 
 
 def _videos(path, crops):
-    env = EnvConfig(image_size=32, render_size=128 if crops else None, crops=crops, cameras=("front",), seed=0)
+    env = EnvConfig(
+        image_size=32, render_size=128 if crops else None, crops=crops, cameras=("front",), seed=0, episode_length=10
+    )
     collect(
         CollectConfig(task="pick_cube", expert=0, random=1, env=env, post_success_steps=None),
         str(path),
