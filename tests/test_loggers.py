@@ -141,11 +141,12 @@ def _rows(run_dir: Path) -> list[dict]:
 
 
 def _expected(rows: list[dict]) -> list[tuple[int, str, float]]:
-    """metrics.csv rows as TensorBoard scalars: every filled column but time_s, tagged group/column."""
-    from gcr.runtime.run import _group
+    """metrics.csv rows as TensorBoard scalars: every filled column but time_s, tagged with its role's own
+    name for it (role/key)."""
+    from gcr.runtime.metrics import COLUMN_TAGS
 
     return [
-        (int(r["env_steps"]), f"{_group(k)}/{k}", float(v))
+        (int(r["env_steps"]), COLUMN_TAGS[k], float(v))
         for r in rows
         for k, v in r.items()
         if v != "" and k != "time_s"
@@ -232,7 +233,9 @@ def test_training_run_events_equal_metrics_rows_and_wandb_gets_the_same_scalars(
     for row, logged in zip(rows, scalars, strict=True):
         step = int(row["env_steps"])
         assert _same([(step, k, v) for k, v in logged.items()], _expected([row]))  # env_steps is STEP_TAG
-    assert scalars[2]["train/return_mean"] == 1.0 and scalars[2]["learner/critic_loss"] == pytest.approx(1 / 3)
+    assert scalars[2]["learner/recent_return"] == 1.0
+    assert scalars[2]["learner/agent_critic_loss"] == pytest.approx(1 / 3)
+    assert scalars[2]["actor/steps_per_s"] == 8.0 and scalars[2]["run/roles_alive"] == 0
     assert video[STEP_TAG] == 150 and "failed episode 3" in video["media/failed_episode"].caption
 
     # --resume: the same W&B run, no second config, the logged episode is not logged again
@@ -407,6 +410,6 @@ def test_a_wandb_run_that_cannot_start_is_a_clear_error_and_eval_only_warns(tmp_
     run = TrainingRun(run_dir, progress=False)
     with pytest.raises(GcrError, match="--wandb-mode offline"):
         run.open_loggers()
-    assert run.loggers == []  # the TensorBoard writer it had opened is closed again
+    assert run.metrics is None  # the TensorBoard writer it had opened is closed again
     assert not log_eval_to_wandb(run_dir, {"env_steps": 1}, run_dir / "eval")
     assert "not sent to W&B" in caplog.text

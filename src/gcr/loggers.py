@@ -1,14 +1,16 @@
 """Where a run's metrics go besides ``metrics.csv``: TensorBoard events and, on request, Weights & Biases.
 
-Every sink receives the same thing per metrics row: ``{tag: number}`` (tags ``group/column``,
-e.g. ``train/success_rate``, ``phi/phi_mean``) at the learner's env-step count, so curves line
-up with ``metrics.csv`` whichever viewer draws them. A sink that fails logs one warning and
+Every sink receives the same thing per metrics row: ``{tag: number}`` at the learner's env-step
+count, each role's scalars under its own name (``role/key``, e.g. ``learner/agent_critic_loss``,
+``reward_learner/loss_vip_td``: :func:`role_scalars`, gathered by
+:class:`gcr.runtime.metrics.MetricsLog`), so curves line up with ``metrics.csv`` whichever viewer
+draws them and whichever placement ran the roles. A sink that fails logs one warning and
 goes quiet: a dashboard must never stop a run that is collecting robot data.
 
 * :class:`TensorBoardSink`: tensorboardX's ``SummaryWriter`` writing ``RUN/events/``, one
   events file per start of the run (``tensorboard --logdir RUN/events``).
 * :class:`WandbSink` (``gcr train --wandb``, ``runtime.wandb``): the config once, the scalars
-  with ``train/env_steps`` as the x axis, and episode videos as media. ``wandb`` is an optional
+  with ``learner/env_steps`` as the x axis, and episode videos as media. ``wandb`` is an optional
   extra (``pip install 'gcr[wandb]'``), imported only when asked for. Without
   ``WANDB_API_KEY`` it runs offline (never waits on the network; upload later with ``wandb
   sync RUN/wandb/offline-run-*``). The W&B run id is kept in ``RUN/wandb.json``, so ``gcr
@@ -39,13 +41,14 @@ __all__ = [
     "finite_scalars",
     "import_wandb",
     "log_eval_to_wandb",
+    "role_scalars",
     "wandb_mode",
 ]
 
 log = logging.getLogger(__name__)
 
 #: The scalar every W&B chart is drawn against (the learner's stored env steps).
-STEP_TAG = "train/env_steps"
+STEP_TAG = "learner/env_steps"
 WANDB_MODES = ("online", "offline", "disabled")
 #: Run-folder file holding the W&B run id (and which kept failed episodes were already logged).
 WANDB_STATE = "wandb.json"
@@ -59,6 +62,11 @@ def finite_scalars(scalars: Mapping[str, Any]) -> dict[str, float]:
         for k, v in scalars.items()
         if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
     }
+
+
+def role_scalars(by_role: Mapping[str, Mapping[str, Any]]) -> dict[str, float]:
+    """``{role: {key: value}}`` as one ``{"role/key": number}`` dict: every role's finite numbers under its name."""
+    return {f"{role}/{k}": v for role, scalars in by_role.items() for k, v in finite_scalars(scalars).items()}
 
 
 class TensorBoardSink:

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -58,6 +59,25 @@ def test_a_run_reaches_its_budget_with_all_roles_at_work(reference):
     state = json.loads((reference / "run_state.json").read_text())
     assert state["status"] == "finished" and state["placement"] == "inprocess"
     assert (reference / "report" / "summary.md").exists()
+
+
+def test_each_role_logs_its_own_prefixed_scalars_and_they_equal_metrics_csv(reference):
+    from gcr.runtime.metrics import COLUMN_TAGS
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from test_loggers import read_events  # tests/test_loggers.py: a checksum-checking events reader
+
+    events = {(step, tag): v for step, tag, v in read_events(reference / "events")}
+    roles = {tag.split("/")[0] for _, tag in events}
+    assert {"actor", "learner", "reward_learner", "reward_predictor", "run"} <= roles
+    # every role's own keys, also those metrics.csv has no column for
+    assert any(tag == "learner/phi_labelled_frac" for _, tag in events)
+    assert any(tag.startswith("reward_learner/loss_") for _, tag in events)
+    for row in _rows(reference, "metrics.csv"):
+        step = int(row["env_steps"])
+        for col, v in row.items():
+            if v != "" and col != "time_s":
+                assert events[(step, COLUMN_TAGS[col])] == pytest.approx(float(v), rel=1e-6, abs=1e-6), col
 
 
 def test_the_same_settings_and_seed_give_the_same_csvs(reference, tmp_path, synthetic_demos, tiny_config):

@@ -46,7 +46,7 @@ from gcr.config import TrainConfig
 from gcr.errors import GcrError
 from gcr.runtime.loops import ActorLoop, Finished, LearnerLoop, RewardLoop, sim_goal
 from gcr.runtime.loops.learner import deterministic_sac
-from gcr.runtime.run import METRIC_COLUMNS
+from gcr.runtime.metrics import MetricsLog, append_csv, metrics_row
 from gcr.runtime.run import fmt_num as _fmt
 
 log = logging.getLogger(__name__)
@@ -339,7 +339,7 @@ class InProcessRun:
             "intervened_steps": 0,
             "intervened_frac": 0,
         }
-        _append_csv(self.episode_csv, row, _episode_fields())
+        append_csv(self.episode_csv, row, _episode_fields())
         self.recent.append({k: row[k] for k in ("return", "success", "eval")})
         if self.reward is not None and self._pretraining:
             self._inbox.append(ep)  # the reward thread is busy pre-training: these wait for it
@@ -394,85 +394,48 @@ class InProcessRun:
         return final
 
     # --- metrics ------------------------------------------------------------------------------------
-    def metrics_row(self) -> dict:
+    def role_scalars(self) -> dict[str, dict]:
+        """Each role's own scalars (its loop's ``stats()``, rates over the last row) and ``run``'s."""
         lr, now = self.learner, time.monotonic()
-        st = lr.stats()
-        rec = [r for r in self.recent if not r["eval"]]
-        ev = [r for r in self.recent if r["eval"]]
         dt = max(1e-9, now - self._row_t)
         d_env = lr.env_steps - self.sched["last_row"]
         d_upd = lr.updates - self.sched["row_updates"]
-        row: dict = dict.fromkeys(METRIC_COLUMNS)
-        row.update(
-            time_s=round(self.elapsed_s(), 1),
-            env_steps=lr.env_steps,
-            episodes=self.actor.episode,
-            return_mean=float(np.mean([r["return"] for r in rec])) if rec else None,
-            success_rate=float(np.mean([r["success"] for r in rec])) if rec else None,
-            eval_success_rate=float(np.mean([r["success"] for r in ev])) if ev else None,
-            actor_steps=self.actor.steps,
-            actor_steps_per_s=d_env / dt,
-            learner_env_steps_per_s=d_env / dt,
-            updates=lr.updates,
-            updates_per_s=d_upd / dt,
-            steps_per_update=d_env / d_upd if d_upd else None,
-            critic_loss=st.get("agent_critic_loss"),
-            actor_loss=st.get("agent_actor_loss"),
-            temperature=st.get("agent_temperature"),
-            q_mean=st.get("agent_q_mean"),
-            restarts=0,
-            roles_alive=len(self.cfg.roles),
-            actor_unacked=0,
-            actor_dropped=0,
-            goal_pending=0,
-            goal_fallbacks=0,
-            rx_duplicates=0,
-            rx_lost_by_sender=0,
-        )
-        for k in (
-            "phi_mean",
-            "phi_std",
-            "phi_labelled_frac",
-            "phi_version",
-            "phi_lag_mean",
-            "phi_lag_max",
-            "phi_stale_frac",
-            "phi_used_lag_mean",
-            "phi_discarded",
-            "phi_waits",
-        ):
-            row[k] = st.get(k)
+        rec = [r for r in self.recent if not r["eval"]]
+        ev = [r for r in self.recent if r["eval"]]
+        learner = lr.stats() | {
+            "episodes": self.actor.episode,
+            "recent_return": float(np.mean([r["return"] for r in rec])) if rec else None,
+            "recent_success": float(np.mean([r["success"] for r in rec])) if rec else None,
+            "recent_eval_success": float(np.mean([r["success"] for r in ev])) if ev else None,
+            "env_steps_per_s": d_env / dt,
+            "updates_per_s": d_upd / dt,
+            "rx_duplicates": 0,  # nothing crosses a socket in one process
+            "rx_lost_by_sender": 0,
+        }
+        by_role = {
+            "actor": self.actor.stats() | {"steps_per_s": d_env / dt},
+            "learner": learner,
+            "run": {
+                "time_s": round(self.elapsed_s(), 1),
+                "steps_per_update": d_env / d_upd if d_upd else None,
+                "restarts": 0,
+                "roles_alive": len(self.cfg.roles),
+            },
+        }
         if self.reward is not None:
             rs = self.reward.stats()
-            row.update(
-                reward_step=rs["step"],
-                reward_version=rs["version"],
-                predictor_version=rs["version"],
-                negatives=rs["negatives"],
-                agent_frames=rs["agent_frames"],
-                reward_steps_per_s=(rs["step"] - self._row_reward_step) / dt,
-                predictor_ms_per_frame=1000 * self._label_s / self._labelled if self._labelled else None,
-            )
-            for col, key in (
-                ("reward_loss", "loss_loss"),
-                ("reward_vip_td", "loss_vip_td"),
-                ("reward_gcr_sc", "loss_gcr_sc"),
-                ("reward_gcr_ic", "loss_gcr_ic"),
-                ("reward_pos_sim", "loss_gcr_pos_sim"),
-                ("reward_neg_sim", "loss_gcr_neg_sim"),
-                ("reward_disc_loss", "loss_disc_loss"),
-                ("reward_rank_loss", "loss_r2r_rank"),
-            ):
-                row[col] = rs.get(key)
-        return row
+            by_role["reward_learner"] = rs | {"steps_per_s": (rs["step"] - self._row_reward_step) / dt}
+            by_role["reward_predictor"] = {
+                "version": rs["version"],
+                "ms_per_frame": 1000 * self._label_s / self._labelled if self._labelled else None,
+            }
+        return by_role
+
+    def metrics_row(self) -> dict:
+        return metrics_row(self.role_scalars())
 
     def write_row(self) -> dict:
-        row = self.metrics_row()
-        clean = {k: ("" if v is None else (round(v, 6) if isinstance(v, float) else v)) for k, v in row.items()}
-        _append_csv(self.metrics_csv, clean, METRIC_COLUMNS)
-        scalars = {k: v for k, v in row.items() if isinstance(v, (int, float)) and v is not None and k != "time_s"}
-        for sink in self.loggers:
-            sink.log_scalars(int(row["env_steps"]), scalars)
+        row = self.metrics.write(self.role_scalars())
         self.sched.update(last_row=self.learner.env_steps, row_updates=self.learner.updates)
         self._row_t = time.monotonic()
         self._row_reward_step = self.reward.model.step if self.reward is not None else 0
@@ -534,8 +497,6 @@ class InProcessRun:
 
     def run(self, *, max_wall_s: float | None = None) -> str:
         """Build or resume, run to the budget (or a signal), checkpoint, report; returns why it stopped."""
-        from gcr.loggers import TensorBoardSink, WandbSink
-
         self._t0 = self._row_t = time.monotonic()
         if self.state.get("status") == "running" and _pid_alive(int(self.state.get("pid") or 0)):
             raise GcrError(f"{self.run_dir} is being trained by process {self.state['pid']}; stop it first")
@@ -549,9 +510,7 @@ class InProcessRun:
         try:
             self._build()
             self._row_reward_step = self.reward.model.step if self.reward is not None else 0
-            self.loggers = [TensorBoardSink(self.run_dir / "events")]
-            if self.cfg.runtime.wandb:
-                self.loggers.append(WandbSink(self.run_dir, self.cfg))
+            self.metrics = MetricsLog(self.run_dir, self.cfg, say=self._say if self.progress else None)
             self._save_state(
                 status="running", placement="inprocess", pid=os.getpid(), segments=int(self.state["segments"]) + 1
             )
@@ -622,11 +581,7 @@ class InProcessRun:
             raise KeyboardInterrupt
 
     def _finish(self, why: str) -> None:
-        for sink in self.loggers:
-            try:
-                sink.close()
-            except Exception as e:  # noqa: BLE001 - the run's own files are complete
-                log.warning("closing %s failed: %s", type(sink).__name__, e)
+        self.metrics.close()
         self.env.close()
         status = "finished" if "budget" in why else "stopped"
         self._save_state(
@@ -651,15 +606,6 @@ def _episode_fields() -> tuple[str, ...]:
     from gcr.runtime.roles.learner import EPISODE_FIELDS
 
     return EPISODE_FIELDS
-
-
-def _append_csv(path: Path, row: dict, fields) -> None:
-    new = not path.exists() or path.stat().st_size == 0
-    with open(path, "a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(fields))
-        if new:
-            w.writeheader()
-        w.writerow(row)
 
 
 def _pid_alive(pid: int) -> bool:

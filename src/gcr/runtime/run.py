@@ -16,7 +16,7 @@ Run folder::
 
     config.json         the TrainConfig every role reads
     run_state.json      orchestrator state: elapsed time, restarts, role pids, status
-    metrics.csv         one row per log interval (see METRICS)
+    metrics.csv         one row per log interval (gcr.runtime.metrics.METRICS)
     episodes.csv        one row per episode, written by the learner (exactly once per episode)
     events/             TensorBoard scalars (tensorboard --logdir RUN/events)
     wandb.json, wandb/  with runtime.wandb: the W&B run id (resumes continue it) and W&B's own files
@@ -28,7 +28,6 @@ Run folder::
 
 from __future__ import annotations
 
-import csv
 import logging
 import math
 import os
@@ -41,70 +40,14 @@ from pathlib import Path
 from gcr.checkpoint_io import read_json, write_json
 from gcr.config import TrainConfig
 from gcr.errors import GcrError
-from gcr.loggers import TensorBoardSink, WandbSink, import_wandb
+from gcr.loggers import import_wandb
 from gcr.messaging.heartbeat import HeartbeatMonitor, PeerEvent
 from gcr.messaging.transport import Transport
+from gcr.runtime.metrics import MetricsLog
 from gcr.runtime.roles.common import ROLE_TARGETS, addresses_for
 from gcr.runtime.supervisor import RoleExit, RoleSpec, Supervisor
 
 log = logging.getLogger(__name__)
-
-#: metrics.csv columns: (column, role, status key)
-METRICS: tuple[tuple[str, str | None, str | None], ...] = (
-    ("time_s", None, None),
-    ("env_steps", "learner", "env_steps"),
-    ("episodes", "learner", "episodes"),
-    ("return_mean", "learner", "recent_return"),
-    ("success_rate", "learner", "recent_success"),
-    ("eval_success_rate", "learner", "recent_eval_success"),
-    ("actor_steps_per_s", "actor", "steps_per_s"),
-    ("actor_steps", "actor", "steps"),
-    ("learner_env_steps_per_s", "learner", "env_steps_per_s"),
-    ("updates", "learner", "updates"),
-    ("updates_per_s", "learner", "updates_per_s"),
-    ("steps_per_update", None, None),
-    ("critic_loss", "learner", "agent_critic_loss"),
-    ("actor_loss", "learner", "agent_actor_loss"),
-    ("temperature", "learner", "agent_temperature"),
-    ("q_mean", "learner", "agent_q_mean"),
-    ("phi_mean", "learner", "phi_mean"),
-    ("phi_std", "learner", "phi_std"),
-    ("phi_labelled_frac", "learner", "phi_labelled_frac"),
-    ("phi_version", "learner", "phi_version"),
-    ("phi_lag_mean", "learner", "phi_lag_mean"),
-    ("phi_lag_max", "learner", "phi_lag_max"),
-    ("phi_stale_frac", "learner", "phi_stale_frac"),
-    ("phi_used_lag_mean", "learner", "phi_used_lag_mean"),
-    ("phi_latency_ms", "learner", "phi_latency_ms"),
-    ("phi_discarded", "learner", "phi_discarded"),
-    ("phi_waits", "learner", "phi_waits"),
-    ("reward_step", "reward_learner", "step"),
-    ("reward_version", "reward_learner", "version"),
-    ("reward_loss", "reward_learner", "loss_loss"),
-    ("reward_vip_td", "reward_learner", "loss_vip_td"),
-    ("reward_gcr_sc", "reward_learner", "loss_gcr_sc"),
-    ("reward_gcr_ic", "reward_learner", "loss_gcr_ic"),
-    ("reward_pos_sim", "reward_learner", "loss_gcr_pos_sim"),
-    ("reward_neg_sim", "reward_learner", "loss_gcr_neg_sim"),
-    ("reward_steps_per_s", "reward_learner", "steps_per_s"),
-    ("negatives", "reward_learner", "negatives"),
-    ("predictor_version", "reward_predictor", "version"),
-    ("predictor_ms_per_frame", "reward_predictor", "ms_per_frame"),
-    ("reward_ckpt_age_s", "reward_predictor", "checkpoint_age_at_label_s"),
-    ("actor_unacked", "actor", "unacked"),
-    ("actor_dropped", "actor", "dropped"),
-    ("goal_pending", "actor", "goal_pending"),
-    ("goal_fallbacks", "actor", "goal_fallbacks"),
-    ("rx_duplicates", "learner", "rx_duplicates"),
-    ("rx_lost_by_sender", "learner", "rx_lost_by_sender"),
-    ("restarts", None, None),
-    ("roles_alive", None, None),
-    # the baselines (r2r, gail, vice, airl): discriminator / ranking losses and the agent frames they see
-    ("reward_disc_loss", "reward_learner", "loss_disc_loss"),
-    ("reward_rank_loss", "reward_learner", "loss_r2r_rank"),
-    ("agent_frames", "reward_learner", "agent_frames"),
-)
-METRIC_COLUMNS = tuple(m[0] for m in METRICS)
 
 
 def _port_free(host: str, port: int) -> bool:
@@ -194,8 +137,8 @@ class TrainingRun:
         self.addresses = addresses_for(self.cfg)
         self.monitor: HeartbeatMonitor | None = None
         self.supervisor: Supervisor | None = None
-        #: Metric sinks besides metrics.csv (TensorBoard, W&B), open between start() and stop().
-        self.loggers: list[TensorBoardSink | WandbSink] = []
+        #: metrics.csv and its sinks (TensorBoard, W&B), open between start() and stop().
+        self.metrics: MetricsLog | None = None
         self.transport: Transport | None = None
         self.events: list[str] = []
         self.exits: list[RoleExit] = []
@@ -348,57 +291,38 @@ class TrainingRun:
             return f"budget of {b.minutes:g} minutes reached"
         return None
 
+    def role_scalars(self) -> dict[str, dict]:
+        """Each role's own scalars (its heartbeat status) and ``run``'s: what :class:`MetricsLog` logs."""
+        by_role = dict(self.statuses())
+        lr, ac = by_role.get("learner", {}), by_role.get("actor", {})
+        ups, eps = lr.get("updates_per_s"), ac.get("steps_per_s")
+        by_role["run"] = {
+            "time_s": round(self.elapsed_s(), 1),
+            "steps_per_update": (eps / ups) if ups and eps else None,
+            "restarts": sum(self._restarts.values()),
+            "roles_alive": sum(1 for r in self.cfg.roles if self.monitor and self.monitor.is_alive(r)),
+        }
+        return by_role
+
     def metrics_row(self) -> dict:
-        st = self.statuses()
-        row: dict = {}
-        for col, role, key in METRICS:
-            if role is not None:
-                v = st.get(role, {}).get(key)
-                row[col] = v if isinstance(v, (int, float)) and not isinstance(v, bool) else None
-        row["time_s"] = round(self.elapsed_s(), 1)
-        ups, eps = row.get("updates_per_s"), row.get("actor_steps_per_s")
-        row["steps_per_update"] = (eps / ups) if ups and eps else None
-        row["restarts"] = sum(self._restarts.values())
-        alive = sum(1 for r in self.cfg.roles if self.monitor and self.monitor.is_alive(r))
-        row["roles_alive"] = alive
-        return row
+        from gcr.runtime.metrics import metrics_row
+
+        return metrics_row(self.role_scalars())
 
     def write_row(self) -> dict:
-        row = self.metrics_row()
-        path = self.run_dir / "metrics.csv"
-        new = not path.exists() or path.stat().st_size == 0
-        with open(path, "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=METRIC_COLUMNS)
-            if new:
-                w.writeheader()
-            w.writerow({k: ("" if v is None else (round(v, 6) if isinstance(v, float) else v)) for k, v in row.items()})
-        if self.loggers:
-            scalars = {f"{_group(k)}/{k}": v for k, v in row.items() if v is not None and k != "time_s"}
-            for sink in self.loggers:
-                sink.log_scalars(int(row.get("env_steps") or 0), scalars)
-        return row
+        if self.metrics is None:
+            self.open_loggers()
+        return self.metrics.write(self.role_scalars())
 
     def open_loggers(self) -> None:
-        """TensorBoard always; W&B when ``runtime.wandb`` (before the roles start: a missing package stops here)."""
-        self.loggers = [TensorBoardSink(self.run_dir / "events")]
-        if self.cfg.runtime.wandb:
-            try:
-                sink = WandbSink(self.run_dir, self.cfg)
-            except GcrError:
-                self.close_loggers()
-                raise
-            self.loggers.append(sink)
-            if self.progress:
-                self._say(f"gcr train: {sink.describe()}")
+        """metrics.csv's sinks: TensorBoard always; W&B when ``runtime.wandb`` (before the roles start: a missing
+        package stops here)."""
+        self.metrics = MetricsLog(self.run_dir, self.cfg, say=self._say if self.progress else None)
 
     def close_loggers(self) -> None:
-        """Close every sink (W&B first logs the kept failed episodes as videos); one failing spares the rest."""
-        for sink in self.loggers:
-            try:
-                sink.close()
-            except Exception as e:  # noqa: BLE001 - the run's own files are complete already
-                log.warning("closing %s failed: %s", type(sink).__name__, e)
-        self.loggers = []
+        if self.metrics is not None:
+            self.metrics.close()
+        self.metrics = None
 
     def progress_line(self, row: dict) -> str:
         b = self.cfg.budget
@@ -535,29 +459,6 @@ class TrainingRun:
 
     def _save_state(self) -> None:
         write_json(self.state_path, self.state)
-
-
-def _group(col: str) -> str:
-    for prefix, group in (
-        ("phi", "phi"),
-        ("reward", "reward"),
-        ("predictor", "reward"),
-        ("negatives", "reward"),
-        ("actor", "runtime"),
-        ("goal", "runtime"),
-        ("rx", "runtime"),
-        ("restarts", "runtime"),
-        ("roles", "runtime"),
-        ("updates", "learner"),
-        ("critic", "learner"),
-        ("q_mean", "learner"),
-        ("temperature", "learner"),
-        ("learner", "learner"),
-        ("steps_per", "runtime"),
-    ):
-        if col.startswith(prefix):
-            return group
-    return "train"
 
 
 def _pid_alive(pid: int) -> bool:

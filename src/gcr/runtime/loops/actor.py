@@ -82,6 +82,18 @@ class ActorLoop:
         self.rng.bit_generator.state = state["rng"]
         self._obs = None
 
+    def stats(self) -> dict:
+        """The actor's own scalars (logged as ``actor/KEY``). In one process nothing waits in an outbox or
+        for a goal classifier, so those counts are zero."""
+        return {
+            "steps": self.steps,
+            "episode": self.episode,
+            "unacked": 0,
+            "dropped": 0,
+            "goal_pending": 0,
+            "goal_fallbacks": 0,
+        }
+
     # --- stepping ----------------------------------------------------------------------------
     @property
     def evaluating(self) -> bool:
