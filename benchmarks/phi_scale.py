@@ -56,6 +56,10 @@ SETTINGS = [
     # The shift makes the final frame a clean detector (AUC 1.0) but flattens Φ along successes at 1;
     # without it, 64 px with the crop rose most (0.42). 64 px with more videos:
     ("pick_cube", 64, True, 1500, 0, "20+5"),
+    # More pixels for the cube (84 px, the paper's size), and a 1 px shift: between none (memorises)
+    # and 2 px (a goal detector, flat along successes).
+    ("pick_cube", 84, True, 1500, 0),
+    ("pick_cube", 64, True, 1500, 0, "5+3", 1),
 ]
 GATES = {"rise": 0.3, "spearman": 0.8, "auc": 0.9}
 FIELDS = [

@@ -146,10 +146,7 @@ def _expected(rows: list[dict]) -> list[tuple[int, str, float]]:
     from gcr.runtime.metrics import COLUMN_TAGS
 
     return [
-        (int(r["env_steps"]), COLUMN_TAGS[k], float(v))
-        for r in rows
-        for k, v in r.items()
-        if v != "" and k != "time_s"
+        (int(r["env_steps"]), COLUMN_TAGS[k], float(v)) for r in rows for k, v in r.items() if v != "" and k != "time_s"
     ]
 
 

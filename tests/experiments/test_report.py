@@ -5,8 +5,8 @@ import json
 
 from gcr.config import TrainConfig
 from gcr.experiments.report import moving, summarize, write_report
-from gcr.runtime.roles.learner import EPISODE_FIELDS
 from gcr.runtime.metrics import METRIC_COLUMNS
+from gcr.runtime.roles.learner import EPISODE_FIELDS
 
 
 def test_report_from_csvs(tmp_path):

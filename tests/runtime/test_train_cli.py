@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -93,6 +94,13 @@ def test_train_is_killed_with_sigkill_and_resume_finishes_the_run(tmp_path, synt
         keys = [(r["actor_epoch"], r["episode"]) for r in csv.DictReader(f)]
     assert len(keys) == len(set(keys)) >= 3
     assert len(list((run / "events").glob("events.out.tfevents.*"))) == 2
+    # each role's scalars under its own name, as in-process (tests/runtime/test_inprocess.py)
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from test_loggers import read_events
+
+    tags = {tag for _, tag, _ in read_events(run / "events")}
+    assert {t.split("/")[0] for t in tags} >= {"actor", "learner", "reward_learner", "reward_predictor", "run"}
+    assert {"learner/env_steps", "learner/phi_labelled_frac", "actor/steps_per_s", "run/restarts"} <= tags
     assert "success rate" in (run / "report" / "summary.md").read_text()
 
     from gcr.cli import main
