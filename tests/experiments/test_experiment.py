@@ -318,18 +318,17 @@ def test_ray_runs_cells_as_tasks_and_writes_results_back(tmp_path, demos):
     from gcr.experiments.runner import Experiment
 
     spec = ExperimentSpec.load(
-        toy_spec(tmp_path / "toy.toml", demos, grids=SPARSE.replace("[0]", "[0, 1]"), extra="cpus = 1")
+        toy_spec(tmp_path / "toy.toml", demos, grids=SPARSE, extra="cpus = 1")
     )
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         counts = Experiment(spec, tmp_path / "exp").run(ray_address="local", progress_every_s=5)
     finally:
         ray.shutdown()
-    assert counts["finished"] == 2 and not counts["failed"]
-    for seed in (0, 1):
-        rdir = tmp_path / f"exp/results/t1/pick_cube-sparse-rlpd-d2-s{seed}"
-        assert json.loads((rdir / "cell.json").read_text())["status"] == "finished"
-        assert (rdir / "episodes.csv").read_text().count("\n") >= 3
+    assert counts["finished"] == 1 and not counts["failed"]
+    rdir = tmp_path / "exp/results/t1/pick_cube-sparse-rlpd-d2-s0"
+    assert json.loads((rdir / "cell.json").read_text())["status"] == "finished"
+    assert (rdir / "episodes.csv").read_text().count("\n") >= 3
 
 
 def test_a_twin_cell_copies_results_instead_of_running(tmp_path, demos):

@@ -1,4 +1,5 @@
-"""`gcr train` end to end from the command line; kill -9 of the whole run, then `--resume` finishes it."""
+"""`gcr train` end to end from the command line, with a scripted operator intervening: kill -9 of the
+whole run, then `--resume` finishes it and every intervention is kept."""
 
 import csv
 import json
@@ -9,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 
@@ -22,8 +24,16 @@ STEPS = 120
 
 
 @pytest.mark.slow
-def test_train_is_killed_with_sigkill_and_resume_finishes_the_run(tmp_path, synthetic_demos):
+def test_train_is_killed_with_sigkill_and_resume_finishes_the_run_keeping_interventions(tmp_path, synthetic_demos):
+    from gcr.agents import ReplayBuffer
+    from gcr.experiments.report import summarize
+
     run = tmp_path / "run"
+    # each actor start: 5 idle polls, 10 operator steps (gripper 3.0 is clipped to 1), a stop of 30 polls,
+    # then the policy
+    states = tmp_path / "states.json"
+    script = [{"repeat": 5}, {"intervening": True, "action": [0.2, 0.0, -0.3, 3.0], "repeat": 10}]
+    states.write_text(json.dumps([*script, {"stop": True, "repeat": 30}, {}]))
     sets = [
         "env.episode_length=20",
         "sac.hidden_dims=[32,32]",
@@ -57,6 +67,8 @@ def test_train_is_killed_with_sigkill_and_resume_finishes_the_run(tmp_path, synt
         run,
         "--placement",
         "processes",  # kill -9 of the orchestrator whose roles go on: what processes alone can show
+        "--intervene",
+        f"scripted:{states}",
         "--cpu",
         "--image-size",
         32,
@@ -77,6 +89,7 @@ def test_train_is_killed_with_sigkill_and_resume_finishes_the_run(tmp_path, synt
             raise AssertionError("no checkpoint and two episodes within 120 s")
         os.kill(proc.pid, signal.SIGKILL)  # the orchestrator only: its roles notice and stop on their own
         proc.wait(10)
+        assert "| operator " in proc.stdout.read().decode()  # the progress line shows the operator's steps
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -93,6 +106,20 @@ def test_train_is_killed_with_sigkill_and_resume_finishes_the_run(tmp_path, synt
     with open(run / "episodes.csv") as f:
         keys = [(r["actor_epoch"], r["episode"]) for r in csv.DictReader(f)]
     assert len(keys) == len(set(keys)) >= 3
+
+    # the operator's steps of both starts, flagged, with the executed (clipped) action
+    buf = ReplayBuffer.load(run / "learner" / (run / "learner" / "LATEST").read_text() / "replay.h5")
+    assert buf.num_intervened == 20
+    b = buf.sample(64, intervened_only=True)
+    np.testing.assert_allclose(b["action"], np.broadcast_to(np.float32([0.2, 0.0, -0.3, 1.0]), (64, 4)))
+    actor = json.loads((run / "actor" / "stats.jsonl").read_text().splitlines()[-1])  # the resumed actor's
+    assert actor["intervention_steps"] == 10 and actor["pauses"] == 1 and actor["tx"]["dropped"] == 0
+    with open(run / "episodes.csv") as f:
+        assert [r["intervened_steps"] for r in csv.DictReader(f)][:2] == ["10", "0"]
+    assert "drawn on the demo side" in (run / "logs" / "learner.log").read_text()
+    s = summarize(run)
+    assert s["intervention_steps"] == 20 and s["intervened_episodes"] == 2 and 0 < s["intervention_rate_all"] < 0.5
+    assert "intervention rate" in (run / "report" / "summary.md").read_text()
     assert len(list((run / "events").glob("events.out.tfevents.*"))) == 2
     # each role's scalars under its own name, as in-process (tests/runtime/test_inprocess.py)
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
