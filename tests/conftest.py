@@ -6,6 +6,12 @@ for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA
 # torch.compile costs 15-30 s per agent on two cores: off for the suite (roles started by tests
 # inherit it); tests/agents/test_speed.py asks for the compiled path explicitly.
 os.environ.setdefault("GCR_COMPILE", "0")
+# pytest-xdist workers (gw0, gw1, ...) start runs side by side: each draws its runs' ports from a
+# range of its own (gcr.runtime.run.pick_base_port), below the OS's ephemeral ports.
+_worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+if _worker.startswith("gw"):
+    _lo = 10000 + 4000 * (int(_worker[2:]) % 5)
+    os.environ["GCR_PORT_RANGE"] = f"{_lo}-{_lo + 4000}"
 
 # A harness that starts pytest in the background (`cmd &`, nohup) leaves SIGINT ignored, and an
 # ignored signal stays ignored in every child: the Ctrl-C tests would then wait for nothing.

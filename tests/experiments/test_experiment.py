@@ -317,9 +317,7 @@ def test_ray_runs_cells_as_tasks_and_writes_results_back(tmp_path, demos):
     ray = pytest.importorskip("ray")
     from gcr.experiments.runner import Experiment
 
-    spec = ExperimentSpec.load(
-        toy_spec(tmp_path / "toy.toml", demos, grids=SPARSE, extra="cpus = 1")
-    )
+    spec = ExperimentSpec.load(toy_spec(tmp_path / "toy.toml", demos, grids=SPARSE, extra="cpus = 1"))
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         counts = Experiment(spec, tmp_path / "exp").run(ray_address="local", progress_every_s=5)

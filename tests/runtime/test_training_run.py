@@ -140,3 +140,17 @@ def test_killed_reward_learner_and_learner_rejoin_and_no_transition_is_lost(live
     assert rl_state["online_from"] == run.cfg.reward_model.pretrain_steps
     assert allowed - allowed // 2 <= rl_state["step"] <= allowed, rl_state
     assert (run.run_dir / "report" / "summary.md").exists()
+
+
+def test_a_port_range_keeps_runs_side_by_side_apart(monkeypatch):
+    from gcr.errors import GcrError
+    from gcr.runtime.run import PORT_RANGE_ENV, pick_base_port
+
+    monkeypatch.setenv(PORT_RANGE_ENV, "12000-12400")
+    bases = {pick_base_port() for _ in range(5)}
+    assert all(12000 <= b and b + 8 <= 12400 for b in bases)  # never the preferred 5555
+    monkeypatch.delenv(PORT_RANGE_ENV)
+    assert pick_base_port(preferred=5555) < 32768  # below the OS's ephemeral ports, preferred or drawn
+    monkeypatch.setenv(PORT_RANGE_ENV, "12000")
+    with pytest.raises(GcrError, match="is not LO-HI"):
+        pick_base_port()

@@ -60,12 +60,27 @@ def _port_free(host: str, port: int) -> bool:
         return False
 
 
+#: ``LO-HI``: draw every run's ports from this range only (never the preferred 5555), so that
+#: several launchers on one host (the test suite's workers) cannot pick the same ports at once.
+PORT_RANGE_ENV = "GCR_PORT_RANGE"
+
+
 def pick_base_port(host: str = "127.0.0.1", preferred: int = 5555, n: int = 8) -> int:
-    """A base port whose ``n`` consecutive ports are free on ``host`` (the preferred one if it is)."""
+    """A base port whose ``n`` consecutive ports are free on ``host`` (the preferred one if it is).
+
+    The random fallbacks stay below Linux's ephemeral range (32768+), where the OS hands out the
+    ports of ``:0`` binds: a port checked free there could be taken before the roles bind it."""
     import random
 
-    rng = random.Random(os.getpid() ^ int(time.time()))
-    candidates = [preferred] + [rng.randrange(20000, 60000) for _ in range(50)]
+    rng = random.Random(os.getpid() ^ time.time_ns())
+    lo, hi, first = 20000, 32760, [preferred]
+    if os.environ.get(PORT_RANGE_ENV):
+        try:
+            lo, hi = (int(x) for x in os.environ[PORT_RANGE_ENV].split("-"))
+        except ValueError:
+            raise GcrError(f"${PORT_RANGE_ENV}={os.environ[PORT_RANGE_ENV]!r} is not LO-HI, e.g. 10000-15000") from None
+        first = []
+    candidates = first + [rng.randrange(lo, hi - n) for _ in range(50)]
     for base in candidates:
         if all(_port_free(host, base + i) for i in range(n)):
             return base
