@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from gcr.errors import GcrError
+from gcr.runtime.state import run_status
 
 
 def read_csv(path: Path) -> list[dict]:
@@ -87,6 +88,7 @@ def summarize(run_dir: str | os.PathLike) -> dict:
     metrics = read_csv(run_dir / "metrics.csv")
     cfg = json.loads((run_dir / "config.json").read_text()) if (run_dir / "config.json").exists() else {}
     state = json.loads((run_dir / "run_state.json").read_text()) if (run_dir / "run_state.json").exists() else {}
+    status, reason = run_status(state, run_dir)  # "dead": it says "running", but its trainer is gone
     train, evals = _split_eval(episodes)
     ev_succ = _col(evals, "success")
     succ = _col(train, "success")
@@ -101,8 +103,8 @@ def summarize(run_dir: str | os.PathLike) -> dict:
         "episodes": len(episodes),
         "env_steps": int(steps[-1]) if len(steps) else 0,
         "elapsed_s": state.get("elapsed_s", _last(metrics, "time_s")),
-        "status": state.get("status"),
-        "stop_reason": state.get("stop_reason"),
+        "status": status,
+        "stop_reason": reason,
         "restarts": state.get("restarts", {}),
         "success_rate_all": float(np.nanmean(succ)) if len(succ) else None,
         f"success_rate_last{window}": float(np.nanmean(succ[-window:])) if len(succ) else None,

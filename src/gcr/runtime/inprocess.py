@@ -48,6 +48,7 @@ from gcr.runtime.loops import ActorLoop, Finished, LearnerLoop, RewardLoop, sim_
 from gcr.runtime.loops.learner import deterministic_sac
 from gcr.runtime.metrics import MetricsLog, append_csv, metrics_row
 from gcr.runtime.run import fmt_num as _fmt
+from gcr.runtime.state import pid_alive, stamp
 
 log = logging.getLogger(__name__)
 
@@ -493,6 +494,8 @@ class InProcessRun:
 
     def _save_state(self, **changes) -> None:
         self.state.update(changes)
+        if self.state.get("status") == "running":
+            stamp(self.state)  # gcr.runtime.state.run_status tells a dead trainer from a live one
         write_json(self.state_path, self.state)
 
     def run(self, *, max_wall_s: float | None = None) -> str:
@@ -609,8 +612,4 @@ def _episode_fields() -> tuple[str, ...]:
 
 
 def _pid_alive(pid: int) -> bool:
-    if pid <= 0 or pid == os.getpid():
-        return False
-    from gcr.runtime.run import _pid_alive as alive
-
-    return alive(pid)
+    return pid != os.getpid() and pid_alive(pid)

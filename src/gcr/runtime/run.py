@@ -45,6 +45,7 @@ from gcr.messaging.heartbeat import HeartbeatMonitor, PeerEvent
 from gcr.messaging.transport import Transport
 from gcr.runtime.metrics import MetricsLog
 from gcr.runtime.roles.common import ROLE_TARGETS, addresses_for
+from gcr.runtime.state import pid_alive, stamp
 from gcr.runtime.supervisor import RoleExit, RoleSpec, Supervisor
 
 log = logging.getLogger(__name__)
@@ -176,7 +177,7 @@ class TrainingRun:
         deadline = time.monotonic() + timeout
         alive = pids
         while alive and time.monotonic() < deadline:
-            alive = [p for p in alive if _pid_alive(p)]
+            alive = [p for p in alive if pid_alive(p)]
             if alive:
                 time.sleep(0.2)
         if alive:
@@ -447,7 +448,7 @@ class TrainingRun:
         self.started_at = 0.0
         self.state["status"] = "finished" if why and "budget" in why else "stopped"
         self.state["stop_reason"] = self.stop_reason
-        self.state["pids"] = {}
+        self.state["pids"], self.state["pid"] = {}, None
         self._save_state()
         if self.monitor is not None:
             self.monitor.close()
@@ -473,21 +474,9 @@ class TrainingRun:
         return int(read_json(latest / "state.json", {}).get("env_steps", 0)) if latest is not None else 0
 
     def _save_state(self) -> None:
+        if self.state.get("status") == "running":
+            stamp(self.state)  # gcr.runtime.state.run_status tells a dead orchestrator from a live one
         write_json(self.state_path, self.state)
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    try:  # a zombie (exited, not yet reaped by its dead parent) counts as gone
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split(")")[-1].split()[0] != "Z"
-    except OSError:
-        return True
 
 
 def _main_thread() -> bool:
