@@ -154,3 +154,20 @@ def test_a_port_range_keeps_runs_side_by_side_apart(monkeypatch):
     monkeypatch.setenv(PORT_RANGE_ENV, "12000")
     with pytest.raises(GcrError, match="is not LO-HI"):
         pick_base_port()
+
+
+def test_a_message_printed_while_the_progress_bar_is_drawn_gets_a_line_of_its_own(
+    tmp_path, tiny_config, synthetic_demos
+):
+    import io
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    term = Terminal()
+    run = TrainingRun(create_run(tmp_path / "run", tiny_config(synthetic_demos)), progress=True, stream=term)
+    term.write("\r\033[K[0:00:12] env 40 | ep 2")  # what tick() draws, without a newline
+    run._say("gcr train: role 'actor' (pid 7) exited with code 1")
+    bar, message = term.getvalue().rsplit("\r\033[K", 1)
+    assert bar.endswith("ep 2") and message == "gcr train: role 'actor' (pid 7) exited with code 1\n"

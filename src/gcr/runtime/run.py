@@ -373,6 +373,10 @@ class TrainingRun:
         return " | ".join(parts)
 
     def _say(self, text: str) -> None:
+        """A line of its own: on a terminal the progress bar is cleared first, so a message printed while it
+        is drawn (a role that died, a restart) never shares its line."""
+        if self.progress and hasattr(self.stream, "isatty") and self.stream.isatty():
+            text = "\r\033[K" + text
         print(text, file=self.stream, flush=True)
 
     def tick(self) -> None:
@@ -393,8 +397,6 @@ class TrainingRun:
             self._last_line = now
         while self.events:
             ev = self.events.pop(0)
-            if tty:
-                self.stream.write("\r\033[K")
             self._say(f"gcr train: {ev}" if not ev.startswith("gcr") else ev)
 
     def run(self, *, max_wall_s: float | None = None) -> str:
