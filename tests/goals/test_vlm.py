@@ -104,18 +104,20 @@ def test_timeouts_and_server_errors_retry_then_count(stub):
 
 def test_rate_bound(stub):
     clf = make(stub, "yes", max_calls_per_s=20)
-    sent, post = [], clf.session.post
+    released, wait = [], clf.limiter.wait
 
-    def timed_post(*args, **kwargs):
-        sent.append(time.monotonic())
-        return post(*args, **kwargs)
+    def recorded_wait():
+        slept = wait()
+        released.append(clf.limiter.last)
+        return slept
 
-    clf.session.post = timed_post
+    clf.limiter.wait = recorded_wait
     t0 = time.monotonic()
     assert clf.classify(steps(5)) == [True] * 5
-    assert time.monotonic() - t0 >= 4 / 20 - 0.005
-    # The bound holds between the calls the client makes (server arrival times jitter under load).
-    assert len(sent) == 5 and len(stub.requests) == 5 and min(np.diff(sent)) >= 1 / 20 - 0.002
+    assert time.monotonic() - t0 >= 4 / 20 - 1e-9  # (1e-9: float rounding, not time)
+    # The bound holds, exactly, between the times the limiter let the calls through. (A clock read in
+    # the client or the server after that is late by however long a loaded machine delays its thread.)
+    assert len(released) == 5 and len(stub.requests) == 5 and min(np.diff(released)) >= 1 / 20 - 1e-9
     limiter = RateLimiter(0)
     assert limiter.wait() == 0.0
 

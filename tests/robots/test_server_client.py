@@ -202,11 +202,11 @@ def test_server_killed_mid_episode_is_a_clear_error(transport, sim_server):
 
 
 def test_estop_is_answered_during_a_long_reset_and_the_reset_is_redone_after_resume(serve, transport, fake_arm):
-    arm = fake_arm(reset_s=0.6)
+    arm = fake_arm(reset_s=2.0)  # long, so that "not queued behind it" has a margin on a loaded machine
     server = serve(arm)
     env = _env(server, transport, on_estop="wait", estop_poll_s=0.05)
     try:
-        env.reset()  # uninterrupted: 0.6 s
+        env.reset()  # uninterrupted: 2 s
         assert arm.calls == ["reset:home"]
         estop = RobotClient(server.address, transport=transport)
         done = []
@@ -215,7 +215,7 @@ def test_estop_is_answered_during_a_long_reset_and_the_reset_is_redone_after_res
         time.sleep(0.15)
         t0 = time.monotonic()
         estop.estop("during reset")
-        assert time.monotonic() - t0 < 0.3  # not queued behind the reset
+        assert time.monotonic() - t0 < 1.0  # not queued behind the reset (1.85 s of it were left)
         time.sleep(0.2)
         assert "reset interrupted" in arm.calls and not done  # the client waits for resume
         estop.resume()

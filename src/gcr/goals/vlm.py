@@ -118,6 +118,11 @@ class RateLimiter:
             self._last = now
         return now - start
 
+    @property
+    def last(self) -> float:
+        """When the last call was let through (``time.monotonic()``)."""
+        return self._last
+
 
 class VLMGoal(PluginBase):
     """One chat-completions request per step; see the module docstring."""
