@@ -46,7 +46,7 @@ from gcr.config import TrainConfig
 from gcr.errors import GcrError
 from gcr.runtime.loops import ActorLoop, Finished, LearnerLoop, RewardLoop, sim_goal
 from gcr.runtime.loops.learner import deterministic_sac
-from gcr.runtime.metrics import MetricsLog, append_csv, metrics_row
+from gcr.runtime.metrics import MetricsLog, append_csv
 from gcr.runtime.run import fmt_num as _fmt
 from gcr.runtime.state import pid_alive, stamp
 
@@ -432,9 +432,6 @@ class InProcessRun:
             }
         return by_role
 
-    def metrics_row(self) -> dict:
-        return metrics_row(self.role_scalars())
-
     def write_row(self) -> dict:
         row = self.metrics.write(self.role_scalars())
         self.sched.update(last_row=self.learner.env_steps, row_updates=self.learner.updates)
@@ -501,8 +498,9 @@ class InProcessRun:
     def run(self, *, max_wall_s: float | None = None) -> str:
         """Build or resume, run to the budget (or a signal), checkpoint, report; returns why it stopped."""
         self._t0 = self._row_t = time.monotonic()
-        if self.state.get("status") == "running" and _pid_alive(int(self.state.get("pid") or 0)):
-            raise GcrError(f"{self.run_dir} is being trained by process {self.state['pid']}; stop it first")
+        pid = int(self.state.get("pid") or 0)
+        if self.state.get("status") == "running" and pid != os.getpid() and pid_alive(pid):
+            raise GcrError(f"{self.run_dir} is being trained by process {pid}; stop it first")
         if self.state.get("status") == "running":  # the last start ended without a clean stop: kill -9
             self.state["unclean_stops"] = int(self.state.get("unclean_stops", 0)) + 1
             self.state["elapsed_s"] = float(self.state.get("elapsed_s_live", self.state.get("elapsed_s", 0.0)))
@@ -514,9 +512,7 @@ class InProcessRun:
             self._build()
             self._row_reward_step = self.reward.model.step if self.reward is not None else 0
             self.metrics = MetricsLog(self.run_dir, self.cfg, say=self._say if self.progress else None)
-            self._save_state(
-                status="running", placement="inprocess", pid=os.getpid(), segments=int(self.state["segments"]) + 1
-            )
+            self._save_state(status="running", placement="inprocess", segments=int(self.state["segments"]) + 1)
             return self._drive(max_wall_s)
         except BaseException as e:
             self._save_state(status="failed", stop_reason=f"{type(e).__name__}: {e}", pid=None)
@@ -609,7 +605,3 @@ def _episode_fields() -> tuple[str, ...]:
     from gcr.runtime.roles.learner import EPISODE_FIELDS
 
     return EPISODE_FIELDS
-
-
-def _pid_alive(pid: int) -> bool:
-    return pid != os.getpid() and pid_alive(pid)

@@ -133,7 +133,8 @@ class MetricsLog:
             METRIC_COLUMNS,
         )
         step = int(row.get("env_steps") or 0)
-        scalars = role_scalars({r: s for r, s in by_role.items() if r != "run"} | {"run": _run_scalars(by_role)})
+        scalars = role_scalars(by_role)
+        scalars.pop("run/time_s", None)  # a wall-clock reading, not a curve: it stays in metrics.csv only
         for sink in self.sinks:
             sink.log_scalars(step, scalars)
         return row
@@ -146,8 +147,3 @@ class MetricsLog:
             except Exception as e:  # noqa: BLE001 - the run's own files are complete already
                 log.warning("closing %s failed: %s", type(sink).__name__, e)
         self.sinks = []
-
-
-def _run_scalars(by_role: Mapping[str, Mapping]) -> dict:
-    # elapsed time is a wall-clock reading, not a curve: it stays in metrics.csv only
-    return {k: v for k, v in by_role.get("run", {}).items() if k != "time_s"}

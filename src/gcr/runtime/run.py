@@ -43,7 +43,7 @@ from gcr.errors import GcrError
 from gcr.loggers import import_wandb
 from gcr.messaging.heartbeat import HeartbeatMonitor, PeerEvent
 from gcr.messaging.transport import Transport
-from gcr.runtime.metrics import MetricsLog
+from gcr.runtime.metrics import MetricsLog, metrics_row
 from gcr.runtime.roles.common import ROLE_TARGETS, addresses_for
 from gcr.runtime.state import pid_alive, stamp
 from gcr.runtime.supervisor import RoleExit, RoleSpec, Supervisor
@@ -321,8 +321,6 @@ class TrainingRun:
         return by_role
 
     def metrics_row(self) -> dict:
-        from gcr.runtime.metrics import metrics_row
-
         return metrics_row(self.role_scalars())
 
     def write_row(self) -> dict:
