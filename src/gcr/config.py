@@ -196,6 +196,9 @@ class ActorSection:
     #: Keep the reward camera's frames of the last this many failed episodes (``actor/failed/``;
     #: reward-model runs only) for the reward-hacking check of ``gcr experiment report``.
     keep_failed_episodes: int = 4
+    #: Stop acting and exit once the run's orchestrator (``gcr train``) has been unreachable this long: its run
+    #: ended or died, so no actor, a rejoined one included, may go on commanding its robot.
+    orphan_s: float = 10.0
 
 
 @dataclass
@@ -273,6 +276,9 @@ class RuntimeSection:
     #: Stop the run (exit code 1) once a role has died more than ``auto_restart`` times, instead of
     #: waiting for you to fix and rejoin it: unattended runs (``gcr experiment``) count it a crash.
     stop_on_failed_role: bool = False
+    #: Otherwise wait this long for you to rejoin it (``gcr serve ROLE --run RUN --rejoin``), then stop the run
+    #: cleanly: a role that keeps dying must not leave ``gcr train`` running forever.
+    rejoin_wait_s: float = 120.0
     #: Weights & Biases (``pip install 'gcr[wandb]'``): the metrics.csv scalars at env steps, the config
     #: and the kept failed episodes as videos (gcr.loggers). Resumes continue the same W&B run.
     wandb: bool = False

@@ -107,3 +107,54 @@ def test_gcr_train_runs_all_five_roles_through_a_robot_server(tmp_path, sim_serv
     # (each episode began with a reset; none followed the last: the budget was taken)
     assert status["acts"] == actor["steps"] and status["resets"] >= actor["episodes"]
     assert status["stops"] >= 1 and proc.poll() is None
+
+
+@pytest.mark.slow
+def test_a_robot_server_that_dies_stops_the_run_cleanly_with_the_actors_own_error(tmp_path, sim_server, transport):
+    """Issue 25, fault 1: kill -9 the robot server mid-run. The actor's error (not only its exit code) reaches
+    the terminal, the actor is not restarted in vain (no robot answers a new one either), and `gcr train`
+    stops cleanly with its checkpoint and the resume command, instead of waiting forever."""
+    proc, address = sim_server("--sim", "pick_cube", "--image-size", 32, "--cameras", "front", "--watchdog-s", 2)
+    run = tmp_path / "run"
+    sets = [
+        "env.episode_length=20",
+        "sac.hidden_dims=[32,32]",
+        "sac.batch_size=16",
+        "sac.random_steps=20",
+        "sac.buffer_capacity=4000",
+        "learner.start_after=16",
+        "runtime.log_every_s=1",
+        "runtime.heartbeat_s=0.5",
+        f"env.robot={address}",
+    ]
+    cmd = [sys.executable, "-m", "gcr.cli", "train", "--task", "pick_cube", "--reward", "sparse", "--agent", "sac"]
+    cmd += ["--run", run, "--cpu", "--image-size", "32", "--env-steps", 100_000]
+    cmd += [a for s in sets for a in ("--set", s)]
+    err_file = open(tmp_path / "train.err", "w")  # noqa: SIM115 - a file, not a pipe: it never fills up
+    train = subprocess.Popen(list(map(str, cmd)), stdout=subprocess.DEVNULL, stderr=err_file)
+    err = lambda: (tmp_path / "train.err").read_text()  # noqa: E731
+    client = RobotClient(address, timeout_s=5.0, transport=transport)
+    try:
+        deadline = time.monotonic() + 120
+        while client.status()["acts"] < 10:
+            assert train.poll() is None and time.monotonic() < deadline, err()[-3000:]
+            time.sleep(0.2)
+        proc.kill()
+        proc.wait(5)
+        try:
+            rc = train.wait(timeout=120)  # the actor's 10 s answer timeout, then the learner's checkpoint
+        except subprocess.TimeoutExpired:
+            pytest.fail("gcr train still runs 120 s after its robot server died:\n" + err()[-3000:])
+    finally:
+        client.close()
+        if train.poll() is None:
+            train.kill()
+        err_file.close()
+    text = err()
+    assert rc == 1, text[-3000:]
+    assert "stopped answering" in text  # the actor's own words, on the terminal
+    assert text.count("exited with code") == 1, text[-3000:]  # not restarted into the same error
+    assert "restarting it cannot fix" in text and f"gcr train --resume {run}" in text
+    state = json.loads((run / "run_state.json").read_text())
+    assert state["status"] == "stopped" and "actor" in state["stop_reason"], state
+    assert (run / "learner" / "LATEST").exists()  # what was collected is checkpointed

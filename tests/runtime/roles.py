@@ -71,3 +71,12 @@ def receive(ctx, address: str, address_file: str, out: str, delay: float = 0.0) 
             if delay:
                 ctx.wait(delay)
     return 0
+
+
+def fail(ctx, how: str) -> int:
+    """Die the way ``how`` says: a GcrError (a cause a restart cannot fix) or a crash (one it may fix)."""
+    from gcr.errors import GcrError
+
+    if how == "gcr_error":
+        raise GcrError("the robot server at tcp://127.0.0.1:1 stopped answering mid-episode")
+    raise RuntimeError("a bug")

@@ -65,3 +65,23 @@ def test_malformed_beats_are_counted_not_fatal(transport):
         assert monitor.wait_for("actor", timeout=5).pid == 1
         assert monitor.counters["rejected"] == 2
         raw.close()
+
+
+def test_a_sender_tells_how_long_its_monitor_has_been_unreachable(transport):
+    """What an actor started by hand uses to notice that its run ended (issue 25, fault 2): once the monitor's
+    process is gone, no beat leaves, and unreachable_s grows from then."""
+    monitor = HeartbeatMonitor("tcp://127.0.0.1:0", missed=3, transport=transport)
+    with HeartbeatSender(monitor.address, "actor", interval=0.05, transport=transport) as sender:
+        monitor.wait_for("actor", alive=True, timeout=10)
+        assert sender.reached and sender.unreachable_s() < 1.0
+        monitor.close()
+        deadline = time.monotonic() + 10
+        while sender.unreachable_s() < 0.5 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert sender.unreachable_s() >= 0.5  # beats stopped leaving once the monitor was gone
+    nobody = HeartbeatSender("tcp://127.0.0.1:1", "actor", interval=0.05, transport=transport)
+    try:
+        time.sleep(0.3)
+        assert not nobody.reached and nobody.unreachable_s() >= 0.3  # counted from its start
+    finally:
+        nobody.close()

@@ -8,6 +8,7 @@ import pytest
 
 from gcr.errors import GcrError
 from gcr.runtime import RoleSpec, Supervisor, thread_env
+from gcr.runtime.supervisor import EXIT_NO_RESTART
 
 ROLES = Path(__file__).with_name("roles.py")
 
@@ -53,6 +54,20 @@ def test_poll_reports_an_unexpected_death_once(tmp_path):
         assert len(exits) == 1 and "SIGKILL" in exits[0].describe()
         pid = sup.rejoin("actor")
         assert sup.running("actor") and sup.pid("actor") == pid
+
+
+def test_a_role_that_fails_on_a_gcr_error_says_why_and_asks_not_to_be_restarted(tmp_path):
+    """The role's own words reach the RoleExit (and so the terminal); a GcrError, which a restart would only
+    repeat, exits with EXIT_NO_RESTART, a crash with an ordinary code."""
+    specs = [RoleSpec(n, f"{ROLES}:fail", {"how": n}) for n in ("gcr_error", "crash")]
+    with Supervisor(specs, log_dir=tmp_path / "logs", grace_s=2) as sup:
+        sup.start()
+        gcr_error, crash = sup.wait("gcr_error", timeout=30), sup.wait("crash", timeout=30)
+    assert gcr_error.returncode == EXIT_NO_RESTART and not gcr_error.restartable
+    assert gcr_error.error == "the robot server at tcp://127.0.0.1:1 stopped answering mid-episode"
+    assert "stopped answering mid-episode" in gcr_error.describe()
+    assert crash.returncode == 1 and crash.restartable and crash.error == "RuntimeError: a bug"
+    assert "Traceback" in (tmp_path / "logs" / "crash.log").read_text()  # the log keeps the whole story
 
 
 def test_specs_are_validated():

@@ -171,3 +171,108 @@ def test_a_message_printed_while_the_progress_bar_is_drawn_gets_a_line_of_its_ow
     run._say("gcr train: role 'actor' (pid 7) exited with code 1")
     bar, message = term.getvalue().rsplit("\r\033[K", 1)
     assert bar.endswith("ep 2") and message == "gcr train: role 'actor' (pid 7) exited with code 1\n"
+
+
+class _Restarts:
+    """A supervisor stand-in that counts restarts (the decisions are TrainingRun's)."""
+
+    def __init__(self):
+        self.rejoined = []
+
+    def rejoin(self, name):
+        self.rejoined.append(name)
+        return 4242
+
+
+def _exit(returncode, error=None):
+    from gcr.runtime.supervisor import RoleExit
+
+    return RoleExit("actor", returncode, 7, 0, 3.0, None, False, error)
+
+
+def test_a_role_that_a_restart_cannot_fix_is_not_restarted_and_the_run_stops(tmp_path, tiny_config, synthetic_demos):
+    """Issue 25, fault 1: a role that died of a GcrError (its robot is gone) is not restarted into the same
+    error; the run stops, and the terminal has the role's own words."""
+    import io
+
+    from gcr.runtime.supervisor import EXIT_NO_RESTART
+
+    out = io.StringIO()
+    cfg = tiny_config(synthetic_demos, runtime={"auto_restart": 3})
+    run = TrainingRun(create_run(tmp_path / "run", cfg), progress=False, stream=out)
+    run.supervisor = _Restarts()
+    run._on_exit(_exit(EXIT_NO_RESTART, "the robot server at tcp://h:1 stopped answering mid-episode"))
+    assert run.supervisor.rejoined == [] and "restarting it cannot fix" in run._gave_up
+    assert "stopped answering mid-episode" in out.getvalue()
+    run._gave_up = None
+    run._on_exit(_exit(1, "RuntimeError: a bug"))  # a crash: restarted, as before
+    assert run.supervisor.rejoined == ["actor"] and run._gave_up is None
+
+
+def test_a_role_that_died_past_its_restarts_stops_the_run_unless_it_rejoins_in_time(
+    tmp_path, tiny_config, synthetic_demos
+):
+    """Issue 25, fault 1: no endless "roles 2/3": past its restarts, a dead role has runtime.rejoin_wait_s to be
+    rejoined by hand, then the run stops; a rejoin in time cancels the stop."""
+    import io
+    from types import SimpleNamespace
+
+    from gcr.messaging.heartbeat import PeerEvent
+
+    cfg = tiny_config(synthetic_demos, runtime={"auto_restart": 0, "rejoin_wait_s": 0.3})
+    out = io.StringIO()
+    run = TrainingRun(create_run(tmp_path / "run", cfg), progress=False, stream=out)
+    run.supervisor = _Restarts()
+    run._on_exit(_exit(1))
+    assert run.supervisor.rejoined == [] and run._rejoin_overdue() is None
+    assert "within 0.3 s (runtime.rejoin_wait_s)" in out.getvalue() and "gcr serve actor" in out.getvalue()
+    time.sleep(0.35)
+    assert "actor did not rejoin within 0.3 s" in run._rejoin_overdue()
+    run._on_exit(_exit(1))
+    run._on_peer_event(PeerEvent("actor", "rejoined", time.monotonic(), SimpleNamespace(pid=8)))
+    time.sleep(0.35)
+    assert run._rejoin_overdue() is None
+
+
+@pytest.mark.slow
+def test_an_actor_rejoined_by_hand_stops_when_its_run_ends(tmp_path, tiny_config, synthetic_demos, rt):
+    """Issue 25, fault 2: an actor started with `gcr serve actor --rejoin` has no supervisor to stop it. When
+    the run ends it must stop acting and exit (here within actor.orphan_s of the run's end), not step on."""
+    import subprocess
+    import sys
+
+    cfg = tiny_config(synthetic_demos, reward="sparse", agent="sac", actor={"orphan_s": 3.0})
+    run = TrainingRun(create_run(tmp_path / "run", cfg), progress=False)
+    run.start()
+    driver = rt.Driver(run)
+    log = open(tmp_path / "rejoined.log", "w")  # noqa: SIM115 - a file, not a pipe: it never fills up
+    rejoined = None
+    try:
+        rt.wait(lambda: rt.st(run, "learner", "env_steps") >= 30, 120, "30 stored env steps", run)
+        run.supervisor.kill("actor")
+        rt.wait(lambda: any(e.name == "actor" for e in run.exits), 10, "the actor's death to be reported", run)
+        before = rt.st(run, "learner", "env_steps")
+        cmd = [sys.executable, "-m", "gcr.cli", "serve", "actor", "--run", str(run.run_dir), "--rejoin"]
+        rejoined = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+        rt.wait(
+            lambda: rt.st(run, "actor", "incarnation") > 0 and rt.st(run, "learner", "env_steps") >= before + 20,
+            120,
+            "the rejoined actor's steps",
+            run,
+        )
+        driver.stop()
+        run.stop("test: the run ends")
+        ended = time.monotonic()
+        try:
+            rejoined.wait(timeout=40)
+        except subprocess.TimeoutExpired:
+            pytest.fail("the rejoined actor still runs 40 s after its run ended")
+        assert time.monotonic() - ended < 40 and rejoined.returncode == 0
+    finally:
+        driver.stop()
+        if run.stop_reason is None:
+            run.stop("test teardown")
+        if rejoined is not None and rejoined.poll() is None:
+            rejoined.kill()
+        log.close()
+    assert "stops commanding its robot and exits" in (tmp_path / "rejoined.log").read_text()

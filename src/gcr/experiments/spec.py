@@ -98,6 +98,8 @@ _VOLATILE = (
     ("reward_model", "init"),
     ("runtime", "log_every_s"),
     ("runtime", "stop_on_failed_role"),
+    ("runtime", "rejoin_wait_s"),  # how long a run waits for a dead role: nothing a finished cell computed
+    ("actor", "orphan_s"),  # when an actor whose run is gone stops: likewise
 )
 
 

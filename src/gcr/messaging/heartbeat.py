@@ -58,6 +58,7 @@ class HeartbeatSender(IOComponent):
         self.transport = transport or Transport.default()
         self.counters = Counters(("sent", "unsent", "status_errors", "errors"))
         self._seq = 0
+        self._created_at, self._sent_at = time.monotonic(), None
         self._next = time.monotonic()
         sock = self.transport.socket(zmq.PUSH)
         sock.sndhwm = 1
@@ -92,9 +93,22 @@ class HeartbeatSender(IOComponent):
             try:
                 self._sock.send_multipart(frames, flags=zmq.NOBLOCK)
                 self.counters.inc("sent")
+                self._sent_at = now
             except zmq.Again:
                 self.counters.inc("unsent")
         return max(0.0, self._next - time.monotonic())
+
+    @property
+    def reached(self) -> bool:
+        """Whether a beat has ever left for the monitor."""
+        return self._sent_at is not None
+
+    def unreachable_s(self) -> float:
+        """Seconds since a beat last left for the monitor (since this sender began, before the first): a
+        monitor whose process ended takes its connection with it, and beats are never queued, so this grows
+        from that moment."""
+        sent_at = self._sent_at
+        return max(0.0, time.monotonic() - (self._created_at if sent_at is None else sent_at))
 
 
 @dataclasses.dataclass

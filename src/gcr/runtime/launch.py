@@ -2,7 +2,10 @@
 
 Sets the thread budget before the role imports torch, turns SIGTERM into ``ctx.stop_event``,
 and stops the role if the supervisor disappears (a new session shields roles from the
-terminal's Ctrl-C, so an orphan would otherwise run on forever).
+terminal's Ctrl-C, so an orphan would otherwise run on forever). The error a role dies of is
+written where the supervisor reads it (``$GCR_ROLE_ERROR_FILE``), so the terminal shows the
+role's own words; a :class:`GcrError` (bad input, a robot server that is gone) exits with
+:data:`EXIT_NO_RESTART`, because starting the role again would fail the same way.
 """
 
 from __future__ import annotations
@@ -19,7 +22,8 @@ import time
 from collections.abc import Callable
 
 from gcr.errors import GcrError
-from gcr.runtime.supervisor import SPEC_ENV, RoleContext, set_torch_threads, thread_env
+from gcr.messaging.errors import MessageError, PeerTimeout
+from gcr.runtime.supervisor import ERROR_ENV, EXIT_NO_RESTART, SPEC_ENV, RoleContext, set_torch_threads, thread_env
 
 ORPHAN_GRACE_S = 10.0
 
@@ -57,6 +61,34 @@ def _watch_parent(parent: int, ctx: RoleContext) -> None:
     os._exit(1)
 
 
+def _write_error(text: str, restart: bool) -> None:
+    path = os.environ.get(ERROR_ENV)
+    if path:
+        try:
+            with open(path, "w") as f:
+                json.dump({"error": text, "restart": restart}, f)
+        except OSError:
+            pass  # the log has it too
+
+
+def run_role(fn: Callable, ctx: RoleContext, kwargs: dict) -> int:
+    """Run the role; on an error, say it where the supervisor reads it and pick the exit code."""
+    try:
+        result = fn(ctx, **kwargs)
+    except (PeerTimeout, MessageError) as e:  # a peer that may come back: a restart may help
+        _write_error(str(e), True)
+        raise
+    except GcrError as e:
+        logging.getLogger(__name__).error("role %r stops: %s", ctx.name, e)
+        _write_error(str(e), False)
+        return EXIT_NO_RESTART
+    except BaseException as e:
+        if not isinstance(e, (KeyboardInterrupt, SystemExit)):
+            _write_error(f"{type(e).__name__}: {e}", True)
+        raise
+    return result if isinstance(result, int) else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     raw = os.environ.get(SPEC_ENV)
     if not raw:
@@ -80,8 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     fn = resolve(spec["target"])
     if "torch" in sys.modules:  # only pay torch's import if the role uses it
         set_torch_threads(int(os.environ.get("GCR_TORCH_THREADS", threads)))
-    result = fn(ctx, **spec.get("kwargs", {}))
-    return result if isinstance(result, int) else 0
+    return run_role(fn, ctx, spec.get("kwargs", {}))
 
 
 if __name__ == "__main__":

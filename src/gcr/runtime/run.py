@@ -165,6 +165,8 @@ class TrainingRun:
         self._restarts: dict[str, int] = dict(self.state.get("restarts", {}))
         self._dead: set[str] = set()
         self._gave_up: str | None = None
+        #: Roles that died past their restarts, and when the run stops unless they rejoin by then.
+        self._awaiting: dict[str, float] = {}
 
     # --- lifecycle ------------------------------------------------------------------------------
     @property
@@ -245,17 +247,22 @@ class TrainingRun:
             self.events.append(f"{time.strftime('%H:%M:%S')} role {ev.name} stopped beating (pid {ev.peer.pid})")
         elif ev.event in ("rejoined", "restarted"):
             self._dead.discard(ev.name)
+            self._awaiting.pop(ev.name, None)
             self.events.append(f"{time.strftime('%H:%M:%S')} role {ev.name} {ev.event} (pid {ev.peer.pid})")
         elif ev.event == "joined":
             self._dead.discard(ev.name)
 
     def _on_exit(self, ex: RoleExit) -> None:
         self.exits.append(ex)
-        msg = ex.describe()
-        self.events.append(f"{time.strftime('%H:%M:%S')} {msg}")
-        self._say(f"gcr train: {msg}")
+        self._say(f"gcr train: {time.strftime('%H:%M:%S')} {ex.describe()}")  # poll() calls this on tick()'s thread
         n = self._restarts.get(ex.name, 0)
-        if self.stop_reason is None and n < self.cfg.runtime.auto_restart:
+        log_file = self.run_dir / "logs" / (ex.name + ".log")
+        if self.stop_reason is None and not ex.restartable:
+            self._gave_up = (
+                f"{ex.name} stopped on an error that restarting it cannot fix (see {log_file}); the run stops"
+            )
+            self._say(f"gcr train: {self._gave_up}")
+        elif self.stop_reason is None and n < self.cfg.runtime.auto_restart:
             self._restarts[ex.name] = n + 1
             pid = self.supervisor.rejoin(ex.name)
             self.state.setdefault("pids", {})[ex.name] = pid
@@ -264,15 +271,15 @@ class TrainingRun:
                 "it resumes from its state in the run folder"
             )
         elif self.stop_reason is None and self.cfg.runtime.stop_on_failed_role:
-            self._gave_up = (
-                f"{ex.name} died {n + 1} times (see {self.run_dir / 'logs' / (ex.name + '.log')}); "
-                "stopping the run (runtime.stop_on_failed_role)"
-            )
+            self._gave_up = f"{ex.name} died {n + 1} times (see {log_file}); the run stops (stop_on_failed_role)"
             self._say(f"gcr train: {self._gave_up}")
         elif self.stop_reason is None:
+            wait = self.cfg.runtime.rejoin_wait_s
+            self._awaiting[ex.name] = time.monotonic() + wait
             self._say(
-                f"gcr train: {ex.name} died {n + 1} times; not restarting it. Fix the cause (see its log) and "
-                f"run `gcr serve {ex.name} --run {self.run_dir} --rejoin`, or stop with Ctrl-C"
+                f"gcr train: {ex.name} died {n + 1} times; not restarting it. Fix the cause (see {log_file}) and "
+                f"run `gcr serve {ex.name} --run {self.run_dir} --rejoin` within {wait:g} s (runtime.rejoin_wait_s), "
+                "or the run stops then"
             )
         self.state["restarts"] = self._restarts
         self._save_state()
@@ -411,7 +418,7 @@ class TrainingRun:
         try:
             while stop["why"] is None:
                 self.tick()
-                why = self.budget_spent() or self._gave_up
+                why = self.budget_spent() or self._gave_up or self._rejoin_overdue()
                 if why:
                     stop["why"] = why
                 elif max_wall_s is not None and time.monotonic() - t0 > max_wall_s:
@@ -426,6 +433,16 @@ class TrainingRun:
             if old is not None:
                 signal.signal(signal.SIGTERM, old)
         return stop["why"]
+
+    def _rejoin_overdue(self) -> str | None:
+        now = time.monotonic()
+        late = [name for name, deadline in self._awaiting.items() if now >= deadline]
+        if not late:
+            return None
+        return (
+            f"{', '.join(late)} did not rejoin within {self.cfg.runtime.rejoin_wait_s:g} s "
+            "(runtime.rejoin_wait_s); the run stops"
+        )
 
     def stop(self, why: str | None = "stopped") -> None:
         """Actor first (it flushes its outbox), then the learners checkpoint; then the report."""
@@ -457,7 +474,8 @@ class TrainingRun:
             self.transport.close(timeout=2.0)
         self.monitor = self.transport = None
         if self.progress:
-            self._say(f"\ngcr train: {self.stop_reason}; {self.env_steps_from_files():,} env steps stored")
+            resume = "" if self.state["status"] == "finished" else f"; resume with `gcr train --resume {self.run_dir}`"
+            self._say(f"\ngcr train: {self.stop_reason}; {self.env_steps_from_files():,} env steps stored{resume}")
         try:
             from gcr.experiments.report import write_report
 

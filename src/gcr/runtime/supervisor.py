@@ -25,11 +25,16 @@ from typing import Any
 
 from gcr.errors import GcrError
 
-__all__ = ["RoleContext", "RoleExit", "RoleSpec", "Supervisor", "thread_env"]
+__all__ = ["EXIT_NO_RESTART", "RoleContext", "RoleExit", "RoleSpec", "Supervisor", "thread_env"]
 
 log = logging.getLogger(__name__)
 
 SPEC_ENV = "GCR_ROLE_SPEC"
+#: Where a role writes the one-line error it died of (JSON), so that the terminal shows it, not just its code.
+ERROR_ENV = "GCR_ROLE_ERROR_FILE"
+#: A role's exit code for an error that starting it again cannot fix (a :class:`GcrError`: bad input, a robot
+#: server that is gone): the run does not restart it.
+EXIT_NO_RESTART = 78
 THREAD_VARS = (
     "OMP_NUM_THREADS",
     "MKL_NUM_THREADS",
@@ -111,6 +116,12 @@ class RoleExit:
     runtime_s: float
     log_path: Path | None
     expected: bool  # True when it ended because stop() asked it to
+    error: str | None = None  # the error it died of, as the role wrote it (launch.py), if it did
+
+    @property
+    def restartable(self) -> bool:
+        """False when the role said that a restart cannot fix its cause (:data:`EXIT_NO_RESTART`)."""
+        return self.returncode != EXIT_NO_RESTART
 
     def describe(self) -> str:
         how = (
@@ -120,7 +131,8 @@ class RoleExit:
         )
         where = f"; log: {self.log_path}" if self.log_path else ""
         who = f"role {self.name!r} (pid {self.pid}, incarnation {self.incarnation})"
-        return f"{who} {how} after {self.runtime_s:.1f} s{where}"
+        why = f": {self.error}" if self.error else ""
+        return f"{who} {how} after {self.runtime_s:.1f} s{why}{where}"
 
 
 @dataclasses.dataclass
@@ -210,6 +222,9 @@ class Supervisor:
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             log_path = self.log_dir / f"{spec.name}.log"
+            error_path = self._error_path(spec.name)
+            error_path.unlink(missing_ok=True)  # the last incarnation's error is not this one's
+            env[ERROR_ENV] = str(error_path)
             out = open(log_path, "ab")  # noqa: SIM115 - the child inherits it; closed right after the fork
             out.write(
                 f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} start {spec.name} incarnation "
@@ -238,6 +253,17 @@ class Supervisor:
             spec.threads,
         )
 
+    def _error_path(self, name: str) -> Path:
+        return self.log_dir / f"{name}.error.json"
+
+    def _error_of(self, name: str) -> str | None:
+        if self.log_dir is None:
+            return None
+        try:
+            return str(json.loads(self._error_path(name).read_text())["error"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return None  # it died without a word (a signal, a segfault): the log has the rest
+
     def _exit_of(self, proc: _Proc) -> RoleExit | None:
         if proc.popen is None or proc.reported:
             return None
@@ -254,6 +280,7 @@ class Supervisor:
             time.monotonic() - proc.started_at,
             log_path,
             proc.stopping,
+            None if rc == 0 else self._error_of(proc.spec.name),
         )
         return proc.last_exit
 
@@ -268,10 +295,11 @@ class Supervisor:
         for ex in exits:
             if ex.expected:
                 log.info("%s", ex.describe())
+            elif self.on_exit is not None:  # the handler tells the user (and decides on a restart)
+                log.info("%s", ex.describe())
+                self.on_exit(ex)
             else:
                 log.error("%s; restart it with rejoin(%r)", ex.describe(), ex.name)
-                if self.on_exit is not None:
-                    self.on_exit(ex)
         return exits
 
     def rejoin(self, name: str) -> int:

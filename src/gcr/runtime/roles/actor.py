@@ -158,6 +158,10 @@ class GoalClient:
         self.client.close()
 
 
+#: How long an actor waits for its run's ``gcr train`` to appear at all before it counts as orphaned.
+FIRST_CONTACT_S = 120.0
+
+
 def _obs_msg(obs: dict, cameras: tuple[str, ...]) -> dict:
     return {
         "proprio": obs["proprio"],
@@ -248,6 +252,7 @@ class Actor(RoleBase):
         self.act_s = 0.0
         self.env_s = 0.0
         self.meter = RateMeter()
+        self._orphaned = False
         self.operator = None
         if cfg.interventions.device is not None:
             from gcr.teleop.operator import Operator, open_operator_device
@@ -313,7 +318,7 @@ class Actor(RoleBase):
         self.set_status(phase="acting")
         t_start = time.monotonic()
         try:
-            while not self.ctx.should_stop():
+            while not self.ctx.should_stop() and not self.orphaned():
                 self.poll_weights()
                 for k, v in self.goal.results():
                     labels[k] = v
@@ -419,6 +424,25 @@ class Actor(RoleBase):
         finally:
             self._shutdown(pending, labels, finished, t_start)
         return 0
+
+    def orphaned(self) -> bool:
+        """True once ``gcr train`` has been unreachable for ``actor.orphan_s``: its run ended or died. An actor
+        started by hand (``gcr serve actor --rejoin``, another host) has no supervisor to stop it, so it stops
+        here: no act more for its robot, and a short goodbye to a learner that is likely gone too."""
+        gone, bound = self.heartbeat.unreachable_s(), self.cfg.actor.orphan_s
+        if not self.heartbeat.reached:  # started first (a robot PC before its GPU server): wait longer for it
+            bound = max(bound, FIRST_CONTACT_S)
+        if gone < bound:
+            return False
+        if not self._orphaned:
+            self._orphaned = True
+            self.log.error(
+                "gcr train's run has not been reachable for %.0f s (it ended or died; actor.orphan_s): the actor "
+                "stops commanding its robot and exits; `gcr serve actor --run %s --rejoin` joins a resumed run",
+                gone,
+                self.run_dir,
+            )
+        return True
 
     def _send_ready(self, pending, labels, finished) -> None:
         while pending and pending[0]["key"] in labels:
@@ -567,7 +591,10 @@ class Actor(RoleBase):
 
     def _shutdown(self, pending, labels, finished, t_start: float) -> None:
         # Label what is still pending (briefly), then let the learner acknowledge everything.
-        deadline = time.monotonic() + 3.0
+        if self._orphaned:
+            self.env.close()  # the robot first: nobody will store what it would do now
+        flush_s = 1.0 if self._orphaned else 10.0
+        deadline = time.monotonic() + (0.5 if self._orphaned else 3.0)
         while pending and time.monotonic() < deadline:
             for k, v in self.goal.results():
                 labels[k] = v
@@ -577,7 +604,7 @@ class Actor(RoleBase):
             if sender is None:
                 continue
             try:
-                sender.flush(timeout=10.0)
+                sender.flush(timeout=flush_s)
             except PeerTimeout as e:
                 self.log.warning("at exit: %s", e)
         self._update_status(t_start)
@@ -603,7 +630,8 @@ class Actor(RoleBase):
                 self.operator.close()
             except Exception:  # noqa: BLE001 - a device that fails to close must not lose the shutdown
                 self.log.warning("closing the intervention device failed", exc_info=True)
-        self.env.close()
+        if not self._orphaned:  # (an orphan closed it first)
+            self.env.close()
         self.close(self.weights, self.tx, self.neg_tx)
 
 
