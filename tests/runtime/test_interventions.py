@@ -361,6 +361,32 @@ def test_an_older_episodes_csv_gains_the_columns_on_resume(tmp_path):
     assert all(None not in r for r in rows)  # every row has exactly the header's columns
 
 
+def test_episode_numbers_run_on_across_actor_incarnations_and_a_cut_short_episode_gets_a_row(tmp_path):
+    """Issue 25, fault 3: each actor incarnation numbers its episodes from 0. episodes.csv's ``episode`` runs
+    on; the episode that a killed actor left half done is recorded as interrupted, so every stored step
+    belongs to a row, and the last row's env_steps is the stored count."""
+
+    def ep(n, t, last):
+        return {**transition(t, None, last=last), "episode": n}
+
+    lr = fake_learner(tmp_path)
+    for t in range(4):  # incarnation e0: episode 0 whole, then 2 steps of episode 1 before it is killed
+        lr._store("actor", "e0", t + 1, ep(0, t, t == 3))
+    for t in range(2):
+        lr._store("actor", "e0", t + 5, ep(1, t, False))
+    for t in range(4):  # incarnation e1 starts again at its episode 0
+        lr._store("actor", "e1", t + 1, ep(0, t, t == 3))
+    rows = list(csv.DictReader(open(tmp_path / "episodes.csv")))
+    assert [r["episode"] for r in rows] == ["0", "1", "2"]
+    assert [r["actor_episode"] for r in rows] == ["0", "1", "0"]
+    assert [r["interrupted"] for r in rows] == ["0", "1", "0"] and rows[1]["length"] == "2"
+    assert [r["env_steps"] for r in rows] == ["4", "6", "10"] and lr.buffer.total_added == 10
+    again = fake_learner(tmp_path)  # a restarted learner replaying its write-ahead log writes no row twice
+    for t in range(4):
+        again._store("actor", "e1", t + 1, ep(0, t, t == 3))
+    assert len(list(csv.DictReader(open(tmp_path / "episodes.csv")))) == 3
+
+
 # --- end to end: `gcr train` with a scripted operator, then --resume ----------------------------------------
 
 

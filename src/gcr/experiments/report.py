@@ -63,9 +63,14 @@ def _last(rows: list[dict], key: str):
 
 
 def _split_eval(episodes: list[dict]) -> tuple[list[dict], list[dict]]:
-    """(training episodes, deterministic eval episodes); files from before the ``eval`` column have none."""
+    """(training episodes, deterministic eval episodes), each without the episodes an actor's death cut short
+    (``interrupted``: they count in the env steps, not in success rates); older files have neither column."""
     flags = _col(episodes, "eval") > 0  # NaN (no column) is not > 0
-    return [e for e, f in zip(episodes, flags) if not f], [e for e, f in zip(episodes, flags) if f]
+    whole = ~(_col(episodes, "interrupted") > 0)
+    return (
+        [e for e, f, w in zip(episodes, flags, whole) if w and not f],
+        [e for e, f, w in zip(episodes, flags, whole) if w and f],
+    )
 
 
 def _intervention_rate(episodes: list[dict]) -> np.ndarray | None:
@@ -101,7 +106,8 @@ def summarize(run_dir: str | os.PathLike) -> dict:
         "agent": cfg.get("agent"),
         "seed": cfg.get("seed"),
         "episodes": len(episodes),
-        "env_steps": int(steps[-1]) if len(steps) else 0,
+        "interrupted_episodes": int(np.sum(_col(episodes, "interrupted") > 0)),
+        "env_steps": int(np.nanmax(_col(episodes, "env_steps"))) if episodes else 0,  # eval and cut-short included
         "elapsed_s": state.get("elapsed_s", _last(metrics, "time_s")),
         "status": status,
         "stop_reason": reason,

@@ -339,6 +339,8 @@ class InProcessRun:
             "time_s": round(self.train_time_s + time.monotonic() - self._t0, 1),
             "intervened_steps": 0,
             "intervened_frac": 0,
+            "actor_episode": ep.episode,
+            "interrupted": 0,  # a resume redoes the steps since the checkpoint: no episode is cut short
         }
         append_csv(self.episode_csv, row, _episode_fields())
         self.recent.append({k: row[k] for k in ("return", "success", "eval")})

@@ -94,8 +94,21 @@ def metrics_row(by_role: Mapping[str, Mapping]) -> dict:
 
 
 def append_csv(path: Path, row: Mapping, fields) -> None:
-    """One row at the end of ``path`` (the header first when the file is new)."""
+    """One row at the end of ``path`` (the header first when the file is new). A file written before columns
+    were added (a resumed older run) is rewritten with them first (empty in its rows), so rows stay aligned."""
     new = not path.exists() or path.stat().st_size == 0
+    if not new:
+        with open(path, newline="") as f:
+            header = next(csv.reader(f), [])
+        if header != list(fields) and set(header) < set(fields):
+            from gcr.checkpoint_io import atomic_path
+
+            with open(path, newline="") as f:
+                rows = list(csv.DictReader(f))
+            with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=list(fields))
+                w.writeheader()
+                w.writerows(rows)
     with open(path, "a", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(fields))
         if new:

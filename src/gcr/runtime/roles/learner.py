@@ -52,9 +52,12 @@ EPISODE_FIELDS = (
     "time_s",
     "intervened_steps",
     "intervened_frac",
+    "actor_episode",
+    "interrupted",
 )
-#: Columns added after the first runs: an older episodes.csv gains them (0: no operator then).
-_NEW_EPISODE_FIELDS = {"intervened_steps": 0, "intervened_frac": 0}
+#: Columns added after the first runs: an older episodes.csv gains them (0: no operator then; its
+#: ``episode`` was the actor's own number; no episode was recorded as interrupted).
+_NEW_EPISODE_FIELDS = {"intervened_steps": 0, "intervened_frac": 0, "actor_episode": None, "interrupted": 0}
 
 
 class Learner(RoleBase):
@@ -187,6 +190,9 @@ class Learner(RoleBase):
     # --- storing -----------------------------------------------------------------------------------
     def _store(self, sender: str, epoch: str, seq: int, body: dict) -> None:
         stream = f"{sender}/{epoch}"
+        if stream not in self.trackers:  # a new actor incarnation: the episode its predecessor left is over
+            for old in [k for k in self.trackers if k.split("/", 1)[0] == sender]:
+                self._end_episode(old, self.trackers.pop(old), None)
         obs, nobs = body["obs"], body["next_obs"]
         images = {c: obs["images"][c] for c in self.spec.cameras}
         nimages = {c: nobs["images"][c] for c in self.spec.cameras}
@@ -208,33 +214,46 @@ class Learner(RoleBase):
         self.last_nid[stream] = nid
         self.progress[sender] = (epoch, seq)
         self.stream_counts[stream] = self.stream_counts.get(stream, 0) + 1
-        tr = self.trackers.setdefault(stream, {"return": 0.0, "success": False, "length": 0, "random": 0})
+        tr = self.trackers.setdefault(
+            stream, {"return": 0.0, "success": False, "length": 0, "random": 0, "episode": int(body["episode"])}
+        )
         tr["return"] += float(body["reward"])
         tr["success"] = tr["success"] or bool(body["success"])
         tr["length"] += 1
         tr["random"] += int(bool(body.get("random", False)))
         tr["intervened"] = tr.get("intervened", 0) + int(bool(body.get("intervened", False)))
         if body["terminated"] or body["truncated"]:
-            key = f"{epoch}:{int(body['episode'])}"
-            if key not in self.episode_keys:
-                self.episode_keys.add(key)
-                self._append_episode(
-                    {
-                        "env_steps": self.buffer.total_added,
-                        "episode": int(body["episode"]),
-                        "actor_epoch": epoch,
-                        "return": round(tr["return"], 4),
-                        "success": int(tr["success"]),
-                        "length": tr["length"],
-                        "policy_version": int(body.get("policy_version", 0)),
-                        "random_frac": round(tr["random"] / max(1, tr["length"]), 3),
-                        "eval": int(bool(body.get("eval", False))),
-                        "time_s": round(self.train_time_s + time.monotonic() - self.started, 1),
-                        "intervened_steps": tr["intervened"],
-                        "intervened_frac": round(tr["intervened"] / max(1, tr["length"]), 3),
-                    }
-                )
-            del self.trackers[stream]
+            self._end_episode(stream, self.trackers.pop(stream), body)
+
+    def _end_episode(self, stream: str, tr: dict, last: dict | None) -> None:
+        """An episodes.csv row, once per episode (a WAL replay repeats none). ``episode`` runs on across actor
+        incarnations; an episode that an actor's death cut short (``last`` None) is recorded as interrupted, so
+        every stored step belongs to a row and the rows' ``env_steps`` reach the stored count."""
+        epoch = stream.split("/", 1)[1]
+        actor_episode = int(last["episode"]) if last is not None else tr.get("episode", -1)
+        key = f"{epoch}:{actor_episode}"
+        if key in self.episode_keys:
+            return
+        self.episode_keys.add(key)
+        last = last or {}
+        self._append_episode(
+            {
+                "env_steps": self.buffer.total_added,
+                "episode": len(self.episode_keys) - 1,
+                "actor_epoch": epoch,
+                "return": round(tr["return"], 4),
+                "success": int(tr["success"]),
+                "length": tr["length"],
+                "policy_version": int(last.get("policy_version", 0)),
+                "random_frac": round(tr["random"] / max(1, tr["length"]), 3),
+                "eval": int(bool(last.get("eval", False))),
+                "time_s": round(self.train_time_s + time.monotonic() - self.started, 1),
+                "intervened_steps": tr.get("intervened", 0),
+                "intervened_frac": round(tr.get("intervened", 0) / max(1, tr["length"]), 3),
+                "actor_episode": actor_episode,
+                "interrupted": int(not last),
+            }
+        )
 
     def _episode_keys(self) -> set[str]:
         if not self.episode_csv.exists():
@@ -245,7 +264,7 @@ class Learner(RoleBase):
             header = reader.fieldnames or []
         if header and tuple(header) != EPISODE_FIELDS and set(header) <= set(EPISODE_FIELDS):
             self._upgrade_episode_csv(rows)
-        return {f"{r['actor_epoch']}:{r['episode']}" for r in rows}
+        return {f"{r['actor_epoch']}:{r.get('actor_episode') or r['episode']}" for r in rows}
 
     def _upgrade_episode_csv(self, rows: list[dict]) -> None:
         """An episodes.csv from before the newer columns gains them (atomically), so rows stay aligned."""
@@ -253,7 +272,8 @@ class Learner(RoleBase):
             w = csv.DictWriter(f, fieldnames=EPISODE_FIELDS)
             w.writeheader()
             for r in rows:
-                w.writerow({**_NEW_EPISODE_FIELDS, **{k: v for k, v in r.items() if k in EPISODE_FIELDS}})
+                old = {k: v for k, v in r.items() if k in EPISODE_FIELDS}
+                w.writerow({**_NEW_EPISODE_FIELDS, "actor_episode": r.get("episode"), **old})
         self.log.info(
             "episodes.csv: added the columns %s to %d earlier rows", ", ".join(_NEW_EPISODE_FIELDS), len(rows)
         )
