@@ -5,6 +5,7 @@ import csv
 import json
 import logging
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -385,6 +386,38 @@ def test_episode_numbers_run_on_across_actor_incarnations_and_a_cut_short_episod
     for t in range(4):
         again._store("actor", "e1", t + 1, ep(0, t, t == 3))
     assert len(list(csv.DictReader(open(tmp_path / "episodes.csv")))) == 3
+
+
+def test_the_stored_count_goes_on_while_a_long_agent_update_runs(tmp_path):
+    """Issue 25, fault 4: the learner's first (compiled) update takes 10-30 s. What the actor sends meanwhile
+    is stored meanwhile, and the status reports it, instead of stalling until the update returns."""
+    from types import SimpleNamespace
+
+    lr = fake_learner(tmp_path)
+    for t in range(4):
+        lr._store("actor", "e0", t + 1, transition(t, None))
+    arriving = [SimpleNamespace(sender="actor", epoch="e0", seq=t + 1, body=transition(t, None)) for t in range(4, 9)]
+    lr.rx = SimpleNamespace(recv_many=lambda n, timeout: [arriving.pop(0)] if arriving else [], ack=lambda items: None)
+    lr.wal = SimpleNamespace(append_deliveries=lambda channel, items: None)
+    seen, statuses = {}, []
+    lr._update_status = lambda now: statuses.append(lr.buffer.total_added)
+
+    def slow_update(batch):  # returns once the transitions sent during the update are stored, or after 3 s
+        assert threading.current_thread() is not threading.main_thread()
+        deadline = time.monotonic() + 3.0
+        while lr.buffer.total_added < 9 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.6)  # long enough for a status report
+        seen["stored"] = lr.buffer.total_added
+        return {"critic_loss": 0.0}
+
+    lr.agent = SimpleNamespace(sample_size=4, config=SimpleNamespace(batch_size=4, utd=1), update=slow_update)
+    lr.sampler, lr.phi, lr.updates, lr.phi_waits = None, None, 0, 0
+    try:
+        assert lr.update() and lr.updates == 1
+    finally:
+        lr._updater.shutdown()
+    assert seen["stored"] == 9 and statuses and statuses[-1] == 9
 
 
 # --- end to end: `gcr train` with a scripted operator, then --resume ----------------------------------------

@@ -102,6 +102,12 @@ def _oracle_demo_labels(cfg, demos) -> LabelTable:
 def update_once(agent, buffer, sampler=None, phi: PhiLabeller | None = None) -> dict | None:
     """One agent update on a batch from ``buffer`` (or RLPD's mixed ``sampler``); with ``phi`` (a shaped
     reward) only Φ-labelled transitions are drawn and their label lag is noted. None: no batch yet."""
+    batch = sample_batch(agent, buffer, sampler, phi)
+    return None if batch is None else agent.update(batch)
+
+
+def sample_batch(agent, buffer, sampler=None, phi: PhiLabeller | None = None) -> dict | None:
+    """The batch of :func:`update_once` (a copy: the buffer may take new transitions while the agent learns)."""
     sac = agent.config
     try:
         if sampler is not None:
@@ -115,7 +121,7 @@ def update_once(agent, buffer, sampler=None, phi: PhiLabeller | None = None) -> 
         # Demo-side rows that are intervened transitions come from the online buffer.
         demo = batch.get("demo", np.zeros(len(ids), bool)) & ~batch.get("intervened", np.zeros(len(ids), bool))
         phi.note_used(ids, demo)
-    return agent.update(batch)
+    return batch
 
 
 def deterministic_sac(cfg):

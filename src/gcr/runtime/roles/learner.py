@@ -28,6 +28,8 @@ from __future__ import annotations
 import csv
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
 from pathlib import Path
 
 import numpy as np
@@ -317,12 +319,27 @@ class Learner(RoleBase):
         return len(self.buffer) >= max(1, self.lcfg.start_after)
 
     def update(self) -> bool:
-        from gcr.runtime.loops.learner import update_once
+        """One agent update in the updater thread while this one goes on storing what the actor sends (and
+        reporting it): the first, compiled update takes 10-30 s, and the stored count must not stall meanwhile."""
+        from gcr.runtime.loops.learner import sample_batch
 
-        info = update_once(self.agent, self.buffer, self.sampler, self.phi if self.shaped else None)
-        if info is None:
+        batch = sample_batch(self.agent, self.buffer, self.sampler, self.phi if self.shaped else None)
+        if batch is None:
             self.phi_waits += 1
             return False
+        if getattr(self, "_updater", None) is None:
+            self._updater = ThreadPoolExecutor(1, thread_name_prefix="gcr-update")
+        job = self._updater.submit(self.agent.update, batch)
+        last_status = time.monotonic()
+        while True:
+            self.ingest(timeout=0.0)  # the agent's update touches only the agent and its own copy of the batch
+            try:
+                info = job.result(timeout=0.005)
+                break
+            except FutureTimeout:
+                if time.monotonic() - last_status > 0.5:
+                    self._update_status(time.monotonic())
+                    last_status = time.monotonic()
         self.updates += 1
         self.last_info = info
         return True
@@ -417,6 +434,8 @@ class Learner(RoleBase):
             self.checkpoint()
             self._update_status(time.monotonic())
         finally:
+            if getattr(self, "_updater", None) is not None:
+                self._updater.shutdown(wait=True)
             self.wal.close()
             self.close(self.rx, self.pub, self.values_rx, self.frames_tx)
         return 0
