@@ -276,3 +276,24 @@ def test_an_actor_rejoined_by_hand_stops_when_its_run_ends(tmp_path, tiny_config
             rejoined.kill()
         log.close()
     assert "stops commanding its robot and exits" in (tmp_path / "rejoined.log").read_text()
+
+
+def test_a_warning_logged_while_the_progress_bar_is_drawn_gets_a_line_of_its_own(
+    tmp_path, tiny_config, synthetic_demos
+):
+    """Issue 25, fault 5: the orchestrator's own warnings (through logging) clear the bar too."""
+    import io
+    import logging
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    term = Terminal()
+    run = TrainingRun(create_run(tmp_path / "run", tiny_config(synthetic_demos)), progress=True, stream=term)
+    with run.warnings_clear_the_bar():
+        term.write("\r\033[K[0:00:12] env 40 | ep 2")
+        logging.getLogger("gcr.messaging.heartbeat").warning("heartbeat-monitor: role 'actor' dead (pid 7)")
+    bar, message = term.getvalue().rsplit("\r\033[K", 1)
+    assert bar.endswith("ep 2") and message == "heartbeat-monitor: role 'actor' dead (pid 7)\n"
+    assert not any(isinstance(h, logging.StreamHandler) and h.stream is term for h in logging.getLogger().handlers)

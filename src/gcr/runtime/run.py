@@ -28,6 +28,7 @@ Run folder::
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
@@ -406,6 +407,29 @@ class TrainingRun:
 
     def run(self, *, max_wall_s: float | None = None) -> str:
         """Start, watch until the budget is spent (or Ctrl-C / SIGTERM), stop, report; returns why it stopped."""
+        with self.warnings_clear_the_bar():
+            return self._run(max_wall_s)
+
+    @contextlib.contextmanager
+    def warnings_clear_the_bar(self):
+        """Route this process's warnings (a role that stopped beating, a slow peer) to the progress stream, each
+        on a line of its own: on a terminal the bar is cleared first, as :meth:`_say` does. Logging that the
+        caller configured (``logging.basicConfig``'s stream handler) is left as it is."""
+        root = logging.getLogger()
+        if any(type(h) is logging.StreamHandler for h in root.handlers):
+            yield
+            return
+        handler = logging.StreamHandler(self.stream)
+        handler.setLevel(logging.WARNING)
+        tty = self.progress and hasattr(self.stream, "isatty") and self.stream.isatty()
+        handler.setFormatter(logging.Formatter(("\r\033[K" if tty else "") + "%(message)s"))
+        root.addHandler(handler)
+        try:
+            yield
+        finally:
+            root.removeHandler(handler)
+
+    def _run(self, max_wall_s: float | None) -> str:
         stop = {"why": None}
 
         def on_term(signum, frame):
