@@ -225,8 +225,13 @@ class FakeCtx:
 
 
 class Nothing:
+    reached = True  # as a heartbeat: gcr train answers
+
     def poll_latest(self):
         return None
+
+    def unreachable_s(self):
+        return 0.0
 
     def close(self, *a, **k):
         pass

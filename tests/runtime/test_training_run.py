@@ -279,11 +279,14 @@ def test_an_actor_rejoined_by_hand_stops_when_its_run_ends(tmp_path, tiny_config
 
 
 def test_a_warning_logged_while_the_progress_bar_is_drawn_gets_a_line_of_its_own(
-    tmp_path, tiny_config, synthetic_demos
+    tmp_path, tiny_config, synthetic_demos, monkeypatch
 ):
     """Issue 25, fault 5: the orchestrator's own warnings (through logging) clear the bar too."""
     import io
     import logging
+
+    root = logging.getLogger()  # as in `gcr train`: nobody configured logging (another test may have)
+    monkeypatch.setattr(root, "handlers", [h for h in root.handlers if type(h) is not logging.StreamHandler])
 
     class Terminal(io.StringIO):
         def isatty(self):

@@ -273,8 +273,14 @@ def _add_address_options(p: argparse.ArgumentParser) -> None:
 
 
 def add_runtime_commands(sub) -> None:
-    from gcr.config import AGENTS, REWARDS, ROLES
+    """``gcr train``, ``serve``, ``keys``, ``report`` and ``eval``."""
+    _add_train(sub)
+    _add_serve(sub)
+    _add_keys(sub)
+    _add_report_and_eval(sub)
 
+
+def _add_train(sub) -> None:
     p = sub.add_parser(
         "train",
         help="online RL with a learned reward: five roles, in one process or five, one command",
@@ -300,6 +306,19 @@ def add_runtime_commands(sub) -> None:
         "frames: r2r (Rank2Reward), gail, vice, airl\n  (R' = 10·R + r(s'), set the scale with --set "
         "reward_model.irl_reward_scale=C)\nagents: sac (state), drq (pixels), rlpd (state + demos)",
     )
+    _train_what_options(p)
+    _train_how_options(p)
+    _train_wandb_options(p)
+    p.add_argument("--print-config", action="store_true", help="print the resolved config as JSON and exit")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    _add_address_options(p)
+    p.set_defaults(func=cmd_train)
+
+
+def _train_what_options(p) -> None:
+    """What is trained: task, reward, agent, data, budget, preset."""
+    from gcr.config import AGENTS, REWARDS
+
     p.add_argument("--task", default="pick_cube", help="task (see `gcr tasks`; default pick_cube)")
     p.add_argument(
         "--reward",
@@ -333,6 +352,10 @@ def add_runtime_commands(sub) -> None:
         help="start the reward model from a `gcr reward train` checkpoint instead of pre-training",
     )
     p.add_argument("--pretrain-steps", type=int, help="reward pre-training steps when no --reward-init")
+
+
+def _train_how_options(p) -> None:
+    """How it runs: pacing, goal classifier, a human in the loop, overrides, placement, restarts."""
     p.add_argument("--realtime", action="store_true", help="pace the actor at the task's control rate")
     p.add_argument(
         "--lockstep",
@@ -381,6 +404,9 @@ def add_runtime_commands(sub) -> None:
         help="report a dead role but do not restart it (restart it with `gcr serve ROLE --rejoin`)",
     )
     p.add_argument("--overwrite", action="store_true", help="reuse a --run folder that holds a config")
+
+
+def _train_wandb_options(p) -> None:
     g = p.add_argument_group("Weights & Biases (pip install 'gcr[wandb]')")
     g.add_argument(
         "--wandb",
@@ -396,10 +422,10 @@ def add_runtime_commands(sub) -> None:
         help="default: online when WANDB_API_KEY is set, else offline (upload later with `wandb sync`)",
     )
     g.add_argument("--wandb-dir", type=Path, metavar="DIR", help="where W&B writes its files (default: the run folder)")
-    p.add_argument("--print-config", action="store_true", help="print the resolved config as JSON and exit")
-    p.add_argument("--quiet", action="store_true", help="no progress line")
-    _add_address_options(p)
-    p.set_defaults(func=cmd_train)
+
+
+def _add_serve(sub) -> None:
+    from gcr.config import ROLES
 
     p = sub.add_parser(
         "serve",
@@ -419,6 +445,8 @@ def add_runtime_commands(sub) -> None:
     _add_address_options(p)
     p.set_defaults(func=cmd_serve)
 
+
+def _add_keys(sub) -> None:
     p = sub.add_parser(
         "keys",
         help="create CURVE keys for runs across machines",
@@ -435,6 +463,8 @@ def add_runtime_commands(sub) -> None:
     )
     p.set_defaults(func=cmd_keys)
 
+
+def _add_report_and_eval(sub) -> None:
     p = sub.add_parser(
         "report",
         help="learning curves and a summary of a run",

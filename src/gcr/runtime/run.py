@@ -471,7 +471,9 @@ class TrainingRun:
     def stop(self, why: str | None = "stopped") -> None:
         """Actor first (it flushes its outbox), then the learners checkpoint; then the report."""
         self.stop_reason = why or "stopped"
-        logging.getLogger("gcr.messaging.heartbeat").setLevel(logging.ERROR)  # roles going silent now is expected
+        beats = logging.getLogger("gcr.messaging.heartbeat")
+        beats_level = beats.level
+        beats.setLevel(logging.ERROR)  # roles going silent now is expected
         if self.supervisor is not None:
             if "actor" in self.local_roles:
                 self.supervisor.stop("actor", grace_s=25.0)
@@ -493,6 +495,7 @@ class TrainingRun:
         self._save_state()
         if self.monitor is not None:
             self.monitor.close()
+        beats.setLevel(beats_level)  # a later run in this process reports its roles' silence again
         self.close_loggers()
         if self.transport is not None:
             self.transport.close(timeout=2.0)

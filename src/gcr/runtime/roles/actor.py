@@ -174,6 +174,8 @@ class Actor(RoleBase):
     #: Set at the first episode end at or past ``budget.env_steps``: a run stores at most its budget
     #: plus the episode in flight, however slow the learner is to store (a cold compile cache).
     budget_reached = False
+    #: Set once ``gcr train`` has been unreachable for ``actor.orphan_s`` (:meth:`orphaned`).
+    _orphaned = False
     #: What the actor counts (status and stats.jsonl).
     COUNTERS = (
         "steps",
@@ -252,7 +254,6 @@ class Actor(RoleBase):
         self.act_s = 0.0
         self.env_s = 0.0
         self.meter = RateMeter()
-        self._orphaned = False
         self.operator = None
         if cfg.interventions.device is not None:
             from gcr.teleop.operator import Operator, open_operator_device
@@ -300,11 +301,7 @@ class Actor(RoleBase):
     def run(self) -> int:
         cfg = self.cfg
         rc = cfg.env.reward_camera
-        if cfg.actor.first_weights_wait_s > 0:
-            deadline = time.monotonic() + cfg.actor.first_weights_wait_s
-            while self.policy_version == 0 and time.monotonic() < deadline and not self.ctx.should_stop():
-                self.poll_weights()
-                self.ctx.wait(0.05)
+        self._wait_for_first_weights()
         episode = 0
         obs, info = self.env.reset(seed=self.seed_base + episode)
         ep_frames = [obs["images"][rc]] if rc in obs["images"] else []
@@ -323,42 +320,14 @@ class Actor(RoleBase):
                 for k, v in self.goal.results():
                     labels[k] = v
                 self._send_ready(pending, labels, finished)
-                if self.budget_reached:  # the run's env steps are taken: no step more, the rest still goes out
-                    self.set_status(phase="budget reached")
-                    self.ctx.wait(0.05)
-                    self._update_status(t_start)
-                    continue
-                if self.lockstep_wait():
-                    t0 = time.monotonic()
-                    self.ctx.wait(0.005)
-                    self.wait_s += time.monotonic() - t0
-                    self._update_status(t_start)
-                    continue
-                operator = self.operator.poll() if self.operator is not None else None
-                if operator is not None and self._paused(operator.stop):
-                    self.ctx.wait(0.02)
-                    next_tick = time.monotonic()
-                    self._update_status(t_start)
+                operator = self._may_act(t_start)
+                if operator is False:
+                    if self.operator is not None and self.paused_since is not None:
+                        next_tick = time.monotonic()
                     continue
                 t0 = time.perf_counter()
-                evaluating = bool(cfg.actor.eval_every) and episode % cfg.actor.eval_every == cfg.actor.eval_every - 1
-                intervened = operator is not None and operator.intervening
-                random_action = (
-                    not evaluating
-                    and not intervened
-                    and (self.policy_version == 0 or self.env_step_estimate < self.sac.random_steps)
-                )
-                if intervened:
-                    action = self.operator.action(operator, self.last_action)
-                    self.hil.inc("intervention_steps")
-                    ep_intervened += 1
-                elif evaluating:
-                    action = self.agent.act(obs, deterministic=True)
-                elif random_action:
-                    action = self.agent.np_rng.uniform(-1.0, 1.0, self.spec.action_dim).astype(np.float32)
-                    self.counters.inc("random_steps")
-                else:
-                    action = self.agent.act(obs)
+                action, evaluating, intervened, random_action = self._choose_action(obs, operator, episode)
+                ep_intervened += int(intervened)
                 t1 = time.perf_counter()
                 next_obs, _, terminated, truncated, info = self.env.step(action)
                 t2 = time.perf_counter()
@@ -388,34 +357,14 @@ class Actor(RoleBase):
                     ep_frames.append(next_obs["images"][rc])
                 obs = next_obs
                 if terminated or truncated:
-                    finished.append(
-                        {
-                            "episode": episode,
-                            "last_key": key - 1,
-                            "frames": ep_frames,
-                            "first_key": key - info["t"],
-                            "env_steps": self.env_step_estimate,
-                        }
-                    )
-                    if ep_intervened:
-                        self.hil.inc("intervened_episodes")
-                    ep_intervened = 0
-                    self.last_action = None
-                    episode += 1
-                    budget = cfg.budget.env_steps
-                    if budget is not None and self.env_step_estimate >= budget:
-                        self.budget_reached = True
-                        self.log.info("the budget of %d env steps is taken; acting stops", budget)
+                    finished.append(self._episode_done(episode, key, ep_frames, info["t"], ep_intervened))
+                    ep_intervened, episode = 0, episode + 1
+                    if self._budget_taken():
                         continue
                     obs, info = self.env.reset(seed=self.seed_base + episode)
                     ep_frames = [obs["images"][rc]] if rc in obs["images"] else []
                 if cfg.env.realtime:
-                    next_tick += dt
-                    delay = next_tick - time.monotonic()
-                    if delay > 0:
-                        self.ctx.wait(delay)
-                    else:
-                        next_tick = time.monotonic()
+                    next_tick = self._pace(next_tick + dt)
                 self._update_status(t_start)
         except EStopped:  # the run is stopping while the robot server is e-stopped: a clean stop
             if not self.ctx.should_stop():
@@ -424,6 +373,87 @@ class Actor(RoleBase):
         finally:
             self._shutdown(pending, labels, finished, t_start)
         return 0
+
+    def _wait_for_first_weights(self) -> None:
+        wait = self.cfg.actor.first_weights_wait_s
+        deadline = time.monotonic() + wait
+        while wait > 0 and self.policy_version == 0 and time.monotonic() < deadline and not self.ctx.should_stop():
+            self.poll_weights()
+            self.ctx.wait(0.05)
+
+    def _pace(self, next_tick: float) -> float:
+        """Sleep until ``next_tick`` (the control rate); a late step starts the clock anew."""
+        delay = next_tick - time.monotonic()
+        if delay > 0:
+            self.ctx.wait(delay)
+            return next_tick
+        return time.monotonic()
+
+    def _episode_done(self, episode: int, key: int, frames: list, length: int, intervened: int) -> dict:
+        """An episode that ended at step ``key - 1``: it waits in ``finished`` for its last labels."""
+        if intervened:
+            self.hil.inc("intervened_episodes")
+        self.last_action = None
+        return {
+            "episode": episode,
+            "last_key": key - 1,
+            "frames": frames,
+            "first_key": key - length,
+            "env_steps": self.env_step_estimate,
+        }
+
+    def _budget_taken(self) -> bool:
+        """At an episode's end: whether the run's env steps are taken (then no step more is made)."""
+        budget = self.cfg.budget.env_steps
+        if budget is not None and self.env_step_estimate >= budget:
+            self.budget_reached = True
+            self.log.info("the budget of %d env steps is taken; acting stops", budget)
+        return self.budget_reached
+
+    def _may_act(self, t_start: float):
+        """The operator device's state (None without one) when the actor may take a step now, else False:
+        the budget is taken (what was stepped still goes out), lock-step waits for the learner, or the operator
+        holds the stop."""
+        if self.budget_reached:
+            self.set_status(phase="budget reached")
+            self.ctx.wait(0.05)
+            self._update_status(t_start)
+            return False
+        if self.lockstep_wait():
+            t0 = time.monotonic()
+            self.ctx.wait(0.005)
+            self.wait_s += time.monotonic() - t0
+            self._update_status(t_start)
+            return False
+        operator = self.operator.poll() if self.operator is not None else None
+        if operator is not None and self._paused(operator.stop):
+            self.ctx.wait(0.02)
+            self._update_status(t_start)
+            return False
+        return operator
+
+    def _choose_action(self, obs: dict, operator, episode: int) -> tuple[np.ndarray, bool, bool, bool]:
+        """(action, evaluating, intervened, random): the operator's action while they take over, the mean policy
+        in an eval episode, uniform noise during SAC's warm-up (or before the first weights), else a sample."""
+        every = self.cfg.actor.eval_every
+        evaluating = bool(every) and episode % every == every - 1
+        intervened = operator is not None and operator.intervening
+        random_action = (
+            not evaluating
+            and not intervened
+            and (self.policy_version == 0 or self.env_step_estimate < self.sac.random_steps)
+        )
+        if intervened:
+            action = self.operator.action(operator, self.last_action)
+            self.hil.inc("intervention_steps")
+        elif evaluating:
+            action = self.agent.act(obs, deterministic=True)
+        elif random_action:
+            action = self.agent.np_rng.uniform(-1.0, 1.0, self.spec.action_dim).astype(np.float32)
+            self.counters.inc("random_steps")
+        else:
+            action = self.agent.act(obs)
+        return action, evaluating, intervened, random_action
 
     def orphaned(self) -> bool:
         """True once ``gcr train`` has been unreachable for ``actor.orphan_s``: its run ended or died. An actor

@@ -65,8 +65,6 @@ _NEW_EPISODE_FIELDS = {"intervened_steps": 0, "intervened_frac": 0, "actor_episo
 class Learner(RoleBase):
     def __init__(self, ctx, run_dir, addresses=None):
         super().__init__(ctx, "learner", run_dir, addresses)
-        from gcr.agents import ReplayBuffer, SACAgent
-
         cfg = self.cfg
         self.lcfg = cfg.learner
         self.spec, self.sac = cfg.obs_spec(), cfg.sac_config()
@@ -81,7 +79,38 @@ class Learner(RoleBase):
         if cfg.agent == "rlpd":
             self._load_demos()
         self.checkpoints = CheckpointDir(self.state_dir, required=("state.json",))
-        latest = self.checkpoints.latest()
+        versions, wal_from = self._restore(self.checkpoints.latest())
+        self.sampler = self._demo_sampler()
+        self.episode_csv = self.run_dir / "episodes.csv"
+        self.recent_episodes: list[dict] = []
+        self.episode_keys = self._episode_keys()
+        self._replay_wal(wal_from)
+        tables = {"online": (self.labels, self.buffer)}
+        if self.demo_labels is not None:
+            tables["demo"] = (self.demo_labels, self.demos)
+        self.phi = PhiLabeller(
+            tables,
+            batch=self.lcfg.phi_batch,
+            inflight=self.lcfg.phi_inflight,
+            max_lag=self.lcfg.phi_max_lag,
+            request_timeout_s=self.lcfg.phi_request_timeout_s,
+            camera=self.rc,
+            log=self.log,
+        )
+        self.phi.versions = versions
+        self._open_channels()
+        self.meter = RateMeter()
+        self.store_meter = RateMeter()
+        self.last_info: dict = {}
+        self.phi_waits = 0
+        self.last_ckpt_s = 0.0
+
+    def _restore(self, latest: Path | None) -> tuple[list[int], int]:
+        """Agent, replay, labels and counters from the latest checkpoint, or fresh ones; returns the Φ versions
+        and where the write-ahead log goes on."""
+        from gcr.agents import ReplayBuffer, SACAgent
+
+        cfg = self.cfg
         self.updates = 0
         self.publishes = 0
         versions: list[int] = []
@@ -115,11 +144,15 @@ class Learner(RoleBase):
                 self.spec, capacity=self.sac.buffer_capacity, seed=cfg.seed + 1, phi_dim=cfg.label_dim
             )
             self.labels = LabelTable(self.buffer.capacity, self.frame_shape if self.own_frames else None, cfg.label_dim)
-        self.sampler = None
+        return versions, wal_from
+
+    def _demo_sampler(self):
+        """RLPD's mixed batches (None without demos); says where an operator's interventions are drawn."""
+        cfg, sampler = self.cfg, None
         if self.demos is not None:
             from gcr.agents import MixedSampler
 
-            self.sampler = MixedSampler(
+            sampler = MixedSampler(
                 self.buffer,
                 self.demos,
                 self.sac.demo_fraction,
@@ -127,35 +160,25 @@ class Learner(RoleBase):
                 seed=cfg.seed + 3,
             )
         if cfg.interventions.device is not None:
-            if self.sampler is None:
+            if sampler is None:
                 where = f"online data only (agent {cfg.agent} has no demo side)"
             elif cfg.interventions.to_demos:
                 where = "drawn on the demo side of every batch as well as with the online data"
             else:
                 where = "online data only (interventions.to_demos is off)"
             self.log.info("human interventions (%s): intervened transitions are %s", cfg.interventions.device, where)
-        self.episode_csv = self.run_dir / "episodes.csv"
-        self.recent_episodes: list[dict] = []
-        self.episode_keys = self._episode_keys()
+        return sampler
+
+    def _replay_wal(self, wal_from: int) -> None:
+        """Store again what arrived after the checkpoint (rows already written are not written twice)."""
         replayed = 0
         for sender, epoch, seq, body, _ in self.wal.replay_unseen(wal_from, self.progress):
             self._store(sender, epoch, seq, body)
             replayed += 1
         if replayed:
             self.log.info("replayed %d transitions from the write-ahead log", replayed)
-        tables = {"online": (self.labels, self.buffer)}
-        if self.demo_labels is not None:
-            tables["demo"] = (self.demo_labels, self.demos)
-        self.phi = PhiLabeller(
-            tables,
-            batch=self.lcfg.phi_batch,
-            inflight=self.lcfg.phi_inflight,
-            max_lag=self.lcfg.phi_max_lag,
-            request_timeout_s=self.lcfg.phi_request_timeout_s,
-            camera=self.rc,
-            log=self.log,
-        )
-        self.phi.versions = versions
+
+    def _open_channels(self) -> None:
         self.rx = ReliableReceiver(
             self.address("transitions", bind=True),
             transport=self.transport,
@@ -177,11 +200,6 @@ class Learner(RoleBase):
                 outbox_size=256,
                 peer="reward predictor",
             )
-        self.meter = RateMeter()
-        self.store_meter = RateMeter()
-        self.last_info: dict = {}
-        self.phi_waits = 0
-        self.last_ckpt_s = 0.0
 
     # --- demonstrations --------------------------------------------------------------------------
     def _load_demos(self) -> None:
