@@ -300,3 +300,25 @@ def test_a_warning_logged_while_the_progress_bar_is_drawn_gets_a_line_of_its_own
     bar, message = term.getvalue().rsplit("\r\033[K", 1)
     assert bar.endswith("ep 2") and message == "heartbeat-monitor: role 'actor' dead (pid 7)\n"
     assert not any(isinstance(h, logging.StreamHandler) and h.stream is term for h in logging.getLogger().handlers)
+
+
+def test_past_the_budget_the_run_lets_the_actors_episode_end_before_it_stops(
+    tmp_path, tiny_config, synthetic_demos, monkeypatch
+):
+    """Issue 25, fault 4: the learner's count passes the budget mid-episode; the run waits (boundedly) for the
+    actor, which stops at that episode's end, so every stored step belongs to an episodes.csv row."""
+    from types import SimpleNamespace
+
+    cfg = tiny_config(synthetic_demos, budget={"env_steps": 100})
+    run = TrainingRun(create_run(tmp_path / "run", cfg), progress=False)
+    status = {"learner": {"env_steps": 104}, "actor": {"phase": "acting"}}
+    monkeypatch.setattr(run, "statuses", lambda: status)
+    run.monitor = SimpleNamespace(is_alive=lambda name: True)
+    assert run.budget_spent() is None  # the episode in flight ends first
+    status["actor"]["phase"] = "budget reached"
+    assert run.budget_spent() == "budget of 100 env steps reached"
+    status["actor"]["phase"] = "acting"
+    run._budget_at -= TrainingRun.EPISODE_GRACE_S  # an actor that never reaches its episode's end
+    assert run.budget_spent() == "budget of 100 env steps reached"
+    run._budget_at, run.monitor = None, SimpleNamespace(is_alive=lambda name: False)
+    assert run.budget_spent() == "budget of 100 env steps reached"  # a dead actor ends no episode

@@ -168,6 +168,7 @@ class TrainingRun:
         self._gave_up: str | None = None
         #: Roles that died past their restarts, and when the run stops unless they rejoin by then.
         self._awaiting: dict[str, float] = {}
+        self._budget_at: float | None = None
 
     # --- lifecycle ------------------------------------------------------------------------------
     @property
@@ -307,9 +308,20 @@ class TrainingRun:
     def env_steps(self) -> int:
         return int(self.statuses().get("learner", {}).get("env_steps") or 0)
 
+    #: Past the env-step budget, how long the run waits for the actor to finish its episode (it stops at
+    #: the first episode end at or past the budget): then every stored step belongs to an episodes.csv row.
+    EPISODE_GRACE_S = 60.0
+
     def budget_spent(self) -> str | None:
         b = self.cfg.budget
         if b.env_steps is not None and self.env_steps() >= b.env_steps:
+            actor = self.statuses().get("actor", {})
+            alive = self.monitor is not None and self.monitor.is_alive("actor")
+            if alive and actor.get("phase") != "budget reached":
+                if self._budget_at is None:
+                    self._budget_at = time.monotonic()
+                if time.monotonic() - self._budget_at < self.EPISODE_GRACE_S:
+                    return None  # the episode in flight ends first (an actor rejoined by hand, too)
             return f"budget of {b.env_steps:,} env steps reached"
         if b.minutes is not None and self.elapsed_s() >= 60 * b.minutes:
             return f"budget of {b.minutes:g} minutes reached"
