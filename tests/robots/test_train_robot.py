@@ -29,19 +29,12 @@ def test_gcr_train_runs_all_five_roles_through_a_robot_server(tmp_path, sim_serv
     proc, address = sim_server("--sim", "pick_cube", "--image-size", 32, "--cameras", "front", "--watchdog-s", 2)
     run = tmp_path / "run"
     sets = [
-        "env.episode_length=20",
-        "sac.hidden_dims=[32,32]",
-        "sac.batch_size=16",
-        "sac.random_steps=20",
-        "sac.buffer_capacity=4000",
+        *_runtime_helpers().TINY_SAC_SETS,
         "reward_model.pretrain_steps=4",
         "reward_model.publish_every=4",
         "reward_model.batch_size=4",
         "reward_model.embed_dim=16",
         "reward_model.max_steps_per_s=4",
-        "learner.start_after=16",
-        "runtime.log_every_s=1",
-        "runtime.heartbeat_s=0.5",
         f"env.robot={address}",
     ]
     cmd = [
@@ -116,17 +109,7 @@ def test_a_robot_server_that_dies_stops_the_run_cleanly_with_the_actors_own_erro
     stops cleanly with its checkpoint and the resume command, instead of waiting forever."""
     proc, address = sim_server("--sim", "pick_cube", "--image-size", 32, "--cameras", "front", "--watchdog-s", 2)
     run = tmp_path / "run"
-    sets = [
-        "env.episode_length=20",
-        "sac.hidden_dims=[32,32]",
-        "sac.batch_size=16",
-        "sac.random_steps=20",
-        "sac.buffer_capacity=4000",
-        "learner.start_after=16",
-        "runtime.log_every_s=1",
-        "runtime.heartbeat_s=0.5",
-        f"env.robot={address}",
-    ]
+    sets = [*_runtime_helpers().TINY_SAC_SETS, f"env.robot={address}"]
     cmd = [sys.executable, "-m", "gcr.cli", "train", "--task", "pick_cube", "--reward", "sparse", "--agent", "sac"]
     cmd += ["--run", run, "--cpu", "--image-size", "32", "--env-steps", 100_000]
     cmd += [a for s in sets for a in ("--set", s)]

@@ -141,9 +141,23 @@ def role_status(run, role, key, default=0):
     return default if v is None else v
 
 
+#: ``gcr train --set`` values that size a state-SAC run of the CLI for a test (20-step episodes, tiny nets).
+TINY_SAC_SETS = (
+    "env.episode_length=20",
+    "sac.hidden_dims=[32,32]",
+    "sac.batch_size=16",
+    "sac.random_steps=20",
+    "sac.buffer_capacity=4000",
+    "learner.start_after=16",
+    "runtime.log_every_s=1",
+    "runtime.heartbeat_s=0.5",
+)
+
+
 @pytest.fixture(scope="session")
 def rt():
-    """Helpers for tests of a live TrainingRun: ``wait``, ``st`` (a role's status value), ``Driver``."""
+    """Helpers for tests of a live TrainingRun: ``wait``, ``st`` (a role's status value), ``Driver``, and the
+    CLI's ``TINY_SAC_SETS``."""
     import types
 
-    return types.SimpleNamespace(wait=wait_for, st=role_status, Driver=Driver)
+    return types.SimpleNamespace(wait=wait_for, st=role_status, Driver=Driver, TINY_SAC_SETS=TINY_SAC_SETS)

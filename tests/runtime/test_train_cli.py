@@ -24,7 +24,7 @@ STEPS = 120
 
 
 @pytest.mark.slow
-def test_train_is_killed_with_sigkill_and_resume_finishes_the_run_keeping_interventions(tmp_path, synthetic_demos):
+def test_train_is_killed_with_sigkill_and_resume_finishes_the_run_keeping_interventions(tmp_path, synthetic_demos, rt):
     from gcr.agents import ReplayBuffer
     from gcr.experiments.report import summarize
 
@@ -35,20 +35,13 @@ def test_train_is_killed_with_sigkill_and_resume_finishes_the_run_keeping_interv
     script = [{"repeat": 5}, {"intervening": True, "action": [0.2, 0.0, -0.3, 3.0], "repeat": 10}]
     states.write_text(json.dumps([*script, {"stop": True, "repeat": 30}, {}]))
     sets = [
-        "env.episode_length=20",
-        "sac.hidden_dims=[32,32]",
-        "sac.batch_size=16",
-        "sac.random_steps=20",
-        "sac.buffer_capacity=4000",
+        *rt.TINY_SAC_SETS,
         "reward_model.pretrain_steps=4",
         "reward_model.publish_every=4",
         "reward_model.batch_size=4",
         "reward_model.embed_dim=16",
         "reward_model.max_steps_per_s=4",
-        "learner.start_after=16",
         "learner.checkpoint_every_s=4",
-        "runtime.log_every_s=1",
-        "runtime.heartbeat_s=0.5",
         "actor.max_steps_per_update=2",
     ]
     cmd = _gcr(
