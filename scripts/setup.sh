@@ -46,4 +46,13 @@ fi
 
 # 4. The package with its test extras.
 $PIP install -q -e ".[test]"
+
+# 5. franky-sim, the libfranka protocol over MuJoCo, for the Franka backend's tests: a venv of its own
+#    (it needs numpy 2 and mujoco 4), started as a separate process like a real arm. GCR_FRANKY_SIM=0 skips it.
+SIM_VENV=${GCR_FRANKY_SIM_VENV:-.venv-franky-sim}
+if [ "${GCR_FRANKY_SIM:-1}" != "0" ] && [ ! -x "$SIM_VENV/bin/franky-sim" ]; then
+  echo "setup: installing franky-sim into $SIM_VENV (the Franka tests' simulated arm)"
+  "$PY" -m venv "$SIM_VENV"
+  "$SIM_VENV/bin/python" -m pip install -q "franky-sim==1.0.4"
+fi
 echo "setup: ready ($("$VENV/bin/python" -c 'import gcr, torch, mujoco; print(f"gcr {gcr.__version__}, torch {torch.__version__}, mujoco {mujoco.__version__}")'))"

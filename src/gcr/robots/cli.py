@@ -64,6 +64,15 @@ def cmd_serve(args: argparse.Namespace) -> int:
             seed=args.seed,
             episode_length=args.episode_length,
         )
+    elif args.backend == "franka":
+        from gcr.robots.franka import FrankaBackend
+
+        backend = FrankaBackend(
+            args.franka_host,
+            realtime=not args.franka_no_realtime,
+            episode_length=args.episode_length or 50,
+            workspace=(low, high) if low is not None else None,
+        )
     else:
         backend = _load_backend(args.backend)
     stop = threading.Event()
@@ -152,7 +161,18 @@ def add_robot_commands(subparsers) -> argparse.ArgumentParser:
         "your RobotBackend (start from gcr/robots/real_arm_template.py).",
     )
     p.add_argument("--sim", metavar="TASK", help="a simulated task (see `gcr tasks`)")
-    p.add_argument("--backend", metavar="MODULE:CLASS", help="a real arm: a gcr.robots.RobotBackend subclass")
+    p.add_argument(
+        "--backend",
+        metavar="MODULE:CLASS",
+        help="a real arm: 'franka' (gcr.robots.franka on franky; --franka-host) or your gcr.robots.RobotBackend "
+        "subclass",
+    )
+    p.add_argument("--franka-host", default="172.16.0.2", help="the Franka's FCI address (--backend franka)")
+    p.add_argument(
+        "--franka-no-realtime",
+        action="store_true",
+        help="do not require a realtime kernel (a franky-sim simulator; never on hardware)",
+    )
     p.add_argument(
         "--bind",
         default=DEFAULT_ADDRESS,

@@ -1,0 +1,241 @@
+"""A Franka arm behind the robot protocol, on franky (``pip install 'gcr[franka]'``: franky-control).
+
+``gcr robot serve --backend franka --franka-host 172.16.0.2`` (or a franky-sim server's address). The
+policy's end-effector deltas become franky Cartesian motions towards a *commanded* target (the
+template's advice: the target does not drift with tracking error), sent asynchronously so that a
+step returns within its control period; a new step's motion replaces the one in flight. The
+orientation stays at the home pose's. Targets are kept inside the workspace box here too, behind
+the server's own clipping.
+
+Frames: franky's ``ReferenceType.Relative`` composes a motion in the *end-effector* frame, whose z
+points down at the home pose (a relative -2 cm in z moves the hand 2 cm up). This backend commands
+absolute targets in the base frame, with the home orientation, so a +z action always moves up.
+
+A reflex (franky's ``ControlException``, e.g. ``communication_constraints_violation`` or a joint
+limit) is recovered with ``recover_from_errors`` and counted (``status()["recoveries"]``); after
+``max_recoveries`` in a row the step fails with a :class:`RobotError` that names the last reflex.
+An unreachable arm, a libfranka version mismatch or a lost connection are RobotErrors with the fix.
+
+Task ``franka_reach``: reach a goal position drawn per episode near home; success is the measured
+end effector within ``reach_tolerance_m`` (2 cm) of it (proprio carries the goal, so the policy sees it).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from gcr.errors import GcrError
+from gcr.robots.backend import RobotBackend
+from gcr.robots.protocol import RobotError, RobotSpec, RobotUnreachable
+
+__all__ = ["FrankaBackend", "import_franky"]
+
+#: Every reset first goes to this joint configuration (the usual Franka "ready" pose), so that an arm
+#: left anywhere by a reflex or a person comes back on a safe path; then to the home position.
+Q_READY = (0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4)
+#: The home end-effector position (metres, base frame) and the reach task's goal box around it.
+HOME = np.array([0.45, 0.0, 0.35])
+GOAL_RANGE_M = np.array([0.10, 0.10, 0.08])
+
+
+def import_franky():
+    try:
+        import franky
+    except ImportError as e:
+        raise GcrError(
+            f"the Franka backend needs franky ({e}): pip install 'gcr[franka]' (franky-control; pick the wheel "
+            "built for the libfranka version that matches your robot's firmware)"
+        ) from None
+    return franky
+
+
+class FrankaBackend(RobotBackend):
+    """A Franka (FR3 / Panda) through franky; ``host`` is the FCI address (a franky-sim server's too)."""
+
+    def __init__(
+        self,
+        host: str = "172.16.0.2",
+        *,
+        realtime: bool = True,
+        task: str = "franka_reach",
+        control_hz: float = 10.0,
+        episode_length: int = 50,
+        action_scale_m: float = 0.02,
+        dynamics: float = 0.15,
+        workspace: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None,
+        max_recoveries: int = 3,
+        reach_tolerance_m: float = 0.02,
+        gripper: bool = True,
+    ):
+        if task != "franka_reach":
+            raise GcrError(f"unknown Franka task {task!r}; the Franka backend has: franka_reach")
+        self.franky = franky = import_franky()
+        self.host, self.task, self.control_hz, self.episode_length = host, task, control_hz, episode_length
+        self.action_scale_m, self.dynamics, self.tolerance = action_scale_m, dynamics, reach_tolerance_m
+        self.max_recoveries = max_recoveries
+        self.box = (np.asarray(workspace[0], float), np.asarray(workspace[1], float)) if workspace else None
+        rt = franky.RealtimeConfig.Enforce if realtime else franky.RealtimeConfig.Ignore
+        try:
+            self.robot = franky.Robot(host, realtime_config=rt)
+        except franky.IncompatibleVersionException as e:
+            raise RobotError(
+                f"the Franka at {host} speaks another libfranka protocol version ({e}); install the franky wheel "
+                "built for the libfranka version that matches the robot's firmware"
+            ) from None
+        except (franky.NetworkException, franky.Exception, RuntimeError) as e:
+            rt_hint = " (no realtime kernel here: --franka-no-realtime for a simulator)"
+            hint = rt_hint if "realtime" in str(e) else ""
+            raise RobotUnreachable(
+                f"no Franka answered at {host}: {e}{hint}. Check the address, that FCI is activated in Desk, "
+                "and the network cable; for a simulator start `franky-sim -s mujoco`"
+            ) from None
+        self.robot.relative_dynamics_factor = dynamics
+        self.gripper = franky.Gripper(host) if gripper else None
+        self._gripper_closed: bool | None = None
+        self.home_orientation = np.asarray(self._pose().quaternion, float)
+        self._target = self.ee_position()
+        self._goal = HOME.copy()
+        self._rng = np.random.default_rng()
+        self._next_tick = time.monotonic()
+        self.recoveries = 0
+        self._failures_in_a_row = 0
+
+    # --- state --------------------------------------------------------------------------------
+    def _read(self, fn):
+        """A state read; franky reports a lost connection there as a bare RuntimeError ("Net Exception")."""
+        try:
+            return fn()
+        except (self.franky.NetworkException, RuntimeError) as e:
+            raise self._gone(e) from None
+
+    def _gone(self, e: Exception) -> RobotError:
+        return RobotError(
+            f"the Franka at {self.host} stopped answering ({e}); check the cable and that FCI is still active, "
+            "then restart the robot server; the data collected so far is kept"
+        )
+
+    def _pose(self):
+        return self._read(lambda: self.robot.current_cartesian_state.pose.end_effector_pose)
+
+    def ee_position(self) -> np.ndarray:
+        return np.asarray(self._pose().translation, float)
+
+    def describe(self) -> RobotSpec:
+        return RobotSpec(
+            task=self.task,
+            action_names=("dx", "dy", "dz", "gripper"),
+            cameras=(),
+            image_size=0,
+            proprio_dim=len(self._proprio()),
+            privileged_dim=0,
+            control_hz=self.control_hz,
+            episode_length=self.episode_length,
+            simulator=True,  # the success check is this backend's own (a pose test), as a simulator's is
+            action_scale_m=self.action_scale_m,
+        )
+
+    def _proprio(self) -> np.ndarray:
+        q = np.asarray(self._read(lambda: self.robot.current_joint_state.position), float)
+        ee = self.ee_position()
+        width = float(self.gripper.width) if self.gripper is not None else 0.0
+        return np.concatenate([q, ee, [width], self._goal - ee]).astype(np.float32)
+
+    def observe(self) -> dict[str, Any]:
+        return {"images": {}, "proprio": self._proprio(), "privileged": np.zeros(0, np.float32)}
+
+    def success(self) -> bool:
+        return bool(np.linalg.norm(self.ee_position() - self._goal) <= self.tolerance)
+
+    def status(self) -> dict:
+        return {"recoveries": self.recoveries, "failures_in_a_row": self._failures_in_a_row}
+
+    # --- motion -------------------------------------------------------------------------------
+    def _clamp(self, target: np.ndarray) -> np.ndarray:
+        return np.clip(target, *self.box) if self.box is not None else target
+
+    def _move_to(self, target: np.ndarray, asynchronous: bool) -> bool:
+        f = self.franky
+        motion = f.CartesianMotion(f.Affine(list(target), list(self.home_orientation)), f.ReferenceType.Absolute)
+        return self._move(motion, asynchronous)
+
+    def _move(self, motion, asynchronous: bool) -> bool:
+        """True when the motion was taken; False after a reflex that was recovered (RobotError past too many)."""
+        f = self.franky
+        try:
+            self.robot.move(motion, asynchronous=asynchronous)
+            self._failures_in_a_row = 0
+            return True
+        except f.NetworkException as e:
+            raise self._gone(e) from None
+        except (f.ControlException, RuntimeError) as e:  # a reflex, or a target the planner cannot reach
+            self._recover(e)
+            return False
+
+    def _recover(self, error: Exception) -> None:
+        """A reflex stops the arm; clear it and go on, unless it keeps happening."""
+        self._failures_in_a_row += 1
+        if self._failures_in_a_row > self.max_recoveries:
+            raise RobotError(
+                f"the Franka at {self.host} stopped with a reflex {self._failures_in_a_row} steps in a row (last: "
+                f"{error}); check the workspace, the collision thresholds and the network (a "
+                "communication_constraints_violation means missed 1 kHz packets), then resume"
+            )
+        try:
+            self.robot.recover_from_errors()
+        except self.franky.NetworkException as e:
+            what = f"the Franka at {self.host} stopped answering while recovering from {error}"
+            raise RobotError(f"{what}: {e}") from None
+        self.recoveries += 1
+        self._target = self.ee_position()  # the arm stopped where it was: command from there
+
+    def act(self, action: np.ndarray, period_s: float) -> None:
+        self._target = self._clamp(self._target + np.asarray(action[:3], float) * self.action_scale_m)
+        self._move_to(self._target, asynchronous=True)
+        self._set_gripper(float(action[3]) > 0.0)
+        self._next_tick = max(self._next_tick + period_s, time.monotonic())
+        time.sleep(max(0.0, self._next_tick - time.monotonic()))
+        if self._read(lambda: self.robot.has_errors):
+            self._recover(RobotError("the arm reported an error during the step"))
+
+    def _set_gripper(self, close: bool) -> None:
+        if self.gripper is None or close == self._gripper_closed:
+            return  # a gripper command takes ~0.4 s: send one only when the policy changes its mind
+        self._gripper_closed = close
+        if close:
+            self.gripper.grasp_async(0.0, 0.05, 20.0, epsilon_inner=0.1, epsilon_outer=0.1)
+        else:
+            self.gripper.move_async(self.gripper.max_width, 0.05)
+
+    def reset(self, *, seed: int | None, mode: str, offset_m: float) -> None:
+        rng = np.random.default_rng(seed) if seed is not None else self._rng
+        if mode == "operator":
+            input("reset the scene, then press Enter ")  # the server's terminal; keep the hardware e-stop at hand
+        self.robot.join_motion(5.0)  # the last step's motion first: franky changes motion type only at rest
+        if self.robot.has_errors:
+            self.robot.recover_from_errors()
+        start = self._clamp(HOME + rng.uniform(-offset_m, offset_m, 3))
+        # Each try that a reflex cuts short is recovered and tried again (RobotError after max_recoveries).
+        while not self._move(self.franky.JointMotion(list(Q_READY)), asynchronous=False):
+            pass
+        while not self._move_to(start, asynchronous=False):
+            pass
+        self._target = start
+        self._set_gripper(False)
+        self._goal = self._clamp(HOME + rng.uniform(-GOAL_RANGE_M, GOAL_RANGE_M))
+        self._next_tick = time.monotonic()
+
+    def stop(self) -> None:
+        """Halt now: end the motion in flight (franky's ``stop`` brings the arm to rest) and hold there."""
+        try:
+            self.robot.stop()
+        finally:
+            self._target = self.ee_position()
+
+    def close(self) -> None:
+        try:
+            self.robot.stop()
+        except Exception:  # noqa: BLE001 - closing must not fail on an arm that is already gone
+            pass

@@ -1,0 +1,195 @@
+"""The Franka backend's own logic, on a stand-in for franky (the real client against franky-sim is
+``benchmarks/franka_sim.py``): commanded targets, the workspace box, the gripper, reflex recovery, resets,
+and the errors a user gets for an unreachable arm, a version mismatch and a lost connection."""
+
+import sys
+import types
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from gcr.errors import GcrError
+from gcr.robots.protocol import RobotError, RobotUnreachable
+
+
+class ControlException(Exception):
+    pass
+
+
+class NetworkException(Exception):
+    pass
+
+
+class IncompatibleVersionException(Exception):
+    pass
+
+
+class FrankyError(Exception):
+    pass
+
+
+class Affine:
+    def __init__(self, translation, quaternion=(0.0, 0.0, 0.0, 1.0)):
+        self.translation, self.quaternion = np.asarray(translation, float), np.asarray(quaternion, float)
+
+
+class CartesianMotion:
+    def __init__(self, target, reference_type):
+        self.target, self.reference_type = target, reference_type
+
+
+class JointMotion:
+    def __init__(self, q):
+        self.q = list(q)
+
+
+class Robot:
+    """Moves at once to a Cartesian target; ``fail`` holds exceptions the next moves raise."""
+
+    connect_error: Exception | None = None
+
+    def __init__(self, host, realtime_config):
+        if Robot.connect_error is not None:
+            raise Robot.connect_error
+        self.host, self.realtime_config = host, realtime_config
+        self.ee = Affine([0.45, 0.0, 0.35], [1.0, 0.0, 0.0, 0.0])  # the hand points down
+        self.q = [0.0] * 7
+        self.moves, self.fail, self.recovered, self.stops = [], [], 0, 0
+        self.has_errors = False
+        self.relative_dynamics_factor = 1.0
+
+    @property
+    def current_cartesian_state(self):
+        return SimpleNamespace(pose=SimpleNamespace(end_effector_pose=self.ee))
+
+    @property
+    def current_joint_state(self):
+        return SimpleNamespace(position=np.asarray(self.q))
+
+    def move(self, motion, asynchronous=False):
+        self.moves.append((motion, asynchronous))
+        if self.fail:
+            raise self.fail.pop(0)
+        if isinstance(motion, CartesianMotion):
+            self.ee = Affine(motion.target.translation, motion.target.quaternion)
+
+    def stop(self):
+        self.stops += 1
+
+    def join_motion(self, timeout=None):
+        self.moves.append(("join", timeout))
+        return True
+
+    def recover_from_errors(self):
+        self.recovered += 1
+
+
+class Gripper:
+    def __init__(self, host):
+        self.width, self.max_width, self.calls = 0.04, 0.08, []
+
+    def grasp_async(self, width, speed, force, epsilon_inner=0.005, epsilon_outer=0.005):
+        self.calls.append("grasp")
+
+    def move_async(self, width, speed):
+        self.calls.append(("move", width))
+
+
+@pytest.fixture
+def franky(monkeypatch):
+    mod = types.ModuleType("franky")
+    for cls in (ControlException, NetworkException, IncompatibleVersionException, Affine, CartesianMotion):
+        setattr(mod, cls.__name__, cls)
+    mod.Exception, mod.JointMotion, mod.Robot, mod.Gripper = FrankyError, JointMotion, Robot, Gripper
+    mod.RealtimeConfig = SimpleNamespace(Enforce="enforce", Ignore="ignore")
+    mod.ReferenceType = SimpleNamespace(Absolute="absolute", Relative="relative")
+    monkeypatch.setitem(sys.modules, "franky", mod)
+    Robot.connect_error = None
+    return mod
+
+
+def backend(**kw):
+    from gcr.robots.franka import FrankaBackend
+
+    return FrankaBackend("10.0.0.2", realtime=False, control_hz=1000.0, **kw)
+
+
+def test_actions_move_a_commanded_target_in_the_base_frame_inside_the_box(franky):
+    b = backend(workspace=((0.3, -0.2, 0.2), (0.5, 0.2, 0.5)))
+    assert b.robot.realtime_config == "ignore" and b.robot.relative_dynamics_factor == 0.15
+    b.robot.ee = Affine([0.449, 0.0, 0.35], b.robot.ee.quaternion)  # tracking error: measured ≠ commanded
+    b.act(np.array([0.0, 0.0, 1.0, -1.0]), 0.001)  # +z is up in the base frame, whatever the hand's frame
+    motion, asynchronous = b.robot.moves[-1]
+    assert asynchronous and motion.reference_type == "absolute"
+    np.testing.assert_allclose(motion.target.translation, [0.45, 0.0, 0.37])  # commanded + 2 cm, not measured
+    np.testing.assert_allclose(motion.target.quaternion, [1.0, 0.0, 0.0, 0.0])  # the home orientation is kept
+    for _ in range(10):
+        b.act(np.array([1.0, 0.0, 0.0, -1.0]), 0.001)
+    np.testing.assert_allclose(b.robot.moves[-1][0].target.translation[0], 0.5)  # clamped at the box
+    assert b.gripper.calls == [("move", 0.08)]  # one open command, not one per step
+    b.act(np.array([0.0, 0.0, 0.0, 1.0]), 0.001)
+    assert b.gripper.calls[-1] == "grasp"
+    proprio = b.observe()["proprio"]
+    assert proprio.shape == (b.describe().proprio_dim,) and proprio.dtype == np.float32
+
+
+def test_a_reflex_is_recovered_and_counted_and_too_many_in_a_row_stop_with_the_reason(franky):
+    b = backend(max_recoveries=2)
+    b.robot.fail = [ControlException("cartesian_reflex")]
+    b.act(np.zeros(4), 0.001)
+    assert b.robot.recovered == 1 and b.status()["recoveries"] == 1
+    b.act(np.zeros(4), 0.001)  # a good step clears the run of failures
+    assert b.status()["failures_in_a_row"] == 0
+    b.robot.fail = [ControlException("communication_constraints_violation")] * 3
+    b.act(np.zeros(4), 0.001)
+    b.act(np.zeros(4), 0.001)
+    with pytest.raises(RobotError, match="reflex 3 steps in a row .*communication_constraints_violation"):
+        b.act(np.zeros(4), 0.001)
+
+
+def test_a_reset_goes_through_the_ready_pose_and_retries_after_a_reflex(franky):
+    from gcr.robots.franka import HOME, Q_READY
+
+    b = backend()
+    b.robot.fail = [ControlException("joint_position_limits_violation")]
+    b.reset(seed=0, mode="home", offset_m=0.01)
+    kinds = [m if isinstance(m, str) else type(m).__name__ for m, _ in b.robot.moves]
+    assert kinds == ["join", "JointMotion", "JointMotion", "CartesianMotion"]  # the last motion ends first
+    assert b.robot.moves[1][0].q == list(Q_READY)
+    assert np.all(np.abs(b.ee_position() - HOME) <= 0.01 + 1e-9) and b.status()["recoveries"] == 1
+    goal = b._goal
+    b.robot.ee = Affine(goal + [0.0, 0.015, 0.0])
+    assert b.success()  # within 2 cm
+    b.robot.ee = Affine(goal + [0.0, 0.025, 0.0])
+    assert not b.success()
+
+
+def test_stop_halts_the_motion_and_holds_where_the_arm_is(franky):
+    b = backend()
+    b.robot.ee = Affine([0.40, 0.05, 0.30])
+    b.stop()
+    assert b.robot.stops == 1
+    np.testing.assert_allclose(b._target, [0.40, 0.05, 0.30])  # the next act starts from there
+
+
+def test_errors_name_the_problem_and_the_fix(franky, monkeypatch):
+    Robot.connect_error = NetworkException("Connection timeout")
+    with pytest.raises(RobotUnreachable, match="no Franka answered at 10.0.0.2.*FCI is activated"):
+        backend()
+    Robot.connect_error = FrankyError("Running kernel does not have realtime capabilities.")
+    with pytest.raises(RobotUnreachable, match="--franka-no-realtime"):
+        backend()
+    Robot.connect_error = IncompatibleVersionException("server version 9, library version 10")
+    with pytest.raises(RobotError, match="libfranka version that matches the robot's firmware"):
+        backend()
+    Robot.connect_error = None
+    b = backend()
+    b.robot.fail = [NetworkException("UDP receive: Timeout")]
+    with pytest.raises(RobotError, match="stopped answering .*the data collected so far is kept"):
+        b.act(np.zeros(4), 0.001)
+    with pytest.raises(GcrError, match="unknown Franka task 'lift'; the Franka backend has: franka_reach"):
+        backend(task="lift")
+    monkeypatch.setitem(sys.modules, "franky", None)  # not installed
+    with pytest.raises(GcrError, match=r"pip install 'gcr\[franka\]'"):
+        backend()

@@ -1,0 +1,125 @@
+"""The Franka backend with the real franky client against franky-sim, the libfranka network protocol over
+MuJoCo, started as its own process like an arm (``scripts/setup.sh`` installs it into ``.venv-franky-sim``).
+If the simulator cannot start, these tests fail and say why; they never skip."""
+
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcr.robots.protocol import RobotError
+
+ROOT = Path(__file__).resolve().parents[2]
+BOX = ((0.3, -0.2, 0.2), (0.6, 0.2, 0.5))
+
+
+def franky_sim_exe() -> str:
+    exe = os.environ.get("GCR_FRANKY_SIM_EXE") or str(ROOT / ".venv-franky-sim" / "bin" / "franky-sim")
+    if not os.access(exe, os.X_OK):
+        pytest.fail(f"franky-sim is not installed at {exe}: run `bash scripts/setup.sh` (it makes .venv-franky-sim)")
+    return exe
+
+
+def start_sim(host: str) -> subprocess.Popen:
+    proc = subprocess.Popen(
+        [franky_sim_exe(), "-s", "mujoco", "--hostname", host], stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+    )
+    lines = []
+    for line in proc.stdout:
+        lines.append(line.decode(errors="replace"))
+        if "Connect to the server" in lines[-1]:
+            threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
+            return proc
+    pytest.fail(f"franky-sim exited with {proc.wait()} before serving:\n{''.join(lines)[-2000:]}")
+
+
+def loopback(k: int) -> str:
+    """A loopback address of this test run's own (franky-sim's ports are fixed; the address is not)."""
+    return f"127.{(os.getpid() >> 8) % 250 + 1}.{os.getpid() % 250 + 1}.{k}"
+
+
+@pytest.fixture(scope="module")
+def sim():
+    host = loopback(1)
+    proc = start_sim(host)
+    yield host
+    proc.kill()
+    proc.wait(10)
+
+
+@pytest.mark.slow
+def test_gcr_robot_serve_drives_the_arm_through_scripted_reaches(sim, transport):
+    """Connect, home, and reach the goal in 50 steps at 10 Hz through the robot protocol, as `gcr train` would."""
+    from gcr.robots import RobotEnv
+
+    port = 20000 + os.getpid() % 10000
+    cmd = [sys.executable, "-m", "gcr.cli", "robot", "serve", "--backend", "franka", "--franka-host", sim]
+    cmd += ["--franka-no-realtime", "--bind", f"tcp://127.0.0.1:{port}"]
+    server = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        env = RobotEnv(f"tcp://127.0.0.1:{port}", task="franka_reach", episode_length=50, transport=transport)
+        for seed in (0, 1):
+            obs, info = env.reset(seed=seed)
+            assert obs["proprio"].shape == (14,) and not info["success"]
+            for _ in range(50):
+                action = np.r_[np.clip(obs["proprio"][-3:] / 0.02, -1, 1), -1.0].astype(np.float32)
+                obs, _, _, _, info = env.step(action)
+                if info["success"]:
+                    break
+            assert info["success"], f"the end effector is {np.linalg.norm(obs['proprio'][-3:]):.3f} m from the goal"
+        env.close()
+    finally:
+        server.terminate()
+        err = server.communicate(timeout=30)[1]
+    assert server.returncode == 0, err[-2000:]
+
+
+@pytest.mark.slow
+def test_the_workspace_box_holds_and_stop_ends_a_motion(sim):
+    from gcr.robots.franka import FrankaBackend
+
+    b = FrankaBackend(sim, realtime=False, workspace=BOX)
+    try:
+        b.reset(seed=0, mode="home", offset_m=0.0)
+        for _ in range(25):  # 50 cm of +x asked for, 15 cm allowed
+            b.act(np.array([1.0, 0.0, 0.0, -1.0]), 0.1)
+        b.robot.join_motion(5.0)
+        assert abs(b.ee_position()[0] - 0.6) < 0.005
+        b.reset(seed=1, mode="home", offset_m=0.0)
+        far = b.ee_position() + [-0.12, 0.0, 0.1]
+        mover = threading.Thread(target=lambda: b._move_to(far, asynchronous=False))
+        mover.start()
+        time.sleep(0.4)
+        b.stop()
+        mover.join(5)
+        assert not mover.is_alive()  # the blocking motion returned at the stop
+        held = b.ee_position()
+        time.sleep(0.5)
+        assert np.linalg.norm(b.ee_position() - held) < 0.005 and np.linalg.norm(held - far) > 0.02
+    finally:
+        b.close()
+
+
+@pytest.mark.slow
+def test_the_simulator_killed_mid_episode_gives_a_clear_robot_error():
+    from gcr.robots.franka import FrankaBackend
+
+    host = loopback(2)
+    proc = start_sim(host)
+    try:
+        b = FrankaBackend(host, realtime=False)
+        b.reset(seed=0, mode="home", offset_m=0.0)
+        b.act(np.array([0.0, 0.0, 0.5, -1.0]), 0.1)
+        proc.kill()
+        proc.wait(10)
+        with pytest.raises(RobotError, match="stopped answering .*the data collected so far is kept"):
+            for _ in range(100):
+                b.act(np.array([0.0, 0.0, 0.1, -1.0]), 0.1)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
