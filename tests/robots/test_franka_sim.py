@@ -54,7 +54,7 @@ def sim():
 
 @pytest.mark.slow
 def test_gcr_robot_serve_drives_the_arm_through_scripted_reaches(sim, transport):
-    """Connect, home, and reach the goal in 50 steps at 10 Hz through the robot protocol, as `gcr train` would."""
+    """Connect, home, and reach the goal at 10 Hz through the robot protocol, as `gcr train` would."""
     from gcr.robots import RobotEnv
 
     port = 20000 + os.getpid() % 10000
@@ -66,7 +66,7 @@ def test_gcr_robot_serve_drives_the_arm_through_scripted_reaches(sim, transport)
         for seed in (0, 1):
             obs, info = env.reset(seed=seed)
             assert obs["proprio"].shape == (14,) and not info["success"]
-            for _ in range(50):
+            for _ in range(200):  # ~10 steps on a quiet machine; a loaded one slows franky-sim's 1 kHz loop
                 action = np.r_[np.clip(obs["proprio"][-3:] / 0.02, -1, 1), -1.0].astype(np.float32)
                 obs, _, _, _, info = env.step(action)
                 if info["success"]:

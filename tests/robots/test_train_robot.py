@@ -123,7 +123,7 @@ def test_a_robot_server_that_dies_stops_the_run_cleanly_with_the_actors_own_erro
             assert train.poll() is None and time.monotonic() < deadline, err()[-3000:]
             time.sleep(0.2)
         proc.kill()
-        proc.wait(5)
+        proc.wait(60)  # SIGKILL; on a loaded machine the exit can take a few seconds to be reaped
         try:
             rc = train.wait(timeout=120)  # the actor's 10 s answer timeout, then the learner's checkpoint
         except subprocess.TimeoutExpired:
