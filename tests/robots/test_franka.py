@@ -127,6 +127,10 @@ def test_actions_move_a_commanded_target_in_the_base_frame_inside_the_box(franky
     for _ in range(10):
         b.act(np.array([1.0, 0.0, 0.0, -1.0]), 0.001)
     np.testing.assert_allclose(b.robot.moves[-1][0].target.translation[0], 0.5)  # clamped at the box
+    b.robot.move = lambda motion, asynchronous=False: b.robot.moves.append((motion, asynchronous))  # a stuck arm
+    for _ in range(10):
+        b.act(np.array([-1.0, 0.0, 0.0, -1.0]), 0.001)
+    np.testing.assert_allclose(b.robot.moves[-1][0].target.translation[0], 0.5 - 0.04)  # the lead is bounded
     assert b.gripper.calls == [("move", 0.08)]  # one open command, not one per step
     b.act(np.array([0.0, 0.0, 0.0, 1.0]), 0.001)
     assert b.gripper.calls[-1] == "grasp"

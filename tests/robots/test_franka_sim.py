@@ -62,7 +62,7 @@ def test_gcr_robot_serve_drives_the_arm_through_scripted_reaches(sim, transport)
     cmd += ["--franka-no-realtime", "--bind", f"tcp://127.0.0.1:{port}"]
     server = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
-        env = RobotEnv(f"tcp://127.0.0.1:{port}", task="franka_reach", episode_length=50, transport=transport)
+        env = RobotEnv(f"tcp://127.0.0.1:{port}", task="franka_reach", episode_length=200, transport=transport)
         for seed in (0, 1):
             obs, info = env.reset(seed=seed)
             assert obs["proprio"].shape == (14,) and not info["success"]

@@ -5,7 +5,7 @@ policy's end-effector deltas become franky Cartesian motions towards a *commande
 template's advice: the target does not drift with tracking error), sent asynchronously so that a
 step returns within its control period; a new step's motion replaces the one in flight. The
 orientation stays at the home pose's. Targets are kept inside the workspace box here too, behind
-the server's own clipping.
+the server's own clipping, and within ``max_lead_m`` (4 cm) of the measured hand.
 
 Frames: franky's ``ReferenceType.Relative`` composes a motion in the *end-effector* frame, whose z
 points down at the home pose (a relative -2 cm in z moves the hand 2 cm up). This backend commands
@@ -67,6 +67,7 @@ class FrankaBackend(RobotBackend):
         dynamics: float = 0.15,
         workspace: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None,
         max_recoveries: int = 3,
+        max_lead_m: float = 0.04,
         reach_tolerance_m: float = 0.02,
         gripper: bool = True,
     ):
@@ -75,7 +76,7 @@ class FrankaBackend(RobotBackend):
         self.franky = franky = import_franky()
         self.host, self.task, self.control_hz, self.episode_length = host, task, control_hz, episode_length
         self.action_scale_m, self.dynamics, self.tolerance = action_scale_m, dynamics, reach_tolerance_m
-        self.max_recoveries = max_recoveries
+        self.max_recoveries, self.max_lead_m = max_recoveries, max_lead_m
         self.box = (np.asarray(workspace[0], float), np.asarray(workspace[1], float)) if workspace else None
         rt = franky.RealtimeConfig.Enforce if realtime else franky.RealtimeConfig.Ignore
         try:
@@ -156,6 +157,12 @@ class FrankaBackend(RobotBackend):
     def _clamp(self, target: np.ndarray) -> np.ndarray:
         return np.clip(target, *self.box) if self.box is not None else target
 
+    def _lead(self, target: np.ndarray) -> np.ndarray:
+        """The commanded target stays within ``max_lead_m`` of the measured hand: while the arm is held up (a
+        contact, a slow controller) the target cannot run away, so the impedance force stays bounded."""
+        ee = self.ee_position()
+        return ee + np.clip(target - ee, -self.max_lead_m, self.max_lead_m)
+
     def _move_to(self, target: np.ndarray, asynchronous: bool) -> bool:
         f = self.franky
         motion = f.CartesianMotion(f.Affine(list(target), list(self.home_orientation)), f.ReferenceType.Absolute)
@@ -192,7 +199,7 @@ class FrankaBackend(RobotBackend):
         self._target = self.ee_position()  # the arm stopped where it was: command from there
 
     def act(self, action: np.ndarray, period_s: float) -> None:
-        self._target = self._clamp(self._target + np.asarray(action[:3], float) * self.action_scale_m)
+        self._target = self._clamp(self._lead(self._target + np.asarray(action[:3], float) * self.action_scale_m))
         self._move_to(self._target, asynchronous=True)
         self._set_gripper(float(action[3]) > 0.0)
         self._next_tick = max(self._next_tick + period_s, time.monotonic())
