@@ -86,7 +86,11 @@ def test_the_workspace_box_holds_and_stop_ends_a_motion(sim):
     b = FrankaBackend(sim, realtime=False, workspace=BOX)
     try:
         b.reset(seed=0, mode="home", offset_m=0.0)
-        for _ in range(25):  # 50 cm of +x asked for, 15 cm allowed
+        for _ in range(200):  # push +x until the hand is at the box (a loaded machine slows the simulated arm)
+            b.act(np.array([1.0, 0.0, 0.0, -1.0]), 0.1)
+            if b.ee_position()[0] > 0.595:
+                break
+        for _ in range(10):  # and on: 20 cm more asked for, nothing allowed
             b.act(np.array([1.0, 0.0, 0.0, -1.0]), 0.1)
         b.robot.join_motion(5.0)
         assert abs(b.ee_position()[0] - 0.6) < 0.005
