@@ -157,8 +157,9 @@ def add_robot_commands(subparsers) -> argparse.ArgumentParser:
         help="serve a simulated task (--sim) or a real arm backend (--backend)",
         formatter_class=_FMT,
         description="Serve one arm until Ctrl-C. --sim TASK wraps a gcr simulator task, so a run can be "
-        "tested through the same protocol a real robot uses; --backend MODULE:CLASS loads "
-        "your RobotBackend (start from gcr/robots/real_arm_template.py).",
+        "tested through the same protocol a real robot uses; --backend franka drives a Franka through franky "
+        "(pip install 'gcr[franka]'); --backend MODULE:CLASS loads your RobotBackend (start from "
+        "gcr/robots/real_arm_template.py).",
     )
     p.add_argument("--sim", metavar="TASK", help="a simulated task (see `gcr tasks`)")
     p.add_argument(
