@@ -22,6 +22,7 @@ end effector within ``reach_tolerance_m`` (2 cm) of it (proprio carries the goal
 
 from __future__ import annotations
 
+import contextlib
 import time
 from typing import Any
 
@@ -225,10 +226,12 @@ class FrankaBackend(RobotBackend):
             self.robot.recover_from_errors()
         start = self._clamp(HOME + rng.uniform(-offset_m, offset_m, 3))
         # Each try that a reflex cuts short is recovered and tried again (RobotError after max_recoveries).
-        while not self._move(self.franky.JointMotion(list(Q_READY)), asynchronous=False):
-            pass
-        while not self._move_to(start, asynchronous=False):
-            pass
+        ready = False
+        while not ready:
+            ready = self._move(self.franky.JointMotion(list(Q_READY)), asynchronous=False)
+        at_start = False
+        while not at_start:
+            at_start = self._move_to(start, asynchronous=False)
         self._target = start
         self._set_gripper(False)
         self._goal = self._clamp(HOME + rng.uniform(-GOAL_RANGE_M, GOAL_RANGE_M))
@@ -242,7 +245,5 @@ class FrankaBackend(RobotBackend):
             self._target = self.ee_position()
 
     def close(self) -> None:
-        try:
+        with contextlib.suppress(Exception):  # closing must not fail on an arm that is already gone
             self.robot.stop()
-        except Exception:  # noqa: BLE001 - closing must not fail on an arm that is already gone
-            pass

@@ -10,6 +10,7 @@ role's own words; a :class:`GcrError` (bad input, a robot server that is gone) e
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import importlib.util
 import json
@@ -64,11 +65,8 @@ def _watch_parent(parent: int, ctx: RoleContext) -> None:
 def _write_error(text: str, restart: bool) -> None:
     path = os.environ.get(ERROR_ENV)
     if path:
-        try:
-            with open(path, "w") as f:
-                json.dump({"error": text, "restart": restart}, f)
-        except OSError:
-            pass  # the log has it too
+        with contextlib.suppress(OSError), open(path, "w") as f:  # on failure the log still has it
+            json.dump({"error": text, "restart": restart}, f)
 
 
 def run_role(fn: Callable, ctx: RoleContext, kwargs: dict) -> int:
