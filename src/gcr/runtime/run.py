@@ -390,10 +390,15 @@ class TrainingRun:
             parts.append(f"DROPPED {row['actor_dropped']}")
         return " | ".join(parts)
 
+    @property
+    def _tty(self) -> bool:
+        """Progress goes to a terminal: the bar is redrawn in place, and other lines clear it first."""
+        return self.progress and hasattr(self.stream, "isatty") and self.stream.isatty()
+
     def _say(self, text: str) -> None:
         """A line of its own: on a terminal the progress bar is cleared first, so a message printed while it
         is drawn (a role that died, a restart) never shares its line."""
-        if self.progress and hasattr(self.stream, "isatty") and self.stream.isatty():
+        if self._tty:
             text = "\r\033[K" + text
         print(text, file=self.stream, flush=True)
 
@@ -401,7 +406,7 @@ class TrainingRun:
         """One watch step: exits, events, metrics row and progress line when due."""
         self.supervisor.poll()
         now = time.monotonic()
-        tty = self.progress and hasattr(self.stream, "isatty") and self.stream.isatty()
+        tty = self._tty
         if now - self._last_row >= self.cfg.runtime.log_every_s:
             row = self.write_row()
             self._last_row = now
@@ -433,7 +438,7 @@ class TrainingRun:
             return
         handler = logging.StreamHandler(self.stream)
         handler.setLevel(logging.WARNING)
-        tty = self.progress and hasattr(self.stream, "isatty") and self.stream.isatty()
+        tty = self._tty
         handler.setFormatter(logging.Formatter(("\r\033[K" if tty else "") + "%(message)s"))
         root.addHandler(handler)
         try:
