@@ -48,11 +48,12 @@ fi
 $PIP install -q -e ".[test]"
 
 # 5. franky-sim, the libfranka protocol over MuJoCo, for the Franka backend's tests: a venv of its own
-#    (it needs numpy 2 and mujoco 4), started as a separate process like a real arm. GCR_FRANKY_SIM=0 skips it.
+#    (it needs numpy 2 and mujoco 4), started as a separate process like a real arm; pyzmq for the cube cell
+#    (src/gcr/robots/franka_cell.py) that runs on it. GCR_FRANKY_SIM=0 skips it.
 SIM_VENV=${GCR_FRANKY_SIM_VENV:-.venv-franky-sim}
-if [ "${GCR_FRANKY_SIM:-1}" != "0" ] && [ ! -x "$SIM_VENV/bin/franky-sim" ]; then
+if [ "${GCR_FRANKY_SIM:-1}" != "0" ] && ! "$SIM_VENV/bin/python" -c "import franky_sim, zmq" 2>/dev/null; then
   echo "setup: installing franky-sim into $SIM_VENV (the Franka tests' simulated arm)"
-  "$PY" -m venv "$SIM_VENV"
-  "$SIM_VENV/bin/python" -m pip install -q "franky-sim==1.0.4"
+  [ -x "$SIM_VENV/bin/python" ] || "$PY" -m venv "$SIM_VENV"
+  "$SIM_VENV/bin/python" -m pip install -q "franky-sim==1.0.4" "pyzmq>=25"
 fi
 echo "setup: ready ($("$VENV/bin/python" -c 'import gcr, torch, mujoco; print(f"gcr {gcr.__version__}, torch {torch.__version__}, mujoco {mujoco.__version__}")'))"

@@ -533,6 +533,10 @@ class TrainConfig:
                 "env.crop / env.render_size crop the simulator's cameras; a robot server sends its own "
                 "frames: crop them there (or unset env.crop for this run)"
             )
+        if self.env.robot is None and get_spec(self.task).simulator == "franky":
+            from gcr.envs.franka_tasks import robot_only_message
+
+            problems.append(robot_only_message(self.task))
         if self.env.robot is not None and "://" not in str(self.env.robot):
             problems.append(
                 f"env.robot {self.env.robot!r} is not a ZeroMQ address; use e.g. tcp://127.0.0.1:5710 "
@@ -582,21 +586,10 @@ class TrainConfig:
         return self
 
     def _oracle_problems(self) -> list[str]:
-        """The oracle needs a task with a potential and the in-process placement: its labels are made
-        where transitions are stored, which the process learner does not do."""
+        """The oracle needs a task with a potential (either learner labels a frame with it as it is stored)."""
         from gcr.reward.oracle import ORACLES, no_oracle_message
-        from gcr.runtime.inprocess import processes_needed
 
-        if self.task not in ORACLES:
-            return [no_oracle_message(self.task)]
-        why = processes_needed(self)
-        if self.runtime.placement == "processes" or why:
-            because = "; ".join(why) or "--placement processes was asked for"
-            return [
-                f"reward oracle runs in one process only (--placement inprocess, the default for a simulator on "
-                f"this host); this run would need the process placement: {because}"
-            ]
-        return []
+        return [] if self.task in ORACLES else [no_oracle_message(self.task)]
 
     # --- JSON ------------------------------------------------------------------------------------
     def to_dict(self) -> dict:
@@ -722,8 +715,10 @@ _DIMS: dict[str, dict[str, int]] = {}
 def task_dims(task: str) -> dict[str, int]:
     """Action / proprio / privileged sizes of a task (from a physics-only env, cached)."""
     if task not in _DIMS:
-        from gcr.envs import make
+        from gcr.envs import get_spec, make
 
+        if "dims" in get_spec(task).extra:  # a task served by a robot backend only: its declared sizes
+            return dict(get_spec(task).extra["dims"])
         env = make(task, cameras=())
         try:
             space = env.observation_space

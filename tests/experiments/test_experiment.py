@@ -317,8 +317,9 @@ def test_ray_runs_cells_as_tasks_and_writes_results_back(tmp_path, demos):
     ray = pytest.importorskip("ray")
     from gcr.experiments.runner import Experiment
 
-    spec = ExperimentSpec.load(toy_spec(tmp_path / "toy.toml", demos, grids=SPARSE, extra="cpus = 1"))
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    # One episode: Ray's own start-up is most of this test's time.
+    spec = ExperimentSpec.load(toy_spec(tmp_path / "toy.toml", demos, grids=SPARSE, env_steps=20, extra="cpus = 1"))
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
     try:
         counts = Experiment(spec, tmp_path / "exp").run(ray_address="local", progress_every_s=5)
     finally:
@@ -326,7 +327,7 @@ def test_ray_runs_cells_as_tasks_and_writes_results_back(tmp_path, demos):
     assert counts["finished"] == 1 and not counts["failed"]
     rdir = tmp_path / "exp/results/t1/pick_cube-sparse-rlpd-d2-s0"
     assert json.loads((rdir / "cell.json").read_text())["status"] == "finished"
-    assert (rdir / "episodes.csv").read_text().count("\n") >= 3
+    assert (rdir / "episodes.csv").read_text().count("\n") >= 2
 
 
 def test_a_twin_cell_copies_results_instead_of_running(tmp_path, demos):

@@ -152,7 +152,7 @@ def test_closure_reads_each_gripper():
 
 def test_a_task_without_a_potential_is_refused_with_the_tasks_that_have_one(tmp_path):
     listed = ", ".join(ORACLES)
-    assert listed == "pick_cube, lift, can, stack"
+    assert listed == "pick_cube, lift, can, stack, franka_reach, franka_pick_cube"
     with pytest.raises(GcrError, match=f"'square' has no oracle potential; the tasks with one are {listed}"):
         require_oracle("square")
     with pytest.raises(GcrError, match=f"invalid training config: reward oracle: task 'coffee'.*{listed}"):
@@ -171,10 +171,33 @@ def test_the_oracle_run_needs_no_reward_model_and_shapes_as_gcr_does():
     assert cfg.label_dim == 1 and not cfg.trains_reward_online and not cfg.sends_negatives
 
 
-def test_the_process_placement_is_refused_with_the_in_process_one_named():
+def test_the_process_placement_takes_the_oracle_too():
+    """Either learner labels a frame with Φ as it stores it (tests/runtime/test_process_oracle.py runs one)."""
     forced = TrainConfig.preset("lift", reward="oracle", agent="sac", runtime={"placement": "processes"})
-    with pytest.raises(GcrError, match="reward oracle runs in one process only \\(--placement inprocess"):
-        forced.validate()
-    service = TrainConfig.preset("lift", reward="oracle", agent="sac", goal={"classifier": "vlm"})
-    with pytest.raises(GcrError, match="--placement inprocess.*goal classifier 'vlm'"):
-        service.validate()
+    assert forced.validate().roles == tuple(r for r in ROLES if not r.startswith("reward_"))
+    TrainConfig.preset("lift", reward="oracle", agent="sac", goal={"classifier": "vlm"}).validate()
+
+
+def _franka(ee, width=0.08, goal_offset=(0.0, 0.0, 0.0)):
+    """A gcr.robots.franka proprio: 7 joints, hand, gripper width, then (reach) the goal's offset."""
+    return np.r_[np.zeros(7), ee, width, goal_offset]
+
+
+def test_franka_reach_is_flat_within_the_success_radius_and_falls_with_distance():
+    at, near, far = (_franka((0.45, 0, 0.35), goal_offset=o) for o in ((0.01, 0, 0), (0, 0.07, 0), (0, 0, 0.22)))
+    none = np.zeros(0)
+    assert float(oracle_potential("franka_reach", at, none)) == 1.0
+    assert float(oracle_potential("franka_reach", near, none)) == pytest.approx(1 - np.tanh(0.5), abs=1e-6)
+    assert float(oracle_potential("franka_reach", far, none)) == pytest.approx(1 - np.tanh(2.0), abs=1e-6)
+
+
+def test_franka_pick_cube_rises_from_reach_to_grasp_to_lift():
+    cube = np.array([0.45, 0.0, 0.02])
+    above = oracle_potential("franka_pick_cube", _franka(cube + [0, 0, 0.10])[:11], cube)
+    at_open = oracle_potential("franka_pick_cube", _franka(cube)[:11], cube)
+    grasped = oracle_potential("franka_pick_cube", _franka(cube, width=0.04)[:11], cube)
+    up = cube + [0, 0, 0.05]
+    lifted = oracle_potential("franka_pick_cube", _franka(up, width=0.04)[:11], up)
+    assert float(above) == pytest.approx(0.25 * (1 - np.tanh(0.8)), abs=1e-6)  # 10 cm away, 2 cm radius
+    assert float(at_open) == pytest.approx(0.25) and float(grasped) == pytest.approx(0.5)
+    assert float(lifted) == pytest.approx(1.0)

@@ -85,15 +85,33 @@ class Robot:
         self.recovered += 1
 
 
+class Future:
+    """franky's gripper future; ``done`` is flipped by the test (a real command takes ~0.4 s)."""
+
+    def __init__(self, done=True):
+        self.done = done
+
+    def wait(self, timeout=None):
+        return self.done
+
+
 class Gripper:
     def __init__(self, host):
-        self.width, self.max_width, self.calls = 0.04, 0.08, []
+        self.width, self.max_width, self.calls, self.finish_at_once = 0.04, 0.08, [], True
+        self.last: Future | None = None
+
+    def _command(self, call):
+        if self.last is not None and not self.last.done:
+            raise AssertionError("a second gripper command while one runs: franky's gripper blocks on it")
+        self.calls.append(call)
+        self.last = Future(self.finish_at_once)
+        return self.last
 
     def grasp_async(self, width, speed, force, epsilon_inner=0.005, epsilon_outer=0.005):
-        self.calls.append("grasp")
+        return self._command("grasp")
 
     def move_async(self, width, speed):
-        self.calls.append(("move", width))
+        return self._command(("move", width))
 
 
 @pytest.fixture
@@ -136,6 +154,24 @@ def test_actions_move_a_commanded_target_in_the_base_frame_inside_the_box(franky
     assert b.gripper.calls[-1] == "grasp"
     proprio = b.observe()["proprio"]
     assert proprio.shape == (b.describe().proprio_dim,) and proprio.dtype == np.float32
+
+
+def test_the_gripper_gets_one_command_at_a_time_and_the_latest_wish_when_it_is_free(franky):
+    b = backend()
+    b.reset(seed=0, mode="home", offset_m=0.0)
+    assert b.gripper.calls == [("move", 0.08)]
+    b.gripper.finish_at_once = False
+    b.act(np.array([0.0, 0.0, 0.0, 1.0]), 0.001)  # close: sent
+    b.act(np.array([0.0, 0.0, 0.0, -1.0]), 0.001)  # open while the close runs: not sent on top of it
+    b.act(np.array([0.0, 0.0, 0.0, 1.0]), 0.001)
+    b.act(np.array([0.0, 0.0, 0.0, -1.0]), 0.001)
+    assert b.gripper.calls == [("move", 0.08), "grasp"]
+    b.gripper.last.done = True  # the close finished: the policy's latest wish (open) goes out at the next step
+    b.act(np.array([0.0, 0.0, 0.0, -1.0]), 0.001)
+    assert b.gripper.calls == [("move", 0.08), "grasp", ("move", 0.08)]
+    b.gripper.last.done = True
+    b.act(np.array([0.0, 0.0, 0.0, -1.0]), 0.001)  # no change: nothing sent
+    assert len(b.gripper.calls) == 3
 
 
 def test_a_reflex_is_recovered_and_counted_and_too_many_in_a_row_stop_with_the_reason(franky):
@@ -197,3 +233,57 @@ def test_errors_name_the_problem_and_the_fix(franky, monkeypatch):
     monkeypatch.setitem(sys.modules, "franky", None)  # not installed
     with pytest.raises(GcrError, match=r"pip install 'gcr\[franka\]'"):
         backend()
+
+
+def _cell_server(replies):
+    """A cell on a free loopback port that answers each request with the next of ``replies`` (dicts)."""
+    import threading
+
+    import zmq
+
+    sock = zmq.Context.instance().socket(zmq.REP)
+    sock.setsockopt(zmq.LINGER, 0)
+    port = sock.bind_to_random_port("tcp://127.0.0.1")
+    seen = []
+
+    def serve():
+        for reply in replies:
+            seen.append(sock.recv_json())
+            sock.send_json(reply)
+        sock.close()
+
+    threading.Thread(target=serve, daemon=True).start()
+    return f"tcp://127.0.0.1:{port}", seen
+
+
+def test_pick_cube_reads_the_cube_from_the_cell_and_puts_it_back_on_reset(franky):
+    cube = {"pos": [0.47, 0.01, 0.02], "quat": [1, 0, 0, 0]}
+    lifted = {"pos": [0.47, 0.01, 0.071], "quat": [1, 0, 0, 0]}
+    address, seen = _cell_server([cube, cube, cube, lifted])
+    b = backend(task="franka_pick_cube", cell=address)
+    spec = b.describe()
+    assert (spec.proprio_dim, spec.privileged_dim) == (11, 3)
+    b.reset(seed=4, mode="home", offset_m=0.0)
+    assert seen[0]["op"] == "place" and np.all(np.abs(np.subtract(seen[0]["xy"], [0.45, 0.0])) <= 0.05)
+    np.testing.assert_allclose(b.observe()["privileged"], [0.47, 0.01, 0.02], atol=1e-6)
+    assert not b.success()  # still on the floor
+    assert b.success()  # 5.1 cm above where the reset put it
+    b.close()
+
+
+def test_pick_cube_without_a_cell_and_a_silent_or_refusing_cell_are_clear_errors(franky):
+    from gcr.errors import GcrError
+    from gcr.robots.franka import CubeCell
+
+    with pytest.raises(GcrError, match="needs the cell .*--franka-cell"):
+        backend(task="franka_pick_cube")
+    with pytest.raises(GcrError, match="unknown Franka task 'franka_stack'.*franka_reach, franka_pick_cube"):
+        backend(task="franka_stack")
+    silent = CubeCell("tcp://127.0.0.1:9", timeout_s=0.2)  # nothing listens there
+    with pytest.raises(RobotError, match="did not report the cube within 0.2 s"):
+        silent.position()
+    with pytest.raises(RobotError, match="did not report the cube"):  # a new socket: the call fails again, clearly
+        silent.position()
+    address, _ = _cell_server([{"error": "place needs xy"}])
+    with pytest.raises(RobotError, match="refused 'place': place needs xy"):
+        CubeCell(address).place([0.4, 0.0])

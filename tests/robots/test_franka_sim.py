@@ -16,6 +16,7 @@ from gcr.robots.protocol import RobotError
 
 ROOT = Path(__file__).resolve().parents[2]
 BOX = ((0.3, -0.2, 0.2), (0.6, 0.2, 0.5))
+PICK_BOX = ((0.3, -0.2, 0.0), (0.65, 0.2, 0.5))  # down to the floor, where the cube is
 
 
 def franky_sim_exe() -> str:
@@ -25,10 +26,9 @@ def franky_sim_exe() -> str:
     return exe
 
 
-def start_sim(host: str) -> subprocess.Popen:
-    proc = subprocess.Popen(
-        [franky_sim_exe(), "-s", "mujoco", "--hostname", host], stdout=subprocess.PIPE, stderr=subprocess.STDOUT
-    )
+def start_sim(host: str, cmd: list[str] | None = None) -> subprocess.Popen:
+    cmd = cmd or [franky_sim_exe(), "-s", "mujoco", "--hostname", host]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     lines = []
     for line in proc.stdout:
         lines.append(line.decode(errors="replace"))
@@ -66,8 +66,10 @@ def test_gcr_robot_serve_drives_the_arm_through_scripted_reaches(sim, transport)
         for seed in (0, 1):
             obs, info = env.reset(seed=seed)
             assert obs["proprio"].shape == (14,) and not info["success"]
-            for _ in range(200):  # ~10 steps on a quiet machine; a loaded one slows franky-sim's 1 kHz loop
-                action = np.r_[np.clip(obs["proprio"][-3:] / 0.02, -1, 1), -1.0].astype(np.float32)
+            for step in range(200):  # ~10 steps on a quiet machine; a loaded one slows franky-sim's 1 kHz loop
+                # The gripper flips every step, as a random policy's does: franky's gripper blocked for good
+                # on a command sent while one ran, so the backend sends one at a time.
+                action = np.r_[np.clip(obs["proprio"][-3:] / 0.02, -1, 1), (-1.0) ** step].astype(np.float32)
                 obs, _, _, _, info = env.step(action)
                 if info["success"]:
                     break
@@ -116,8 +118,7 @@ def test_the_simulator_killed_mid_episode_gives_a_clear_robot_error():
     host = loopback(2)
     proc = start_sim(host)
     try:
-        b = FrankaBackend(host, realtime=False)
-        b.reset(seed=0, mode="home", offset_m=0.0)
+        b = FrankaBackend(host, realtime=False)  # no reset: the arm starts at rest, and one is slow on a loaded CI
         b.act(np.array([0.0, 0.0, 0.5, -1.0]), 0.1)
         proc.kill()
         proc.wait(10)
@@ -125,5 +126,36 @@ def test_the_simulator_killed_mid_episode_gives_a_clear_robot_error():
             for _ in range(100):
                 b.act(np.array([0.0, 0.0, 0.1, -1.0]), 0.1)
     finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+@pytest.mark.slow
+def test_a_scripted_pick_lifts_the_cube_the_cell_reports_and_a_lost_cell_is_a_robot_error():
+    """franka_pick_cube: franky-sim with a cube (franka_cell.py, on franky-sim's interpreter); the arm moves
+    only through franky, the cube's pose comes from the cell, and the scripted expert lifts it."""
+    from gcr.robots.franka import FrankaBackend, scripted_pick
+
+    host, cell = loopback(3), f"tcp://127.0.0.1:{21000 + os.getpid() % 10000}"
+    py = str(Path(franky_sim_exe()).with_name("python"))
+    proc = start_sim(host, [py, str(ROOT / "src/gcr/robots/franka_cell.py"), "--hostname", host, "--cell", cell])
+    b = FrankaBackend(host, realtime=False, task="franka_pick_cube", cell=cell, workspace=PICK_BOX)
+    try:
+        assert b.describe().proprio_dim == 11 and b.describe().privileged_dim == 3
+        b.reset(seed=0, mode="home", offset_m=0.02)
+        start = b.observe()["privileged"]
+        assert abs(start[2] - 0.02) < 0.002 and not b.success()  # on the floor, put there by the reset
+        for _ in range(300):  # ~40 steps on a quiet machine
+            obs = b.observe()
+            b.act(scripted_pick(obs["proprio"], obs["privileged"]), 0.1)
+            if b.success():
+                break
+        assert b.success(), f"the cube is at {b.observe()['privileged']}"
+        proc.kill()
+        proc.wait(10)
+        with pytest.raises(RobotError, match="did not report the cube"):
+            b.observe()
+    finally:
+        b.close()
         if proc.poll() is None:
             proc.kill()

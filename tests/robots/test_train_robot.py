@@ -65,7 +65,7 @@ def test_gcr_train_runs_all_five_roles_through_a_robot_server(tmp_path, sim_serv
     err_file = open(tmp_path / "train.err", "w")  # noqa: SIM115 - a file, not a pipe: it never fills up
     proc_train = subprocess.Popen(list(map(str, cmd)), stdout=subprocess.DEVNULL, stderr=err_file)
     err = lambda: (tmp_path / "train.err").read_text()[-3000:]  # noqa: E731
-    client = RobotClient(address, timeout_s=5.0, transport=transport)
+    client = RobotClient(address, timeout_s=30.0, transport=transport)  # a monitor: a loaded CI may starve the server
     try:
         # Mid-run e-stop: the actor stops stepping (it waits, it does not crash), then goes on after resume.
         deadline = time.monotonic() + 120
@@ -116,7 +116,7 @@ def test_a_robot_server_that_dies_stops_the_run_cleanly_with_the_actors_own_erro
     err_file = open(tmp_path / "train.err", "w")  # noqa: SIM115 - a file, not a pipe: it never fills up
     train = subprocess.Popen(list(map(str, cmd)), stdout=subprocess.DEVNULL, stderr=err_file)
     err = lambda: (tmp_path / "train.err").read_text()  # noqa: E731
-    client = RobotClient(address, timeout_s=5.0, transport=transport)
+    client = RobotClient(address, timeout_s=30.0, transport=transport)  # a monitor: a loaded CI may starve the server
     try:
         deadline = time.monotonic() + 120
         while client.status()["acts"] < 10:

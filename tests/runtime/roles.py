@@ -50,8 +50,11 @@ def _stored(out: Path) -> dict[str, tuple[str, int]]:
     return resume
 
 
-def receive(ctx, address: str, address_file: str, out: str, delay: float = 0.0) -> int:
-    """Store every item's (sender, epoch, seq) in ``out`` before acknowledging it, like a replay buffer."""
+def receive(ctx, address: str, address_file: str, out: str, delay: float = 0.0, hold: str = "") -> int:
+    """Store every item's (sender, epoch, seq) in ``out`` before acknowledging it, like a replay buffer.
+
+    While the file ``hold`` exists it takes nothing more (and says so in ``hold.held``): what the sender
+    sends meanwhile stays in flight, unacknowledged, however fast or slow this machine is."""
     out_path, addr_path = Path(out), Path(address_file)
     if addr_path.exists():
         address = addr_path.read_text()  # a restart binds the port its predecessor had
@@ -62,6 +65,10 @@ def receive(ctx, address: str, address_file: str, out: str, delay: float = 0.0) 
         tmp.rename(addr_path)
     with rx, open(out_path, "a") as f:
         while not ctx.should_stop():
+            if hold and Path(hold).exists():
+                Path(hold + ".held").touch()
+                ctx.wait(0.01)
+                continue
             items = rx.recv_many(50, timeout=0.05)
             if not items:
                 continue

@@ -27,32 +27,35 @@ def _lines(path: Path) -> list[str]:
 
 
 def test_receiver_killed_mid_stream_loses_nothing_and_duplicates_nothing(tmp_path, transport):
-    out, addr_file = tmp_path / "stored.txt", tmp_path / "address"
-    spec = RoleSpec(
-        "learner",
-        f"{ROLES}:receive",
-        {"address": "tcp://127.0.0.1:0", "address_file": str(addr_file), "out": str(out), "delay": 0.02},
-    )
+    out, addr_file, hold = tmp_path / "stored.txt", tmp_path / "address", tmp_path / "hold"
+    args = {"address": "tcp://127.0.0.1:0", "address_file": str(addr_file), "out": str(out), "hold": str(hold)}
+    spec = RoleSpec("learner", f"{ROLES}:receive", {**args, "delay": 0.02})
     n = 3000
+
+    def send(items):
+        for i in items:
+            tx.send({"obs": np.full((3, 16, 16), i % 251, np.uint8), "action": np.float32([i, -i]), "i": i})
+            if i % 100 == 99:
+                time.sleep(0.005)  # an actor produces at a finite rate
+
     with Supervisor([spec], log_dir=tmp_path / "logs", grace_s=2) as sup:
         sup.start()
         _wait_for(addr_file.exists, what="the receiver to bind")
         tx = ReliableSender(addr_file.read_text(), sender_id="actor-0", resend_after=1.0, transport=transport)
         try:
-            killed = False
-            for i in range(n):
-                tx.send({"obs": np.full((3, 16, 16), i % 251, np.uint8), "action": np.float32([i, -i]), "i": i})
-                if i % 100 == 99:
-                    time.sleep(0.005)  # an actor produces at a finite rate, faster than this learner stores
-                if not killed and i == n - 500:  # a slow receiver: hold the last 500 items for after the kill
-                    _wait_for(lambda: len(_lines(out)) >= 600, timeout=30, what="the receiver to store 600 items")
-                if not killed and len(_lines(out)) >= 600 and tx.unacked >= 100:  # items in flight
-                    sup.kill("learner")  # SIGKILL: no chance to flush or say goodbye
-                    [ex] = sup.poll()
-                    assert ex.returncode == -9 and not ex.expected
-                    sup.rejoin("learner")
-                    killed = True
-            assert killed, "the stream ended before the receiver could be killed"
+            send(range(2000))
+            _wait_for(lambda: len(_lines(out)) >= 600, timeout=60, what="the receiver to store 600 items")
+            # The receiver stops taking items; the next 500 are surely in flight when it dies.
+            hold.touch()
+            _wait_for(Path(f"{hold}.held").exists, timeout=30, what="the receiver to hold")
+            send(range(2000, 2500))
+            assert tx.unacked >= 500 and len(_lines(out)) < 2500
+            sup.kill("learner")  # SIGKILL: no chance to flush or say goodbye
+            [ex] = sup.poll()
+            assert ex.returncode == -9 and not ex.expected
+            hold.unlink()
+            sup.rejoin("learner")
+            send(range(2500, n))
             tx.flush(timeout=30)
             stats = tx.stats()
         finally:

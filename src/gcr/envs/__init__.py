@@ -15,10 +15,11 @@ from gcr.errors import GcrError  # noqa: E402
 
 
 def _specs() -> dict[str, TaskSpec]:
+    from gcr.envs.franka_tasks import SPECS as FRANKA
     from gcr.envs.pick_cube import SPEC as PICK
     from gcr.envs.robosuite_tasks import SPECS
 
-    return {PICK.name: PICK, **SPECS}
+    return {PICK.name: PICK, **SPECS, **FRANKA}
 
 
 TASKS: dict[str, TaskSpec] = _specs()
@@ -47,6 +48,10 @@ def make(name: str, config: EnvConfig | None = None, **options) -> GcrEnv:
         config = EnvConfig(**options)
     elif options:
         raise GcrError("pass either config= or keyword options to gcr.envs.make, not both")
+    if spec.simulator == "franky":
+        from gcr.envs.franka_tasks import robot_only_message
+
+        raise GcrError(robot_only_message(name))
     if spec.simulator == "gym-hil":
         from gcr.envs.pick_cube import PickCubeEnv
 

@@ -142,12 +142,27 @@ def stack(proprio: np.ndarray, privileged: np.ndarray) -> np.ndarray:
     return _place_phi(d, reach, grasp, up, _over(a, b), above, placed)
 
 
+def franka_reach(proprio: np.ndarray, privileged: np.ndarray) -> np.ndarray:
+    """gcr.robots.franka: the goal's offset from the hand is proprio[11:14]; success is within 2 cm."""
+    return _reach(np.linalg.norm(proprio[..., 11:14], axis=-1), 0.02)
+
+
+def franka_pick_cube(proprio: np.ndarray, privileged: np.ndarray) -> np.ndarray:
+    """gcr.robots.franka: hand proprio[7:10], gripper width proprio[10] (8 cm open, 4 cm on the cube); the
+    cell's cube privileged[0:3] rests on the floor at z = 2 cm; success is 5 cm higher."""
+    close = _ramp(proprio[..., 10], 0.078, 0.045)
+    _, reach, grasp, lift = _pick(proprio[..., 7:10], privileged[..., :3], close, 0.02, 0.02, 0.05)
+    return _pick_phi(reach, grasp, lift)
+
+
 #: task → Φ(proprio, privileged); both arrays (..., D), the result (...,).
 ORACLES: dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]] = {
     "pick_cube": pick_cube,
     "lift": lift,
     "can": can,
     "stack": stack,
+    "franka_reach": franka_reach,
+    "franka_pick_cube": franka_pick_cube,
 }
 
 

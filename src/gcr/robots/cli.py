@@ -65,12 +65,15 @@ def cmd_serve(args: argparse.Namespace) -> int:
             episode_length=args.episode_length,
         )
     elif args.backend == "franka":
+        from gcr.envs.franka_tasks import SPECS as FRANKA_SPECS
         from gcr.robots.franka import FrankaBackend
 
         backend = FrankaBackend(
             args.franka_host,
+            task=args.franka_task,
+            cell=args.franka_cell,
             realtime=not args.franka_no_realtime,
-            episode_length=args.episode_length or 50,
+            episode_length=args.episode_length or FRANKA_SPECS[args.franka_task].episode_length,
             workspace=(low, high) if low is not None else None,
         )
     else:
@@ -169,6 +172,18 @@ def add_robot_commands(subparsers) -> argparse.ArgumentParser:
         "subclass",
     )
     p.add_argument("--franka-host", default="172.16.0.2", help="the Franka's FCI address (--backend franka)")
+    p.add_argument(
+        "--franka-task",
+        default="franka_reach",
+        choices=("franka_reach", "franka_pick_cube"),
+        help="the task the Franka serves (default franka_reach)",
+    )
+    p.add_argument(
+        "--franka-cell",
+        metavar="ADDRESS",
+        help="franka_pick_cube: the ZeroMQ address that reports the cube's pose (gcr/robots/franka_cell.py for "
+        "franky-sim; your camera or detector on hardware)",
+    )
     p.add_argument(
         "--franka-no-realtime",
         action="store_true",

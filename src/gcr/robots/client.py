@@ -134,11 +134,11 @@ class RobotEnv(gym.Env):
         problems = []
         if task is not None and task != r.task:
             problems.append(f"it serves task {r.task!r}, not {task!r}")
-        if image_size is not None and image_size != r.image_size:
+        self.cameras = tuple(r.cameras if cameras is None else cameras)
+        if image_size is not None and self.cameras and image_size != r.image_size:  # a state-only run takes none
             problems.append(
                 f"it renders {r.image_size} px images, not {image_size} (start it with --image-size {image_size})"
             )
-        self.cameras = tuple(r.cameras if cameras is None else cameras)
         missing = [c for c in self.cameras if c not in r.cameras]
         if missing:
             problems.append(

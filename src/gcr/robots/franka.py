@@ -18,6 +18,11 @@ An unreachable arm, a libfranka version mismatch or a lost connection are RobotE
 
 Task ``franka_reach``: reach a goal position drawn per episode near home; success is the measured
 end effector within ``reach_tolerance_m`` (2 cm) of it (proprio carries the goal, so the policy sees it).
+
+Task ``franka_pick_cube``: lift a 4 cm cube off the floor by ``lift_m`` (5 cm). The cube's pose comes
+from the *cell* (``cell=`` a ZeroMQ address), what a real cell's camera and success detector would give:
+``franka_cell.py`` serves franky-sim's cube, and places it at random near home on each reset, as an
+operator does. The arm itself is still driven only through franky.
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ from gcr.errors import GcrError
 from gcr.robots.backend import RobotBackend
 from gcr.robots.protocol import RobotError, RobotSpec, RobotUnreachable
 
-__all__ = ["FrankaBackend", "import_franky"]
+__all__ = ["CubeCell", "FrankaBackend", "import_franky", "scripted_pick"]
 
 #: Every reset first goes to this joint configuration (the usual Franka "ready" pose), so that an arm
 #: left anywhere by a reflex or a person comes back on a safe path; then to the home position.
@@ -40,6 +45,10 @@ Q_READY = (0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4)
 #: The home end-effector position (metres, base frame) and the reach task's goal box around it.
 HOME = np.array([0.45, 0.0, 0.35])
 GOAL_RANGE_M = np.array([0.10, 0.10, 0.08])
+#: franka_pick_cube: the hand starts above the cube's area; the cube is put within CUBE_RANGE_M of (x, y).
+PICK_HOME = np.array([0.45, 0.0, 0.15])
+CUBE_RANGE_M = 0.05
+TASKS = ("franka_reach", "franka_pick_cube")
 
 
 def import_franky():
@@ -71,9 +80,18 @@ class FrankaBackend(RobotBackend):
         max_lead_m: float = 0.04,
         reach_tolerance_m: float = 0.02,
         gripper: bool = True,
+        cell: str | None = None,
+        lift_m: float = 0.05,
     ):
-        if task != "franka_reach":
-            raise GcrError(f"unknown Franka task {task!r}; the Franka backend has: franka_reach")
+        if task not in TASKS:
+            raise GcrError(f"unknown Franka task {task!r}; the Franka backend has: {', '.join(TASKS)}")
+        if task == "franka_pick_cube" and not cell:
+            raise GcrError(
+                "franka_pick_cube needs the cell that reports the cube's pose: --franka-cell tcp://HOST:PORT "
+                "(gcr/robots/franka_cell.py serves franky-sim's cube; on hardware, your camera or detector)"
+            )
+        self.cell = CubeCell(cell) if task == "franka_pick_cube" else None
+        self.lift_m = lift_m
         self.franky = franky = import_franky()
         self.host, self.task, self.control_hz, self.episode_length = host, task, control_hz, episode_length
         self.action_scale_m, self.dynamics, self.tolerance = action_scale_m, dynamics, reach_tolerance_m
@@ -97,9 +115,11 @@ class FrankaBackend(RobotBackend):
         self.robot.relative_dynamics_factor = dynamics
         self.gripper = franky.Gripper(host) if gripper else None
         self._gripper_closed: bool | None = None
+        self._gripper_busy = None  # franky's future of the gripper command in flight
         self.home_orientation = np.asarray(self._pose().quaternion, float)
         self._target = self.ee_position()
         self._goal = HOME.copy()
+        self._cube_rest_z = 0.0
         self._rng = np.random.default_rng()
         self._next_tick = time.monotonic()
         self.recoveries = 0
@@ -132,7 +152,7 @@ class FrankaBackend(RobotBackend):
             cameras=(),
             image_size=0,
             proprio_dim=len(self._proprio()),
-            privileged_dim=0,
+            privileged_dim=3 if self.cell is not None else 0,
             control_hz=self.control_hz,
             episode_length=self.episode_length,
             simulator=True,  # the success check is this backend's own (a pose test), as a simulator's is
@@ -143,12 +163,16 @@ class FrankaBackend(RobotBackend):
         q = np.asarray(self._read(lambda: self.robot.current_joint_state.position), float)
         ee = self.ee_position()
         width = float(self.gripper.width) if self.gripper is not None else 0.0
-        return np.concatenate([q, ee, [width], self._goal - ee]).astype(np.float32)
+        goal = [] if self.cell is not None else self._goal - ee
+        return np.concatenate([q, ee, [width], goal]).astype(np.float32)
 
     def observe(self) -> dict[str, Any]:
-        return {"images": {}, "proprio": self._proprio(), "privileged": np.zeros(0, np.float32)}
+        cube = self.cell.position() if self.cell is not None else np.zeros(0)
+        return {"images": {}, "proprio": self._proprio(), "privileged": cube.astype(np.float32)}
 
     def success(self) -> bool:
+        if self.cell is not None:
+            return bool(self.cell.position()[2] >= self._cube_rest_z + self.lift_m)
         return bool(np.linalg.norm(self.ee_position() - self._goal) <= self.tolerance)
 
     def status(self) -> dict:
@@ -208,14 +232,24 @@ class FrankaBackend(RobotBackend):
         if self._read(lambda: self.robot.has_errors):
             self._recover(RobotError("the arm reported an error during the step"))
 
-    def _set_gripper(self, close: bool) -> None:
-        if self.gripper is None or close == self._gripper_closed:
-            return  # a gripper command takes ~0.4 s: send one only when the policy changes its mind
+    def _set_gripper(self, close: bool, wait_s: float = 0.0) -> None:
+        """Open or close, one command at a time: a command takes ~0.4 s, and franky's gripper blocks (for
+        good, against franky-sim) on a second one sent while the first runs. So a change the policy asks
+        for meanwhile waits for a later step; only a change is ever sent. ``wait_s``: wait this long for
+        the command in flight first (resets)."""
+        if self.gripper is None:
+            return
+        if self._gripper_busy is not None:
+            if not self._gripper_busy.wait(wait_s):
+                return
+            self._gripper_busy = None
+        if close == self._gripper_closed:
+            return
         self._gripper_closed = close
         if close:
-            self.gripper.grasp_async(0.0, 0.05, 20.0, epsilon_inner=0.1, epsilon_outer=0.1)
+            self._gripper_busy = self.gripper.grasp_async(0.0, 0.05, 20.0, epsilon_inner=0.1, epsilon_outer=0.1)
         else:
-            self.gripper.move_async(self.gripper.max_width, 0.05)
+            self._gripper_busy = self.gripper.move_async(self.gripper.max_width, 0.05)
 
     def reset(self, *, seed: int | None, mode: str, offset_m: float) -> None:
         rng = np.random.default_rng(seed) if seed is not None else self._rng
@@ -224,7 +258,7 @@ class FrankaBackend(RobotBackend):
         self.robot.join_motion(5.0)  # the last step's motion first: franky changes motion type only at rest
         if self.robot.has_errors:
             self.robot.recover_from_errors()
-        start = self._clamp(HOME + rng.uniform(-offset_m, offset_m, 3))
+        start = self._clamp((PICK_HOME if self.cell else HOME) + rng.uniform(-offset_m, offset_m, 3))
         # Each try that a reflex cuts short is recovered and tried again (RobotError after max_recoveries).
         ready = False
         while not ready:
@@ -233,8 +267,11 @@ class FrankaBackend(RobotBackend):
         while not at_start:
             at_start = self._move_to(start, asynchronous=False)
         self._target = start
-        self._set_gripper(False)
+        self._set_gripper(False, wait_s=5.0)
         self._goal = self._clamp(HOME + rng.uniform(-GOAL_RANGE_M, GOAL_RANGE_M))
+        if self.cell is not None:  # the hand is up and open: the cube can be put back
+            xy = PICK_HOME[:2] + rng.uniform(-CUBE_RANGE_M, CUBE_RANGE_M, 2)
+            self._cube_rest_z = float(self.cell.place(xy)[2])
         self._next_tick = time.monotonic()
 
     def stop(self) -> None:
@@ -245,5 +282,75 @@ class FrankaBackend(RobotBackend):
             self._target = self.ee_position()
 
     def close(self) -> None:
+        if self.cell is not None:
+            self.cell.close()
         with contextlib.suppress(Exception):  # closing must not fail on an arm that is already gone
             self.robot.stop()
+        with contextlib.suppress(Exception):  # a gripper command still in flight crashes franky at exit
+            if self._gripper_busy is not None:
+                self._gripper_busy.wait(2.0)
+
+
+def scripted_pick(proprio: np.ndarray, privileged: np.ndarray) -> np.ndarray:
+    """franka_pick_cube's scripted expert, from the observation alone: over the cube, down, close, lift.
+
+    proprio[7:10] is the hand (its fingertip point), proprio[10] the gripper's width (8 cm open, 4 cm
+    on the cube), privileged[0:3] the cube's centre. A grasp that closed on nothing (width under 3 cm)
+    opens and goes up to try again."""
+    hand, width, cube = np.asarray(proprio[7:10], float), float(proprio[10]), np.asarray(privileged[:3], float)
+    d = cube - hand
+    # Each action moves the commanded target, which leads the measured hand: half the error per step, or
+    # the hand overshoots and circles the cube.
+    xy = np.clip(d[:2] / 0.04, -1.0, 1.0)
+    if width < 0.03:  # closed on nothing
+        return np.array([0.0, 0.0, 1.0, -1.0], np.float32)
+    if width < 0.05 and np.linalg.norm(d) < 0.04:  # holding it: lift
+        return np.array([0.0, 0.0, 1.0, 1.0], np.float32)
+    # Over the cube first (within 1 cm), 6 cm above it; once down, a drift of up to 2.5 cm is tolerated.
+    if np.linalg.norm(d[:2]) > (0.025 if hand[2] < cube[2] + 0.02 else 0.01):
+        return np.array([*xy, np.clip((cube[2] + 0.06 - hand[2]) / 0.04, -1, 1), -1.0], np.float32)
+    if hand[2] > cube[2] - 0.01:  # down until the fingertips are level with the cube's lower half
+        return np.array([*xy, np.clip((cube[2] - 0.015 - hand[2]) / 0.04, -1, 1), -1.0], np.float32)
+    return np.array([0.0, 0.0, 0.0, 1.0], np.float32)  # close; once it holds, lift
+
+
+class CubeCell:
+    """The cube's pose from the cell (``franka_cell.py``, or a real cell's detector speaking its JSON):
+    ZeroMQ request/reply, so a lost cell is a RobotError within ``timeout_s``, not a hang."""
+
+    def __init__(self, address: str, timeout_s: float = 5.0):
+        import zmq
+
+        self.address, self.timeout_ms, self.zmq = address, int(timeout_s * 1000), zmq
+        self._ctx = zmq.Context.instance()
+        self._sock = None
+
+    def _request(self, body: dict) -> dict:
+        zmq = self.zmq
+        if self._sock is None:
+            self._sock = self._ctx.socket(zmq.REQ)
+            self._sock.setsockopt(zmq.LINGER, 0)
+            self._sock.connect(self.address)
+        self._sock.send_json(body)
+        if not self._sock.poll(self.timeout_ms):
+            self._sock.close()  # a REQ socket that got no answer cannot send again: a new one next time
+            self._sock = None
+            raise RobotError(
+                f"the cell at {self.address} did not report the cube within {self.timeout_ms / 1000:g} s; is "
+                "franka_cell.py (or your detector) running there? The data collected so far is kept"
+            )
+        reply = self._sock.recv_json()
+        if "error" in reply:
+            raise RobotError(f"the cell at {self.address} refused {body.get('op')!r}: {reply['error']}")
+        return reply
+
+    def position(self) -> np.ndarray:
+        return np.asarray(self._request({"op": "cube"})["pos"], float)
+
+    def place(self, xy) -> np.ndarray:
+        return np.asarray(self._request({"op": "place", "xy": [float(v) for v in xy]})["pos"], float)
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None

@@ -16,6 +16,10 @@ labelled by older checkpoints are asked again, oldest first. A label more than
 Demonstration frames (RLPD) are labelled the same way. The CSV reports the lag of stored labels
 and of the labels actually used.
 
+``--reward oracle`` (a control): each frame is labelled with the task's hand-written Φ of its state
+as it is stored (:mod:`gcr.reward.oracle`), as the in-process learner does, so no reward role runs and
+no label is ever requested or stale.
+
 Interventions (HIL-SERL). A transition the operator made carries ``intervened: true`` (one
 without the key, as every actor sent before, is not intervened); it is stored flagged in the
 online buffer, so checkpoints keep the flag, and with ``interventions.to_demos`` RLPD batches
@@ -39,6 +43,7 @@ from gcr.messaging.pubsub import Publisher
 from gcr.messaging.reliable import ReliableReceiver, ReliableSender
 from gcr.messaging.wal import WriteAheadLog
 from gcr.reward.labelling import LabelTable, PhiLabeller
+from gcr.reward.oracle import ORACLE_VERSION, oracle_potential
 from gcr.runtime.roles.common import RateMeter, RoleBase
 
 EPISODE_FIELDS = (
@@ -69,6 +74,7 @@ class Learner(RoleBase):
         self.lcfg = cfg.learner
         self.spec, self.sac = cfg.obs_spec(), cfg.sac_config()
         self.shaped = self.sac.reward == "shaped"
+        self.oracle = cfg.uses_oracle
         self.rc = cfg.env.reward_camera
         self.wal = WriteAheadLog(self.state_dir / "wal", fsync_every_s=self.lcfg.wal_fsync_s)
         size = cfg.env.image_size
@@ -97,7 +103,7 @@ class Learner(RoleBase):
             camera=self.rc,
             log=self.log,
         )
-        self.phi.versions = versions
+        self.phi.versions = [ORACLE_VERSION] if self.oracle else versions
         self._open_channels()
         self.meter = RateMeter()
         self.store_meter = RateMeter()
@@ -189,7 +195,7 @@ class Learner(RoleBase):
         )
         self.pub = Publisher(self.address("actor_weights", bind=True), "actor_weights", transport=self.transport)
         self.values_rx = self.frames_tx = None
-        if self.shaped:
+        if self.shaped and not self.oracle:  # the oracle labels as it stores: no reward predictor to ask
             self.values_rx = ReliableReceiver(
                 self.address("reward_values", bind=True), transport=self.transport, name="reward-values", maxsize=256
             )
@@ -216,6 +222,9 @@ class Learner(RoleBase):
         obs, nobs = body["obs"], body["next_obs"]
         images = {c: obs["images"][c] for c in self.spec.cameras}
         nimages = {c: nobs["images"][c] for c in self.spec.cameras}
+        phi = phi_next = None
+        if self.oracle:
+            phi, phi_next = (float(oracle_potential(self.cfg.task, o["proprio"], o["privileged"])) for o in (obs, nobs))
         oid, nid = self.buffer.add(
             {**obs, "images": images},
             body["action"],
@@ -226,11 +235,13 @@ class Learner(RoleBase):
             success=bool(body["success"]),
             stream=stream,
             intervened=bool(body.get("intervened", False)),
+            phi=np.nan if phi is None else phi,
+            phi_next=np.nan if phi_next is None else phi_next,
         )
         if self.shaped:
             if self.last_nid.get(stream) != oid:
-                self.labels.new_frame(oid, obs["images"].get(self.rc))
-            self.labels.new_frame(nid, nobs["images"].get(self.rc))
+                self.labels.new_frame(oid, obs["images"].get(self.rc), phi, ORACLE_VERSION)
+            self.labels.new_frame(nid, nobs["images"].get(self.rc), phi_next, ORACLE_VERSION)
         self.last_nid[stream] = nid
         self.progress[sender] = (epoch, seq)
         self.stream_counts[stream] = self.stream_counts.get(stream, 0) + 1

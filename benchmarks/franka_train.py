@@ -1,0 +1,193 @@
+"""`gcr train` on a Franka task through `gcr robot serve --backend franka` against franky-sim (issue 26).
+
+    python benchmarks/franka_train.py --task franka_reach --rewards sparse,oracle --env-steps 3000
+
+For each reward: a fresh franky-sim (the libfranka protocol over MuJoCo; ``.venv-franky-sim``, made by
+``scripts/setup.sh``), a robot server on it, and ``gcr train --agent sac`` (state SAC, the CPU preset)
+with ``env.robot`` set, so the actor drives the arm only through the robot protocol and franky, as on
+hardware. A monitor polls the server's counters every 0.2 s: the control rate achieved is the acts per
+second over the intervals in which the arm acted and was not being reset, against the 10 Hz asked
+for; late acts are the server's own count. Run alone: the rate depends on load (recorded).
+
+Writes ``benchmarks/results/<task>_train.{md,csv,png}``: per reward the learning curve (success over
+10-episode windows of training episodes), the first window at >= 50%, the control rate and late acts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).parent))
+from machine import LoadGuard  # noqa: E402
+
+#: The box the server keeps the hand in (metres, base frame): around home, clear of the floor.
+BOX = ((0.30, -0.20, 0.05), (0.65, 0.20, 0.50))
+HOST = "127.0.8.1"
+
+
+def start_sim(exe: str, task: str, cell: str) -> subprocess.Popen:
+    if task == "franka_pick_cube":  # franky-sim with a cube, and its pose served like a real cell's
+        py = str(Path(exe).with_name("python"))
+        cmd = [py, str(ROOT / "src/gcr/robots/franka_cell.py"), "--hostname", HOST, "--cell", cell]
+    else:
+        cmd = [exe, "-s", "mujoco", "--hostname", HOST]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    for line in proc.stdout:
+        if b"Connect to the server" in line:
+            threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
+            return proc
+    raise RuntimeError(f"franky-sim exited with {proc.wait()} before serving")
+
+
+class Monitor(threading.Thread):
+    """The robot server's counters every 0.2 s: (time, acts, resets, late)."""
+
+    def __init__(self, address: str):
+        super().__init__(daemon=True)
+        self.address, self.samples, self.stop = address, [], threading.Event()
+
+    def run(self) -> None:
+        from gcr.messaging import Transport
+        from gcr.robots import RobotClient
+
+        with Transport() as transport:
+            client = RobotClient(self.address, timeout_s=30.0, transport=transport)
+            try:
+                while not self.stop.wait(0.2):
+                    s = client.status()
+                    self.samples.append((time.monotonic(), s["acts"], s["resets"], s["late"]))
+            finally:
+                client.close()
+
+    def rate(self) -> tuple[float, int, int]:
+        """(acts per second while acting, acts, late acts)."""
+        acts = secs = 0.0
+        for (t0, a0, r0, _), (t1, a1, r1, _) in zip(self.samples, self.samples[1:]):
+            if a1 > a0 and r1 == r0:  # acting, no reset began in between
+                acts, secs = acts + a1 - a0, secs + t1 - t0
+        last = self.samples[-1] if self.samples else (0, 0, 0, 0)
+        return (acts / secs if secs else float("nan")), int(last[1]), int(last[3])
+
+
+def one_run(args, reward: str, port: int) -> dict:
+    address, cell = f"tcp://127.0.0.1:{port}", f"tcp://127.0.0.1:{port + 1}"
+    sim = start_sim(args.franky_sim, args.task, cell)
+    serve = [sys.executable, "-m", "gcr.cli", "robot", "serve", "--backend", "franka", "--franka-host", HOST,
+             "--franka-no-realtime", "--franka-task", args.task, "--bind", address,
+             "--workspace", ",".join(map(str, (*BOX[0], *BOX[1])))]  # fmt: skip
+    if args.task == "franka_pick_cube":
+        serve += ["--franka-cell", cell]
+    server = subprocess.Popen(serve, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    run = ROOT / "runs" / "franka" / f"{args.task}-{reward}-sac-s{args.seed}"
+    try:
+        time.sleep(3.0)
+        monitor = Monitor(address)
+        monitor.start()
+        cmd = [sys.executable, "-m", "gcr.cli", "train", "--task", args.task, "--reward", reward, "--agent", "sac",
+               "--cpu", "--seed", str(args.seed), "--env-steps", str(args.env_steps), "--run", str(run),
+               "--set", f"env.robot={address}", "--quiet"]  # fmt: skip
+        if run.exists():
+            cmd = [sys.executable, "-m", "gcr.cli", "train", "--resume", str(run), "--quiet"]
+        t0 = time.monotonic()
+        res = subprocess.run(cmd, capture_output=True, text=True)
+        wall = time.monotonic() - t0
+        monitor.stop.set()
+        monitor.join(10)
+        if res.returncode != 0:
+            raise RuntimeError(f"gcr train ({reward}) failed:\n{res.stderr[-3000:]}")
+    finally:
+        server.terminate()
+        server.wait(30)
+        sim.kill()
+        sim.wait(10)
+    hz, acts, late = monitor.rate()
+    with open(run / "episodes.csv", newline="") as f:
+        episodes = [r for r in csv.DictReader(f) if r["eval"] == "0" and r["interrupted"] == "0"]
+    return {"reward": reward, "run": run, "wall_s": wall, "hz": hz, "acts": acts, "late": late, "episodes": episodes}
+
+
+def windows(episodes: list[dict], k: int = 10) -> list[tuple[int, float]]:
+    out = []
+    for i in range(k, len(episodes) + 1):
+        w = episodes[i - k : i]
+        out.append((int(w[-1]["env_steps"]), sum(int(r["success"]) for r in w) / k))
+    return out
+
+
+def plot(results: list[dict], path: Path, task: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for r in results:
+        w = windows(r["episodes"])
+        ax.plot([x for x, _ in w], [y for _, y in w], label=r["reward"])
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("success, last 10 training episodes")
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_title(f"{task} through franky-sim (state SAC, seed 0)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--task", default="franka_reach", choices=("franka_reach", "franka_pick_cube"))
+    ap.add_argument("--rewards", default="sparse,oracle")
+    ap.add_argument("--env-steps", type=int, default=3000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--franky-sim", default=str(ROOT / ".venv-franky-sim" / "bin" / "franky-sim"))
+    ap.add_argument("--port", type=int, default=5780)
+    args = ap.parse_args()
+    guard = LoadGuard("franka_train", threads=2, enforce=False)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    results = []
+    for i, reward in enumerate(args.rewards.split(",")):
+        print(f"[franka_train] {args.task} {reward}: {args.env_steps} env steps", flush=True)
+        results.append(one_run(args, reward, args.port + 2 * i))
+    out = ROOT / "benchmarks" / "results" / f"{args.task}_train"
+    with open(out.with_suffix(".csv"), "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["reward", "episode", "env_steps", "success", "return", "length", "time_s"])
+        for r in results:
+            for e in r["episodes"]:
+                w.writerow([r["reward"], e["episode"], e["env_steps"], e["success"], e["return"], e["length"],
+                            e["time_s"]])  # fmt: skip
+    plot(results, out.with_suffix(".png"), args.task)
+    lines = guard.header() + [
+        "",
+        f"`python benchmarks/franka_train.py --task {args.task} --rewards {args.rewards} --env-steps "
+        f"{args.env_steps} --seed {args.seed}`: `gcr train --agent sac --cpu` with `env.robot` set, through "
+        "`gcr robot serve --backend franka` (franky-control 2.0.0) against franky-sim 1.0.4; 10 Hz asked for; "
+        f"one seed ({args.seed}), so no claim beyond this run. Curve: `{out.name}.png`, rows: `{out.name}.csv`.",
+        "",
+        "| reward | episodes | successes | last 10 | first 10-episode window >= 50% (env steps) | "
+        "Hz achieved while acting | acts | late acts | wall s |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        eps, w = r["episodes"], windows(r["episodes"])
+        first = next((x for x, y in w if y >= 0.5), None)
+        last10 = sum(int(e["success"]) for e in eps[-10:])
+        lines.append(
+            f"| {r['reward']} | {len(eps)} | {sum(int(e['success']) for e in eps)} | {last10}/10 | "
+            f"{first if first is not None else 'never'} | {r['hz']:.2f} | {r['acts']} | {r['late']} | "
+            f"{r['wall_s']:.0f} |"
+        )
+    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
