@@ -28,8 +28,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).parent))
 from machine import LoadGuard  # noqa: E402
 
-#: The box the server keeps the hand in (metres, base frame): around home, clear of the floor.
-BOX = ((0.30, -0.20, 0.05), (0.65, 0.20, 0.50))
+#: The box the server keeps the hand in (metres, base frame): around home; the pick's reaches the floor.
+BOXES = {
+    "franka_reach": ((0.30, -0.20, 0.05), (0.65, 0.20, 0.50)),
+    "franka_pick_cube": ((0.30, -0.20, 0.0), (0.65, 0.20, 0.50)),
+}
 HOST = "127.0.8.1"
 
 
@@ -77,23 +80,65 @@ class Monitor(threading.Thread):
         return (acts / secs if secs else float("nan")), int(last[1]), int(last[3])
 
 
+def record_demos(address: str, n: int, path: Path) -> dict:
+    """``n`` episodes of the scripted pick through the robot server (``RobotEnv``, as the actor drives it),
+    written as a gcr demo file for RLPD; the successful ones are its demos."""
+    import numpy as np
+
+    from gcr.data.episode import Episode
+    from gcr.data.hdf5 import DatasetWriter
+    from gcr.robots import RobotEnv
+    from gcr.robots.franka import scripted_pick
+
+    env = RobotEnv(address, task="franka_pick_cube", episode_length=100)
+    wins = 0
+    with DatasetWriter(path, task="franka_pick_cube", overwrite=True) as w:
+        for seed in range(1000, 1000 + n):
+            obs, info = env.reset(seed=seed)
+            proprio, privileged, actions, rewards, flags = [obs["proprio"]], [obs["privileged"]], [], [], []
+            for _ in range(100):
+                a = scripted_pick(obs["proprio"], obs["privileged"])
+                obs, r, term, trunc, info = env.step(a)
+                proprio.append(obs["proprio"])
+                privileged.append(obs["privileged"])
+                actions.append(a)
+                rewards.append(r)
+                flags.append(bool(info["success"]))
+                if info["success"] or term or trunc:
+                    break
+            wins += int(flags[-1])
+            w.add(Episode(images={}, task="franka_pick_cube", embodiment="fr3", kind="expert", success=flags[-1],
+                          proprio=np.stack(proprio), privileged=np.stack(privileged), actions=np.stack(actions),
+                          rewards=np.asarray(rewards, np.float32), step_success=np.asarray(flags), control_hz=10.0,
+                          meta={"seed": seed}))  # fmt: skip
+    env.close()
+    return {"demos": n, "successful": wins}
+
+
 def one_run(args, reward: str, port: int) -> dict:
     address, cell = f"tcp://127.0.0.1:{port}", f"tcp://127.0.0.1:{port + 1}"
     sim = start_sim(args.franky_sim, args.task, cell)
+    box = BOXES[args.task]
     serve = [sys.executable, "-m", "gcr.cli", "robot", "serve", "--backend", "franka", "--franka-host", HOST,
              "--franka-no-realtime", "--franka-task", args.task, "--bind", address,
-             "--workspace", ",".join(map(str, (*BOX[0], *BOX[1])))]  # fmt: skip
+             "--workspace", ",".join(map(str, (*box[0], *box[1])))]  # fmt: skip
     if args.task == "franka_pick_cube":
         serve += ["--franka-cell", cell]
     server = subprocess.Popen(serve, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    run = ROOT / "runs" / "franka" / f"{args.task}-{reward}-sac-s{args.seed}"
+    agent = "rlpd" if args.demos else "sac"
+    run = ROOT / "runs" / "franka" / f"{args.task}-{reward}-{agent}-s{args.seed}"
+    demos = ROOT / "runs" / "franka" / f"{args.task}-demos.hdf5"
     try:
         time.sleep(3.0)
+        if args.demos and not demos.exists():
+            print(f"[franka_train] {record_demos(address, args.demos, demos)}", flush=True)
         monitor = Monitor(address)
         monitor.start()
-        cmd = [sys.executable, "-m", "gcr.cli", "train", "--task", args.task, "--reward", reward, "--agent", "sac",
+        cmd = [sys.executable, "-m", "gcr.cli", "train", "--task", args.task, "--reward", reward, "--agent", agent,
                "--cpu", "--seed", str(args.seed), "--env-steps", str(args.env_steps), "--run", str(run),
                "--set", f"env.robot={address}", "--quiet"]  # fmt: skip
+        if args.demos:
+            cmd += ["--demos", str(demos)]
         if run.exists():
             cmd = [sys.executable, "-m", "gcr.cli", "train", "--resume", str(run), "--quiet"]
         t0 = time.monotonic()
@@ -135,7 +180,7 @@ def plot(results: list[dict], path: Path, task: str) -> None:
     ax.set_xlabel("env steps")
     ax.set_ylabel("success, last 10 training episodes")
     ax.set_ylim(-0.05, 1.05)
-    ax.set_title(f"{task} through franky-sim (state SAC, seed 0)")
+    ax.set_title(f"{task} through franky-sim (state agent, seed 0)")
     ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -147,6 +192,7 @@ def main() -> None:
     ap.add_argument("--rewards", default="sparse,oracle")
     ap.add_argument("--env-steps", type=int, default=3000)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--demos", type=int, default=0, help="record this many scripted episodes first; train RLPD")
     ap.add_argument("--franky-sim", default=str(ROOT / ".venv-franky-sim" / "bin" / "franky-sim"))
     ap.add_argument("--port", type=int, default=5780)
     args = ap.parse_args()
@@ -168,7 +214,9 @@ def main() -> None:
     lines = guard.header() + [
         "",
         f"`python benchmarks/franka_train.py --task {args.task} --rewards {args.rewards} --env-steps "
-        f"{args.env_steps} --seed {args.seed}`: `gcr train --agent sac --cpu` with `env.robot` set, through "
+        f"{args.env_steps} --seed {args.seed}{f' --demos {args.demos}' if args.demos else ''}`: `gcr train --agent "
+        f"{'rlpd (the scripted demos recorded through the same server)' if args.demos else 'sac'} --cpu` with "
+        "`env.robot` set, through "
         "`gcr robot serve --backend franka` (franky-control 2.0.0) against franky-sim 1.0.4; 10 Hz asked for; "
         f"one seed ({args.seed}), so no claim beyond this run. Curve: `{out.name}.png`, rows: `{out.name}.csv`.",
         "",

@@ -58,6 +58,7 @@ class Robot:
         self.moves, self.fail, self.recovered, self.stops = [], [], 0, 0
         self.has_errors = False
         self.relative_dynamics_factor = 1.0
+        self.join_error = None
 
     @property
     def current_cartesian_state(self):
@@ -79,6 +80,9 @@ class Robot:
 
     def join_motion(self, timeout=None):
         self.moves.append(("join", timeout))
+        if self.join_error:  # the motion in flight was cut short: franky re-raises its exception here
+            error, self.join_error = self.join_error, None
+            raise error
         return True
 
     def recover_from_errors(self):
@@ -287,3 +291,34 @@ def test_pick_cube_without_a_cell_and_a_silent_or_refusing_cell_are_clear_errors
     address, _ = _cell_server([{"error": "place needs xy"}])
     with pytest.raises(RobotError, match="refused 'place': place needs xy"):
         CubeCell(address).place([0.4, 0.0])
+
+
+def test_the_franka_tasks_are_known_to_the_trainer_and_refuse_to_run_without_a_robot_server():
+    import gcr.envs as E
+    from gcr.config import TrainConfig, task_dims
+    from gcr.errors import GcrError
+
+    assert E.get_spec("franka_reach").simulator == E.get_spec("franka_pick_cube").simulator == "franky"
+    assert task_dims("franka_reach") == {"action": 4, "proprio": 14, "privileged": 0}
+    assert task_dims("franka_pick_cube") == {"action": 4, "proprio": 11, "privileged": 3}
+    with pytest.raises(GcrError, match="runs on a Franka behind a robot server.*--backend franka"):
+        E.make("franka_reach")
+    with pytest.raises(GcrError, match="runs on a Franka behind a robot server.*env.robot=tcp://"):
+        TrainConfig.preset("franka_pick_cube", cpu=True, reward="sparse", agent="sac").validate()
+    cfg = TrainConfig.preset("franka_reach", cpu=True, reward="oracle", agent="sac", env={"robot": "tcp://h:1"})
+    cfg.validate()
+    assert cfg.env_cameras() == () and cfg.obs_spec().proprio_dim == 14  # a state run: no camera asked of the arm
+
+
+def test_a_reset_after_a_stop_cut_a_motion_short_goes_home(franky):
+    """The watchdog's or an e-stop's stop preempts the step's motion; the next reset joins it, and franky
+    re-raises "Move command preempted" there. The arm is at rest: the reset goes on (it used to fail)."""
+    b = backend()
+    b.act(np.array([0.0, 0.0, 1.0, -1.0]), 0.001)
+    b.stop()
+    b.robot.join_error = ControlException("libfranka: Move command preempted!")
+    b.reset(seed=0, mode="home", offset_m=0.0)
+    assert isinstance(b.robot.moves[-1][0], CartesianMotion) and b.robot.moves[-1][1] is False  # went home
+    b.robot.join_error = NetworkException("libfranka: UDP receive: Timeout")
+    with pytest.raises(RobotError, match="stopped answering"):
+        b.reset(seed=0, mode="home", offset_m=0.0)

@@ -64,6 +64,8 @@ def test_gcr_robot_serve_drives_the_arm_through_scripted_reaches(sim, transport)
     try:
         env = RobotEnv(f"tcp://127.0.0.1:{port}", task="franka_reach", episode_length=200, transport=transport)
         for seed in (0, 1):
+            if seed:  # the watchdog halts the arm mid-motion; the reset after it used to fail ("preempted")
+                time.sleep(1.5)
             obs, info = env.reset(seed=seed)
             assert obs["proprio"].shape == (14,) and not info["success"]
             for step in range(200):  # ~10 steps on a quiet machine; a loaded one slows franky-sim's 1 kHz loop
@@ -125,6 +127,8 @@ def test_the_simulator_killed_mid_episode_gives_a_clear_robot_error():
         with pytest.raises(RobotError, match="stopped answering .*the data collected so far is kept"):
             for _ in range(100):
                 b.act(np.array([0.0, 0.0, 0.1, -1.0]), 0.1)
+        b.close()  # on an arm that is gone; and once franky's objects are freed the process goes on (a segfault did)
+        del b
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -69,6 +69,10 @@ def test_a_server_that_does_not_fit_the_run_is_named(serve, transport):
         RobotEnv(server.address, task="pick_cube", image_size=48, cameras=("front", "wrist"), transport=transport)
     with pytest.raises(GcrError, match="serves task 'pick_cube', not 'lift'"):
         RobotEnv(server.address, task="lift", transport=transport)
+    # A state-only run asks for no camera, so the image size it was configured with does not matter.
+    env = RobotEnv(server.address, task="pick_cube", image_size=48, cameras=(), transport=transport)
+    assert env.cameras == ()
+    env.close()
 
 
 def test_real_arm_info_has_no_sim_success_and_clips_are_counted_on_both_sides(serve, transport, fake_arm):

@@ -28,6 +28,7 @@ operator does. The arm itself is still driven only through franky.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import time
 from typing import Any
 
@@ -123,6 +124,7 @@ class FrankaBackend(RobotBackend):
         self._rng = np.random.default_rng()
         self._next_tick = time.monotonic()
         self.recoveries = 0
+        self._lost = False
         self._failures_in_a_row = 0
 
     # --- state --------------------------------------------------------------------------------
@@ -134,6 +136,7 @@ class FrankaBackend(RobotBackend):
             raise self._gone(e) from None
 
     def _gone(self, e: Exception) -> RobotError:
+        self._lost = True  # close() then skips franky's stop, which waits a minute on a dead connection
         return RobotError(
             f"the Franka at {self.host} stopped answering ({e}); check the cable and that FCI is still active, "
             "then restart the robot server; the data collected so far is kept"
@@ -255,8 +258,16 @@ class FrankaBackend(RobotBackend):
         rng = np.random.default_rng(seed) if seed is not None else self._rng
         if mode == "operator":
             input("reset the scene, then press Enter ")  # the server's terminal; keep the hardware e-stop at hand
-        self.robot.join_motion(5.0)  # the last step's motion first: franky changes motion type only at rest
-        if self.robot.has_errors:
+        # The last step's motion first: franky changes motion type only at rest. A motion that a stop (the
+        # watchdog's, an e-stop's) or a reflex cut short re-raises here ("Move command preempted"): the arm
+        # is at rest, which is all the reset needs.
+        try:
+            self.robot.join_motion(5.0)
+        except self.franky.NetworkException as e:
+            raise self._gone(e) from None
+        except (self.franky.ControlException, RuntimeError):
+            pass
+        if self._read(lambda: self.robot.has_errors):
             self.robot.recover_from_errors()
         start = self._clamp((PICK_HOME if self.cell else HOME) + rng.uniform(-offset_m, offset_m, 3))
         # Each try that a reflex cuts short is recovered and tried again (RobotError after max_recoveries).
@@ -284,11 +295,27 @@ class FrankaBackend(RobotBackend):
     def close(self) -> None:
         if self.cell is not None:
             self.cell.close()
-        with contextlib.suppress(Exception):  # closing must not fail on an arm that is already gone
-            self.robot.stop()
+        if not self.__dict__.get("_lost", False):
+            with contextlib.suppress(Exception):  # closing must not fail on an arm that is already gone
+                self.robot.stop()
         with contextlib.suppress(Exception):  # a gripper command still in flight crashes franky at exit
-            if self._gripper_busy is not None:
+            if self._gripper_busy is not None and not self._lost:
                 self._gripper_busy.wait(2.0)
+        self._release()
+
+    def _release(self) -> None:
+        """Drop franky's objects newest first. Freed the other way round (a dict's order, as at garbage
+        collection), a gripper future left behind by a lost connection outlives its gripper: a segfault."""
+        if self.__dict__.get("_lost") and self.__dict__.get("gripper") is not None:
+            # Freeing a gripper whose connection died holds the interpreter for a minute (franky waits out the
+            # socket with the GIL held) or crashes it at exit: it is kept, on purpose, until the process ends.
+            ctypes.pythonapi.Py_IncRef(ctypes.py_object(self.gripper))
+        for name in ("_gripper_busy", "gripper", "robot"):
+            if name in self.__dict__:
+                setattr(self, name, None)
+
+    def __del__(self) -> None:
+        self._release()
 
 
 def scripted_pick(proprio: np.ndarray, privileged: np.ndarray) -> np.ndarray:
