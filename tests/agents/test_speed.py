@@ -56,7 +56,8 @@ def test_bf16_matches_the_fp32_reference_within_tolerance(batch_factory):
     for r, g in zip(ref, got):
         # Q relative to 1 reward unit at least: rewards here are 0 or 10, a mean Q near 0 has no scale
         assert _rel(g["critic_loss"], r["critic_loss"]) < 2e-2 and _rel(g["q_mean"], r["q_mean"], 1.0) < 2e-2
-        assert _rel(g["actor_loss"], r["actor_loss"]) < 2e-2
+        # The actor loss is -Q + alpha log pi: Q's scale too (it was -0.008 here, off by 3 % on an AVX-512 EPYC)
+        assert _rel(g["actor_loss"], r["actor_loss"], 0.1) < 2e-2
     assert float((p - p_ref).norm() / p_ref.norm()) < 1e-2
     assert not torch.equal(p, p_ref)  # bf16 really ran
 

@@ -120,3 +120,29 @@ def test_streams_and_broadcasts_work_over_curve(lan_ip, keyrings):
             c.close()
         server_t.close(timeout=2)
         client_t.close(timeout=2)
+
+
+def test_a_watch_on_a_socket_that_keeps_retrying_a_dead_peer_closes_at_once():
+    """A client left connecting to a dead server for a while: every reconnect try is a monitor event, and a
+    monitor queue full of unread ones made libzmq's disable_monitor (in close) block for good."""
+    import socket
+    import threading
+
+    from gcr.messaging.transport import SocketWatch
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    ctx = zmq.Context()
+    sock = ctx.socket(zmq.DEALER)
+    sock.setsockopt(zmq.RECONNECT_IVL, 1)  # a try every millisecond: the queue fills in well under a second
+    sock.setsockopt(zmq.LINGER, 0)
+    watch = SocketWatch(sock, f"tcp://127.0.0.1:{port}")
+    sock.connect(f"tcp://127.0.0.1:{port}")
+    time.sleep(2.0)
+    closer = threading.Thread(target=watch.close, daemon=True)
+    closer.start()
+    closer.join(10)
+    assert not closer.is_alive(), "SocketWatch.close blocked"
+    sock.close()
+    ctx.term()

@@ -305,7 +305,7 @@ def fake_learner(tmp_path):
     lr.cfg = TrainConfig.preset("pick_cube", cpu=True, reward="sparse", agent="sac")
     lr.spec = ObsSpec(action_dim=4, proprio_dim=3, privileged_dim=2)
     lr.buffer = ReplayBuffer(lr.spec, capacity=50, seed=0)
-    lr.shaped, lr.run_dir, lr.log = False, tmp_path, logging.getLogger("test.learner")
+    lr.shaped, lr.oracle, lr.run_dir, lr.log = False, False, tmp_path, logging.getLogger("test.learner")
     lr.last_nid, lr.progress, lr.stream_counts, lr.trackers, lr.recent_episodes = {}, {}, {}, {}, []
     lr.episode_csv = tmp_path / "episodes.csv"
     lr.episode_keys = lr._episode_keys()

@@ -236,6 +236,15 @@ class Transport:
         self.close()
 
 
+#: The connection events a :class:`SocketWatch` reads.
+WATCHED = (
+    zmq.EVENT_HANDSHAKE_SUCCEEDED
+    | zmq.EVENT_DISCONNECTED
+    | zmq.EVENT_HANDSHAKE_FAILED_AUTH
+    | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL
+)
+
+
 class SocketWatch:
     """The connection events of one connecting socket, to say *why* a peer is silent.
 
@@ -250,7 +259,9 @@ class SocketWatch:
         self.failure: str | None = None
         self._sock = sock
         # A unique endpoint: pyzmq's default reuses the fd number, which collides after a socket is recycled.
-        self.monitor = sock.get_monitor_socket(addr=f"inproc://gcr-monitor-{uuid.uuid4().hex}")
+        # Only the events read below: a dead peer's reconnect tries (several a second) would fill the monitor's
+        # queue, and libzmq's disable_monitor then blocks for good on a full queue (a client's close hung).
+        self.monitor = sock.get_monitor_socket(addr=f"inproc://gcr-monitor-{uuid.uuid4().hex}", events=WATCHED)
 
     def poll(self) -> list[int]:
         """Consume pending events; return the event codes (zmq.EVENT_*) seen."""
@@ -281,6 +292,7 @@ class SocketWatch:
                 log.warning("%s", self.failure)
 
     def close(self) -> None:
+        self.poll()  # room in the monitor's queue for the stop event that disable_monitor sends
         try:
             self._sock.disable_monitor()
         except zmq.ZMQError:
