@@ -28,11 +28,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).parent))
 from machine import LoadGuard  # noqa: E402
 
-#: The box the server keeps the hand in (metres, base frame): around home; the pick's reaches the floor.
-BOXES = {
-    "franka_reach": ((0.30, -0.20, 0.05), (0.65, 0.20, 0.50)),
-    "franka_pick_cube": ((0.30, -0.20, 0.0), (0.65, 0.20, 0.50)),
-}
 HOST = "127.0.8.1"
 
 
@@ -118,7 +113,9 @@ def record_demos(address: str, n: int, path: Path) -> dict:
 def one_run(args, reward: str, port: int) -> dict:
     address, cell = f"tcp://127.0.0.1:{port}", f"tcp://127.0.0.1:{port + 1}"
     sim = start_sim(args.franky_sim, args.task, cell)
-    box = BOXES[args.task]
+    from gcr.robots.franka import WORKSPACES
+
+    box = WORKSPACES[args.task]
     serve = [sys.executable, "-m", "gcr.cli", "robot", "serve", "--backend", "franka", "--franka-host", HOST,
              "--franka-no-realtime", "--franka-task", args.task, "--bind", address,
              "--workspace", ",".join(map(str, (*box[0], *box[1])))]  # fmt: skip

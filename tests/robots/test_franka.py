@@ -160,6 +160,22 @@ def test_actions_move_a_commanded_target_in_the_base_frame_inside_the_box(franky
     assert proprio.shape == (b.describe().proprio_dim,) and proprio.dtype == np.float32
 
 
+def test_without_a_workspace_the_hand_keeps_to_its_tasks_box(franky):
+    """A server started without --workspace: the task's box, not none (an arm stretched out of franky's reach
+    could not be brought home again)."""
+    from gcr.robots.franka import WORKSPACES
+
+    b = backend()
+    high = np.asarray(WORKSPACES["franka_reach"][1])
+    for _ in range(40):  # 40 pushes of 2 cm up and out, the measured hand following its target
+        b.act(np.array([1.0, 1.0, 1.0, -1.0]), 0.001)
+        b.robot.ee = Affine(list(b.robot.moves[-1][0].target.translation), b.robot.ee.quaternion)
+    np.testing.assert_allclose(b.robot.moves[-1][0].target.translation, high)
+    b = backend(workspace=((0.3, -0.2, 0.2), (0.4, 0.2, 0.5)))  # one given replaces it
+    b.act(np.array([1.0, 0.0, 0.0, -1.0]), 0.001)
+    assert b.robot.moves[-1][0].target.translation[0] == 0.4 != high[0]
+
+
 def test_the_gripper_gets_one_command_at_a_time_and_the_latest_wish_when_it_is_free(franky):
     b = backend()
     b.reset(seed=0, mode="home", offset_m=0.0)

@@ -109,6 +109,16 @@ def test_the_workspace_box_holds_and_stop_ends_a_motion(sim):
         held = b.ee_position()
         time.sleep(0.5)
         assert np.linalg.norm(b.ee_position() - held) < 0.005 and np.linalg.norm(held - far) > 0.02
+        # A motion the arm refuses is recovered, counted, and the next steps move it. franky-sim raises no
+        # reflexes, so the error is forced: a NaN target, which franky's planner rejects.
+        before = b.recoveries
+        assert not b._move_to(np.array([np.nan, 0.0, 0.3]), asynchronous=False)
+        assert b.recoveries == before + 1 and b.status()["failures_in_a_row"] >= 1
+        z = b.ee_position()[2]
+        for _ in range(3):
+            b.act(np.array([0.0, 0.0, -1.0, -1.0]), 0.1)
+        b.robot.join_motion(5.0)
+        assert b.ee_position()[2] < z - 0.03 and b.status()["failures_in_a_row"] == 0
     finally:
         b.close()
 

@@ -213,7 +213,8 @@ def add_robot_commands(subparsers) -> argparse.ArgumentParser:
     p.add_argument(
         "--workspace",
         metavar="X0,Y0,Z0,X1,Y1,Z1",
-        help="end-effector box in metres; actions that would leave it are shortened (and counted)",
+        help="end-effector box in metres; actions that would leave it are shortened (and counted); the "
+        "Franka backend keeps its task's box when none is given (gcr.robots.franka.WORKSPACES)",
     )
     p.add_argument("--keys", type=Path, help="CURVE keys directory (from `gcr keys`) for a network address")
     p.set_defaults(func=cmd_serve)

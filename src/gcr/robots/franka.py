@@ -38,7 +38,7 @@ from gcr.errors import GcrError
 from gcr.robots.backend import RobotBackend
 from gcr.robots.protocol import RobotError, RobotSpec, RobotUnreachable
 
-__all__ = ["CubeCell", "FrankaBackend", "import_franky", "scripted_pick"]
+__all__ = ["WORKSPACES", "CubeCell", "FrankaBackend", "import_franky", "scripted_pick"]
 
 #: Every reset first goes to this joint configuration (the usual Franka "ready" pose), so that an arm
 #: left anywhere by a reflex or a person comes back on a safe path; then to the home position.
@@ -50,6 +50,13 @@ GOAL_RANGE_M = np.array([0.10, 0.10, 0.08])
 PICK_HOME = np.array([0.45, 0.0, 0.15])
 CUBE_RANGE_M = 0.05
 TASKS = ("franka_reach", "franka_pick_cube")
+#: The box the hand is kept in when the server is given none (metres, base frame): around home, down to the
+#: floor for the pick. Without a box a policy can stretch the arm out to where franky's planner fails every
+#: reset (tried on franky-sim: a target 3 m out was taken, then each motion home failed, error -110).
+WORKSPACES = {
+    "franka_reach": ((0.30, -0.20, 0.05), (0.65, 0.20, 0.50)),
+    "franka_pick_cube": ((0.30, -0.20, 0.0), (0.65, 0.20, 0.50)),
+}
 
 
 def import_franky():
@@ -76,7 +83,7 @@ class FrankaBackend(RobotBackend):
         episode_length: int = 50,
         action_scale_m: float = 0.02,
         dynamics: float = 0.15,
-        workspace: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None,
+        workspace: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None,  # task's box
         max_recoveries: int = 3,
         max_lead_m: float = 0.04,
         reach_tolerance_m: float = 0.02,
@@ -97,7 +104,8 @@ class FrankaBackend(RobotBackend):
         self.host, self.task, self.control_hz, self.episode_length = host, task, control_hz, episode_length
         self.action_scale_m, self.dynamics, self.tolerance = action_scale_m, dynamics, reach_tolerance_m
         self.max_recoveries, self.max_lead_m = max_recoveries, max_lead_m
-        self.box = (np.asarray(workspace[0], float), np.asarray(workspace[1], float)) if workspace else None
+        workspace = workspace or WORKSPACES[task]
+        self.box = (np.asarray(workspace[0], float), np.asarray(workspace[1], float))
         rt = franky.RealtimeConfig.Enforce if realtime else franky.RealtimeConfig.Ignore
         try:
             self.robot = franky.Robot(host, realtime_config=rt)
@@ -183,7 +191,7 @@ class FrankaBackend(RobotBackend):
 
     # --- motion -------------------------------------------------------------------------------
     def _clamp(self, target: np.ndarray) -> np.ndarray:
-        return np.clip(target, *self.box) if self.box is not None else target
+        return np.clip(target, *self.box)
 
     def _lead(self, target: np.ndarray) -> np.ndarray:
         """The commanded target stays within ``max_lead_m`` of the measured hand: while the arm is held up (a
