@@ -18,31 +18,25 @@ DIMS = {
 }
 SIMULATOR = "franky"
 
+
+def _spec(name: str, description: str, episode_length: int) -> TaskSpec:
+    return TaskSpec(
+        name=name,
+        description=f"{description} (gcr robot serve --backend franka)",
+        simulator=SIMULATOR,
+        episode_length=episode_length,
+        control_hz=10.0,
+        action_names=("dx", "dy", "dz", "gripper"),
+        rotation="fixed",
+        embodiments=("panda", "fr3"),  # franky drives both Franka arms (franky-sim simulates an FR3)
+        has_expert=False,
+        extra={"dims": DIMS[name]},
+    )
+
+
 SPECS = {
-    "franka_reach": TaskSpec(
-        name="franka_reach",
-        description="Franka moves its hand within 2 cm of a goal drawn near home (gcr robot serve --backend franka)",
-        simulator=SIMULATOR,
-        episode_length=50,
-        control_hz=10.0,
-        action_names=("dx", "dy", "dz", "gripper"),
-        rotation="fixed",
-        embodiments=("panda", "fr3"),  # franky drives both Franka arms (franky-sim simulates an FR3)
-        has_expert=False,
-        extra={"dims": DIMS["franka_reach"]},
-    ),
-    "franka_pick_cube": TaskSpec(
-        name="franka_pick_cube",
-        description="Franka picks a 4 cm cube off the floor and lifts it 5 cm (gcr robot serve --backend franka)",
-        simulator=SIMULATOR,
-        episode_length=100,
-        control_hz=10.0,
-        action_names=("dx", "dy", "dz", "gripper"),
-        rotation="fixed",
-        embodiments=("panda", "fr3"),  # franky drives both Franka arms (franky-sim simulates an FR3)
-        has_expert=False,
-        extra={"dims": DIMS["franka_pick_cube"]},
-    ),
+    "franka_reach": _spec("franka_reach", "Franka moves its hand within 2 cm of a goal drawn near home", 50),
+    "franka_pick_cube": _spec("franka_pick_cube", "Franka picks a 4 cm cube off the floor and lifts it 5 cm", 100),
 }
 
 
