@@ -31,10 +31,11 @@ from machine import LoadGuard  # noqa: E402
 HOST = "127.0.8.1"
 
 
-def start_sim(exe: str, task: str, cell: str) -> subprocess.Popen:
-    if task == "franka_pick_cube":  # franky-sim with a cube, and its pose served like a real cell's
+def start_sim(exe: str, task: str, cell: str, camera: int = 0) -> subprocess.Popen:
+    if task == "franka_pick_cube":  # franky-sim with a cube, and its pose (and a camera) served like a real cell's
         py = str(Path(exe).with_name("python"))
         cmd = [py, str(ROOT / "src/gcr/robots/franka_cell.py"), "--hostname", HOST, "--cell", cell]
+        cmd += ["--camera", str(camera)]
     else:
         cmd = [exe, "-s", "mujoco", "--hostname", HOST]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
@@ -91,18 +92,21 @@ def record_demos(address: str, n: int, path: Path) -> dict:
         for seed in range(1000, 1000 + n):
             obs, info = env.reset(seed=seed)
             proprio, privileged, actions, rewards, flags = [obs["proprio"]], [obs["privileged"]], [], [], []
+            frames = {c: [img] for c, img in obs["images"].items()}
             for _ in range(100):
                 a = scripted_pick(obs["proprio"], obs["privileged"])
                 obs, r, term, trunc, info = env.step(a)
                 proprio.append(obs["proprio"])
                 privileged.append(obs["privileged"])
+                for c, img in obs["images"].items():
+                    frames[c].append(img)
                 actions.append(a)
                 rewards.append(r)
                 flags.append(bool(info["success"]))
                 if info["success"] or term or trunc:
                     break
             wins += int(flags[-1])
-            w.add(Episode(images={}, task="franka_pick_cube", embodiment="fr3", kind="expert", success=flags[-1],
+            w.add(Episode(images={c: np.stack(f) for c, f in frames.items()}, task="franka_pick_cube", embodiment="fr3", kind="expert", success=flags[-1],
                           proprio=np.stack(proprio), privileged=np.stack(privileged), actions=np.stack(actions),
                           rewards=np.asarray(rewards, np.float32), step_success=np.asarray(flags), control_hz=10.0,
                           meta={"seed": seed}))  # fmt: skip
@@ -112,7 +116,7 @@ def record_demos(address: str, n: int, path: Path) -> dict:
 
 def one_run(args, reward: str, port: int) -> dict:
     address, cell = f"tcp://127.0.0.1:{port}", f"tcp://127.0.0.1:{port + 1}"
-    sim = start_sim(args.franky_sim, args.task, cell)
+    sim = start_sim(args.franky_sim, args.task, cell, args.camera)
     from gcr.robots.franka import WORKSPACES
 
     box = WORKSPACES[args.task]
@@ -124,7 +128,7 @@ def one_run(args, reward: str, port: int) -> dict:
     server = subprocess.Popen(serve, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     agent = "rlpd" if args.demos else "sac"
     run = ROOT / "runs" / "franka" / f"{args.task}-{reward}-{agent}-s{args.seed}"
-    demos = ROOT / "runs" / "franka" / f"{args.task}-demos.hdf5"
+    demos = ROOT / "runs" / "franka" / f"{args.task}-demos{f'-{args.camera}px' if args.camera else ''}.hdf5"
     try:
         time.sleep(3.0)
         if args.demos and not demos.exists():
@@ -136,6 +140,10 @@ def one_run(args, reward: str, port: int) -> dict:
                "--set", f"env.robot={address}", "--quiet"]  # fmt: skip
         if args.demos:
             cmd += ["--demos", str(demos)]
+        if args.camera:  # the server sends the cell's images: the run's size must match
+            cmd += ["--image-size", str(args.camera)]
+        if reward not in ("sparse", "oracle"):  # a reward model: the scripted episodes are its videos too
+            cmd += ["--videos", str(demos)]
         if run.exists():
             cmd = [sys.executable, "-m", "gcr.cli", "train", "--resume", str(run), "--quiet"]
         t0 = time.monotonic()
@@ -190,16 +198,21 @@ def main() -> None:
     ap.add_argument("--env-steps", type=int, default=3000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--demos", type=int, default=0, help="record this many scripted episodes first; train RLPD")
+    ap.add_argument("--camera", type=int, default=0, help="the cell renders a front camera of this many px "
+                    "(franka_pick_cube; needed by gcr and the other reward models)")  # fmt: skip
     ap.add_argument("--franky-sim", default=str(ROOT / ".venv-franky-sim" / "bin" / "franky-sim"))
     ap.add_argument("--port", type=int, default=5780)
+    ap.add_argument("--out", help="results name under benchmarks/results (default TASK_train)")
     args = ap.parse_args()
+    if any(r not in ("sparse", "oracle") for r in args.rewards.split(",")) and not (args.camera and args.demos):
+        ap.error("a reward model needs images and videos: franka_pick_cube with --camera PX and --demos N")
     guard = LoadGuard("franka_train", threads=2, enforce=False)
     os.environ.setdefault("MUJOCO_GL", "egl")
     results = []
     for i, reward in enumerate(args.rewards.split(",")):
         print(f"[franka_train] {args.task} {reward}: {args.env_steps} env steps", flush=True)
         results.append(one_run(args, reward, args.port + 2 * i))
-    out = ROOT / "benchmarks" / "results" / f"{args.task}_train"
+    out = ROOT / "benchmarks" / "results" / (args.out or f"{args.task}_train")
     with open(out.with_suffix(".csv"), "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["reward", "episode", "env_steps", "success", "return", "length", "time_s"])
@@ -211,7 +224,8 @@ def main() -> None:
     lines = guard.header() + [
         "",
         f"`python benchmarks/franka_train.py --task {args.task} --rewards {args.rewards} --env-steps "
-        f"{args.env_steps} --seed {args.seed}{f' --demos {args.demos}' if args.demos else ''}`: `gcr train --agent "
+        f"{args.env_steps} --seed {args.seed}{f' --demos {args.demos}' if args.demos else ''}"
+        f"{f' --camera {args.camera}' if args.camera else ''}`: `gcr train --agent "
         f"{'rlpd (the scripted demos recorded through the same server)' if args.demos else 'sac'} --cpu` with "
         "`env.robot` set, through "
         "`gcr robot serve --backend franka` (franky-control 2.0.0) against franky-sim 1.0.4; 10 Hz asked for; "

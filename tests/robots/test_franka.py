@@ -2,6 +2,7 @@
 ``benchmarks/franka_sim.py``): commanded targets, the workspace box, the gripper, reflex recovery, resets,
 and the errors a user gets for an unreachable arm, a version mismatch and a lost connection."""
 
+import json
 import sys
 import types
 from types import SimpleNamespace
@@ -256,7 +257,8 @@ def test_errors_name_the_problem_and_the_fix(franky, monkeypatch):
 
 
 def _cell_server(replies):
-    """A cell on a free loopback port that answers each request with the next of ``replies`` (dicts)."""
+    """A cell on a free loopback port that answers each request with the next of ``replies`` (dicts; an
+    image as a (header, pixels) pair)."""
     import threading
 
     import zmq
@@ -269,7 +271,10 @@ def _cell_server(replies):
     def serve():
         for reply in replies:
             seen.append(sock.recv_json())
-            sock.send_json(reply)
+            if isinstance(reply, tuple):
+                sock.send_multipart([json.dumps(reply[0]).encode(), reply[1]])
+            else:
+                sock.send_json(reply)
         sock.close()
 
     threading.Thread(target=serve, daemon=True).start()
@@ -279,15 +284,32 @@ def _cell_server(replies):
 def test_pick_cube_reads_the_cube_from_the_cell_and_puts_it_back_on_reset(franky):
     cube = {"pos": [0.47, 0.01, 0.02], "quat": [1, 0, 0, 0]}
     lifted = {"pos": [0.47, 0.01, 0.071], "quat": [1, 0, 0, 0]}
-    address, seen = _cell_server([cube, cube, cube, lifted])
+    address, seen = _cell_server([{"cameras": {}}, cube, cube, cube, lifted])
     b = backend(task="franka_pick_cube", cell=address)
     spec = b.describe()
-    assert (spec.proprio_dim, spec.privileged_dim) == (11, 3)
+    assert (spec.proprio_dim, spec.privileged_dim, spec.cameras) == (11, 3, ())
     b.reset(seed=4, mode="home", offset_m=0.0)
-    assert seen[0]["op"] == "place" and np.all(np.abs(np.subtract(seen[0]["xy"], [0.45, 0.0])) <= 0.05)
+    assert seen[1]["op"] == "place" and np.all(np.abs(np.subtract(seen[1]["xy"], [0.45, 0.0])) <= 0.05)
     np.testing.assert_allclose(b.observe()["privileged"], [0.47, 0.01, 0.02], atol=1e-6)
     assert not b.success()  # still on the floor
     assert b.success()  # 5.1 cm above where the reset put it
+    b.close()
+
+
+def test_a_cell_with_a_camera_gives_the_observation_its_image(franky):
+    cube = {"pos": [0.47, 0.01, 0.02], "quat": [1, 0, 0, 0]}
+    pixels = np.arange(4 * 4 * 3, dtype=np.uint8)
+    replies = [{"cameras": {"front": 4}}, cube, cube, ({"shape": [4, 4, 3]}, pixels.tobytes())]
+    address, seen = _cell_server(replies + [cube, ({"shape": [4, 4, 3]}, b"short")])
+    b = backend(task="franka_pick_cube", cell=address)
+    spec = b.describe()
+    assert (spec.cameras, spec.image_size) == (("front",), 4)
+    b.reset(seed=0, mode="home", offset_m=0.0)
+    img = b.observe()["images"]["front"]
+    assert seen[-1] == {"op": "image", "camera": "front"} and img.dtype == np.uint8
+    np.testing.assert_array_equal(img, pixels.reshape(4, 4, 3))
+    with pytest.raises(RobotError, match="sent 5 bytes for a \\(4, 4, 3\\) image"):
+        b.observe()
     b.close()
 
 

@@ -38,6 +38,12 @@ def start_sim(host: str, cmd: list[str] | None = None) -> subprocess.Popen:
     pytest.fail(f"franky-sim exited with {proc.wait()} before serving:\n{''.join(lines)[-2000:]}")
 
 
+def red(image: np.ndarray) -> int:
+    """Pixels of the cube's red (0.85, 0.2, 0.2)."""
+    r, g, b = (image[..., i].astype(int) for i in range(3))
+    return int(((r > 100) & (r > 2 * g) & (r > 2 * b)).sum())
+
+
 def loopback(k: int) -> str:
     """A loopback address of this test run's own (franky-sim's ports are fixed; the address is not)."""
     return f"127.{(os.getpid() >> 8) % 250 + 1}.{os.getpid() % 250 + 1}.{k}"
@@ -152,19 +158,25 @@ def test_a_scripted_pick_lifts_the_cube_the_cell_reports_and_a_lost_cell_is_a_ro
 
     host, cell = loopback(3), f"tcp://127.0.0.1:{21000 + os.getpid() % 10000}"
     py = str(Path(franky_sim_exe()).with_name("python"))
-    proc = start_sim(host, [py, str(ROOT / "src/gcr/robots/franka_cell.py"), "--hostname", host, "--cell", cell])
+    cmd = [py, str(ROOT / "src/gcr/robots/franka_cell.py"), "--hostname", host, "--cell", cell, "--camera", "32"]
+    proc = start_sim(host, cmd)
     b = FrankaBackend(host, realtime=False, task="franka_pick_cube", cell=cell, workspace=PICK_BOX)
     try:
-        assert b.describe().proprio_dim == 11 and b.describe().privileged_dim == 3
+        spec = b.describe()
+        assert (spec.proprio_dim, spec.privileged_dim, spec.cameras, spec.image_size) == (11, 3, ("front",), 32)
         b.reset(seed=0, mode="home", offset_m=0.02)
-        start = b.observe()["privileged"]
+        first = b.observe()
+        start, before = first["privileged"], first["images"]["front"]
         assert abs(start[2] - 0.02) < 0.002 and not b.success()  # on the floor, put there by the reset
+        assert before.shape == (32, 32, 3) and red(before) > 0  # the front camera sees the red cube
         for _ in range(300):  # ~40 steps on a quiet machine
             obs = b.observe()
             b.act(scripted_pick(obs["proprio"], obs["privileged"]), 0.1)
             if b.success():
                 break
         assert b.success(), f"the cube is at {b.observe()['privileged']}"
+        after = b.observe()["images"]["front"]
+        assert np.abs(after.astype(int) - before).mean() > 1.0  # the arm came down and the cube went up
         proc.kill()
         proc.wait(10)
         with pytest.raises(RobotError, match="did not report the cube"):

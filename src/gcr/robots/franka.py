@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import json
 import time
 from typing import Any
 
@@ -99,6 +100,7 @@ class FrankaBackend(RobotBackend):
                 "(gcr/robots/franka_cell.py serves franky-sim's cube; on hardware, your camera or detector)"
             )
         self.cell = CubeCell(cell) if task == "franka_pick_cube" else None
+        self.cameras = self.cell.cameras() if self.cell is not None else {}  # the cell's, e.g. {"front": 48}
         self.lift_m = lift_m
         self.franky = franky = import_franky()
         self.host, self.task, self.control_hz, self.episode_length = host, task, control_hz, episode_length
@@ -160,8 +162,8 @@ class FrankaBackend(RobotBackend):
         return RobotSpec(
             task=self.task,
             action_names=("dx", "dy", "dz", "gripper"),
-            cameras=(),
-            image_size=0,
+            cameras=tuple(self.cameras),
+            image_size=max(self.cameras.values(), default=0),
             proprio_dim=len(self._proprio()),
             privileged_dim=3 if self.cell is not None else 0,
             control_hz=self.control_hz,
@@ -179,7 +181,8 @@ class FrankaBackend(RobotBackend):
 
     def observe(self) -> dict[str, Any]:
         cube = self.cell.position() if self.cell is not None else np.zeros(0)
-        return {"images": {}, "proprio": self._proprio(), "privileged": cube.astype(np.float32)}
+        images = {c: self.cell.image(c) for c in self.cameras}
+        return {"images": images, "proprio": self._proprio(), "privileged": cube.astype(np.float32)}
 
     def success(self) -> bool:
         if self.cell is not None:
@@ -361,6 +364,9 @@ class CubeCell:
         self._sock = None
 
     def _request(self, body: dict) -> dict:
+        return json.loads(self._exchange(body)[0])
+
+    def _exchange(self, body: dict) -> list[bytes]:
         zmq = self.zmq
         if self._sock is None:
             self._sock = self._ctx.socket(zmq.REQ)
@@ -374,10 +380,22 @@ class CubeCell:
                 f"the cell at {self.address} did not report the cube within {self.timeout_ms / 1000:g} s; is "
                 "franka_cell.py (or your detector) running there? The data collected so far is kept"
             )
-        reply = self._sock.recv_json()
+        frames = self._sock.recv_multipart()
+        reply = json.loads(frames[0])
         if "error" in reply:
             raise RobotError(f"the cell at {self.address} refused {body.get('op')!r}: {reply['error']}")
-        return reply
+        return frames
+
+    def cameras(self) -> dict[str, int]:
+        """The cell's cameras and their square size in pixels (none: a state-only cell)."""
+        return {str(k): int(v) for k, v in self._request({"op": "describe"}).get("cameras", {}).items()}
+
+    def image(self, camera: str) -> np.ndarray:
+        header, pixels = self._exchange({"op": "image", "camera": camera})
+        shape = tuple(json.loads(header)["shape"])
+        if len(pixels) != int(np.prod(shape)):
+            raise RobotError(f"the cell at {self.address} sent {len(pixels)} bytes for a {shape} image")
+        return np.frombuffer(pixels, np.uint8).reshape(shape)
 
     def position(self) -> np.ndarray:
         return np.asarray(self._request({"op": "cube"})["pos"], float)
