@@ -143,7 +143,7 @@ def one_run(args, reward: str, port: int) -> dict:
         if args.camera:  # the server sends the cell's images: the run's size must match
             cmd += ["--image-size", str(args.camera)]
         if reward not in ("sparse", "oracle"):  # a reward model: the scripted episodes are its videos too
-            cmd += ["--videos", str(demos)]
+            cmd += ["--videos", str(demos), "--set", "reward_model.target_embodiment=fr3"]  # franky-sim's arm
         if run.exists():
             cmd = [sys.executable, "-m", "gcr.cli", "train", "--resume", str(run), "--quiet"]
         t0 = time.monotonic()
