@@ -1,6 +1,8 @@
 """`gcr train` on a Franka task through `gcr robot serve --backend franka` against franky-sim (issue 26).
 
     python benchmarks/franka_train.py --task franka_reach --rewards sparse,oracle --env-steps 3000
+    python benchmarks/franka_train.py --task franka_pick_cube --rewards gcr --demos 10 --camera 48 \
+        --out franka_pick_cube_gcr_train
 
 For each reward: a fresh franky-sim (the libfranka protocol over MuJoCo; ``.venv-franky-sim``, made by
 ``scripts/setup.sh``), a robot server on it, and ``gcr train --agent sac`` (state SAC, the CPU preset)
