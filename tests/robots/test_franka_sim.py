@@ -169,12 +169,19 @@ def test_a_scripted_pick_lifts_the_cube_the_cell_reports_and_a_lost_cell_is_a_ro
         start, before = first["privileged"], first["images"]["front"]
         assert abs(start[2] - 0.02) < 0.002 and not b.success()  # on the floor, put there by the reset
         assert before.shape == (32, 32, 3) and red(before) > 0  # the front camera sees the red cube
-        for _ in range(300):  # ~40 steps on a quiet machine
-            obs = b.observe()
-            b.act(scripted_pick(obs["proprio"], obs["privileged"]), 0.1)
+        trace = []
+        for step in range(300):  # ~40 steps on a quiet machine
+            # The state only: a frame every step shares the cell's interpreter with the simulated arm's 1 kHz
+            # loop; on a loaded machine (a CI beside two experiment cells) that pick once failed.
+            proprio, cube = b._proprio(), b.cell.position()
+            action = scripted_pick(proprio, cube)
+            trace.append((step, proprio[7:11].round(3).tolist(), cube.round(3).tolist(), action.round(2).tolist()))
+            b.act(action, 0.1)
             if b.success():
                 break
-        assert b.success(), f"the cube is at {b.observe()['privileged']}"
+        assert b.success(), "no lift; (step, hand + width, cube, action), the last 15:\n" + "\n".join(
+            map(str, trace[-15:])
+        )
         after = b.observe()["images"]["front"]
         assert np.abs(after.astype(int) - before).mean() > 1.0  # the arm came down and the cube went up
         proc.kill()
