@@ -76,3 +76,28 @@ def test_malformed_requests_are_counted_not_fatal(transport):
         assert srv.counters["rejected"] == 2 and srv.running
         with RequestClient(srv.address, transport=transport) as client:
             assert client.request("ping").body == "ok"
+
+
+def test_a_long_request_gives_up_soon_after_its_server_is_gone(transport):
+    """A robot's reset may take minutes, but a server that died while it ran is not waited out: once the
+    connection has been down for ``lost_after`` s the request fails and says why."""
+    import threading
+
+    server = transport.context.socket(zmq.ROUTER)
+    server.setsockopt(zmq.LINGER, 0)
+    port = server.bind_to_random_port("tcp://127.0.0.1")
+    got = threading.Event()
+
+    def take_and_die():  # receive the request, never answer, and go away (as a killed process's socket does)
+        if server.poll(10_000):
+            server.recv_multipart()
+            got.set()
+        server.close(linger=0)
+
+    threading.Thread(target=take_and_die, daemon=True).start()
+    client = RequestClient(f"tcp://127.0.0.1:{port}", peer="robot server", transport=transport, lost_after=1.0)
+    t0 = time.monotonic()
+    with pytest.raises(PeerTimeout, match="the connection dropped and did not come back within 1 s"):
+        client.request("reset", timeout=60.0)
+    assert got.is_set() and time.monotonic() - t0 < 15.0  # not the 60 s deadline
+    client.close()

@@ -39,7 +39,18 @@ class RequestClient:
     several threads are serialized (one request in flight at a time).
     """
 
-    def __init__(self, address: str, *, peer: str = "peer", timeout: float = 5.0, transport: Transport | None = None):
+    def __init__(
+        self,
+        address: str,
+        *,
+        peer: str = "peer",
+        timeout: float = 5.0,
+        transport: Transport | None = None,
+        lost_after: float | None = None,
+    ):
+        #: A request with a long deadline (a robot's reset) gives up once the connection has been down this
+        #: long: a server that died mid-request is not waited out for minutes. None: wait out the deadline.
+        self.lost_after = lost_after
         self.address, self.peer, self.timeout = address, peer, timeout
         self.transport = transport or Transport.default()
         self.counters = Counters(("requests", "replies", "timeouts", "stale_replies", "rejected", "remote_errors"))
@@ -83,11 +94,21 @@ class RequestClient:
             frames = encode(kind, body, {**(meta or {}), "rid": rid})
             deadline = time.monotonic() + timeout
             self.counters.inc("requests")
-            sent = False
+            sent, down_since, why = False, None, None
             while True:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     break
+                if self.lost_after is not None:  # is the connection still there?
+                    self._watch.poll()
+                    if self._watch.handshakes and not self._watch.connected:
+                        down_since = down_since or time.monotonic()
+                        if time.monotonic() - down_since >= self.lost_after:
+                            why = f"the connection dropped and did not come back within {self.lost_after:g} s"
+                            break
+                    else:
+                        down_since = None
+                    remaining = min(remaining, 0.25)
                 if not sent:
                     try:
                         self._sock.send_multipart(frames, flags=zmq.NOBLOCK, copy=False)
@@ -113,13 +134,16 @@ class RequestClient:
                 self.counters.inc("replies")
                 return reply
             self._watch.poll()
-            why = self._watch.failure or (
-                "connected, but no reply came" if self._watch.connected else "no connection could be established"
+            why = (
+                why
+                or self._watch.failure
+                or ("connected, but no reply came" if self._watch.connected else "no connection could be established")
             )
+            waited = timeout - max(0.0, deadline - time.monotonic())
             self._discard()  # drop the queued request and any late reply
             self.counters.inc("timeouts")
         raise PeerTimeout(
-            f"{self.peer} at {self.address} did not answer a {kind!r} request within {timeout:g} s "
+            f"{self.peer} at {self.address} did not answer a {kind!r} request within {waited:.3g} s "
             f"({why}). Check that the {self.peer} process is running and bound to that address."
         )
 

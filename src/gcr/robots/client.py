@@ -49,7 +49,10 @@ class RobotClient:
 
     def __init__(self, address: str, *, timeout_s: float = 10.0, transport: Transport | None = None):
         self.address, self.timeout_s = address, timeout_s
-        self._client = RequestClient(address, peer="robot server", timeout=timeout_s, transport=transport)
+        # A connection down for a whole answer timeout ends even a long request (a reset may take minutes).
+        self._client = RequestClient(
+            address, peer="robot server", timeout=timeout_s, transport=transport, lost_after=timeout_s
+        )
 
     def request(self, kind: str, body: Any = None, *, timeout: float | None = None, what: str = "") -> dict:
         try:
