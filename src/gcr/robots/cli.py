@@ -175,7 +175,7 @@ def add_robot_commands(subparsers) -> argparse.ArgumentParser:
     p.add_argument(
         "--franka-task",
         default="franka_reach",
-        choices=("franka_reach", "franka_pick_cube"),
+        choices=("franka_reach", "franka_pick_cube"),  # gcr.robots.franka.TASKS; not imported: startup
         help="the task the Franka serves (default franka_reach)",
     )
     p.add_argument(

@@ -30,14 +30,18 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import json
+import logging
 import time
 from typing import Any
 
 import numpy as np
 
+from gcr.envs.franka_tasks import SPECS as FRANKA_SPECS
 from gcr.errors import GcrError
 from gcr.robots.backend import RobotBackend
 from gcr.robots.protocol import RobotError, RobotSpec, RobotUnreachable
+
+log = logging.getLogger(__name__)
 
 __all__ = ["WORKSPACES", "CubeCell", "FrankaBackend", "import_franky", "scripted_pick"]
 
@@ -50,7 +54,7 @@ GOAL_RANGE_M = np.array([0.10, 0.10, 0.08])
 #: franka_pick_cube: the hand starts above the cube's area; the cube is put within CUBE_RANGE_M of (x, y).
 PICK_HOME = np.array([0.45, 0.0, 0.15])
 CUBE_RANGE_M = 0.05
-TASKS = ("franka_reach", "franka_pick_cube")
+TASKS = tuple(FRANKA_SPECS)  # the task registry's Franka tasks
 #: The box the hand is kept in when the server is given none (metres, base frame): around home, down to the
 #: floor for the pick. Without a box a policy can stretch the arm out to where franky's planner fails every
 #: reset (tried on franky-sim: a target 3 m out was taken, then each motion home failed, error -110).
@@ -276,8 +280,8 @@ class FrankaBackend(RobotBackend):
             self.robot.join_motion(5.0)
         except self.franky.NetworkException as e:
             raise self._gone(e) from None
-        except (self.franky.ControlException, RuntimeError):
-            pass
+        except (self.franky.ControlException, RuntimeError) as e:
+            log.info("the last motion ended early (%s); the arm is at rest, resetting from there", e)
         if self._read(lambda: self.robot.has_errors):
             self.robot.recover_from_errors()
         start = self._clamp((PICK_HOME if self.cell else HOME) + rng.uniform(-offset_m, offset_m, 3))
@@ -306,7 +310,7 @@ class FrankaBackend(RobotBackend):
     def close(self) -> None:
         if self.cell is not None:
             self.cell.close()
-        if not self.__dict__.get("_lost", False):
+        if not self._lost:
             with contextlib.suppress(Exception):  # closing must not fail on an arm that is already gone
                 self.robot.stop()
         with contextlib.suppress(Exception):  # a gripper command still in flight crashes franky at exit

@@ -18,6 +18,7 @@ lock and renders outside it, so the arm's 1 kHz loop is not held up for a frame.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -164,14 +165,13 @@ def main(argv=None) -> int:
             )
             next_tick = time.monotonic()
             try:
-                while True:
-                    with lock:
-                        server.run_once(realtime=False)  # its own realtime sleep would hold the lock
-                    # 1 kHz of wall clock, outside the lock; a loaded machine falls behind by 50 ms at most.
-                    next_tick = max(next_tick + 0.001, time.monotonic() - 0.05)
-                    time.sleep(max(0.0, next_tick - time.monotonic()))
-            except KeyboardInterrupt:
-                pass
+                with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C ends the cell
+                    while True:
+                        with lock:
+                            server.run_once(realtime=False)  # its own realtime sleep would hold the lock
+                        # 1 kHz of wall clock, outside the lock; a loaded machine falls behind by 50 ms at most.
+                        next_tick = max(next_tick + 0.001, time.monotonic() - 0.05)
+                        time.sleep(max(0.0, next_tick - time.monotonic()))
             finally:
                 stop.set()
     return 0
