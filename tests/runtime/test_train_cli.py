@@ -18,9 +18,11 @@ def _gcr(*args):
     return [sys.executable, "-m", "gcr.cli", *map(str, args)]
 
 
-#: Large enough that the killed segment cannot finish it: lock-step keeps the actor within
-#: 2 env steps per learner update, so the resumed segment always has actor work left.
+#: The first segment's budget. How far it gets before its orphaned roles notice the kill depends on
+#: the machine (it reached all 120 on a fast one), so the resume raises the budget to what that
+#: segment stored plus ``MORE``: the resumed actor always has work left (its operator steps included).
 STEPS = 120
+MORE = 60
 
 
 @pytest.mark.slow
@@ -88,13 +90,25 @@ def test_train_is_killed_with_sigkill_and_resume_finishes_the_run_keeping_interv
             proc.kill()
     state = json.loads((run / "run_state.json").read_text())
     assert state["status"] == "running" and state["segments"] == 1
+    from gcr.runtime.state import pid_alive
 
-    res = subprocess.run(_gcr("train", "--resume", run, "--quiet"), capture_output=True, text=True, timeout=180)
+    rt.wait(lambda: not any(pid_alive(int(p)) for p in state["pids"].values() if p), 60, "the orphaned roles stop")
+    first = json.loads((run / "learner" / (run / "learner" / "LATEST").read_text() / "state.json").read_text())
+    with open(run / "episodes.csv") as f:  # rows past the last checkpoint, should it have been cut short
+        logged = max(int(r["env_steps"]) for r in csv.DictReader(f))
+    budget = max(first["env_steps"], logged) + MORE
+
+    res = subprocess.run(
+        _gcr("train", "--resume", run, "--quiet", "--set", f"budget.env_steps={budget}"),
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     state = json.loads((run / "run_state.json").read_text())
     assert state["status"] == "finished" and state["segments"] == 2 and state["unclean_stops"] == 1
     learner = json.loads((run / "learner" / (run / "learner" / "LATEST").read_text() / "state.json").read_text())
-    assert learner["env_steps"] >= STEPS and sum(learner["stream_counts"].values()) == learner["env_steps"]
+    assert learner["env_steps"] >= budget and sum(learner["stream_counts"].values()) == learner["env_steps"]
     assert len(learner["stream_counts"]) == 2, learner["stream_counts"]  # one actor epoch per start
     with open(run / "episodes.csv") as f:
         keys = [(r["actor_epoch"], r["episode"]) for r in csv.DictReader(f)]
