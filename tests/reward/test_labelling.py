@@ -62,6 +62,15 @@ def test_inflight_budget_and_request_timeout():
     assert _asked(lab, now=106.0) == [[8, 9], [6, 7]]  # unanswered for 5 s: asked again
 
 
+def test_a_request_that_never_left_is_asked_again_at_once_not_after_the_timeout():
+    lab, table, _ = _labeller(capacity=8, inflight=4, batch=2, request_timeout_s=5.0)
+    lab.versions = [1]
+    first, second = lab.next_requests(100.0)
+    lab.unsent(second)  # the channel to the predictor was full
+    assert _asked(lab, now=100.5) == [[6, 7]] and lab.requests == 2
+    assert first["ids"].tolist() == [8, 9] and _asked(lab, now=100.6) == []
+
+
 def test_labels_more_than_k_versions_old_are_discarded_and_an_old_answer_never_overwrites_a_newer_one():
     lab, table, store = _labeller(max_lag=2)
     _answer(lab, [2, 3], version=1)

@@ -301,12 +301,19 @@ def test_without_a_device_the_actor_sends_what_it_always_sent(tmp_path):
 
 
 def fake_learner(tmp_path):
+    """The process learner's stream bookkeeping around a real :class:`LearnerLoop` (a stand-in agent)."""
+    from types import SimpleNamespace
+
+    from gcr.reward.labelling import LabelTable
+    from gcr.runtime.loops import LearnerLoop
+
     lr = Learner.__new__(Learner)
     lr.cfg = TrainConfig.preset("pick_cube", cpu=True, reward="sparse", agent="sac")
     lr.spec = ObsSpec(action_dim=4, proprio_dim=3, privileged_dim=2)
-    lr.buffer = ReplayBuffer(lr.spec, capacity=50, seed=0)
+    agent = SimpleNamespace(spec=lr.spec, config=lr.cfg.sac_config())
+    lr.loop = LearnerLoop(lr.cfg, agent, ReplayBuffer(lr.spec, capacity=50, seed=0), LabelTable(50, None))
     lr.shaped, lr.oracle, lr.run_dir, lr.log = False, False, tmp_path, logging.getLogger("test.learner")
-    lr.last_nid, lr.progress, lr.stream_counts, lr.trackers, lr.recent_episodes = {}, {}, {}, {}, []
+    lr.progress, lr.stream_counts, lr.trackers, lr.recent_episodes = {}, {}, {}, []
     lr.episode_csv = tmp_path / "episodes.csv"
     lr.episode_keys = lr._episode_keys()
     lr.train_time_s, lr.started = 0.0, 0.0
@@ -416,8 +423,9 @@ def test_the_stored_count_goes_on_while_a_long_agent_update_runs(tmp_path):
         seen["stored"] = lr.buffer.total_added
         return {"critic_loss": 0.0}
 
-    lr.agent = SimpleNamespace(sample_size=4, config=SimpleNamespace(batch_size=4, utd=1), update=slow_update)
-    lr.sampler, lr.phi, lr.updates, lr.phi_waits = None, None, 0, 0
+    lr.loop.agent = SimpleNamespace(
+        spec=lr.spec, sample_size=4, config=SimpleNamespace(batch_size=4, utd=1), update=slow_update
+    )
     try:
         assert lr.update() and lr.updates == 1
     finally:

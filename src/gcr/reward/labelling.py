@@ -166,6 +166,13 @@ class PhiLabeller:
                     return name, table, store, np.sort(table.slot_id[cand[order[: self.batch]]])
         return None
 
+    def unsent(self, request: dict) -> None:
+        """``request`` (one of :meth:`next_requests`) never left: its frames are free to be asked for again now
+        rather than after ``request_timeout_s``."""
+        table = self.tables[request["buf"]][0]
+        table.inflight[np.asarray(request["ids"]) % table.capacity] = 0.0
+        self.requests -= 1
+
     # --- answers -------------------------------------------------------------------------------------
     def apply(self, answers: Iterable[dict]) -> None:
         """Store the predictor's answers ``{"buf", "ids", "phi", "version"[, "sent_at"]}``, then drop

@@ -137,7 +137,20 @@ def deterministic_sac(cfg):
 class LearnerLoop:
     """Agent, replay buffer, optional RLPD demo side and the Φ labeller of one run (see the module docstring)."""
 
-    def __init__(self, cfg, agent, buffer, labels: LabelTable, demos=None, demo_labels: LabelTable | None = None):
+    def __init__(
+        self,
+        cfg,
+        agent,
+        buffer,
+        labels: LabelTable,
+        demos=None,
+        demo_labels: LabelTable | None = None,
+        *,
+        phi_timeout_s: float = float("inf"),
+        log=None,
+    ):
+        """``phi_timeout_s``: when the labeller asks again for frames whose Φ did not come back (in-process
+        the answer comes back in the same call, so never; the process learner's predictor may die)."""
         from gcr.agents import MixedSampler
 
         self.cfg, self.agent, self.buffer, self.labels = cfg, agent, buffer, labels
@@ -166,8 +179,9 @@ class LearnerLoop:
             batch=lc.phi_batch,
             inflight=lc.phi_inflight,
             max_lag=lc.phi_max_lag,
-            request_timeout_s=float("inf"),  # answers come back in the same call
+            request_timeout_s=phi_timeout_s,
             camera=self.rc,
+            log=log,
         )
         self.oracle = cfg.uses_oracle
         if self.oracle:
@@ -175,14 +189,18 @@ class LearnerLoop:
         self.updates = 0
         self.phi_waits = 0
         self.last_info: dict = {}
-        self._last_nid: int | None = None
+        #: Per actor stream, the buffer id of its last stored next-frame while its episode goes on: the
+        #: next transition's first frame is that one, so it gets no second label slot.
+        self.last_nid: dict[str, int] = {}
 
     @classmethod
-    def create(cls, cfg, device: str = "cpu") -> LearnerLoop:
-        """A fresh learner for ``cfg`` (reads the demo file for RLPD)."""
+    def create(cls, cfg, device: str = "cpu", sac=None, **kw) -> LearnerLoop:
+        """A fresh learner for ``cfg`` (reads the demo file for RLPD). ``sac``: the agent's settings
+        (default :func:`deterministic_sac`; the process learner passes ``cfg.sac_config()``); ``kw`` go to
+        the constructor."""
         from gcr.agents import ReplayBuffer, SACAgent
 
-        spec, sac = cfg.obs_spec(), deterministic_sac(cfg)
+        spec, sac = cfg.obs_spec(), sac or deterministic_sac(cfg)
         shaped = sac.reward == "shaped"
         demos, demo_labels = load_demo_side(cfg, spec, shaped) if cfg.agent == "rlpd" else (None, None)
         agent = SACAgent(spec, sac, device=device, seed=cfg.seed)
@@ -190,12 +208,13 @@ class LearnerLoop:
         size = cfg.env.image_size
         own = cfg.uses_reward_model and cfg.env.reward_camera not in spec.cameras  # frames for the predictor
         labels = LabelTable(buffer.capacity, (size, size, 3) if own else None, cfg.label_dim)
-        return cls(cfg, agent, buffer, labels, demos, demo_labels)
+        return cls(cfg, agent, buffer, labels, demos, demo_labels, **kw)
 
     # --- storing -------------------------------------------------------------------------------
-    def store(self, t: dict) -> None:
-        """Add one transition (the actor's dict); its reward-camera frames become unlabelled label slots
-        (the oracle: slots labelled with Φ of the frames' state)."""
+    def store(self, t: dict, stream: str = STREAM) -> None:
+        """Add one transition (the actor's dict) of actor ``stream``; its reward-camera frames become unlabelled
+        label slots (the oracle: slots labelled with Φ of the frames' state). A transition an operator made
+        (``intervened``, HIL-SERL) is stored flagged."""
         cams = self.agent.spec.cameras
         obs, nobs = t["obs"], t["next_obs"]
         phi = phi_next = None
@@ -211,13 +230,17 @@ class LearnerLoop:
             success=t["success"],
             phi=np.nan if phi is None else phi,
             phi_next=np.nan if phi_next is None else phi_next,
-            stream=STREAM,
+            stream=stream,
+            intervened=bool(t.get("intervened", False)),
         )
         if self.shaped:
-            if self._last_nid != oid:
+            if self.last_nid.get(stream) != oid:
                 self.labels.new_frame(oid, obs["images"].get(self.rc), phi, ORACLE_VERSION)
             self.labels.new_frame(nid, nobs["images"].get(self.rc), phi_next, ORACLE_VERSION)
-        self._last_nid = nid if not (t["terminated"] or t["truncated"]) else None
+        if t["terminated"] or t["truncated"]:
+            self.last_nid.pop(stream, None)
+        else:
+            self.last_nid[stream] = nid
 
     @property
     def env_steps(self) -> int:
@@ -262,7 +285,7 @@ class LearnerLoop:
             {
                 "updates": self.updates,
                 "phi_waits": self.phi_waits,
-                "last_nid": self._last_nid,
+                "last_nid": self.last_nid,
                 "sampler_rng": self.sampler._rng.bit_generator.state if self.sampler is not None else None,
                 "demos_rng": self.demos._rng.bit_generator.state if self.demos is not None else None,
                 "phi": {
@@ -276,7 +299,9 @@ class LearnerLoop:
         )
 
     @classmethod
-    def load(cls, cfg, folder: Path, device: str = "cpu") -> LearnerLoop:
+    def load(cls, cfg, folder: Path, device: str = "cpu", **kw) -> LearnerLoop:
+        """The learner :meth:`save` wrote to ``folder``. A process learner's checkpoint from before it kept
+        ``learner.json`` restores what it holds (counters and labeller versions come from its own state)."""
         from gcr.agents import ReplayBuffer, SACAgent
 
         spec, sac = cfg.obs_spec(), cfg.sac_config()
@@ -287,9 +312,13 @@ class LearnerLoop:
         labels = LabelTable.load(folder / "labels_online.npz", buffer.capacity)
         if demo_labels is not None and (folder / "labels_demo.npz").exists():
             demo_labels.restore_labels(folder / "labels_demo.npz", demos)
-        self = cls(cfg, agent, buffer, labels, demos, demo_labels)
+        self = cls(cfg, agent, buffer, labels, demos, demo_labels, **kw)
         st = read_json(folder / "learner.json")
-        self.updates, self.phi_waits, self._last_nid = st["updates"], st["phi_waits"], st["last_nid"]
+        if st is None:
+            return self
+        last = st["last_nid"]  # one stream's id (or None) before the process learner shared this loop
+        self.last_nid = dict(last) if isinstance(last, dict) else ({} if last is None else {STREAM: int(last)})
+        self.updates, self.phi_waits = st["updates"], st["phi_waits"]
         if self.sampler is not None:
             self.sampler._rng.bit_generator.state = st["sampler_rng"]
             self.demos._rng.bit_generator.state = st["demos_rng"]

@@ -39,11 +39,10 @@ from pathlib import Path
 import numpy as np
 
 from gcr.checkpoint_io import CheckpointDir, atomic_path, read_json, write_json
+from gcr.messaging.pipe import PipeReceiver, PipeSender
 from gcr.messaging.pubsub import Publisher
-from gcr.messaging.reliable import ReliableReceiver, ReliableSender
+from gcr.messaging.reliable import ReliableReceiver
 from gcr.messaging.wal import WriteAheadLog
-from gcr.reward.labelling import LabelTable, PhiLabeller
-from gcr.reward.oracle import ORACLE_VERSION, oracle_potential
 from gcr.runtime.roles.common import RateMeter, RoleBase
 
 EPISODE_FIELDS = (
@@ -68,112 +67,87 @@ _NEW_EPISODE_FIELDS = {"intervened_steps": 0, "intervened_frac": 0, "actor_episo
 
 
 class Learner(RoleBase):
+    """The process placement's learner: the same :class:`~gcr.runtime.loops.LearnerLoop` as in-process (agent,
+    replay, labels, RLPD sampler, storing, saving), fed by the actor's stream, with the stream's bookkeeping
+    (progress, per-incarnation counts, episodes in flight) and the write-ahead log around it."""
+
     def __init__(self, ctx, run_dir, addresses=None):
         super().__init__(ctx, "learner", run_dir, addresses)
         cfg = self.cfg
         self.lcfg = cfg.learner
-        self.spec, self.sac = cfg.obs_spec(), cfg.sac_config()
-        self.shaped = self.sac.reward == "shaped"
+        self.spec = cfg.obs_spec()
         self.oracle = cfg.uses_oracle
-        self.rc = cfg.env.reward_camera
         self.wal = WriteAheadLog(self.state_dir / "wal", fsync_every_s=self.lcfg.wal_fsync_s)
-        size = cfg.env.image_size
-        self.frame_shape = (size, size, 3)
-        self.own_frames = self.shaped and self.rc not in self.spec.cameras
-        self.demos = None
-        self.demo_labels = None
-        if cfg.agent == "rlpd":
-            self._load_demos()
         self.checkpoints = CheckpointDir(self.state_dir, required=("state.json",))
-        versions, wal_from = self._restore(self.checkpoints.latest())
-        self.sampler = self._demo_sampler()
+        wal_from = self._restore(self.checkpoints.latest())
+        self.shaped = self.loop.shaped
+        self._log_interventions()
         self.episode_csv = self.run_dir / "episodes.csv"
         self.recent_episodes: list[dict] = []
         self.episode_keys = self._episode_keys()
         self._replay_wal(wal_from)
-        tables = {"online": (self.labels, self.buffer)}
-        if self.demo_labels is not None:
-            tables["demo"] = (self.demo_labels, self.demos)
-        self.phi = PhiLabeller(
-            tables,
-            batch=self.lcfg.phi_batch,
-            inflight=self.lcfg.phi_inflight,
-            max_lag=self.lcfg.phi_max_lag,
-            request_timeout_s=self.lcfg.phi_request_timeout_s,
-            camera=self.rc,
-            log=self.log,
-        )
-        self.phi.versions = [ORACLE_VERSION] if self.oracle else versions
         self._open_channels()
         self.meter = RateMeter()
         self.store_meter = RateMeter()
-        self.last_info: dict = {}
-        self.phi_waits = 0
         self.last_ckpt_s = 0.0
 
-    def _restore(self, latest: Path | None) -> tuple[list[int], int]:
-        """Agent, replay, labels and counters from the latest checkpoint, or fresh ones; returns the Φ versions
-        and where the write-ahead log goes on."""
-        from gcr.agents import ReplayBuffer, SACAgent
+    # The loop's parts, by the names the rest of this role (and its tests) use.
+    agent = property(lambda self: self.loop.agent)
+    buffer = property(lambda self: self.loop.buffer)
+    labels = property(lambda self: self.loop.labels)
+    demos = property(lambda self: self.loop.demos)
+    demo_labels = property(lambda self: self.loop.demo_labels)
+    sampler = property(lambda self: self.loop.sampler)
+    phi = property(lambda self: self.loop.phi)
+    last_info = property(lambda self: self.loop.last_info)
 
-        cfg = self.cfg
-        self.updates = 0
+    @property
+    def updates(self) -> int:
+        return self.loop.updates
+
+    def _restore(self, latest: Path | None) -> int:
+        """The loop and the stream's counters from the latest checkpoint, or fresh ones; returns where the
+        write-ahead log goes on."""
+        from gcr.runtime.loops.learner import LearnerLoop
+
+        cfg, device = self.cfg, self.lcfg.device
+        kw = {"phi_timeout_s": self.lcfg.phi_request_timeout_s, "log": self.log}
         self.publishes = 0
-        versions: list[int] = []
         self.progress: dict[str, tuple[str, int]] = {}
         self.stream_counts: dict[str, int] = {}
         self.trackers: dict[str, dict] = {}
-        self.last_nid: dict[str, int] = {}
         self.ckpt_index = 0
         self.train_time_s = 0.0
-        wal_from = 0
-        if latest is not None:
-            state = read_json(latest / "state.json")
-            self.agent = SACAgent.load(latest / "agent", device=self.lcfg.device)
-            self.buffer = ReplayBuffer.load(latest / "replay.h5")
-            self.labels = LabelTable.load(latest / "labels_online.npz", self.buffer.capacity)
-            if self.demo_labels is not None and (latest / "labels_demo.npz").exists():
-                self.demo_labels.restore_labels(latest / "labels_demo.npz", self.demos)
-            self.updates, self.publishes = state["updates"], state["publishes"]
-            versions = state["versions"]
-            self.progress = {k: (v[0], int(v[1])) for k, v in state["progress"].items()}
-            self.stream_counts, self.trackers = state["stream_counts"], state["trackers"]
-            self.last_nid = state["last_nid"]
-            self.ckpt_index, self.train_time_s = state["ckpt_index"], state.get("train_time_s", 0.0)
-            wal_from = state["wal_from"]
-            self.log.info(
-                "restored checkpoint %s: %d transitions, %d updates", latest.name, self.buffer.total_added, self.updates
-            )
+        if latest is None:
+            self.loop = LearnerLoop.create(cfg, device, sac=cfg.sac_config(), **kw)
+            return 0
+        state = read_json(latest / "state.json")
+        self.loop = LearnerLoop.load(cfg, latest, device, **kw)
+        if not (latest / "learner.json").exists():  # a checkpoint from before the learner shared the loop
+            self.loop.updates = state["updates"]
+            self.loop.last_nid = dict(state.get("last_nid", {}))
+            self.loop.phi.versions = state["versions"]
+        self.publishes = state["publishes"]
+        self.progress = {k: (v[0], int(v[1])) for k, v in state["progress"].items()}
+        self.stream_counts, self.trackers = state["stream_counts"], state["trackers"]
+        self.ckpt_index, self.train_time_s = state["ckpt_index"], state.get("train_time_s", 0.0)
+        self.log.info(
+            "restored checkpoint %s: %d transitions, %d updates", latest.name, self.buffer.total_added, self.updates
+        )
+        return state["wal_from"]
+
+    def _log_interventions(self) -> None:
+        """Say where an operator's interventions are drawn (RLPD's demo side, or the online data only)."""
+        cfg = self.cfg
+        if cfg.interventions.device is None:
+            return
+        if self.sampler is None:
+            where = f"online data only (agent {cfg.agent} has no demo side)"
+        elif cfg.interventions.to_demos:
+            where = "drawn on the demo side of every batch as well as with the online data"
         else:
-            self.agent = SACAgent(self.spec, self.sac, device=self.lcfg.device, seed=cfg.seed)
-            self.buffer = ReplayBuffer(
-                self.spec, capacity=self.sac.buffer_capacity, seed=cfg.seed + 1, phi_dim=cfg.label_dim
-            )
-            self.labels = LabelTable(self.buffer.capacity, self.frame_shape if self.own_frames else None, cfg.label_dim)
-        return versions, wal_from
-
-    def _demo_sampler(self):
-        """RLPD's mixed batches (None without demos); says where an operator's interventions are drawn."""
-        cfg, sampler = self.cfg, None
-        if self.demos is not None:
-            from gcr.agents import MixedSampler
-
-            sampler = MixedSampler(
-                self.buffer,
-                self.demos,
-                self.sac.demo_fraction,
-                interventions_to_demos=cfg.interventions.to_demos,
-                seed=cfg.seed + 3,
-            )
-        if cfg.interventions.device is not None:
-            if sampler is None:
-                where = f"online data only (agent {cfg.agent} has no demo side)"
-            elif cfg.interventions.to_demos:
-                where = "drawn on the demo side of every batch as well as with the online data"
-            else:
-                where = "online data only (interventions.to_demos is off)"
-            self.log.info("human interventions (%s): intervened transitions are %s", cfg.interventions.device, where)
-        return sampler
+            where = "online data only (interventions.to_demos is off)"
+        self.log.info("human interventions (%s): intervened transitions are %s", cfg.interventions.device, where)
 
     def _replay_wal(self, wal_from: int) -> None:
         """Store again what arrived after the checkpoint (rows already written are not written twice)."""
@@ -196,22 +170,13 @@ class Learner(RoleBase):
         self.pub = Publisher(self.address("actor_weights", bind=True), "actor_weights", transport=self.transport)
         self.values_rx = self.frames_tx = None
         if self.shaped and not self.oracle:  # the oracle labels as it stores: no reward predictor to ask
-            self.values_rx = ReliableReceiver(
-                self.address("reward_values", bind=True), transport=self.transport, name="reward-values", maxsize=256
+            # At most once: the labeller asks again for what does not come back (gcr.messaging.pipe).
+            self.values_rx = PipeReceiver(
+                self.address("reward_values", bind=True), transport=self.transport, name="reward-values", hwm=256
             )
-            self.frames_tx = ReliableSender(
-                self.address("reward_frames"),
-                sender_id="learner",
-                transport=self.transport,
-                outbox_size=256,
-                peer="reward predictor",
+            self.frames_tx = PipeSender(
+                self.address("reward_frames"), transport=self.transport, peer="reward predictor"
             )
-
-    # --- demonstrations --------------------------------------------------------------------------
-    def _load_demos(self) -> None:
-        from gcr.runtime.loops.learner import load_demo_side
-
-        self.demos, self.demo_labels = load_demo_side(self.cfg, self.spec, self.shaped)
 
     # --- storing -----------------------------------------------------------------------------------
     def _store(self, sender: str, epoch: str, seq: int, body: dict) -> None:
@@ -219,30 +184,7 @@ class Learner(RoleBase):
         if stream not in self.trackers:  # a new actor incarnation: the episode its predecessor left is over
             for old in [k for k in self.trackers if k.split("/", 1)[0] == sender]:
                 self._end_episode(old, self.trackers.pop(old), None)
-        obs, nobs = body["obs"], body["next_obs"]
-        images = {c: obs["images"][c] for c in self.spec.cameras}
-        nimages = {c: nobs["images"][c] for c in self.spec.cameras}
-        phi = phi_next = None
-        if self.oracle:
-            phi, phi_next = (float(oracle_potential(self.cfg.task, o["proprio"], o["privileged"])) for o in (obs, nobs))
-        oid, nid = self.buffer.add(
-            {**obs, "images": images},
-            body["action"],
-            float(body["reward"]),
-            {**nobs, "images": nimages},
-            bool(body["terminated"]),
-            bool(body["truncated"]),
-            success=bool(body["success"]),
-            stream=stream,
-            intervened=bool(body.get("intervened", False)),
-            phi=np.nan if phi is None else phi,
-            phi_next=np.nan if phi_next is None else phi_next,
-        )
-        if self.shaped:
-            if self.last_nid.get(stream) != oid:
-                self.labels.new_frame(oid, obs["images"].get(self.rc), phi, ORACLE_VERSION)
-            self.labels.new_frame(nid, nobs["images"].get(self.rc), phi_next, ORACLE_VERSION)
-        self.last_nid[stream] = nid
+        self.loop.store(body, stream)
         self.progress[sender] = (epoch, seq)
         self.stream_counts[stream] = self.stream_counts.get(stream, 0) + 1
         tr = self.trackers.setdefault(
@@ -338,14 +280,15 @@ class Learner(RoleBase):
         if self.frames_tx is None:
             return
         for req in self.phi.next_requests():
-            self.frames_tx.send({**req, "sent_at": time.time()}, kind="frames", copy=False)
+            if not self.frames_tx.send({**req, "sent_at": time.time()}, kind="frames", copy=False):
+                self.phi.unsent(req)  # the predictor's queue is full: asked again on a later call
 
     def phi_stats(self) -> dict:
-        return {**self.phi.stats(), "phi_waits": self.phi_waits}
+        return {**self.phi.stats(), "phi_waits": self.loop.phi_waits}
 
     # --- learning ------------------------------------------------------------------------------------
     def ready(self) -> bool:
-        return len(self.buffer) >= max(1, self.lcfg.start_after)
+        return self.loop.ready()
 
     def update(self) -> bool:
         """One agent update in the updater thread while this one goes on storing what the actor sends (and
@@ -354,7 +297,7 @@ class Learner(RoleBase):
 
         batch = sample_batch(self.agent, self.buffer, self.sampler, self.phi if self.shaped else None)
         if batch is None:
-            self.phi_waits += 1
+            self.loop.phi_waits += 1
             return False
         if getattr(self, "_updater", None) is None:
             self._updater = ThreadPoolExecutor(1, thread_name_prefix="gcr-update")
@@ -369,8 +312,8 @@ class Learner(RoleBase):
                 if time.monotonic() - last_status > 0.5:
                     self._update_status(time.monotonic())
                     last_status = time.monotonic()
-        self.updates += 1
-        self.last_info = info
+        self.loop.updates += 1
+        self.loop.last_info = info
         return True
 
     def publish(self) -> None:
@@ -389,21 +332,15 @@ class Learner(RoleBase):
         self.ckpt_index += 1
 
         def fill(folder: Path) -> None:
-            self.agent.save(folder / "agent", extra={"env_steps": self.buffer.total_added, "updates": self.updates})
-            self.buffer.save(folder / "replay.h5", compression=None)
-            np.savez(folder / "labels_online.npz", **self.labels.arrays())
-            if self.demo_labels is not None:
-                np.savez(folder / "labels_demo.npz", phi=self.demo_labels.phi, version=self.demo_labels.version)
+            self.loop.save(folder)
             write_json(
                 folder / "state.json",
                 {
                     "updates": self.updates,
                     "publishes": self.publishes,
-                    "versions": self.phi.versions,
                     "progress": self.progress,
                     "stream_counts": self.stream_counts,
                     "trackers": self.trackers,
-                    "last_nid": self.last_nid,
                     "ckpt_index": self.ckpt_index,
                     "wal_from": wal_from,
                     "env_steps": self.buffer.total_added,
@@ -497,7 +434,7 @@ class Learner(RoleBase):
             checkpoints=self.ckpt_index,
             checkpoint_s=self.last_ckpt_s,
             **({"intervened_stored": self.buffer.num_intervened} if self.cfg.interventions.device is not None else {}),
-            frames_unacked=self.frames_tx.unacked if self.frames_tx else 0,
+            frames_dropped=self.frames_tx.counters["dropped"] if self.frames_tx else 0,
             **{f"agent_{k}": v for k, v in info.items()},
             **(self.phi_stats() if self.shaped else {}),
         )

@@ -5,8 +5,9 @@ With a baseline reward the label is the baseline's per-frame reward (AIRL: its g
 It subscribes to the reward learner's checkpoints (latest value: a late or restarted predictor
 gets the current model at once), takes frame requests from the learner, and answers with Φ
 and the checkpoint version used. It holds no state worth saving: a restarted predictor picks
-up the newest checkpoint and the learner re-asks for whatever was not answered. Status: frames
-labelled, milliseconds per frame, the checkpoint in use and its age.
+up the newest checkpoint and the learner re-asks for whatever was not answered (requests and
+answers travel at most once). Status: frames labelled, milliseconds per frame, the checkpoint
+in use and its age.
 """
 
 from __future__ import annotations
@@ -15,8 +16,8 @@ import time
 
 import numpy as np
 
+from gcr.messaging.pipe import PipeReceiver, PipeSender
 from gcr.messaging.pubsub import Subscriber
-from gcr.messaging.reliable import ReliableReceiver, ReliableSender
 from gcr.runtime.roles.common import RoleBase
 
 
@@ -39,16 +40,9 @@ class RewardPredictor(RoleBase):
         self.sub = Subscriber(
             self.address("reward_checkpoints"), "reward_checkpoints", transport=self.transport, peer="reward learner"
         )
-        self.rx = ReliableReceiver(
-            self.address("reward_frames", bind=True), transport=self.transport, name="reward-frames", maxsize=16
-        )
-        self.tx = ReliableSender(
-            self.address("reward_values"),
-            sender_id="predictor",
-            transport=self.transport,
-            outbox_size=1024,
-            peer="RL learner",
-        )
+        # Both ways at most once (gcr.messaging.pipe): the learner asks again for what does not come back.
+        self.rx = PipeReceiver(self.address("reward_frames", bind=True), transport=self.transport, name="reward-frames")
+        self.tx = PipeSender(self.address("reward_values"), transport=self.transport, peer="RL learner", hwm=256)
         self.model = None
         self.version = -1
         self.update = None
@@ -106,10 +100,6 @@ class RewardPredictor(RoleBase):
                     )
         finally:
             self._update_status()
-            try:
-                self.tx.flush(timeout=3.0)
-            except Exception:  # noqa: BLE001 - the learner re-asks
-                pass
             self.close(self.sub, self.rx, self.tx)
         return 0
 
@@ -124,8 +114,7 @@ class RewardPredictor(RoleBase):
             checkpoint_age_s=(time.monotonic() - upd.received_at) if upd else None,
             checkpoint_age_at_label_s=float(np.mean(self.ages)) if self.ages else None,
             checkpoints_skipped=self.sub.counters["skipped"],
-            queue=self.rx.stats()["queue"]["depth"],
-            unacked=self.tx.unacked,
+            dropped=self.tx.counters["dropped"],
         )
 
 
