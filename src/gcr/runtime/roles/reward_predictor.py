@@ -18,6 +18,7 @@ import numpy as np
 
 from gcr.messaging.pipe import PipeReceiver, PipeSender
 from gcr.messaging.pubsub import Subscriber
+from gcr.runtime.loops.reward import PhiPredictor
 from gcr.runtime.roles.common import RoleBase
 
 
@@ -43,8 +44,7 @@ class RewardPredictor(RoleBase):
         # Both ways at most once (gcr.messaging.pipe): the learner asks again for what does not come back.
         self.rx = PipeReceiver(self.address("reward_frames", bind=True), transport=self.transport, name="reward-frames")
         self.tx = PipeSender(self.address("reward_values"), transport=self.transport, peer="RL learner", hwm=256)
-        self.model = None
-        self.version = -1
+        self.predictor = None  # the in-process placement's PhiPredictor, for the newest checkpoint
         self.update = None
         self.frames = 0
         self.compute_s = 0.0
@@ -56,14 +56,16 @@ class RewardPredictor(RoleBase):
         if upd is None:
             return
         t0 = time.perf_counter()
-        self.model = model_from_message(upd.body)
-        self.version, self.update = upd.version, upd
+        self.predictor = PhiPredictor(model_from_message(upd.body), upd.version)
+        self.update = upd
         self.loads += 1
         self.log.info("reward checkpoint %d loaded in %.2f s", upd.version, time.perf_counter() - t0)
 
-    def run(self) -> int:
-        import torch
+    @property
+    def version(self) -> int:
+        return self.predictor.version if self.predictor is not None else -1
 
+    def run(self) -> int:
         self.set_status(phase="waiting for a reward checkpoint")
         last_status = 0.0
         try:
@@ -73,15 +75,14 @@ class RewardPredictor(RoleBase):
                 if now - last_status > 0.5:
                     self._update_status()
                     last_status = now
-                if self.model is None:
+                if self.predictor is None:
                     self.ctx.wait(0.05)
                     continue
                 items = self.rx.recv_many(4, timeout=0.05)
                 for d in items:
                     frames = np.array(d.body["frames"])  # writable: torch warns on read-only frames
                     t0 = time.perf_counter()
-                    with torch.inference_mode():
-                        phi = self.model.labels(frames, batch=128)
+                    phi = self.predictor.label(frames)
                     self.compute_s += time.perf_counter() - t0
                     self.frames += len(frames)
                     age = time.monotonic() - self.update.received_at
@@ -106,7 +107,7 @@ class RewardPredictor(RoleBase):
     def _update_status(self) -> None:
         upd = self.update
         self.set_status(
-            phase="labelling" if self.model is not None else "waiting for a reward checkpoint",
+            phase="labelling" if self.predictor is not None else "waiting for a reward checkpoint",
             version=self.version,
             checkpoints_loaded=self.loads,
             frames=self.frames,
