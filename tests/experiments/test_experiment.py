@@ -360,46 +360,14 @@ def test_a_twin_cell_copies_results_instead_of_running(tmp_path, demos):
     assert isinstance(p1, CellPlan)
 
 
-def _fake_cell(
-    results: Path, reward: str, seed: int, returns: list[float], grid: str = "g", machines: list | None = None
-) -> None:
-    rdir = results / grid / f"pick_cube-{reward}-rlpd-d1-s{seed}"
-    rdir.mkdir(parents=True)
-    rows = ["episode,env_steps,return,success,eval"] + [
-        f"{i},{100 * (i + 1)},{r},{int(r > 0)},0" for i, r in enumerate(returns)
-    ]
-    (rdir / "episodes.csv").write_text("\n".join(rows) + "\n")
-    cell = {
-        "grid": grid,
-        "task": "pick_cube",
-        "reward": reward,
-        "agent": "rlpd",
-        "demos": 1,
-        "variant": "",
-        "seed": seed,
-        "env_steps": 100 * len(returns),
-    }
-    (rdir / "cell.json").write_text(
-        json.dumps(
-            {
-                "name": f"{grid}/{rdir.name}",
-                "status": "finished",
-                "cell": cell,
-                "env_steps_target": cell["env_steps"],
-                **({"machines": machines} if machines is not None else {}),
-            }
-        )
-    )
-
-
-def test_report_numbers_equal_a_hand_computation(tmp_path):
+def test_report_numbers_equal_a_hand_computation(tmp_path, fake_cell):
     from gcr.experiments.comparison import write_report
 
     res = tmp_path / "results"
-    _fake_cell(res, "gcr", 0, [0, 10, 30, 40])  # mean 20, cumulative 80
-    _fake_cell(res, "gcr", 1, [0, 20, 30, 30])  # mean 20, cumulative 80
-    _fake_cell(res, "sparse", 0, [0, 0, 0, 8])  # mean 2, cumulative 8
-    _fake_cell(res, "sparse", 1, [0, 0, 0, 0])  # mean 0
+    fake_cell(res, "gcr", 0, [0, 10, 30, 40])  # mean 20, cumulative 80
+    fake_cell(res, "gcr", 1, [0, 20, 30, 30])  # mean 20, cumulative 80
+    fake_cell(res, "sparse", 0, [0, 0, 0, 8])  # mean 2, cumulative 8
+    fake_cell(res, "sparse", 1, [0, 0, 0, 0])  # mean 0
     md = write_report(res).read_text()
     # gcr 20 ± 0 is the best; sparse 1 ± 1 is not within the best's std (0): not bold
     assert "| pick_cube, 1 demo | **20.0 ± 0.0 (n=2)** | 1.0 ± 1.0 (n=2) |" in md
@@ -412,15 +380,15 @@ def test_report_numbers_equal_a_hand_computation(tmp_path):
     assert rows[("gcr", "0")]["first_success_env_step"] == "200"
 
 
-def test_report_ranks_gcr_against_the_other_rewards_only_with_two_seeds(tmp_path):
+def test_report_ranks_gcr_against_the_other_rewards_only_with_two_seeds(tmp_path, fake_cell):
     from gcr.experiments.comparison import write_report
 
     res = tmp_path / "results"
     for seed, (g, v, a) in enumerate([(10, 0, 4), (12, 1, 12)]):
-        _fake_cell(res, "gcr", seed, [0, g])
-        _fake_cell(res, "vice", seed, [0, v])  # 0.25 ± 0.25 against GCR's 5.5 ± 0.5: clearly below
-        _fake_cell(res, "airl", seed, [0, a])  # 4 ± 2: overlaps
-    _fake_cell(res, "gail", 0, [0, 50])  # one seed: no claim, however high
+        fake_cell(res, "gcr", seed, [0, g])
+        fake_cell(res, "vice", seed, [0, v])  # 0.25 ± 0.25 against GCR's 5.5 ± 0.5: clearly below
+        fake_cell(res, "airl", seed, [0, a])  # 4 ± 2: overlaps
+    fake_cell(res, "gail", 0, [0, 50])  # one seed: no claim, however high
     md = write_report(res).read_text()
     assert (
         "GCR against the other rewards with two seeds or more: clearly above vice; clearly below none; "
@@ -428,17 +396,17 @@ def test_report_ranks_gcr_against_the_other_rewards_only_with_two_seeds(tmp_path
     )
 
 
-def test_report_names_the_machines_when_cells_ran_on_unlike_ones(tmp_path):
+def test_report_names_the_machines_when_cells_ran_on_unlike_ones(tmp_path, fake_cell):
     from gcr.experiments.comparison import write_report
 
     amx = {"cpu": "Intel Xeon", "cores": 2, "gpu": None, "torch": "2.13.0+cpu", "bf16": True}
     epyc = {"cpu": "AMD EPYC", "cores": 2, "gpu": None, "torch": "2.13.0+cpu", "bf16": False}
     res = tmp_path / "results"
-    _fake_cell(res, "gcr", 0, [0, 10], machines=[amx])
-    _fake_cell(res, "sparse", 0, [0, 0], machines=[amx])
-    _fake_cell(res, "gcr", 1, [0, 10], grid="h", machines=[amx])
-    _fake_cell(res, "sparse", 1, [0, 0], grid="h", machines=[epyc, amx])  # resumed on another machine
-    _fake_cell(res, "vice", 1, [0, 0], grid="h")  # recorded before machines were
+    fake_cell(res, "gcr", 0, [0, 10], machines=[amx])
+    fake_cell(res, "sparse", 0, [0, 0], machines=[amx])
+    fake_cell(res, "gcr", 1, [0, 10], grid="h", machines=[amx])
+    fake_cell(res, "sparse", 1, [0, 0], grid="h", machines=[epyc, amx])  # resumed on another machine
+    fake_cell(res, "vice", 1, [0, 0], grid="h")  # recorded before machines were
     md = write_report(res).read_text()
     g, h = md.split("## g")[1].split("## h")
     assert "more than one kind of machine" not in g  # one kind: nothing to say
@@ -447,12 +415,12 @@ def test_report_names_the_machines_when_cells_ran_on_unlike_ones(tmp_path):
     assert "- not recorded: h/pick_cube-vice-rlpd-d1-s1" in h
 
 
-def test_report_makes_no_claim_from_one_seed(tmp_path):
+def test_report_makes_no_claim_from_one_seed(tmp_path, fake_cell):
     from gcr.experiments.comparison import write_report
 
     res = tmp_path / "results"
-    _fake_cell(res, "gcr", 0, [0, 10])
-    _fake_cell(res, "sparse", 0, [0, 0])
+    fake_cell(res, "gcr", 0, [0, 10])
+    fake_cell(res, "sparse", 0, [0, 0])
     md = write_report(res).read_text()
     assert "no claim either way yet" in md and "clearly" not in md.split("## g")[1].split("Next to")[0]
 

@@ -5,7 +5,8 @@ mean ± std over seeds; (b) learning curves of success rate and return vs env st
 bands, one panel per task (and demo count); (c) a Table I-style Markdown table of mean return
 ± std, bold where within one std of the best (the paper's rule: best − mean ≤ std of the best);
 (d) CSVs of every number; (e) the reward-hacking check of the learned rewards (Φ of the last
-failed episodes vs the successful videos, from ``inspection.json``). Only the runs' numbers are
+failed episodes vs the successful videos, from ``inspection.json``); (f) a verdict on each of the paper's
+claims (:mod:`gcr.experiments.claims`), the oracle control drawn as the ceiling. Only the runs' numbers are
 stated; with two or three seeds a difference counts as clear only when the ranges (mean ± std)
 do not overlap.
 """
@@ -22,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from gcr.errors import GcrError
+from gcr.experiments.claims import verdict_table, verdicts
 from gcr.experiments.inspection import goal_like
 
 #: The paper's Table I (mean return ± std over 4 seeds; sparse + RLPD, GCR + RLPD), by (task, demos).
@@ -146,8 +148,21 @@ def write_report(results: str | Path, out: str | Path | None = None) -> Path:
         "mean ± std do not overlap.",
         "",
     ]
+    groups = _group(done)
+    claims = verdicts(groups)
+    md += [
+        "## Verdicts on the paper's claims",
+        "",
+        "Per claim and grid (`gcr.experiments.claims`): *shown* where the ranges mean ± std do not overlap "
+        "in the paper's direction (or overlap, for a claim of no difference), *contradicted* where they do "
+        "not overlap the other way, *not shown at this budget* where they overlap, *pending* below two seeds "
+        "a side. Where the grid has the oracle control, a claim not shown says whether the oracle beat sparse.",
+        "",
+        *verdict_table(claims),
+        "",
+    ]
     csv_rows, curve_rows = [], []
-    for grid, rows in sorted(_group(done).items()):
+    for grid, rows in sorted(groups.items()):
         labels = sorted({lab for r in rows.values() for lab in r}, key=lambda s: (s.split(" ")[0] != "gcr", s))
         md += [f"## {grid}", ""] + _table(rows, labels) + _machines(rows)  # (c)
         _bars(rows, labels, out / f"{grid}_bars.png")  # (a)
@@ -161,6 +176,7 @@ def write_report(results: str | Path, out: str | Path | None = None) -> Path:
             err = (rec.get("error") or "").replace("\n", " ").replace("|", "/")
             md.append(f"| {rec.get('name')} | {rec.get('status')} | {rec.get('crashes', 0)} | {err[-300:]} |")
         md.append("")
+    _write_csv(out / "claims.csv", [{k: _r(v) if isinstance(v, float) else v for k, v in r.items()} for r in claims])
     _write_csv(out / "cells.csv", csv_rows)
     _write_csv(out / "curves.csv", curve_rows)
     md += ["Every number: `cells.csv` (one row per run) and `curves.csv` (the binned curves).", ""]
@@ -283,8 +299,12 @@ def _curves(grid: str, rows: dict, labels: list[str], path: Path) -> list[dict]:
                 with np.errstate(all="ignore"), warnings.catch_warnings():
                     warnings.simplefilter("ignore", RuntimeWarning)  # bins no run reached: NaN, not a number
                     m, s = np.nanmean(b, 0), np.nanstd(b, 0)
-                axes[i, j].plot(edges[1:], m, label=f"{lab} (n={len(by[lab])})")
-                axes[i, j].fill_between(edges[1:], m - s, m + s, alpha=0.2)
+                if lab.startswith("oracle"):  # the control: the ceiling a learned potential can reach
+                    axes[i, j].plot(edges[1:], m, "k--", label=f"{lab}, the ceiling (n={len(by[lab])})")
+                    axes[i, j].fill_between(edges[1:], m - s, m + s, color="k", alpha=0.08)
+                else:
+                    axes[i, j].plot(edges[1:], m, label=f"{lab} (n={len(by[lab])})")
+                    axes[i, j].fill_between(edges[1:], m - s, m + s, alpha=0.2)
                 axes[i, j].set_ylabel(f"{name} of training episodes")
                 for e, mm, ss in zip(edges[1:], m, s):
                     curve_rows.append(
