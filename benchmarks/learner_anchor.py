@@ -7,7 +7,8 @@ in-process placement runs it, and compiled, as the process learner does) and the
 
     python benchmarks/learner_anchor.py --jax-python /path/to/jax-venv/bin/python
 
-(the JAX venv: see ../shared/bench/README.md). Writes benchmarks/results/learner_anchor.md.
+(the JAX venv: see ../shared/bench/README.md). Writes benchmarks/results/learner_anchor.md (``--out-name``).
+On a CPU with bf16 units gcr's default (bf16) paths are timed too.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import torch
 
 from agents import STATE, filled_buffer, time_updates
 from gcr.agents import SACAgent, SACConfig
+from gcr.agents.speed import bf16_support
 from machine import LoadGuard, add_force_arg
 
 ROOT = Path(__file__).resolve().parent
@@ -52,6 +54,7 @@ def main(argv=None) -> int:
     ap.add_argument("--critics", type=int, default=10)
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--reps", type=int, default=8, help="gcr updates per path per round")
+    ap.add_argument("--out-name", default="learner_anchor", help="benchmarks/results/NAME.md (one per machine kind)")
     add_force_arg(ap)
     args = ap.parse_args(argv)
     if not ANCHOR.exists():
@@ -61,6 +64,8 @@ def main(argv=None) -> int:
     buf = filled_buffer(STATE, 5000)
     base = SACConfig.preset("state", num_critics=args.critics, batch_size=256, utd=4)
     paths = {"gcr fp32 eager": dict(bf16=False, compile=False), "gcr fp32 compiled": dict(bf16=False, compile=True)}
+    if bf16_support(torch.device("cpu"))[0]:  # bf16 units: gcr's default path there (sac.bf16 resolves by the hardware)
+        paths |= {"gcr bf16 eager": dict(bf16=True, compile=False), "gcr bf16 compiled": dict(bf16=True, compile=True)}
     agents = {k: SACAgent(STATE, dataclasses.replace(base, **v), seed=0) for k, v in paths.items()}
     times: dict[str, list[float]] = {k: [] for k in [*agents, "JAX anchor"]}
     for _ in range(args.rounds):
@@ -80,7 +85,7 @@ def main(argv=None) -> int:
     for k, v in med.items():
         lines.append(f"| {k} | {v:.1f} | {med['JAX anchor'] / v:.2f} | {len(times[k])} |")
     lines += ["", "The issue's target: at least 1.2 on both machine kinds.", ""]
-    (ROOT / "results" / "learner_anchor.md").write_text("\n".join(lines))
+    (ROOT / "results" / f"{args.out_name}.md").write_text("\n".join(lines))
     print("\n".join(lines))
     return 0
 
