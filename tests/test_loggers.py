@@ -24,12 +24,15 @@ from gcr.loggers import (
 # --- readers (test only) --------------------------------------------------------------------------
 
 
-def read_events(logdir: Path) -> list[tuple[int, str, float]]:
-    """(step, tag, value) of every scalar in ``logdir``'s events files, checking every TFRecord checksum."""
+def read_events(logdir: Path, purged: bool = False) -> list[tuple[int, str, float]]:
+    """(step, tag, value) of every scalar in ``logdir``'s events files, checking every TFRecord checksum.
+
+    ``purged``: as TensorBoard shows them: a file that starts with a SessionLog START at step P (tensorboardX's
+    ``purge_step``) hides what the earlier files logged at P and later."""
     from tensorboardX.proto import event_pb2
     from tensorboardX.record_writer import masked_crc32c
 
-    out = []
+    out: list[tuple[int, str, float]] = []
     for path in sorted(Path(logdir).glob("events.out.tfevents.*")):
         data, pos = path.read_bytes(), 0
         while pos < len(data):
@@ -40,6 +43,8 @@ def read_events(logdir: Path) -> list[tuple[int, str, float]]:
             assert struct.unpack_from("<I", data, pos + 12 + length)[0] == masked_crc32c(payload), f"{path}: bad crc"
             pos += 16 + length
             event = event_pb2.Event.FromString(payload)
+            if purged and event.HasField("session_log") and event.session_log.status == event.session_log.START:
+                out = [e for e in out if e[0] < event.step]
             out += [(event.step, v.tag, v.simple_value) for v in event.summary.value]
     return out
 

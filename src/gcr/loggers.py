@@ -72,14 +72,18 @@ def role_scalars(by_role: Mapping[str, Mapping[str, Any]]) -> dict[str, float]:
 class TensorBoardSink:
     """Scalars into ``logdir`` through tensorboardX (a new events file per sink)."""
 
-    def __init__(self, logdir: str | os.PathLike):
+    def __init__(self, logdir: str | os.PathLike, purge_step: int | None = None):
+        """``purge_step``: a resumed run redoes the steps from there on; TensorBoard then hides what earlier
+        events files logged at those steps (tensorboardX's ``purge_step``), so no curve shows them twice."""
         from tensorboardX import SummaryWriter
 
         self.logdir = Path(logdir)
         self.logdir.mkdir(parents=True, exist_ok=True)
         # tensorboardX names files by second and host and truncates an existing one: pid and a counter keep
         # two starts within one second (two processes, or one resuming) in files of their own.
-        self.writer = SummaryWriter(str(self.logdir), flush_secs=30, filename_suffix=f".{os.getpid()}.{next(_WRITERS)}")
+        self.writer = SummaryWriter(
+            str(self.logdir), purge_step=purge_step, flush_secs=30, filename_suffix=f".{os.getpid()}.{next(_WRITERS)}"
+        )
         self._failed = False
 
     def log_scalars(self, step: int, scalars: Mapping[str, Any], wall_time: float | None = None) -> None:

@@ -94,8 +94,10 @@ def test_another_seed_gives_another_run(reference, tmp_path, synthetic_demos, ti
 
 
 @pytest.mark.slow
-def test_kill_9_then_resume_gives_the_uninterrupted_result(reference, tmp_path, synthetic_demos, tiny_config):
-    run = create_run(tmp_path / "killed", _cfg(tiny_config, synthetic_demos))
+def _kill_then_resume(run, past_checkpoint: bool = False) -> tuple[int, str]:
+    """Start ``run``, kill -9 it once it has checkpointed at 40 env steps or more (and, with ``past_checkpoint``,
+    written a metrics row after that checkpoint), then resume it to the end; returns the env steps of the
+    checkpoint it resumed from and the resume's stderr."""
     cmd = [sys.executable, "-m", "gcr.cli", "train", "--resume", str(run), "--quiet"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     latest = run / "learner" / "LATEST"
@@ -106,19 +108,64 @@ def test_kill_9_then_resume_gives_the_uninterrupted_result(reference, tmp_path, 
         except (OSError, ValueError, KeyError):
             return 0
 
+    def ready():
+        at = ckpt_steps()
+        if at < 40:
+            return False
+        rows = _rows(run, "metrics.csv") if (run / "metrics.csv").exists() else []
+        return not past_checkpoint or any(int(r["env_steps"]) > at for r in rows)
+
     deadline = time.monotonic() + 300
-    while ckpt_steps() < 40 and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.1)
+    while not ready() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
     assert proc.poll() is None, "the run ended before it could be killed"
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
+    resumed_at = ckpt_steps()
     assert json.loads((run / "run_state.json").read_text())["status"] == "running"  # it did not stop cleanly
     out = subprocess.run([*cmd[:-1]], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert "resuming from ckpt-" in out.stderr
-    _same(reference, run)
     state = json.loads((run / "run_state.json").read_text())
     assert state["status"] == "finished" and state["unclean_stops"] == 1
+    return resumed_at, out.stderr
+
+
+def _tensorboard_shows_metrics_csv_once(run, resumed_at: int) -> None:
+    """TensorBoard's view of ``run/events`` (purges applied) has each (step, tag) once and agrees with metrics.csv.
+    The row at the checkpoint's step is the killed start's, which the kill may have cut short in TensorBoard."""
+    from gcr.runtime.metrics import COLUMN_TAGS
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from test_loggers import read_events
+
+    shown = read_events(run / "events", purged=True)
+    assert len(shown) == len({(step, tag) for step, tag, _ in shown}), "a step shows twice in TensorBoard"
+    events = {(step, tag): v for step, tag, v in shown}
+    rows = _rows(run, "metrics.csv")
+    assert {step for step, _ in events} == {int(r["env_steps"]) for r in rows}
+    for row in (r for r in rows if int(r["env_steps"]) != resumed_at):
+        for col, v in row.items():
+            if v != "" and col != "time_s":
+                assert events[(int(row["env_steps"]), COLUMN_TAGS[col])] == pytest.approx(float(v), rel=1e-6, abs=1e-6)
+
+
+def test_kill_9_then_resume_gives_the_uninterrupted_result(reference, tmp_path, synthetic_demos, tiny_config):
+    run = create_run(tmp_path / "killed", _cfg(tiny_config, synthetic_demos))
+    resumed_at, stderr = _kill_then_resume(run)
+    assert "resuming from ckpt-" in stderr
+    _same(reference, run)
+    _tensorboard_shows_metrics_csv_once(run, resumed_at)
+
+
+def test_rows_redone_after_a_resume_show_once_in_tensorboard(tmp_path, synthetic_demos, tiny_config):
+    """Rows every 20 env steps, checkpoints every 40: the killed start logged a row its checkpoint does not
+    cover; the resumed start logs that step again, and TensorBoard hides the first one (purge_step)."""
+    cfg = _cfg(
+        tiny_config, synthetic_demos, reward="sparse", budget={"env_steps": 100}, runtime={"log_every_env_steps": 20}
+    )
+    run = create_run(tmp_path / "run", cfg)
+    resumed_at, _ = _kill_then_resume(run, past_checkpoint=True)
+    _tensorboard_shows_metrics_csv_once(run, resumed_at)
 
 
 def test_the_budget_holds_and_at_most_the_episode_in_flight_runs_past_it(tmp_path, synthetic_demos, tiny_config):

@@ -19,8 +19,8 @@ depends on the machine: the same settings and seed give the same ``episodes.csv`
 Every ``runtime.checkpoint_every_env_steps`` (at an episode's end, where the env needs no saving)
 the whole state is written to ``RUN/learner/ckpt-N`` (agent, replay, labels, RNGs, schedule;
 the reward learner under ``reward_learner/``). ``gcr train --resume`` after kill -9 restarts
-from it, drops the CSV rows written after it, and redoes the same steps: the result equals an
-uninterrupted run's. At most the work since the last checkpoint is lost.
+from it, drops the CSV rows written after it (TensorBoard hides their events: ``purge_step``), and
+redoes the same steps: the result equals an uninterrupted run's. At most the work since the last checkpoint is lost.
 
 A budget in env steps stops the run at the first episode end at or past it (the episode in
 flight is finished), so a run stores at most its budget plus that episode.
@@ -210,8 +210,10 @@ class InProcessRun:
             self.recent.extend(st["recent"])
             torch.set_rng_state(torch.tensor(st["torch_rng"], dtype=torch.uint8))
             self._truncate_csvs(int(st["env_steps"]), int(st["actor"]["episode"]))
+            self.purge_step = int(st["env_steps"]) + 1  # the row at the checkpoint stays; later ones are redone
             self.train_time_s = float(st["train_time_s"])
         else:
+            self.purge_step = None
             self.train_time_s = 0.0
         self._sync_policy()
 
@@ -513,7 +515,9 @@ class InProcessRun:
         try:
             self._build()
             self._row_reward_step = self.reward.model.step if self.reward is not None else 0
-            self.metrics = MetricsLog(self.run_dir, self.cfg, say=self._say if self.progress else None)
+            self.metrics = MetricsLog(
+                self.run_dir, self.cfg, say=self._say if self.progress else None, purge_step=self.purge_step
+            )
             self._save_state(status="running", placement="inprocess", segments=int(self.state["segments"]) + 1)
             return self._drive(max_wall_s)
         except BaseException as e:

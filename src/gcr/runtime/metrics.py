@@ -119,12 +119,20 @@ def append_csv(path: Path, row: Mapping, fields) -> None:
 class MetricsLog:
     """``metrics.csv`` plus the sinks (TensorBoard always, W&B with ``runtime.wandb``) of one run start."""
 
-    def __init__(self, run_dir: str | os.PathLike, cfg, *, say: Callable[[str], None] | None = None):
+    def __init__(
+        self,
+        run_dir: str | os.PathLike,
+        cfg,
+        *,
+        say: Callable[[str], None] | None = None,
+        purge_step: int | None = None,
+    ):
+        """``purge_step``: the first env step a resumed run logs again (see :class:`gcr.loggers.TensorBoardSink`)."""
         from gcr.errors import GcrError
         from gcr.loggers import TensorBoardSink, WandbSink
 
         self.path = Path(run_dir) / "metrics.csv"
-        self.sinks: list = [TensorBoardSink(Path(run_dir) / "events")]
+        self.sinks: list = [TensorBoardSink(Path(run_dir) / "events", purge_step=purge_step)]
         if cfg.runtime.wandb:
             try:
                 sink = WandbSink(run_dir, cfg)
