@@ -535,3 +535,27 @@ def test_the_shipped_results_keep_their_settings_hash(tmp_path, monkeypatch, cap
     )
     out = capsys.readouterr().out
     assert all(name in out for name, p in plans.items() if p.action != "skip") and "…" not in out
+
+
+def test_the_eta_times_a_running_cell_by_its_own_rate_and_scales_the_estimates_by_it(tmp_path):
+    from types import SimpleNamespace
+
+    from gcr.experiments.runner import MEASURE_AFTER_S, Progress
+
+    def plan(name):
+        return SimpleNamespace(cell=SimpleNamespace(name=name, env_steps=1000), action="run")
+
+    exp = SimpleNamespace(
+        spec=SimpleNamespace(estimate_s=lambda cell: 100.0), run_dir=lambda cell: tmp_path / cell.name
+    )
+    running, waiting = plan("a"), plan("b")
+    prog = Progress(exp, [running, waiting], 1, lambda t: None)
+    prog.started(running)
+    assert prog.eta_s() == 200.0  # nothing measured yet: the estimates (100 s each, the running one from its start)
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "metrics.csv").write_text("env_steps\n100\n")
+    p, t, est = prog.running["a"]
+    prog.running["a"] = (p, t - 2 * MEASURE_AFTER_S, est)  # 600 s for 100 env steps
+    # its 900 env steps left at 1/6 step/s take 5,400 s against the 90 s estimated: the waiting cell's 100 s
+    # estimate is scaled by the same 60
+    assert prog.eta_s() == pytest.approx(5400 + 6000, rel=1e-3)

@@ -565,9 +565,14 @@ def default_jobs() -> int:
     return max(1, (os.cpu_count() or 2) // 2)
 
 
+#: A running cell's own rate enters the ETA once it has run this long (start-up and pre-training are not its pace).
+MEASURE_AFTER_S = 300.0
+
+
 class Progress:
-    """Cells done / running / left / failed, and an ETA from the spec's estimates scaled by what
-    the finished cells of this invocation actually took."""
+    """Cells done / running / left / failed, and an ETA. A running cell past ``MEASURE_AFTER_S`` is timed by its
+    own rate since it started; the spec's estimates (which the load and the machine kind change) are scaled by
+    what the finished and the timed cells of this invocation actually took."""
 
     def __init__(self, exp: Experiment, plans: list[CellPlan], jobs: int, say):
         self.exp, self.say, self.jobs = exp, say, jobs
@@ -579,6 +584,8 @@ class Progress:
         self.running: dict[str, tuple[CellPlan, float, float]] = {}
         self.stopped_cells: set[str] = set()
         self.ratio: list[float] = []
+        #: name -> env steps its run folder held when it started (what its measured rate counts from)
+        self.start_steps: dict[str, int] = {}
         self._lock = threading.Lock()
 
     def counts(self) -> dict:
@@ -591,7 +598,9 @@ class Progress:
         }
 
     def started(self, p: CellPlan) -> None:
+        steps = env_steps_of(self.exp.run_dir(p.cell))
         with self._lock:
+            self.start_steps[p.cell.name] = steps
             self.left.pop(p.cell.name, None)
             self.running[p.cell.name] = (
                 p,
@@ -639,13 +648,22 @@ class Progress:
             )
 
     def eta_s(self) -> float:
-        scale = sum(self.ratio) / len(self.ratio) if self.ratio else 1.0
-        rest = sum(self.exp.spec.estimate_s(p.cell) * _left_frac(p, self.exp) for p in self.left.values())
-        for p, _, _ in list(self.running.values()):
-            rest += self.exp.spec.estimate_s(p.cell) * max(
-                0.0, 1 - env_steps_of(self.exp.run_dir(p.cell)) / max(1, p.cell.env_steps)
-            )
-        return scale * rest / max(1, self.jobs)
+        now, ratios = time.monotonic(), list(self.ratio)
+        measured, estimated = 0.0, 0.0
+        for p, t, _ in list(self.running.values()):
+            steps = env_steps_of(self.exp.run_dir(p.cell))
+            left_steps = max(0, p.cell.env_steps - steps)
+            est = self.exp.spec.estimate_s(p.cell) * left_steps / max(1, p.cell.env_steps)
+            rate = (steps - self.start_steps.get(p.cell.name, 0)) / max(1e-9, now - t)
+            if now - t >= MEASURE_AFTER_S and rate > 0:
+                measured += left_steps / rate
+                if est > 0:
+                    ratios.append(left_steps / rate / est)
+            else:
+                estimated += est
+        estimated += sum(self.exp.spec.estimate_s(p.cell) * _left_frac(p, self.exp) for p in self.left.values())
+        scale = sum(ratios) / len(ratios) if ratios else 1.0
+        return (measured + scale * estimated) / max(1, self.jobs)
 
     def line(self, final: bool = False) -> str:
         with self._lock:
