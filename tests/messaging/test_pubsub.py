@@ -46,6 +46,31 @@ def test_slow_subscriber_skips_to_the_newest_version(transport):
             pub.publish({}, version=10)
 
 
+def test_each_version_is_sent_once_more_so_a_dropped_newest_value_still_arrives(transport):
+    with Publisher("tcp://127.0.0.1:0", "reward_ckpt", transport=transport, resend_s=0.3) as pub:
+        raw = transport.socket(zmq.SUB)  # a bare subscriber: it sees every copy the publisher sends
+        raw.setsockopt(zmq.SUBSCRIBE, b"reward_ckpt")
+        transport.connect(raw, pub.address)
+        try:
+            assert _eventually(lambda: pub.counters["subscriptions"] == 1)
+            pub.publish({"step": 7}, version=7)
+            got = []
+            assert _eventually(lambda: (raw.poll(10) and got.append(raw.recv_multipart())) or len(got) == 2)
+            assert got[0] == got[1] and pub.counters["sent"] == 2  # the copy, then nothing more
+            time.sleep(0.6)
+            assert not raw.poll(0) and pub.counters["sent"] == 2
+        finally:
+            raw.close()
+    with (
+        Publisher("tcp://127.0.0.1:0", "w", transport=transport, resend_s=0.3) as pub,
+        Subscriber(pub.address, "w", transport=transport) as sub,
+    ):
+        pub.publish(1)
+        assert sub.wait(5).version == 1
+        assert _eventually(lambda: sub.counters["ignored_old"] == 1)  # the copy is not handed out again
+        assert sub.poll_latest() is None
+
+
 def test_other_topics_and_restarted_publishers(transport):
     with Publisher("tcp://127.0.0.1:0", "weights", transport=transport) as pub:
         address = pub.address

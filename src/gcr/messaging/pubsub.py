@@ -54,14 +54,25 @@ class Publisher(IOComponent):
 
     The publisher keeps only the latest encoded value, for late subscribers. ZeroMQ drops a
     message for a subscriber whose queue (``hwm`` messages) is full; for latest-value data that
-    is the intent, and the subscriber sees it as a version gap (its ``skipped`` counter).
-    Thread-safe.
+    is the intent, and the subscriber sees it as a version gap (its ``skipped`` counter). So that
+    a dropped *newest* value does not leave a subscriber on an old one until the next publish (a
+    reward checkpoint may be the last for minutes), each version is sent once more ``resend_s``
+    later; subscribers ignore the copy they already have (``ignored_old``). Thread-safe.
     """
 
     def __init__(
-        self, address: str, topic: str, *, transport: Transport | None = None, name: str | None = None, hwm: int = 4
+        self,
+        address: str,
+        topic: str,
+        *,
+        transport: Transport | None = None,
+        name: str | None = None,
+        hwm: int = 4,
+        resend_s: float = 1.0,
     ):
         super().__init__(name or f"publisher-{topic}")
+        self.resend_s = resend_s
+        self._resend_at: float | None = None
         self.topic = topic
         self.transport = transport or Transport.default()
         self.epoch = uuid.uuid4().hex[:12]
@@ -115,11 +126,16 @@ class Publisher(IOComponent):
 
     def _service(self, now: float) -> float | None:
         with self._lock:
-            frames, self._dirty = (self._latest if self._dirty else None), False
+            frames = None
+            if self._dirty:
+                frames, self._dirty, self._resend_at = self._latest, False, now + self.resend_s
+            elif self._resend_at is not None and now >= self._resend_at:
+                frames, self._resend_at = self._latest, None  # the one re-send of this version
+            resend_at = self._resend_at
         if frames is not None:
             self._sock.send_multipart(frames, flags=zmq.NOBLOCK, copy=False)  # XPUB drops, never blocks
             self.counters.inc("sent")
-        return None
+        return None if resend_at is None else max(0.0, resend_at - now)
 
 
 class Subscriber(IOComponent):
