@@ -52,7 +52,8 @@ def test_a_full_queue_drops_at_once_and_says_so(transport):
         sent = [tx.send({"x": big}, kind="frames") for _ in range(200)]
         assert time.monotonic() - t0 < 10.0  # never blocks
         assert sent[0] and not all(sent) and tx.counters["dropped"] == sent.count(False) > 0
-        assert 0 < len(_recv_all(rx, 200, timeout=2.0)) == sent.count(True)
+        assert len(_recv_all(rx, sent.count(True), timeout=60.0)) == sent.count(True)  # each one sent arrives
+        assert rx.recv_many(10, timeout=0.3) == []  # and only those
     finally:
         tx.close()
         rx.close()

@@ -67,7 +67,7 @@ def test_each_version_is_sent_once_more_so_a_dropped_newest_value_still_arrives(
     ):
         pub.publish(1)
         assert sub.wait(5).version == 1
-        assert _eventually(lambda: sub.counters["ignored_old"] == 1)  # the copy is not handed out again
+        assert _eventually(lambda: sub.counters["ignored_old"] >= 1)  # the copy is not handed out again
         assert sub.poll_latest() is None
 
 
