@@ -184,7 +184,7 @@ def _ceiling(by: dict, metric: str) -> str:
         return ""
     if _clear(o, s):
         return "; the oracle control beat sparse here, so the budget allowed a gain the learned reward did not make"
-    return "; the oracle control did not beat sparse either, so nothing shown to help could at this budget"
+    return "; the oracle control did not beat sparse either: at this budget no reward is shown to help"
 
 
 def verdicts(groups: dict) -> list[dict]:
