@@ -312,7 +312,7 @@ def fake_learner(tmp_path):
     lr.spec = ObsSpec(action_dim=4, proprio_dim=3, privileged_dim=2)
     agent = SimpleNamespace(spec=lr.spec, config=lr.cfg.sac_config())
     lr.loop = LearnerLoop(lr.cfg, agent, ReplayBuffer(lr.spec, capacity=50, seed=0), LabelTable(50, None))
-    lr.shaped, lr.oracle, lr.run_dir, lr.log = False, False, tmp_path, logging.getLogger("test.learner")
+    lr.run_dir, lr.log = tmp_path, logging.getLogger("test.learner")
     lr.progress, lr.stream_counts, lr.trackers, lr.recent_episodes = {}, {}, {}, []
     lr.episode_csv = tmp_path / "episodes.csv"
     lr.episode_keys = lr._episode_keys()

@@ -130,8 +130,9 @@ def _stats(cells: list[dict], metric: str) -> tuple[float, float, int]:
     return (float(v.mean()), float(v.std()), len(v)) if len(v) else (math.nan, math.nan, 0)
 
 
-def _clear(x: tuple, y: tuple) -> bool:
-    """x above y with the ranges mean ± std apart."""
+def clearly_above(x: tuple, y: tuple) -> bool:
+    """``x`` above ``y``, (mean, std, ...) each, with the ranges mean ± std apart: the report's one rule for a
+    clear difference."""
     return x[0] - x[1] > y[0] + y[1]
 
 
@@ -147,7 +148,7 @@ def judge(claim: Claim, grid: str, rows: dict, earlier: dict[str, str] | None = 
     if min(a[2], b[2]) < MIN_SEEDS:
         return out | {"verdict": "pending", "why": f"{a[2]} and {b[2]} seeds so far; a verdict needs {MIN_SEEDS}"}
     few = f" ({min(a[2], b[2])} seeds, the paper {PAPER_SEEDS})" if min(a[2], b[2]) < PAPER_SEEDS else ""
-    apart = _clear(a, b) or _clear(b, a)
+    apart = clearly_above(a, b) or clearly_above(b, a)
     if claim.relation == "level":
         if not apart and not _learned(by, claim, a, b):
             why = "level only at the floor: neither learned" + few
@@ -156,12 +157,12 @@ def judge(claim: Claim, grid: str, rows: dict, earlier: dict[str, str] | None = 
             return out | {"verdict": "shown", "why": "the ranges overlap" + few}
         higher = claim.a if a[0] > b[0] else claim.b
         return out | {"verdict": "contradicted", "why": f"{higher} is clearly higher" + few}
-    if _clear(a, b) and claim.requires and (earlier or {}).get(claim.requires) != "shown":
+    if clearly_above(a, b) and claim.requires and (earlier or {}).get(claim.requires) != "shown":
         why = f"the ranges do not overlap, but the gain it is about ({claim.requires}) is not shown" + few
         return out | {"verdict": "not shown at this budget", "why": why}
-    if _clear(a, b):
+    if clearly_above(a, b):
         return out | {"verdict": "shown", "why": "the ranges do not overlap" + few}
-    if _clear(b, a):
+    if clearly_above(b, a):
         return out | {"verdict": "contradicted", "why": f"{claim.b} is clearly higher" + few}
     return out | {"verdict": "not shown at this budget", "why": "the ranges overlap" + few + _ceiling(by, claim.metric)}
 
@@ -174,7 +175,7 @@ def _learned(by: dict, claim: Claim, a: tuple, b: tuple) -> bool:
     if "sparse" in (claim.a, claim.b) or not by.get("sparse"):
         return True
     s = _stats(by["sparse"], claim.metric)
-    return _clear(a, s) or _clear(b, s)
+    return clearly_above(a, s) or clearly_above(b, s)
 
 
 def _ceiling(by: dict, metric: str) -> str:
@@ -182,7 +183,7 @@ def _ceiling(by: dict, metric: str) -> str:
     o, s = _stats(by.get("oracle", []), metric), _stats(by.get("sparse", []), metric)
     if not o[2] or not s[2]:
         return ""
-    if _clear(o, s):
+    if clearly_above(o, s):
         return "; the oracle control beat sparse here, so the budget allowed a gain the learned reward did not make"
     return "; the oracle control did not beat sparse either: at this budget no reward is shown to help"
 

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from gcr.errors import GcrError
-from gcr.experiments.claims import verdict_table, verdicts
+from gcr.experiments.claims import clearly_above, verdict_table, verdicts
 from gcr.experiments.inspection import goal_like
 
 #: The paper's Table I (mean return ± std over 4 seeds; sparse + RLPD, GCR + RLPD), by (task, demos).
@@ -407,9 +407,9 @@ def _verdicts(task: str, demos: int, stats: dict, by: dict) -> list[str]:
         (g, gs), (s, ss) = stats["gcr"], stats["sparse"]
         if min(len(by["gcr"]), len(by["sparse"])) < 2:
             how = "one seed on a side: no claim either way yet"
-        elif g - gs > s + ss:
+        elif clearly_above(stats["gcr"], stats["sparse"]):
             how = "GCR above sparse, clearly (ranges do not overlap)"
-        elif s - ss > g + gs:
+        elif clearly_above(stats["sparse"], stats["gcr"]):
             how = "sparse above GCR, clearly (ranges do not overlap)"
         else:
             how = "no clear difference between GCR and sparse (ranges overlap)"
@@ -425,10 +425,9 @@ def _verdicts(task: str, demos: int, stats: dict, by: dict) -> list[str]:
         )
     others = [lab for lab in stats if lab not in ("gcr", "sparse") and by.get(lab)]
     if others and len(by.get("gcr", [])) >= 2:
-        g, gs = stats["gcr"]
         others = [lab for lab in others if len(by[lab]) >= 2]
-        above = [lab for lab in others if g - gs > stats[lab][0] + stats[lab][1]]
-        below = [lab for lab in others if stats[lab][0] - stats[lab][1] > g + gs]
+        above = [lab for lab in others if clearly_above(stats["gcr"], stats[lab])]
+        below = [lab for lab in others if clearly_above(stats[lab], stats["gcr"])]
         overlap = [lab for lab in others if lab not in above + below]
         few = [lab for lab in stats if lab not in ("gcr", "sparse", *others) and by.get(lab)]
         out.append(

@@ -99,15 +99,10 @@ def _oracle_demo_labels(cfg, demos) -> LabelTable:
     return table
 
 
-def update_once(agent, buffer, sampler=None, phi: PhiLabeller | None = None) -> dict | None:
-    """One agent update on a batch from ``buffer`` (or RLPD's mixed ``sampler``); with ``phi`` (a shaped
-    reward) only Φ-labelled transitions are drawn and their label lag is noted. None: no batch yet."""
-    batch = sample_batch(agent, buffer, sampler, phi)
-    return None if batch is None else agent.update(batch)
-
-
 def sample_batch(agent, buffer, sampler=None, phi: PhiLabeller | None = None) -> dict | None:
-    """The batch of :func:`update_once` (a copy: the buffer may take new transitions while the agent learns)."""
+    """A batch from ``buffer`` (or RLPD's mixed ``sampler``); with ``phi`` (a shaped reward) only Φ-labelled
+    transitions are drawn and their label lag is noted. None: no batch yet. A copy: the buffer may take new
+    transitions while the agent learns."""
     sac = agent.config
     try:
         if sampler is not None:
@@ -250,13 +245,15 @@ class LearnerLoop:
     def ready(self) -> bool:
         return len(self.buffer) >= max(1, self.cfg.learner.start_after)
 
-    def update(self) -> bool:
-        """One agent update; False when no batch can be drawn yet (too few Φ-labelled transitions)."""
-        info = update_once(self.agent, self.buffer, self.sampler, self.phi if self.shaped else None)
-        if info is None:
+    def update(self, run=None) -> bool:
+        """One agent update; False when no batch can be drawn yet (too few Φ-labelled transitions).
+        ``run(agent.update, batch)`` takes the step (default: here and now; the process learner runs it in
+        a thread and goes on storing meanwhile)."""
+        batch = sample_batch(self.agent, self.buffer, self.sampler, self.phi if self.shaped else None)
+        if batch is None:
             self.phi_waits += 1
             return False
-        self.last_info = info
+        self.last_info = self.agent.update(batch) if run is None else run(self.agent.update, batch)
         self.updates += 1
         return True
 

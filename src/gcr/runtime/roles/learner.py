@@ -76,11 +76,9 @@ class Learner(RoleBase):
         cfg = self.cfg
         self.lcfg = cfg.learner
         self.spec = cfg.obs_spec()
-        self.oracle = cfg.uses_oracle
         self.wal = WriteAheadLog(self.state_dir / "wal", fsync_every_s=self.lcfg.wal_fsync_s)
         self.checkpoints = CheckpointDir(self.state_dir, required=("state.json",))
         wal_from = self._restore(self.checkpoints.latest())
-        self.shaped = self.loop.shaped
         self._log_interventions()
         self.episode_csv = self.run_dir / "episodes.csv"
         self.recent_episodes: list[dict] = []
@@ -100,6 +98,8 @@ class Learner(RoleBase):
     sampler = property(lambda self: self.loop.sampler)
     phi = property(lambda self: self.loop.phi)
     last_info = property(lambda self: self.loop.last_info)
+    shaped = property(lambda self: self.loop.shaped)
+    oracle = property(lambda self: self.loop.oracle)
 
     @property
     def updates(self) -> int:
@@ -291,30 +291,24 @@ class Learner(RoleBase):
         return self.loop.ready()
 
     def update(self) -> bool:
-        """One agent update in the updater thread while this one goes on storing what the actor sends (and
-        reporting it): the first, compiled update takes 10-30 s, and the stored count must not stall meanwhile."""
-        from gcr.runtime.loops.learner import sample_batch
+        """One agent update (:meth:`LearnerLoop.update`) in the updater thread while this one goes on storing
+        what the actor sends (and reporting it): the first, compiled update takes 10-30 s, and the stored count
+        must not stall meanwhile."""
+        return self.loop.update(run=self._in_updater)
 
-        batch = sample_batch(self.agent, self.buffer, self.sampler, self.phi if self.shaped else None)
-        if batch is None:
-            self.loop.phi_waits += 1
-            return False
+    def _in_updater(self, step, batch) -> dict:
         if getattr(self, "_updater", None) is None:
             self._updater = ThreadPoolExecutor(1, thread_name_prefix="gcr-update")
-        job = self._updater.submit(self.agent.update, batch)
+        job = self._updater.submit(step, batch)
         last_status = time.monotonic()
         while True:
             self.ingest(timeout=0.0)  # the agent's update touches only the agent and its own copy of the batch
             try:
-                info = job.result(timeout=0.005)
-                break
+                return job.result(timeout=0.005)
             except FutureTimeout:
                 if time.monotonic() - last_status > 0.5:
                     self._update_status(time.monotonic())
                     last_status = time.monotonic()
-        self.loop.updates += 1
-        self.loop.last_info = info
-        return True
 
     def publish(self) -> None:
         state = {k: v.numpy() for k, v in self.agent.policy_state_dict().items()}
