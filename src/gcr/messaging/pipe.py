@@ -27,7 +27,20 @@ __all__ = ["PipeReceiver", "PipeSender"]
 log = logging.getLogger(__name__)
 
 
-class PipeSender:
+class _End:
+    """What both ends share: a socket and counters."""
+
+    _sock: zmq.Socket
+    counters: Counters
+
+    def stats(self) -> dict:
+        return self.counters.snapshot()
+
+    def close(self, timeout: float = 0.0) -> None:
+        self._sock.close(linger=0)
+
+
+class PipeSender(_End):
     """Connects to a :class:`PipeReceiver` at ``address``; :meth:`send` never blocks."""
 
     def __init__(self, address: str, *, transport: Transport | None = None, peer: str = "receiver", hwm: int = 16):
@@ -52,14 +65,8 @@ class PipeSender:
         self.counters.inc("sent")
         return True
 
-    def stats(self) -> dict:
-        return self.counters.snapshot()
 
-    def close(self, timeout: float = 0.0) -> None:
-        self._sock.close(linger=0)
-
-
-class PipeReceiver:
+class PipeReceiver(_End):
     """Binds ``address`` and hands over what :class:`PipeSender` s send, in arrival order."""
 
     def __init__(self, address: str, *, transport: Transport | None = None, name: str = "pipe", hwm: int = 16):
@@ -93,9 +100,3 @@ class PipeReceiver:
                 continue
             self.counters.inc("received")
         return out
-
-    def stats(self) -> dict:
-        return self.counters.snapshot()
-
-    def close(self, timeout: float = 0.0) -> None:
-        self._sock.close(linger=0)
