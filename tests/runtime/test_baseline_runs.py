@@ -23,7 +23,8 @@ def test_a_baseline_trains_online_on_agent_frames_in_process(reward, tmp_path, s
     assert "budget" in InProcessRun(run, progress=False).run()
     latest = run / "learner" / (run / "learner" / "LATEST").read_text()
     loop = json.loads((latest / "reward_learner" / "reward_loop.json").read_text())
-    assert loop["agent_frames_in"] == 3 * 21  # every frame of the 3 episodes, once
+    data = json.loads((latest / "reward_learner" / "reward_data.json").read_text())
+    assert data["agent_frames_in"] == 3 * 21  # every frame of the 3 episodes, once
     with np.load(latest / "labels_online.npz") as z:
         phi, labelled = z["phi"], z["version"] >= 0
     assert phi.shape[1:] == ((2,) if reward == "airl" else ())  # AIRL labels each frame with (g, h)

@@ -315,6 +315,31 @@ def test_the_reward_loop_is_paced_by_env_steps(synthetic_demos, tiny_config, tmp
     np.testing.assert_allclose(again.predictor.label(frames[:4]), rw.predictor.label(frames[:4]), rtol=1e-6)
 
 
+def test_the_reward_loops_model_and_buffers_load_from_the_two_paces_the_process_role_saves_them_at(
+    synthetic_demos, tiny_config, tmp_path
+):
+    """The process reward learner saves the model at every publish and the buffers on their own period:
+    a load takes each part from where it was saved, and a buffer snapshot taken later keeps its frames."""
+    from gcr.runtime.loops import RewardLoop
+
+    cfg = tiny_config(synthetic_demos, reward="vip-online", reward_model={"publish_every": 2})
+    rw = RewardLoop.create(cfg, tmp_path / "staging")
+    rw.pretrain()
+    rw.go_online()
+    rw.train_step(), rw.train_step()
+    rw.save_model(tmp_path / "model")
+    frames = np.random.default_rng(0).integers(0, 255, (20, 32, 32, 3), dtype=np.uint8)
+    rw.add_negatives(frames[-2:])
+    rw.add_video(frames, "online:7")
+    rw.train_step()  # past the saved model: a load must not take this step
+    rw.save_data(tmp_path / "data")
+    again = RewardLoop.load(cfg, tmp_path / "model", data=tmp_path / "data")
+    assert again.model.step == rw.model.step - 1 and again.online_from == rw.online_from
+    assert again.negatives_in == rw.negatives_in == 2 and len(again.negatives) == len(rw.negatives)
+    assert [v.name for v in again.online_videos] == ["online:7"]
+    np.testing.assert_array_equal(again.online_videos[0].frames, frames)
+    assert len(again.trainer.sampler.videos) == len(rw.trainer.sampler.videos)  # the new video is sampled too
+
 def test_a_resume_that_would_change_the_placement_is_refused(tmp_path, synthetic_demos, tiny_config, capsys):
     from gcr.cli import main
 

@@ -16,8 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gcr.checkpoint_io import read_json, write_json
+from gcr.checkpoint_io import atomic_path, read_json, write_json
 from gcr.errors import GcrError
+from gcr.reward.negatives import tail_indices
 
 log = logging.getLogger(__name__)
 
@@ -173,13 +174,24 @@ class RewardLoop:
             return
         cfg = self.cfg
         if self.agent_frames is not None:
-            self.agent_frames_in += self.agent_frames.add_episode(frames)
+            self.add_agent_frames(frames)
         if not success and cfg.sends_negatives:
-            self.negatives_in += self.negatives.add_episode(frames, False)
+            self.add_negatives(frames[tail_indices(len(frames), self.negatives.alpha)])
         elif success and cfg.sends_videos:
-            self._add_video(frames, f"online:{episode}")
+            self.add_video(frames, f"online:{episode}")
 
-    def _add_video(self, frames: np.ndarray, name: str) -> None:
+    # The three things an episode gives, one by one: the process placement's actor sends them so.
+    def add_negatives(self, tail: np.ndarray) -> None:
+        """A failed episode's final frames (its tail, ``reward_model.alpha``) as negatives."""
+        self.negatives_in += self.negatives.add_frames(tail)
+
+    def add_agent_frames(self, frames: np.ndarray) -> None:
+        """Every frame of an agent episode, for a discriminator baseline (ignored by GCR / VIP)."""
+        if self.agent_frames is not None:
+            self.agent_frames_in += self.agent_frames.add_episode(frames)
+
+    def add_video(self, frames: np.ndarray, name: str) -> None:
+        """A successful episode as one more video (``vip-online``); the newest ``reward_model.online_videos``."""
         from gcr.reward.sampling import Video, VideoSampler
 
         self.online_videos.append(Video(np.array(frames), True, self.cfg.reward_model.target_embodiment, name))
@@ -190,59 +202,67 @@ class RewardLoop:
         self.trainer.sampler = new
 
     # --- checkpoints ---------------------------------------------------------------------------
+    # Two parts, because the process placement saves them at different paces: the model (small) at
+    # every publish, the buffers (up to GBs of frames) every ``reward_model.negatives_snapshot_s``.
     def save(self, folder: Path) -> None:
+        self.save_data(folder)
+        self.save_model(folder)
+
+    def save_model(self, folder: Path) -> None:
+        """Model, optimizer and sampler (the trainer's files), the schedule's counters, the published copy."""
         folder.mkdir(parents=True, exist_ok=True)
         self.trainer.out = folder
         self.trainer.save("latest")
-        self.negatives.save(folder / "negatives.safetensors")
-        if self.agent_frames is not None:
-            self.agent_frames.save(folder / "agent_frames.safetensors")
-        if self.online_videos:
-            np.savez(folder / "online_videos.npz", **{v.name.replace(":", "_"): v.frames for v in self.online_videos})
         pv = self.predictor.version if self.predictor is not None else None
         write_json(
             folder / "reward_loop.json",
             {
                 "online_from": self.online_from,
-                "negatives_in": self.negatives_in,
-                "agent_frames_in": self.agent_frames_in,
                 "nan_restarts": self.nan_restarts,
                 "ema": self.ema,
                 "predictor_version": pv,
-                "online_videos": [v.name for v in self.online_videos],
             },
         )
         if self.predictor is not None and pv != self.model.step:  # the published copy differs from the live model
             self.predictor.model.save(folder / "published")
 
+    def save_data(self, folder: Path) -> None:
+        """What the agent's episodes gave: negatives, agent frames, online videos, and their counts."""
+        folder.mkdir(parents=True, exist_ok=True)
+        self.negatives.save(folder / "negatives.safetensors")
+        if self.agent_frames is not None:
+            self.agent_frames.save(folder / "agent_frames.safetensors")
+        if self.online_videos:
+            with atomic_path(folder / "online_videos.npz") as tmp:
+                np.savez(tmp, **{v.name.replace(":", "_"): v.frames for v in self.online_videos})
+        write_json(
+            folder / "reward_data.json",
+            {
+                "negatives_in": self.negatives_in,
+                "agent_frames_in": self.agent_frames_in,
+                "online_videos": [v.name for v in self.online_videos],
+            },
+        )
+
     @classmethod
-    def load(cls, cfg, folder: Path) -> RewardLoop:
-        from gcr.reward.agent_frames import AgentFrameBuffer
+    def load(cls, cfg, folder: Path, data: Path | None = None) -> RewardLoop:
+        """The loop as saved: the model part from ``folder``, the data part from ``data`` (default: ``folder``)."""
         from gcr.reward.methods import load_reward_model, make_trainer
-        from gcr.reward.negatives import NegativeBuffer
 
-        videos, _, agent_frames = cls.parts(cfg)
-        negatives = NegativeBuffer.load(folder / "negatives.safetensors")
-        if agent_frames is not None:
-            agent_frames = AgentFrameBuffer.load(folder / "agent_frames.safetensors")
-        st = read_json(folder / "reward_loop.json")
-        online = []
-        if st["online_videos"]:
-            from gcr.reward.sampling import Video
-
-            with np.load(folder / "online_videos.npz") as z:
-                for name in st["online_videos"]:
-                    online.append(Video(z[name.replace(":", "_")], True, cfg.reward_model.target_embodiment, name))
+        data = folder if data is None else data
+        videos, negatives, agent_frames, st = cls._load_data(cfg, data)
+        online = st["online"]
         trainer = make_trainer(
             cfg.reward_train_config(), videos + online, folder, negatives=negatives, agent_frames=agent_frames
         )
         trainer.resume("latest")
         self = cls(cfg, trainer, videos, negatives, agent_frames)
         self.online_videos = online
-        self.online_from, self.nan_restarts, self.ema = st["online_from"], st["nan_restarts"], st["ema"]
-        trainer.online = self.online_from is not None
         self.negatives_in, self.agent_frames_in = st["negatives_in"], st["agent_frames_in"]
-        pv = st["predictor_version"]
+        m = read_json(folder / "reward_loop.json", {"online_from": None, "nan_restarts": 0, "ema": {}})
+        self.online_from, self.nan_restarts, self.ema = m["online_from"], m["nan_restarts"], m["ema"]
+        trainer.online = self.online_from is not None
+        pv = m.get("predictor_version")
         if pv is not None:
             published = folder / "published.safetensors"
             model = load_reward_model(str(published)) if published.exists() else copy.deepcopy(self.model)
@@ -250,6 +270,30 @@ class RewardLoop:
             self.model.train()
             self._good = (copy.deepcopy(self.model.state_dict()), copy.deepcopy(self.trainer.opt.state_dict()))
         return self
+
+    @classmethod
+    def _load_data(cls, cfg, folder: Path):
+        """Videos, buffers and counts saved by :meth:`save_data`: empty buffers where none were saved yet
+        (also checkpoints from before ``reward_data.json``, whose counts are in ``reward_loop.json``)."""
+        from gcr.reward.agent_frames import AgentFrameBuffer
+        from gcr.reward.negatives import NegativeBuffer
+        from gcr.reward.sampling import Video
+
+        videos, negatives, agent_frames = cls.parts(cfg)
+        if (folder / "negatives.safetensors").exists():
+            negatives = NegativeBuffer.load(folder / "negatives.safetensors")
+        if agent_frames is not None and (folder / "agent_frames.safetensors").exists():
+            agent_frames = AgentFrameBuffer.load(folder / "agent_frames.safetensors")
+        st = read_json(folder / "reward_data.json") or read_json(
+            folder / "reward_loop.json", {"negatives_in": 0, "agent_frames_in": 0, "online_videos": []}
+        )
+        st["online"] = []
+        if st["online_videos"]:
+            with np.load(folder / "online_videos.npz") as z:
+                for name in st["online_videos"]:
+                    frames = z[name.replace(":", "_")]
+                    st["online"].append(Video(frames, True, cfg.reward_model.target_embodiment, name))
+        return videos, negatives, agent_frames, st
 
     # --- what it reports -----------------------------------------------------------------------
     def stats(self) -> dict:
