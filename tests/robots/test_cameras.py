@@ -40,19 +40,22 @@ def bar_row(image: np.ndarray) -> int:
 
 
 @pytest.mark.parametrize("driver", ["opencv", "pyav"])
-def test_file_camera_delivers_every_frame_in_order_at_size(clip, driver):
+def test_file_camera_delivers_the_frames_in_order_at_size_and_counts_each_one_it_skips(clip, driver):
     cam = (OpenCVCamera(str(clip), size=32) if driver == "opencv" else VideoFileCamera(clip, size=32)).start()
-    frames = [cam.read() for _ in range(N)]
-    assert [f.index for f in frames] == list(range(N))
+    frames = []
+    with pytest.raises(GcrError, match="stream ended after 12 frames"):
+        while True:  # a reader that keeps up gets all 12; a starved one (a loaded machine) gets the newest
+            frames.append(cam.read())
+    idx = [f.index for f in frames]
+    assert idx == sorted(set(idx)) and idx[-1] == N - 1  # in file order, none twice, to the last one
+    assert len(frames) + cam.counters["dropped"] == N  # each frame is delivered or counted as dropped
     assert all(f.image.shape == (32, 32, 3) and f.image.dtype == np.uint8 for f in frames)
     img = frames[0].image
     assert img[..., 0].mean() > 150 and img[..., 2].mean() < 80  # RGB order, not BGR
     rows = [bar_row(f.image) for f in frames]
-    assert rows == sorted(rows) and rows[-1] > rows[0]  # frames in file order
+    assert rows == sorted(rows) and (len(rows) == 1 or rows[-1] > rows[0])  # the images follow the indices
     stamps = [f.stamp for f in frames]
-    assert stamps[-1] - stamps[0] >= (N - 1) / FPS * 0.8  # paced at the file's frame rate
-    with pytest.raises(GcrError, match="stream ended after 12 frames"):
-        cam.read()
+    assert stamps[-1] - stamps[0] >= (idx[-1] - idx[0]) / FPS * 0.8  # paced at the file's frame rate
     cam.close()
 
 

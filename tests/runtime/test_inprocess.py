@@ -340,6 +340,7 @@ def test_the_reward_loops_model_and_buffers_load_from_the_two_paces_the_process_
     np.testing.assert_array_equal(again.online_videos[0].frames, frames)
     assert len(again.trainer.sampler.videos) == len(rw.trainer.sampler.videos)  # the new video is sampled too
 
+
 def test_a_resume_that_would_change_the_placement_is_refused(tmp_path, synthetic_demos, tiny_config, capsys):
     from gcr.cli import main
 

@@ -255,6 +255,7 @@ def fake_actor(tmp_path, states, steps: int):
     a.meter = RateMeter()
     a.operator = None if states is None else Operator(ScriptedDevice(states), 4, "scripted")
     a._init_interventions()
+    a.loop = a._make_loop()
     return a
 
 

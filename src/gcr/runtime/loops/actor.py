@@ -1,7 +1,9 @@
 """The actor as a step loop: one env step per :meth:`ActorLoop.step`, whole episodes reported when they end.
 
 The env, the policy and the goal function are passed in, so the same loop steps a simulator
-in-process or a robot behind a server. Episode ``k`` starts from ``env.reset(seed=seed_base + k)``,
+in-process or a robot behind a server: the process placement's actor (:mod:`gcr.runtime.roles.actor`)
+runs it too, with an operator's action passed in and the goal classifier asked in the background
+(``goal=None``: the caller labels each step). Episode ``k`` starts from ``env.reset(seed=seed_base + k)``,
 so a loop restored at an episode boundary (:meth:`state_dict` / :meth:`load_state_dict`) steps
 exactly what the uninterrupted loop would have. The first ``random_steps`` env steps of the run
 act uniformly at random (SAC's warm-up); every ``eval_every``-th episode acts deterministically
@@ -31,8 +33,8 @@ class Finished:
     """An episode that just ended: what the learner's CSV row and the reward learner need."""
 
     episode: int
-    success: bool
-    ret: float
+    success: bool | None  # None: labelled by the caller (no goal function)
+    ret: float | None
     length: int
     random_steps: int
     eval: bool
@@ -52,13 +54,18 @@ class ActorLoop:
         random_steps: int,
         eval_every: int = 0,
         reward_camera: str | None = None,
-        goal: Goal = sim_goal,
+        goal: Goal | None = sim_goal,
         seed: int = 0,
+        warming_up: Callable[[], bool] | None = None,
     ):
+        """``warming_up``: whether the next non-eval step acts at random (default: the loop's own env steps
+        are fewer than ``random_steps``; the process actor counts the whole run's, across incarnations)."""
         self.env, self.action_dim, self.seed_base = env, action_dim, seed_base
         self.random_steps, self.eval_every = random_steps, eval_every
         self.reward_camera, self.goal = reward_camera, goal
         self.rng = np.random.default_rng(seed)
+        self.warming_up = warming_up or (lambda: self.steps < self.random_steps)
+        self.last_info: dict = {}  # the env's info of the last step
         self.steps = 0  # env steps of the run
         self.episode = 0  # the episode in flight (or the next one)
         self._obs: dict | None = None  # None: between episodes (a checkpoint may be taken)
@@ -109,28 +116,32 @@ class ActorLoop:
         rc = self.reward_camera
         return obs["images"][rc] if rc is not None and rc in obs["images"] else None
 
-    def step(self, policy: Policy) -> tuple[dict, Finished | None]:
-        """One env step: ``(transition, finished episode or None)``."""
+    def step(self, policy: Policy, action: np.ndarray | None = None) -> tuple[dict, Finished | None]:
+        """One env step: ``(transition, finished episode or None)``. ``action``: one chosen outside (an
+        operator's), executed as it is. Without a goal function the caller labels the step: its ``reward``
+        and ``success`` are None, and so are the finished episode's ``success`` and ``ret``."""
         if self._obs is None:
             self._begin()
         obs, evaluating = self._obs, self.evaluating
-        random = not evaluating and self.steps < self.random_steps
+        random = action is None and not evaluating and self.warming_up()
         if random:
             action = self.rng.uniform(-1.0, 1.0, self.action_dim).astype(np.float32)
             self._random += 1
-        else:
+        elif action is None:
             action = policy(obs, evaluating)
         next_obs, _, terminated, truncated, info = self.env.step(action)
-        success = self.goal(next_obs, info)
+        self.last_info = info
+        success = self.goal(next_obs, info) if self.goal is not None else None
         self.steps += 1
         self._len += 1
-        self._ret += float(success)
-        self._success = self._success or success
+        if success is not None:
+            self._ret += float(success)
+            self._success = self._success or success
         self._frames.append(self._frame(next_obs))
         transition = {
             "obs": obs,
             "action": action,
-            "reward": 1.0 if success else 0.0,
+            "reward": None if success is None else (1.0 if success else 0.0),
             "next_obs": next_obs,
             "terminated": bool(terminated),
             "truncated": bool(truncated),
@@ -143,7 +154,17 @@ class ActorLoop:
         if not (terminated or truncated):
             return transition, None
         frames = None if self._frames[0] is None else np.stack(self._frames)
-        done = Finished(self.episode, self._success, self._ret, self._len, self._random, evaluating, frames, self.steps)
+        labelled = self.goal is not None
+        done = Finished(
+            self.episode,
+            self._success if labelled else None,
+            self._ret if labelled else None,
+            self._len,
+            self._random,
+            evaluating,
+            frames,
+            self.steps,
+        )
         self.episode += 1
         self._obs = None
         return transition, done

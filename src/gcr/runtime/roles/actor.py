@@ -1,14 +1,16 @@
 """The actor: steps the environment with the latest policy and never waits for the other roles.
 
-Per step it picks an action (uniform random for the first ``random_steps`` env steps of the
-run, or while no weights have arrived; then a sample of the newest policy), steps the env,
-queues the step for the goal classifier and goes on. A step becomes a transition once its
-reward is known and is handed to a :class:`~gcr.runtime.ReliableSender` (never blocks; an
-outbox of ``actor.outbox_size`` unacknowledged transitions rides out a learner restart). When
-an episode ends in failure its final frames (the last 1 − alpha) go to the reward learner's
-negative buffer; with a baseline reward (r2r, gail, vice, airl) every episode's frames go to its
-discriminator the same way (kind ``agent_frames``). Episodes have the task's fixed length (the
-paper's setting).
+It runs the in-process placement's :class:`~gcr.runtime.loops.ActorLoop` (episodes and their
+seeds, the reward camera's frames, eval episodes, SAC's warm-up) with the messaging around it.
+Per step the loop picks an action (uniform random for the first ``random_steps`` env steps of
+the run, or while no weights have arrived; then a sample of the newest policy) and steps the
+env; the step is queued for the goal classifier and the actor goes on. A step becomes a
+transition once its reward is known and is handed to a :class:`~gcr.runtime.ReliableSender`
+(never blocks; an outbox of ``actor.outbox_size`` unacknowledged transitions rides out a learner
+restart). When an episode ends in failure its final frames (the last 1 − alpha) go to the reward
+learner's negative buffer; with a baseline reward (r2r, gail, vice, airl) every episode's frames
+go to its discriminator the same way (kind ``agent_frames``). Episodes have the task's fixed
+length (the paper's setting).
 
 The only opt-in wait is simulation lock-step (``actor.max_steps_per_update``), for benchmarks
 whose learner speed depends on machine load; a robot never uses it.
@@ -36,6 +38,7 @@ from gcr.messaging.queues import Counters, RateLimitedLog
 from gcr.messaging.reliable import ReliableSender
 from gcr.messaging.reqrep import RequestClient
 from gcr.robots.protocol import EStopped
+from gcr.runtime.loops.actor import ActorLoop, Finished
 from gcr.runtime.roles.common import RateMeter, RoleBase
 
 
@@ -216,6 +219,7 @@ class Actor(RoleBase):
         )
         self.spec, self.sac = cfg.obs_spec(), cfg.sac_config()
         self.agent = SACAgent(self.spec, self.sac, device="cpu", seed=cfg.seed + 7919 * (ctx.incarnation + 1))
+        self.loop = self._make_loop()
         self.tx = ReliableSender(
             self.address("transitions"),
             sender_id="actor",
@@ -263,6 +267,21 @@ class Actor(RoleBase):
             self.log.info("human interventions from %s", cfg.interventions.device)
         self._init_interventions()
 
+    def _make_loop(self) -> ActorLoop:
+        """The in-process actor's loop around this actor's env; the goal classifier answers in the background."""
+        rc = self.cfg.env.reward_camera
+        return ActorLoop(
+            self.env,
+            action_dim=self.spec.action_dim,
+            seed_base=self.seed_base,
+            random_steps=self.sac.random_steps,
+            eval_every=self.cfg.actor.eval_every,
+            reward_camera=rc if rc in self.cameras else None,
+            goal=None,
+            seed=self.seed_base + 17,
+            warming_up=lambda: self.policy_version == 0 or self.env_step_estimate < self.sac.random_steps,
+        )
+
     def _init_interventions(self) -> None:
         self.hil = Counters(("intervention_steps", "intervened_episodes", "pauses"))
         self.paused_since: float | None = None
@@ -300,11 +319,7 @@ class Actor(RoleBase):
     # --- the loop ---------------------------------------------------------------------------
     def run(self) -> int:
         cfg = self.cfg
-        rc = cfg.env.reward_camera
         self._wait_for_first_weights()
-        episode = 0
-        obs, info = self.env.reset(seed=self.seed_base + episode)
-        ep_frames = [obs["images"][rc]] if rc in obs["images"] else []
         pending: collections.deque[dict] = collections.deque()  # steps waiting for their reward
         finished: collections.deque[dict] = collections.deque()  # episodes waiting for their last labels
         labels: dict[int, bool] = {}
@@ -325,44 +340,18 @@ class Actor(RoleBase):
                     if self.operator is not None and self.paused_since is not None:
                         next_tick = time.monotonic()
                     continue
-                t0 = time.perf_counter()
-                action, evaluating, intervened, random_action = self._choose_action(obs, operator, episode)
-                ep_intervened += int(intervened)
-                t1 = time.perf_counter()
-                next_obs, _, terminated, truncated, info = self.env.step(action)
-                t2 = time.perf_counter()
-                self.act_s += t1 - t0
-                self.env_s += t2 - t1
-                self.counters.inc("steps")
-                self.last_action = action
-                step = {
-                    "key": key,
-                    "obs": obs,
-                    "next_obs": next_obs,
-                    "action": action,
-                    "episode": episode,
-                    "t": info["t"] - 1,
-                    "terminated": bool(terminated),
-                    "truncated": bool(truncated),
-                    "policy_version": self.policy_version,
-                    "random": random_action,
-                    "eval": evaluating,
-                    "intervened": intervened,
-                }
+                step, done = self._step(operator, key)
+                ep_intervened += int(step["intervened"])
                 pending.append(step)
+                info = self.loop.last_info
                 sim_success = info.get("sim_success", bool(info["success"]))  # a real robot's: None
-                self.goal.submit(key, {"obs": next_obs, "sim_success": sim_success, "episode": episode, "t": info["t"]})
+                query = {"obs": step["next_obs"], "sim_success": sim_success, "t": info["t"]}
+                self.goal.submit(key, {**query, "episode": step["episode"]})
                 key += 1
-                if rc in next_obs["images"]:
-                    ep_frames.append(next_obs["images"][rc])
-                obs = next_obs
-                if terminated or truncated:
-                    finished.append(self._episode_done(episode, key, ep_frames, info["t"], ep_intervened))
-                    ep_intervened, episode = 0, episode + 1
-                    if self._budget_taken():
-                        continue
-                    obs, info = self.env.reset(seed=self.seed_base + episode)
-                    ep_frames = [obs["images"][rc]] if rc in obs["images"] else []
+                if done is not None:
+                    finished.append(self._episode_done(done, key, ep_intervened))
+                    ep_intervened = 0
+                    self._budget_taken()  # then no step more: the loop resets the env only for one
                 if cfg.env.realtime:
                     next_tick = self._pace(next_tick + dt)
                 self._update_status(t_start)
@@ -373,6 +362,32 @@ class Actor(RoleBase):
         finally:
             self._shutdown(pending, labels, finished, t_start)
         return 0
+
+    def _step(self, operator, key: int) -> tuple[dict, Finished | None]:
+        """One env step of the actor loop: the operator's action while they take over, else the loop's choice
+        (the mean policy in an eval episode, uniform noise during SAC's warm-up or before the first weights,
+        else a sample). Returns the step as it waits for its label, and the episode it ended."""
+        intervened = operator is not None and operator.intervening
+        action = None
+        if intervened:
+            action = self.operator.action(operator, self.last_action)
+            self.hil.inc("intervention_steps")
+        t0, act0 = time.perf_counter(), self.act_s
+        tr, done = self.loop.step(self._policy, action)
+        self.env_s += time.perf_counter() - t0 - (self.act_s - act0)
+        self.counters.inc("steps")
+        if tr["random"]:
+            self.counters.inc("random_steps")
+        self.last_action = tr["action"]
+        t = self.loop.last_info["t"] - 1
+        return {**tr, "key": key, "t": t, "policy_version": self.policy_version, "intervened": intervened}, done
+
+    def _policy(self, obs: dict, deterministic: bool) -> np.ndarray:
+        t0 = time.perf_counter()
+        try:
+            return self.agent.act(obs, deterministic=deterministic)
+        finally:
+            self.act_s += time.perf_counter() - t0
 
     def _wait_for_first_weights(self) -> None:
         wait = self.cfg.actor.first_weights_wait_s
@@ -389,16 +404,16 @@ class Actor(RoleBase):
             return next_tick
         return time.monotonic()
 
-    def _episode_done(self, episode: int, key: int, frames: list, length: int, intervened: int) -> dict:
+    def _episode_done(self, done: Finished, key: int, intervened: int) -> dict:
         """An episode that ended at step ``key - 1``: it waits in ``finished`` for its last labels."""
         if intervened:
             self.hil.inc("intervened_episodes")
         self.last_action = None
         return {
-            "episode": episode,
+            "episode": done.episode,
             "last_key": key - 1,
-            "frames": frames,
-            "first_key": key - length,
+            "frames": done.frames,  # the reward camera's, obs 0 .. T (None without one)
+            "first_key": key - done.length,
             "env_steps": self.env_step_estimate,
         }
 
@@ -431,29 +446,6 @@ class Actor(RoleBase):
             self._update_status(t_start)
             return False
         return operator
-
-    def _choose_action(self, obs: dict, operator, episode: int) -> tuple[np.ndarray, bool, bool, bool]:
-        """(action, evaluating, intervened, random): the operator's action while they take over, the mean policy
-        in an eval episode, uniform noise during SAC's warm-up (or before the first weights), else a sample."""
-        every = self.cfg.actor.eval_every
-        evaluating = bool(every) and episode % every == every - 1
-        intervened = operator is not None and operator.intervening
-        random_action = (
-            not evaluating
-            and not intervened
-            and (self.policy_version == 0 or self.env_step_estimate < self.sac.random_steps)
-        )
-        if intervened:
-            action = self.operator.action(operator, self.last_action)
-            self.hil.inc("intervention_steps")
-        elif evaluating:
-            action = self.agent.act(obs, deterministic=True)
-        elif random_action:
-            action = self.agent.np_rng.uniform(-1.0, 1.0, self.spec.action_dim).astype(np.float32)
-            self.counters.inc("random_steps")
-        else:
-            action = self.agent.act(obs)
-        return action, evaluating, intervened, random_action
 
     def orphaned(self) -> bool:
         """True once ``gcr train`` has been unreachable for ``actor.orphan_s``: its run ended or died. An actor
@@ -514,29 +506,29 @@ class Actor(RoleBase):
         if success:
             self.counters.inc("successes")
         frames = ep["frames"]
-        if frames and not success and self.cfg.actor.keep_failed_episodes > 0:
-            self._keep_failed(np.stack(frames), ep["episode"])
+        if frames is not None and not success and self.cfg.actor.keep_failed_episodes > 0:
+            self._keep_failed(frames, ep["episode"])
         if self.neg_tx is None:
             return
         if self.cfg.reward_model.steps_per_env_step is not None:  # the reward learner's pace
             self.neg_tx.send({"env_steps": ep["env_steps"], "episode": ep["episode"]}, kind="env_steps")
             self.counters.inc("env_steps_sent")
-        if not frames:
+        if frames is None:
             return
         if self.cfg.sends_agent_frames:  # a discriminator baseline: the agent's state distribution, all of it
             self.neg_tx.send(
-                {"frames": np.stack(frames), "episode": ep["episode"], "success": success},
+                {"frames": frames, "episode": ep["episode"], "success": success},
                 kind="agent_frames",
                 copy=False,
             )
             self.counters.inc("agent_frames_sent", len(frames))
         if not success and self.cfg.sends_negatives:
-            tail = np.stack([frames[i] for i in tail_indices(len(frames), self.cfg.reward_model.alpha)])
+            tail = frames[tail_indices(len(frames), self.cfg.reward_model.alpha)]
             self.neg_tx.send({"frames": tail, "episode": ep["episode"]}, kind="negatives", copy=False)
             self.counters.inc("negatives_sent")
             self.counters.inc("negative_frames_sent", len(tail))
         elif success and self.cfg.sends_videos:
-            self.neg_tx.send({"frames": np.stack(frames), "episode": ep["episode"]}, kind="video", copy=False)
+            self.neg_tx.send({"frames": frames, "episode": ep["episode"]}, kind="video", copy=False)
             self.counters.inc("videos_sent")
 
     def _keep_failed(self, frames: np.ndarray, episode: int) -> None:
