@@ -86,6 +86,21 @@ def test_the_same_settings_and_seed_give_the_same_csvs(reference, tmp_path, synt
     _same(reference, again)
 
 
+def test_rows_written_while_the_reward_model_pretrains_read_nothing_of_it(tmp_path, synthetic_demos, tiny_config):
+    """Pre-training runs in the reward thread at the machine's pace until the warm-up ends: a row written
+    meanwhile would show whatever step it had reached (it did, with a compiled learner slowing it down)."""
+    cfg = _cfg(tiny_config, synthetic_demos, budget={"env_steps": 40}, runtime={"log_every_env_steps": 10})
+    run = create_run(tmp_path / "run", cfg)
+    InProcessRun(run, progress=False).run()
+    rows = _rows(run, "metrics.csv")
+    warmup = max(cfg.sac_config().random_steps, cfg.learner.start_after)
+    early = [r for r in rows if int(r["env_steps"]) <= warmup]
+    late = [r for r in rows if int(r["env_steps"]) > warmup]
+    assert early and late
+    assert all(r["reward_step"] == "" and r["reward_loss"] == "" for r in early)
+    assert all(int(r["reward_step"]) >= cfg.reward_model.pretrain_steps for r in late)
+
+
 def test_another_seed_gives_another_run(reference, tmp_path, synthetic_demos, tiny_config):
     other = create_run(tmp_path / "other", _cfg(tiny_config, synthetic_demos, seed=1, budget={"env_steps": 40}))
     InProcessRun(other, progress=False).run()

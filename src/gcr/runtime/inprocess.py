@@ -427,7 +427,9 @@ class InProcessRun:
                 "roles_alive": len(self.cfg.roles),
             },
         }
-        if self.reward is not None:
+        # While it pre-trains, the reward thread changes the reward loop at its own pace: a row then reads
+        # nothing of it (its step would depend on the machine's speed, and its losses change as they are read).
+        if self.reward is not None and not self._pretraining:
             rs = self.reward.stats()
             by_role["reward_learner"] = rs | {"steps_per_s": (rs["step"] - self._row_reward_step) / dt}
             by_role["reward_predictor"] = {
@@ -440,7 +442,8 @@ class InProcessRun:
         row = self.metrics.write(self.role_scalars())
         self.sched.update(last_row=self.learner.env_steps, row_updates=self.learner.updates)
         self._row_t = time.monotonic()
-        self._row_reward_step = self.reward.model.step if self.reward is not None else 0
+        if self.reward is not None and not self._pretraining:
+            self._row_reward_step = self.reward.model.step
         return row
 
     def progress_line(self, row: dict) -> str:
