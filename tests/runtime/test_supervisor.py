@@ -23,14 +23,17 @@ def test_crashed_role_is_reported_and_restarted(tmp_path):
     spec = RoleSpec("reward_learner", f"{ROLES}:record_env", {"out": str(out), "use_torch": True}, threads=2)
     with Supervisor([spec], log_dir=tmp_path / "logs", on_exit=exits.append, grace_s=5) as sup:
         sup.start()
-        ex = sup.wait("reward_learner", timeout=20)  # the first incarnation exits with code 3
+        # Deadlines sized for a loaded machine (a fresh process importing torch beside busy cores); the
+        # conditions end the waits as soon as they hold.
+        ex = sup.wait("reward_learner", timeout=90)  # the first incarnation exits with code 3
         assert ex.returncode == 3 and not ex.expected and "exited with code 3" in ex.describe()
         assert not sup.running("reward_learner") and sup.status()["reward_learner"]["returncode"] == 3
 
         sup.rejoin("reward_learner")
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 120
         while len(_records(out)) < 2 and time.monotonic() < deadline:
             time.sleep(0.05)
+        assert len(_records(out)) == 2, "the restarted role did not start within 120 s"
         assert sup.running("reward_learner") and sup.status()["reward_learner"]["incarnation"] == 1
         assert sup.poll() == []  # nothing new died
         codes = sup.stop("reward_learner")  # SIGTERM → the role's stop_event → clean exit
