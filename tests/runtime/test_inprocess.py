@@ -308,6 +308,53 @@ def test_the_actor_loop_restored_between_episodes_steps_what_it_would_have():
         a.state_dict()
 
 
+def test_the_actor_loop_as_the_process_actor_runs_it_labels_nothing_and_executes_an_operators_action():
+    """The process actor's use of the loop: the goal classifier answers later (``goal=None``), an operator's
+    action is executed as given and never counted random, and the warm-up follows the actor's own rule."""
+    from gcr.runtime.loops import ActorLoop
+
+    weights = {"arrived": False}
+    loop = ActorLoop(
+        _CountingEnv(),
+        action_dim=2,
+        seed_base=0,
+        random_steps=100,
+        reward_camera="front",
+        goal=None,
+        warming_up=lambda: not weights["arrived"],  # random until the first weights, whatever random_steps says
+    )
+
+    def policy(obs, deterministic):
+        return np.array([0.5, -0.5], np.float32)
+
+    t, _ = loop.step(policy)
+    assert t["random"] and t["reward"] is None and t["success"] is None and loop.last_info["t"] == 1
+    operator = np.array([0.25, 0.75], np.float32)
+    t, _ = loop.step(policy, operator)
+    np.testing.assert_array_equal(t["action"], operator)
+    assert not t["random"]
+    weights["arrived"] = True
+    steps = [loop.step(policy) for _ in range(3)]
+    assert not any(s["random"] for s, _ in steps)
+    np.testing.assert_array_equal(steps[0][0]["action"], [0.5, -0.5])
+    done = steps[-1][1]
+    assert done is not None and done.success is None and done.ret is None  # the caller labels the episode
+    assert done.length == 5 and done.random_steps == 1 and done.frames.shape == (6, 2, 2, 3)
+
+
+def test_keep_failed_keeps_the_newest_failed_episodes_by_name(tmp_path):
+    """Both placements keep the last few failed episodes' frames for the report's reward-hack check."""
+    from gcr.runtime.loops.actor import keep_failed
+
+    for ep in range(5):
+        frames = np.full((3, 2, 2, 3), ep, np.uint8)
+        keep_failed(tmp_path / "failed", f"{ep:09d}.npz", frames, ep, 10 * ep, keep=2)
+    kept = sorted(p.name for p in (tmp_path / "failed").glob("*.npz"))
+    assert kept == ["000000003.npz", "000000004.npz"]
+    with np.load(tmp_path / "failed" / kept[-1]) as z:
+        assert int(z["episode"]) == 4 and int(z["env_steps"]) == 40 and (z["frames"] == 4).all()
+
+
 def test_the_reward_loop_is_paced_by_env_steps(synthetic_demos, tiny_config, tmp_path):
     from gcr.runtime.loops import RewardLoop
 

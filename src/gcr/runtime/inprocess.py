@@ -45,6 +45,7 @@ from gcr.checkpoint_io import CheckpointDir, read_json, write_json
 from gcr.config import TrainConfig
 from gcr.errors import GcrError
 from gcr.runtime.loops import ActorLoop, Finished, LearnerLoop, RewardLoop, sim_goal
+from gcr.runtime.loops.actor import keep_failed
 from gcr.runtime.loops.learner import deterministic_sac
 from gcr.runtime.metrics import MetricsLog, append_csv
 from gcr.runtime.run import fmt_num as _fmt
@@ -355,16 +356,8 @@ class InProcessRun:
             self._keep_failed(ep)
 
     def _keep_failed(self, ep: Finished) -> None:
-        """The reward camera's frames of the last few failed episodes (``gcr experiment report``'s hack check)."""
-        from gcr.checkpoint_io import atomic_path
-
-        folder = self.run_dir / "actor" / "failed"
-        folder.mkdir(parents=True, exist_ok=True)
-        with atomic_path(folder / f"{ep.episode:09d}.npz") as tmp:  # names sort by episode
-            np.savez_compressed(tmp, frames=ep.frames, episode=ep.episode, env_steps=ep.env_steps)
-        kept = sorted(folder.glob("[0-9]*.npz"))
-        for old in kept[: max(0, len(kept) - self.cfg.actor.keep_failed_episodes)]:
-            old.unlink(missing_ok=True)
+        name, keep = f"{ep.episode:09d}.npz", self.cfg.actor.keep_failed_episodes  # names sort by episode
+        keep_failed(self.run_dir / "actor" / "failed", name, ep.frames, ep.episode, ep.env_steps, keep)
 
     # --- checkpoints ------------------------------------------------------------------------------
     def checkpoint(self) -> Path:

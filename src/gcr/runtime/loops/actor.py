@@ -14,8 +14,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+
+from gcr.checkpoint_io import atomic_path
 
 #: ``policy(obs, deterministic) -> action``
 Policy = Callable[[dict, bool], np.ndarray]
@@ -26,6 +29,18 @@ Goal = Callable[[dict, dict], bool]
 def sim_goal(next_obs: dict, info: dict) -> bool:
     """The simulator's own success flag as the goal classifier (the paper's simulated setting)."""
     return bool(info.get("sim_success", info["success"]))
+
+
+def keep_failed(folder: Path, name: str, frames: np.ndarray, episode: int, env_steps: int, keep: int) -> None:
+    """Save a failed episode's reward-camera frames as ``folder/name`` and keep the newest ``keep`` (names
+    sort by age): ``gcr experiment report`` checks whether the agent found frames the reward takes for the
+    goal (a reward hack)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    with atomic_path(folder / name) as tmp:
+        np.savez_compressed(tmp, frames=frames, episode=episode, env_steps=env_steps)
+    kept = sorted(folder.glob("[0-9]*.npz"))
+    for old in kept[: max(0, len(kept) - keep)]:
+        old.unlink(missing_ok=True)
 
 
 @dataclass

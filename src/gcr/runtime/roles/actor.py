@@ -31,14 +31,13 @@ import time
 
 import numpy as np
 
-from gcr.checkpoint_io import atomic_path
 from gcr.messaging.errors import PeerTimeout, RemoteError
 from gcr.messaging.pubsub import Subscriber
 from gcr.messaging.queues import Counters, RateLimitedLog
 from gcr.messaging.reliable import ReliableSender
 from gcr.messaging.reqrep import RequestClient
 from gcr.robots.protocol import EStopped
-from gcr.runtime.loops.actor import ActorLoop, Finished
+from gcr.runtime.loops.actor import ActorLoop, Finished, keep_failed
 from gcr.runtime.roles.common import RateMeter, RoleBase
 
 
@@ -532,16 +531,9 @@ class Actor(RoleBase):
             self.counters.inc("videos_sent")
 
     def _keep_failed(self, frames: np.ndarray, episode: int) -> None:
-        """The reward camera's frames of the last few failed episodes, for ``gcr experiment report``'s
-        check whether the agent found frames the reward takes for the goal (a reward hack)."""
-        folder = self.state_dir / "failed"
-        folder.mkdir(exist_ok=True)
         name = f"{time.time_ns()}-{self.tx.epoch}-episode{episode:06d}.npz"  # names sort by time
-        with atomic_path(folder / name) as tmp:
-            np.savez_compressed(tmp, frames=frames, episode=episode, env_steps=self.counters.snapshot()["steps"])
-        kept = sorted(folder.glob("[0-9]*.npz"))
-        for old in kept[: max(0, len(kept) - self.cfg.actor.keep_failed_episodes)]:
-            old.unlink(missing_ok=True)
+        steps = self.counters.snapshot()["steps"]
+        keep_failed(self.state_dir / "failed", name, frames, episode, steps, self.cfg.actor.keep_failed_episodes)
 
     def _paused(self, stop: bool) -> bool:
         """Track the operator's stop: True while it holds (the caller steps nothing)."""
