@@ -122,7 +122,7 @@ def sample_batch(agent, buffer, sampler=None, phi: PhiLabeller | None = None) ->
 def deterministic_sac(cfg):
     """The run's SACConfig with torch.compile off unless asked for (``sac.compile``): a cold compile cache
     keeps the first update waiting for over a minute on a slow CPU, and the committed in-process cells
-    ran eager (compiled runs repeat exactly too; see README "Training")."""
+    ran eager (two compiled runs have repeated exactly since; see README "Training")."""
     import dataclasses
 
     sac = cfg.sac_config()
