@@ -360,6 +360,8 @@ def test_the_reward_loop_is_paced_by_env_steps(synthetic_demos, tiny_config, tmp
 
     cfg = tiny_config(synthetic_demos, reward_model={"steps_per_env_step": 0.25, "publish_every": 2})
     rw = RewardLoop.create(cfg, tmp_path / "staging")
+    rw.pretrain(should_stop=lambda: rw.model.step >= 2)  # a process role asked to stop ends it early
+    assert rw.model.step == 2 < cfg.reward_model.pretrain_steps
     rw.pretrain()
     assert rw.model.step == cfg.reward_model.pretrain_steps
     rw.go_online()

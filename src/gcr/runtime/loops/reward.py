@@ -112,15 +112,16 @@ class RewardLoop:
         return cls(cfg, trainer, videos, negatives, agent_frames)
 
     # --- pre-training and the online phase -----------------------------------------------------
-    def pretrain(self, on_step=None) -> None:
-        """``reward_model.pretrain_steps`` steps on the videos (none with ``reward_model.init``)."""
+    def pretrain(self, on_step=None, should_stop=None) -> None:
+        """``reward_model.pretrain_steps`` steps on the videos (none with ``reward_model.init``); ``on_step(step)``
+        after each, and an early end once ``should_stop()`` says so (the process role asked to stop)."""
         if self.cfg.reward_model.init:
             return
         problem = self.trainer.missing_data()
         if problem:
             log.warning("no pre-training: %s; the discriminator starts with the first agent episode", problem)
             return
-        while self.model.step < self.cfg.reward_model.pretrain_steps:
+        while self.model.step < self.cfg.reward_model.pretrain_steps and not (should_stop and should_stop()):
             self.train_step()
             if on_step is not None:
                 on_step(self.model.step)
@@ -250,8 +251,7 @@ class RewardLoop:
         from gcr.reward.methods import load_reward_model, make_trainer
 
         data = folder if data is None else data
-        videos, negatives, agent_frames, st = cls._load_data(cfg, data)
-        online = st["online"]
+        videos, negatives, agent_frames, online, st = cls._load_data(cfg, data)
         trainer = make_trainer(
             cfg.reward_train_config(), videos + online, folder, negatives=negatives, agent_frames=agent_frames
         )
@@ -273,8 +273,8 @@ class RewardLoop:
 
     @classmethod
     def _load_data(cls, cfg, folder: Path):
-        """Videos, buffers and counts saved by :meth:`save_data`: empty buffers where none were saved yet
-        (also checkpoints from before ``reward_data.json``, whose counts are in ``reward_loop.json``)."""
+        """Videos, buffers, online videos and counts saved by :meth:`save_data`: empty buffers where none were
+        saved yet (also checkpoints from before ``reward_data.json``, whose counts are in ``reward_loop.json``)."""
         from gcr.reward.agent_frames import AgentFrameBuffer
         from gcr.reward.negatives import NegativeBuffer
         from gcr.reward.sampling import Video
@@ -287,20 +287,24 @@ class RewardLoop:
         st = read_json(folder / "reward_data.json") or read_json(
             folder / "reward_loop.json", {"negatives_in": 0, "agent_frames_in": 0, "online_videos": []}
         )
-        st["online"] = []
+        online = []
         if st["online_videos"]:
             with np.load(folder / "online_videos.npz") as z:
                 for name in st["online_videos"]:
                     frames = z[name.replace(":", "_")]
-                    st["online"].append(Video(frames, True, cfg.reward_model.target_embodiment, name))
-        return videos, negatives, agent_frames, st
+                    online.append(Video(frames, True, cfg.reward_model.target_embodiment, name))
+        return videos, negatives, agent_frames, online, st
 
     # --- what it reports -----------------------------------------------------------------------
+    def losses(self) -> dict:
+        """The losses' moving averages as scalars (``loss_KEY``)."""
+        return {f"loss_{k.replace('/', '_')}": v for k, v in self.ema.items()}
+
     def stats(self) -> dict:
         return {
             "step": self.model.step,
             "version": self.predictor.version if self.predictor is not None else None,
             "negatives": len(self.negatives),
             "agent_frames": len(self.agent_frames) if self.agent_frames is not None else None,
-            **{f"loss_{k.replace('/', '_')}": v for k, v in self.ema.items()},
+            **self.losses(),
         }

@@ -152,18 +152,10 @@ class RewardLearner(RoleBase):
         def on_step(step: int) -> None:
             self.ingest()
             if step % 10 == 0:
-                took = time.monotonic() - t0
-                self.set_status(phase="pretraining", step=step, pretrain_steps=steps, pretrain_s=took, **self._losses())
-            if self.ctx.should_stop():
-                raise _Stopped
+                took, losses = time.monotonic() - t0, self.loop.losses()
+                self.set_status(phase="pretraining", step=step, pretrain_steps=steps, pretrain_s=took, **losses)
 
-        try:
-            self.loop.pretrain(on_step=on_step)
-        except _Stopped:
-            pass
-
-    def _losses(self) -> dict:
-        return {f"loss_{k.replace('/', '_')}": v for k, v in self.loop.ema.items()}
+        self.loop.pretrain(on_step=on_step, should_stop=self.ctx.should_stop)
 
     def run(self) -> int:
         r, loop = self.cfg.reward_model, self.loop
@@ -234,10 +226,6 @@ class RewardLearner(RoleBase):
             online_from=loop.online_from,
             paced_steps_left=self.paced_steps_left(),
         )
-
-
-class _Stopped(Exception):
-    """The role was asked to stop during pre-training."""
 
 
 def run(ctx, run_dir: str, addresses: dict | None = None) -> int:
