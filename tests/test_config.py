@@ -1,6 +1,7 @@
 """TrainConfig: presets, validation, JSON round trip, derived settings per reward and agent."""
 
 import dataclasses
+import json
 
 import pytest
 
@@ -71,6 +72,21 @@ def test_json_round_trip_and_update(tmp_path):
     assert back == cfg and back.videos == ("a.hdf5",) and back.sac_config().utd == 2
     with pytest.raises(GcrError, match="unknown learner setting"):
         cfg.update(learner={"nope": 1})
+
+
+def test_a_run_saved_before_a_setting_existed_resumes_as_it_ran(tmp_path):
+    """config.json files written before ``reward_model.pace_from`` / ``bf16`` load with what those runs did
+    (paced from env step 0, fp32), not with the new defaults; a bad pace origin is refused by name."""
+    cfg = TrainConfig.preset("pick_cube", cpu=True)
+    assert (cfg.reward_model.pace_from, cfg.reward_model.bf16) == ("online", None)
+    d = cfg.to_dict()
+    del d["reward_model"]["pace_from"], d["reward_model"]["bf16"]
+    (tmp_path / "config.json").write_text(json.dumps(d))
+    old = TrainConfig.load(tmp_path)
+    assert (old.reward_model.pace_from, old.reward_model.bf16) == ("start", False)
+    assert old.reward_train_config().bf16 is False
+    with pytest.raises(GcrError, match="pace_from 'later' is not one of online, start"):
+        TrainConfig.preset("pick_cube", cpu=True, reward_model={"pace_from": "later"}).validate(check_files=False)
 
 
 def test_validation_names_the_fix(tmp_path):

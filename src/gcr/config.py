@@ -69,6 +69,12 @@ REWARD_SETTINGS: dict[str, RewardSettings] = {
     "vice": RewardSettings("none", "absolute", online=True, negatives=False),
     "airl": RewardSettings("none", "airl", online=True, negatives=False),
 }
+#: Settings added after runs were saved, with what those runs did: a config.json without one gets that value,
+#: and an experiment cell's settings hash leaves the key out at that value (gcr.experiments.spec).
+SAVED_BEFORE = (
+    ("reward_model", "pace_from", "start"),
+    ("reward_model", "bf16", False),
+)
 #: agent choice → SACConfig preset
 AGENT_PRESETS = {"sac": "state", "drq": "drq", "rlpd": "rlpd"}
 
@@ -131,6 +137,15 @@ class RewardSection:
     #: (``actor.max_steps_per_update``) a run's reward-step count then no longer depends on machine
     #: load, which a wall-clock cap does. None: ``max_steps_per_s`` alone.
     steps_per_env_step: float | None = None
+    #: Where that pace counts env steps from: "online", the env step at which RL starts (the reward
+    #: model's steps then follow the agent's from there); "start", env step 0, so that the first
+    #: window owes ``steps_per_env_step`` x the warm-up at once (what cells recorded before this
+    #: setting ran; it held the first agent update back ~8 s on two cores).
+    pace_from: str = "online"
+    #: bf16 autocast (and channels_last) for the reward model's training passes where the CPU or GPU has
+    #: bf16 units (2-3x faster steps on AVX-512-BF16 / AMX); None: there, and fp32 elsewhere. Labelling
+    #: stays fp32 (bf16 slows small-conv inference on CPU). GCR / VIP training; the baselines stay fp32.
+    bf16: bool | None = None
     #: Snapshot the negative buffer this often (a write-ahead log covers what comes between).
     negatives_snapshot_s: float = 300.0
     #: vip-online: successful agent episodes join the passive videos (at most this many kept).
@@ -504,6 +519,7 @@ class TrainConfig:
             pretrained_kind=r.pretrained_kind,
             method=self.reward if self.is_baseline else "gcr",
             baseline=baseline,
+            bf16=r.bf16,
         )
 
     # --- validation ------------------------------------------------------------------------------
@@ -553,6 +569,11 @@ class TrainConfig:
             problems.append(
                 "reward_model.freeze_encoder needs reward_model.pretrained (a VIP/LIV/R3M file): a frozen "
                 "random encoder gives the discriminator random features"
+            )
+        if self.reward_model.pace_from not in ("online", "start"):
+            problems.append(
+                f"reward_model.pace_from {self.reward_model.pace_from!r} is not one of online, start (the env step "
+                "the reward model's pace counts from: RL's start, or env step 0)"
             )
         if self.runtime.wandb_mode not in (None, "online", "offline", "disabled"):
             problems.append(
@@ -612,7 +633,11 @@ class TrainConfig:
         if not path.exists():
             raise GcrError(f"{path}: no such run config; a run folder holds the config.json that `gcr train` wrote")
         try:
-            return cls.from_dict(json.loads(path.read_text()))
+            d = json.loads(path.read_text())
+            for section, key, before in SAVED_BEFORE:  # a run that predates a setting resumes as it ran
+                if isinstance(d.get(section), dict):
+                    d[section].setdefault(key, before)
+            return cls.from_dict(d)
         except (ValueError, TypeError) as e:
             raise GcrError(f"{path}: not a valid run config ({e})") from None
 

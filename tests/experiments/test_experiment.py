@@ -506,6 +506,19 @@ def test_settings_added_later_enter_a_cells_hash_only_when_on(tmp_path, demos, k
     assert on[section][name] == value and settings_hash(on) != settings_hash(s)
 
 
+def test_settings_whose_default_changed_leave_the_hash_at_what_recorded_cells_ran(tmp_path, demos):
+    """``reward_model.pace_from`` / ``bf16`` came later with new defaults: pinned at the old behaviour
+    (as paper_cpu.toml pins them for its recorded grids) a cell hashes as before; the new default enters."""
+    spec = ExperimentSpec.load(toy_spec(tmp_path / "s.toml", demos, grids=GRID))
+    cell = spec.cells()[0]
+    new = settings(spec, cell, tmp_path)
+    assert new["reward_model"]["pace_from"] == "online" and new["reward_model"]["bf16"] is None
+    cell.sets = cell.sets + ("reward_model.pace_from=start", "reward_model.bf16=false")
+    old = settings(spec, cell, tmp_path)
+    assert "pace_from" not in old["reward_model"] and "bf16" not in old["reward_model"]
+    assert settings_hash(old) != settings_hash(new)
+
+
 def test_the_shipped_results_keep_their_settings_hash(tmp_path, monkeypatch, capsys):
     """The committed paper_cpu results are finished cells to the runner: a change to how a config is
     built or overridden that moved a hash would turn them into conflicts (and the plan prints names whole)."""

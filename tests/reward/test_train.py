@@ -168,3 +168,27 @@ def test_ic_and_sc_differ_because_each_goal_sees_all_negatives(tmp_path, toy_vid
     a, b = sc.step(), ic.step()
     assert b["gcr/ic"] > a["gcr/sc"] + 1e-3  # Jensen: IC >= SC, strictly when negatives differ
     assert a["gcr/neg_sim"] == pytest.approx(b["gcr/neg_sim"], rel=1e-5)  # same samples, same weights
+
+
+def test_bf16_training_steps_where_the_cpu_has_bf16_units_and_fp32_elsewhere(tmp_path, toy_videos):
+    """``bf16`` None trains in bf16 exactly where the CPU has the units (2-3x faster steps there); the loss
+    of a bf16 step stays near the fp32 one, and the published labels come from an fp32 model either way."""
+    from gcr.agents.speed import SpeedFallbackWarning, bf16_support
+    from gcr.runtime.loops.reward import PhiPredictor
+
+    good, bad = toy_videos
+    fast, _ = bf16_support(torch.device("cpu"))
+    auto = RewardTrainer(_cfg(1), good, _negatives(bad), tmp_path / "auto")
+    assert auto.bf16 == fast
+    conv = next(m for m in auto.model.encoder.modules() if isinstance(m, torch.nn.Conv2d))
+    assert conv.weight.is_contiguous(memory_format=torch.channels_last) == fast
+    fp32 = RewardTrainer(_cfg(1, bf16=False), good, _negatives(bad), tmp_path / "fp32")
+    assert not fp32.bf16
+    fp32.model.load_state_dict(auto.model.state_dict())
+    a, b = auto.step()["loss"], fp32.step()["loss"]
+    assert a == pytest.approx(b, rel=0.05, abs=0.05) and (a != b) == fast
+    if not fast:
+        with pytest.warns(SpeedFallbackWarning, match="bf16 was asked for"):
+            assert not RewardTrainer(_cfg(1, bf16=True), good, _negatives(bad), tmp_path / "ask").bf16
+    published = PhiPredictor(auto.model, 1)
+    assert all(p.is_contiguous() for p in published.model.parameters())

@@ -379,6 +379,25 @@ def test_the_reward_loop_is_paced_by_env_steps(synthetic_demos, tiny_config, tmp
     np.testing.assert_allclose(again.predictor.label(frames[:4]), rw.predictor.label(frames[:4]), rtol=1e-6)
 
 
+def test_the_reward_pace_counts_from_rls_start_unless_told_to_count_from_env_step_0(
+    synthetic_demos, tiny_config, tmp_path
+):
+    """With ``pace_from`` "online" the warm-up's env steps are not owed at once when RL starts (they held
+    the first update back); "start" keeps what the committed cells ran. A resume keeps the origin."""
+    from gcr.runtime.loops import RewardLoop
+
+    due = {}
+    for pace in ("online", "start"):
+        cfg = tiny_config(synthetic_demos, reward_model={"steps_per_env_step": 0.25, "pace_from": pace})
+        rw = RewardLoop.create(cfg, tmp_path / pace)
+        rw.pretrain()
+        rw.go_online()
+        due[pace] = [rw.steps_due(40), rw.steps_due(48)]
+        rw.save(tmp_path / f"{pace}-ckpt")
+        assert RewardLoop.load(cfg, tmp_path / f"{pace}-ckpt").steps_due(48) == due[pace][1]
+    assert due == {"online": [0, 2], "start": [10, 12]}
+
+
 def test_the_reward_loops_model_and_buffers_load_from_the_two_paces_the_process_role_saves_them_at(
     synthetic_demos, tiny_config, tmp_path
 ):

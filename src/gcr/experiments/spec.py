@@ -44,6 +44,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from gcr.config import SAVED_BEFORE
 from gcr.errors import GcrError
 
 #: Keys a grid (or the spec's top level, as defaults for every grid) may hold.
@@ -417,6 +418,9 @@ def settings(spec: ExperimentSpec, cell: Cell, data_dir: Path, cfg=None) -> dict
         rt["placement"] = "inprocess"
     for section, key in _ADDED_LATER:
         if d.get(section, {}).get(key) in (None, {}):
+            d.get(section, {}).pop(key, None)
+    for section, key, before in SAVED_BEFORE:  # the committed cells pin these at what they ran
+        if d.get(section, {}).get(key, before) == before:
             d.get(section, {}).pop(key, None)
     d["data"] = {
         "demos": _data_identity(spec, cell.demo_data),

@@ -22,6 +22,7 @@ from gcr.checkpoint_io import load_optimizer, optimizer_tensors, write_safetenso
 from gcr.errors import GcrError
 from gcr.reward.baselines import BASELINES, LR_BASELINE, BaselineConfig
 from gcr.reward.checkpoints import load_pretrained
+from gcr.reward.encoders import bf16_autocast, channels_last
 from gcr.reward.losses import GCRLossConfig, gcr_loss
 from gcr.reward.model import RewardModel, RewardModelConfig
 from gcr.reward.negatives import NegativeBuffer
@@ -62,6 +63,9 @@ class RewardTrainConfig:
     #: are ``baseline`` (:mod:`gcr.reward.baselines`).
     method: str = "gcr"
     baseline: BaselineConfig = field(default_factory=BaselineConfig)
+    #: bf16 autocast + channels_last for the training passes (GCR / VIP); None: where the hardware has bf16
+    #: units (:func:`gcr.agents.speed.resolve_bf16`). Labelling stays fp32.
+    bf16: bool | None = None
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -102,12 +106,21 @@ class RewardTrainer:
                 f"pass --image-size {frame_shape[0]} or re-import the videos with --size {size}"
             )
         self.negatives = negatives
+        self.bf16 = self._resolve_bf16()
+        if self.bf16:
+            channels_last(self.model.encoder)  # 2-4x faster conv training with bf16 on CPU
         trainable = [p for p in self.model.parameters() if p.requires_grad]
         self.opt = torch.optim.AdamW(trainable, lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
         self.gen = torch.Generator().manual_seed(cfg.seed)
         self.neg_rng = np.random.default_rng(cfg.seed + 1)
         self.aug_rng = np.random.default_rng(cfg.seed + 2)
         self.history: list[dict] = []
+
+    def _resolve_bf16(self) -> bool:
+        """bf16 for GCR / VIP steps where it is fast (or asked for); a baseline's own step stays fp32."""
+        from gcr.agents.speed import resolve_bf16
+
+        return self.cfg.method == "gcr" and resolve_bf16(self.cfg.bf16, torch.device("cpu"))
 
     def build_model(self) -> RewardModel:
         cfg = self.cfg
@@ -140,7 +153,8 @@ class RewardTrainer:
         frames = np.concatenate(parts)
         if self.cfg.augment_shift:
             frames = self.augment(frames)
-        emb = self.model.embed(frames)
+        with bf16_autocast(self.bf16):
+            emb = self.model.embed(frames)  # fp32 and unit-norm out of it; the loss runs in fp32
         chunks = list(torch.split(emb, b))
         e0, eg, et, et1 = chunks[:4]
         g, g_pos = (chunks[4], chunks[5]) if use_pairs else (None, None)

@@ -31,7 +31,11 @@ class PhiPredictor:
     """A published reward checkpoint: labels frames with it (Φ, or a baseline's per-frame reward)."""
 
     def __init__(self, model, version: int):
-        self.model, self.version = model, int(version)
+        import torch
+
+        # fp32 in the default layout, whatever the trainer uses (bf16 training keeps convs channels_last):
+        # a published copy labels alike whether it was copied live or loaded from its file.
+        self.model, self.version = model.to(memory_format=torch.contiguous_format), int(version)
         self.model.eval()
 
     def label(self, frames: np.ndarray) -> np.ndarray:
@@ -62,6 +66,8 @@ class RewardLoop:
         ratio = cfg.reward_model.steps_per_env_step
         self.steps_per_env_step = DEFAULT_STEPS_PER_ENV_STEP if ratio is None else float(ratio)
         self.online_from: int | None = None
+        self.pace_from = cfg.reward_model.pace_from
+        self.online_env_step: int | None = None  # the env step of the first paced call once online
         self.negatives_in = self.agent_frames_in = 0
         self.nan_restarts = 0
         self.ema: dict[str, float] = {}
@@ -134,9 +140,16 @@ class RewardLoop:
         self.publish()
 
     def steps_due(self, env_steps: int) -> int:
-        """Reward steps the env steps so far allow (``steps_per_env_step``), 0 for a frozen reward."""
+        """Reward steps the env steps so far allow (``steps_per_env_step``), 0 for a frozen reward.
+
+        With ``pace_from`` "online" the env steps count from the first call after :meth:`go_online` (RL's
+        first window), so the warm-up's env steps are not owed at once; with "start", from env step 0."""
         if not self.online:
             return 0
+        if self.pace_from == "online":
+            if self.online_env_step is None:
+                self.online_env_step = int(env_steps)
+            env_steps -= self.online_env_step
         return max(0, (self.online_from or 0) + int(self.steps_per_env_step * env_steps) - self.model.step)
 
     def train_step(self) -> bool:
@@ -219,6 +232,7 @@ class RewardLoop:
             folder / "reward_loop.json",
             {
                 "online_from": self.online_from,
+                "online_env_step": self.online_env_step,
                 "nan_restarts": self.nan_restarts,
                 "ema": self.ema,
                 "predictor_version": pv,
@@ -261,6 +275,7 @@ class RewardLoop:
         self.negatives_in, self.agent_frames_in = st["negatives_in"], st["agent_frames_in"]
         m = read_json(folder / "reward_loop.json", {"online_from": None, "nan_restarts": 0, "ema": {}})
         self.online_from, self.nan_restarts, self.ema = m["online_from"], m["nan_restarts"], m["ema"]
+        self.online_env_step = m.get("online_env_step")
         trainer.online = self.online_from is not None
         pv = m.get("predictor_version")
         if pv is not None:
