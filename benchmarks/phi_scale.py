@@ -37,7 +37,7 @@ RESULTS = HERE / "results"
 #: Where the object and gripper move in the front camera's 128 px render (measured over 12 expert
 #: episodes each: the pixels that change), as (top, left, height, width).
 CROPS = {"pick_cube": (36, 28, 76, 76), "lift": (16, 28, 64, 64)}
-# (task, image px, cropped, pre-training steps, seed[, training videos "E+N", random-shift px])
+# (task, image px, cropped, pre-training steps, seed[, training videos "E+N", random-shift px, precision])
 SETTINGS = [
     ("pick_cube", 48, False, 300, 0),
     ("pick_cube", 48, False, 1500, 0),
@@ -60,6 +60,9 @@ SETTINGS = [
     # and 2 px (a goal detector, flat along successes).
     ("pick_cube", 84, True, 1500, 0),
     ("pick_cube", 64, True, 1500, 0, "5+3", 1),
+    # The lift recipe of the grids with the reward model trained in bf16 (autocast + channels_last), the
+    # default since, where the CPU has bf16 units: do its gates still hold? (Earlier rows: fp32.)
+    ("lift", 48, True, 1500, 0, "5+3", 0, "bf16"),
 ]
 GATES = {"rise": 0.3, "spearman": 0.8, "auc": 0.9}
 FIELDS = [
@@ -70,6 +73,7 @@ FIELDS = [
     "seed",
     "train_videos",
     "shift_px",
+    "precision",
     "phi_start_success",
     "phi_end_success",
     "rise_success",
@@ -87,8 +91,8 @@ def _sh(*args) -> None:
     subprocess.run([str(a) for a in args], check=True, stdout=subprocess.DEVNULL)
 
 
-def _key(task, px, crop, steps, seed, train="5+3", shift=0) -> tuple:
-    return (task, int(px), str(crop), int(steps), int(seed), str(train or "5+3"), int(shift or 0))
+def _key(task, px, crop, steps, seed, train="5+3", shift=0, precision="fp32") -> tuple:
+    return (task, int(px), str(crop), int(steps), int(seed), str(train or "5+3"), int(shift or 0), precision or "fp32")
 
 
 def camera_args(task: str, cropped: bool) -> list:
@@ -115,16 +119,29 @@ def data(root: Path, task: str, px: int, cropped: bool, train: str) -> tuple[Pat
 
 
 def measure(
-    root: Path, task: str, px: int, cropped: bool, steps: int, seed: int, train_set: str, shift: int, threads: int
+    root: Path,
+    task: str,
+    px: int,
+    cropped: bool,
+    steps: int,
+    seed: int,
+    train_set: str,
+    shift: int,
+    precision: str,
+    threads: int,
 ) -> dict:
     train, held = data(root, task, px, cropped, train_set)
-    extra = ("" if train_set == "5+3" else f"_{train_set.replace('+', 'e')}n") + (f"_shift{shift}" if shift else "")
+    extra = (
+        ("" if train_set == "5+3" else f"_{train_set.replace('+', 'e')}n")
+        + (f"_shift{shift}" if shift else "")
+        + ("_bf16" if precision == "bf16" else "")
+    )
     out = root / f"m_{task}_{px}{'_crop' if cropped else ''}_{steps}_s{seed}{extra}"
     if not (out / "reward_latest.safetensors").exists():
         t = time.time()
         _sh("gcr", "reward", "train", "--data", train, "--negatives", train, "--out", out, "--steps", steps,
             "--image-size", px, "--alpha", 0.95, "--threads", threads, "--seed", seed, "--augment-shift", shift,
-            "--quiet")  # fmt: skip
+            "--bf16", "on" if precision == "bf16" else "off", "--quiet")  # fmt: skip
         (out / "train_s.txt").write_text(f"{time.time() - t:.0f}\n")  # kept for a rerun that reuses it
     model = load_reward_model(out / "reward_latest.safetensors")
     eps = episodes_from([held], "front")
@@ -140,6 +157,7 @@ def measure(
         "seed": seed,
         "train_videos": train_set,
         "shift_px": shift,
+        "precision": precision,
         "phi_start_success": float(np.median(start[ok])),
         "phi_end_success": float(np.median(end[ok])),
         "rise_success": float(np.median((end - start)[ok])),
@@ -168,6 +186,7 @@ def read_rows() -> list[dict]:
     for r in rows:  # rows from before these columns: the first training set, no shift
         r["train_videos"] = r.get("train_videos") or "5+3"
         r["shift_px"] = r.get("shift_px") or 0
+        r["precision"] = r.get("precision") or "fp32"  # the reward trainer had no bf16 path then
     return rows
 
 
@@ -184,17 +203,19 @@ def write(rows: list[dict]) -> None:
         f"Gates: rise ≥ {GATES['rise']}, Spearman(Φ, t) ≥ {GATES['spearman']}, AUC ≥ {GATES['auc']}. "
         "Crop: top left height width of a 128 px render.",
         "",
-        "| task | image | crop | training videos (experts + near-misses) | random shift | pre-training steps | seed "
+        "| task | image | crop | training videos (experts + near-misses) | random shift | precision | pre-training steps | seed "
         "| Φ start → end, successes | rise | Spearman(Φ, t) | rise, near-misses | final Φ near-misses | AUC "
         "| gates passed | training s | machine |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         f = {
-            k: (float(r[k]) if k not in ("task", "crop", "passes", "machine", "train_videos") else r[k]) for k in FIELDS
+            k: (float(r[k]) if k not in ("task", "crop", "passes", "machine", "train_videos", "precision") else r[k])
+            for k in FIELDS
         }
         md.append(
             f"| {f['task']} | {int(f['image_px'])} px | {f['crop']} | {f['train_videos']} | {int(f['shift_px'])} px | "
+            f"{f['precision']} | "
             f"{int(f['steps']):,} | {int(f['seed'])} | "
             f"{f['phi_start_success']:.2f} → {f['phi_end_success']:.2f} | {f['rise_success']:+.2f} | "
             f"{f['spearman_success']:.2f} | {f['rise_near_miss']:+.2f} | {f['phi_end_near_miss']:.2f} | "
@@ -213,15 +234,18 @@ def main() -> None:
     args.work.mkdir(parents=True, exist_ok=True)
     rows = [] if args.redo else read_rows()
     done = {
-        _key(r["task"], r["image_px"], r["crop"], r["steps"], r["seed"], r["train_videos"], r["shift_px"]) for r in rows
+        _key(
+            r["task"], r["image_px"], r["crop"], r["steps"], r["seed"], r["train_videos"], r["shift_px"], r["precision"]
+        )
+        for r in rows
     }
     for task, px, cropped, steps, seed, *rest in SETTINGS:
-        train_set, shift = (rest + ["5+3", 0][len(rest) :])[:2]
+        train_set, shift, precision = (rest + ["5+3", 0, "fp32"][len(rest) :])[:3]
         if args.only and task not in args.only.split(","):
             continue
-        if _key(task, px, crop_label(task, cropped), steps, seed, train_set, shift) in done:
+        if _key(task, px, crop_label(task, cropped), steps, seed, train_set, shift, precision) in done:
             continue
-        row = measure(args.work, task, px, cropped, steps, seed, train_set, shift, args.threads)
+        row = measure(args.work, task, px, cropped, steps, seed, train_set, shift, precision, args.threads)
         print(row, flush=True)
         rows.append(row)
         write(rows)

@@ -74,6 +74,7 @@ REWARD_SETTINGS: dict[str, RewardSettings] = {
 SAVED_BEFORE = (
     ("reward_model", "pace_from", "start"),
     ("reward_model", "bf16", False),
+    ("runtime", "compile_inprocess", False),
 )
 #: agent choice → SACConfig preset
 AGENT_PRESETS = {"sac": "state", "drq": "drq", "rlpd": "rlpd"}
@@ -254,6 +255,9 @@ class RuntimeSection:
     #: or ``auto``: in-process unless a robot, another host, a goal-classifier service or an
     #: intervention device needs the processes.
     placement: str = "auto"
+    #: In-process: compile the learner's training passes (torch.compile, ahead, during the warm-up's random
+    #: steps) when ``sac.compile`` is unset; False: eager, as runs and cells recorded before this setting.
+    compile_inprocess: bool = True
     #: In-process: env steps between checkpoints (taken at the next episode end); at most these are redone.
     checkpoint_every_env_steps: int = 2000
     #: In-process: env steps between metrics rows (CSV, TensorBoard, W&B).

@@ -101,6 +101,34 @@ def test_rows_written_while_the_reward_model_pretrains_read_nothing_of_it(tmp_pa
     assert all(int(r["reward_step"]) >= cfg.reward_model.pretrain_steps for r in late)
 
 
+def test_compiling_ahead_on_a_twin_changes_nothing_the_run_computes(
+    reference, tmp_path, synthetic_demos, tiny_config, monkeypatch
+):
+    """With the learner compiled, the warm-up compiles its passes on a twin agent in a thread of its own; the
+    first update waits for it. The twin draws on no RNG of the run, so the CSVs equal the eager reference's
+    (torch.compile is stood in by the eager function here: a real compile takes a minute)."""
+    import torch
+
+    from gcr.agents import SACAgent
+
+    monkeypatch.setenv("GCR_COMPILE", "1")
+    monkeypatch.setattr(torch, "compile", lambda fn, **kw: fn)
+    calls = []
+    update = SACAgent.update
+
+    def counted(agent, batch):
+        calls.append("twin" if agent.seed == run_seed + 1 else "learner")
+        return update(agent, batch)
+
+    monkeypatch.setattr(SACAgent, "update", counted)
+    cfg = _cfg(tiny_config, synthetic_demos)
+    run_seed = cfg.seed
+    run = create_run(tmp_path / "compiled", cfg)
+    InProcessRun(run, progress=False).run()
+    assert calls[0] == "twin" and calls.count("twin") == 1 and "learner" in calls
+    _same(reference, run)
+
+
 def test_another_seed_gives_another_run(reference, tmp_path, synthetic_demos, tiny_config):
     other = create_run(tmp_path / "other", _cfg(tiny_config, synthetic_demos, seed=1, budget={"env_steps": 40}))
     InProcessRun(other, progress=False).run()

@@ -135,6 +135,36 @@ class SACAgent:
         """Transitions one :meth:`update` takes: utd × batch_size."""
         return self.config.utd * self.config.batch_size
 
+    def compile_twin(self) -> SACAgent | None:
+        """A throwaway agent of the same settings whose :meth:`update` on :meth:`dummy_batch` compiles the
+        training passes: torch.compile's code is shared by agents of one configuration, so this agent's
+        first update then runs at once. Its construction draws on no global RNG, and nothing of this agent
+        is touched, so a run compiles ahead (say while its first, random, steps are taken) without
+        changing what it computes. None where nothing is left to compile."""
+        fns = (self._critic_fn, self._actor_fn)
+        if not all(f.enabled and f.compiled is None and not f.failed for f in fns):
+            return None
+        return SACAgent(self.spec, self.config, device=self.device, seed=self.seed + 1)
+
+    def dummy_batch(self) -> dict:
+        """One update's worth of zero transitions in this agent's shapes (labels included)."""
+        n, spec = self.sample_size, self.spec
+        obs = {"proprio": np.zeros((n, spec.proprio_dim), np.float32)}
+        if spec.privileged_dim:
+            obs["privileged"] = np.zeros((n, spec.privileged_dim), np.float32)
+        if spec.cameras:
+            obs["images"] = {c: np.zeros((n, spec.image_size, spec.image_size, 3), np.uint8) for c in spec.cameras}
+        zeros = np.zeros(n, np.float32)
+        return {
+            "obs": obs,
+            "next_obs": copy.deepcopy(obs),
+            "action": np.zeros((n, spec.action_dim), np.float32),
+            "reward": zeros,
+            "terminated": np.zeros(n, bool),
+            "phi": zeros,
+            "phi_next": zeros,
+        }
+
     # --- batches -------------------------------------------------------------------------------
     def _obs_tensors(self, obs: dict) -> dict:
         out = {

@@ -76,6 +76,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         pretrained=str(args.pretrained) if args.pretrained else None,
         pretrained_kind=args.pretrained_kind,
         augment_shift=args.augment_shift,
+        bf16={"auto": None, "on": True, "off": False}[args.bf16],
     )
     trainer = make_trainer(cfg, videos, args.out, negatives=negatives, agent_frames=agent_frames)
     if args.resume:
@@ -192,6 +193,13 @@ def add_reward_commands(subparsers) -> argparse.ArgumentParser:
         type=float,
         default=0.01,
         help="baselines: std of the Gaussian noise on the heads' features (paper: on, 0.01)",
+    )
+    p.add_argument(
+        "--bf16",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="bf16 autocast for GCR / VIP training steps (auto: where the CPU or GPU has bf16 units; "
+        "2-3x faster there); labels are always computed in fp32",
     )
     p.add_argument("--checkpoint-every", type=int, default=250)
     p.add_argument("--seed", type=int, default=0)

@@ -55,7 +55,7 @@ log = logging.getLogger(__name__)
 
 PLACEMENTS = ("auto", "inprocess", "processes")
 #: runtime settings that only the in-process schedule reads (part of an in-process cell's settings hash).
-INPROCESS_SETTINGS = ("checkpoint_every_env_steps", "log_every_env_steps", "sync_every_env_steps")
+INPROCESS_SETTINGS = ("checkpoint_every_env_steps", "log_every_env_steps", "sync_every_env_steps", "compile_inprocess")
 #: metrics.csv columns that measure the machine, not the run (left out of determinism checks).
 WALL_COLUMNS = (
     "time_s",
@@ -300,6 +300,10 @@ class InProcessRun:
         env_steps, rw = self.learner.env_steps, self.reward
         if self._pretraining and env_steps >= self.warmup:
             self._end_pretraining()  # updates start here: they need Φ from the pre-trained model
+        if self._cw is not None and env_steps >= self.warmup:
+            self._cw.join()  # the compiled training passes are ready for the first update
+            self._cw.close()
+            self._cw = None
         online = rw is not None and not self._pretraining
         predictor = rw.predictor if online else None
         self._lw.submit(lambda: self._learner_job(env_steps, predictor))
@@ -533,6 +537,7 @@ class InProcessRun:
                 self._say_phase(f"pre-training the reward model ({cfg.reward_model.pretrain_steps} steps) while acting")
             self._rw.submit(self._pretrain_job)
             self._pretraining = True
+        self._cw = self._compile_ahead()
         self._say_phase(f"training ({', '.join(cfg.roles)} as step loops)")
         every_ckpt = max(1, cfg.runtime.checkpoint_every_env_steps)
         every_row = max(1, cfg.runtime.log_every_env_steps)
@@ -563,7 +568,7 @@ class InProcessRun:
         except KeyboardInterrupt:
             why = "interrupted twice: stopped without a final checkpoint (the last one stands)"
         finally:
-            for w in (self._lw, self._rw):
+            for w in (self._lw, self._rw, self._cw):
                 if w is not None:
                     with contextlib.suppress(BaseException):  # a worker's own error was raised already
                         w.close()
@@ -574,6 +579,19 @@ class InProcessRun:
             self.checkpoint()
         self._finish(why)
         return why
+
+    def _compile_ahead(self) -> _Worker | None:
+        """Compile the agent's training passes on a twin while the warm-up's random steps are taken (a cold
+        compile cache took ~30-60 s on two cores, which the first update used to wait for); None when the
+        learner runs eager, is compiled already, or the warm-up is over."""
+        if self.learner.env_steps >= self.warmup:
+            return None
+        twin = self.learner.agent.compile_twin()
+        if twin is None:
+            return None
+        worker = _Worker(1, "gcr-compile")
+        worker.submit(lambda: twin.update(twin.dummy_batch()))
+        return worker
 
     def _pretrain_progress(self, step: int) -> None:
         if self.progress and step % 50 == 0:

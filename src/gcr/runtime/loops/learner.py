@@ -120,13 +120,15 @@ def sample_batch(agent, buffer, sampler=None, phi: PhiLabeller | None = None) ->
 
 
 def deterministic_sac(cfg):
-    """The run's SACConfig with torch.compile off unless asked for (``sac.compile``): a cold compile cache
-    keeps the first update waiting for over a minute on a slow CPU, and the committed in-process cells
-    ran eager (two compiled runs have repeated exactly since; see README "Training")."""
+    """The run's SACConfig for the in-process learner: ``sac.compile`` unset compiles (unless
+    ``GCR_COMPILE=0``) where ``runtime.compile_inprocess`` is on, the default; runs saved before that
+    setting ran eager and resume so (compiled and eager runs drift apart; each repeats exactly)."""
     import dataclasses
 
     sac = cfg.sac_config()
-    return dataclasses.replace(sac, compile=False) if sac.compile is None else sac
+    if sac.compile is None and not cfg.runtime.compile_inprocess:
+        return dataclasses.replace(sac, compile=False)
+    return sac
 
 
 class LearnerLoop:
