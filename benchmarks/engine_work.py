@@ -10,7 +10,7 @@ no placement can shorten.
 
     python benchmarks/engine_work.py --demos /tmp/gcr_bench_placement/pick_cube_48.hdf5
 
-Writes benchmarks/results/engine_work.md; refuses on a busy machine (benchmarks/machine.py).
+Writes benchmarks/results/engine_work.md (``--out-name``); refuses on a busy machine (benchmarks/machine.py).
 """
 
 from __future__ import annotations
@@ -49,6 +49,7 @@ def main(argv=None) -> int:
     ap.add_argument("--env-steps", type=int, default=600, help="training before the roles are timed")
     ap.add_argument("--steps", type=int, default=40, help="actor steps timed (updates: half, reward steps: a sixth)")
     ap.add_argument("--work", type=Path, default=Path("/tmp/gcr_bench_engine_work"))
+    ap.add_argument("--out-name", default="engine_work", help="results/NAME.md (one per machine kind)")
     add_force_arg(ap)
     args = ap.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
@@ -118,7 +119,7 @@ def main(argv=None) -> int:
         "",
     ]
     eng.env.close()  # before the interpreter's exit takes the GL context away
-    (RESULTS / "engine_work.md").write_text("\n".join(lines))
+    (RESULTS / f"{args.out_name}.md").write_text("\n".join(lines))
     print("\n".join(lines))
     shutil.rmtree(run, ignore_errors=True)
     return 0

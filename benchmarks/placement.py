@@ -92,6 +92,11 @@ def one_run(placement: str, demos: Path, work: Path, env_steps: int, seed: int, 
     a, b = train_rows[0], train_rows[-1]
     span = num(b, "time_s") - num(a, "time_s")
     rate = (num(b, "env_steps") - num(a, "env_steps")) / span if span > 0 else float("nan")
+    # With the learner at work: from the first row with an update (the warm-up's random steps run at the
+    # simulator's pace in both placements and hide how fast the roles go together).
+    rl = [r for r in train_rows if num(r, "updates") > 0]
+    rl_span = num(rl[-1], "time_s") - num(rl[0], "time_s") if len(rl) > 1 else 0.0
+    rl_rate = (num(rl[-1], "env_steps") - num(rl[0], "env_steps")) / rl_span if rl_span > 0 else float("nan")
     stored = int(eps[-1]["env_steps"]) if eps else 0
     state = json.loads((run / "run_state.json").read_text())
     shutil.rmtree(run, ignore_errors=True)
@@ -102,6 +107,7 @@ def one_run(placement: str, demos: Path, work: Path, env_steps: int, seed: int, 
         "env_steps_stored": stored,
         "budget": env_steps,
         "env_steps_per_s": round(rate, 2),
+        "rl_env_steps_per_s": round(rl_rate, 2),
         "first_update_s": round(first, 1),
         "updates": int(num(b, "updates")),
         "reward_steps": int(num(b, "reward_step")),
@@ -137,6 +143,7 @@ def main(argv=None) -> int:
         return sum(v) / len(v)
 
     speedup = mean("inprocess", "env_steps_per_s") / mean("processes", "env_steps_per_s")
+    rl_speedup = mean("inprocess", "rl_env_steps_per_s") / mean("processes", "rl_env_steps_per_s")
     wall = mean("processes", "wall_s") / mean("inprocess", "wall_s")
     cmd = "python benchmarks/placement.py " + " ".join(argv if argv is not None else sys.argv[1:])
     lines += [
@@ -144,18 +151,20 @@ def main(argv=None) -> int:
         f"front camera, lock-step 1.0, reward learner at 0.2 steps per env step, seed {args.seed}, "
         f"{args.env_steps:,} env steps per run, the placements one after the other.",
         "",
-        "| placement | wall s (whole command) | env steps stored / budget | env steps/s (training) | first update at s "
-        "| updates | reward steps |",
-        "|---|---|---|---|---|---|---|",
+        "| placement | wall s (whole command) | env steps stored / budget | env steps/s (training) "
+        "| env steps/s (from the first update) | first update at s | updates | reward steps |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['placement']} | {r['wall_s']} | {r['env_steps_stored']:,} / {r['budget']:,} | "
-            f"{r['env_steps_per_s']} | {r['first_update_s']} | {r['updates']:,} | {r['reward_steps']:,} |"
+            f"{r['env_steps_per_s']} | {r['rl_env_steps_per_s']} | {r['first_update_s']} | {r['updates']:,} | "
+            f"{r['reward_steps']:,} |"
         )
     lines += [
         "",
-        f"In-process against processes: **{speedup:.2f}x the env steps/s** in training; the whole command "
+        f"In-process against processes: **{speedup:.2f}x the env steps/s** in training, **{rl_speedup:.2f}x** "
+        "from the first update on; the whole command "
         f"(start-up, pre-training, training, the final checkpoint and report) took {1 / wall:.2f}x the "
         "processes' wall time.",
         "",

@@ -245,6 +245,11 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
     info = dataset_info(demos)
     (out_dir / "dataset.md").write_text(info_markdown(info) + "\n")
 
+    tcfg = _quickstart_config(args, demos, reward_dir, size)
+    if tcfg.runtime.placement == "inprocess":
+        from gcr.runtime.inprocess import compile_in_background
+
+        compile_in_background(tcfg)  # the agent's compile (up to a minute, cold) overlaps the pre-training
     print(f"[2/4] pre-training the GCR reward model ({args.pretrain_steps} steps)", flush=True)
     from gcr.reward.losses import GCRLossConfig
     from gcr.reward.model import RewardModelConfig
@@ -274,26 +279,9 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
     )
 
     print(f"[3/4] online RL with GCR ({args.env_steps:,} env steps, at most {args.minutes:g} min)", flush=True)
-    from gcr.config import TrainConfig
     from gcr.runtime.cli import open_run
     from gcr.runtime.run import create_run
 
-    tcfg = TrainConfig.preset(
-        "pick_cube",
-        cpu=True,
-        reward="gcr",
-        agent="rlpd",
-        seed=args.seed,
-        demos=str(demos),
-        videos=(str(demos),),
-        env={"image_size": size},
-        budget={"env_steps": args.env_steps, "minutes": args.minutes},
-        reward_model={"init": str(reward_dir / "reward_latest.safetensors")},
-        learner={"num_demos": args.demos, "checkpoint_every_s": 60.0},
-        # One UTD-4 update per two env steps: the demo's learner keeps pace with its actor on two cores.
-        actor={"max_steps_per_update": 2.0},
-        runtime={"log_every_s": 15.0, "placement": args.placement, "log_every_env_steps": 250},
-    )
     if run_dir.exists() and args.overwrite:
         import shutil
 
@@ -318,6 +306,28 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
         f"`gcr train --resume {run_dir} --set budget.env_steps=20000`."
     )
     return 0
+
+
+def _quickstart_config(args, demos: Path, reward_dir: Path, size: int):
+    """The quickstart's RL run: state RLPD with the pre-trained GCR reward fine-tuned online."""
+    from gcr.config import TrainConfig
+
+    return TrainConfig.preset(
+        "pick_cube",
+        cpu=True,
+        reward="gcr",
+        agent="rlpd",
+        seed=args.seed,
+        demos=str(demos),
+        videos=(str(demos),),
+        env={"image_size": size},
+        budget={"env_steps": args.env_steps, "minutes": args.minutes},
+        reward_model={"init": str(reward_dir / "reward_latest.safetensors")},
+        learner={"num_demos": args.demos, "checkpoint_every_s": 60.0},
+        # One UTD-4 update per two env steps: the demo's learner keeps pace with its actor on two cores.
+        actor={"max_steps_per_update": 2.0},
+        runtime={"log_every_s": 15.0, "placement": args.placement, "log_every_env_steps": 250},
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -478,3 +478,25 @@ def test_an_error_in_the_learner_thread_stops_the_run_and_says_failed(
     state = json.loads((run / "run_state.json").read_text())
     assert state["status"] == "failed" and "the learner broke" in state["stop_reason"] and state["pid"] is None
     assert len(_rows(run, "episodes.csv")) >= 1  # what ran before the error is kept
+
+
+def test_compiling_in_the_background_starts_only_where_the_learner_compiles(synthetic_demos, tiny_config, monkeypatch):
+    """``gcr quickstart`` hides the agent's compile behind its reward pre-training: a thread that updates a
+    throwaway agent once, only where the in-process learner compiles, and without a draw on torch's RNG."""
+    import torch
+
+    from gcr.agents import SACAgent
+    from gcr.runtime.inprocess import compile_in_background
+
+    cfg = _cfg(tiny_config, synthetic_demos)
+    assert compile_in_background(cfg) is None  # GCR_COMPILE=0 (the suite's setting): eager, nothing to do
+    monkeypatch.setenv("GCR_COMPILE", "1")
+    assert compile_in_background(cfg.update(runtime={"compile_inprocess": False})) is None
+    monkeypatch.setattr(torch, "compile", lambda fn, **kw: fn)
+    updated = []
+    monkeypatch.setattr(SACAgent, "update", lambda agent, batch: updated.append(len(batch["action"])))
+    rng = torch.get_rng_state()
+    thread = compile_in_background(cfg.update(runtime={"compile_inprocess": True}))
+    thread.join(60)
+    assert updated == [cfg.sac_config().batch_size * cfg.sac_config().utd]
+    assert torch.equal(torch.get_rng_state(), rng)

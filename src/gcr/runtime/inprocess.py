@@ -150,6 +150,28 @@ class _Worker:
         self._thread.join(5)
 
 
+def compile_in_background(cfg: TrainConfig) -> threading.Thread | None:
+    """Start compiling ``cfg``'s learner passes on a throwaway agent in a thread of its own (None where the
+    in-process learner runs eager): a caller with other work first, such as ``gcr quickstart``'s reward
+    pre-training, hides the compile behind it, and the run's own :meth:`InProcessRun` compile-ahead then
+    finds the code compiled. The agent is built here, so no other thread's RNG draws are disturbed."""
+    from gcr.agents import SACAgent
+
+    agent = SACAgent(cfg.obs_spec(), deterministic_sac(cfg), device="cpu", seed=cfg.seed + 104_729)
+    if agent.compile_twin() is None:
+        return None
+
+    def job() -> None:
+        import torch
+
+        torch.set_num_threads(1)
+        agent.update(agent.dummy_batch())
+
+    thread = threading.Thread(target=job, name="gcr-compile", daemon=True)
+    thread.start()
+    return thread
+
+
 class InProcessRun:
     """Create or resume the state of one run folder and drive it to its budget (see the module docstring)."""
 
