@@ -11,7 +11,7 @@ staleness counted in checkpoint versions), then takes one agent update per
 ``reward_model.steps_per_env_step`` reward steps per env step and publishes every
 ``reward_model.publish_every``. The reward model's pre-training runs in the reward thread while
 the actor takes its first, random, steps, and so does the compile of the agent's training passes
-(on a twin agent, in a thread of its own: :func:`compile_in_background`); the first update waits
+(on a twin agent, in a thread of its own: ``InProcessRun._compile_ahead``); the first update waits
 for both. At the window's end the
 actor's transitions are stored, finished episodes go to the CSV and the reward learner, and the
 actor takes the new weights. The threads touch disjoint state between those points, so no result
