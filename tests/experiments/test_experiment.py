@@ -2,6 +2,7 @@
 
 import argparse
 import csv
+import dataclasses
 import json
 import os
 import signal
@@ -517,6 +518,26 @@ def test_settings_whose_default_changed_leave_the_hash_at_what_recorded_cells_ra
     old = settings(spec, cell, tmp_path)
     assert "pace_from" not in old["reward_model"] and "bf16" not in old["reward_model"]
     assert settings_hash(old) != settings_hash(new)
+
+
+def test_a_cell_recorded_before_a_default_changed_is_a_conflict_that_names_the_pins(tmp_path, demos):
+    """A spec of yours with cells recorded before ``pace_from`` / ``bf16`` / ``compile_inprocess`` changed
+    their defaults: the plan refuses to mix results and says which ``set`` keeps what the cells ran."""
+    from gcr.experiments.runner import Experiment
+
+    spec = ExperimentSpec.load(toy_spec(tmp_path / "toy.toml", demos, grids=SPARSE))
+    exp = Experiment(spec, tmp_path / "exp")
+    (plan,) = exp.plan()
+    cell = plan.cell
+    old_sets = cell.sets + ("reward_model.pace_from=start", "reward_model.bf16=false")
+    old = settings(spec, dataclasses.replace(cell, sets=old_sets), exp.data_dir)
+    rdir = exp.result_dir(cell)
+    rdir.mkdir(parents=True)
+    record = {"name": cell.name, "hash": settings_hash(old), "settings": old, "status": "finished"}
+    (rdir / "cell.json").write_text(json.dumps(record))
+    (plan,) = exp.plan()
+    assert plan.action == "conflict" and "reward_model.pace_from" in plan.why
+    assert "reward_model.pace_from=start" in plan.why and "reward_model.bf16=false" in plan.why
 
 
 def test_the_shipped_results_keep_their_settings_hash(tmp_path, monkeypatch, capsys):

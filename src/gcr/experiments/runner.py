@@ -176,6 +176,19 @@ def _tail(path: Path, lines: int = 15) -> str:
         return ""
 
 
+def _pin_hint(recorded: dict, now: dict) -> str:
+    """Settings whose default changed after the cell was recorded (absent from its settings, present now):
+    the spec's ``set`` that keeps what it ran."""
+    from gcr.config import SAVED_BEFORE
+
+    pins = [
+        f"{sec}.{key}={str(before).lower()}"
+        for sec, key, before in SAVED_BEFORE
+        if key not in recorded.get(sec, {}) and key in now.get(sec, {})
+    ]
+    return f"; or keep what it ran with the spec's set = {pins}" if pins else ""
+
+
 # --- the plan ------------------------------------------------------------------------------------
 @dataclass
 class CellPlan:
@@ -245,6 +258,7 @@ class Experiment:
                     f"its settings changed since it ran ({'; '.join(changed[:4]) or 'hash differs'}); results "
                     f"of two settings would mix in {self.result_dir(cell)}. Give the change a variant name, or "
                     f"delete that folder and {self.run_dir(cell)} to redo the cell"
+                    + _pin_hint(rec.get("settings", {}), p.settings)
                 )
             elif rec.get("status") == "failed" and rec.get("crashes", 0) >= MAX_CRASHES and not retry_failed:
                 p.action, p.why = "failed", rec.get("error", "crashed") + " (--retry-failed tries it again)"
