@@ -256,8 +256,9 @@ class RuntimeSection:
     #: intervention device needs the processes.
     placement: str = "auto"
     #: In-process: compile the learner's training passes (torch.compile, ahead, during the warm-up's random
-    #: steps) when ``sac.compile`` is unset; False: eager, as runs and cells recorded before this setting.
-    compile_inprocess: bool = True
+    #: steps) when ``sac.compile`` is unset. Off by default: two compiled runs of one setting differed from
+    #: their first updates on (benchmarks/results/compiled_determinism.md), and eager runs repeat exactly.
+    compile_inprocess: bool = False
     #: In-process: env steps between checkpoints (taken at the next episode end); at most these are redone.
     checkpoint_every_env_steps: int = 2000
     #: In-process: env steps between metrics rows (CSV, TensorBoard, W&B).

@@ -121,7 +121,7 @@ def test_compiling_ahead_on_a_twin_changes_nothing_the_run_computes(
         return update(agent, batch)
 
     monkeypatch.setattr(SACAgent, "update", counted)
-    cfg = _cfg(tiny_config, synthetic_demos)
+    cfg = _cfg(tiny_config, synthetic_demos, runtime={"compile_inprocess": True})
     run_seed = cfg.seed
     run = create_run(tmp_path / "compiled", cfg)
     InProcessRun(run, progress=False).run()

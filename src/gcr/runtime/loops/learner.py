@@ -120,9 +120,9 @@ def sample_batch(agent, buffer, sampler=None, phi: PhiLabeller | None = None) ->
 
 
 def deterministic_sac(cfg):
-    """The run's SACConfig for the in-process learner: ``sac.compile`` unset compiles (unless
-    ``GCR_COMPILE=0``) where ``runtime.compile_inprocess`` is on, the default; runs saved before that
-    setting ran eager and resume so (compiled and eager runs drift apart; each repeats exactly)."""
+    """The run's SACConfig for the in-process learner: ``sac.compile`` unset runs eager unless
+    ``runtime.compile_inprocess`` is on (then compiled, unless ``GCR_COMPILE=0``). Eager by default:
+    two compiled runs of one setting have differed (benchmarks/results/compiled_determinism.md)."""
     import dataclasses
 
     sac = cfg.sac_config()
