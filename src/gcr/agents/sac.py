@@ -138,9 +138,10 @@ class SACAgent:
     def compile_twin(self) -> SACAgent | None:
         """A throwaway agent of the same settings whose :meth:`update` on :meth:`dummy_batch` compiles the
         training passes: torch.compile's code is shared by agents of one configuration, so this agent's
-        first update then runs at once. Its construction draws on no global RNG, and nothing of this agent
-        is touched, so a run compiles ahead (say while its first, random, steps are taken) without
-        changing what it computes. None where nothing is left to compile."""
+        first update then runs at once. Its construction draws on no global RNG and nothing of this agent
+        is touched, so a run can compile ahead while its first, random, steps are taken. But a compile
+        beside other threads' work has not repeated exactly (benchmarks/results/compiled_determinism.md),
+        so the in-process learner compiles only when asked. None where nothing is left to compile."""
         fns = (self._critic_fn, self._actor_fn)
         if not all(f.enabled and f.compiled is None and not f.failed for f in fns):
             return None

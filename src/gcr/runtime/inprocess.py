@@ -10,9 +10,9 @@ staleness counted in checkpoint versions), then takes one agent update per
 (``sac.random_steps`` and ``learner.start_after``); the reward thread takes
 ``reward_model.steps_per_env_step`` reward steps per env step and publishes every
 ``reward_model.publish_every``. The reward model's pre-training runs in the reward thread while
-the actor takes its first, random, steps, and so does the compile of the agent's training passes
-(on a twin agent, in a thread of its own: ``InProcessRun._compile_ahead``); the first update waits
-for both. At the window's end the
+the actor takes its first, random, steps, and so does, where the learner is compiled
+(``runtime.compile_inprocess``, opt-in), the compile of its training passes (on a twin agent, in a
+thread of its own: ``InProcessRun._compile_ahead``); the first update waits for both. At the window's end the
 actor's transitions are stored, finished episodes go to the CSV and the reward learner, and the
 actor takes the new weights. The threads touch disjoint state between those points, so no result
 depends on the machine: the same settings and seed give the same ``episodes.csv`` and
@@ -156,7 +156,8 @@ def compile_in_background(cfg: TrainConfig) -> threading.Thread | None:
     """Start compiling ``cfg``'s learner passes on a throwaway agent in a thread of its own (None where the
     in-process learner runs eager): a caller with other work first, such as ``gcr quickstart``'s reward
     pre-training, hides the compile behind it, and the run's own :meth:`InProcessRun` compile-ahead then
-    finds the code compiled. The agent is built here, so no other thread's RNG draws are disturbed."""
+    finds the code compiled. The agent is built here, before other threads start; the compile itself beside
+    other work has not repeated exactly (benchmarks/results/compiled_determinism.md)."""
     from gcr.agents import SACAgent
 
     agent = SACAgent(cfg.obs_spec(), deterministic_sac(cfg), device="cpu", seed=cfg.seed + 104_729)
