@@ -28,7 +28,8 @@ def read_events(logdir: Path, purged: bool = False) -> list[tuple[int, str, floa
     """(step, tag, value) of every scalar in ``logdir``'s events files, checking every TFRecord checksum.
 
     ``purged``: as TensorBoard shows them: a file that starts with a SessionLog START at step P (tensorboardX's
-    ``purge_step``) hides what the earlier files logged at P and later."""
+    ``purge_step``) hides what the earlier files logged at P and later. A record cut short at a file's end
+    (its writer was killed -9 mid-write) is skipped, as TensorBoard skips it; one cut short elsewhere fails."""
     from tensorboardX.proto import event_pb2
     from tensorboardX.record_writer import masked_crc32c
 
@@ -36,6 +37,8 @@ def read_events(logdir: Path, purged: bool = False) -> list[tuple[int, str, floa
     for path in sorted(Path(logdir).glob("events.out.tfevents.*")):
         data, pos = path.read_bytes(), 0
         while pos < len(data):
+            if pos + 12 > len(data) or pos + 16 + struct.unpack_from("<Q", data, pos)[0] > len(data):
+                break  # the last record, cut short by a kill -9 of its writer (nothing follows it in this file)
             header = data[pos : pos + 8]
             (length,) = struct.unpack("<Q", header)
             assert struct.unpack_from("<I", data, pos + 8)[0] == masked_crc32c(header), f"{path}: bad length crc"
