@@ -89,6 +89,18 @@ def test_a_run_saved_before_a_setting_existed_resumes_as_it_ran(tmp_path):
         TrainConfig.preset("pick_cube", cpu=True, reward_model={"pace_from": "later"}).validate(check_files=False)
 
 
+def test_a_run_saved_with_a_setting_since_removed_loads_without_it(tmp_path):
+    """The learner's write-ahead log and the actor's outbox gave way to the actor's log: a config.json that still
+    has their settings loads (they are dropped), and a new run that sets one is refused by name."""
+    d = TrainConfig.preset("pick_cube", cpu=True).to_dict()
+    d["learner"]["wal_fsync_s"], d["actor"]["outbox_size"] = 0.5, 100
+    (tmp_path / "config.json").write_text(json.dumps(d))
+    old = TrainConfig.load(tmp_path)
+    assert not hasattr(old.learner, "wal_fsync_s") and old.actor.log_fsync_s == 2.0
+    with pytest.raises(GcrError, match="outbox_size"):
+        TrainConfig.preset("pick_cube", cpu=True).apply_overrides(["actor.outbox_size=5"])
+
+
 def test_validation_names_the_fix(tmp_path):
     with pytest.raises(GcrError, match="rlpd needs demonstrations"):
         TrainConfig.preset("pick_cube", agent="rlpd").validate()

@@ -76,6 +76,12 @@ SAVED_BEFORE = (
     ("reward_model", "bf16", False),
     ("runtime", "compile_inprocess", False),
 )
+#: Settings that were removed (``section, key, default then``): an old config.json loses them, and an
+#: experiment cell's settings hash keeps them at that default, so recorded cells keep their hash.
+REMOVED = (
+    ("learner", "wal_fsync_s", 2.0),  # the learner's write-ahead log: the actor's log replaced it
+    ("actor", "outbox_size", 20_000),  # the actor's re-send outbox: likewise
+)
 #: agent choice → SACConfig preset
 AGENT_PRESETS = {"sac": "state", "drq": "drq", "rlpd": "rlpd"}
 
@@ -147,7 +153,7 @@ class RewardSection:
     #: bf16 units (2-3x faster steps on AVX-512-BF16 / AMX); None: there, and fp32 elsewhere. Labelling
     #: stays fp32 (bf16 slows small-conv inference on CPU). GCR / VIP training; the baselines stay fp32.
     bf16: bool | None = None
-    #: Snapshot the negative buffer this often (a write-ahead log covers what comes between).
+    #: Snapshot the negative buffer this often (what comes between is pulled again from the actor's log).
     negatives_snapshot_s: float = 300.0
     #: vip-online: successful agent episodes join the passive videos (at most this many kept).
     online_videos: int = 50
@@ -185,8 +191,6 @@ class LearnerSection:
     phi_max_lag: int = 3
     #: Ask again for frames whose Φ did not come back within this many seconds.
     phi_request_timeout_s: float = 30.0
-    #: Flush the transition write-ahead log to disk (fsync) at most this often.
-    wal_fsync_s: float = 2.0
     #: Use at most this many demos (RLPD); None: all successful demos in the file.
     num_demos: int | None = None
     #: torch device of the learner ("auto": CUDA when available).
@@ -199,8 +203,9 @@ class ActorSection:
     #: per learner update ahead (after the random/start-up steps). None: never waits, as on a
     #: robot. Useful for CPU benchmarks whose learner rate depends on machine load.
     max_steps_per_update: float | None = None
-    #: Unacknowledged transitions kept for re-sending (a learner restart is survived while they fit).
-    outbox_size: int = 20_000
+    #: Flush the actor's logs of what it sends (``RUN/actor/*_log``; gcr.messaging.stream_log) to disk at
+    #: most this often: a power cut loses at most this much; a crash of any process loses nothing.
+    log_fsync_s: float = 2.0
     #: Goal-classifier queries: deadline per call, and how many steps may wait for a label.
     goal_timeout_s: float = 2.0
     goal_pending_max: int = 2000
@@ -642,6 +647,9 @@ class TrainConfig:
             for section, key, before in SAVED_BEFORE:  # a run that predates a setting resumes as it ran
                 if isinstance(d.get(section), dict):
                     d[section].setdefault(key, before)
+            for section, key, _ in REMOVED:
+                if isinstance(d.get(section), dict):
+                    d[section].pop(key, None)
             return cls.from_dict(d)
         except (ValueError, TypeError) as e:
             raise GcrError(f"{path}: not a valid run config ({e})") from None

@@ -8,10 +8,10 @@ import zmq
 
 from gcr.messaging import (
     KeyRing,
+    LogReceiver,
+    LogSender,
     PeerTimeout,
     Publisher,
-    ReliableReceiver,
-    ReliableSender,
     ReplyServer,
     RequestClient,
     SecurityError,
@@ -97,12 +97,12 @@ def test_curve_admits_known_clients_only(lan_ip, keyrings):
             t.close(timeout=2)
 
 
-def test_streams_and_broadcasts_work_over_curve(lan_ip, keyrings):
+def test_streams_and_broadcasts_work_over_curve(lan_ip, keyrings, tmp_path):
     ours, _ = keyrings
     server_t, client_t = Transport(ours), Transport(ours.directory, client="robot")
-    rx = ReliableReceiver(f"tcp://{lan_ip}:0", transport=server_t)
+    rx = LogReceiver(f"tcp://{lan_ip}:0", transport=server_t)
     pub = Publisher(f"tcp://{lan_ip}:0", "weights", transport=server_t)
-    tx = ReliableSender(rx.address, sender_id="actor", transport=client_t)
+    tx = LogSender(rx.address, tmp_path / "actor_log", sender_id="actor", transport=client_t)
     sub = Subscriber(pub.address, "weights", transport=client_t)
     try:
         for i in range(20):
@@ -112,7 +112,7 @@ def test_streams_and_broadcasts_work_over_curve(lan_ip, keyrings):
         while len(got) < 20 and time.monotonic() < deadline:
             got += [d.body["i"] for d in rx.recv_many(20, timeout=0.2)]
         assert got == list(range(20))
-        tx.flush(5)  # every item acknowledged once taken
+        tx.flush(5)  # the receiver said it holds every item
         pub.publish({"w": np.arange(4)}, version=7)
         assert sub.wait(5).version == 7
     finally:

@@ -77,8 +77,8 @@ def tiny_train_config(demos: Path, **changes):
             "checkpoint_every_s": 5.0,
             "weights_every": 5,
             "phi_batch": 64,
-            "wal_fsync_s": 0.5,
         },
+        "actor": {"log_fsync_s": 0.5},
         "runtime": {"log_every_s": 1.0, "heartbeat_s": 0.5, "missed_beats": 8, "auto_restart": 0},
     }
     for key, value in changes.items():

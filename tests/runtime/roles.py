@@ -7,7 +7,8 @@ import os
 import sys
 from pathlib import Path
 
-from gcr.messaging import HeartbeatSender, ReliableReceiver
+from gcr.messaging import HeartbeatSender
+from gcr.messaging.stream_log import LogReceiver
 
 
 def record_env(ctx, out: str, crash_first: bool = True, use_torch: bool = False) -> int:
@@ -35,7 +36,8 @@ def beat(ctx, address: str, interval: float = 0.1) -> int:
 
 
 def _stored(out: Path) -> dict[str, tuple[str, int]]:
-    """What earlier incarnations stored: the receiver's resume state. Drops a torn last line."""
+    """What earlier incarnations stored (``sender log seq`` lines): the receiver's resume state. Drops a torn
+    last line."""
     if not out.exists():
         return {}
     text = out.read_text()
@@ -44,37 +46,39 @@ def _stored(out: Path) -> dict[str, tuple[str, int]]:
         out.write_text(text)
     resume: dict[str, tuple[str, int]] = {}
     for line in text.splitlines():
-        sender, epoch, seq = line.split()
-        if sender not in resume or resume[sender][0] != epoch or int(seq) > resume[sender][1]:
-            resume[sender] = (epoch, int(seq))
+        sender, log_id, seq = line.split()
+        if sender not in resume or resume[sender][0] != log_id or int(seq) > resume[sender][1]:
+            resume[sender] = (log_id, int(seq))
     return resume
 
 
 def receive(ctx, address: str, address_file: str, out: str, delay: float = 0.0, hold: str = "") -> int:
-    """Store every item's (sender, epoch, seq) in ``out`` before acknowledging it, like a replay buffer.
+    """Store every item's (sender, log, seq) in ``out``, like a replay buffer whose checkpoint is the file.
 
     While the file ``hold`` exists it takes nothing more (and says so in ``hold.held``): what the sender
-    sends meanwhile stays in flight, unacknowledged, however fast or slow this machine is."""
+    logs meanwhile waits in its log, however fast or slow this machine is."""
     out_path, addr_path = Path(out), Path(address_file)
     if addr_path.exists():
         address = addr_path.read_text()  # a restart binds the port its predecessor had
-    rx = ReliableReceiver(address, auto_ack=False, resume=_stored(out_path), ack_interval=0.2)
+    rx = LogReceiver(address, resume=_stored(out_path), maxsize=200, credit=64, reask_s=0.3)
     if not addr_path.exists():
         tmp = addr_path.with_suffix(".tmp")
         tmp.write_text(rx.address)
         tmp.rename(addr_path)
     with rx, open(out_path, "a") as f:
-        while not ctx.should_stop():
-            if hold and Path(hold).exists():
+        while True:
+            if hold and Path(hold).exists() and not ctx.should_stop():
                 Path(hold + ".held").touch()
                 ctx.wait(0.01)
                 continue
             items = rx.recv_many(50, timeout=0.05)
             if not items:
+                if ctx.should_stop():  # asked to stop: what was delivered is stored first
+                    break
                 continue
-            f.write("".join(f"{d.sender} {d.epoch} {d.seq}\n" for d in items))
+            f.write("".join(f"{d.sender} {d.log} {d.seq}\n" for d in items))
             f.flush()
-            rx.ack(items)
+            rx.keep({d.sender: (d.log, d.seq) for d in items})
             if delay:
                 ctx.wait(delay)
     return 0

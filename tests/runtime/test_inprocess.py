@@ -496,7 +496,8 @@ def test_compiling_in_the_background_starts_only_where_the_learner_compiles(synt
     updated = []
     monkeypatch.setattr(SACAgent, "update", lambda agent, batch: updated.append(len(batch["action"])))
     rng = torch.get_rng_state()
-    thread = compile_in_background(cfg.update(runtime={"compile_inprocess": True}))
-    thread.join(60)
+    worker = compile_in_background(cfg.update(runtime={"compile_inprocess": True}))
+    worker.join()
+    worker.close()
     assert updated == [cfg.sac_config().batch_size * cfg.sac_config().utd]
     assert torch.equal(torch.get_rng_state(), rng)

@@ -7,6 +7,7 @@ import logging
 import threading
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -192,7 +193,7 @@ class FakeGoal:
 
 
 class FakeSender:
-    epoch, unacked = "e0", 0
+    epoch, unacked, log = "e0", 0, SimpleNamespace(id="log0")
 
     def __init__(self):
         self.sent = []
@@ -346,7 +347,7 @@ def test_the_learner_stores_the_flag_and_counts_it_per_episode(tmp_path):
     lr = fake_learner(tmp_path)
     flags = [None, True, True, False]  # None: a transition from an actor that sent no flag
     for t, f in enumerate(flags):
-        lr._store("actor", "e0", t + 1, transition(t, f, last=t == 3))
+        lr._store("actor", "e0", t + 1, transition(t, f, last=t == 3), "log")
     assert lr.buffer.num_intervened == 2 and len(lr.buffer) == 4
     b = lr.buffer.sample(200)
     np.testing.assert_array_equal(b["intervened"], np.isin(b["obs"]["proprio"][:, 0], [1, 2]))
@@ -356,7 +357,7 @@ def test_the_learner_stores_the_flag_and_counts_it_per_episode(tmp_path):
     assert rows[0]["intervened_steps"] == "2" and rows[0]["intervened_frac"] == "0.5"
     # a tracker restored from an older checkpoint (no "intervened" count) goes on
     lr.trackers["actor/e1"] = {"return": 0.0, "success": False, "length": 3, "random": 0}
-    lr._store("actor", "e1", 1, transition(3, True, last=True))
+    lr._store("actor", "e1", 5, transition(3, True, last=True), "log")
     assert list(csv.DictReader(open(tmp_path / "episodes.csv")))[1]["intervened_steps"] == "1"
 
 
@@ -369,7 +370,7 @@ def test_an_older_episodes_csv_gains_the_columns_on_resume(tmp_path):
     lr = fake_learner(tmp_path)
     assert lr.episode_keys == {"e0:0"}
     for t in range(4):
-        lr._store("actor", "e1", t + 1, transition(t, t == 0, last=t == 3))
+        lr._store("actor", "e1", t + 1, transition(t, t == 0, last=t == 3), "log")
     rows = list(csv.DictReader(open(tmp_path / "episodes.csv")))
     assert [r["intervened_steps"] for r in rows] == ["0", "1"] and rows[0]["length"] == "1"
     assert all(None not in r for r in rows)  # every row has exactly the header's columns
@@ -385,19 +386,19 @@ def test_episode_numbers_run_on_across_actor_incarnations_and_a_cut_short_episod
 
     lr = fake_learner(tmp_path)
     for t in range(4):  # incarnation e0: episode 0 whole, then 2 steps of episode 1 before it is killed
-        lr._store("actor", "e0", t + 1, ep(0, t, t == 3))
+        lr._store("actor", "e0", t + 1, ep(0, t, t == 3), "log")
     for t in range(2):
-        lr._store("actor", "e0", t + 5, ep(1, t, False))
+        lr._store("actor", "e0", t + 5, ep(1, t, False), "log")
     for t in range(4):  # incarnation e1 starts again at its episode 0
-        lr._store("actor", "e1", t + 1, ep(0, t, t == 3))
+        lr._store("actor", "e1", t + 7, ep(0, t, t == 3), "log")
     rows = list(csv.DictReader(open(tmp_path / "episodes.csv")))
     assert [r["episode"] for r in rows] == ["0", "1", "2"]
     assert [r["actor_episode"] for r in rows] == ["0", "1", "0"]
     assert [r["interrupted"] for r in rows] == ["0", "1", "0"] and rows[1]["length"] == "2"
     assert [r["env_steps"] for r in rows] == ["4", "6", "10"] and lr.buffer.total_added == 10
-    again = fake_learner(tmp_path)  # a restarted learner replaying its write-ahead log writes no row twice
+    again = fake_learner(tmp_path)  # a restarted learner pulling again what its checkpoint lacks writes no row twice
     for t in range(4):
-        again._store("actor", "e1", t + 1, ep(0, t, t == 3))
+        again._store("actor", "e1", t + 7, ep(0, t, t == 3), "log")
     assert len(list(csv.DictReader(open(tmp_path / "episodes.csv")))) == 3
 
 
@@ -408,10 +409,11 @@ def test_the_stored_count_goes_on_while_a_long_agent_update_runs(tmp_path):
 
     lr = fake_learner(tmp_path)
     for t in range(4):
-        lr._store("actor", "e0", t + 1, transition(t, None))
-    arriving = [SimpleNamespace(sender="actor", epoch="e0", seq=t + 1, body=transition(t, None)) for t in range(4, 9)]
-    lr.rx = SimpleNamespace(recv_many=lambda n, timeout: [arriving.pop(0)] if arriving else [], ack=lambda items: None)
-    lr.wal = SimpleNamespace(append_deliveries=lambda channel, items: None)
+        lr._store("actor", "e0", t + 1, transition(t, None), "log")
+    arriving = [
+        SimpleNamespace(sender="actor", epoch="e0", seq=t + 1, body=transition(t, None), log="log") for t in range(4, 9)
+    ]
+    lr.rx = SimpleNamespace(recv_many=lambda n, timeout: [arriving.pop(0)] if arriving else [])
     seen, statuses = {}, []
     lr._update_status = lambda now: statuses.append(lr.buffer.total_added)
 

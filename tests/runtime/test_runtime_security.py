@@ -8,7 +8,7 @@ import pytest
 import zmq
 
 from gcr.config import TrainConfig
-from gcr.messaging import KeyRing, PeerTimeout, ReliableSender, Subscriber, Transport, encode, generate_keys
+from gcr.messaging import KeyRing, LogSender, PeerTimeout, Subscriber, Transport, encode, generate_keys
 from gcr.runtime import RoleContext
 from gcr.runtime.run import create_run, pick_base_port
 
@@ -62,9 +62,9 @@ def test_unauthenticated_clients_cannot_inject_transitions_or_read_weights(tmp_p
     )
     try:
         # A client with an unlisted key: the handshake is refused, nothing is delivered, no weights leak.
-        bad = ReliableSender(address, sender_id="intruder", transport=stranger_t, resend_after=0.3)
+        bad = LogSender(address, tmp_path / "intruder_log", sender_id="intruder", transport=stranger_t)
         bad.send(_transition(99))
-        with pytest.raises(PeerTimeout, match="refused this client's CURVE key|did not acknowledge"):
+        with pytest.raises(PeerTimeout, match="refused this client's CURVE key|has not taken"):
             bad.flush(timeout=1.5)
         spy = Subscriber(learner.addresses.connect_address("actor_weights"), "actor_weights", transport=stranger_t)
         with pytest.raises(PeerTimeout):
@@ -74,16 +74,16 @@ def test_unauthenticated_clients_cannot_inject_transitions_or_read_weights(tmp_p
         raw.linger = 0
         raw.connect(address)
         raw.send_multipart(
-            encode("rel.data", None, {"s": "raw", "e": "e", "q": 1, "b": 1}) + encode("transition", _transition(7))
+            encode("log.item", None, {"s": "raw", "l": "x", "q": 1, "e": "e"}) + encode("transition", _transition(7))
         )
         time.sleep(0.5)
         raw.close()
         assert learner.buffer.total_added == 0
         # Without keys this process refuses to connect at all.
         with pytest.raises(Exception, match="refusing to connect"):
-            ReliableSender(address, sender_id="nokeys", transport=Transport(None))
+            LogSender(address, tmp_path / "nokeys_log", sender_id="nokeys", transport=Transport(None))
         # The authorized client gets in: its transition is stored, and it receives the weights.
-        good = ReliableSender(address, sender_id="actor", transport=good_t)
+        good = LogSender(address, tmp_path / "actor_log", sender_id="actor", transport=good_t)
         good.send(_transition(1))
         good.flush(timeout=10)
         sub = Subscriber(learner.addresses.connect_address("actor_weights"), "actor_weights", transport=good_t)

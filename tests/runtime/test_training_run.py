@@ -85,7 +85,7 @@ def test_killed_reward_learner_and_learner_rejoin_and_no_transition_is_lost(live
         run,
     )
 
-    # 2. The learner dies (SIGKILL) while the actor keeps sending; restarted, it replays its log.
+    # 2. The learner dies (SIGKILL) while the actor keeps logging; restarted, it pulls from its checkpoint on.
     stored_before = rt.st(run, "learner", "env_steps")
     run.supervisor.kill("learner")
     rt.wait(
@@ -94,7 +94,7 @@ def test_killed_reward_learner_and_learner_rejoin_and_no_transition_is_lost(live
         "the learner's death to be reported",
         run,
     )
-    time.sleep(1.0)  # the actor queues transitions while nobody acknowledges them
+    time.sleep(1.0)  # the actor logs transitions while nobody pulls them
     run.rejoin("learner")
     rt.wait(
         lambda: (
@@ -118,7 +118,7 @@ def test_killed_reward_learner_and_learner_rejoin_and_no_transition_is_lost(live
         (run.run_dir / "learner" / (run.run_dir / "learner" / "LATEST").read_text() / "state.json").read_text()
     )
     assert state["stream_counts"] == {f"actor/{actor['epoch']}": actor["transitions"]}
-    assert state["progress"]["actor"] == [actor["epoch"], actor["transitions"]]
+    assert state["progress"]["actor"] == [actor["log"], actor["transitions"]]
     assert state["env_steps"] == actor["transitions"]
     log = (run.run_dir / "logs" / "learner.log").read_text()
     assert "restored checkpoint" in log and "incarnation 1" in log
@@ -131,7 +131,7 @@ def test_killed_reward_learner_and_learner_rejoin_and_no_transition_is_lost(live
     # Every negative the actor sent reached the negative buffer once.
     rl_state = json.loads((run.run_dir / "reward_learner" / "state.json").read_text())
     sent = actor["negatives_sent"] + actor["env_steps_sent"]
-    assert rl_state["progress"]["actor"] == [actor["negatives_epoch"], sent], (rl_state, actor)
+    assert rl_state["progress"]["actor"] == [actor["negatives_log"], sent], (rl_state, actor)
     assert rl_state["negatives_in"] == actor["negative_frames_sent"]
     # The reward learner kept to its pace through its own death: never more reward steps than the
     # env steps allow, and at least half of them.

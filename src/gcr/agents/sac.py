@@ -142,10 +142,14 @@ class SACAgent:
         is touched, so a run can compile ahead while its first, random, steps are taken. But a compile
         beside other threads' work has not repeated exactly (benchmarks/results/compiled_determinism.md),
         so the in-process learner compiles only when asked. None where nothing is left to compile."""
-        fns = (self._critic_fn, self._actor_fn)
-        if not all(f.enabled and f.compiled is None and not f.failed for f in fns):
+        if not self.compile_pending:
             return None
         return SACAgent(self.spec, self.config, device=self.device, seed=self.seed + 1)
+
+    @property
+    def compile_pending(self) -> bool:
+        """True while this agent's training passes are to be compiled and are not yet."""
+        return all(f.enabled and f.compiled is None and not f.failed for f in (self._critic_fn, self._actor_fn))
 
     def dummy_batch(self) -> dict:
         """One update's worth of zero transitions in this agent's shapes (labels included)."""

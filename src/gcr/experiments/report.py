@@ -304,7 +304,7 @@ def write_report(run_dir: str | os.PathLike) -> Path:
         "agent_frames": "agent frames held for the discriminator",
         "predictor_ms_per_frame": "reward predictor ms/frame",
         "reward_ckpt_age_s_median": "reward checkpoint age at labelling, s",
-        "actor_dropped": "transitions dropped by the actor's outbox",
+        "actor_dropped": "torn records cut from the actor's log after a crash",
         "rx_lost_by_sender": "transitions reported lost",
         "rx_duplicates": "duplicate deliveries dropped",
         "restarts": "role restarts",

@@ -44,7 +44,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from gcr.config import SAVED_BEFORE
+from gcr.config import REMOVED, SAVED_BEFORE
 from gcr.errors import GcrError
 
 #: Keys a grid (or the spec's top level, as defaults for every grid) may hold.
@@ -101,6 +101,7 @@ _VOLATILE = (
     ("runtime", "stop_on_failed_role"),
     ("runtime", "rejoin_wait_s"),  # how long a run waits for a dead role: nothing a finished cell computed
     ("actor", "orphan_s"),  # when an actor whose run is gone stops: likewise
+    ("actor", "log_fsync_s"),  # how often the actor's logs reach the disk: likewise
 )
 
 
@@ -422,6 +423,8 @@ def settings(spec: ExperimentSpec, cell: Cell, data_dir: Path, cfg=None) -> dict
     for section, key, before in SAVED_BEFORE:  # the committed cells pin these at what they ran
         if d.get(section, {}).get(key, before) == before:
             d.get(section, {}).pop(key, None)
+    for section, key, then in REMOVED:  # recorded cells hashed these
+        d.setdefault(section, {}).setdefault(key, then)
     d["data"] = {
         "demos": _data_identity(spec, cell.demo_data),
         "videos": [_data_identity(spec, v) for v in cell.video_data],

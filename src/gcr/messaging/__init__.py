@@ -6,8 +6,8 @@ Pieces (each module's docstring says why it is built the way it is):
 * :mod:`~gcr.messaging.transport` / :mod:`~gcr.messaging.keys` – one context per process; CURVE
   keys required on any non-loopback address.
 * :mod:`~gcr.messaging.io_component` – one I/O thread per process that owns every socket.
-* :mod:`~gcr.messaging.reliable` – transitions with sequence numbers, acks, re-sends, dedup.
-* :mod:`~gcr.messaging.wal` – the write-ahead log that makes a reliable channel survive kill -9.
+* :mod:`~gcr.messaging.stream_log` – the one reliable stream: the receiver pulls the sender's own log
+  on disk, in order, once; kill -9 of either end loses nothing.
 * :mod:`~gcr.messaging.pubsub` – latest-value broadcast of weights / reward checkpoints.
 * :mod:`~gcr.messaging.reqrep` – request/reply with a deadline on every call.
 * :mod:`~gcr.messaging.heartbeat` – liveness of every process, death and rejoin events.
@@ -25,8 +25,8 @@ from gcr.messaging.keys import KeyRing, generate_keys, load_keys
 from gcr.messaging.messages import SCHEMA_VERSION, Message, decode, encode
 from gcr.messaging.pubsub import Publisher, Subscriber, Update
 from gcr.messaging.queues import BoundedQueue, Counters
-from gcr.messaging.reliable import Delivery, ReliableReceiver, ReliableSender
 from gcr.messaging.reqrep import ReplyServer, RequestClient
+from gcr.messaging.stream_log import Delivery, ItemLog, LogReceiver, LogSender
 from gcr.messaging.transport import Transport, is_local_address
 
 __all__ = [
@@ -38,15 +38,16 @@ __all__ = [
     "Endpoint",
     "HeartbeatMonitor",
     "HeartbeatSender",
+    "ItemLog",
     "KeyRing",
+    "LogReceiver",
+    "LogSender",
     "Message",
     "MessageError",
     "PeerEvent",
     "PeerState",
     "PeerTimeout",
     "Publisher",
-    "ReliableReceiver",
-    "ReliableSender",
     "RemoteError",
     "ReplyServer",
     "RequestClient",

@@ -47,12 +47,12 @@ class Endpoint:
 
 #: channel → (default port, which role binds it, what flows). Ports 5555–5562 on 127.0.0.1.
 CHANNELS: dict[str, tuple[int, str, str]] = {
-    "transitions": (5555, "rl_learner", "actor → learner transitions (reliable stream)"),
+    "transitions": (5555, "rl_learner", "actor → learner transitions (pulled from the actor's log)"),
     "actor_weights": (5556, "rl_learner", "learner → actor policy weights (latest-value broadcast)"),
-    "reward_frames": (5557, "reward_predictor", "frames whose Φ is wanted (reliable stream)"),
-    "reward_values": (5558, "rl_learner", "predictor → learner Φ values (reliable stream)"),
+    "reward_frames": (5557, "reward_predictor", "frames whose Φ is wanted (at most once; asked again)"),
+    "reward_values": (5558, "rl_learner", "predictor → learner Φ values (at most once)"),
     "reward_checkpoints": (5559, "reward_learner", "reward learner → predictor checkpoints (latest-value broadcast)"),
-    "negatives": (5560, "reward_learner", "final frames of failed episodes (reliable stream)"),
+    "negatives": (5560, "reward_learner", "final frames of failed episodes (pulled from the actor's log)"),
     "goal_classifier": (5561, "goal_classifier", "success queries (request/reply)"),
     "heartbeats": (5562, "supervisor", "role heartbeats"),
 }

@@ -181,7 +181,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if args.key_name:
         os.environ[KEY_ENV] = args.key_name
     state = run_dir / args.role
-    has_state = state.exists() and any(p.name in ("LATEST", "state.json", "wal") for p in state.iterdir())
+    has_state = state.exists() and any(
+        p.name in ("LATEST", "state.json", "transitions_log", "negatives_log") for p in state.iterdir()
+    )
     if has_state and not args.rejoin:
         raise GcrError(
             f"{state} holds this role's state from a running or earlier run; pass --rejoin to continue "

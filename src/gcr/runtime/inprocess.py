@@ -152,27 +152,24 @@ class _Worker:
         self._thread.join(5)
 
 
-def compile_in_background(cfg: TrainConfig) -> threading.Thread | None:
-    """Start compiling ``cfg``'s learner passes on a throwaway agent in a thread of its own (None where the
-    in-process learner runs eager): a caller with other work first, such as ``gcr quickstart``'s reward
-    pre-training, hides the compile behind it, and the run's own :meth:`InProcessRun` compile-ahead then
-    finds the code compiled. The agent is built here, before other threads start; the compile itself beside
-    other work has not repeated exactly (benchmarks/results/compiled_determinism.md)."""
+def _compile_on(agent) -> _Worker:
+    """One update of ``agent`` on a batch of zeros, in a worker thread of its own: it compiles the training passes
+    that every agent of the same settings then shares (torch.compile's code cache)."""
+    worker = _Worker(1, "gcr-compile")
+    worker.submit(lambda: agent.update(agent.dummy_batch()))
+    return worker
+
+
+def compile_in_background(cfg: TrainConfig) -> _Worker | None:
+    """Start compiling ``cfg``'s learner passes on a throwaway agent (None where the in-process learner runs
+    eager): a caller with other work first, such as ``gcr quickstart``'s reward pre-training, hides the compile
+    behind it, and the run's own compile-ahead then finds the code compiled. The agent is built here, before
+    other threads start; a compile beside other work has not repeated exactly
+    (benchmarks/results/compiled_determinism.md)."""
     from gcr.agents import SACAgent
 
     agent = SACAgent(cfg.obs_spec(), deterministic_sac(cfg), device="cpu", seed=cfg.seed + 104_729)
-    if agent.compile_twin() is None:
-        return None
-
-    def job() -> None:
-        import torch
-
-        torch.set_num_threads(1)
-        agent.update(agent.dummy_batch())
-
-    thread = threading.Thread(target=job, name="gcr-compile", daemon=True)
-    thread.start()
-    return thread
+    return _compile_on(agent) if agent.compile_pending else None
 
 
 class InProcessRun:
@@ -612,11 +609,7 @@ class InProcessRun:
         if self.learner.env_steps >= self.warmup:
             return None
         twin = self.learner.agent.compile_twin()
-        if twin is None:
-            return None
-        worker = _Worker(1, "gcr-compile")
-        worker.submit(lambda: twin.update(twin.dummy_batch()))
-        return worker
+        return None if twin is None else _compile_on(twin)
 
     def _pretrain_progress(self, step: int) -> None:
         if self.progress and step % 50 == 0:

@@ -21,8 +21,9 @@ Run folder::
     events/             TensorBoard scalars (tensorboard --logdir RUN/events)
     wandb.json, wandb/  with runtime.wandb: the W&B run id (resumes continue it) and W&B's own files
     logs/<role>.log     each role's output
-    learner/            checkpoint (agent, replay buffer, Φ labels, counters) + write-ahead log
-    reward_learner/     reward checkpoint, optimizer, negative buffer + write-ahead log
+    actor/              transitions_log/, negatives_log/: what the actor sent, until a checkpoint holds it
+    learner/            checkpoint (agent, replay buffer, Φ labels, counters, how far it pulled)
+    reward_learner/     reward checkpoint, optimizer, negative buffer
     report/             curves.png, summary.md (gcr report RUN)
 """
 
@@ -486,7 +487,8 @@ class TrainingRun:
         )
 
     def stop(self, why: str | None = "stopped") -> None:
-        """Actor first (it flushes its outbox), then the learners checkpoint; then the report."""
+        """Actor first (it waits, briefly, for the learners to pull its log), then the learners checkpoint; then
+        the report."""
         self.stop_reason = why or "stopped"
         beats = logging.getLogger("gcr.messaging.heartbeat")
         beats_level = beats.level

@@ -3,9 +3,10 @@
 =================  ====================================================================  =====================
 role               does                                                                  binds
 =================  ====================================================================  =====================
-actor              steps the env with the latest policy; streams transitions, asks the   nothing (robot PC)
-                   goal classifier for rewards, sends failed episodes' final frames
-learner            SAC / DrQ / RLPD updates; stores transitions (write-ahead log first),  transitions,
+actor              steps the env with the latest policy; logs transitions for the        nothing (robot PC)
+                   learner to pull, asks the goal classifier for rewards, logs failed
+                   episodes' final frames for the reward learner
+learner            SAC / DrQ / RLPD updates; pulls and stores transitions,               transitions,
                    asks the predictor for Φ of new and stale frames; publishes weights    actor_weights,
                                                                                           reward_values
 reward_learner     fine-tunes the GCR model on passive videos + the negative buffer;     reward_checkpoints,

@@ -5,9 +5,10 @@ seeds, the reward camera's frames, eval episodes, SAC's warm-up) with the messag
 Per step the loop picks an action (uniform random for the first ``random_steps`` env steps of
 the run, or while no weights have arrived; then a sample of the newest policy) and steps the
 env; the step is queued for the goal classifier and the actor goes on. A step becomes a
-transition once its reward is known and is handed to a :class:`~gcr.runtime.ReliableSender`
-(never blocks; an outbox of ``actor.outbox_size`` unacknowledged transitions rides out a learner
-restart). When an episode ends in failure its final frames (the last 1 − alpha) go to the reward
+transition once its reward is known and is written to the actor's own log
+(``RUN/actor/transitions_log``, :class:`~gcr.messaging.stream_log.LogSender`), which the learner
+pulls from: the actor never waits for it, and a learner restart, or the actor's own, loses
+nothing. When an episode ends in failure its final frames (the last 1 − alpha) go to the reward
 learner's negative buffer; with a baseline reward (r2r, gail, vice, airl) every episode's frames
 go to its discriminator the same way (kind ``agent_frames``). Episodes have the task's fixed
 length (the paper's setting).
@@ -34,8 +35,8 @@ import numpy as np
 from gcr.messaging.errors import PeerTimeout, RemoteError
 from gcr.messaging.pubsub import Subscriber
 from gcr.messaging.queues import Counters, RateLimitedLog
-from gcr.messaging.reliable import ReliableSender
 from gcr.messaging.reqrep import RequestClient
+from gcr.messaging.stream_log import LogSender
 from gcr.robots.protocol import EStopped
 from gcr.runtime.loops.actor import ActorLoop, Finished, keep_failed
 from gcr.runtime.roles.common import RateMeter, RoleBase
@@ -219,23 +220,24 @@ class Actor(RoleBase):
         self.spec, self.sac = cfg.obs_spec(), cfg.sac_config()
         self.agent = SACAgent(self.spec, self.sac, device="cpu", seed=cfg.seed + 7919 * (ctx.incarnation + 1))
         self.loop = self._make_loop()
-        self.tx = ReliableSender(
+        fsync_s = cfg.actor.log_fsync_s
+        self.tx = LogSender(
             self.address("transitions"),
+            self.state_dir / "transitions_log",
             sender_id="actor",
             transport=self.transport,
-            outbox_size=cfg.actor.outbox_size,
             peer="RL learner",
+            fsync_s=fsync_s,
         )
         self.neg_tx = None
         if cfg.sends_negatives or cfg.sends_videos or cfg.sends_agent_frames:
-            # Whole episodes of frames are large (lift at 84 px: 8.5 MB): bound the outbox by bytes too.
-            self.neg_tx = ReliableSender(
+            self.neg_tx = LogSender(
                 self.address("negatives"),
+                self.state_dir / "negatives_log",
                 sender_id="actor",
                 transport=self.transport,
-                outbox_size=5000,
-                outbox_bytes=512 << 20,
                 peer="reward learner",
+                fsync_s=fsync_s,
             )
         self.weights = Subscriber(
             self.address("actor_weights"), "actor_weights", transport=self.transport, peer="RL learner"
@@ -594,7 +596,7 @@ class Actor(RoleBase):
             negative_frames_sent=c["negative_frames_sent"],
             agent_frames_sent=c["agent_frames_sent"],
             negatives_unacked=self.neg_tx.unacked if self.neg_tx else 0,
-            negatives_dropped=self.neg_tx.counters["dropped"] if self.neg_tx else 0,
+            negatives_dropped=self.neg_tx.stats()["dropped"] if self.neg_tx else 0,
             **self._hil_status(now),
             **self._robot_status(),
         )
@@ -625,6 +627,8 @@ class Actor(RoleBase):
         stats = {
             "epoch": self.tx.epoch,
             "negatives_epoch": self.neg_tx.epoch if self.neg_tx else None,
+            "log": self.tx.log.id,
+            "negatives_log": self.neg_tx.log.id if self.neg_tx else None,
             "incarnation": self.ctx.incarnation,
             **self.counters.snapshot(),
             "unsent_pending": len(pending),
@@ -636,8 +640,8 @@ class Actor(RoleBase):
         try:
             with open(self.state_dir / "stats.jsonl", "a") as f:
                 f.write(json.dumps(stats, default=str) + "\n")
-        except OSError:
-            pass
+        except OSError as e:  # the counters are in the log as well; the shutdown goes on
+            self.log.warning("could not append the actor's counters to %s: %s", self.state_dir / "stats.jsonl", e)
         self.goal.close()
         if self.operator is not None:
             try:

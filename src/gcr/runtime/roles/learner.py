@@ -1,11 +1,11 @@
 """The RL learner: stores transitions exactly once, keeps Φ labels fresh, updates SAC/DrQ/RLPD.
 
-Storage. Every batch of transitions from the actor is appended to a write-ahead log, then
-stored in the replay buffer, then acknowledged; a checkpoint (agent, replay buffer, reward-camera
-frames, Φ labels, counters, the receiver's progress) is written every
-``learner.checkpoint_every_s`` and on exit. A restarted learner (``--rejoin``, or after
-``kill -9``) loads the checkpoint, replays the log and resumes the receiver from the stored
-progress: the actor re-sends what was never acknowledged and nothing is stored twice.
+Storage. The learner pulls transitions from the actor's own log (:mod:`gcr.messaging.stream_log`)
+and stores them in the replay buffer; a checkpoint (agent, replay buffer, reward-camera frames, Φ
+labels, counters, how far into the actor's log it goes) is written every
+``learner.checkpoint_every_s`` and on exit, and then the actor may delete what it holds. A
+restarted learner (``--rejoin``, or after ``kill -9``) loads the checkpoint and pulls again from
+where it goes: nothing is lost and nothing is stored twice.
 
 Φ labels (:class:`gcr.reward.labelling.PhiLabeller`). New frames of the reward camera go to the
 reward predictor in requests of ``learner.phi_batch`` frames (at most ``learner.phi_inflight`` in
@@ -41,8 +41,7 @@ import numpy as np
 from gcr.checkpoint_io import CheckpointDir, atomic_path, read_json, write_json
 from gcr.messaging.pipe import PipeReceiver, PipeSender
 from gcr.messaging.pubsub import Publisher
-from gcr.messaging.reliable import ReliableReceiver
-from gcr.messaging.wal import WriteAheadLog
+from gcr.messaging.stream_log import LogReceiver
 from gcr.runtime.roles.common import RateMeter, RoleBase
 
 EPISODE_FIELDS = (
@@ -69,21 +68,19 @@ _NEW_EPISODE_FIELDS = {"intervened_steps": 0, "intervened_frac": 0, "actor_episo
 class Learner(RoleBase):
     """The process placement's learner: the same :class:`~gcr.runtime.loops.LearnerLoop` as in-process (agent,
     replay, labels, RLPD sampler, storing, saving), fed by the actor's stream, with the stream's bookkeeping
-    (progress, per-incarnation counts, episodes in flight) and the write-ahead log around it."""
+    (how far into the actor's log it got, per-incarnation counts, episodes in flight) around it."""
 
     def __init__(self, ctx, run_dir, addresses=None):
         super().__init__(ctx, "learner", run_dir, addresses)
         cfg = self.cfg
         self.lcfg = cfg.learner
         self.spec = cfg.obs_spec()
-        self.wal = WriteAheadLog(self.state_dir / "wal", fsync_every_s=self.lcfg.wal_fsync_s)
         self.checkpoints = CheckpointDir(self.state_dir, required=("state.json",))
-        wal_from = self._restore(self.checkpoints.latest())
+        self._restore(self.checkpoints.latest())
         self._log_interventions()
         self.episode_csv = self.run_dir / "episodes.csv"
         self.recent_episodes: list[dict] = []
         self.episode_keys = self._episode_keys()
-        self._replay_wal(wal_from)
         self._open_channels()
         self.meter = RateMeter()
         self.store_meter = RateMeter()
@@ -105,9 +102,8 @@ class Learner(RoleBase):
     def updates(self) -> int:
         return self.loop.updates
 
-    def _restore(self, latest: Path | None) -> int:
-        """The loop and the stream's counters from the latest checkpoint, or fresh ones; returns where the
-        write-ahead log goes on."""
+    def _restore(self, latest: Path | None) -> None:
+        """The loop and the stream's counters from the latest checkpoint, or fresh ones."""
         from gcr.runtime.loops.learner import LearnerLoop
 
         cfg, device = self.cfg, self.lcfg.device
@@ -120,7 +116,7 @@ class Learner(RoleBase):
         self.train_time_s = 0.0
         if latest is None:
             self.loop = LearnerLoop.create(cfg, device, sac=cfg.sac_config(), **kw)
-            return 0
+            return
         state = read_json(latest / "state.json")
         self.loop = LearnerLoop.load(cfg, latest, device, **kw)
         if not (latest / "learner.json").exists():  # a checkpoint from before the learner shared the loop
@@ -134,7 +130,12 @@ class Learner(RoleBase):
         self.log.info(
             "restored checkpoint %s: %d transitions, %d updates", latest.name, self.buffer.total_added, self.updates
         )
-        return state["wal_from"]
+        if "wal_from" in state and any((self.state_dir / "wal").glob("*.wal")):
+            self.log.warning(
+                "this checkpoint was written by a gcr with a write-ahead log: the transitions it logged after the "
+                "checkpoint (%s) are not replayed; the actor's log serves everything it sends from now on",
+                self.state_dir / "wal",
+            )
 
     def _log_interventions(self) -> None:
         """Say where an operator's interventions are drawn (RLPD's demo side, or the online data only)."""
@@ -149,22 +150,13 @@ class Learner(RoleBase):
             where = "online data only (interventions.to_demos is off)"
         self.log.info("human interventions (%s): intervened transitions are %s", cfg.interventions.device, where)
 
-    def _replay_wal(self, wal_from: int) -> None:
-        """Store again what arrived after the checkpoint (rows already written are not written twice)."""
-        replayed = 0
-        for sender, epoch, seq, body, _ in self.wal.replay_unseen(wal_from, self.progress):
-            self._store(sender, epoch, seq, body)
-            replayed += 1
-        if replayed:
-            self.log.info("replayed %d transitions from the write-ahead log", replayed)
-
     def _open_channels(self) -> None:
-        self.rx = ReliableReceiver(
+        self.rx = LogReceiver(
             self.address("transitions", bind=True),
             transport=self.transport,
             name="transitions",
             maxsize=4096,
-            auto_ack=False,
+            credit=512,
             resume=self.progress,
         )
         self.pub = Publisher(self.address("actor_weights", bind=True), "actor_weights", transport=self.transport)
@@ -179,13 +171,13 @@ class Learner(RoleBase):
             )
 
     # --- storing -----------------------------------------------------------------------------------
-    def _store(self, sender: str, epoch: str, seq: int, body: dict) -> None:
+    def _store(self, sender: str, epoch: str, seq: int, body: dict, log_id: str) -> None:
         stream = f"{sender}/{epoch}"
         if stream not in self.trackers:  # a new actor incarnation: the episode its predecessor left is over
             for old in [k for k in self.trackers if k.split("/", 1)[0] == sender]:
                 self._end_episode(old, self.trackers.pop(old), None)
         self.loop.store(body, stream)
-        self.progress[sender] = (epoch, seq)
+        self.progress[sender] = (log_id, seq)
         self.stream_counts[stream] = self.stream_counts.get(stream, 0) + 1
         tr = self.trackers.setdefault(
             stream, {"return": 0.0, "success": False, "length": 0, "random": 0, "episode": int(body["episode"])}
@@ -199,7 +191,7 @@ class Learner(RoleBase):
             self._end_episode(stream, self.trackers.pop(stream), body)
 
     def _end_episode(self, stream: str, tr: dict, last: dict | None) -> None:
-        """An episodes.csv row, once per episode (a WAL replay repeats none). ``episode`` runs on across actor
+        """An episodes.csv row, once per episode (a pull after a restart repeats none). ``episode`` runs on across actor
         incarnations; an episode that an actor's death cut short (``last`` None) is recorded as interrupted, so
         every stored step belongs to a row and the rows' ``env_steps`` reach the stored count."""
         epoch = stream.split("/", 1)[1]
@@ -263,12 +255,8 @@ class Learner(RoleBase):
 
     def ingest(self, timeout: float) -> int:
         items = self.rx.recv_many(1024, timeout=timeout)
-        if not items:
-            return 0
-        self.wal.append_deliveries("transitions", items)
         for d in items:
-            self._store(d.sender, d.epoch, d.seq, d.body)
-        self.rx.ack(items)
+            self._store(d.sender, d.epoch, d.seq, d.body, d.log)
         return len(items)
 
     # --- Φ labels (gcr.reward.labelling) -----------------------------------------------------------
@@ -322,8 +310,8 @@ class Learner(RoleBase):
     # --- checkpoints -----------------------------------------------------------------------------------
     def checkpoint(self) -> Path:
         t0 = time.monotonic()
-        wal_from = self.wal.rotate()
         self.ckpt_index += 1
+        progress = dict(self.progress)
 
         def fill(folder: Path) -> None:
             self.loop.save(folder)
@@ -332,11 +320,10 @@ class Learner(RoleBase):
                 {
                     "updates": self.updates,
                     "publishes": self.publishes,
-                    "progress": self.progress,
+                    "progress": progress,
                     "stream_counts": self.stream_counts,
                     "trackers": self.trackers,
                     "ckpt_index": self.ckpt_index,
-                    "wal_from": wal_from,
                     "env_steps": self.buffer.total_added,
                     "train_time_s": self.train_time_s + time.monotonic() - self.started,
                     "time": time.time(),
@@ -344,7 +331,7 @@ class Learner(RoleBase):
             )
 
         final = self.checkpoints.write(self.ckpt_index, fill)
-        self.wal.prune(wal_from)
+        self.rx.keep(progress)  # the actor may now delete what the checkpoint holds
         self.last_ckpt_s = time.monotonic() - t0
         self.log.info(
             "checkpoint %s: %d transitions, %d updates (%.1f s)",
@@ -396,7 +383,6 @@ class Learner(RoleBase):
         finally:
             if getattr(self, "_updater", None) is not None:
                 self._updater.shutdown(wait=True)
-            self.wal.close()
             self.close(self.rx, self.pub, self.values_rx, self.frames_tx)
         return 0
 
@@ -424,7 +410,6 @@ class Learner(RoleBase):
             rx_lost_by_sender=rx["lost_by_sender"],
             rx_rejected=rx["rejected"],
             rx_queue=rx["queue"]["depth"],
-            wal_records=self.wal.records_written,
             checkpoints=self.ckpt_index,
             checkpoint_s=self.last_ckpt_s,
             **({"intervened_stored": self.buffer.num_intervened} if self.cfg.interventions.device is not None else {}),

@@ -5,14 +5,15 @@ agent-frame buffers, ``vip-online``'s new videos, publishing, NaN recovery); thi
 processes need:
 
 * what the actor sends (failed episodes' final frames, every frame for a baseline, successes as
-  videos, its env steps at each episode end) arrives on a reliable stream and is appended to a
-  write-ahead log before it is acknowledged and handed to the loop;
+  videos, its env steps at each episode end) is pulled from the actor's own log
+  (:mod:`gcr.messaging.stream_log`) and handed to the loop;
 * steps are paced by the reported env steps (``reward_model.steps_per_env_step``), so a lock-step
   run's reward steps follow its env steps rather than the machine's load, or else at most
   ``reward_model.max_steps_per_s``;
 * each published checkpoint is saved, then broadcast (version = training step), so a restarted
   learner never publishes a version number twice; every ``reward_model.negatives_snapshot_s`` the
-  buffers are saved with the stream position and the log restarts: kill -9 loses no negative.
+  buffers are saved with how far into the actor's log they go, and a restart pulls again from
+  there: kill -9 loses no negative and adds none twice.
 """
 
 from __future__ import annotations
@@ -25,8 +26,7 @@ import numpy as np
 from gcr.checkpoint_io import CheckpointDir, read_json, write_json
 from gcr.errors import GcrError
 from gcr.messaging.pubsub import Publisher
-from gcr.messaging.reliable import ReliableReceiver
-from gcr.messaging.wal import WriteAheadLog
+from gcr.messaging.stream_log import LogReceiver
 from gcr.runtime.loops.reward import RewardLoop
 from gcr.runtime.roles.common import RateMeter, RoleBase
 
@@ -39,14 +39,13 @@ def model_message(model) -> dict:
 
 class RewardLearner(RoleBase):
     """The process placement's reward learner: the in-process :class:`~gcr.runtime.loops.RewardLoop` (trainer,
-    buffers, online videos, publishing, NaN recovery), fed by the actor's stream with the write-ahead log
-    around it. Its model is checkpointed at every publish, its buffers every ``negatives_snapshot_s``."""
+    buffers, online videos, publishing, NaN recovery), fed by what it pulls from the actor's log. Its model is
+    checkpointed at every publish, its buffers every ``negatives_snapshot_s``."""
 
     def __init__(self, ctx, run_dir, addresses=None):
         super().__init__(ctx, "reward_learner", run_dir, addresses)
         self.set_status(phase="loading videos")
         self.rejected = 0  # stream items refused (wrong frame shape ...), logged
-        self.wal = WriteAheadLog(self.state_dir / "wal")
         self.state_path = self.state_dir / "state.json"
         self.checkpoints = CheckpointDir(self.state_dir, required=("reward_latest.safetensors", "optim_latest.json"))
         state, latest = read_json(self.state_path), self.checkpoints.latest()
@@ -61,12 +60,12 @@ class RewardLearner(RoleBase):
         self.pub = Publisher(
             self.address("reward_checkpoints", bind=True), "reward_checkpoints", transport=self.transport
         )
-        self.rx = ReliableReceiver(
+        self.rx = LogReceiver(
             self.address("negatives", bind=True),
             transport=self.transport,
             name="negatives",
             maxsize=256,
-            auto_ack=False,
+            credit=64,
             resume=self.progress,
         )
         self.meter = RateMeter()
@@ -77,8 +76,6 @@ class RewardLearner(RoleBase):
         self.ckpt_index = CheckpointDir.index(latest)
         self.progress = {k: (v[0], int(v[1])) for k, v in state["progress"].items()}
         self.env_steps = state.get("env_steps", 0)
-        for _, _, _, body, kind in self.wal.replay_unseen(state["wal_from"], self.progress):
-            self._add(kind, body)
         self.log.info("resumed at reward step %d with %d negatives", self.model_step, len(self.loop.negatives))
 
     @property
@@ -102,25 +99,20 @@ class RewardLearner(RoleBase):
 
     def ingest(self, timeout: float = 0.0) -> int:
         items = self.rx.recv_many(64, timeout=timeout)
-        if not items:
-            return 0
-        self.wal.append_deliveries("negatives", items)
         for d in items:
             self._add(d.kind, d.body)
-            self.progress[d.sender] = (d.epoch, d.seq)
-        self.rx.ack(items)
+            self.progress[d.sender] = (d.log, d.seq)
         return len(items)
 
     # --- saving and publishing ----------------------------------------------------------------------
     def snapshot_negatives(self) -> None:
-        """The buffers with the stream position; the log restarts from there: kill -9 loses no negative."""
-        wal_from = self.wal.rotate()
+        """The buffers with how far into the actor's log they go; then the actor may delete that much."""
+        progress = dict(self.progress)
         self.loop.save_data(self.state_dir)
         write_json(
             self.state_path,
             {
-                "progress": self.progress,
-                "wal_from": wal_from,
+                "progress": progress,
                 "step": self.model_step,
                 "negatives_in": self.loop.negatives_in,
                 "agent_frames_in": self.loop.agent_frames_in,
@@ -129,7 +121,7 @@ class RewardLearner(RoleBase):
                 "time": time.time(),
             },
         )
-        self.wal.prune(wal_from)
+        self.rx.keep(progress)
 
     def publish(self) -> None:
         self.loop.publish()
@@ -196,7 +188,6 @@ class RewardLearner(RoleBase):
             self.snapshot_negatives()
             self._update_status(time.monotonic())
         finally:
-            self.wal.close()
             self.close(self.pub, self.rx)
         return 0
 
