@@ -187,11 +187,7 @@ class HeartbeatMonitor(IOComponent):
                 log.exception("%s: on_event callback failed", self.name)
 
     def _on_beat(self) -> None:
-        while True:
-            try:
-                frames = self._sock.recv_multipart(zmq.NOBLOCK, copy=False)
-            except zmq.Again:
-                return
+        for frames in self._incoming():
             try:
                 msg = decode(frames, source=f"a role beating to {self.address}")
                 if msg.kind != BEAT:

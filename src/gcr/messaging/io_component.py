@@ -212,6 +212,16 @@ class IOComponent:
         """Do pending work (sends, timers); return the longest the loop may sleep, in seconds."""
         return None
 
+    def _incoming(self, limit: int | None = None):
+        """The messages waiting on ``self._sock`` (at most ``limit``) as frame lists, without blocking."""
+        n = 0
+        while limit is None or n < limit:
+            try:
+                yield self._sock.recv_multipart(zmq.NOBLOCK, copy=False)
+            except zmq.Again:
+                return
+            n += 1
+
     def _set_interest(self, sock: zmq.Socket, readable: bool = True, writable: bool = False) -> None:
         self._loop.poller.modify(sock, (zmq.POLLIN if readable else 0) | (zmq.POLLOUT if writable else 0))
 

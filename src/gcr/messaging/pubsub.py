@@ -176,11 +176,7 @@ class Subscriber(IOComponent):
         self._start()
 
     def _on_update(self) -> None:
-        while True:
-            try:
-                frames = self._sock.recv_multipart(zmq.NOBLOCK, copy=False)
-            except zmq.Again:
-                return
+        for frames in self._incoming():
             if frames[0].bytes != self.topic.encode():
                 continue  # a longer topic with our topic as prefix
             try:

@@ -185,11 +185,7 @@ class ReplyServer(IOComponent):
         self._start()
 
     def _on_request(self) -> None:
-        while True:
-            try:
-                frames = self._sock.recv_multipart(zmq.NOBLOCK, copy=False)
-            except zmq.Again:
-                return
+        for frames in self._incoming():
             ident, payload = frames[0], frames[1:]
             try:
                 request = decode(payload, source=f"a client of {self.name} on {self.address}")

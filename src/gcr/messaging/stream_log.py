@@ -301,11 +301,7 @@ class LogSender(IOComponent):
             self._announced = (-1, -float("inf"))  # a (new) receiver: tell it the head at once
 
     def _on_readable(self) -> None:
-        while True:
-            try:
-                frames = self._sock.recv_multipart(zmq.NOBLOCK, copy=False)
-            except zmq.Again:
-                return
+        for frames in self._incoming():
             try:
                 msg = decode(frames, source=f"{self.peer} at {self.address}")
                 if msg.kind != ASK or msg.meta.get("l") != self.log.id:
@@ -457,11 +453,7 @@ class LogReceiver(IOComponent):
 
     # -- I/O thread ---------------------------------------------------------------------------------
     def _on_readable(self) -> None:
-        for _ in range(512):
-            try:
-                frames = self._sock.recv_multipart(zmq.NOBLOCK, copy=False)
-            except zmq.Again:
-                return
+        for frames in self._incoming(512):
             try:
                 control = decode(frames[1:2], source=f"a sender to {self.name} on {self.address}")
                 meta = control.meta
