@@ -63,6 +63,10 @@ SETTINGS = [
     # The lift recipe of the grids with the reward model trained in bf16 (autocast + channels_last), the
     # default since, where the CPU has bf16 units: do its gates still hold? (Earlier rows: fp32.)
     ("lift", 48, True, 1500, 0, "5+3", 0, "bf16"),
+    # Model-free pick_cube (Fig. 5) learns with the oracle (pilot_model_free: 50% of 20 at 8,600 env steps):
+    # its reward sees Fig. 5's 20 videos. The crop at 64 and 84 px with 20 + 5, in bf16 as the grids train:
+    ("pick_cube", 64, True, 1500, 0, "20+5", 0, "bf16"),
+    ("pick_cube", 84, True, 1500, 0, "20+5", 0, "bf16"),
 ]
 GATES = {"rise": 0.3, "spearman": 0.8, "auc": 0.9}
 FIELDS = [
