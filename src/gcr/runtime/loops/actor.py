@@ -105,7 +105,7 @@ class ActorLoop:
         self._obs = None
 
     def stats(self) -> dict:
-        """The actor's own scalars (logged as ``actor/KEY``). In one process nothing waits in an outbox or
+        """The actor's own scalars (logged as ``actor/KEY``). In one process nothing waits to be pulled or
         for a goal classifier, so those counts are zero."""
         return {
             "steps": self.steps,

@@ -606,7 +606,7 @@ class Actor(RoleBase):
         return {"robot": self.env.robot_status()} if hasattr(self.env, "robot_status") else {}
 
     def _shutdown(self, pending, labels, finished, t_start: float) -> None:
-        # Label what is still pending (briefly), then let the learner acknowledge everything.
+        # Label what is still pending (briefly), then let the learners pull what the logs hold.
         if self._orphaned:
             self.env.close()  # the robot first: nobody will store what it would do now
         flush_s = 1.0 if self._orphaned else 10.0

@@ -65,7 +65,7 @@ class RewardLearner(RoleBase):
             transport=self.transport,
             name="negatives",
             maxsize=256,
-            credit=64,
+            credit=8,  # an item is a whole episode's frames (lift at 84 px: 8.5 MB): few in flight at once
             resume=self.progress,
         )
         self.meter = RateMeter()
