@@ -31,6 +31,18 @@ from gcr.messaging import Transport  # noqa: E402
 
 
 @pytest.fixture
+def free_address():
+    """A loopback address that nothing listens on, for a test that connects before it binds: its port is below
+    the OS's ephemeral range (and in this xdist worker's range), so a connecting socket cannot take it as its
+    own local port (a TCP self-connect), nor can another test's ``:0`` bind."""
+    import random
+
+    from gcr.runtime.run import pick_base_port
+
+    return f"tcp://127.0.0.1:{pick_base_port('127.0.0.1', preferred=random.randrange(20000, 32000), n=1)}"
+
+
+@pytest.fixture
 def transport():
     """A private ZeroMQ context per test, so a failing test's sockets cannot disturb the next."""
     t = Transport()

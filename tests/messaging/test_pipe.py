@@ -10,14 +10,6 @@ from gcr.messaging import encode
 from gcr.messaging.pipe import PipeReceiver, PipeSender
 
 
-def _free_address() -> str:
-    ctx = zmq.Context.instance()
-    s = ctx.socket(zmq.PULL)
-    port = s.bind_to_random_port("tcp://127.0.0.1")
-    s.close(linger=0)
-    return f"tcp://127.0.0.1:{port}"
-
-
 def _recv_all(rx, n, timeout=10.0):
     got, deadline = [], time.monotonic() + timeout
     while len(got) < n and time.monotonic() < deadline:
@@ -25,8 +17,8 @@ def _recv_all(rx, n, timeout=10.0):
     return got
 
 
-def test_messages_sent_before_the_receiver_binds_arrive_in_order_once_it_does(transport):
-    address = _free_address()
+def test_messages_sent_before_the_receiver_binds_arrive_in_order_once_it_does(transport, free_address):
+    address = free_address
     tx = PipeSender(address, transport=transport, peer="reward predictor")
     try:
         frames = np.arange(2 * 4 * 4 * 3, dtype=np.uint8).reshape(2, 4, 4, 3)

@@ -9,15 +9,8 @@ import zmq
 from gcr.messaging import Message, PeerTimeout, RemoteError, ReplyServer, RequestClient
 
 
-def _free_address(transport) -> str:
-    srv = ReplyServer("tcp://127.0.0.1:0", lambda m: None, transport=transport)
-    address = srv.address
-    srv.close()
-    return address
-
-
-def test_timeout_on_unreachable_peer_names_it_and_the_client_recovers(transport):
-    address = _free_address(transport)
+def test_timeout_on_unreachable_peer_names_it_and_the_client_recovers(transport, free_address):
+    address = free_address
     client = RequestClient(address, peer="goal classifier", timeout=0.3, transport=transport)
     t0 = time.monotonic()
     with pytest.raises(PeerTimeout) as e:
