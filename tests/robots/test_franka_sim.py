@@ -170,9 +170,10 @@ def test_a_scripted_pick_lifts_the_cube_the_cell_reports_and_a_lost_cell_is_a_ro
         assert abs(start[2] - 0.02) < 0.002 and not b.success()  # on the floor, put there by the reset
         assert before.shape == (32, 32, 3) and red(before) > 0  # the front camera sees the red cube
         trace = []
-        for step in range(300):  # ~40 steps on a quiet machine
+        for step in range(1500):  # ~40 steps on a quiet machine; it stops at the lift
             # The state only: a frame every step shares the cell's interpreter with the simulated arm's 1 kHz
-            # loop; on a loaded machine (a CI beside two experiment cells) that pick once failed.
+            # loop; on a loaded machine (a CI beside two experiment cells) that pick once failed. A starved
+            # simulator also moves the arm only a few mm per 0.1 s act: once 300 acts were not enough.
             proprio, cube = b._proprio(), b.cell.position()
             action = scripted_pick(proprio, cube)
             trace.append((step, proprio[7:11].round(3).tolist(), cube.round(3).tolist(), action.round(2).tolist()))
