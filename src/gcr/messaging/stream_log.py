@@ -25,6 +25,7 @@ Wire (DEALER sender → ROUTER receiver; frames by :func:`gcr.messaging.messages
 from __future__ import annotations
 
 import array
+import contextlib
 import dataclasses
 import fcntl
 import logging
@@ -328,11 +329,9 @@ class LogSender(IOComponent):
         head = self.log.head
         if head != self._announced[0] or now - self._announced[1] >= self.announce_s:
             control = encode(HEAD, None, {"s": self.sender_id, "l": self.log.id, "h": head, "f": self.log.first})
-            try:
+            with contextlib.suppress(zmq.Again):  # no connection yet, or its queue is full: the next pass tells it
                 self._sock.send_multipart(control, flags=zmq.NOBLOCK)
                 self._announced = (head, now)
-            except zmq.Again:
-                pass
         blocked = False
         while self._serve[0] <= min(self._serve[1], head):
             seq = self._serve[0]
