@@ -246,10 +246,11 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
     (out_dir / "dataset.md").write_text(info_markdown(info) + "\n")
 
     tcfg = _quickstart_config(args, demos, reward_dir, size)
+    compiling = None
     if tcfg.runtime.placement == "inprocess":
         from gcr.runtime.inprocess import compile_in_background
 
-        compile_in_background(tcfg)  # the agent's compile (up to a minute, cold) overlaps the pre-training
+        compiling = compile_in_background(tcfg)  # the agent's compile (a minute, cold) overlaps the pre-training
     print(f"[2/4] pre-training the GCR reward model ({args.pretrain_steps} steps)", flush=True)
     from gcr.reward.losses import GCRLossConfig
     from gcr.reward.model import RewardModelConfig
@@ -278,6 +279,9 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
         flush=True,
     )
 
+    if compiling is not None:
+        compiling.join()  # the run's own compile then loads this one's code from the disk cache
+        compiling.close()
     print(f"[3/4] online RL with GCR ({args.env_steps:,} env steps, at most {args.minutes:g} min)", flush=True)
     from gcr.runtime.cli import open_run
     from gcr.runtime.run import create_run

@@ -260,9 +260,10 @@ class RuntimeSection:
     #: or ``auto``: in-process unless a robot, another host, a goal-classifier service or an
     #: intervention device needs the processes.
     placement: str = "auto"
-    #: In-process: compile the learner's training passes (torch.compile, ahead, during the warm-up's random
-    #: steps) when ``sac.compile`` is unset. Off by default: two compiled runs of one setting differed from
-    #: their first updates on (benchmarks/results/compiled_determinism.md), and eager runs repeat exactly.
+    #: In-process: compile the learner's training passes (torch.compile, ahead in a child process during the
+    #: warm-up's random steps) when ``sac.compile`` is unset. Off by default: eager needs no compile (a minute
+    #: on two cores, cold), and the recorded grids ran eager. Both repeat exactly
+    #: (benchmarks/results/compiled_determinism.md).
     compile_inprocess: bool = False
     #: In-process: env steps between checkpoints (taken at the next episode end); at most these are redone.
     checkpoint_every_env_steps: int = 2000

@@ -101,32 +101,100 @@ def test_rows_written_while_the_reward_model_pretrains_read_nothing_of_it(tmp_pa
     assert all(int(r["reward_step"]) >= cfg.reward_model.pretrain_steps for r in late)
 
 
-def test_compiling_ahead_on_a_twin_changes_nothing_the_run_computes(
-    reference, tmp_path, synthetic_demos, tiny_config, monkeypatch
-):
-    """With the learner compiled, the warm-up compiles its passes on a twin agent in a thread of its own; the
-    first update waits for it. The twin draws on no RNG of the run, so the CSVs equal the eager reference's
-    (torch.compile is stood in by the eager function here: a real compile takes a minute)."""
+def _compile_like_dynamo(monkeypatch, hold_s: float = 0.3):
+    """torch.compile stood in by the eager function whose first call holds torch.compile's process-wide
+    ``is_compiling`` flag for ``hold_s``, as a real compile does (for a minute, cold)."""
     import torch
 
-    from gcr.agents import SACAgent
+    def compile(fn, **kw):
+        first = [True]
+
+        def compiled(*args):
+            if first[0]:
+                first[0] = False
+                with torch.compiler._compile_session_context():
+                    time.sleep(hold_s)
+            return fn(*args)
+
+        return compiled
 
     monkeypatch.setenv("GCR_COMPILE", "1")
-    monkeypatch.setattr(torch, "compile", lambda fn, **kw: fn)
-    calls = []
-    update = SACAgent.update
+    monkeypatch.setattr(torch, "compile", compile)
 
-    def counted(agent, batch):
-        calls.append("twin" if agent.seed == run_seed + 1 else "learner")
-        return update(agent, batch)
 
-    monkeypatch.setattr(SACAgent, "update", counted)
-    cfg = _cfg(tiny_config, synthetic_demos, runtime={"compile_inprocess": True})
-    run_seed = cfg.seed
-    run = create_run(tmp_path / "compiled", cfg)
+def test_the_first_compiled_update_runs_alone_and_the_run_equals_the_eager_one(
+    reference, tmp_path, synthetic_demos, tiny_config, monkeypatch
+):
+    """While torch.compile works, ``torch.compiler.is_compiling()`` is true in every thread, and torch.optim then
+    computes otherwise (a compile beside the reward model's pre-training changed its weights). So the compile
+    ahead runs in a child process (stood in here), and the first compiled update runs with the reward learner
+    and the actor idle: neither ever sees the flag, and the CSVs equal the eager reference's."""
+    import torch
+
+    from gcr.runtime import inprocess
+    from gcr.runtime.loops import ActorLoop, RewardLoop
+
+    _compile_like_dynamo(monkeypatch)
+    events, seen = [], []
+
+    class Child:
+        def __init__(self, cfg):
+            events.append("child started")
+
+        def join(self):
+            events.append("child joined")
+
+        def close(self):
+            events.append("child closed")
+
+    monkeypatch.setattr(inprocess, "CompileCache", Child, raising=False)
+    for cls, name in ((RewardLoop, "train_step"), (ActorLoop, "step")):
+        original = getattr(cls, name)
+
+        def watched(self, *a, _original=original, **kw):
+            seen.append(torch.compiler.is_compiling())
+            return _original(self, *a, **kw)
+
+        monkeypatch.setattr(cls, name, watched)
+    run = create_run(tmp_path / "compiled", _cfg(tiny_config, synthetic_demos, runtime={"compile_inprocess": True}))
     InProcessRun(run, progress=False).run()
-    assert calls[0] == "twin" and calls.count("twin") == 1 and "learner" in calls
+    assert events[:3] == ["child started", "child joined", "child closed"]
+    assert len(seen) > BUDGET and not any(seen)  # every actor step and reward step ran outside the compile
     _same(reference, run)
+
+
+def test_compiling_in_the_background_starts_a_child_only_where_the_learner_compiles(
+    synthetic_demos, tiny_config, monkeypatch, tmp_path
+):
+    """``gcr quickstart`` hides the agent's compile behind its reward pre-training: a child process that updates
+    a throwaway agent once (filling torch.compile's disk cache), only where the in-process learner compiles."""
+    from gcr.runtime import inprocess
+    from gcr.runtime.inprocess import compile_in_background
+
+    cfg = _cfg(tiny_config, synthetic_demos)
+    assert compile_in_background(cfg) is None  # GCR_COMPILE=0 (the suite's setting): eager, nothing to do
+    monkeypatch.setenv("GCR_COMPILE", "1")
+    assert compile_in_background(cfg.update(runtime={"compile_inprocess": False})) is None
+    warm = compile_in_background(cfg.update(runtime={"compile_inprocess": True}))
+    assert isinstance(warm, inprocess.CompileCache) and warm.proc.args[1:3] == ["-m", "gcr.runtime.inprocess"]
+    folder = warm.dir
+    assert (folder / "config.json").exists()
+    warm.close()  # a child still compiling is stopped, and its folder goes
+    assert warm.proc.returncode is not None and not folder.exists()
+
+
+def test_the_compile_childs_entry_point_updates_a_throwaway_agent_once(
+    synthetic_demos, tiny_config, monkeypatch, tmp_path
+):
+    from gcr.agents import SACAgent
+    from gcr.runtime import inprocess
+
+    cfg = _cfg(tiny_config, synthetic_demos)
+    cfg.save(tmp_path / "config.json")
+    updated = []
+    monkeypatch.setattr(SACAgent, "update", lambda agent, batch: updated.append(len(batch["action"])))
+    inprocess._compile_child(str(tmp_path))
+    assert updated == [cfg.sac_config().batch_size * cfg.sac_config().utd]
 
 
 def test_another_seed_gives_another_run(reference, tmp_path, synthetic_demos, tiny_config):
@@ -478,26 +546,3 @@ def test_an_error_in_the_learner_thread_stops_the_run_and_says_failed(
     state = json.loads((run / "run_state.json").read_text())
     assert state["status"] == "failed" and "the learner broke" in state["stop_reason"] and state["pid"] is None
     assert len(_rows(run, "episodes.csv")) >= 1  # what ran before the error is kept
-
-
-def test_compiling_in_the_background_starts_only_where_the_learner_compiles(synthetic_demos, tiny_config, monkeypatch):
-    """``gcr quickstart`` hides the agent's compile behind its reward pre-training: a thread that updates a
-    throwaway agent once, only where the in-process learner compiles, and without a draw on torch's RNG."""
-    import torch
-
-    from gcr.agents import SACAgent
-    from gcr.runtime.inprocess import compile_in_background
-
-    cfg = _cfg(tiny_config, synthetic_demos)
-    assert compile_in_background(cfg) is None  # GCR_COMPILE=0 (the suite's setting): eager, nothing to do
-    monkeypatch.setenv("GCR_COMPILE", "1")
-    assert compile_in_background(cfg.update(runtime={"compile_inprocess": False})) is None
-    monkeypatch.setattr(torch, "compile", lambda fn, **kw: fn)
-    updated = []
-    monkeypatch.setattr(SACAgent, "update", lambda agent, batch: updated.append(len(batch["action"])))
-    rng = torch.get_rng_state()
-    worker = compile_in_background(cfg.update(runtime={"compile_inprocess": True}))
-    worker.join()
-    worker.close()
-    assert updated == [cfg.sac_config().batch_size * cfg.sac_config().utd]
-    assert torch.equal(torch.get_rng_state(), rng)

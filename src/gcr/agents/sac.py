@@ -135,20 +135,10 @@ class SACAgent:
         """Transitions one :meth:`update` takes: utd × batch_size."""
         return self.config.utd * self.config.batch_size
 
-    def compile_twin(self) -> SACAgent | None:
-        """A throwaway agent of the same settings whose :meth:`update` on :meth:`dummy_batch` compiles the
-        training passes: torch.compile's code is shared by agents of one configuration, so this agent's
-        first update then runs at once. Its construction draws on no global RNG and nothing of this agent
-        is touched, so a run can compile ahead while its first, random, steps are taken. But a compile
-        beside other threads' work has not repeated exactly (benchmarks/results/compiled_determinism.md),
-        so the in-process learner compiles only when asked. None where nothing is left to compile."""
-        if not self.compile_pending:
-            return None
-        return SACAgent(self.spec, self.config, device=self.device, seed=self.seed + 1)
-
     @property
     def compile_pending(self) -> bool:
-        """True while this agent's training passes are to be compiled and are not yet."""
+        """True while this agent's training passes are to be compiled and are not yet: its next :meth:`update`
+        compiles them (a minute on two cores with a cold cache; :class:`gcr.runtime.inprocess.CompileCache`)."""
         return all(f.enabled and f.compiled is None and not f.failed for f in (self._critic_fn, self._actor_fn))
 
     def dummy_batch(self) -> dict:

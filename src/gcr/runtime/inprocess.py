@@ -11,8 +11,9 @@ staleness counted in checkpoint versions), then takes one agent update per
 ``reward_model.steps_per_env_step`` reward steps per env step and publishes every
 ``reward_model.publish_every``. The reward model's pre-training runs in the reward thread while
 the actor takes its first, random, steps, and so does, where the learner is compiled
-(``runtime.compile_inprocess``, opt-in), the compile of its training passes (on a twin agent, in a
-thread of its own: ``InProcessRun._compile_ahead``); the first update waits for both. At the window's end the
+(``runtime.compile_inprocess``, opt-in), the compile of its training passes (in a child process that
+fills torch.compile's disk cache: :class:`CompileCache`); the first update waits for both, and runs
+alone while it loads the compiled code. At the window's end the
 actor's transitions are stored, finished episodes go to the CSV and the reward learner, and the
 actor takes the new weights. The threads touch disjoint state between those points, so no result
 depends on the machine: the same settings and seed give the same ``episodes.csv`` and
@@ -152,24 +153,74 @@ class _Worker:
         self._thread.join(5)
 
 
-def _compile_on(agent) -> _Worker:
-    """One update of ``agent`` on a batch of zeros, in a worker thread of its own: it compiles the training passes
-    that every agent of the same settings then shares (torch.compile's code cache)."""
-    worker = _Worker(1, "gcr-compile")
-    worker.submit(lambda: agent.update(agent.dummy_batch()))
-    return worker
+class CompileCache:
+    """torch.compile of ``cfg``'s learner passes in a child process, on a throwaway agent: it fills torch.compile's
+    on-disk caches (FX graph, AOTAutograd), so the run's own first compiled update loads the code instead of
+    compiling it (~10 s against ~60 s cold on two cores). Not a thread: while torch.compile runs it holds a
+    process-wide flag (``torch.compiler.is_compiling()``) that switches torch.optim in every other thread to
+    other arithmetic, and a compile beside the reward model's pre-training changed its weights
+    (benchmarks/results/compiled_determinism.md). :meth:`join` waits for the child; a child that fails only
+    costs the run its own compile."""
+
+    def __init__(self, cfg: TrainConfig):
+        import subprocess
+        import tempfile
+
+        self.dir = Path(tempfile.mkdtemp(prefix="gcr-compile-"))
+        cfg.save(self.dir / "config.json")
+        self._log = open(self.dir / "compile.log", "wb")  # noqa: SIM115 - closed in close()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "gcr.runtime.inprocess", str(self.dir)],
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+        )
+
+    def join(self, timeout_s: float = 900.0) -> bool:
+        """Wait (at most ``timeout_s``) for the child; True when it compiled."""
+        import subprocess
+
+        try:
+            rc = self.proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            log.warning("the compile-ahead child ran past %g s; the first update compiles by itself", timeout_s)
+            self.close()
+            return False
+        if rc != 0:
+            tail = (self.dir / "compile.log").read_text(errors="replace").strip().splitlines()[-3:]
+            log.warning("the compile-ahead child failed (%s); the first update compiles by itself", " | ".join(tail))
+        return rc == 0
+
+    def close(self) -> None:
+        import shutil
+
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        self._log.close()
+        shutil.rmtree(self.dir, ignore_errors=True)
 
 
-def compile_in_background(cfg: TrainConfig) -> _Worker | None:
-    """Start compiling ``cfg``'s learner passes on a throwaway agent (None where the in-process learner runs
-    eager): a caller with other work first, such as ``gcr quickstart``'s reward pre-training, hides the compile
-    behind it, and the run's own compile-ahead then finds the code compiled. The agent is built here, before
-    other threads start; a compile beside other work has not repeated exactly
-    (benchmarks/results/compiled_determinism.md)."""
+def compile_in_background(cfg: TrainConfig) -> CompileCache | None:
+    """Start compiling ``cfg``'s learner passes (:class:`CompileCache`); None where the in-process learner runs
+    eager. ``gcr quickstart`` hides the compile behind its reward pre-training this way."""
     from gcr.agents import SACAgent
 
     agent = SACAgent(cfg.obs_spec(), deterministic_sac(cfg), device="cpu", seed=cfg.seed + 104_729)
-    return _compile_on(agent) if agent.compile_pending else None
+    return CompileCache(cfg) if agent.compile_pending else None
+
+
+def _compile_child(folder: str) -> None:
+    """The child of :class:`CompileCache`: one update of a throwaway agent on a batch of zeros."""
+    from gcr.agents import SACAgent
+    from gcr.runtime.supervisor import set_torch_threads
+
+    set_torch_threads(1)
+    cfg = TrainConfig.load(folder)
+    agent = SACAgent(cfg.obs_spec(), deterministic_sac(cfg), device="cpu", seed=cfg.seed + 104_729)
+    agent.update(agent.dummy_batch())
+    if any(f.failed for f in (agent._critic_fn, agent._actor_fn)):
+        raise SystemExit("torch.compile failed in the compile-ahead child")
 
 
 class InProcessRun:
@@ -323,12 +374,17 @@ class InProcessRun:
         if self._pretraining and env_steps >= self.warmup:
             self._end_pretraining()  # updates start here: they need Φ from the pre-trained model
         if self._cw is not None and env_steps >= self.warmup:
-            self._cw.join()  # the compiled training passes are ready for the first update
+            self._cw.join()  # the compiled training passes wait in the on-disk cache for the first update
             self._cw.close()
             self._cw = None
         online = rw is not None and not self._pretraining
         predictor = rw.predictor if online else None
+        # The first compiled update runs alone: while torch.compile works it sets a process-wide flag
+        # (torch.compiler.is_compiling()) under which torch.optim in the other threads computes otherwise.
+        alone = self.learner.agent.compile_pending
         self._lw.submit(lambda: self._learner_job(env_steps, predictor))
+        if alone:
+            self._lw.join()
         if online and rw.online:
             self._rw.submit(lambda: self._reward_job(env_steps))
         staged, finished = [], []
@@ -602,14 +658,13 @@ class InProcessRun:
         self._finish(why)
         return why
 
-    def _compile_ahead(self) -> _Worker | None:
-        """Compile the agent's training passes on a twin while the warm-up's random steps are taken (a cold
-        compile cache took ~30-60 s on two cores, which the first update used to wait for); None when the
-        learner runs eager, is compiled already, or the warm-up is over."""
-        if self.learner.env_steps >= self.warmup:
+    def _compile_ahead(self) -> CompileCache | None:
+        """Compile the agent's training passes in a child process while the warm-up's random steps are taken (a
+        cold compile cache took ~60 s on two cores); None when the learner runs eager, is compiled already, or
+        the warm-up is over."""
+        if self.learner.env_steps >= self.warmup or not self.learner.agent.compile_pending:
             return None
-        twin = self.learner.agent.compile_twin()
-        return None if twin is None else _compile_on(twin)
+        return CompileCache(self.cfg)
 
     def _pretrain_progress(self, step: int) -> None:
         if self.progress and step % 50 == 0:
@@ -643,3 +698,7 @@ def _episode_fields() -> tuple[str, ...]:
     from gcr.runtime.roles.learner import EPISODE_FIELDS
 
     return EPISODE_FIELDS
+
+
+if __name__ == "__main__":  # CompileCache's child
+    _compile_child(sys.argv[1])

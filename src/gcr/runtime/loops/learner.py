@@ -121,8 +121,7 @@ def sample_batch(agent, buffer, sampler=None, phi: PhiLabeller | None = None) ->
 
 def deterministic_sac(cfg):
     """The run's SACConfig for the in-process learner: ``sac.compile`` unset runs eager unless
-    ``runtime.compile_inprocess`` is on (then compiled, unless ``GCR_COMPILE=0``). Eager by default:
-    two compiled runs of one setting have differed (benchmarks/results/compiled_determinism.md)."""
+    ``runtime.compile_inprocess`` is on (then compiled, unless ``GCR_COMPILE=0``)."""
     import dataclasses
 
     sac = cfg.sac_config()
