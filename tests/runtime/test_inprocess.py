@@ -546,3 +546,27 @@ def test_an_error_in_the_learner_thread_stops_the_run_and_says_failed(
     state = json.loads((run / "run_state.json").read_text())
     assert state["status"] == "failed" and "the learner broke" in state["stop_reason"] and state["pid"] is None
     assert len(_rows(run, "episodes.csv")) >= 1  # what ran before the error is kept
+
+
+def test_the_compile_child_dies_with_a_run_killed_with_sigkill(synthetic_demos, tiny_config, tmp_path):
+    from gcr.runtime.state import pid_alive
+
+    _cfg(tiny_config, synthetic_demos).save(tmp_path / "config.json")
+    parent = (
+        "import sys, time\n"
+        "from gcr.config import TrainConfig\n"
+        "from gcr.runtime.inprocess import CompileCache\n"
+        "CompileCache.CHILD = ('-c', 'import time; time.sleep(600)')\n"  # a compile that would outlive the test
+        f"c = CompileCache(TrainConfig.load({str(tmp_path)!r}))\n"
+        "print(c.proc.pid, flush=True)\n"
+        "time.sleep(600)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", parent], stdout=subprocess.PIPE, text=True)
+    child = int(proc.stdout.readline())
+    assert pid_alive(child)
+    proc.kill()
+    proc.wait()
+    deadline = time.monotonic() + 60
+    while pid_alive(child) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not pid_alive(child)

@@ -21,7 +21,6 @@ from __future__ import annotations
 import concurrent.futures as cf
 import contextlib
 import csv
-import ctypes
 import json
 import os
 import shutil
@@ -36,6 +35,7 @@ from pathlib import Path
 from gcr.checkpoint_io import write_json
 from gcr.errors import GcrError
 from gcr.experiments.spec import Cell, ExperimentSpec, diff, settings, settings_hash, train_config
+from gcr.runtime.state import die_with_parent
 
 MAX_CRASHES = 3
 #: Files of a run folder copied into the results (all small).
@@ -48,12 +48,6 @@ def _read_json(path: Path) -> dict | None:
         return json.loads(path.read_text())
     except (OSError, ValueError):
         return None
-
-
-def _die_with_parent() -> None:  # runs in the child between fork and exec
-    # Without glibc (not Linux) there is no PR_SET_PDEATHSIG: the child then outlives a killed runner.
-    with contextlib.suppress(OSError):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 def _fmt_s(s: float) -> str:
@@ -103,7 +97,7 @@ def execute_cell(config: dict, run_dir: str, log_path: str, env_steps: int, minu
     with open(log_path, "ab") as log:
         log.write(f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(cmd)}\n".encode())
         log.flush()
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, preexec_fn=_die_with_parent)
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, preexec_fn=die_with_parent)
         try:
             rc = proc.wait()
         except BaseException:  # Ctrl-C / the runner stopping: let the run checkpoint, then pass it on

@@ -52,7 +52,7 @@ from gcr.runtime.loops.actor import keep_failed
 from gcr.runtime.loops.learner import deterministic_sac
 from gcr.runtime.metrics import MetricsLog, append_csv
 from gcr.runtime.run import fmt_num as _fmt
-from gcr.runtime.state import pid_alive, stamp
+from gcr.runtime.state import die_with_parent, pid_alive, stamp
 
 log = logging.getLogger(__name__)
 
@@ -162,6 +162,9 @@ class CompileCache:
     (benchmarks/results/compiled_determinism.md). :meth:`join` waits for the child; a child that fails only
     costs the run its own compile."""
 
+    #: The child's command line after the interpreter (the folder with config.json follows).
+    CHILD = ("-m", "gcr.runtime.inprocess")
+
     def __init__(self, cfg: TrainConfig):
         import subprocess
         import tempfile
@@ -170,10 +173,11 @@ class CompileCache:
         cfg.save(self.dir / "config.json")
         self._log = open(self.dir / "compile.log", "wb")  # noqa: SIM115 - closed in close()
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "gcr.runtime.inprocess", str(self.dir)],
+            [sys.executable, *self.CHILD, str(self.dir)],
             stdout=self._log,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
+            preexec_fn=die_with_parent,  # a run killed with -9 takes its compile with it
         )
 
     def join(self, timeout_s: float = 900.0) -> bool:

@@ -9,7 +9,10 @@ long ago it last wrote.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import os
+import signal
 import socket
 import time
 from collections.abc import Mapping
@@ -17,6 +20,13 @@ from collections.abc import Mapping
 #: From another host, a trainer that has not written for this long counts as gone.
 #: (Both placements write at least every metrics row; a slow in-process row can take minutes.)
 SILENT_S = 900.0
+
+
+def die_with_parent() -> None:
+    """``preexec_fn`` of a child that must not outlive its parent, even one killed with -9: the kernel sends it
+    SIGTERM then (Linux's PR_SET_PDEATHSIG; without glibc the child outlives a killed parent)."""
+    with contextlib.suppress(OSError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
 
 
 def pid_alive(pid: int) -> bool:
