@@ -67,6 +67,9 @@ SETTINGS = [
     # its reward sees Fig. 5's 20 videos. The crop at 64 and 84 px with 20 + 5, in bf16 as the grids train:
     ("pick_cube", 64, True, 1500, 0, "20+5", 0, "bf16"),
     ("pick_cube", 84, True, 1500, 0, "20+5", 0, "bf16"),
+    # 84 px passes the Spearman gate but not the AUC one: its near-misses also end high (Φ 0.91). GCR's
+    # contrastive term pushes failures' frames from the goal, so give it as many near-misses as experts:
+    ("pick_cube", 84, True, 1500, 0, "20+20", 0, "bf16"),
 ]
 GATES = {"rise": 0.3, "spearman": 0.8, "auc": 0.9}
 FIELDS = [
