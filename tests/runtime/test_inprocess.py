@@ -163,6 +163,36 @@ def test_the_first_compiled_update_runs_alone_and_the_run_equals_the_eager_one(
     _same(reference, run)
 
 
+def test_a_compile_after_the_first_update_is_said_to_break_repeatability(
+    tmp_path, synthetic_demos, tiny_config, monkeypatch, caplog
+):
+    """Only the first compiled update runs alone; a later one that compiles again (it has not been seen: the
+    passes compile once, benchmarks/results/compiled_determinism.md) would run beside the other roles, so
+    the run says so."""
+    import torch
+    from torch._dynamo.utils import counters
+
+    from gcr.runtime import inprocess
+
+    _compile_like_dynamo(monkeypatch, hold_s=0.0)
+    calls = [0]
+    original = inprocess.LearnerLoop.update
+
+    def update(self, *a, **kw):
+        calls[0] += 1
+        if calls[0] == 30:  # what a recompile leaves behind: one more graph
+            counters["stats"]["unique_graphs"] += 1
+        return original(self, *a, **kw)
+
+    monkeypatch.setattr(inprocess.LearnerLoop, "update", update)
+    monkeypatch.setattr(inprocess, "CompileCache", lambda cfg: None)
+    run = create_run(tmp_path / "run", _cfg(tiny_config, synthetic_demos, runtime={"compile_inprocess": True}))
+    with caplog.at_level("WARNING", logger="gcr.runtime.inprocess"):
+        InProcessRun(run, progress=False).run()
+    said = [r.getMessage() for r in caplog.records if "compiled the learner's passes again" in r.getMessage()]
+    assert calls[0] > 30 and len(said) == 1 and torch.compiler.is_compiling() is False
+
+
 def test_compiling_in_the_background_starts_a_child_only_where_the_learner_compiles(
     synthetic_demos, tiny_config, monkeypatch, tmp_path
 ):

@@ -205,6 +205,13 @@ class CompileCache:
         shutil.rmtree(self.dir, ignore_errors=True)
 
 
+def _compiled_graphs() -> int:
+    """Graphs torch.compile has made in this process so far (0 where it never ran): one that grows past the
+    first compiled update means a compile that ran beside the other roles."""
+    dynamo = sys.modules.get("torch._dynamo.utils")
+    return int(dynamo.counters["stats"]["unique_graphs"]) if dynamo is not None else 0
+
+
 def compile_in_background(cfg: TrainConfig) -> CompileCache | None:
     """Start compiling ``cfg``'s learner passes (:class:`CompileCache`); None where the in-process learner runs
     eager. ``gcr quickstart`` hides the compile behind its reward pre-training this way."""
@@ -385,7 +392,7 @@ class InProcessRun:
         predictor = rw.predictor if online else None
         # The first compiled update runs alone: while torch.compile works it sets a process-wide flag
         # (torch.compiler.is_compiling()) under which torch.optim in the other threads computes otherwise.
-        alone = self.learner.agent.compile_pending
+        alone, graphs = self.learner.agent.compile_pending, _compiled_graphs()
         self._lw.submit(lambda: self._learner_job(env_steps, predictor))
         if alone:
             self._lw.join()
@@ -405,6 +412,13 @@ class InProcessRun:
         if online and rw.online:
             self._rw.join()
         self._wait_s += time.perf_counter() - t1
+        if not alone and _compiled_graphs() != graphs and not self._recompiled:
+            self._recompiled = True
+            log.warning(
+                "torch.compile compiled the learner's passes again at env step %d, beside the other roles: from "
+                "here this run may not repeat exactly (benchmarks/results/compiled_determinism.md)",
+                env_steps,
+            )
         self._label_s += out["label_s"]
         self._labelled += out["labelled"]
         for t in staged:
@@ -613,7 +627,7 @@ class InProcessRun:
         cfg, rw = self.cfg, self.reward
         self._lw = _Worker(self.threads, "gcr-learner")
         self._rw = _Worker(self.threads, "gcr-reward-learner") if rw is not None else None
-        self._pretraining, self._inbox = False, []
+        self._pretraining, self._inbox, self._recompiled = False, [], False
         if rw is not None and rw.online_from is None:  # pre-training overlaps the actor's first random steps
             if not cfg.reward_model.init:
                 self._say_phase(f"pre-training the reward model ({cfg.reward_model.pretrain_steps} steps) while acting")
