@@ -215,10 +215,9 @@ def _compiled_graphs() -> int:
 def compile_in_background(cfg: TrainConfig) -> CompileCache | None:
     """Start compiling ``cfg``'s learner passes (:class:`CompileCache`); None where the in-process learner runs
     eager. ``gcr quickstart`` hides the compile behind its reward pre-training this way."""
-    from gcr.agents import SACAgent
+    from gcr.agents.speed import compile_wanted
 
-    agent = SACAgent(cfg.obs_spec(), deterministic_sac(cfg), device="cpu", seed=cfg.seed + 104_729)
-    return CompileCache(cfg) if agent.compile_pending else None
+    return CompileCache(cfg) if compile_wanted(deterministic_sac(cfg).compile) else None
 
 
 def _compile_child(folder: str) -> None:
