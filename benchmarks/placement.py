@@ -2,7 +2,8 @@
 
 Each placement runs the CPU preset (10 critics at batch 128, UTD 4, the 48x48 front camera, the
 reward learner at 0.2 steps per env step, lock-step 1.0) for the same env-step budget with the same
-demos and seed, one after the other (``--order`` alternates them over ``--repeats``), as
+demos and seed, one after the other (alternating their order over ``--repeats``; ``--variant`` adds
+in-process runs with other settings), as
 ``gcr train --placement P``. Measured per run: wall time from the command's start to its exit,
 env steps stored, env steps/s over the training phase (first to last metrics row), the time from
 the start to the first metrics row with a learner update, and the stored count against the budget.
@@ -124,16 +125,30 @@ def main(argv=None) -> int:
     ap.add_argument("--work", type=Path, default=Path("/tmp/gcr_bench_placement"))
     ap.add_argument("--out-name", default="placement")
     ap.add_argument("--set", action="append", default=[], help="extra --set for both placements")
+    ap.add_argument(
+        "--variant",
+        action="append",
+        default=[],
+        metavar="LABEL:KEY=VALUE[,KEY=VALUE]",
+        help="one more in-process run per repeat with these --set, labelled LABEL (e.g. "
+        "'compiled:runtime.compile_inprocess=true')",
+    )
     add_force_arg(ap)
     args = ap.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
     guard = LoadGuard("placement", threads=3, force=args.force)  # 3: the in-process threads, or 5 processes on 2 cores
     demos = args.demos or collect_demos(args.work / "pick_cube_48.hdf5", 48)
     extra = [x for s in args.set for x in ("--set", s)]
+    variants = {"inprocess": ("inprocess", []), "processes": ("processes", [])}
+    for v in args.variant:
+        label, _, sets = v.partition(":")
+        variants[label] = ("inprocess", [x for s in sets.split(",") if s for x in ("--set", s)])
     rows = []
     for i in range(args.repeats):
-        for placement in ("inprocess", "processes") if i % 2 == 0 else ("processes", "inprocess"):
-            r = one_run(placement, demos, args.work, args.env_steps, args.seed, extra)
+        for label in list(variants) if i % 2 == 0 else list(variants)[::-1]:
+            placement, more = variants[label]
+            r = one_run(placement, demos, args.work, args.env_steps, args.seed, extra + more)
+            r["placement"] = label
             print(json.dumps(r), flush=True)
             rows.append(r)
     lines = guard.header()
@@ -169,6 +184,13 @@ def main(argv=None) -> int:
         "processes' wall time.",
         "",
     ]
+    for label in list(variants)[2:]:
+        lines += [
+            f"{label} against processes: **{mean(label, 'env_steps_per_s') / mean('processes', 'env_steps_per_s'):.2f}x"
+            f"** in training, **{mean(label, 'rl_env_steps_per_s') / mean('processes', 'rl_env_steps_per_s'):.2f}x** "
+            "from the first update on.",
+            "",
+        ]
     (RESULTS / f"{args.out_name}.md").write_text("\n".join(lines))
     with open(RESULTS / f"{args.out_name}.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
