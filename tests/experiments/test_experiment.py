@@ -123,6 +123,26 @@ def test_spec_expands_a_grid_into_named_cells_with_variants(tmp_path, demos):
     assert "reward_model.omega1=0" in w0.sets and w0.sets[: len(TINY)] == tuple(TINY)
 
 
+def test_only_runs_a_part_of_a_grid_and_refuses_a_value_no_cell_has(tmp_path, demos, capsys):
+    """``--only reward=sparse --only seed=1`` plans just those cells, in the grid's order; a typo in a value or
+    a field is refused with what the cells do have, instead of selecting nothing in silence."""
+    from gcr.cli import main
+    from gcr.experiments.spec import parse_only, select
+
+    path = toy_spec(tmp_path / "s.toml", demos, grids=GRID.replace("seeds = [0]", "seeds = [0, 1, 2]"))
+    spec = ExperimentSpec.load(path)
+    picked = spec.cells(only=parse_only(["reward=sparse", "seed=1,2"]))
+    assert [c.name for c in picked] == ["t1/pick_cube-sparse-rlpd-d2-s1", "t1/pick_cube-sparse-rlpd-d2-s2"]
+    assert select(spec.cells(), {"reward": ("gcr", "sparse")}) == spec.cells()
+    assert main(["experiment", "plan", str(path), "--dir", str(tmp_path / "x"), "--only", "seed=2"]) == 0
+    out = capsys.readouterr().out
+    assert "gcr-rlpd-d2-s2" in out and "sparse-rlpd-d2-s2" in out and "-s0" not in out and "-s1" not in out
+    with pytest.raises(GcrError, match=r"no cell of these grids has reward 'gcrr'; they have gcr, sparse"):
+        spec.cells(only=parse_only(["reward=gcrr"]))
+    with pytest.raises(GcrError, match=r"FIELD one of task, reward, agent, demos, variant, seed"):
+        parse_only(["rewards=gcr"])
+
+
 def test_settings_hash_ignores_the_budget_but_not_a_setting(tmp_path, demos):
     spec = ExperimentSpec.load(toy_spec(tmp_path / "s.toml", demos, grids=GRID))
     cell = spec.cells()[0]

@@ -18,6 +18,8 @@ def _experiment(args):
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from gcr.experiments.spec import parse_only
+
     exp = _experiment(args)
     counts = exp.run(
         grids=args.grid,
@@ -25,6 +27,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         ray_address=args.ray,
         progress_every_s=args.progress_every,
         retry_failed=args.retry_failed,
+        only=parse_only(args.only),
     )
     if counts["stopped"]:
         return 130
@@ -33,9 +36,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_plan(args: argparse.Namespace) -> int:
     from gcr.experiments.runner import default_jobs
+    from gcr.experiments.spec import parse_only
 
     exp = _experiment(args)
-    plans = exp.plan(args.grid)
+    plans = exp.plan(args.grid, only=parse_only(args.only))
     exp.print_plan(plans, args.jobs or default_jobs(), lambda t: print(t))
     for p in plans:
         if p.action == "conflict":
@@ -63,6 +67,7 @@ def add_experiment_commands(subparsers) -> None:
         "extend finished runs; Ctrl-C or kill -9 loses no finished cell.",
         epilog="examples:\n  gcr experiment plan experiments/paper_cpu.toml\n"
         "  gcr experiment run experiments/paper_cpu.toml --grid table1_pick_cube\n"
+        "  gcr experiment run experiments/paper_cpu.toml --grid fig5_pick_cube_crop --only reward=gcr,sparse\n"
         "  gcr experiment run experiments/paper_gpu.toml --ray auto\n"
         "  gcr experiment report runs/experiments/paper_cpu",
     )
@@ -77,6 +82,14 @@ def add_experiment_commands(subparsers) -> None:
             help="where the compact, committable results go (default: the spec's `results`, else DIR/results)",
         )
         p.add_argument("--grid", nargs="+", metavar="NAME", help="only these grids of the spec")
+        p.add_argument(
+            "--only",
+            action="append",
+            metavar="FIELD=VALUE[,VALUE]",
+            help="only the cells with one of these values of FIELD (task, reward, agent, demos, variant, seed); "
+            "repeat for several fields, e.g. --only reward=oracle,sparse,gcr --only seed=1,2,3: a part of a grid "
+            "first, the rest in a later run",
+        )
         p.add_argument("--jobs", type=int, help="cells at a time (default: one per two cores)")
 
     p = sub.add_parser(

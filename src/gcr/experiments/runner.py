@@ -226,9 +226,11 @@ class Experiment:
             path.parent.mkdir(parents=True, exist_ok=True)
             write_json(path, rec)
 
-    def plan(self, grids: list[str] | None = None, retry_failed: bool = False) -> list[CellPlan]:
+    def plan(
+        self, grids: list[str] | None = None, retry_failed: bool = False, only: dict | None = None
+    ) -> list[CellPlan]:
         plans = []
-        for cell in self.spec.cells(grids):
+        for cell in self.spec.cells(grids, only):
             p = CellPlan(cell)
             rec = self.record(cell) or {}
             p.record = rec
@@ -335,13 +337,15 @@ class Experiment:
         progress_every_s: float = 60.0,
         stream=None,
         retry_failed: bool = False,
+        only: dict | None = None,
     ) -> dict:
+        """``only``: run just the cells with these field values (:func:`gcr.experiments.spec.select`)."""
         stream = stream or sys.stderr
 
         def say(text: str) -> None:
             print(f"[{self.spec.name}] {text}", file=stream, flush=True)
 
-        plans = self.plan(grids, retry_failed=retry_failed)
+        plans = self.plan(grids, retry_failed=retry_failed, only=only)
         conflicts = [p for p in plans if p.action == "conflict"]
         if conflicts:
             raise GcrError(

@@ -143,6 +143,39 @@ class DataSpec:
         return d
 
 
+#: The cell fields ``--only`` selects by.
+SELECTABLE = ("task", "reward", "agent", "demos", "variant", "seed")
+
+
+def parse_only(items: list[str] | None) -> dict[str, tuple[str, ...]]:
+    """``["reward=gcr,sparse", "seed=1"]`` → ``{"reward": ("gcr", "sparse"), "seed": ("1",)}``."""
+    only: dict[str, tuple[str, ...]] = {}
+    for item in items or []:
+        key, eq, values = item.partition("=")
+        key = key.strip()
+        if not eq or key not in SELECTABLE or not values.strip():
+            raise GcrError(
+                f"--only {item!r}: give FIELD=VALUE[,VALUE...] with FIELD one of {', '.join(SELECTABLE)} "
+                "(e.g. --only reward=gcr,sparse --only seed=1,2)"
+            )
+        only[key] = only.get(key, ()) + tuple(v.strip() for v in values.split(",") if v.strip())
+    return only
+
+
+def select(cells: list[Cell], only: dict[str, tuple[str, ...]]) -> list[Cell]:
+    """The cells whose every field in ``only`` has one of its values; a value that no cell has is refused
+    (a typo would otherwise select nothing, or less than meant, in silence)."""
+    for key, values in only.items():
+        have = {str(getattr(c, key)) for c in cells}
+        unknown = [v for v in values if v not in have]
+        if unknown:
+            raise GcrError(
+                f"--only {key}={','.join(values)}: no cell of these grids has {key} {', '.join(map(repr, unknown))}; "
+                f"they have {', '.join(sorted(have, key=lambda v: (0, int(v), '') if v.isdigit() else (1, 0, v)))}"
+            )
+    return [c for c in cells if all(str(getattr(c, k)) in vs for k, vs in only.items())]
+
+
 @dataclass
 class Cell:
     """One run of an experiment: a grid point."""
@@ -272,7 +305,9 @@ class ExperimentSpec:
         )
 
     # --- cells ------------------------------------------------------------------------------
-    def cells(self, grids: list[str] | None = None) -> list[Cell]:
+    def cells(self, grids: list[str] | None = None, only: dict[str, tuple[str, ...]] | None = None) -> list[Cell]:
+        """The grids' cells in run order; ``only`` keeps those whose fields have one of the values given per
+        field (``{"reward": ("gcr", "sparse"), "seed": ("1",)}``): a part of a grid run first."""
         from gcr.config import AGENTS, NO_MODEL_REWARDS, REWARDS
         from gcr.envs import TASKS
         from gcr.reward.oracle import ORACLES, no_oracle_message
@@ -345,7 +380,7 @@ class ExperimentSpec:
         dup = {n for n in names if names.count(n) > 1}
         if dup:
             raise GcrError(f"{self.path}: cells {sorted(dup)[:3]} appear twice; give the variants distinct names")
-        return out
+        return select(out, only) if only else out
 
     def data_spec(self, name: str) -> DataSpec:
         return self.data.get(name) or DataSpec(name=Path(name).stem, path=name)
