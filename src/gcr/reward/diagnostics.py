@@ -49,14 +49,43 @@ def evaluate(model, episodes: list[dict], tail: int = 1) -> dict:
         raise GcrError("inspection needs both successful and failed episodes (collect some with --near-miss N)")
     rho = [spearman(c) for c, s in zip(curves, ok) if s]
     near = kinds == "near_miss"
+    wins = [c for c, s in zip(curves, ok) if s]
     return {
         "curves": curves,
+        **rise_profile(wins),
         "auc_success_vs_failed": roc_auc(final[ok], final[~ok]),
         "auc_success_vs_near_miss": roc_auc(final[ok], final[near]) if near.any() else float("nan"),
         "spearman_success": float(np.nanmean(rho)) if rho else float("nan"),
         "final_phi": {k: float(final[kinds == k].mean()) for k in sorted(set(kinds)) if (kinds == k).any()},
         "final_phi_success": float(final[ok].mean()),
         "final_phi_failed": float(final[~ok].mean()),
+    }
+
+
+#: Fractions of an episode at which :func:`rise_profile` reads the successes' mean Φ.
+PROFILE_AT = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+
+def rise_profile(curves: list[np.ndarray]) -> dict:
+    """How and where Φ rises along successful episodes: the median rise (last frame minus first: what delta
+    shaping pays over the episode, ÷ 10), the mean Φ at :data:`PROFILE_AT` of the way, and the median
+    fraction of the way at which Φ first passes half its rise. A dense reward rises all along (a linear
+    rise passes half at 0.5); one that only detects the goal jumps where the episode succeeds, which pays
+    the agent nothing until it gets there."""
+    if not curves:
+        return {"rise_success": float("nan"), "profile_success": {}, "half_rise_at": float("nan")}
+    rises, halves = [], []
+    for c in curves:
+        c = np.asarray(c, dtype=np.float64)
+        rise = c[-1] - c[0]
+        rises.append(rise)
+        if rise > 0 and len(c) > 1:
+            halves.append(int(np.argmax(c >= c[0] + rise / 2)) / (len(c) - 1))
+    at = {f: float(np.mean([np.interp(f, np.linspace(0, 1, len(c)), c) for c in curves])) for f in PROFILE_AT}
+    return {
+        "rise_success": float(np.median(rises)),
+        "profile_success": at,
+        "half_rise_at": float(np.median(halves)) if halves else float("nan"),
     }
 
 
@@ -138,6 +167,12 @@ def summary_markdown(result: dict, checkpoint: str, what: str = "Φ") -> str:
         (f"ROC AUC, final {what}: success vs failed", f"{result['auc_success_vs_failed']:.3f}"),
         (f"ROC AUC, final {what}: success vs near-miss", f"{result['auc_success_vs_near_miss']:.3f}"),
         (f"Spearman({what}, time) on successes", f"{result['spearman_success']:.3f}"),
+        (f"median rise of {what} on successes (last frame - first)", f"{result['rise_success']:.3f}"),
+        (
+            f"mean {what} on successes at " + " / ".join(f"{f:.0%}" for f in result["profile_success"]) + " of the way",
+            " / ".join(f"{v:.3f}" for v in result["profile_success"].values()),
+        ),
+        (f"median point where {what} first passes half its rise", f"{result['half_rise_at']:.2f} of the way"),
     ] + [(f"mean final {what}, {k}", f"{v:.3f}") for k, v in result["final_phi"].items()]
     return "\n".join(["| metric | value |", "|---|---|"] + [f"| {a} | {b} |" for a, b in rows]) + "\n"
 
