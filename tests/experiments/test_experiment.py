@@ -584,6 +584,7 @@ def test_the_shipped_results_keep_their_settings_hash(tmp_path, monkeypatch, cap
             dir=str(tmp_path),
             results=str(results),
             grid=None,
+            only=None,
             jobs=1,
         )
     )
