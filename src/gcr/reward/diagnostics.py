@@ -47,9 +47,9 @@ def evaluate(model, episodes: list[dict], tail: int = 1) -> dict:
     kinds = np.array([ep.get("kind", "unknown") for ep in episodes])
     if ok.all() or not ok.any():
         raise GcrError("inspection needs both successful and failed episodes (collect some with --near-miss N)")
-    rho = [spearman(c) for c, s in zip(curves, ok) if s]
-    near = kinds == "near_miss"
     wins = [c for c, s in zip(curves, ok) if s]
+    rho = [spearman(c) for c in wins]
+    near = kinds == "near_miss"
     return {
         "curves": curves,
         **rise_profile(wins),
