@@ -1,6 +1,9 @@
 """Supervisor: roles start with a thread budget, a crash is detected by exit code, rejoin restarts it."""
 
 import json
+import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -81,3 +84,21 @@ def test_specs_are_validated():
     with pytest.raises(GcrError, match="unknown role"):
         Supervisor().rejoin("ghost")
     assert thread_env(1)["OMP_NUM_THREADS"] == "1"
+
+
+def test_cap_threads_caps_numpy_blas_as_well_as_torch():
+    """numpy was imported (with OpenBLAS's own thread count) before the cap, as in every gcr process: the cap
+    must still reach it, or gym-hil's controller runs its tiny inverses on two threads beside a busy core."""
+    code = (
+        "import numpy, torch, json\n"
+        "from threadpoolctl import threadpool_info\n"
+        "from gcr.runtime.supervisor import cap_threads\n"
+        "cap_threads(1)\n"
+        "blas = [i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas']\n"
+        "print(json.dumps({'blas': blas, 'torch': torch.get_num_threads()}))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["blas"] and set(got["blas"]) == {1}, got
+    assert got["torch"] == 1

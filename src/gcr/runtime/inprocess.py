@@ -223,9 +223,9 @@ def compile_in_background(cfg: TrainConfig) -> CompileCache | None:
 def _compile_child(folder: str) -> None:
     """The child of :class:`CompileCache`: one update of a throwaway agent on a batch of zeros."""
     from gcr.agents import SACAgent
-    from gcr.runtime.supervisor import set_torch_threads
+    from gcr.runtime.supervisor import cap_threads
 
-    set_torch_threads(1)
+    cap_threads(1)
     cfg = TrainConfig.load(folder)
     agent = SACAgent(cfg.obs_spec(), deterministic_sac(cfg), device="cpu", seed=cfg.seed + 104_729)
     agent.update(agent.dummy_batch())
@@ -250,11 +250,11 @@ class InProcessRun:
     # --- building -------------------------------------------------------------------------------
     def _build(self) -> None:
         from gcr.agents import SACAgent
-        from gcr.runtime.supervisor import set_torch_threads
+        from gcr.runtime.supervisor import cap_threads
 
         cfg = self.cfg
         self.threads = int(cfg.runtime.threads.get("learner", 1))
-        set_torch_threads(int(cfg.runtime.threads.get("actor", 1)))
+        cap_threads(int(cfg.runtime.threads.get("actor", 1)))
         latest = self.checkpoints.latest()
         self._say_phase("loading" if latest is None else f"resuming from {latest.name}")
         self.reward: RewardLoop | None = None

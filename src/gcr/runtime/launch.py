@@ -24,7 +24,7 @@ from collections.abc import Callable
 
 from gcr.errors import GcrError
 from gcr.messaging.errors import MessageError, PeerTimeout
-from gcr.runtime.supervisor import ERROR_ENV, EXIT_NO_RESTART, SPEC_ENV, RoleContext, set_torch_threads, thread_env
+from gcr.runtime.supervisor import ERROR_ENV, EXIT_NO_RESTART, SPEC_ENV, RoleContext, cap_threads, thread_env
 
 ORPHAN_GRACE_S = 10.0
 
@@ -109,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         threading.Thread(target=_watch_parent, args=(parent, ctx), daemon=True, name="gcr-parent-watch").start()
     fn = resolve(spec["target"])
     if "torch" in sys.modules:  # only pay torch's import if the role uses it
-        set_torch_threads(int(os.environ.get("GCR_TORCH_THREADS", threads)))
+        cap_threads(int(os.environ.get("GCR_TORCH_THREADS", threads)))
     return run_role(fn, ctx, spec.get("kwargs", {}))
 
 

@@ -50,13 +50,20 @@ def thread_env(threads: int) -> dict[str, str]:
     return {var: str(threads) for var in THREAD_VARS}
 
 
-def set_torch_threads(threads: int) -> None:
-    """Cap this process's torch at ``threads`` intra-op threads and one inter-op thread (roles share few cores)."""
+def cap_threads(threads: int) -> None:
+    """Cap this process's torch at ``threads`` intra-op threads and one inter-op thread, and numpy's BLAS at
+    ``threads`` (roles share few cores). The BLAS cap matters even where numpy does no big algebra: gym-hil's
+    controller inverts 7 x 7 matrices 50 times an env step, and OpenBLAS's second thread, with no core free
+    beside the other roles or a second experiment cell, made pick_cube's env step twice as slow
+    (``benchmarks/blas_threads.py``). Env variables cannot do this after numpy is imported; threadpoolctl can,
+    and the results are the same bit for bit."""
     import torch
+    from threadpoolctl import threadpool_limits
 
     torch.set_num_threads(max(1, int(threads)))
     with contextlib.suppress(RuntimeError):  # already fixed by earlier parallel work
         torch.set_num_interop_threads(1)
+    threadpool_limits(limits=max(1, int(threads)), user_api="blas")
 
 
 @dataclasses.dataclass

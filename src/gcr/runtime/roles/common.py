@@ -13,7 +13,7 @@ from gcr.config import TrainConfig
 from gcr.messaging.addresses import RuntimeAddresses
 from gcr.messaging.heartbeat import HeartbeatSender
 from gcr.messaging.transport import Transport
-from gcr.runtime.supervisor import set_torch_threads
+from gcr.runtime.supervisor import cap_threads
 
 ROLE_TARGETS = {
     "actor": "gcr.runtime.roles.actor:run",
@@ -58,7 +58,7 @@ class RoleBase:
                 self.log.warning("could not lower the priority of %s by %d", role, nice)
         threads = int(self.cfg.runtime.threads.get(role, 1))
         if "torch" in __import__("sys").modules or role != "goal_classifier":
-            set_torch_threads(threads)
+            cap_threads(threads)
         keys = self.addresses.keys_dir
         self.transport = Transport(Path(keys) if keys else None, client=os.environ.get(KEY_ENV, "client"))
         self.state_dir = self.run_dir / role
