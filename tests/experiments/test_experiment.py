@@ -488,6 +488,48 @@ def test_a_cell_that_cannot_start_counts_as_a_crash_and_the_runner_goes_on(tmp_p
     assert any(line.startswith("FAILED t1/pick_cube-sparse-rlpd-d2-s0 after 3 crashes") for line in lines)
 
 
+def test_a_cell_still_held_by_another_trainer_waits_and_then_stays_for_the_next_run(tmp_path, demos, monkeypatch):
+    """A restarted runner met a cell whose last trainer was still checkpointing after SIGTERM: it counted three
+    'crashes' in two seconds and marked the cell failed. Now it waits (bounded), then leaves the cell stopped."""
+    import socket
+
+    from gcr.experiments import runner as R
+
+    monkeypatch.setattr(R, "HOLD_WAIT_S", 0.5)
+    spec = ExperimentSpec.load(toy_spec(tmp_path / "toy.toml", demos, grids=SPARSE))
+    exp = R.Experiment(spec, tmp_path / "exp")
+    (p,) = exp.plan()
+    run = Path(exp._args(p)[1])
+    run.mkdir(parents=True)
+    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        state = {"status": "running", "pid": holder.pid, "host": socket.gethostname(), "alive_at": time.time()}
+        (run / "run_state.json").write_text(json.dumps(state))
+        lines = []
+        exp._attempts(p, R.Progress(exp, [p], 1, lines.append), R.execute_cell)
+    finally:
+        holder.kill()
+        holder.wait()
+    rec = exp.record(p.cell)
+    assert rec["status"] == "stopped" and rec.get("crashes", 0) == 0, rec
+    assert any(f"being trained by process {holder.pid}" in line and "resumes on the next" in line for line in lines)
+    assert not (run / "config.json").exists()  # nothing of the holder's was touched
+
+
+def test_a_crash_report_shows_the_last_attempt_and_the_end_of_the_error(tmp_path):
+    from gcr.experiments.runner import _ends, _tail
+
+    log = tmp_path / "cell.log"
+    log.write_text(
+        "=== 01:00 gcr train\nold: RuntimeError: an earlier attempt\n=== 02:00 gcr train\nresuming\n"
+        "gcr: error: RUN is being trained by process 7; stop it first\n"
+    )
+    assert _tail(log) == "=== 02:00 gcr train\nresuming\ngcr: error: RUN is being trained by process 7; stop it first"
+    text = "gcr train exited 2 (run status running): \n" + "x" * 2000 + "\ngcr: error: the real cause"
+    short = _ends(text, 400)
+    assert short.startswith("gcr train exited 2") and short.endswith("gcr: error: the real cause") and len(short) < 420
+
+
 @pytest.mark.slow
 def test_ctrl_c_stops_the_running_cell_at_a_checkpoint_and_marks_it_stopped(tmp_path, demos):
     spec, exp, proc, run = _start_runner(tmp_path, demos, 100_000)

@@ -84,6 +84,9 @@ def execute_cell(config: dict, run_dir: str, log_path: str, env_steps: int, minu
     from gcr.runtime.run import create_run
 
     run = Path(run_dir)
+    holder = _wait_for_holder(run)
+    if holder:  # another trainer still has it (a stopped runner's child checkpointing): not this cell's crash
+        return {"rc": None, "status": "busy", "files": {}, "log_tail": f"{run} is being trained by process {holder}"}
     if not (run / "config.json").exists():  # nothing resumable: start clean (leftovers of a failed start)
         shutil.rmtree(run, ignore_errors=True)
         create_run(run, TrainConfig.from_dict(config), overwrite=True)
@@ -134,6 +137,25 @@ def execute_cell(config: dict, run_dir: str, log_path: str, env_steps: int, minu
     return out
 
 
+#: How long a cell waits for a trainer that still holds its run folder (a stopped runner's child checkpointing
+#: after SIGTERM: the runner gives it 120 s) before it is left for the next ``gcr experiment run``.
+HOLD_WAIT_S = 180.0
+
+
+def _wait_for_holder(run: Path) -> int | None:
+    """The pid of a live trainer that still holds ``run`` after up to ``HOLD_WAIT_S`` s, else None."""
+    from gcr.runtime.state import run_status
+
+    deadline = time.monotonic() + HOLD_WAIT_S
+    while True:
+        state = _read_json(run / "run_state.json") or {}
+        if run_status(state, run)[0] != "running":
+            return None
+        if time.monotonic() >= deadline:
+            return int(state.get("pid") or 0) or None
+        time.sleep(1.0)
+
+
 def env_steps_of(run: Path) -> int:
     """Env steps stored by the learner (its last metrics row; 0 before the first)."""
     path = run / "metrics.csv"
@@ -164,10 +186,21 @@ def _role_errors(run: Path) -> str:
 
 
 def _tail(path: Path, lines: int = 15) -> str:
+    """The last ``lines`` lines of the log's last attempt (each starts with a ``=== `` line)."""
     try:
-        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+        text = path.read_text(errors="replace").splitlines()
     except OSError:
         return ""
+    starts = [i for i, ln in enumerate(text) if ln.startswith("=== ")]
+    return "\n".join(text[starts[-1] if starts else 0 :][-lines:])
+
+
+def _ends(text: str, n: int) -> str:
+    """``text`` cut to about ``n`` characters, keeping its first line and its end (where the error is)."""
+    if len(text) <= n:
+        return text
+    head = text.splitlines()[0][: n // 3]
+    return f"{head} … {text[-(n - len(head)) :]}"
 
 
 def _pin_hint(recorded: dict, now: dict) -> str:
@@ -411,6 +444,9 @@ class Experiment:
             rec["stopped_by"] = "env_steps" if rec["env_steps_done"] >= p.cell.env_steps else "minutes"
             rec.pop("error", None)
             tracker.done(p, out)
+        elif out["status"] == "busy":
+            rec["status"] = "stopped"
+            tracker.stopped(p, why=out["log_tail"])
         elif out["status"] in ("stopped", "running") and out["rc"] in (0, 130, -2, -15):
             rec["status"] = "stopped"  # interrupted: resumes next time, not a crash
             tracker.stopped(p)
@@ -640,10 +676,10 @@ class Progress:
             + self.line()
         )
 
-    def stopped(self, p: CellPlan) -> None:
+    def stopped(self, p: CellPlan, why: str = "") -> None:
         self._end(p)
         self.stopped_cells.add(p.cell.name)
-        self.say(f"stopped {p.cell.name} (it resumes on the next `gcr experiment run`)")
+        self.say(f"stopped {p.cell.name}{': ' + why if why else ''} (it resumes on the next `gcr experiment run`)")
 
     def crashed(self, p: CellPlan, rec: dict) -> None:
         self._end(p)
@@ -651,12 +687,12 @@ class Progress:
             self.failed[p.cell.name] = rec["error"]
             self.say(
                 f"FAILED {p.cell.name} after {rec['crashes']} crashes; the others go on. Last error: "
-                f"{rec['error'][:600]}"
+                f"{_ends(rec['error'], 600)}"
             )
         else:
             self.say(
                 f"crash {rec['crashes']}/{MAX_CRASHES} of {p.cell.name}; retrying from its checkpoint. "
-                f"{rec['error'][:400]}"
+                f"{_ends(rec['error'], 400)}"
             )
 
     def eta_s(self) -> float:
