@@ -462,6 +462,9 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    from gcr.runtime.supervisor import cap_blas
+
+    cap_blas(1)  # gcr's heavy algebra is torch's; numpy's is small matrices, slower on two threads
     try:
         return int(args.func(args) or 0)
     except GcrError as e:

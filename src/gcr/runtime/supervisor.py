@@ -50,20 +50,26 @@ def thread_env(threads: int) -> dict[str, str]:
     return {var: str(threads) for var in THREAD_VARS}
 
 
+def cap_blas(threads: int = 1) -> None:
+    """Cap numpy's BLAS at ``threads``. gym-hil's controller inverts 7 x 7 matrices 50 times an env step, and
+    OpenBLAS's second thread, with no core free beside the other roles or a second experiment cell, made
+    pick_cube's env step two to three times as slow (``benchmarks/blas_threads.py``), for the same results bit
+    for bit. Env variables cannot do this once numpy is loaded; threadpoolctl can."""
+    import numpy  # noqa: F401 - threadpoolctl caps only the libraries already loaded
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=max(1, int(threads)), user_api="blas")
+
+
 def cap_threads(threads: int) -> None:
     """Cap this process's torch at ``threads`` intra-op threads and one inter-op thread, and numpy's BLAS at
-    ``threads`` (roles share few cores). The BLAS cap matters even where numpy does no big algebra: gym-hil's
-    controller inverts 7 x 7 matrices 50 times an env step, and OpenBLAS's second thread, with no core free
-    beside the other roles or a second experiment cell, made pick_cube's env step twice as slow
-    (``benchmarks/blas_threads.py``). Env variables cannot do this after numpy is imported; threadpoolctl can,
-    and the results are the same bit for bit."""
+    ``threads`` (roles share few cores)."""
     import torch
-    from threadpoolctl import threadpool_limits
 
     torch.set_num_threads(max(1, int(threads)))
     with contextlib.suppress(RuntimeError):  # already fixed by earlier parallel work
         torch.set_num_interop_threads(1)
-    threadpool_limits(limits=max(1, int(threads)), user_api="blas")
+    cap_blas(threads)
 
 
 @dataclasses.dataclass
