@@ -1,7 +1,6 @@
 """The command line explains itself and turns bad input into one clear line, not a traceback."""
 
 import json
-import os
 import subprocess
 import sys
 
@@ -63,19 +62,3 @@ def test_existing_output_is_not_overwritten(tmp_path):
     res = _run("collect", "--task", "pick_cube", "--expert", "1", "--out", str(out))
     assert res.returncode == 2 and "--overwrite" in res.stderr
     assert out.read_bytes() == b"keep me"
-
-
-def test_every_command_runs_with_numpy_blas_at_one_thread():
-    """`gcr collect` and `gcr train` step gym-hil, whose controller's tiny inverses ran two to three times
-    slower on OpenBLAS's two threads beside a busy core (benchmarks/blas_threads.py)."""
-    code = (
-        "import contextlib, io, json\n"
-        "from threadpoolctl import threadpool_info\n"
-        "from gcr.cli import main\n"
-        "with contextlib.redirect_stdout(io.StringIO()):\n"
-        "    main(['tasks'])\n"
-        "print(json.dumps([i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas']))\n"
-    )
-    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
-    assert json.loads(out.stdout.strip().splitlines()[-1]) == [1]

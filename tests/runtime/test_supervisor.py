@@ -86,19 +86,26 @@ def test_specs_are_validated():
     assert thread_env(1)["OMP_NUM_THREADS"] == "1"
 
 
-def test_cap_threads_caps_numpy_blas_as_well_as_torch():
-    """numpy was imported (with OpenBLAS's own thread count) before the cap, as in every gcr process: the cap
-    must still reach it, or gym-hil's controller runs its tiny inverses on two threads beside a busy core."""
+@pytest.mark.parametrize(
+    "call, torch_threads",
+    [
+        ("from gcr.runtime.supervisor import cap_threads; cap_threads(1)", 1),
+        ("from gcr.cli import main; main(['tasks'])", None),
+    ],
+    ids=["cap_threads", "every gcr command"],
+)
+def test_numpy_blas_runs_on_one_thread(call, torch_threads):
+    """numpy is loaded (with OpenBLAS's own thread count) before the cap, as in every gcr process: the cap must
+    still reach it, or gym-hil's controller runs its tiny inverses on two threads beside a busy core."""
     code = (
-        "import numpy, torch, json\n"
+        "import contextlib, io, json, numpy, torch\n"
         "from threadpoolctl import threadpool_info\n"
-        "from gcr.runtime.supervisor import cap_threads\n"
-        "cap_threads(1)\n"
+        f"with contextlib.redirect_stdout(io.StringIO()):\n    {call}\n"
         "blas = [i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas']\n"
         "print(json.dumps({'blas': blas, 'torch': torch.get_num_threads()}))\n"
     )
     env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     got = json.loads(out.stdout.strip().splitlines()[-1])
-    assert got["blas"] and set(got["blas"]) == {1}, got
-    assert got["torch"] == 1
+    assert got["blas"] == [1], got
+    assert torch_threads is None or got["torch"] == torch_threads
