@@ -401,6 +401,25 @@ def test_report_numbers_equal_a_hand_computation(tmp_path, fake_cell):
     assert rows[("gcr", "0")]["first_success_env_step"] == "200"
 
 
+def test_a_grid_without_the_oracle_is_drawn_against_another_grids_ceiling(tmp_path, fake_cell):
+    """fig5_pick_cube_crop_w2 varies only GCR's ω2; its plots must still show the ceiling (issue 24)."""
+    from gcr.experiments.comparison import write_report
+
+    res = tmp_path / "results"
+    fake_cell(res, "oracle", 0, [0, 10, 30, 40], grid="main")
+    fake_cell(res, "sparse", 0, [0, 0, 0, 0], grid="main")
+    fake_cell(res, "gcr", 0, [0, 0, 5, 5], grid="w2")
+    fake_cell(res, "oracle", 0, [0, 10], grid="short")  # another budget: not this grid's ceiling
+    md = write_report(res).read_text()
+    w2 = md.split("## w2")[1].split("## ")[0]
+    assert "The plots draw the oracle ceiling of `main` (pick_cube, 1 demo, n=1)." in w2
+    assert "oracle" not in w2.split("![bars]")[0]  # the table keeps to the grid's own cells
+    with open(res / "report" / "curves.csv") as f:
+        labels = {(r["grid"], r["label"]) for r in csv.DictReader(f)}
+    assert ("w2", "oracle (from main)") in labels and ("w2", "gcr") in labels
+    assert not any(g == "main" and lab.startswith("oracle (from") for g, lab in labels)
+
+
 def test_report_ranks_gcr_against_the_other_rewards_only_with_two_seeds(tmp_path, fake_cell):
     from gcr.experiments.comparison import write_report
 

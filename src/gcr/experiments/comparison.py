@@ -165,9 +165,11 @@ def write_report(results: str | Path, out: str | Path | None = None) -> Path:
     for grid, rows in sorted(groups.items()):
         labels = sorted({lab for r in rows.values() for lab in r}, key=lambda s: (s.split(" ")[0] != "gcr", s))
         md += [f"## {grid}", ""] + _table(rows, labels) + _machines(rows)  # (c)
-        _bars(rows, labels, out / f"{grid}_bars.png")  # (a)
-        curve_rows += _curves(grid, rows, labels, out / f"{grid}_curves.png")  # (b)
-        md += [f"![bars]({grid}_bars.png)", "", f"![curves]({grid}_curves.png)", ""]
+        plot_rows, borrowed = _with_ceiling(grid, rows, groups)
+        plot_labels = labels + sorted({lab for r in plot_rows.values() for lab in r} - set(labels))
+        _bars(plot_rows, plot_labels, out / f"{grid}_bars.png")  # (a)
+        curve_rows += _curves(grid, plot_rows, plot_labels, out / f"{grid}_curves.png")  # (b)
+        md += [f"![bars]({grid}_bars.png)", "", f"![curves]({grid}_curves.png)", ""] + borrowed
         md += _inspection(grid, rows, labels, out)  # (e)
         csv_rows += _cell_rows(rows)  # (d)
     if other:
@@ -183,6 +185,26 @@ def write_report(results: str | Path, out: str | Path | None = None) -> Path:
     path = out / "report.md"
     path.write_text("\n".join(md))
     return path
+
+
+def _with_ceiling(grid: str, rows: dict, groups: dict) -> tuple[dict, list[str]]:
+    """``rows`` for the plots, with the oracle ceiling of another grid where this one has none: a grid that
+    varies only GCR (e.g. one ω2) is drawn against the oracle cells of the same task, demos, agent and budget.
+    Tables and claims keep to the grid's own cells. Also the Markdown line that says where the line is from."""
+    out, said = {}, []
+    for key, by in rows.items():
+        out[key] = dict(by)
+        if any(lab.startswith("oracle") for lab in by):
+            continue
+        mine = [c for cs in by.values() for c in cs]
+        same = {(c["agent"], c["env_steps"]) for c in mine}
+        for other, orows in sorted(groups.items()):
+            cells = [c for c in orows.get(key, {}).get("oracle", []) if (c["agent"], c["env_steps"]) in same]
+            if other != grid and cells:
+                out[key][f"oracle (from {other})"] = cells
+                said.append(f"The plots draw the oracle ceiling of `{other}` ({_row_name(*key)}, n={len(cells)}).")
+                break
+    return out, said + ([""] if said else [])
 
 
 def _machine_name(m: dict) -> str:
