@@ -50,6 +50,26 @@ def test_crashed_role_is_reported_and_restarted(tmp_path):
     assert exits == []  # on_exit is called by poll(), and wait() reported the crash itself
 
 
+def test_stop_sends_one_sigterm(tmp_path):
+    """stop() signalled every role, then _stop() signalled each again. A second SIGTERM that lands while a cleanly
+    stopping role's interpreter finalises (Python has put SIGTERM back to its default) kills it with -15: a
+    clean stop read as a crash (seen once in a fresh clone's run of the test above)."""
+    out = tmp_path / "env.jsonl"
+    spec = RoleSpec("reward_learner", f"{ROLES}:record_env", {"out": str(out), "crash_first": False})
+    with Supervisor([spec], log_dir=tmp_path / "logs", grace_s=30) as sup:
+        sup.start()
+        deadline = time.monotonic() + 90
+        while not _records(out) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert _records(out), "the role did not start within 90 s"
+        popen = sup._get("reward_learner").popen
+        sent = []
+        terminate = popen.terminate
+        popen.terminate = lambda: (sent.append(1), terminate())
+        assert sup.stop("reward_learner") == {"reward_learner": 0}
+    assert len(sent) == 1
+
+
 def test_poll_reports_an_unexpected_death_once(tmp_path):
     exits = []
     spec = RoleSpec("actor", f"{ROLES}:record_env", {"out": str(tmp_path / "env.jsonl"), "crash_first": False})

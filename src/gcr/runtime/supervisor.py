@@ -325,12 +325,15 @@ class Supervisor:
             self._spawn(proc)
             return proc.popen.pid
 
-    def _stop(self, proc: _Proc, grace_s: float) -> int | None:
+    def _stop(self, proc: _Proc, grace_s: float, signalled: bool = False) -> int | None:
+        """SIGTERM (unless ``signalled`` already), wait ``grace_s``, then SIGKILL. One SIGTERM only: a second one
+        that lands while the role's interpreter finalises (its handler gone) kills it with -15 after a clean stop."""
         if proc.popen is None:
             return None
         proc.stopping = True
         if proc.popen.poll() is None:
-            proc.popen.terminate()  # the role's stop_event is set; it should wind down
+            if not signalled:
+                proc.popen.terminate()  # the role's stop_event is set; it should wind down
             try:
                 proc.popen.wait(grace_s)
             except subprocess.TimeoutExpired:
@@ -348,7 +351,7 @@ class Supervisor:
                 if proc.popen is not None and proc.popen.poll() is None:
                     proc.stopping = True
                     proc.popen.terminate()
-            codes = {proc.spec.name: self._stop(proc, grace_s) for proc in targets}
+            codes = {proc.spec.name: self._stop(proc, grace_s, signalled=True) for proc in targets}
             for proc in targets:
                 self._exit_of(proc)
             return codes
