@@ -524,6 +524,7 @@ def test_a_cell_still_held_by_another_trainer_waits_and_then_stays_for_the_next_
     try:
         state = {"status": "running", "pid": holder.pid, "host": socket.gethostname(), "alive_at": time.time()}
         (run / "run_state.json").write_text(json.dumps(state))
+        (run / "metrics.csv").write_text("time_s,env_steps\n1.0,40\n")
         lines = []
         exp._attempts(p, R.Progress(exp, [p], 1, lines.append), R.execute_cell)
     finally:
@@ -531,6 +532,7 @@ def test_a_cell_still_held_by_another_trainer_waits_and_then_stays_for_the_next_
         holder.wait()
     rec = exp.record(p.cell)
     assert rec["status"] == "stopped" and rec.get("crashes", 0) == 0, rec
+    assert rec["env_steps_done"] == 40  # the holder's progress stays in the record
     assert any(f"being trained by process {holder.pid}" in line and "resumes on the next" in line for line in lines)
     assert not (run / "config.json").exists()  # nothing of the holder's was touched
 

@@ -196,8 +196,7 @@ def _with_ceiling(grid: str, rows: dict, groups: dict) -> tuple[dict, list[str]]
         out[key] = dict(by)
         if any(lab.startswith("oracle") for lab in by):
             continue
-        mine = [c for cs in by.values() for c in cs]
-        same = {(c["agent"], c["env_steps"]) for c in mine}
+        same = {(c["agent"], c["env_steps"]) for cs in by.values() for c in cs}
         for other, orows in sorted(groups.items()):
             cells = [c for c in orows.get(key, {}).get("oracle", []) if (c["agent"], c["env_steps"]) in same]
             if other != grid and cells:

@@ -86,7 +86,15 @@ def execute_cell(config: dict, run_dir: str, log_path: str, env_steps: int, minu
     run = Path(run_dir)
     holder = _wait_for_holder(run)
     if holder:  # another trainer still has it (a stopped runner's child checkpointing): not this cell's crash
-        return {"rc": None, "status": "busy", "files": {}, "log_tail": f"{run} is being trained by process {holder}"}
+        state = _read_json(run / "run_state.json") or {}
+        return {
+            "rc": None,
+            "status": "busy",
+            "env_steps": env_steps_of(run),  # the record keeps the cell's progress
+            "elapsed_s": float(state.get("elapsed_s", 0.0)),
+            "files": {},
+            "log_tail": f"{run} is being trained by process {holder}",
+        }
     if not (run / "config.json").exists():  # nothing resumable: start clean (leftovers of a failed start)
         shutil.rmtree(run, ignore_errors=True)
         create_run(run, TrainConfig.from_dict(config), overwrite=True)
