@@ -47,12 +47,12 @@ import numpy as np
 from gcr.checkpoint_io import CheckpointDir, read_json, write_json
 from gcr.config import TrainConfig
 from gcr.errors import GcrError
+from gcr.runtime.front import RunFront
 from gcr.runtime.loops import ActorLoop, Finished, LearnerLoop, RewardLoop, sim_goal
 from gcr.runtime.loops.actor import keep_failed
 from gcr.runtime.loops.learner import deterministic_sac
 from gcr.runtime.metrics import MetricsLog, append_csv
-from gcr.runtime.run import fmt_num as _fmt
-from gcr.runtime.state import die_with_parent, pid_alive, stamp
+from gcr.runtime.state import die_with_parent, pid_alive
 
 log = logging.getLogger(__name__)
 
@@ -233,18 +233,13 @@ def _compile_child(folder: str) -> None:
         raise SystemExit("torch.compile failed in the compile-ahead child")
 
 
-class InProcessRun:
+class InProcessRun(RunFront):
     """Create or resume the state of one run folder and drive it to its budget (see the module docstring)."""
 
     def __init__(self, run_dir: str | os.PathLike, *, progress: bool = True, stream=None):
-        self.run_dir = Path(run_dir).resolve()
-        self.cfg = TrainConfig.load(self.run_dir)
-        self.progress, self.stream = progress, stream or sys.stderr
-        self.state_path = self.run_dir / "run_state.json"
-        self.state = read_json(self.state_path, {"elapsed_s": 0.0, "segments": 0, "status": "new"})
+        super().__init__(run_dir, progress=progress, stream=stream)
         self.checkpoints = CheckpointDir(self.run_dir / "learner", required=("engine.json",))
         self.episode_csv, self.metrics_csv = self.run_dir / "episodes.csv", self.run_dir / "metrics.csv"
-        self.stop_reason: str | None = None
         self._signals = 0
 
     # --- building -------------------------------------------------------------------------------
@@ -438,7 +433,7 @@ class InProcessRun:
             "policy_version": self.learner.updates,
             "random_frac": round(ep.random_steps / max(1, ep.length), 3),
             "eval": int(ep.eval),
-            "time_s": round(self.train_time_s + time.monotonic() - self._t0, 1),
+            "time_s": round(self.train_time_s + time.monotonic() - self.started_at, 1),
             "intervened_steps": 0,
             "intervened_frac": 0,
             "actor_episode": ep.episode,
@@ -480,7 +475,7 @@ class InProcessRun:
                     "torch_rng": torch.get_rng_state().tolist(),
                     "schedule": self.sched,
                     "recent": list(self.recent),
-                    "train_time_s": self.train_time_s + time.monotonic() - self._t0,
+                    "train_time_s": self.train_time_s + time.monotonic() - self.started_at,
                     "time": time.time(),
                 },
             )
@@ -538,43 +533,16 @@ class InProcessRun:
             self._row_reward_step = self.reward.model.step
         return row
 
-    def progress_line(self, row: dict) -> str:
-        b, t = self.cfg.budget, int(row["time_s"])
-        parts = [
-            f"[{t // 3600:d}:{t // 60 % 60:02d}:{t % 60:02d}]",
-            f"env {_fmt(row['env_steps'])}{f'/{b.env_steps:,}' if b.env_steps else ''} "
-            f"({_fmt(row['actor_steps_per_s'], 1)}/s)",
-            f"ep {_fmt(row['episodes'])} succ "
-            + (f"{100 * row['success_rate']:.0f}%" if row.get("success_rate") is not None else "-")
-            + f" ret {_fmt(row.get('return_mean'), 1)}",
-            f"upd {_fmt(row['updates'])}",
-        ]
-        if self.reward is not None:
-            parts.append(
-                f"Φ v{_fmt(row.get('phi_version'))} lbl {_fmt(row.get('phi_labelled_frac'))} "
-                f"rwd step {_fmt(row.get('reward_step'))} loss {_fmt(row.get('reward_loss'))} "
-                f"neg {_fmt(row.get('negatives'))}"
-            )
-        return " | ".join(parts)
-
     def _say(self, text: str) -> None:
         if self.progress:
-            print(text, file=self.stream, flush=True)
+            super()._say(text)
 
     def _say_phase(self, what: str) -> None:
         self._say(f"gcr train: {self.run_dir.name}: {what} (in-process)")
 
     # --- the run ------------------------------------------------------------------------------------
-    def elapsed_s(self) -> float:
-        return float(self.state.get("elapsed_s", 0.0)) + (time.monotonic() - self._t0)
-
     def budget_spent(self) -> str | None:
-        b = self.cfg.budget
-        if b.env_steps is not None and self.learner.env_steps >= b.env_steps:
-            return f"budget of {b.env_steps:,} env steps reached"
-        if b.minutes is not None and self.elapsed_s() >= 60 * b.minutes:
-            return f"budget of {b.minutes:g} minutes reached"
-        return None
+        return self.budget_reason(self.learner.env_steps)
 
     def _on_signal(self, signum, frame) -> None:
         if signum == signal.SIGINT:
@@ -588,21 +556,13 @@ class InProcessRun:
         again = " (Ctrl-C again: stop now)" if signum == signal.SIGINT else ""
         self._say(f"\ngcr train: {name}: finishing the episode in flight, then a checkpoint{again}")
 
-    def _save_state(self, **changes) -> None:
-        self.state.update(changes)
-        if self.state.get("status") == "running":
-            stamp(self.state)  # gcr.runtime.state.run_status tells a dead trainer from a live one
-        write_json(self.state_path, self.state)
-
     def run(self, *, max_wall_s: float | None = None) -> str:
         """Build or resume, run to the budget (or a signal), checkpoint, report; returns why it stopped."""
-        self._t0 = self._row_t = time.monotonic()
+        self.started_at = self._row_t = time.monotonic()
         pid = int(self.state.get("pid") or 0)
         if self.state.get("status") == "running" and pid != os.getpid() and pid_alive(pid):
             raise GcrError(f"{self.run_dir} is being trained by process {pid}; stop it first")
-        if self.state.get("status") == "running":  # the last start ended without a clean stop: kill -9
-            self.state["unclean_stops"] = int(self.state.get("unclean_stops", 0)) + 1
-            self.state["elapsed_s"] = float(self.state.get("elapsed_s_live", self.state.get("elapsed_s", 0.0)))
+        self._count_unclean_stop()
         main = threading.current_thread() is threading.main_thread()
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)} if main else {}
         self._act_s = self._wait_s = self._label_s = 0.0
@@ -642,7 +602,7 @@ class InProcessRun:
             while True:
                 if self.actor.between_episodes:
                     why = self.budget_spent() or self.stop_reason
-                    if why is None and max_wall_s is not None and time.monotonic() - self._t0 > max_wall_s:
+                    if why is None and max_wall_s is not None and time.monotonic() - self.started_at > max_wall_s:
                         why = f"stopped after {max_wall_s:g} s (max_wall_s)"
                     if why:
                         break
@@ -696,19 +656,9 @@ class InProcessRun:
         self._save_state(
             status=status, stop_reason=why, elapsed_s=round(self.elapsed_s(), 1), pid=None, placement="inprocess"
         )
-        n = self.learner.env_steps
         busy = self._act_s + self._wait_s
-        self._say(
-            f"\ngcr train: {why}; {n:,} env steps stored"
-            + (f" (actor waited for the learner {100 * self._wait_s / busy:.0f}% of the time)" if busy else "")
-        )
-        try:
-            from gcr.experiments.report import write_report
-
-            out = write_report(self.run_dir)
-            self._say(f"gcr train: report in {out}")
-        except Exception as e:  # noqa: BLE001 - a broken plot must not hide a finished run
-            log.warning("report failed: %s", e)
+        waited = f" (actor waited for the learner {100 * self._wait_s / busy:.0f}% of the time)" if busy else ""
+        self._closing(why, self.learner.env_steps, waited)
 
 
 def _episode_fields() -> tuple[str, ...]:

@@ -29,25 +29,23 @@ Run folder::
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import math
 import os
 import signal
 import socket
-import sys
 import time
 from pathlib import Path
 
-from gcr.checkpoint_io import read_json, write_json
+from gcr.checkpoint_io import read_json
 from gcr.config import TrainConfig
 from gcr.errors import GcrError
 from gcr.loggers import import_wandb
 from gcr.messaging.heartbeat import HeartbeatMonitor, PeerEvent
 from gcr.messaging.transport import Transport
+from gcr.runtime.front import RunFront, fmt_num
 from gcr.runtime.metrics import MetricsLog, metrics_row
 from gcr.runtime.roles.common import ROLE_TARGETS, addresses_for
-from gcr.runtime.state import pid_alive, stamp
+from gcr.runtime.state import pid_alive
 from gcr.runtime.supervisor import RoleExit, RoleSpec, Supervisor
 
 log = logging.getLogger(__name__)
@@ -129,29 +127,12 @@ def create_run(run_dir: str | os.PathLike, cfg: TrainConfig, *, overwrite: bool 
     return run_dir
 
 
-def fmt_num(v, digits: int = 2) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.{digits}f}"
-    return f"{v:,}" if isinstance(v, int) else str(v)
-
-
-class TrainingRun:
+class TrainingRun(RunFront):
     """Start, watch and stop the roles of one run folder (see the module docstring)."""
 
     def __init__(self, run_dir: str | os.PathLike, *, progress: bool = True, stream=None):
-        self.run_dir = Path(run_dir).resolve()
-        self.cfg = TrainConfig.load(self.run_dir)
-        self.progress = progress
-        self.stream = stream or sys.stderr
-        self.state_path = self.run_dir / "run_state.json"
-        self.state = read_json(self.state_path, {"elapsed_s": 0.0, "restarts": {}, "segments": 0, "status": "new"})
-        if self.state.get("status") == "running":  # the last start ended without stop(): kill -9, power loss
-            self.state["elapsed_s"] = max(
-                float(self.state.get("elapsed_s", 0.0)), float(self.state.get("elapsed_s_live", 0.0))
-            )
-            self.state["unclean_stops"] = int(self.state.get("unclean_stops", 0)) + 1
+        super().__init__(run_dir, progress=progress, stream=stream)
+        self._count_unclean_stop()
         self.addresses = addresses_for(self.cfg)
         self.monitor: HeartbeatMonitor | None = None
         self.supervisor: Supervisor | None = None
@@ -160,8 +141,6 @@ class TrainingRun:
         self.transport: Transport | None = None
         self.events: list[str] = []
         self.exits: list[RoleExit] = []
-        self.started_at = 0.0
-        self.stop_reason: str | None = None
         self._last_row = 0.0
         self._last_line = 0.0
         self._restarts: dict[str, int] = dict(self.state.get("restarts", {}))
@@ -301,11 +280,6 @@ class TrainingRun:
         peers = self.monitor.peers() if self.monitor else {}
         return {name: (p.status or {}) for name, p in peers.items()}
 
-    def elapsed_s(self) -> float:
-        return float(self.state.get("elapsed_s", 0.0)) + (
-            time.monotonic() - self.started_at if self.started_at else 0.0
-        )
-
     def env_steps(self) -> int:
         return int(self.statuses().get("learner", {}).get("env_steps") or 0)
 
@@ -314,8 +288,8 @@ class TrainingRun:
     EPISODE_GRACE_S = 60.0
 
     def budget_spent(self) -> str | None:
-        b = self.cfg.budget
-        if b.env_steps is not None and self.env_steps() >= b.env_steps:
+        why = self.budget_reason(self.env_steps())
+        if why is not None and "env steps" in why:
             actor = self.statuses().get("actor", {})
             alive = self.monitor is not None and self.monitor.is_alive("actor")
             if alive and actor.get("phase") != "budget reached":
@@ -323,10 +297,7 @@ class TrainingRun:
                     self._budget_at = time.monotonic()
                 if time.monotonic() - self._budget_at < self.EPISODE_GRACE_S:
                     return None  # the episode in flight ends first (an actor rejoined by hand, too)
-            return f"budget of {b.env_steps:,} env steps reached"
-        if b.minutes is not None and self.elapsed_s() >= 60 * b.minutes:
-            return f"budget of {b.minutes:g} minutes reached"
-        return None
+        return why
 
     def role_scalars(self) -> dict[str, dict]:
         """Each role's own scalars (its heartbeat status) and ``run``'s: what :class:`MetricsLog` logs."""
@@ -359,27 +330,8 @@ class TrainingRun:
             self.metrics.close()
         self.metrics = None
 
-    def progress_line(self, row: dict) -> str:
-        b = self.cfg.budget
-        t = int(row["time_s"])
-        budget = f"/{b.env_steps:,}" if b.env_steps else ""
-        parts = [
-            f"[{t // 3600:d}:{t // 60 % 60:02d}:{t % 60:02d}]",
-            f"env {fmt_num(row.get('env_steps') or 0)}{budget} ({fmt_num(row.get('actor_steps_per_s'), 1)}/s)",
-            f"ep {fmt_num(row.get('episodes') or 0)} succ "
-            + (f"{100 * row['success_rate']:.0f}%" if row.get("success_rate") is not None else "-")
-            + f" ret {fmt_num(row.get('return_mean'), 1)}",
-            f"upd {fmt_num(row.get('updates') or 0)} ({fmt_num(row.get('updates_per_s'), 1)}/s)",
-        ]
-        if self.cfg.uses_reward_model:
-            parts.append(
-                f"Φ v{fmt_num(row.get('phi_version'))} lbl {fmt_num(row.get('phi_labelled_frac'))} "
-                f"lag {fmt_num(row.get('phi_lag_mean'), 1)}"
-            )
-            parts.append(
-                f"rwd step {fmt_num(row.get('reward_step'))} loss {fmt_num(row.get('reward_loss'))} "
-                f"neg {fmt_num(row.get('negatives'))}"
-            )
+    def _progress_extra(self, row: dict) -> list[str]:
+        parts = []
         if self.cfg.interventions.device is not None:  # the operator sees their share, and a pause
             a = self.statuses().get("actor", {})
             parts.append(
@@ -389,19 +341,7 @@ class TrainingRun:
         parts.append(f"roles {row['roles_alive']}/{len(self.cfg.roles)}")
         if row.get("actor_dropped"):
             parts.append(f"DROPPED {row['actor_dropped']}")
-        return " | ".join(parts)
-
-    @property
-    def _tty(self) -> bool:
-        """Progress goes to a terminal: the bar is redrawn in place, and other lines clear it first."""
-        return self.progress and hasattr(self.stream, "isatty") and self.stream.isatty()
-
-    def _say(self, text: str) -> None:
-        """A line of its own: on a terminal the progress bar is cleared first, so a message printed while it
-        is drawn (a role that died, a restart) never shares its line."""
-        if self._tty:
-            text = "\r\033[K" + text
-        print(text, file=self.stream, flush=True)
+        return parts
 
     def tick(self) -> None:
         """One watch step: exits, events, metrics row and progress line when due."""
@@ -427,25 +367,6 @@ class TrainingRun:
         """Start, watch until the budget is spent (or Ctrl-C / SIGTERM), stop, report; returns why it stopped."""
         with self.warnings_clear_the_bar():
             return self._run(max_wall_s)
-
-    @contextlib.contextmanager
-    def warnings_clear_the_bar(self):
-        """Route this process's warnings (a role that stopped beating, a slow peer) to the progress stream, each
-        on a line of its own: on a terminal the bar is cleared first, as :meth:`_say` does. Logging that the
-        caller configured (``logging.basicConfig``'s stream handler) is left as it is."""
-        root = logging.getLogger()
-        if any(type(h) is logging.StreamHandler for h in root.handlers):
-            yield
-            return
-        handler = logging.StreamHandler(self.stream)
-        handler.setLevel(logging.WARNING)
-        tty = self._tty
-        handler.setFormatter(logging.Formatter(("\r\033[K" if tty else "") + "%(message)s"))
-        root.addHandler(handler)
-        try:
-            yield
-        finally:
-            root.removeHandler(handler)
 
     def _run(self, max_wall_s: float | None) -> str:
         stop = {"why": None}
@@ -519,28 +440,13 @@ class TrainingRun:
         if self.transport is not None:
             self.transport.close(timeout=2.0)
         self.monitor = self.transport = None
-        if self.progress:
-            resume = "" if self.state["status"] == "finished" else f"; resume with `gcr train --resume {self.run_dir}`"
-            self._say(f"\ngcr train: {self.stop_reason}; {self.env_steps_from_files():,} env steps stored{resume}")
-        try:
-            from gcr.experiments.report import write_report
-
-            out = write_report(self.run_dir)
-            if self.progress:
-                self._say(f"gcr train: report in {out}")
-        except Exception as e:  # noqa: BLE001 - a broken plot must not hide a finished run
-            log.warning("report failed: %s", e)
+        self._closing(self.stop_reason, self.env_steps_from_files())
 
     def env_steps_from_files(self) -> int:
         from gcr.checkpoint_io import CheckpointDir
 
         latest = CheckpointDir(self.run_dir / "learner").latest()
         return int(read_json(latest / "state.json", {}).get("env_steps", 0)) if latest is not None else 0
-
-    def _save_state(self) -> None:
-        if self.state.get("status") == "running":
-            stamp(self.state)  # gcr.runtime.state.run_status tells a dead orchestrator from a live one
-        write_json(self.state_path, self.state)
 
 
 def _main_thread() -> bool:
