@@ -70,9 +70,10 @@ def _add_env_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--geometry",
-        choices=("visual", "collision"),
+        choices=("visual", "lean", "collision"),
         default="visual",
-        help="draw visual meshes (default) or the cheaper low-poly collision geoms",
+        help="draw the visual meshes (default), the same meshes simplified to a tenth of their faces (lean: "
+        "pick_cube, 2-3x cheaper frames on a CPU renderer), or the low-poly collision geoms",
     )
     g.add_argument("--hard-reset", action="store_true", help="reload the model at every reset (robosuite; slow)")
     g.add_argument(

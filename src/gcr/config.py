@@ -75,6 +75,7 @@ SAVED_BEFORE = (
     ("reward_model", "pace_from", "start"),
     ("reward_model", "bf16", False),
     ("runtime", "compile_inprocess", False),
+    ("env", "geometry", "visual"),
 )
 #: Settings that were removed (``section, key, default then``): an old config.json loses them, and an
 #: experiment cell's settings hash keeps them at that default, so recorded cells keep their hash.
@@ -106,6 +107,11 @@ class EnvSection:
     #: that is resized to ``image_size`` (SERL's per-camera crop; gcr.envs.crop). Videos must be
     #: collected with the same crop (``gcr collect --crop``); the run checks their recorded one.
     crop: dict[str, list[int]] = field(default_factory=dict)
+    #: What the simulator's cameras draw: "visual" meshes (as modelled), "lean" (pick_cube: the same meshes
+    #: simplified to about a tenth of their faces, frames 2-3x cheaper on a CPU renderer and within a few
+    #: grey levels of visual; the physics is untouched) or "collision" (the low-poly collision geoms). Videos
+    #: must be collected with the same (``gcr collect --geometry``); the run checks their recorded one.
+    geometry: str = "visual"
 
 
 @dataclass
@@ -452,15 +458,22 @@ class TrainConfig:
             "render_size": self.env.render_size,
             "crops": self.env.crop,
             "episode_length": self.env.episode_length,
+            "geometry": self.env.geometry,
         }
 
     def _crop_problems(self, check_files: bool) -> list[str]:
-        """A crop inside the rendered frame, and videos collected with the same crop and render size."""
+        """A crop inside the rendered frame and a geometry the task can draw; videos collected with the same crop,
+        render size and geometry."""
         from gcr.data.hdf5 import Dataset
         from gcr.envs import EnvConfig, get_spec
 
         try:
-            env = EnvConfig(image_size=self.env.image_size, render_size=self.env.render_size, crops=self.env.crop)
+            env = EnvConfig(
+                image_size=self.env.image_size,
+                render_size=self.env.render_size,
+                crops=self.env.crop,
+                geometry=self.env.geometry,
+            )
             env.validate(get_spec(self.task))
         except GcrError as e:
             return [str(e)]
@@ -489,6 +502,13 @@ class TrainConfig:
                     f"{list(want) if want else 'nothing'} of {env.render_px} px; "
                     f"the reward model would compare two different views. Collect the videos again with the "
                     f"run's crop (`gcr collect ... {fix}`), or set env.crop to match them"
+                )
+            drawn = kw.get("geometry") or "visual"
+            if drawn != self.env.geometry:
+                problems.append(
+                    f"{path}: its frames were drawn with geometry {drawn!r}, but this run draws {self.env.geometry!r}; "
+                    f"the reward model would compare two different views. Collect the videos again with "
+                    f"`gcr collect ... --geometry {self.env.geometry}`, or set env.geometry={drawn}"
                 )
         return problems
 
@@ -559,6 +579,11 @@ class TrainConfig:
             problems.append(
                 "env.crop / env.render_size crop the simulator's cameras; a robot server sends its own "
                 "frames: crop them there (or unset env.crop for this run)"
+            )
+        if self.env.robot is not None and self.env.geometry != "visual":
+            problems.append(
+                f"env.geometry={self.env.geometry} changes what the simulator draws; a robot server sends camera "
+                "frames: leave env.geometry at visual for this run"
             )
         if self.env.robot is None and get_spec(self.task).simulator == "franky":
             from gcr.envs.franka_tasks import robot_only_message

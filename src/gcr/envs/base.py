@@ -20,7 +20,7 @@ from gcr.envs.gl import gl_problem
 from gcr.errors import GcrError
 
 CAMERAS = ("front", "wrist")
-GEOMETRIES = ("visual", "collision")
+GEOMETRIES = ("visual", "collision", "lean")
 
 
 @dataclass(frozen=True)
@@ -33,7 +33,9 @@ class EnvConfig:
     cameras: tuple[str, ...] = CAMERAS
     #: Shadows, multisampling and reflections off, offscreen buffer sized to the image.
     fast_render: bool = True
-    #: "collision" draws the low-poly collision geoms instead of the visual meshes (cheaper).
+    #: "collision" draws the low-poly collision geoms instead of the visual meshes (cheaper); "lean" draws the
+    #: visual meshes simplified to about a tenth of their faces (pick_cube: 2-3x cheaper frames that look the
+    #: same at CPU image sizes; :func:`gcr.envs.render.lean_render_model`).
     geometry: str = "visual"
     #: Reset the simulation state in place instead of reloading the model (robosuite: ~10x faster).
     soft_reset: bool = True
@@ -71,6 +73,11 @@ class EnvConfig:
             raise GcrError(f"image_size {self.image_size} is out of range; use 16..1024 (84 is the CPU default)")
         if self.geometry not in GEOMETRIES:
             raise GcrError(f"unknown geometry {self.geometry!r}; choose from {list(GEOMETRIES)}")
+        if self.geometry == "lean" and task.simulator != "gym-hil":
+            raise GcrError(
+                f"geometry 'lean' simplifies the meshes gcr draws itself (pick_cube); task {task.name!r} is drawn by "
+                f"{task.simulator}: use 'visual' or 'collision'"
+            )
         if self.embodiment not in task.embodiments:
             raise GcrError(
                 f"task {task.name!r} has no embodiment {self.embodiment!r}; available: {list(task.embodiments)}"

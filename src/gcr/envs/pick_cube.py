@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 
 from gcr.envs.base import EnvConfig, GcrEnv, TaskSpec
-from gcr.envs.render import apply_fast_model_settings, apply_fast_scene_flags, set_geom_groups
+from gcr.envs.render import apply_fast_model_settings, apply_fast_scene_flags, lean_render_model, set_geom_groups
 
 #: gym-hil's cube sampling bounds (x, y) in metres.
 CUBE_BOUNDS = np.array([[0.3, -0.15], [0.5, 0.15]])
@@ -62,9 +62,11 @@ class PickCubeEnv(GcrEnv):
     def _renderer_for(self) -> mujoco.Renderer:
         if self._renderer is None:
             s = self.config.render_px
+            # "lean": a copy with simplified meshes draws this model's data (the physics is untouched)
+            model = lean_render_model(self.model) if self.config.geometry == "lean" else self.model
             if self.config.fast_render:
-                apply_fast_model_settings(self.model, s, s)
-            self._renderer = mujoco.Renderer(self.model, height=s, width=s)
+                apply_fast_model_settings(model, s, s)
+            self._renderer = mujoco.Renderer(model, height=s, width=s)
             if self.config.fast_render:
                 apply_fast_scene_flags(self._renderer.scene)
         return self._renderer

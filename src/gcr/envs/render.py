@@ -7,6 +7,8 @@ size. Fast mode turns them, reflections and the skybox off and sizes the buffer 
 
 from __future__ import annotations
 
+import copy
+
 import mujoco
 
 
@@ -27,3 +29,51 @@ def apply_fast_scene_flags(scene: mujoco.MjvScene) -> None:
 def set_geom_groups(option: mujoco.MjvOption, visible: dict[int, bool]) -> None:
     for group, on in visible.items():
         option.geomgroup[group] = 1 if on else 0
+
+
+#: ``geometry="lean"``: visual meshes above this many faces are simplified to this fraction of them.
+LEAN_KEEP, LEAN_MIN_FACES = 0.1, 400
+
+
+def lean_render_model(
+    model: mujoco.MjModel, keep: float = LEAN_KEEP, min_faces: int = LEAN_MIN_FACES
+) -> mujoco.MjModel:
+    """A copy of ``model`` for drawing only, its large meshes simplified to about ``keep`` of their faces.
+
+    On a software renderer a frame's cost follows the triangles drawn, not the pixels: pick_cube's
+    Franka meshes have 198k faces, and drawing them is 84% of an env step at 48 px. The copy has the
+    same bodies, joints and geoms, so ``mjv_updateScene(copy, data)`` draws the physics model's own
+    ``data``; the physics model is never touched, so the dynamics stay what they are. Each mesh keeps
+    its slot in the copy's arrays and uses its first vertices and faces (quadric decimation,
+    ``fast_simplification``), with area-weighted vertex normals.
+    """
+    import fast_simplification
+    import numpy as np
+
+    lean = copy.copy(model)  # MjModel's copy is a deep one (mj_copyModel)
+    for i in range(lean.nmesh):
+        nf, nv = int(lean.mesh_facenum[i]), int(lean.mesh_vertnum[i])
+        if nf <= min_faces or lean.mesh_texcoordnum[i] > 0:  # small, or textured (texture coordinates would be lost)
+            continue
+        fa, va, na = int(lean.mesh_faceadr[i]), int(lean.mesh_vertadr[i]), int(lean.mesh_normaladr[i])
+        verts = np.array(lean.mesh_vert[va : va + nv], dtype=np.float32)
+        # Meshes are often triangle soups (three vertices per face, for flat shading): welded first, or the
+        # decimation would open cracks along every edge.
+        verts, weld = np.unique(verts.round(6), axis=0, return_inverse=True)
+        faces = weld.reshape(-1)[np.array(lean.mesh_face[fa : fa + nf], dtype=np.int64)]
+        faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
+        v2, f2 = fast_simplification.simplify(verts, faces, target_reduction=1.0 - keep)
+        if len(f2) == 0 or len(v2) > min(nv, int(lean.mesh_normalnum[i])) or len(f2) > nf:
+            continue
+        tri = v2[f2]
+        face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length: twice the face's area
+        normals = np.zeros_like(v2)
+        for k in range(3):
+            np.add.at(normals, f2[:, k], face_n)
+        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+        lean.mesh_vert[va : va + len(v2)] = v2
+        lean.mesh_normal[na : na + len(v2)] = normals
+        lean.mesh_face[fa : fa + len(f2)] = f2
+        lean.mesh_facenormal[fa : fa + len(f2)] = f2
+        lean.mesh_vertnum[i], lean.mesh_normalnum[i], lean.mesh_facenum[i] = len(v2), len(v2), len(f2)
+    return lean

@@ -357,6 +357,7 @@ class Experiment:
                     seed=ds.seed,
                     render_size=ds.render_size,
                     crops=ds.crop or {},
+                    geometry=ds.geometry,
                 ),
             )
             try:

@@ -83,6 +83,7 @@ DATA_KEYS = {
     "post_success_steps",
     "render_size",
     "crop",
+    "geometry",
 }
 TOP_KEYS = GRID_KEYS | {"estimate", "data", "grid", "startup_s", "results"}
 #: Settings that do not change what a cell computes (the budget, what a machine picks).
@@ -125,6 +126,8 @@ class DataSpec:
     #: crops its cameras needs videos collected with the same crop.
     render_size: int | None = None
     crop: dict | None = None
+    #: What the cameras draw (``env.geometry``); a run with another needs other videos.
+    geometry: str = "visual"
 
     def file(self, data_dir: Path) -> Path:
         return Path(self.path) if self.path else data_dir / f"{self.name}.hdf5"
@@ -140,6 +143,8 @@ class DataSpec:
         for key in ("render_size", "crop"):  # added later: files made without them keep their identity
             if not d[key]:
                 d.pop(key)
+        if d["geometry"] == "visual":  # likewise
+            d.pop("geometry")
         return d
 
 

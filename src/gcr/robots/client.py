@@ -361,10 +361,11 @@ def make_env(
     config: RobotClientConfig | None = None,
     render_size: int | None = None,
     crops: dict | None = None,
+    geometry: str = "visual",
 ):
     """The actor's env: the in-process simulator (``robot=None``) or a robot server at ``robot``.
 
-    ``render_size`` / ``crops`` (:mod:`gcr.envs.crop`) apply to the simulator; a robot server crops
+    ``render_size`` / ``crops`` (:mod:`gcr.envs.crop`) and ``geometry`` apply to the simulator; a robot server crops
     its own cameras, so a run with ``env.robot`` refuses them (``TrainConfig.validate``)."""
     if robot is None:
         from gcr.envs import make
@@ -377,6 +378,7 @@ def make_env(
             episode_length=episode_length,
             render_size=render_size,
             crops=crops or {},
+            geometry=geometry,
         )
     return RobotEnv(
         robot,

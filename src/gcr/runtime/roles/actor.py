@@ -214,6 +214,7 @@ class Actor(RoleBase):
             episode_length=cfg.env.episode_length,
             render_size=cfg.env.render_size,
             crops=cfg.env.crop,
+            geometry=cfg.env.geometry,
             transport=self.transport,
             should_stop=ctx.should_stop,
         )
