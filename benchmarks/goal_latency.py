@@ -100,8 +100,8 @@ def main() -> None:
         "goal_latency", threads=args.threads, force=args.force or args.no_write, enforce=not args.no_write
     )
     torch.set_num_threads(args.threads)
+    from gcr.goals.base import load_classifier
     from gcr.goals.testing import StubChatServer, save_tiny_grounding_dino, save_tiny_sam
-    from gcr.runtime.roles.goal_classifier import load_classifier
 
     size, batches = args.image_size, [int(b) for b in args.batches.split(",")]
     rows, stub = [], None

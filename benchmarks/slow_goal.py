@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 
-from gcr.runtime.roles.goal_classifier import SimSuccess
+from gcr.goals.base import SimSuccess
 
 
 class SlowSimSuccess(SimSuccess):

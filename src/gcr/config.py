@@ -232,7 +232,7 @@ class ActorSection:
 class GoalSection:
     #: ``sim`` (the simulator's success check), a shipped plug-in (``detector``, ``vlm``,
     #: ``classifier``, ``human``: gcr.goals) or your own ``package.module:Class`` /
-    #: ``path/to/file.py:Class`` (see gcr.runtime.roles.goal_classifier).
+    #: ``path/to/file.py:Class`` (see gcr.goals.base).
     classifier: str = "sim"
     options: dict = field(default_factory=dict)
 

@@ -11,10 +11,10 @@ import time
 
 import numpy as np
 
+from gcr.goals.base import describe, load_classifier
 from gcr.messaging import ReplyServer
 from gcr.messaging.transport import Transport
 from gcr.runtime.roles.actor import GoalClient
-from gcr.runtime.roles.goal_classifier import describe, load_classifier
 
 
 def labels_through_goal_client(handle, queries: list[dict], wait_s: float = 30.0, first_alone: bool = False):

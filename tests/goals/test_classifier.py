@@ -11,6 +11,7 @@ from gcr.cli import main
 from gcr.data.episode import Episode
 from gcr.data.hdf5 import DatasetWriter
 from gcr.errors import GcrError
+from gcr.goals.base import describe, load_classifier
 from gcr.goals.classifier import (
     GoalTrainConfig,
     LabelledEpisode,
@@ -20,7 +21,6 @@ from gcr.goals.classifier import (
     split_episodes,
     train_success_classifier,
 )
-from gcr.runtime.roles.goal_classifier import describe, load_classifier
 
 
 def square_frame(rng, success: bool, size: int = 16) -> np.ndarray:

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from gcr.errors import GcrError
+from gcr.goals.base import describe, load_classifier
 from gcr.goals.detector import DetectorGoal, box_mask, mask_rule
-from gcr.runtime.roles.goal_classifier import describe, load_classifier
 
 
 def blob(h, w, rows, cols):

@@ -8,8 +8,8 @@ import pytest
 
 from gcr.errors import GcrError
 from gcr.goals import PLUGINS
+from gcr.goals.base import SimSuccess, load_classifier
 from gcr.goals.common import options_to_config, parse_fractions
-from gcr.runtime.roles.goal_classifier import SimSuccess, load_classifier
 
 
 def test_short_names_and_the_old_forms():
@@ -18,6 +18,18 @@ def test_short_names_and_the_old_forms():
     assert isinstance(load_classifier("gcr.runtime.roles.goal_classifier:SimSuccess", "pick_cube"), SimSuccess)
     with pytest.raises(GcrError, match="unknown goal classifier .detectr.*detector, vlm, classifier, human"):
         load_classifier("detectr", "pick_cube")
+
+
+def test_a_plug_in_written_against_the_old_import_path_still_loads(tmp_path):
+    plugin = tmp_path / "old_plugin.py"
+    plugin.write_text(
+        "from gcr.runtime.roles.goal_classifier import GoalClassifier\n"
+        "class Always(GoalClassifier):\n"
+        "    def classify(self, steps):\n"
+        "        return [True for _ in steps]\n"
+    )
+    clf = load_classifier(f"{plugin}:Always", "pick_cube")
+    assert clf.classify([{}, {}]) == [True, True]
 
 
 def test_the_registry_imports_nothing_heavy():

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from gcr.errors import GcrError
+from gcr.goals.base import describe, load_classifier
 from gcr.goals.vlm import RateLimiter, VLMGoal, parse_yes_no
-from gcr.runtime.roles.goal_classifier import describe, load_classifier
 
 
 def make(stub, mode, **opts):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from gcr.errors import GcrError
-from gcr.runtime.roles.goal_classifier import (
+from gcr.goals.base import (
     GoalClassifier,
     SimSuccess,
     check_classifier,
@@ -15,7 +15,7 @@ from gcr.runtime.roles.goal_classifier import (
 )
 
 PLUGIN = """
-from gcr.runtime.roles.goal_classifier import GoalClassifier
+from gcr.goals.base import GoalClassifier
 
 class BrightFront(GoalClassifier):
     cameras = ("front",)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from gcr.errors import GcrError
-from gcr.runtime.roles.goal_classifier import GoalClassifier, describe, load_classifier
+from gcr.goals.base import GoalClassifier, describe, load_classifier
 from gcr.teleop import ScriptedDevice, TeleopState
 from gcr.teleop.human_goal import HumanGoal
 from gcr.teleop.keyboard import KeyboardDevice

@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from gcr.errors import GcrError
+from gcr.goals.base import GoalClassifier
 from gcr.messaging.queues import RateLimitedLog
-from gcr.runtime.roles.goal_classifier import GoalClassifier
 
 __all__ = ["PluginBase", "options_to_config", "parse_fractions"]
 

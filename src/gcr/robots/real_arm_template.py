@@ -23,7 +23,8 @@ Advice from the paper's real-robot experiments (a table-top Franka and a Spot wi
   episode from a home pose plus a small random offset so the policy sees varied starts.
 * **Two cameras.** A front (shoulder) camera for the reward and a wrist camera; the reward
   models see only the front camera. The goal classifier (success detector) runs as its own
-  process (``gcr.runtime.roles.goal_classifier``); a real backend reports no success itself.
+  process (``gcr.runtime.roles.goal_classifier``, interface in ``gcr.goals.base``); a real backend
+  reports no success itself.
 * **Plan for interruptions.** A run lasts hours (Spot ran about an hour per battery): the
   server halts the arm on e-stop and when commands stop (watchdog); the actor waits on an
   e-stop and goes on after ``gcr robot resume``, losing nothing.

@@ -172,7 +172,7 @@ class TrainingRun(RunFront):
 
     def start(self) -> None:
         if "goal_classifier" in self.local_roles:
-            from gcr.runtime.roles.goal_classifier import check_classifier
+            from gcr.goals.base import check_classifier
 
             check_classifier(self.cfg.goal.classifier)
         self._wait_for_old_roles()

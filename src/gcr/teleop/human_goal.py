@@ -20,7 +20,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from gcr.errors import GcrError
-from gcr.runtime.roles.goal_classifier import GoalClassifier
+from gcr.goals.base import GoalClassifier
 from gcr.teleop.base import TeleopDevice
 
 
