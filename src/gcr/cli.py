@@ -218,7 +218,8 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
     total = (collect_s + pretrain_s + train_s + eval_s) / 60
     print(
         f"gcr quickstart: (1) collect {n_exp} scripted expert demos, {n_miss} near-miss and {n_rand} random failures "
-        f"of pick_cube ({size}x{size} front camera) into {demos}, with mp4s; (2) pre-train the GCR reward model for "
+        f"of pick_cube ({size}x{size} front camera, {args.geometry} meshes) into {demos}, with mp4s; "
+        f"(2) pre-train the GCR reward model for "
         f"{args.pretrain_steps} steps on them (near-misses as negatives); (3) train state-based RLPD with {args.demos} "
         f"demos and the GCR reward online: actor, learner, reward learner, reward predictor and goal classifier "
         f"{'as five processes' if args.placement == 'processes' else 'in one process'}, for "
@@ -236,7 +237,7 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
         near_miss=n_miss,
         random=n_rand,
         seed=args.seed,
-        env=EnvConfig(seed=args.seed, image_size=size, cameras=("front",)),
+        env=EnvConfig(seed=args.seed, image_size=size, cameras=("front",), geometry=args.geometry),
     )
     summary = collect(cfg, str(demos), overwrite=args.overwrite)
     _print_collect(summary)
@@ -325,7 +326,7 @@ def _quickstart_config(args, demos: Path, reward_dir: Path, size: int):
         seed=args.seed,
         demos=str(demos),
         videos=(str(demos),),
-        env={"image_size": size},
+        env={"image_size": size, "geometry": args.geometry},
         budget={"env_steps": args.env_steps, "minutes": args.minutes},
         reward_model={"init": str(reward_dir / "reward_latest.safetensors")},
         learner={"num_demos": args.demos, "checkpoint_every_s": 60.0},
@@ -424,6 +425,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--random", type=int, default=1)
     p.add_argument("--demos", type=int, default=5, help="demos RLPD uses (default 5)")
     p.add_argument("--image-size", type=int, default=48)
+    p.add_argument(
+        "--geometry",
+        choices=("lean", "visual"),
+        default="lean",
+        help="what the camera draws: the Franka's meshes simplified to a tenth of their faces (lean, default: the "
+        "env step 2x as fast on a CPU renderer, frames within a grey level) or as modelled (visual)",
+    )
     p.add_argument("--pretrain-steps", type=int, default=300, help="GCR pre-training steps (default 300)")
     p.add_argument("--env-steps", type=int, default=1500, help="online budget in env steps (default 1500)")
     p.add_argument("--minutes", type=float, default=6.0, help="online budget cap in minutes (default 6)")
