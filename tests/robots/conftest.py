@@ -136,4 +136,4 @@ def sim_server():
     for p in procs:
         if p.poll() is None:
             p.kill()
-            p.wait(5)
+            p.wait(60)  # SIGKILL; on a loaded machine the exit can take more than 5 s to be reaped (a CI error once)

@@ -55,7 +55,7 @@ def sim():
     proc = start_sim(host)
     yield host
     proc.kill()
-    proc.wait(10)
+    proc.wait(60)  # SIGKILL: reaped within seconds, more on a loaded machine
 
 
 @pytest.mark.slow
@@ -139,7 +139,7 @@ def test_the_simulator_killed_mid_episode_gives_a_clear_robot_error():
         b = FrankaBackend(host, realtime=False)  # no reset: the arm starts at rest, and one is slow on a loaded CI
         b.act(np.array([0.0, 0.0, 0.5, -1.0]), 0.1)
         proc.kill()
-        proc.wait(10)
+        proc.wait(60)  # SIGKILL: reaped within seconds, more on a loaded machine
         with pytest.raises(RobotError, match="stopped answering .*the data collected so far is kept"):
             for _ in range(100):
                 b.act(np.array([0.0, 0.0, 0.1, -1.0]), 0.1)
@@ -186,7 +186,7 @@ def test_a_scripted_pick_lifts_the_cube_the_cell_reports_and_a_lost_cell_is_a_ro
         after = b.observe()["images"]["front"]
         assert np.abs(after.astype(int) - before).mean() > 1.0  # the arm came down and the cube went up
         proc.kill()
-        proc.wait(10)
+        proc.wait(60)  # SIGKILL: reaped within seconds, more on a loaded machine
         with pytest.raises(RobotError, match="did not report the cube"):
             b.observe()
     finally:
