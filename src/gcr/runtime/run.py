@@ -288,8 +288,9 @@ class TrainingRun(RunFront):
     EPISODE_GRACE_S = 60.0
 
     def budget_spent(self) -> str | None:
-        why = self.budget_reason(self.env_steps())
-        if why is not None and "env steps" in why:
+        steps, cap = self.env_steps(), self.cfg.budget.env_steps
+        why = self.budget_reason(steps)
+        if cap is not None and steps >= cap:
             actor = self.statuses().get("actor", {})
             alive = self.monitor is not None and self.monitor.is_alive("actor")
             if alive and actor.get("phase") != "budget reached":
