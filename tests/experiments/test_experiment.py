@@ -677,3 +677,43 @@ def test_the_eta_times_a_running_cell_by_its_own_rate_and_scales_the_estimates_b
     # its 900 env steps left at 1/6 step/s take 5,400 s against the 90 s estimated: the waiting cell's 100 s
     # estimate is scaled by the same 60
     assert prog.eta_s() == pytest.approx(5400 + 6000, rel=1e-3)
+
+
+def test_two_runners_of_one_spec_collect_a_shared_dataset_once(tmp_path, demos, monkeypatch):
+    """Two runners (one per seed) started together both collected pick_cube_20_crop into one partial file: the
+    second failed on HDF5's lock and marked its cell failed. Now the second waits for the first, then reads its file."""
+    import threading
+
+    import gcr.data.collect as C
+    from gcr.experiments import runner as R
+
+    grid = GRID.replace('"gcr", "sparse"', '"gcr"').replace('video_data = ["demos"]', 'video_data = ["vids"]')
+    extra = '[data.vids]\ntask = "pick_cube"\nexpert = 1\n'
+    spec = ExperimentSpec.load(toy_spec(tmp_path / "toy.toml", demos, grids=grid, extra=extra))
+    inside, release, calls = threading.Event(), threading.Event(), []
+
+    def slow_collect(cfg, path, overwrite=False, progress=True):
+        calls.append(path)
+        inside.set()
+        assert release.wait(60)
+        Path(path).write_bytes(b"made by the first runner")
+        return {"interrupted": False}
+
+    monkeypatch.setattr(C, "collect", slow_collect)
+    said = {"a": [], "b": []}
+    runners = {k: R.Experiment(spec, tmp_path / "exp") for k in said}
+    plans = {k: runners[k].plan() for k in said}
+    threads = {k: threading.Thread(target=runners[k].ensure_data, args=(plans[k], said[k].append)) for k in said}
+    threads["a"].start()
+    assert inside.wait(60)
+    threads["b"].start()
+    deadline = time.monotonic() + 60
+    while not any("waiting for another runner" in line for line in said["b"]) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    release.set()
+    for t in threads.values():
+        t.join(60)
+    assert any("waiting for another runner that is collecting vids" in line for line in said["b"]), said
+    assert len(calls) == 1 and not any("collecting vids:" in line for line in said["b"])
+    assert all(p.action == "run" for k in said for p in plans[k]), {k: [p.why for p in plans[k]] for k in said}
+    assert (tmp_path / "exp" / "data" / "vids.hdf5").read_bytes() == b"made by the first runner"

@@ -316,9 +316,6 @@ class Experiment:
     # --- data ------------------------------------------------------------------------------
     def ensure_data(self, plans: list[CellPlan], say) -> None:
         """Collect the spec's datasets the runnable cells need; a missing file of yours fails its cells."""
-        from gcr.data.collect import CollectConfig, collect
-        from gcr.envs import EnvConfig
-
         needed: dict[str, list[CellPlan]] = {}
         for p in plans:
             if p.action in ("run", "resume", "extend"):
@@ -337,38 +334,65 @@ class Experiment:
                     )
                 continue
             self.data_dir.mkdir(parents=True, exist_ok=True)
-            partial = path.with_name(path.stem + ".partial.hdf5")
-            say(
-                f"collecting {name}: {ds.expert} expert, {ds.near_miss} near-miss, {ds.random} random episodes of "
-                f"{ds.task} ({ds.embodiment}, {ds.image_size}px {','.join(ds.cameras)}) -> {path}"
-            )
-            cfg = CollectConfig(
-                task=ds.task,
-                expert=ds.expert,
-                near_miss=ds.near_miss,
-                random=ds.random,
+            with self._collecting(name, path, say):
+                if not path.exists():  # another runner may have made it while this one waited
+                    self._collect_one(ds, name, path, users, say)
+
+    @staticmethod
+    @contextlib.contextmanager
+    def _collecting(name: str, path: Path, say):
+        """Hold the dataset's lock file, so two runners on one spec never write the same file at once."""
+        from filelock import FileLock, Timeout
+
+        lock = FileLock(str(path.with_name(path.name + ".lock")))
+        try:
+            lock.acquire(timeout=0)
+        except Timeout:
+            say(f"waiting for another runner that is collecting {name} ({path})")
+            lock.acquire()
+        try:
+            yield
+        finally:
+            lock.release()
+
+    @staticmethod
+    def _collect_one(ds, name: str, path: Path, users: list[CellPlan], say) -> None:
+        """Collect one dataset into a partial file and move it into place only when it is whole."""
+        from gcr.data.collect import CollectConfig, collect
+        from gcr.envs import EnvConfig
+
+        partial = path.with_name(path.stem + ".partial.hdf5")
+        say(
+            f"collecting {name}: {ds.expert} expert, {ds.near_miss} near-miss, {ds.random} random episodes of "
+            f"{ds.task} ({ds.embodiment}, {ds.image_size}px {','.join(ds.cameras)}) -> {path}"
+        )
+        cfg = CollectConfig(
+            task=ds.task,
+            expert=ds.expert,
+            near_miss=ds.near_miss,
+            random=ds.random,
+            seed=ds.seed,
+            action_noise=ds.action_noise,
+            post_success_steps=ds.post_success_steps,
+            env=EnvConfig(
+                image_size=ds.image_size,
+                cameras=tuple(ds.cameras),
+                embodiment=ds.embodiment,
                 seed=ds.seed,
-                action_noise=ds.action_noise,
-                post_success_steps=ds.post_success_steps,
-                env=EnvConfig(
-                    image_size=ds.image_size,
-                    cameras=tuple(ds.cameras),
-                    embodiment=ds.embodiment,
-                    seed=ds.seed,
-                    render_size=ds.render_size,
-                    crops=ds.crop or {},
-                    geometry=ds.geometry,
-                ),
-            )
-            try:
-                summary = collect(cfg, str(partial), overwrite=True, progress=False)
-            except GcrError as e:
-                for p in users:
-                    p.action, p.why = "failed", f"collecting data {name} failed: {e}"
-                continue
-            if summary["interrupted"]:
-                raise KeyboardInterrupt
-            os.replace(partial, path)
+                render_size=ds.render_size,
+                crops=ds.crop or {},
+                geometry=ds.geometry,
+            ),
+        )
+        try:
+            summary = collect(cfg, str(partial), overwrite=True, progress=False)
+        except GcrError as e:
+            for p in users:
+                p.action, p.why = "failed", f"collecting data {name} failed: {e}"
+            return
+        if summary["interrupted"]:
+            raise KeyboardInterrupt
+        os.replace(partial, path)
 
     # --- running ---------------------------------------------------------------------------
     def run(
