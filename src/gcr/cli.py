@@ -210,11 +210,15 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
                 )
     # Costs measured on the slower 2-core kind (AMD EPYC, fp32), alone: 13 episodes collected and exported
     # in ~35 s, 300 reward steps in 43-48 s, 1,500 env steps in-process in 140 s (one update per two env
-    # steps), 3 evaluation episodes and the report in ~20 s: 4.0 min in all.
-    collect_s = 15 + (45 * (n_exp + n_miss) + 100 * n_rand) / 20
+    # steps), 3 evaluation episodes and the report in ~20 s: 4.0 min in all, with visual meshes. Lean ones
+    # collected at 1.5-1.9x and trained at 1.25-1.4x visual's rate on the AVX-512 EPYC
+    # (quickstart_epyc_avx512.md): the lower ends scale the env's share here.
+    lean = args.geometry == "lean"
+    sim_rate = 20 * (1.5 if lean else 1.0)  # env steps/s while collecting and evaluating
+    collect_s = 15 + (45 * (n_exp + n_miss) + 100 * n_rand) / sim_rate
     pretrain_s = 5 + 0.14 * args.pretrain_steps
-    train_s = min(args.env_steps / 11 + 15, 60 * args.minutes + 30)
-    eval_s = 10 + args.eval_episodes * 100 / 20
+    train_s = min(args.env_steps / (11 * (1.25 if lean else 1.0)) + 15, 60 * args.minutes + 30)
+    eval_s = 10 + args.eval_episodes * 100 / sim_rate
     total = (collect_s + pretrain_s + train_s + eval_s) / 60
     print(
         f"gcr quickstart: (1) collect {n_exp} scripted expert demos, {n_miss} near-miss and {n_rand} random failures "

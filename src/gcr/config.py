@@ -461,7 +461,7 @@ class TrainConfig:
             "geometry": self.env.geometry,
         }
 
-    def _crop_problems(self, check_files: bool) -> list[str]:
+    def _camera_view_problems(self, check_files: bool) -> list[str]:
         """A crop inside the rendered frame and a geometry the task can draw; videos collected with the same crop,
         render size and geometry."""
         from gcr.data.hdf5 import Dataset
@@ -574,7 +574,7 @@ class TrainConfig:
             problems += self._oracle_problems()
         if self.env.reward_camera not in CAMERAS:
             problems.append(f"reward camera {self.env.reward_camera!r} is not one of {CAMERAS}")
-        problems += self._crop_problems(check_files)
+        problems += self._camera_view_problems(check_files)
         if self.env.robot is not None and (self.env.crop or self.env.render_size):
             problems.append(
                 "env.crop / env.render_size crop the simulator's cameras; a robot server sends its own "
