@@ -34,6 +34,14 @@ def test_lean_geometry_draws_the_same_scene_with_a_fraction_of_the_faces_and_lea
     lean = lean_render_model(model)
     assert lean.mesh_facenum.sum() < 0.35 * model.mesh_facenum.sum()
     assert int(model.mesh_facenum.max()) == 34248  # the physics model keeps its meshes
+    # The lean env above decimated these meshes already: this copy reused them, and is the same as a fresh one.
+    from gcr.envs.render import _simplified
+
+    hits = _simplified.cache_info().hits
+    again = lean_render_model(model)
+    assert _simplified.cache_info().hits > hits
+    for name in ("mesh_vert", "mesh_face", "mesh_normal", "mesh_facenum", "mesh_vertnum"):
+        assert np.array_equal(getattr(again, name), getattr(lean, name)), name
 
 
 def test_lean_geometry_is_for_the_meshes_gcr_draws_itself():
