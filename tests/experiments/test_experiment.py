@@ -696,7 +696,7 @@ def test_two_runners_of_one_spec_collect_a_shared_dataset_once(tmp_path, demos, 
         calls.append(path)
         inside.set()
         assert release.wait(60)
-        Path(path).write_bytes(b"made by the first runner")
+        Path(path).write_bytes(Path(demos).read_bytes())  # a readable dataset
         return {"interrupted": False}
 
     monkeypatch.setattr(C, "collect", slow_collect)
@@ -716,4 +716,47 @@ def test_two_runners_of_one_spec_collect_a_shared_dataset_once(tmp_path, demos, 
     assert any("waiting for another runner that is collecting vids" in line for line in said["b"]), said
     assert len(calls) == 1 and not any("collecting vids:" in line for line in said["b"])
     assert all(p.action == "run" for k in said for p in plans[k]), {k: [p.why for p in plans[k]] for k in said}
-    assert (tmp_path / "exp" / "data" / "vids.hdf5").read_bytes() == b"made by the first runner"
+    assert (tmp_path / "exp" / "data" / "vids.hdf5").read_bytes() == Path(demos).read_bytes()
+
+
+def test_an_unreadable_dataset_is_collected_again_if_the_spec_makes_it_and_fails_its_cells_if_it_is_yours(
+    tmp_path, demos, monkeypatch
+):
+    """Two runners' collections once truncated pick_cube_20_crop.hdf5 (HDF5 truncates a file it then cannot
+    lock); the runner saw the file there and started cells that failed three times on it. Now the file is
+    opened first: one the spec collects is moved aside and collected again, a file of yours fails its cells."""
+    import gcr.data.collect as C
+    from gcr.experiments import runner as R
+
+    calls = []
+
+    def fake_collect(cfg, path, overwrite=False, progress=True):
+        calls.append(path)
+        Path(path).write_bytes(Path(demos).read_bytes())  # a readable dataset
+        return {"interrupted": False}
+
+    monkeypatch.setattr(C, "collect", fake_collect)
+    grid = GRID.replace('"gcr", "sparse"', '"gcr"').replace('video_data = ["demos"]', 'video_data = ["vids"]')
+    spec = ExperimentSpec.load(
+        toy_spec(tmp_path / "toy.toml", demos, grids=grid, extra='[data.vids]\ntask = "pick_cube"\nexpert = 1\n')
+    )
+    exp = R.Experiment(spec, tmp_path / "exp")
+    broken = tmp_path / "exp" / "data" / "vids.hdf5"
+    broken.parent.mkdir(parents=True)
+    broken.write_bytes(b"\x89HDF\r\n\x1a\n" + bytes(64))  # an HDF5 signature and nothing behind it
+    plans, said = exp.plan(), []
+    exp.ensure_data(plans, said.append)
+    assert len(calls) == 1 and all(p.action == "run" for p in plans), [p.why for p in plans]
+    assert any("vids.hdf5 cannot be read" in line and "collecting it again" in line for line in said), said
+    assert (broken.parent / "vids.unreadable.hdf5").exists() and R._unreadable(broken) is None
+    exp.ensure_data(exp.plan(), said.append)
+    assert len(calls) == 1  # a good file is used as it is
+
+    yours = tmp_path / "yours.hdf5"
+    yours.write_bytes(b"not a dataset")
+    spec = ExperimentSpec.load(toy_spec(tmp_path / "toy2.toml", yours, grids=SPARSE))
+    exp = R.Experiment(spec, tmp_path / "exp2")
+    plans = exp.plan()
+    exp.ensure_data(plans, said.append)
+    assert [p.action for p in plans] == ["failed"] and f"data file {yours} (demos) cannot be read" in plans[0].why
+    assert yours.read_bytes() == b"not a dataset" and len(calls) == 1  # yours is never touched

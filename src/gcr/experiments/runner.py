@@ -324,19 +324,24 @@ class Experiment:
         for name, users in needed.items():
             ds = self.spec.data_spec(name)
             path = ds.file(self.data_dir)
-            if path.exists():
-                continue
             if not ds.collected:
-                for p in users:
-                    p.action, p.why = (
-                        "failed",
-                        (f"data file {path} ({name}) is missing; put it there or fix its path in the spec"),
-                    )
+                why = "is missing; put it there or fix its path in the spec" if not path.exists() else None
+                if why is None and (broken := _unreadable(path)):
+                    why = f"cannot be read ({broken}); replace it with a good copy"
+                for p in users if why else ():
+                    p.action, p.why = "failed", f"data file {path} ({name}) {why}"
+                continue
+            if path.exists() and not _unreadable(path):
                 continue
             self.data_dir.mkdir(parents=True, exist_ok=True)
             with self._collecting(name, path, say):
-                if not path.exists():  # another runner may have made it while this one waited
-                    self._collect_one(ds, name, path, users, say)
+                if path.exists():  # another runner may have made it while this one waited; or it is broken
+                    if not (broken := _unreadable(path)):
+                        continue
+                    aside = path.with_name(path.stem + ".unreadable.hdf5")
+                    os.replace(path, aside)
+                    say(f"{name}: {path} cannot be read ({broken}); moved to {aside.name}, collecting it again")
+                self._collect_one(ds, name, path, users, say)
 
     @staticmethod
     @contextlib.contextmanager
@@ -634,6 +639,17 @@ class Experiment:
                 f"{_fmt_s(est[p.cell.name] * _left_frac(p, self))}{extra}"
             )
         say(f"run folders under {self.root / 'cells'}; compact results under {self.results}")
+
+
+def _unreadable(path: Path) -> str | None:
+    """Why a dataset file cannot be opened (a truncated or overwritten HDF5 file), or None when it can."""
+    from gcr.data.hdf5 import dataset_info
+
+    try:
+        dataset_info(path)
+    except (GcrError, OSError) as e:
+        return str(e)
+    return None
 
 
 def _left_frac(p: CellPlan, exp: Experiment) -> float:
