@@ -486,6 +486,9 @@ def test_a_cell_failed_by_crashes_waits_for_retry_failed(tmp_path, demos):
     assert again.action == "failed" and "boom" in again.why and "--retry-failed" in again.why
     (retry,) = exp.plan(retry_failed=True)
     assert retry.action == "run" and retry.record["crashes"] == 0
+    # the retried cell's record, while it runs, does not show the old error as its own
+    rec = exp._start_record(retry)
+    assert rec["status"] == "running" and "error" not in rec and exp.record(p.cell)["status"] == "running"
 
 
 def test_a_cell_that_cannot_start_counts_as_a_crash_and_the_runner_goes_on(tmp_path, demos):

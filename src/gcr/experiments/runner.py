@@ -450,6 +450,8 @@ class Experiment:
 
     def _start_record(self, p: CellPlan) -> dict:
         rec = dict(p.record)
+        if rec.get("status") == "failed":  # a new series of attempts: the old error would read as this one's
+            rec.pop("error", None)
         rec.update(
             name=p.cell.name,
             cell=p.cell.describe(),
