@@ -136,13 +136,15 @@ def main(argv=None) -> int:
     add_force_arg(ap)
     args = ap.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
-    guard = LoadGuard("placement", threads=3, force=args.force)  # 3: the in-process threads, or 5 processes on 2 cores
-    demos = args.demos or collect_demos(args.work / "pick_cube_48.hdf5", 48)
-    extra = [x for s in args.set for x in ("--set", s)]
     variants = {"inprocess": ("inprocess", []), "processes": ("processes", [])}
     for v in args.variant:
         label, _, sets = v.partition(":")
+        if label in variants or not sets:  # a built-in label would replace that run
+            ap.error(f"--variant {v!r}: give LABEL:KEY=VALUE with a label other than {', '.join(variants)}")
         variants[label] = ("inprocess", [x for s in sets.split(",") if s for x in ("--set", s)])
+    guard = LoadGuard("placement", threads=3, force=args.force)  # 3: the in-process threads, or 5 processes on 2 cores
+    demos = args.demos or collect_demos(args.work / "pick_cube_48.hdf5", 48)
+    extra = [x for s in args.set for x in ("--set", s)]
     rows = []
     for i in range(args.repeats):
         for label in list(variants) if i % 2 == 0 else list(variants)[::-1]:
