@@ -588,15 +588,26 @@ def test_the_compile_child_dies_with_a_run_killed_with_sigkill(synthetic_demos, 
         "from gcr.runtime.inprocess import CompileCache\n"
         "CompileCache.CHILD = ('-c', 'import time; time.sleep(600)')\n"  # a compile that would outlive the test
         f"c = CompileCache(TrainConfig.load({str(tmp_path)!r}))\n"
-        "print(c.proc.pid, flush=True)\n"
+        "print(c.proc.pid, c.dir, flush=True)\n"
         "time.sleep(600)\n"
     )
-    proc = subprocess.Popen([sys.executable, "-c", parent], stdout=subprocess.PIPE, text=True)
-    child = int(proc.stdout.readline())
-    assert pid_alive(child)
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp)}
+    proc = subprocess.Popen([sys.executable, "-c", parent], stdout=subprocess.PIPE, text=True, env=env)
+    pid, folder = proc.stdout.readline().split()
+    child, folder = int(pid), Path(folder)
+    assert pid_alive(child) and folder.parent == tmp and (folder / "config.json").exists()
     proc.kill()
     proc.wait()
     deadline = time.monotonic() + 60
     while pid_alive(child) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not pid_alive(child)
+    # the dead run could not remove its folder; the next compile-ahead does, and leaves a living run's alone
+    from gcr.runtime.inprocess import CompileCache
+
+    living = tmp / f"gcr-compile-{os.getpid()}-abc"
+    living.mkdir()
+    CompileCache.sweep(tmp)
+    assert not folder.exists() and living.exists()

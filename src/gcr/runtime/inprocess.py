@@ -169,7 +169,8 @@ class CompileCache:
         import subprocess
         import tempfile
 
-        self.dir = Path(tempfile.mkdtemp(prefix="gcr-compile-"))
+        self.sweep(Path(tempfile.gettempdir()))
+        self.dir = Path(tempfile.mkdtemp(prefix=f"gcr-compile-{os.getpid()}-"))
         cfg.save(self.dir / "config.json")
         self._log = open(self.dir / "compile.log", "wb")  # noqa: SIM115 - closed in close()
         self.proc = subprocess.Popen(
@@ -179,6 +180,17 @@ class CompileCache:
             stdin=subprocess.DEVNULL,
             preexec_fn=die_with_parent,  # a run killed with -9 takes its compile with it
         )
+
+    @staticmethod
+    def sweep(tmp: Path) -> None:
+        """Remove the folders of compile children whose run died without closing them (kill -9): each folder's
+        name carries its run's pid."""
+        import shutil
+
+        for d in tmp.glob("gcr-compile-*-*"):
+            pid = d.name.split("-")[2]
+            if pid.isdigit() and not pid_alive(int(pid)):
+                shutil.rmtree(d, ignore_errors=True)
 
     def join(self, timeout_s: float = 900.0) -> bool:
         """Wait (at most ``timeout_s``) for the child; True when it compiled."""
