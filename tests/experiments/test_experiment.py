@@ -555,14 +555,19 @@ def test_a_crash_report_shows_the_last_attempt_and_the_end_of_the_error(tmp_path
 
 
 @pytest.mark.slow
-def test_ctrl_c_stops_the_running_cell_at_a_checkpoint_and_marks_it_stopped(tmp_path, demos):
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+def test_ctrl_c_stops_the_running_cell_at_a_checkpoint_and_marks_it_stopped(tmp_path, demos, how):
+    """Also SIGTERM to the runner alone (`kill PID`): it used to die at once, leaving the record at "running"."""
     spec, exp, proc, run = _start_runner(tmp_path, demos, 100_000)
     try:
         deadline = time.monotonic() + 120
         while not (run / "learner/LATEST").exists():
             assert time.monotonic() < deadline and proc.poll() is None, "the cell did not start"
             time.sleep(0.3)
-        os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole foreground group
+        if how == "ctrl-c":
+            os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole foreground group
+        else:
+            proc.send_signal(signal.SIGTERM)  # the runner only; its child hears of it from the runner
         _, err = proc.communicate(timeout=150)
     finally:
         if proc.poll() is None:

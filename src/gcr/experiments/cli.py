@@ -17,18 +17,28 @@ def _experiment(args):
     return Experiment(spec, root, args.results)
 
 
+def _stop_on_sigterm(signum, frame):
+    raise KeyboardInterrupt  # as Ctrl-C: the running cells checkpoint and their records say "stopped"
+
+
 def cmd_run(args: argparse.Namespace) -> int:
+    import signal
+
     from gcr.experiments.spec import parse_only
 
     exp = _experiment(args)
-    counts = exp.run(
-        grids=args.grid,
-        jobs=args.jobs,
-        ray_address=args.ray,
-        progress_every_s=args.progress_every,
-        retry_failed=args.retry_failed,
-        only=parse_only(args.only),
-    )
+    old = signal.signal(signal.SIGTERM, _stop_on_sigterm)  # `kill PID`, a shutdown: not left at "running"
+    try:
+        counts = exp.run(
+            grids=args.grid,
+            jobs=args.jobs,
+            ray_address=args.ray,
+            progress_every_s=args.progress_every,
+            retry_failed=args.retry_failed,
+            only=parse_only(args.only),
+        )
+    finally:
+        signal.signal(signal.SIGTERM, old)
     if counts["stopped"]:
         return 130
     return 1 if counts["failed"] else 0

@@ -11,7 +11,7 @@ Experiment folder::
 A finished cell is skipped, also when only its results are left (a fresh machine that has the
 committed results but no run folders); an interrupted one resumes from its run folder; raising a
 grid's ``env_steps`` extends finished runs. Each attempt is a child ``gcr train`` process that
-gets SIGTERM when the runner dies, so Ctrl-C or kill -9 of the runner stops it cleanly at its
+gets SIGTERM when the runner dies, so Ctrl-C, SIGTERM or kill -9 of the runner stops it cleanly at its
 next checkpoint and loses no finished cell. A cell that crashes three times is marked failed and
 the others go on.
 """
