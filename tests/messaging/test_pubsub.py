@@ -56,7 +56,9 @@ def test_each_version_is_sent_once_more_so_a_dropped_newest_value_still_arrives(
             pub.publish({"step": 7}, version=7)
             got = []
             assert _eventually(lambda: (raw.poll(10) and got.append(raw.recv_multipart())) or len(got) == 2)
-            assert got[0] == got[1] and pub.counters["sent"] == 2  # the copy, then nothing more
+            # the copy, then nothing more; the I/O thread counts a send after it returns, so the receiver can be
+            # first (a fresh clone read the count as 1 with both copies in hand)
+            assert got[0] == got[1] and _eventually(lambda: pub.counters["sent"] == 2)
             time.sleep(0.6)
             assert not raw.poll(0) and pub.counters["sent"] == 2
         finally:
