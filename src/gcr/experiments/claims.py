@@ -47,7 +47,9 @@ class Claim:
 
 
 def _fig5(key: str, paper: str, a: str, b: str, relation: str = "above") -> Claim:
-    return Claim(key, paper, ("fig5_pick_cube",), "pick_cube", 0, a, b, relation, "cumulative_return")
+    return Claim(
+        key, paper, ("fig5_pick_cube_crop", "fig5_pick_cube"), "pick_cube", 0, a, b, relation, "cumulative_return"
+    )
 
 
 CLAIMS: tuple[Claim, ...] = (
