@@ -331,11 +331,9 @@ class Experiment:
                 for p in users if why else ():
                     p.action, p.why = "failed", f"data file {path} ({name}) {why}"
                 continue
-            if path.exists() and not _unreadable(path):
-                continue
             self.data_dir.mkdir(parents=True, exist_ok=True)
             with self._collecting(name, path, say):
-                if path.exists():  # another runner may have made it while this one waited; or it is broken
+                if path.exists():  # made earlier or by another runner while this one waited; or it is broken
                     if not (broken := _unreadable(path)):
                         continue
                     aside = path.with_name(path.stem + ".unreadable.hdf5")
