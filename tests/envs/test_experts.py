@@ -22,6 +22,26 @@ def test_expert_succeeds(task, seeds):
     assert not np.allclose(results[0].actions[:5], results[1].actions[:5])
 
 
+def test_lift_fixed_holds_the_hand_and_its_expert_lifts_the_cube_without_turning_it():
+    """lift_fixed (lift with the rotation held): 4 action dimensions, random actions move the hand but do not
+    turn it (the same actions turn lift's), and the scripted expert still lifts the cube."""
+    turned = {}
+    for task, dim in (("lift_fixed", 4), ("lift", 7)):
+        env = E.make(task, cameras=())
+        assert env.action_space.shape == (dim,)
+        env.reset(seed=4)
+        yaw0 = float(env.expert_state()["eef_yaw"][0])
+        rng = np.random.default_rng(0)
+        for _ in range(20):
+            env.step(rng.uniform(-1, 1, dim))
+        turned[task] = abs(np.angle(np.exp(1j * (float(env.expert_state()["eef_yaw"][0]) - yaw0))))
+        if task == "lift_fixed":
+            ep = rollout(env, ScriptedPolicy(task, "expert"), 3, CollectConfig(task=task, post_success_steps=0))
+            assert ep.success and ep.actions.shape[1] == 4
+        env.close()
+    assert turned["lift_fixed"] < 0.05 < turned["lift"], turned
+
+
 @pytest.mark.slow
 def test_iiwa_square_expert_puts_the_nut_on_the_peg_without_running_off():
     # Seed 1001 lowered the nut onto the peg's top, where it stuck: the hand then chased a

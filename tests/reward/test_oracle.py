@@ -152,7 +152,7 @@ def test_closure_reads_each_gripper():
 
 def test_a_task_without_a_potential_is_refused_with_the_tasks_that_have_one(tmp_path):
     listed = ", ".join(ORACLES)
-    assert listed == "pick_cube, lift, can, stack, franka_reach, franka_pick_cube"
+    assert listed == "pick_cube, lift, lift_fixed, can, stack, franka_reach, franka_pick_cube"
     with pytest.raises(GcrError, match=f"'square' has no oracle potential; the tasks with one are {listed}"):
         require_oracle("square")
     with pytest.raises(GcrError, match=f"invalid training config: reward oracle: task 'coffee'.*{listed}"):

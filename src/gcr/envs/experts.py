@@ -50,6 +50,7 @@ class TaskPlan:
 PLANS = {
     "pick_cube": TaskPlan("cube_pos", 0.0, 0.16, False, metres_per_action=0.03, close_steps=4),
     "lift": TaskPlan("cube_pos", 0.0, 0.12, False, yaw_period=np.pi / 2, quat_key="cube_quat"),
+    "lift_fixed": TaskPlan("cube_pos", 0.0, 0.12, False),  # the hand cannot turn: fingers close across any yaw
     # Can's success region is a whole quarter of the bin and the can is wide: a near-miss must
     # land outside the one (towards the bin's other quarters, which the arm can reach) and
     # close the fingers well clear of the other.

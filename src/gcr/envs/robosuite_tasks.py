@@ -35,6 +35,19 @@ SPECS = {
         embodiments=("panda", "iiwa"),
         extra={"env_name": "Lift", "object_key": "cube"},
     ),
+    # Not one of the paper's tasks: Lift with the rotation held, as the paper simplifies Can, so that a
+    # CPU-scale agent explores 4 action dimensions instead of 7 (the paper's Lift turns the hand freely).
+    "lift_fixed": TaskSpec(
+        name="lift_fixed",
+        description="Lift with the end-effector rotation fixed (a CPU-scale variant of lift, not the paper's)",
+        simulator="robosuite",
+        episode_length=400,
+        control_hz=5.0,
+        action_names=_POS + ("gripper",),
+        rotation="fixed",
+        embodiments=("panda", "iiwa"),
+        extra={"env_name": "Lift", "object_key": "cube"},
+    ),
     "can": TaskSpec(
         name="can",
         description="Pick a can and place it in its bin (RoboMimic Can / PickPlaceCan); rotation fixed",

@@ -159,6 +159,7 @@ def franka_pick_cube(proprio: np.ndarray, privileged: np.ndarray) -> np.ndarray:
 ORACLES: dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]] = {
     "pick_cube": pick_cube,
     "lift": lift,
+    "lift_fixed": lift,  # the same cube and success: only the actions differ
     "can": can,
     "stack": stack,
     "franka_reach": franka_reach,
