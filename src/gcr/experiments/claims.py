@@ -81,6 +81,16 @@ CLAIMS: tuple[Claim, ...] = (
         "gcr",
         "sparse",
     ),
+    Claim(
+        "table1-lift_fixed-1",
+        "Table I's lift row on lift_fixed (the hand's rotation held, a CPU-scale departure; the paper turns it "
+        "freely): with 1 demo, GCR + RLPD above sparse + RLPD (the paper, on lift: 306.8 ± 11.1 against 28.2 ± 42.0)",
+        ("table1_lift_fixed_crop",),
+        "lift_fixed",
+        1,
+        "gcr",
+        "sparse",
+    ),
     _fig5("fig5-sparse", "Fig. 5: model-free, GCR above sparse on pick cube (4 of 4 seeds converge)", "gcr", "sparse"),
     *(
         _fig5(f"fig5-{b}", f"Fig. 5: model-free, GCR above {b} on pick cube (the goal-contrastive term)", "gcr", b)
