@@ -63,7 +63,12 @@ def main(argv=None) -> int:
     guard = LoadGuard("learner_anchor", threads=1, force=args.force)
     buf = filled_buffer(STATE, 5000)
     base = SACConfig.preset("state", num_critics=args.critics, batch_size=256, utd=4)
-    paths = {"gcr fp32 eager": dict(bf16=False, compile=False), "gcr fp32 compiled": dict(bf16=False, compile=True)}
+    # fp32 (a CPU without bf16 units): the critic's GEMMs through torch's matmuls (MKL) or oneDNN (the default).
+    paths = {
+        f"gcr fp32 {how} ({lib})": dict(bf16=False, compile=how == "compiled", onednn=lib == "oneDNN")
+        for how in ("eager", "compiled")
+        for lib in ("MKL", "oneDNN")
+    }
     if bf16_support(torch.device("cpu"))[0]:  # bf16 units: gcr's default path there (sac.bf16 resolves by the hardware)
         paths |= {"gcr bf16 eager": dict(bf16=True, compile=False), "gcr bf16 compiled": dict(bf16=True, compile=True)}
     agents = {k: SACAgent(STATE, dataclasses.replace(base, **v), seed=0) for k, v in paths.items()}

@@ -1,8 +1,10 @@
 import math
 
 import numpy as np
+import pytest
 import torch
 
+from gcr.agents import speed
 from gcr.agents.networks import (
     EnsembleCritic,
     EnsembleLayerNorm,
@@ -78,6 +80,33 @@ def test_ensemble_gradients_equal_the_loop_for_every_parameter():
             gw = e.weight.grad[i].T if isinstance(m, torch.nn.Linear) else e.weight.grad[i, 0]
             torch.testing.assert_close(gw, m.weight.grad, rtol=1e-4, atol=1e-6)
             torch.testing.assert_close(e.bias.grad[i].reshape(-1), m.bias.grad, rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.skipif(not speed.onednn_support(torch.device("cpu"))[0], reason="this torch has no oneDNN")
+def test_the_ensemble_through_onednn_equals_torchs_batched_matmul_forward_and_backward():
+    """Every parameter's gradient and the action's, for all members and for a subset (the target's 2)."""
+    torch.manual_seed(3)
+    ens = EnsembleCritic(4, 6 + 2, (32, 32))
+    x = torch.randn(16, 6)
+    g = torch.randn(4, 16)
+    out = {}
+    for on in (False, True):
+        ens.use_onednn(on)
+        ens.zero_grad()
+        a = torch.randn(16, 2, generator=torch.Generator().manual_seed(0)).requires_grad_(True)
+        q = ens(x, a)
+        (q * g).sum().backward()
+        sub = ens(x, a.detach(), members=torch.tensor([3, 1]))
+        out[on] = (q.detach(), a.grad, [p.grad.clone() for p in ens.parameters()], sub.detach())
+    (q0, ga0, gp0, _), (q1, ga1, gp1, s1) = out[False], out[True]
+    assert [m.onednn for m in ens.net if isinstance(m, EnsembleLinear)] == [True] * 3
+    torch.testing.assert_close(q1, q0, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(s1, q0[[3, 1]], rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(ga1, ga0, rtol=1e-4, atol=1e-6)
+    for got, want in zip(gp1, gp0):
+        torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-6)
+    with torch.autocast("cpu", dtype=torch.bfloat16):  # bf16 autocast keeps torch's matmul (oneDNN's bf16 already)
+        torch.testing.assert_close(ens(x, a.detach()), q0, rtol=0.05, atol=0.05)
 
 
 def test_members_start_different():

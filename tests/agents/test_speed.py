@@ -102,6 +102,28 @@ def test_bf16_asked_for_without_bf16_units_runs_fp32_and_says_why(monkeypatch):
     assert SACAgent(SPEC, SACConfig(**SMALL), seed=0).bf16 is False  # auto: quietly fp32
 
 
+def test_onednn_gemms_are_the_fp32_default_on_a_cpu_and_asked_for_where_missing_says_why(monkeypatch, batch_factory):
+    """None: oneDNN for an fp32 agent, not for a bf16 one; a compile failure that drops bf16 takes oneDNN
+    up as an fp32 agent would; True where torch has no oneDNN warns and runs torch's matmuls."""
+    if not speed.onednn_support(torch.device("cpu"))[0]:
+        pytest.skip("this torch has no oneDNN")
+    fp32 = SACAgent(SPEC, SACConfig(**SMALL, bf16=False), seed=0)
+    assert fp32.onednn and fp32.critic.net[0].onednn and fp32.target_critic.net[0].onednn
+    assert not SACAgent(SPEC, SACConfig(**SMALL, bf16=False, onednn=False), seed=0).critic.net[0].onednn
+    assert speed.resolve_onednn(None, torch.device("cpu"), bf16=True) is False
+    fp32._fast_path_failed("test")
+    assert fp32.onednn
+    # The same updates with torch's matmuls and with oneDNN's: equal to float rounding.
+    batches = _batches(batch_factory, n=2)
+    _, ref, p_ref = _run(batches, bf16=False, compile=False, onednn=False)
+    _, got, p = _run(batches, bf16=False, compile=False, onednn=True)
+    assert [g["critic_loss"] for g in got] == pytest.approx([r["critic_loss"] for r in ref], rel=1e-5)
+    assert float((p - p_ref).norm() / p_ref.norm()) < 1e-5
+    monkeypatch.setattr(speed, "onednn_support", lambda device: (False, "torch was built without oneDNN (test)"))
+    with pytest.warns(speed.SpeedFallbackWarning, match="without oneDNN"):
+        assert not SACAgent(SPEC, SACConfig(**SMALL, bf16=False, onednn=True), seed=0).onednn
+
+
 def test_compile_switch_and_fused_adam():
     assert speed.compile_wanted(True) and not speed.compile_wanted(False)
     opt = speed.adam([torch.nn.Parameter(torch.zeros(3))], 1e-3, torch.device("cpu"))

@@ -146,6 +146,9 @@ class SACConfig:
     #: torch.compile the critic and actor losses (forward + backward). None: on unless the
     #: environment sets GCR_COMPILE=0. A compile failure falls back to eager fp32 with a warning.
     compile: bool | None = None
+    #: The critic ensemble's fp32 GEMMs through oneDNN instead of MKL (MKL's slower path on AMD CPUs; the
+    #: same numbers to float rounding). None: on for a CPU learner without bf16. gcr.agents.speed.
+    onednn: bool | None = None
     #: Adam as one fused kernel where torch has one for the device (else foreach).
     fused_optim: bool = True
     # --- RLPD ----------------------------------------------------------------------------

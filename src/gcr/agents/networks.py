@@ -15,6 +15,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from gcr.agents.config import ObsSpec, SACConfig
+from gcr.agents.speed import onednn_bmm
 from gcr.errors import GcrError
 
 LOG2 = math.log(2.0)
@@ -101,7 +102,13 @@ def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int | None = None) -> nn.
 
 
 class EnsembleLinear(nn.Module):
-    """E independent Linear layers as one (E, in, out) weight; each member initialised like nn.Linear."""
+    """E independent Linear layers as one (E, in, out) weight; each member initialised like nn.Linear.
+
+    ``onednn`` (set by the agent, :func:`gcr.agents.speed.resolve_onednn`): the fp32 products through
+    oneDNN instead of torch's batched matmul (MKL's), the same numbers to float rounding.
+    """
+
+    onednn = False
 
     def __init__(self, members: int, in_features: int, out_features: int):
         super().__init__()
@@ -120,7 +127,9 @@ class EnsembleLinear(nn.Module):
         if self.out_features == 1:  # Q's head: a batched GEMV is ~10× slower in MKL than a multiply-sum
             return torch.sum(x * w.transpose(1, 2), dim=-1, keepdim=True) + b
         if x.dim() == 2:
-            return torch.baddbmm(b, x.expand(w.shape[0], *x.shape), w)
+            x = x.expand(w.shape[0], *x.shape)
+        if self.onednn and x.dtype == torch.float32 and not torch.is_autocast_enabled(x.device.type):
+            return onednn_bmm(x, w) + b
         return torch.baddbmm(b, x, w)
 
 
@@ -146,6 +155,12 @@ class EnsembleLayerNorm(nn.Module):
 
 class EnsembleCritic(nn.Module):
     """E Q-functions Q_i(s, a) → (E, B); each member is Dense → LayerNorm → tanh, …, Dense(1)."""
+
+    def use_onednn(self, on: bool) -> None:
+        """Run the hidden layers' fp32 products through oneDNN (:class:`EnsembleLinear`)."""
+        for m in self.net:
+            if isinstance(m, EnsembleLinear):
+                m.onednn = bool(on)
 
     def __init__(self, members: int, in_dim: int, hidden: tuple[int, ...]):
         super().__init__()

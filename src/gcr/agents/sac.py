@@ -92,6 +92,8 @@ class SACAgent:
             self.critic = EnsembleCritic(config.num_critics, feat + spec.action_dim, config.hidden_dims).to(self.device)
         self.target_encoder = copy.deepcopy(self.encoder)
         self.target_critic = copy.deepcopy(self.critic)
+        #: The critics' fp32 GEMMs through oneDNN (:func:`gcr.agents.speed.resolve_onednn`).
+        self._set_onednn(speed.resolve_onednn(config.onednn, self.device, self.bf16))
         for p in (*self.target_encoder.parameters(), *self.target_critic.parameters()):
             p.requires_grad_(False)
         self.log_alpha = torch.tensor(float(np.log(config.init_temperature)), device=self.device, requires_grad=True)
@@ -281,6 +283,12 @@ class SACAgent:
         for fn in (self._critic_fn, self._actor_fn):
             fn.failed = fn.failed or f"the other loss failed to compile ({why})"
         self.bf16 = False
+        self._set_onednn(speed.resolve_onednn(self.config.onednn, self.device, bf16=False))  # as an fp32 agent
+
+    def _set_onednn(self, on: bool) -> None:
+        self.onednn = on
+        for critic in (self.critic, self.target_critic):
+            critic.use_onednn(on)
 
     @torch.no_grad()
     def target_q(self, b: dict, next_obs_aug: dict | None = None) -> torch.Tensor:

@@ -11,6 +11,9 @@ as much as by arithmetic. The levers, each optional:
 * **torch.compile** of the critic and actor losses (forward and backward): fuses the
   LayerNorm → tanh chains into fewer passes. It needs a C++ compiler on CPU; if compiling
   fails the agent warns once, naming the cause, and runs eager in fp32.
+* **oneDNN fp32 GEMMs** for the critic ensemble where bf16 is off: torch's CPU matmuls call MKL,
+  which takes a slower code path on AMD CPUs; oneDNN's fp32 GEMM (the library torch ships for its
+  bf16 matmuls) runs the same products about twice as fast there (``benchmarks/onednn_gemm.py``).
 * **fused Adam** (one kernel for all parameters) where torch has it for the device.
 * **the allocator**: glibc returns the large activation buffers to the OS after every step and
   page-faults them back on the next; raising its mmap/trim thresholds keeps them.
@@ -61,6 +64,59 @@ def resolve_bf16(setting: bool | None, device: torch.device) -> bool:
         warnings.warn(f"bf16 was asked for but {why}; using fp32", SpeedFallbackWarning, stacklevel=3)
         return False
     return bool(setting)
+
+
+def onednn_support(device: torch.device) -> tuple[bool, str]:
+    """(True, "") where this torch can run fp32 GEMMs through oneDNN on ``device``, else (False, why)."""
+    if device.type != "cpu":
+        return False, f"oneDNN GEMMs are a CPU path, not for {device}"
+    if not torch.backends.mkldnn.is_available() or not hasattr(torch.ops.mkldnn, "_linear_pointwise"):
+        return False, f"torch {torch.__version__} was built without oneDNN (mkldnn)"
+    return True, ""
+
+
+def resolve_onednn(setting: bool | None, device: torch.device, bf16: bool) -> bool:
+    """None: oneDNN for the fp32 critic GEMMs on a CPU (bf16 runs through oneDNN already); True: oneDNN, or
+    torch's own matmuls with a warning where it is not available."""
+    ok, why = onednn_support(device)
+    if setting is None:
+        return ok and not bf16
+    if setting and not ok:
+        msg = f"oneDNN GEMMs were asked for but {why}; using torch's matmuls"
+        warnings.warn(msg, SpeedFallbackWarning, stacklevel=3)
+        return False
+    return bool(setting)
+
+
+@torch.library.custom_op("gcr::onednn_bmm", mutates_args=())
+def onednn_bmm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a`` (E, M, K) @ ``b`` (E, K, N) in fp32 through oneDNN, one member at a time.
+
+    oneDNN reads transposed and broadcast views at full speed, so neither the backward's
+    transposes nor a shared input expanded over the members are ever copied. A custom op, so that
+    torch.compile calls it as it is (inductor's own oneDNN lowering wants constant weights).
+    """
+    linear = torch.ops.mkldnn._linear_pointwise  # x @ w.T (+ bias)
+    return torch.stack([linear(a[i], b[i].t(), None, "none", [], "") for i in range(a.shape[0])])
+
+
+@onednn_bmm.register_fake
+def _onednn_bmm_shape(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return a.new_empty((a.shape[0], a.shape[1], b.shape[2]))
+
+
+def _onednn_bmm_setup(ctx, inputs, output) -> None:
+    ctx.save_for_backward(*inputs)
+
+
+def _onednn_bmm_backward(ctx, grad: torch.Tensor):
+    a, b = ctx.saved_tensors
+    grad_a = onednn_bmm(grad, b.transpose(1, 2)) if ctx.needs_input_grad[0] else None
+    grad_b = onednn_bmm(a.transpose(1, 2), grad) if ctx.needs_input_grad[1] else None
+    return grad_a, grad_b
+
+
+torch.library.register_autograd("gcr::onednn_bmm", _onednn_bmm_backward, setup_context=_onednn_bmm_setup)
 
 
 def compile_wanted(setting: bool | None) -> bool:
