@@ -105,6 +105,11 @@ def test_the_ensemble_through_onednn_equals_torchs_batched_matmul_forward_and_ba
     torch.testing.assert_close(ga1, ga0, rtol=1e-4, atol=1e-6)
     for got, want in zip(gp1, gp0):
         torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-6)
+    # A broadcast gradient (all strides 0, from a plain sum) is copied first: oneDNN would take it slowly.
+    xs, ws = torch.randn(3, 8, 5, requires_grad=True), torch.randn(3, 5, 4, requires_grad=True)
+    want = torch.autograd.grad(torch.bmm(xs, ws).sum(), (xs, ws))
+    for got, ref in zip(torch.autograd.grad(speed.onednn_bmm(xs, ws).sum(), (xs, ws)), want):
+        torch.testing.assert_close(got, ref, rtol=1e-5, atol=1e-6)
     with torch.autocast("cpu", dtype=torch.bfloat16):  # bf16 autocast keeps torch's matmul (oneDNN's bf16 already)
         torch.testing.assert_close(ens(x, a.detach()), q0, rtol=0.05, atol=0.05)
 

@@ -97,7 +97,16 @@ def onednn_bmm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     torch.compile calls it as it is (inductor's own oneDNN lowering wants constant weights).
     """
     linear = torch.ops.mkldnn._linear_pointwise  # x @ w.T (+ bias)
-    return torch.stack([linear(a[i], b[i].t(), None, "none", [], "") for i in range(a.shape[0])])
+    return torch.stack([linear(_strided(a[i]), _strided(b[i].t()), None, "none", [], "") for i in range(a.shape[0])])
+
+
+def _strided(m: torch.Tensor) -> torch.Tensor:
+    """``m`` if it is a row- or column-major matrix, else a contiguous copy: oneDNN takes any other layout
+    (a broadcast gradient, all strides 0) to a reference kernel thousands of times slower."""
+    rows, cols = m.shape
+    if (m.stride(1) == 1 and m.stride(0) >= cols) or (m.stride(0) == 1 and m.stride(1) >= rows):
+        return m
+    return m.contiguous()
 
 
 @onednn_bmm.register_fake
