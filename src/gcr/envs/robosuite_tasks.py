@@ -7,6 +7,7 @@ delta that steers the hand back to it, so roll/pitch never drift however long th
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import logging
 import os
@@ -23,30 +24,28 @@ _ROBOTS = {"panda": "Panda", "iiwa": "IIWA"}
 _ROT_SCALE = 0.5
 
 _POS = ("dx", "dy", "dz")
+_LIFT = TaskSpec(
+    name="lift",
+    description="Lift a cube off the table (RoboMimic Lift); free end-effector rotation",
+    simulator="robosuite",
+    episode_length=400,
+    control_hz=5.0,
+    action_names=_POS + ("droll", "dpitch", "dyaw", "gripper"),
+    rotation="free",
+    embodiments=("panda", "iiwa"),
+    extra={"env_name": "Lift", "object_key": "cube"},
+)
+
 SPECS = {
-    "lift": TaskSpec(
-        name="lift",
-        description="Lift a cube off the table (RoboMimic Lift); free end-effector rotation",
-        simulator="robosuite",
-        episode_length=400,
-        control_hz=5.0,
-        action_names=_POS + ("droll", "dpitch", "dyaw", "gripper"),
-        rotation="free",
-        embodiments=("panda", "iiwa"),
-        extra={"env_name": "Lift", "object_key": "cube"},
-    ),
+    "lift": _LIFT,
     # Not one of the paper's tasks: Lift with the rotation held, as the paper simplifies Can, so that a
     # CPU-scale agent explores 4 action dimensions instead of 7 (the paper's Lift turns the hand freely).
-    "lift_fixed": TaskSpec(
+    "lift_fixed": dataclasses.replace(
+        _LIFT,
         name="lift_fixed",
         description="Lift with the end-effector rotation fixed (a CPU-scale variant of lift, not the paper's)",
-        simulator="robosuite",
-        episode_length=400,
-        control_hz=5.0,
         action_names=_POS + ("gripper",),
         rotation="fixed",
-        embodiments=("panda", "iiwa"),
-        extra={"env_name": "Lift", "object_key": "cube"},
     ),
     "can": TaskSpec(
         name="can",
