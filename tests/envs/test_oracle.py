@@ -81,7 +81,7 @@ def test_an_env_without_a_potential_says_which_have_one():
     env = E.make("square", cameras=())
     try:
         env.reset(seed=0)
-        with pytest.raises(GcrError, match="the tasks with one are pick_cube, lift, can, stack"):
+        with pytest.raises(GcrError, match="the tasks with one are pick_cube, lift, lift_fixed, can, stack"):
             env.oracle_potential()
     finally:
         env.close()

@@ -28,7 +28,8 @@ def test_oracle_cells_need_no_videos_and_a_task_without_a_potential_is_marked(tm
     assert oracle.video_data == () and oracle.invalid is None  # like sparse: nothing to learn a reward from
     assert cells[("pick_cube", "gcr")].video_data == ("videos.hdf5",)
     bad = cells[("square", "oracle")]
-    assert "task 'square' has no oracle potential" in bad.invalid and "pick_cube, lift, can, stack" in bad.invalid
+    assert "task 'square' has no oracle potential" in bad.invalid
+    assert "pick_cube, lift, lift_fixed, can, stack" in bad.invalid
     assert cells[("square", "sparse")].invalid is None
     spec = ExperimentSpec.from_dict(GRID, tmp_path / "s.toml")
     cfg = train_config(spec, oracle, tmp_path).validate(check_files=False)

@@ -62,13 +62,18 @@ def sim():
 def test_gcr_robot_serve_drives_the_arm_through_scripted_reaches(sim, transport):
     """Connect, home, and reach the goal at 10 Hz through the robot protocol, as `gcr train` would."""
     from gcr.robots import RobotEnv
+    from gcr.robots.client import RobotClientConfig
 
     port = 20000 + os.getpid() % 10000
     cmd = [sys.executable, "-m", "gcr.cli", "robot", "serve", "--backend", "franka", "--franka-host", sim]
     cmd += ["--franka-no-realtime", "--bind", f"tcp://127.0.0.1:{port}"]
     server = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
-        env = RobotEnv(f"tcp://127.0.0.1:{port}", task="franka_reach", episode_length=200, transport=transport)
+        # The server was just started: on a loaded machine its imports alone can take longer than the default 5 s.
+        slow_start = RobotClientConfig(connect_timeout_s=120.0)
+        env = RobotEnv(
+            f"tcp://127.0.0.1:{port}", task="franka_reach", episode_length=200, transport=transport, config=slow_start
+        )
         for seed in (0, 1):
             if seed:  # the watchdog halts the arm mid-motion; the reset after it used to fail ("preempted")
                 time.sleep(1.5)

@@ -13,27 +13,31 @@ ROLES = Path(__file__).with_name("roles.py")
 
 
 def test_monitor_notices_death_and_rejoin_of_a_process(tmp_path, transport):
+    # Five missed 0.2 s beats make a death: a beater starved for a second on a loaded machine is not dead yet.
     events = []
     with (
-        HeartbeatMonitor("tcp://127.0.0.1:0", missed=3, transport=transport, on_event=events.append) as monitor,
+        HeartbeatMonitor("tcp://127.0.0.1:0", missed=5, transport=transport, on_event=events.append) as monitor,
         Supervisor(
-            [RoleSpec("beater", f"{ROLES}:beat", {"address": monitor.address, "interval": 0.1})],
+            [RoleSpec("beater", f"{ROLES}:beat", {"address": monitor.address, "interval": 0.2})],
             log_dir=tmp_path,
             grace_s=2,
         ) as sup,
     ):
         sup.start()
         first = monitor.wait_for("beater", alive=True, timeout=10)
-        assert first.pid == sup.pid("beater") and first.interval == 0.1
+        assert first.pid == sup.pid("beater") and first.interval == 0.2
         sup.kill("beater")
-        dead = monitor.wait_for("beater", alive=False, timeout=3)
-        assert dead.deaths == 1 and 0.25 <= dead.silent_s < 3  # three missed 0.1 s beats, not sooner
+        dead = monitor.wait_for("beater", alive=False, timeout=6)
+        assert dead.deaths == 1 and 0.95 <= dead.silent_s < 6  # five missed 0.2 s beats, not sooner
         sup.rejoin("beater")
         back = monitor.wait_for("beater", alive=True, timeout=10)
         assert back.rejoins == 1 and back.restarts == 1 and back.pid == sup.pid("beater") != first.pid
         assert back.incarnation != first.incarnation
         assert monitor.peers()["beater"].status == {"incarnation": 1}  # the role's status rides on its beats
-    assert [e.event for e in events] == ["joined", "dead", "rejoined"]
+        # Taken before the supervisor stops the beater: the monitor rightly reports that death too, if it
+        # outlives the beater by a second.
+        seen = [e.event for e in events]
+    assert seen == ["joined", "dead", "rejoined"]
 
 
 def test_in_process_senders_and_quick_restart(transport):
