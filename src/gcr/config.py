@@ -695,7 +695,6 @@ class TrainConfig:
         cfg.budget.env_steps = {
             "pick_cube": 50_000,
             "lift": 100_000,
-            "lift_fixed": 100_000,
             "can": 200_000,
             "square": 300_000,
             "stack": 400_000,

@@ -4,7 +4,6 @@ If the simulator cannot start, these tests fail and say why; they never skip."""
 
 import os
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -59,21 +58,15 @@ def sim():
 
 
 @pytest.mark.slow
-def test_gcr_robot_serve_drives_the_arm_through_scripted_reaches(sim, transport):
+def test_gcr_robot_serve_drives_the_arm_through_scripted_reaches(sim, sim_server, transport):
     """Connect, home, and reach the goal at 10 Hz through the robot protocol, as `gcr train` would."""
     from gcr.robots import RobotEnv
-    from gcr.robots.client import RobotClientConfig
 
-    port = 20000 + os.getpid() % 10000
-    cmd = [sys.executable, "-m", "gcr.cli", "robot", "serve", "--backend", "franka", "--franka-host", sim]
-    cmd += ["--franka-no-realtime", "--bind", f"tcp://127.0.0.1:{port}"]
-    server = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # The fixture waits for the server to print its address: on a loaded machine its start alone can take
+    # longer than a client's 5 s for the first answer.
+    server, address = sim_server("--backend", "franka", "--franka-host", sim, "--franka-no-realtime")
     try:
-        # The server was just started: on a loaded machine its imports alone can take longer than the default 5 s.
-        slow_start = RobotClientConfig(connect_timeout_s=120.0)
-        env = RobotEnv(
-            f"tcp://127.0.0.1:{port}", task="franka_reach", episode_length=200, transport=transport, config=slow_start
-        )
+        env = RobotEnv(address, task="franka_reach", episode_length=200, transport=transport)
         for seed in (0, 1):
             if seed:  # the watchdog halts the arm mid-motion; the reset after it used to fail ("preempted")
                 time.sleep(1.5)
@@ -90,8 +83,8 @@ def test_gcr_robot_serve_drives_the_arm_through_scripted_reaches(sim, transport)
         env.close()
     finally:
         server.terminate()
-        err = server.communicate(timeout=30)[1]
-    assert server.returncode == 0, err[-2000:]
+        server.wait(60)
+    assert server.returncode == 0, "".join(server.log)[-2000:]
 
 
 @pytest.mark.slow

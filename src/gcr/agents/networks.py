@@ -156,12 +156,6 @@ class EnsembleLayerNorm(nn.Module):
 class EnsembleCritic(nn.Module):
     """E Q-functions Q_i(s, a) → (E, B); each member is Dense → LayerNorm → tanh, …, Dense(1)."""
 
-    def use_onednn(self, on: bool) -> None:
-        """Run the hidden layers' fp32 products through oneDNN (:class:`EnsembleLinear`)."""
-        for m in self.net:
-            if isinstance(m, EnsembleLinear):
-                m.onednn = bool(on)
-
     def __init__(self, members: int, in_dim: int, hidden: tuple[int, ...]):
         super().__init__()
         self.members = members
@@ -171,6 +165,12 @@ class EnsembleCritic(nn.Module):
             in_dim = h
         layers.append(EnsembleLinear(members, in_dim, 1))
         self.net = nn.Sequential(*layers)
+
+    def use_onednn(self, on: bool) -> None:
+        """Run the hidden layers' fp32 products through oneDNN (:class:`EnsembleLinear`)."""
+        for m in self.net:
+            if isinstance(m, EnsembleLinear):
+                m.onednn = bool(on)
 
     def forward(
         self, features: torch.Tensor, action: torch.Tensor, members: torch.Tensor | None = None
